@@ -1,0 +1,1 @@
+"""Perception: RGB-D scene files, point clouds, features and segmentation."""

@@ -1,0 +1,245 @@
+"""A SAPIEN 3 scene with a fixed-base Panda (PD joint drives + gravity compensation), ground, lights and
+a side-mounted RGB-D camera.
+
+Rendering needs a Vulkan device; lavapipe (software Vulkan, set up by ``afford_studio._vulkan``) counts.
+When none exists the scene runs physics only and ``capture()`` raises ``CameraUnavailable`` with the
+reason, printed once.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from afford_studio._vulkan import configure_vulkan
+
+_VULKAN_CHOICE = configure_vulkan()
+
+import sapien  # noqa: E402  (after VK_ICD_FILENAMES is chosen)
+
+from afford_studio.perception.rgbd import RGBDScene  # noqa: E402
+from afford_studio.robot.panda import NQ, READY_Q, panda_paths  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+# OpenGL camera axes (x right, y up, z back) -> OpenCV (x right, y down, z forward)
+_GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+class CameraUnavailable(RuntimeError):
+    """Raised by ``capture()`` when the scene was built without a renderer."""
+
+
+@dataclass
+class CameraConfig:
+    """Side-mounted RGB-D camera; ``position`` looks at ``look_at`` with world z up."""
+
+    width: int = 640
+    height: int = 480
+    fovy_deg: float = 55.0
+    position: tuple[float, float, float] = (0.35, -1.05, 1.05)
+    look_at: tuple[float, float, float] = (0.8, 0.0, 0.45)
+    near: float = 0.05
+    far: float = 6.0
+    shader: Literal["default", "minimal"] = "default"
+
+
+@dataclass
+class SimConfig:
+    """Physics and rendering settings of one simulated scene."""
+
+    timestep: float = 1.0 / 250.0
+    control_substeps: int = 10  # physics steps per control step (25 Hz control)
+    render: Literal["auto", "on", "off"] = "auto"
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    arm_stiffness: float = 1000.0
+    arm_damping: float = 100.0
+    arm_force_limit: float = 200.0
+    gripper_stiffness: float = 1000.0
+    gripper_damping: float = 100.0
+    gripper_force_limit: float = 100.0
+    robot_qpos: tuple[float, ...] = tuple(READY_Q.tolist())
+
+
+_RENDER_OK: bool | None = None
+_RENDER_REASON = ""
+
+
+def render_available() -> tuple[bool, str]:
+    """Whether SAPIEN can create a renderer here (probed once per process) and why not."""
+    global _RENDER_OK, _RENDER_REASON
+    if _RENDER_OK is None:
+        try:
+            probe = sapien.Scene()
+            del probe
+            _RENDER_OK, _RENDER_REASON = True, _VULKAN_CHOICE
+        except Exception as exc:  # SAPIEN raises RuntimeError("failed to find a rendering device")
+            _RENDER_OK = False
+            _RENDER_REASON = (
+                f"cameras are off: SAPIEN found no usable Vulkan device ({exc}); {_VULKAN_CHOICE}. "
+                "Physics still runs. Run `make setup` to fetch Mesa lavapipe, or install a GPU driver."
+            )
+            log.warning(_RENDER_REASON)
+    return _RENDER_OK, _RENDER_REASON
+
+
+def look_at_pose(position, target, up=(0.0, 0.0, 1.0)) -> sapien.Pose:
+    """SAPIEN camera pose (x forward, y left, z up) at ``position`` looking at ``target``."""
+    p, t, up = (np.asarray(v, dtype=np.float64) for v in (position, target, up))
+    fwd = t - p
+    fwd /= np.linalg.norm(fwd)
+    left = np.cross(up, fwd)
+    if np.linalg.norm(left) < 1e-6:
+        left = np.cross([0.0, 1.0, 0.0], fwd)
+    left /= np.linalg.norm(left)
+    upv = np.cross(fwd, left)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([fwd, left, upv], axis=1)
+    T[:3, 3] = p
+    return sapien.Pose(T)
+
+
+class SimScene:
+    """The Panda at the world origin, ground, lights and one RGB-D camera; objects are added by callers."""
+
+    def __init__(self, config: SimConfig | None = None):
+        self.config = config or SimConfig()
+        want = self.config.render
+        ok, reason = render_available() if want != "off" else (False, "rendering disabled by config")
+        if want == "on" and not ok:
+            raise CameraUnavailable(reason)
+        self.render_enabled = ok
+        self.render_reason = reason
+        if self.render_enabled:
+            if self.config.camera.shader == "minimal":
+                sapien.render.set_camera_shader_dir("minimal")
+            self.scene = sapien.Scene()
+        else:
+            self.scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
+        self.scene.set_timestep(self.config.timestep)
+        self.scene.add_ground(0.0, render=self.render_enabled)
+        if self.render_enabled:
+            self.scene.set_ambient_light([0.45, 0.45, 0.45])
+            self.scene.add_directional_light([0.3, 0.6, -1.0], [0.9, 0.9, 0.9], shadow=False)
+            self.scene.add_point_light([0.5, -0.8, 1.8], [0.8, 0.8, 0.8])
+        self.robot = self._load_panda()
+        self.camera = self._add_camera() if self.render_enabled else None
+        self.objects: dict[str, sapien.physx.PhysxArticulation] = {}
+
+    # ------------------------------------------------------------------ building
+    def load_urdf(self, urdf: str, name: str, fix_root: bool = True, package_dir: str | None = None):
+        """Load an articulation from URDF (visuals dropped in physics-only mode)."""
+        loader = self.scene.create_urdf_loader()
+        loader.fix_root_link = fix_root
+        builder = loader.load_file_as_articulation_builder(urdf, package_dir=package_dir)
+        if not self.render_enabled:
+            for lb in builder.link_builders:
+                lb.visual_records = []
+        art = builder.build()
+        art.set_name(name)
+        return art
+
+    def _load_panda(self):
+        paths = panda_paths()
+        robot = self.load_urdf(paths.urdf, "panda", fix_root=True, package_dir=paths.package_dir)
+        robot.set_root_pose(sapien.Pose())
+        c = self.config
+        joints = robot.get_active_joints()
+        if len(joints) != NQ:
+            raise RuntimeError(f"Panda has {len(joints)} active joints in SAPIEN, expected {NQ}")
+        for i, j in enumerate(joints):
+            if i < 7:
+                j.set_drive_properties(c.arm_stiffness, c.arm_damping, c.arm_force_limit)
+            else:
+                j.set_drive_properties(c.gripper_stiffness, c.gripper_damping, c.gripper_force_limit)
+        q = np.asarray(c.robot_qpos, dtype=np.float32)
+        robot.set_qpos(q)
+        self._targets = q.copy()
+        for j, t in zip(joints, q):
+            j.set_drive_target(float(t))
+        return robot
+
+    def _add_camera(self):
+        c = self.config.camera
+        cam = self.scene.add_camera("rgbd", c.width, c.height, np.deg2rad(c.fovy_deg), c.near, c.far)
+        cam.set_entity_pose(look_at_pose(c.position, c.look_at))
+        return cam
+
+    def set_camera_pose(self, position, look_at) -> None:
+        if self.camera is not None:
+            self.camera.set_entity_pose(look_at_pose(position, look_at))
+
+    # ------------------------------------------------------------------ robot control
+    @property
+    def qpos(self) -> np.ndarray:
+        return np.asarray(self.robot.get_qpos(), dtype=np.float64)
+
+    def set_qpos(self, q: np.ndarray) -> None:
+        q = np.asarray(q, dtype=np.float32)
+        self.robot.set_qpos(q)
+        self.robot.set_qvel(np.zeros(NQ, dtype=np.float32))
+        self.set_joint_targets(q)
+
+    def set_joint_targets(self, q: np.ndarray) -> None:
+        """PD targets for the 9 joints (7 arm + 2 fingers), clamped to the joint limits."""
+        lim = self.robot.get_qlimit()
+        q = np.clip(np.asarray(q, dtype=np.float32), lim[:, 0], lim[:, 1])
+        self._targets = q
+        for j, t in zip(self.robot.get_active_joints(), q):
+            j.set_drive_target(float(t))
+
+    def step(self, n: int = 1) -> None:
+        """Advance physics n steps, compensating gravity and Coriolis terms of the Panda every step."""
+        for _ in range(n):
+            self.robot.set_qf(self.robot.compute_passive_force(gravity=True, coriolis_and_centrifugal=True))
+            self.scene.step()
+
+    def control_step(self, q_target: np.ndarray) -> None:
+        """One control step: set joint targets, run ``control_substeps`` physics steps."""
+        self.set_joint_targets(q_target)
+        self.step(self.config.control_substeps)
+
+    # ------------------------------------------------------------------ ids and camera
+    def entity_ids(self, articulation) -> list[int]:
+        return [int(link.entity.per_scene_id) for link in articulation.get_links()]
+
+    def label_map(self) -> dict[str, list[int]]:
+        """Per-pixel segmentation ids grouped by name: 'robot', 'ground', and each added object."""
+        labels = {"robot": self.entity_ids(self.robot)}
+        for name, art in self.objects.items():
+            labels[name] = self.entity_ids(art)
+        ground = [int(e.per_scene_id) for e in self.scene.entities if e.name == "ground"]
+        labels["ground"] = ground
+        return labels
+
+    def capture(self, object_name: str | None = None) -> RGBDScene:
+        """Render one RGB-D frame: colour, metric depth, actor-level segmentation, K, cam_to_world.
+
+        ``mask`` is the object's pixels when ``object_name`` (or the only added object) is given."""
+        if self.camera is None:
+            raise CameraUnavailable(self.render_reason)
+        self.scene.update_render()
+        self.camera.take_picture()
+        rgba = self.camera.get_picture("Color")  # (H, W, 4) float in [0, 1]
+        pos = self.camera.get_picture("Position")  # (H, W, 4) OpenGL camera frame; w < 1 where geometry
+        seg = self.camera.get_picture("Segmentation")  # (H, W, 4) uint32; [..., 1] = entity id
+        valid = pos[..., 3] < 1.0
+        depth = np.where(valid, -pos[..., 2], 0.0).astype(np.float32)
+        color = np.clip(rgba[..., :3] * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        ids = seg[..., 1].astype(np.int32)
+        K = np.asarray(self.camera.get_intrinsic_matrix(), dtype=np.float64)
+        cam_to_world = np.asarray(self.camera.get_model_matrix(), dtype=np.float64) @ _GL_TO_CV
+        mask = None
+        if object_name is None and len(self.objects) == 1:
+            object_name = next(iter(self.objects))
+        if object_name is not None:
+            mask = (np.isin(ids, self.entity_ids(self.objects[object_name])) & valid).astype(np.uint8) * 255
+        meta = {"robot_qpos": self.qpos.tolist(), "source": "sapien"}
+        return RGBDScene(color=color, depth=depth, K=K, cam_to_world=cam_to_world, mask=mask, meta=meta, segmentation=ids)
+
+    def add_object(self, name: str, articulation) -> None:
+        self.objects[name] = articulation
