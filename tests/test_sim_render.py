@@ -1,0 +1,76 @@
+"""SAPIEN scene: a box of known size at a known pose is seen where it is; physics-only mode works."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sapien
+
+from afford_studio.sim.scene import CameraUnavailable, SimConfig, SimScene
+
+
+def _box(sim, half, pos, yaw):
+    b = sim.scene.create_actor_builder()
+    b.add_box_collision(half_size=half)
+    b.add_box_visual(half_size=half, material=[0.8, 0.2, 0.2, 1.0])
+    a = b.build_static(name="box")
+    q = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+    a.set_pose(sapien.Pose(pos, q))
+    return a
+
+
+def test_depth_points_lie_on_box_faces(render_ok):
+    sim = SimScene()
+    half, pos, yaw = np.array([0.1, 0.15, 0.2]), np.array([0.8, 0.1, 0.2]), 0.3
+    box = _box(sim, half.tolist(), pos.tolist(), yaw)
+    s = sim.capture()
+    assert s.color.shape == (480, 640, 3) and s.depth.shape == (480, 640)
+    assert s.color.std() > 10, "RGB looks blank"
+    ids = s.segmentation
+    labels = sim.label_map()
+    on_box = ids == box.per_scene_id
+    on_robot = np.isin(ids, labels["robot"])
+    on_ground = np.isin(ids, labels["ground"])
+    assert on_box.sum() > 2000 and on_robot.sum() > 500 and on_ground.sum() > 10000
+    assert not (on_box & on_robot).any()
+    pts = s.point_cloud(on_box)
+    c, si = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -si, 0], [si, c, 0], [0, 0, 1]])
+    local = (pts - pos) @ R  # box frame
+    # distance of each point to the nearest face of the box
+    d_face = np.min(np.abs(np.abs(local) - half), axis=1)
+    inside = np.all(np.abs(local) <= half + 0.005, axis=1)
+    assert inside.mean() > 0.999
+    assert np.percentile(d_face, 99) < 0.005, f"p99 distance to faces {np.percentile(d_face, 99):.4f} m"
+    ground_pts = s.point_cloud(on_ground & (s.depth < 2.0))  # depth precision falls off with range
+    assert np.abs(ground_pts[:, 2]).max() < 0.005
+
+
+def test_intrinsics_and_pose_are_consistent(render_ok):
+    sim = SimScene()
+    s = sim.capture()
+    assert np.isclose(s.K[0, 2], 320, atol=1) and np.isclose(s.K[1, 2], 240, atol=1)
+    cam_pos = s.cam_to_world[:3, 3]
+    assert np.allclose(cam_pos, sim.config.camera.position, atol=1e-5)
+    fwd = s.cam_to_world[:3, 2]  # OpenCV z is the viewing direction
+    want = np.subtract(sim.config.camera.look_at, sim.config.camera.position)
+    assert np.allclose(fwd, want / np.linalg.norm(want), atol=1e-5)
+
+
+def test_physics_only_mode_tracks_targets_and_refuses_capture():
+    sim = SimScene(SimConfig(render="off"))
+    q = sim.qpos.copy()
+    q[0] += 0.3
+    q[3] += 0.2
+    for _ in range(50):
+        sim.control_step(q)
+    assert np.abs(sim.qpos[:7] - q[:7]).max() < 0.01
+    with pytest.raises(CameraUnavailable, match="disabled"):
+        sim.capture()
+
+
+def test_gravity_compensation_holds_pose():
+    sim = SimScene(SimConfig(render="off"))
+    q0 = sim.qpos.copy()
+    sim.step(500)
+    assert np.abs(sim.qpos - q0).max() < 1e-3
