@@ -1,0 +1,1 @@
+"""Procedural articulated objects (scene-synthesizer) with part annotations, and the task splits."""

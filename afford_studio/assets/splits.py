@@ -1,0 +1,101 @@
+"""Per-task object splits, like the paper's unified setting.
+
+For each task: 5 training instances (split ``"seen_instance"``: the eval split of the objects the policy
+was trained on), 5 unseen instances of the training categories (``"unseen_instance"``) and 5 instances of
+categories never used in training for that task (``"unseen_category"``). ``"train"`` is accepted as an
+alias of ``"seen_instance"`` wherever a split name is taken.
+
+OpenDoor   train categories: cabinet, microwave, wall_cabinet (side-hinged doors)
+           unseen categories: refrigerator (side-hinged, tall), oven and dishwasher (drop-down doors)
+PullDrawer train categories: drawer_cabinet, base_cabinet
+           unseen categories: kitchen_island, oven (the range's storage drawer)
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+SPLITS = ("seen_instance", "unseen_instance", "unseen_category")
+SPLIT_ALIASES = {"train": "seen_instance", "seen": "seen_instance", "all": "all"}
+TASKS = ("OpenDoor", "PullDrawer")
+TASK_KIND = {"OpenDoor": "door", "PullDrawer": "drawer"}
+
+
+@dataclass(frozen=True)
+class CatalogEntry:
+    """One object of a task split: ``(category, seed)`` builds it, ``part`` is the target part name."""
+
+    task: str
+    category: str
+    seed: int
+    split: str  # "seen_instance" (= training objects) | "unseen_instance" | "unseen_category"
+    part: str
+
+    @property
+    def is_train(self) -> bool:
+        return self.split == "seen_instance"
+
+    @property
+    def object_id(self) -> str:
+        return f"{self.category}-{self.seed}"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# (category, seed) lists; parts are resolved from the catalog (its default part of the task's kind).
+_SPLIT_TABLE: dict[str, dict[str, list[tuple[str, int]]]] = {
+    "OpenDoor": {
+        "seen_instance": [("cabinet", 0), ("cabinet", 1), ("microwave", 0), ("microwave", 1), ("wall_cabinet", 0)],
+        "unseen_instance": [("cabinet", 100), ("cabinet", 101), ("microwave", 100), ("microwave", 101), ("wall_cabinet", 100)],
+        "unseen_category": [("refrigerator", 0), ("refrigerator", 1), ("oven", 0), ("dishwasher", 0), ("dishwasher", 1)],
+    },
+    "PullDrawer": {
+        "seen_instance": [("drawer_cabinet", 0), ("drawer_cabinet", 1), ("drawer_cabinet", 2), ("base_cabinet", 0), ("base_cabinet", 1)],
+        "unseen_instance": [("drawer_cabinet", 100), ("drawer_cabinet", 101), ("drawer_cabinet", 102), ("base_cabinet", 100), ("base_cabinet", 101)],
+        "unseen_category": [("kitchen_island", 0), ("kitchen_island", 1), ("kitchen_island", 2), ("oven", 0), ("oven", 1)],
+    },
+}
+
+
+def normalize_split(split: str) -> str:
+    s = SPLIT_ALIASES.get(split, split)
+    if s != "all" and s not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose one of {SPLITS} (or 'train', 'all')")
+    return s
+
+
+def normalize_task(task: str) -> str:
+    for t in TASKS:
+        if t.lower() == task.lower().replace("_", "").replace("-", ""):
+            return t
+    raise ValueError(f"unknown task {task!r}; choose one of {TASKS}")
+
+
+def target_part(task: str, category: str, seed: int) -> str:
+    """The part a task manipulates on ``(category, seed)``: the most reachable handle of the task's kind."""
+    from afford_studio.assets.catalog import get_asset, _choose_default
+
+    inst = get_asset(category, seed)
+    part = _choose_default(inst.parts, (TASK_KIND[normalize_task(task)],), inst.stand_height)
+    if part is None:
+        raise ValueError(f"{category}-{seed} has no {TASK_KIND[task]} with a graspable handle")
+    return part
+
+
+def task_splits(task: str, split: str = "all") -> list[CatalogEntry]:
+    """The catalog entries of ``task`` ("OpenDoor" | "PullDrawer"), all splits or one of them."""
+    task = normalize_task(task)
+    split = normalize_split(split)
+    out = []
+    for s, items in _SPLIT_TABLE[task].items():
+        if split != "all" and s != split:
+            continue
+        for cat, seed in items:
+            out.append(CatalogEntry(task=task, category=cat, seed=seed, split=s, part=target_part(task, cat, seed)))
+    return out
+
+
+def train_categories(task: str) -> list[str]:
+    task = normalize_task(task)
+    return sorted({c for c, _ in _SPLIT_TABLE[task]["seen_instance"]})

@@ -1,0 +1,415 @@
+"""OpenDoor and PullDrawer: a catalog object in front of the Panda, noise levels, observations, success.
+
+Placement. Objects face the robot: the object frame's front (-y) is turned to world -x (yaw -90 deg)
+and the object is shifted so that the target handle's grip centre sits at ``(HANDLE_X, 0, z)`` in the
+world (``HANDLE_X`` = 0.60 m for drawers, 0.62 m for doors; ``z`` = the handle's own height plus the stand
+the microwave and wall cabinet sit on; handles land between 0.2 and 0.8 m).
+
+Noise (the paper's supplementary table), every value drawn as ``x + 2*xi*u - xi`` with ``u ~ U[0, 1)``,
+i.e. uniform in ``[x - xi, x + xi]`` (the paper prints N(0, 1) in that formula; its text implies the range):
+
+=========  ===================  ===============  ===================  ===============
+level      robot position (m)   robot DoF (rad)  object position (m)  object yaw (rad)
+=========  ===================  ===============  ===================  ===============
+easy       0.025                0.025            0.01                 0.035 (2 deg)
+median     0.05                 0.05             0.05                 0.087 (5 deg)
+hard       0.1                  0.1              0.05                 0.175 (10 deg)
+=========  ===================  ===============  ===================  ===============
+
+* robot position noise: on the initial TCP position (each of x, y, z), reached by IK from the ready
+  pose with the ready orientation; the base stays at the world origin;
+* robot DoF noise: then added to each of the 7 arm joints (fingers start open);
+* object position noise: on the object's x and y; object yaw noise: about the vertical axis through
+  the object-frame origin (our choice of magnitude; the paper gives none).
+
+Success. OpenDoor: the designated door is open >= 30 deg and its handle is grasped. PullDrawer: the
+designated drawer is out >= 0.15 m and its handle is grasped. Grasped = both finger links touch the
+part's link at points within 1.5 cm of the handle's grip box (contact impulses from PhysX).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from afford_studio.assets.catalog import AssetInstance, PartAnnotation, get_asset
+from afford_studio.assets.splits import TASK_KIND, CatalogEntry, normalize_task, target_part
+from afford_studio.perception.rgbd import RGBDScene
+from afford_studio.robot.panda import ARM_DOF, NQ, READY_Q, Panda
+from afford_studio.sim.scene import SimConfig, SimScene
+
+log = logging.getLogger(__name__)
+
+SUCCESS_THRESHOLD = {"OpenDoor": float(np.deg2rad(30.0)), "PullDrawer": 0.15}
+HANDLE_X = {"door": 0.62, "drawer": 0.60}
+OBJECT_NAME = "object"
+FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
+STATE_DIM = 16
+ACTION_DIM = NQ
+
+
+@dataclass(frozen=True)
+class NoiseLevel:
+    robot_pos: float
+    robot_dof: float
+    object_pos: float
+    object_yaw: float
+
+
+LEVELS: dict[str, NoiseLevel] = {
+    "none": NoiseLevel(0.0, 0.0, 0.0, 0.0),
+    "easy": NoiseLevel(0.025, 0.025, 0.01, float(np.deg2rad(2.0))),
+    "median": NoiseLevel(0.05, 0.05, 0.05, float(np.deg2rad(5.0))),
+    "hard": NoiseLevel(0.1, 0.1, 0.05, float(np.deg2rad(10.0))),
+}
+LEVEL_ALIASES = {"medium": "median"}
+
+
+def noisy(x, xi: float, rng: np.random.Generator):
+    """``x + 2*xi*u - xi`` with ``u ~ U[0, 1)`` elementwise (the paper's noise formula, uniform)."""
+    x = np.asarray(x, dtype=np.float64)
+    return x + 2.0 * xi * rng.random(x.shape) - xi
+
+
+# Point-cloud workspace crop (world frame), applied before farthest point sampling.
+WORKSPACE_MIN = np.array([-0.3, -0.8, 0.01])
+WORKSPACE_MAX = np.array([1.6, 0.8, 1.4])
+
+
+def farthest_point_sample(points: np.ndarray, n: int, rng: np.random.Generator | None = None, pre: int = 16) -> np.ndarray:
+    """Indices of ``n`` farthest-point samples of ``points`` (M, 3), numpy.
+
+    Clouds larger than ``pre * n`` are first uniformly subsampled to ``pre * n`` points (seeded by
+    ``rng``); fewer points than ``n`` are padded by repeating indices."""
+    m = len(points)
+    if m == 0:
+        raise ValueError("empty point cloud")
+    rng = rng or np.random.default_rng(0)
+    base = np.arange(m)
+    if m > pre * n:
+        base = rng.choice(m, pre * n, replace=False)
+    P = points[base].astype(np.float64)
+    k = min(n, len(P))
+    idx = np.empty(k, dtype=np.int64)
+    idx[0] = int(rng.integers(len(P)))
+    d = np.sum((P - P[idx[0]]) ** 2, axis=1)
+    for i in range(1, k):
+        idx[i] = int(np.argmax(d))
+        d = np.minimum(d, np.sum((P - P[idx[i]]) ** 2, axis=1))
+    out = base[idx]
+    if k < n:
+        out = np.concatenate([out, rng.choice(out, n - k)])
+    return out
+
+
+def crop_and_sample(points: np.ndarray, n: int, rng: np.random.Generator | None = None,
+                    lo: np.ndarray = WORKSPACE_MIN, hi: np.ndarray = WORKSPACE_MAX) -> np.ndarray:
+    """Workspace crop then FPS to ``n`` points, (n, 3) float32."""
+    keep = np.all((points >= lo) & (points <= hi), axis=1)
+    pts = points[keep]
+    if len(pts) == 0:
+        return np.zeros((n, 3), dtype=np.float32)
+    return pts[farthest_point_sample(pts, n, rng)].astype(np.float32)
+
+
+def quat_wxyz(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    q = np.array([w, x, y, z])
+    return q if q[0] >= 0 else -q
+
+
+def yaw_matrix(yaw: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[:3, 3] = t
+    return T
+
+
+def nominal_object_pose(inst: AssetInstance, part: PartAnnotation) -> np.ndarray:
+    """World pose (4x4) of the object frame before noise: facing the robot, handle at HANDLE_X, y = 0."""
+    T = yaw_matrix(-np.pi / 2)
+    g = T[:3, :3] @ np.asarray(part.grasp_center)
+    T[:3, 3] = [HANDLE_X[part.kind] - g[0], -g[1], inst.stand_height]
+    return T
+
+
+@dataclass
+class Observation:
+    """What a policy sees at one control step."""
+
+    point_cloud: np.ndarray  # (N, 3) float32, world frame, workspace crop + FPS
+    state: np.ndarray  # (16,) float32: 9 joints, TCP position (3), TCP quaternion wxyz (4)
+    qpos: np.ndarray  # (9,)
+    tcp: np.ndarray  # (4, 4) TCP pose in the world
+    step: int
+
+
+@dataclass
+class TaskScene:
+    """A rendered task scene with its ground-truth affordance (for affordance-transfer work)."""
+
+    scene: RGBDScene  # mask = object pixels (255)
+    contact: np.ndarray  # (3,) world
+    trajectory: np.ndarray  # (8, 3) world, waypoint 0 = contact
+    entry: CatalogEntry
+    object_pose: np.ndarray  # (4, 4) object frame -> world
+    part: PartAnnotation
+
+
+class TaskEnv:
+    """One task episode at a time on one catalog object, in a SAPIEN scene.
+
+    ``TaskEnv(task, entry, level, seed, sim_config, n_points)``; ``reset()`` builds the scene with this
+    episode's noise and returns the first ``Observation``."""
+
+    def __init__(self, task: str, entry: CatalogEntry | tuple[str, int] | None = None, level: str = "easy",
+                 seed: int = 0, sim_config: SimConfig | None = None, n_points: int = 1024, part: str | None = None,
+                 category: str | None = None, object_seed: int | None = None):
+        self.task = normalize_task(task)
+        self.kind = TASK_KIND[self.task]
+        if entry is None:
+            if category is None:
+                raise ValueError("give an entry or category and object_seed")
+            entry = (category, int(object_seed or 0))
+        if isinstance(entry, tuple):
+            cat, s = entry
+            entry = CatalogEntry(task=self.task, category=cat, seed=int(s), split="custom",
+                                 part=part or target_part(self.task, cat, int(s)))
+        elif part is not None:
+            entry = replace(entry, part=part)
+        self.entry = entry
+        self.level = LEVEL_ALIASES.get(level, level)
+        if self.level not in LEVELS:
+            raise ValueError(f"unknown level {level!r}; choose one of {list(LEVELS)}")
+        self.noise = LEVELS[self.level]
+        self.seed = int(seed)
+        self.sim_config = sim_config or SimConfig()
+        self.n_points = int(n_points)
+        self.asset = get_asset(entry.category, entry.seed)
+        self.part_ann = self.asset.part(entry.part)
+        if self.part_ann.kind != self.kind:
+            raise ValueError(f"{entry.object_id} part {entry.part} is a {self.part_ann.kind}, task {self.task} needs a {self.kind}")
+        self.panda = Panda()
+        self.sim: SimScene | None = None
+        self.obj = None
+        self.object_pose = np.eye(4)
+        self._step = 0
+        self._episode = 0
+        self.rng = np.random.default_rng(self.seed)
+
+    # ------------------------------------------------------------------ building
+    def _build_scene(self) -> None:
+        from afford_studio.sim._physics import configure_object, high_friction
+
+        sim = SimScene(self.sim_config)
+        obj = sim.load_urdf(self.asset.urdf, OBJECT_NAME, fix_root=True)
+        sim.add_object(OBJECT_NAME, obj)
+        self.sim, self.obj = sim, obj
+        self._joint = {j.get_name(): j for j in obj.get_active_joints()}
+        if self.part_ann.joint not in self._joint:
+            raise RuntimeError(f"SAPIEN lost joint {self.part_ann.joint} of {self.entry.object_id}")
+        self._jidx = [j.get_name() for j in obj.get_active_joints()].index(self.part_ann.joint)
+        configure_object(obj, self.asset)
+        high_friction(sim, obj, self.part_ann.link, FINGER_LINKS)
+        self._part_link = next(l for l in obj.get_links() if l.get_name() == self.part_ann.link)
+        self._finger_links = [l for l in sim.robot.get_links() if l.get_name() in FINGER_LINKS]
+        self._stand = None
+
+    def _place_stand(self) -> None:
+        import sapien
+
+        h = self.asset.stand_height
+        if h <= 0:
+            return
+        (x0, y0, _), (x1, y1, _) = self.asset.bounds
+        half = [max((x1 - x0) / 2 - 0.01, 0.05), max((y1 - y0) / 2 - 0.01, 0.05), h / 2]
+        T = self.object_pose.copy()
+        T[:3, 3] = T[:3, :3] @ np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0]) + T[:3, 3]
+        T[2, 3] = h / 2
+        if self._stand is None:
+            b = self.sim.scene.create_actor_builder()
+            b.add_box_collision(half_size=half)
+            if self.sim.render_enabled:
+                b.add_box_visual(half_size=half, material=sapien.render.RenderMaterial(base_color=[0.55, 0.5, 0.45, 1.0]))
+            self._stand = b.build_kinematic(name="stand")
+        self._stand.set_pose(sapien.Pose(T))
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, seed: int | None = None) -> Observation:
+        """New episode: object and robot noise drawn from ``seed`` (default: the env seed + episode count)."""
+        import sapien
+
+        if self.sim is None:
+            self._build_scene()
+        s = self.seed + self._episode if seed is None else int(seed)
+        self._episode += 1
+        rng = np.random.default_rng([s, 7919])
+        self.rng = np.random.default_rng([s, 104729])
+        nz = self.noise
+        # object
+        T0 = nominal_object_pose(self.asset, self.part_ann)
+        xy = noisy(T0[:2, 3], nz.object_pos, rng)
+        yaw = float(noisy(0.0, nz.object_yaw, rng))
+        T = T0.copy()
+        T[:3, :3] = yaw_matrix(yaw)[:3, :3] @ T0[:3, :3]  # yaw about the vertical through the object origin
+        T[:2, 3] = xy
+        self.object_pose = T
+        self.obj.set_root_pose(sapien.Pose(T))
+        q0 = np.zeros(len(self._joint), dtype=np.float32)
+        self.obj.set_qpos(q0)
+        self.obj.set_qvel(np.zeros_like(q0))
+        self._place_stand()
+        # robot
+        tcp0 = self.panda.fk(READY_Q)
+        tcp0[:3, 3] = noisy(tcp0[:3, 3], nz.robot_pos, rng)
+        ik = self.panda.ik(tcp0, READY_Q)
+        q = ik.q.copy()
+        q[:ARM_DOF] = noisy(q[:ARM_DOF], nz.robot_dof, rng)
+        q = self.panda.clamp(q)
+        q[7:] = 0.04
+        self.sim.set_qpos(q)
+        self._step = 0
+        self.noise_sample = {"object_xy": xy.tolist(), "object_yaw": yaw, "tcp0": tcp0[:3, 3].tolist(), "q0": q.tolist()}
+        return self.observe()
+
+    def observe(self, with_points: bool = True) -> Observation:
+        q = self.sim.qpos
+        tcp = self.panda.fk(q)
+        state = np.concatenate([q, tcp[:3, 3], quat_wxyz(tcp[:3, :3])]).astype(np.float32)
+        if with_points and self.sim.render_enabled:
+            pts = self.capture(with_meta=False).point_cloud()
+            pc = crop_and_sample(pts, self.n_points, self.rng)
+        else:
+            pc = np.zeros((self.n_points, 3), dtype=np.float32)
+        return Observation(point_cloud=pc, state=state, qpos=q, tcp=tcp, step=self._step)
+
+    def step(self, q_target: np.ndarray) -> None:
+        """One control step toward absolute joint targets (9 = 7 arm + 2 fingers)."""
+        q_target = np.asarray(q_target, dtype=np.float64).reshape(NQ)
+        self.sim.control_step(q_target)
+        self._step += 1
+
+    # ------------------------------------------------------------------ ground truth and checks
+    def part_opening(self) -> float:
+        """How far the target part is open: radians (door) or metres (drawer) from closed."""
+        return float(self.obj.get_qpos()[self._jidx] - self.part_ann.lower)
+
+    def handle_box_world(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The grip box at the part's current opening: centre (3,), rotation (3, 3), size (3,)."""
+        M = self.object_pose @ self.part_ann.motion(self.part_opening())
+        h = self.part_ann.handle
+        return M[:3, :3] @ np.asarray(h.center) + M[:3, 3], M[:3, :3] @ np.asarray(h.rotation), np.asarray(h.size)
+
+    def finger_contacts(self) -> dict[str, int]:
+        """Number of contact points between each finger and the target part near its handle."""
+        c, R, size = self.handle_box_world()
+        part_body = self._part_link
+        counts = {n: 0 for n in FINGER_LINKS}
+        fingers = {f: f.get_name() for f in self._finger_links}
+        for con in self.sim.scene.get_contacts():
+            b0, b1 = con.bodies[0], con.bodies[1]
+            if b0 is part_body and b1 in fingers:
+                name = fingers[b1]
+            elif b1 is part_body and b0 in fingers:
+                name = fingers[b0]
+            else:
+                continue
+            for p in con.points:
+                if np.linalg.norm(p.impulse) <= 1e-7:
+                    continue
+                local = (np.asarray(p.position) - c) @ R
+                if np.all(np.abs(local) <= size / 2 + 0.015):
+                    counts[name] += 1
+        return counts
+
+    def grasped(self) -> bool:
+        """Both fingers touch the target part's handle."""
+        return all(v > 0 for v in self.finger_contacts().values())
+
+    def success(self) -> bool:
+        return self.part_opening() >= SUCCESS_THRESHOLD[self.task] and self.grasped()
+
+    def gt_contact(self) -> np.ndarray:
+        """Ground-truth contact point (3,), world frame (closed part, this episode's object pose)."""
+        return (self.object_pose[:3, :3] @ np.asarray(self.part_ann.contact) + self.object_pose[:3, 3])
+
+    def gt_trajectory(self, n: int = 8) -> np.ndarray:
+        """Ground-truth post-contact path (n, 3) of the contact point while opening, world frame."""
+        t = self.part_ann.trajectory(n)
+        return t @ self.object_pose[:3, :3].T + self.object_pose[:3, 3]
+
+    def grasp_pose(self) -> np.ndarray:
+        """World 4x4 of the grip bar's centre frame (columns: long axis, cross axis, outward normal)."""
+        h = self.part_ann.handle
+        T = np.eye(4)
+        T[:3, :3] = np.asarray(h.rotation)
+        T[:3, 3] = self.part_ann.grasp_center
+        return self.object_pose @ T
+
+    def meta(self) -> dict[str, Any]:
+        e = self.entry
+        return {"task": self.task, "category": e.category, "seed": int(e.seed), "split": e.split, "part": e.part,
+                "level": self.level, "object_id": e.object_id, "noise_seed": int(self.seed)}
+
+    def capture(self, with_meta: bool = True) -> RGBDScene:
+        """RGB-D frame with the object's mask; meta holds task, category, seed, split, part, level."""
+        sc = self.sim.capture(OBJECT_NAME)
+        if with_meta:
+            sc.meta.update(self.meta())
+            sc.meta["contact"] = self.gt_contact().tolist()
+            sc.meta["trajectory"] = self.gt_trajectory().tolist()
+        return sc
+
+    def close(self) -> None:
+        self.sim = None
+        self.obj = None
+
+
+# ----------------------------------------------------------------------------- conveniences
+def render_task_scene(task: str, category: str, seed: int, level: str = "easy", noise_seed: int = 0,
+                      part: str | None = None, sim_config: SimConfig | None = None) -> TaskScene:
+    """Build ``(category, seed)`` for ``task`` with ``level`` noise drawn from ``noise_seed``, render one
+    RGB-D frame (robot at its initial pose) and return it with the ground-truth contact and trajectory."""
+    from afford_studio.assets.splits import task_splits
+
+    task = normalize_task(task)
+    entry = None
+    for e in task_splits(task):
+        if e.category == category and e.seed == int(seed) and (part is None or e.part == part):
+            entry = e
+            break
+    if entry is None:
+        entry = CatalogEntry(task=task, category=category, seed=int(seed), split="custom",
+                             part=part or target_part(task, category, int(seed)))
+    env = TaskEnv(task, entry, level=level, seed=noise_seed, sim_config=sim_config)
+    env.reset(seed=noise_seed)
+    sc = env.capture()
+    out = TaskScene(scene=sc, contact=env.gt_contact(), trajectory=env.gt_trajectory(), entry=entry,
+                    object_pose=env.object_pose.copy(), part=env.part_ann)
+    env.close()
+    return out
+
+
+def build_demo_scene(category: str, seed: int, part: str | None = None, task: str | None = None,
+                     level: str = "none", noise_seed: int = 0, sim_config: SimConfig | None = None):
+    """A ready scene of one catalog object in front of the Panda, for rendering and the studio.
+
+    Returns ``(sim, env)``: ``sim`` is the ``SimScene`` (object added as ``"object"``, camera on), ``env``
+    the ``TaskEnv`` that placed it (``env.asset``, ``env.part_ann``, ``env.gt_contact()``, ...). ``task``
+    defaults to the task of the category's first part kind; ``level="none"`` places it without noise."""
+    from afford_studio.assets.catalog import CATEGORIES
+
+    if task is None:
+        kind = get_asset(category, seed).part(part).kind if part else CATEGORIES[category].kinds[0]
+        task = "OpenDoor" if kind == "door" else "PullDrawer"
+    entry = CatalogEntry(task=normalize_task(task), category=category, seed=int(seed), split="custom",
+                         part=part or target_part(task, category, int(seed)))
+    env = TaskEnv(task, entry, level=level, seed=noise_seed, sim_config=sim_config)
+    env.reset(seed=noise_seed)
+    return env.sim, env
