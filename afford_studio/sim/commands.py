@@ -1,0 +1,28 @@
+"""CLI commands of the sim layer."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+
+def render(category: str = "cabinet", seed: int = 0, out: Path = Path("workspace/scenes/demo"),
+           task: Literal["OpenDoor", "PullDrawer"] | None = None,
+           level: Literal["easy", "median", "hard"] = "easy", noise_seed: int = 0) -> None:
+    """Render an RGB-D scene folder (color/depth/camera/mask + preview.png) of the Panda before an object.
+
+    Args:
+        category: catalog category (see `afford-studio objects list`).
+        seed: instance seed; any integer gives a reproducible instance.
+        out: scene folder to write (replaced atomically).
+        task: which task's target part to annotate; default from the category.
+        level: noise level of the object and robot placement.
+        noise_seed: seed of the placement noise.
+    """
+    from afford_studio.sim.capture import capture_scene
+
+    res = capture_scene(task, category, seed, out, level=level, noise_seed=noise_seed)
+    n_obj = int((res.scene.mask > 0).sum()) if res.scene.mask is not None else 0
+    print(f"wrote {res.folder} ({res.scene.width}x{res.scene.height}, object pixels {n_obj})")
+    print(f"preview {res.preview}")
+    print(f"contact point (world) {res.contact.round(4).tolist()}")

@@ -1,0 +1,33 @@
+"""Small drawing helpers shared by the panels (colours, polylines, subsampling)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+SOURCE_COLOR = (255, 140, 0)
+TARGET_COLOR = (220, 30, 60)
+TRAJ_COLOR = (255, 200, 0)
+GUIDED_COLOR = (40, 180, 90)
+UNGUIDED_COLOR = (90, 120, 255)
+ACTIVE_COLOR = (255, 40, 200)
+
+
+def subsample(points: np.ndarray, colors: np.ndarray | None, n: int, seed: int = 0):
+    """At most ``n`` points (random, deterministic)."""
+    if len(points) <= n:
+        return points, colors
+    idx = np.random.default_rng(seed).choice(len(points), n, replace=False)
+    return points[idx], (colors[idx] if colors is not None else None)
+
+
+def polyline_segments(points: np.ndarray) -> np.ndarray:
+    """(N, 3) polyline -> (N-1, 2, 3) segments for ``add_line_segments``."""
+    p = np.asarray(points, dtype=np.float32)
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def rotation_wxyz(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return np.array([w, x, y, z])
