@@ -60,7 +60,7 @@ class ScenePanel:
 
     def _categories(self, task: str) -> tuple[str, ...]:
         try:
-            from afford_studio.assets.catalog import categories_for_task
+            from afford_studio.sim.capture import categories_for_task
 
             return tuple(categories_for_task(task)) or ("(none)",)
         except Exception:

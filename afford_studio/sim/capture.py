@@ -23,11 +23,22 @@ class CaptureResult:
     trajectory: np.ndarray  # (8, 3) world, ground truth
 
 
-def default_task_for(category: str) -> str:
-    """The task a category is used for when none is given (drawers -> PullDrawer, else OpenDoor)."""
-    from afford_studio.assets.catalog import categories_for_task
+def categories_for_task(task: str) -> list[str]:
+    """Catalog categories that have a part of the task's kind (doors for OpenDoor, drawers for PullDrawer)."""
+    from afford_studio.assets.catalog import CATEGORIES
+    from afford_studio.assets.splits import TASK_KIND, normalize_task
 
-    return "PullDrawer" if category in categories_for_task("PullDrawer") and category not in categories_for_task("OpenDoor") else "OpenDoor"
+    kind = TASK_KIND[normalize_task(task)]
+    return [name for name, cat in CATEGORIES.items() if kind in cat.kinds]
+
+
+def default_task_for(category: str) -> str:
+    """The task of a category's first part kind (a drawer -> PullDrawer, a door -> OpenDoor)."""
+    from afford_studio.assets.catalog import CATEGORIES
+
+    if category not in CATEGORIES:
+        raise ValueError(f"unknown category {category!r}; choose one of {sorted(CATEGORIES)}")
+    return "PullDrawer" if CATEGORIES[category].kinds[0] == "drawer" else "OpenDoor"
 
 
 def capture_scene(task: str | None, category: str, seed: int, out: Path, level: str = "easy",

@@ -41,8 +41,8 @@ class CameraConfig:
     width: int = 640
     height: int = 480
     fovy_deg: float = 55.0
-    position: tuple[float, float, float] = (0.35, -1.05, 1.05)
-    look_at: tuple[float, float, float] = (0.8, 0.0, 0.45)
+    position: tuple[float, float, float] = (0.05, -0.85, 1.0)
+    look_at: tuple[float, float, float] = (0.7, 0.0, 0.4)
     near: float = 0.05
     far: float = 6.0
     shader: Literal["default", "minimal"] = "default"
