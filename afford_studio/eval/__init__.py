@@ -1,0 +1,15 @@
+"""Closed-loop evaluation: the rollout runner, parallel backends, rerun recordings, tables, spatial maps.
+
+Public entry points (submodules import lazily; heavy dependencies load on first use):
+
+``afford_studio.eval.runner``      ``run_episode(spec, policy, options, transfer=, logger=, progress=, should_stop=)``,
+                                   ``run_episodes``, ``make_specs``, ``episode_task``, ``StepUpdate``
+``afford_studio.eval.episode``     ``EpisodeSpec``, ``PolicySource``, ``RunOptions``, ``EpisodeResult``, ``ChunkRecord``
+``afford_studio.eval.controllers`` ``PolicyController``, ``PlanController`` (oracle / wrong / hold), ``load_controller``
+``afford_studio.eval.parallel``    ``run_many(fn, items, workers=, backend="serial"|"process"|"ray", address=)``
+``afford_studio.eval.rerun_log``   ``RolloutLogger``, ``read_rrd``, ``read_scalars``, ``RerunWebViewer``
+``afford_studio.eval.stats``       ``wilson_interval``, ``Rate``, ``PAPER``
+``afford_studio.eval.tables``      ``make_cell``, ``suite_markdown``
+``afford_studio.eval.spatial``     ``sample_positions``, ``plot_spatial_map``
+``afford_studio.eval.commands``    the CLI: ``eval``, ``eval-suite``, ``replay``, ``spatial-map``
+"""

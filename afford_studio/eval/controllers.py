@@ -1,0 +1,200 @@
+"""Controllers the rollout runner can drive: a trained policy checkpoint, or scripted references.
+
+A controller has ``n_obs``, ``n_action``, ``n_points``, ``uses_affordance`` and two methods:
+
+``reset(env, affordance, seed)``      before the first step (scripted controllers plan here, with the env)
+``act(history, affordance) -> Chunk`` ``history``: the last ``n_obs`` ``Observation``s, oldest first
+
+``PolicyController`` wraps ``AffordancePolicy.predict``; ``PlanController`` replays a joint plan
+(``oracle``: the scripted expert's plan, which must succeed; ``wrong``: the expert's plan for a handle
+moved sideways, which must fail; ``hold``: the initial joints forever).
+Checkpoints are loaded once per process (``load_controller`` caches by ``PolicySource``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from dataclasses import dataclass
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from afford_studio.eval.episode import PolicySource
+
+
+@dataclass
+class Chunk:
+    """One controller call: joint targets to execute (n, 9) and what the model predicted around them."""
+
+    actions: np.ndarray  # (n_action, 9) executed in order
+    action_full: np.ndarray | None = None  # (horizon, 9) whole predicted sequence, if any
+    guidance_active: bool = False  # guidance changed at least one DDIM update of this sample
+    guided_iterations: int = 0  # DDIM iterations on which some horizon step was inside the gate
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+class Controller(Protocol):
+    n_obs: int
+    n_action: int
+    n_points: int
+    uses_affordance: bool
+    label: str
+
+    def reset(self, env, affordance: dict | None, seed: int) -> None: ...
+
+    def act(self, history: list, affordance: dict | None) -> Chunk: ...
+
+
+# ---------------------------------------------------------------------------------------------- policy
+class PolicyController:
+    """A trained ``AffordancePolicy`` (any variant). ``guidance``: a GuidanceConfig, or None for eta=0 DDIM."""
+
+    def __init__(self, policy, guidance=None, label: str = "policy", device: str = "cpu"):
+        self.policy = policy
+        self.cfg = policy.cfg
+        self.guidance = guidance
+        self.label = label
+        self.n_obs = int(self.cfg.n_obs)
+        self.n_action = int(self.cfg.n_action)
+        self.n_points = int(self.cfg.n_points)
+        self.uses_affordance = bool(self.cfg.use_contact or self.cfg.use_traj or guidance is not None)
+        self.generator = None
+
+    def reset(self, env, affordance, seed: int) -> None:
+        import torch
+
+        self.generator = torch.Generator().manual_seed(int(seed))
+
+    def act(self, history: list, affordance: dict | None) -> Chunk:
+        pc = np.stack([o.point_cloud for o in history])[None].astype(np.float32)  # (1, n_obs, N, 3)
+        st = np.stack([o.state for o in history])[None].astype(np.float32)  # (1, n_obs, 16)
+        aff = None
+        if affordance is not None:
+            aff = {"contact": np.asarray(affordance["contact"], np.float32)[None],
+                   "trajectory": np.asarray(affordance["trajectory"], np.float32)[None]}
+        res = self.policy.predict({"point_cloud": pc, "state": st}, aff, guidance=self.guidance,
+                                  generator=self.generator, return_trace=self.guidance is not None)
+        active, iters = False, 0
+        tr = getattr(res, "trace", None)
+        if tr is not None and self.guidance is not None and self.guidance.enabled:
+            guided = tr.guided.bool()  # (S,)
+            act_s = tr.active[:, 0].any(dim=-1) & guided  # (S,) some step inside the gate on a guided iteration
+            iters = int(act_s.sum())
+            active = iters > 0
+        return Chunk(actions=res.action[0].detach().cpu().numpy().astype(np.float64),
+                     action_full=res.action_full[0].detach().cpu().numpy().astype(np.float64),
+                     guidance_active=active, guided_iterations=iters)
+
+
+def guidance_for(cfg, source: PolicySource):
+    """The GuidanceConfig a ``PolicySource`` asks for (None = deterministic eta = 0 DDIM)."""
+    from afford_studio.policy.config import GuidanceConfig
+
+    mode = source.guidance
+    if mode == "default":
+        g = cfg.default_guidance()
+    elif mode == "on":
+        g = GuidanceConfig(enabled=True)
+    elif mode == "off":
+        g = GuidanceConfig(enabled=False)
+    elif mode == "none":
+        g = None
+    else:
+        raise ValueError(f"unknown guidance mode {mode!r}; choose default, on, off or none")
+    if g is not None:
+        kw = {}
+        if source.guidance_theta is not None:
+            kw["theta"] = float(source.guidance_theta)
+        if source.guidance_rate is not None:
+            kw["rate"] = float(source.guidance_rate)
+        if kw:
+            g = dataclasses.replace(g, **kw)
+    return g
+
+
+# ---------------------------------------------------------------------------------------------- scripted
+class PlanController:
+    """Replays a joint plan ``plan_fn(env, affordance) -> (T, 9)`` chunk by chunk; holds the last target."""
+
+    n_obs = 1
+    n_points = 256
+    needs_points = False  # plans ignore observations: skip rendering point clouds during the rollout
+
+    def __init__(self, plan_fn: Callable[[Any, dict | None], np.ndarray], n_action: int = 8, label: str = "plan",
+                 uses_affordance: bool = False):
+        self.plan_fn = plan_fn
+        self.n_action = int(n_action)
+        self.label = label
+        self.uses_affordance = uses_affordance
+        self.plan = np.zeros((0, 9))
+        self.t = 0
+
+    def reset(self, env, affordance, seed: int) -> None:
+        self.plan = np.asarray(self.plan_fn(env, affordance), dtype=np.float64).reshape(-1, 9)
+        if len(self.plan) == 0:
+            raise RuntimeError(f"{self.label}: empty plan")
+        self.t = 0
+
+    def act(self, history: list, affordance: dict | None) -> Chunk:
+        idx = np.minimum(np.arange(self.t, self.t + self.n_action), len(self.plan) - 1)
+        self.t += self.n_action
+        acts = self.plan[idx]
+        return Chunk(actions=acts, action_full=acts.copy())
+
+
+def hold_plan(env, affordance) -> np.ndarray:
+    return np.asarray(env.sim.qpos, dtype=np.float64)[None]
+
+
+def expert_plan(env, affordance=None, offset: np.ndarray | None = None) -> np.ndarray:
+    """The scripted expert's joint targets for this episode (privileged: reads the env's ground truth).
+
+    ``offset`` (3,) shifts the handle the expert aims at (world metres): the deliberately wrong plan."""
+    from afford_studio.eval import _expert_adapter
+
+    return _expert_adapter.plan(env, offset=offset)
+
+
+def wrong_plan_fn(offset: float) -> Callable:
+    def fn(env, affordance):
+        return expert_plan(env, offset=np.array([0.0, float(offset), 0.0]))
+
+    return fn
+
+
+# ---------------------------------------------------------------------------------------------- loading
+_CACHE: dict[PolicySource, Any] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def load_checkpoint(path: str, device: str = "cpu"):
+    """``afford_studio.policy.load_policy(path)`` (the policy layer's loader), cached per process."""
+    from afford_studio import policy as pol
+
+    loader = getattr(pol, "load_policy")
+    try:
+        return loader(path, device=device)
+    except TypeError:
+        return loader(path)
+
+
+def load_controller(source: PolicySource) -> Controller:
+    """A fresh controller for one episode (the underlying network is loaded once per process)."""
+    if source.kind == "oracle":
+        return PlanController(lambda env, aff: expert_plan(env), source.n_action, "oracle")
+    if source.kind == "wrong":
+        return PlanController(wrong_plan_fn(source.wrong_offset), source.n_action, "wrong")
+    if source.kind == "hold":
+        return PlanController(hold_plan, source.n_action, "hold")
+    if source.kind != "checkpoint":
+        raise ValueError(f"unknown controller kind {source.kind!r}")
+    if not source.path:
+        raise ValueError("PolicySource(kind='checkpoint') needs path=<checkpoint folder>")
+    key = dataclasses.replace(source, guidance="default", guidance_theta=None, guidance_rate=None)
+    with _CACHE_LOCK:
+        policy = _CACHE.get(key)
+        if policy is None:
+            policy = load_checkpoint(source.path, source.device)
+            _CACHE[key] = policy
+    return PolicyController(policy, guidance_for(policy.cfg, source), label=source.label, device=source.device)

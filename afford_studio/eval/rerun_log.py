@@ -1,0 +1,417 @@
+"""rerun recordings of rollouts: writing (``RolloutLogger``), reading back (``read_rrd``) and viewing (``serve_rrd``).
+
+Every logger owns its own ``rr.RecordingStream`` (never the global one), so rollouts that run at the same
+time in threads of one process (the studio) write separate files.
+
+Entity layout of one rollout (timeline ``step`` = control step, plus ``sim_time`` in seconds):
+
+``world/robot/...``                    the Panda, loaded by rerun's own URDF importer (static); its joints are
+                                       animated by ``world/robot/joints/<joint name>`` (Transform3D with
+                                       parent/child frames, one entity per moving joint)
+``world/camera``                       Pinhole + camera pose; ``world/camera/rgb`` (Image), ``world/camera/depth``
+                                       (DepthImage, metres)
+``world/observation/point_cloud``      the policy's observed (FPS-sampled) point cloud, Points3D
+``world/policy/chunk``                 each predicted action chunk as the TCP path it commands (LineStrips3D),
+                                       coloured orange when guidance acted on it, blue otherwise;
+                                       ``world/policy/chunk_full`` the whole predicted horizon
+``world/tcp``                          the TCP position (Points3D) and ``world/tcp_path`` its path so far
+``world/affordance/contact``           the contact point used by the policy; ``.../trajectory`` the trajectory
+                                       (LineStrips3D); ``world/affordance/gt/...`` the ground truth (static)
+``metrics/opening``                    part joint opening (rad or m), Scalars; ``metrics/success``,
+                                       ``metrics/grasped``, ``metrics/guidance_active`` (0/1 Scalars),
+                                       ``metrics/joints/<i>`` the 9 joint positions
+``episode/info``                       TextDocument with the spec (static)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+os.environ.setdefault("RERUN_ANALYTICS", "0")
+
+import rerun as rr  # noqa: E402
+
+GUIDED_COLOR = (255, 140, 0)
+PLAIN_COLOR = (40, 120, 255)
+CONTACT_COLOR = (230, 30, 30)
+TRAJ_COLOR = (240, 200, 0)
+GT_COLOR = (30, 200, 60)
+
+ENTITY = {
+    "robot": "world/robot",
+    "joints": "world/robot/joints",
+    "camera": "world/camera",
+    "rgb": "world/camera/rgb",
+    "depth": "world/camera/depth",
+    "point_cloud": "world/observation/point_cloud",
+    "chunk": "world/policy/chunk",
+    "chunk_full": "world/policy/chunk_full",
+    "tcp": "world/tcp",
+    "tcp_path": "world/tcp_path",
+    "contact": "world/affordance/contact",
+    "trajectory": "world/affordance/trajectory",
+    "gt_contact": "world/affordance/gt/contact",
+    "gt_trajectory": "world/affordance/gt/trajectory",
+    "opening": "metrics/opening",
+    "success": "metrics/success",
+    "grasped": "metrics/grasped",
+    "guidance": "metrics/guidance_active",
+    "joint_scalars": "metrics/joints",
+    "info": "episode/info",
+}
+
+_URDF_LOCK = threading.Lock()  # ROS_PACKAGE_PATH is process-global while rerun's importer reads it
+
+
+class RolloutLogger:
+    """Writes one rollout to an ``.rrd`` file through a private ``rr.RecordingStream``.
+
+    ``image_every``: log camera images every n-th call of ``log_camera`` (the first is always logged).
+    Call ``close()`` (or use it as a context manager) to flush and finish the file.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        application_id: str = "afford_studio_rollout",
+        recording_id: str | None = None,
+        robot_model: bool = True,
+        image_every: int = 1,
+    ):
+        self.path = str(path)
+        Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
+        self.rec.save(self.path)
+        self.image_every = max(1, int(image_every))
+        self._camera_calls = 0
+        self._camera_static_done = False
+        self._tcp_path: list[np.ndarray] = []
+        self._joints = None
+        self.counts: dict[str, int] = defaultdict(int)  # what was logged, by ENTITY key
+        if robot_model:
+            self._log_robot_model()
+
+    # ------------------------------------------------------------------ plumbing
+    def __enter__(self) -> "RolloutLogger":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.rec is None:
+            return
+        self.rec.flush()
+        self.rec.disconnect()
+        self.rec = None
+
+    def _log(self, key: str, archetype, static: bool = False, path: str | None = None) -> None:
+        self.rec.log(path or ENTITY[key], archetype, static=static)
+        self.counts[key] += 1
+
+    def set_step(self, step: int, sim_time: float | None = None) -> None:
+        self.rec.set_time("step", sequence=int(step))
+        if sim_time is not None:
+            self.rec.set_time("sim_time", duration=float(sim_time))
+
+    # ------------------------------------------------------------------ static content
+    def _log_robot_model(self) -> None:
+        import rerun.urdf as rru
+
+        from afford_studio.robot.panda import panda_paths
+
+        paths = panda_paths()
+        with _URDF_LOCK:
+            old = os.environ.get("ROS_PACKAGE_PATH")
+            os.environ["ROS_PACKAGE_PATH"] = paths.package_dir  # resolves package://example-robot-data/...
+            try:
+                self.rec.log_file_from_path(paths.urdf, entity_path_prefix=ENTITY["robot"], static=True)
+                self.rec.flush()
+            finally:
+                if old is None:
+                    os.environ.pop("ROS_PACKAGE_PATH", None)
+                else:
+                    os.environ["ROS_PACKAGE_PATH"] = old
+        tree = rru.UrdfTree.from_file_path(paths.urdf, ENTITY["robot"])
+        self._joints = [j for j in tree.joints() if j.joint_type != "fixed"]  # 7 revolute + 2 prismatic
+        self.counts["robot"] += 1
+
+    def log_info(self, info: dict[str, Any]) -> None:
+        text = "```json\n" + json.dumps(info, indent=2, default=_json_default) + "\n```"
+        self._log("info", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+
+    def log_gt_affordance(self, contact: np.ndarray | None, trajectory: np.ndarray | None) -> None:
+        if contact is not None:
+            self._log("gt_contact", rr.Points3D([np.asarray(contact, float)], colors=[GT_COLOR], radii=0.012), static=True)
+        if trajectory is not None:
+            self._log("gt_trajectory", rr.LineStrips3D([np.asarray(trajectory, float)], colors=[GT_COLOR], radii=0.004), static=True)
+
+    # ------------------------------------------------------------------ per step
+    def log_robot(self, q: np.ndarray, tcp: np.ndarray | None = None) -> None:
+        """Joint positions (9) -> animated URDF joints, joint scalars, TCP point and path."""
+        q = np.asarray(q, dtype=np.float64).reshape(-1)
+        if self._joints is not None:
+            for j, v in zip(self._joints, q):
+                lo, hi = j.limit_lower, j.limit_upper
+                self.rec.log(f"{ENTITY['joints']}/{j.name}", j.compute_transform(float(np.clip(v, lo, hi)), clamp=False))
+            self.counts["joints"] += 1
+        for i, v in enumerate(q):
+            self.rec.log(f"{ENTITY['joint_scalars']}/{i}", rr.Scalars([float(v)]))
+        self.counts["joint_scalars"] += 1
+        if tcp is not None:
+            tcp = np.asarray(tcp, dtype=np.float64).reshape(3)
+            self._tcp_path.append(tcp)
+            self._log("tcp", rr.Points3D([tcp], radii=0.01, colors=[(255, 255, 255)]))
+            if len(self._tcp_path) > 1:
+                self._log("tcp_path", rr.LineStrips3D([np.stack(self._tcp_path)], radii=0.003, colors=[(200, 200, 200)]))
+
+    def log_camera(self, scene, force: bool = False) -> bool:
+        """An ``RGBDScene`` (colour, metric depth, K, cam_to_world); returns whether images were logged."""
+        self._camera_calls += 1
+        if not force and (self._camera_calls - 1) % self.image_every:
+            return False
+        if not self._camera_static_done:
+            T = np.asarray(scene.cam_to_world, dtype=np.float64)
+            self._log("camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
+            self.rec.log(
+                ENTITY["camera"],
+                rr.Pinhole(image_from_camera=np.asarray(scene.K), resolution=[scene.width, scene.height],
+                           camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3),
+                static=True,
+            )
+            self._camera_static_done = True
+        self._log("rgb", rr.Image(np.asarray(scene.color)))
+        self._log("depth", rr.DepthImage(np.asarray(scene.depth, dtype=np.float32), meter=1.0))
+        return True
+
+    def log_point_cloud(self, points: np.ndarray, colors: np.ndarray | None = None) -> None:
+        pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+        self._log("point_cloud", rr.Points3D(pts, colors=colors if colors is not None else (150, 150, 150), radii=0.004))
+
+    def log_chunk(self, tcp_path: np.ndarray, guidance_active: bool, full_path: np.ndarray | None = None) -> None:
+        """A predicted chunk as the TCP path its joint targets command (n_action, 3); full horizon optional."""
+        color = GUIDED_COLOR if guidance_active else PLAIN_COLOR
+        self._log("chunk", rr.LineStrips3D([np.asarray(tcp_path, float)], colors=[color], radii=0.005))
+        if full_path is not None:
+            self._log("chunk_full", rr.LineStrips3D([np.asarray(full_path, float)], colors=[(*color, 90)], radii=0.002))
+        self._log("guidance", rr.Scalars([1.0 if guidance_active else 0.0]))
+
+    def log_affordance(self, contact: np.ndarray | None, trajectory: np.ndarray | None) -> None:
+        if contact is not None:
+            self._log("contact", rr.Points3D([np.asarray(contact, float)], colors=[CONTACT_COLOR], radii=0.012))
+        if trajectory is not None:
+            tr = np.asarray(trajectory, float)
+            self._log("trajectory", rr.LineStrips3D([tr], colors=[TRAJ_COLOR], radii=0.004))
+
+    def log_status(self, opening: float, success: bool, grasped: bool | None = None) -> None:
+        self._log("opening", rr.Scalars([float(opening)]))
+        self._log("success", rr.Scalars([1.0 if success else 0.0]))
+        if grasped is not None:
+            self._log("grasped", rr.Scalars([1.0 if grasped else 0.0]))
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    return str(o)
+
+
+# ---------------------------------------------------------------------------------------------- reading
+@dataclass
+class EntityInfo:
+    """What an ``.rrd`` holds for one entity path (summed over its chunks)."""
+
+    rows: int = 0
+    static_rows: int = 0
+    components: set[str] = field(default_factory=set)
+    timelines: set[str] = field(default_factory=set)
+
+
+def read_rrd(path: str | os.PathLike) -> dict[str, EntityInfo]:
+    """Entity path -> rows, components and timelines, read with rerun's own reader (``rerun.chunk.RrdReader``)."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, EntityInfo] = defaultdict(EntityInfo)
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        rb = chunk.to_record_batch()
+        info = out[chunk.entity_path]
+        if chunk.is_static:
+            info.static_rows += rb.num_rows
+        else:
+            info.rows += rb.num_rows
+        for name in rb.schema.names:
+            if ":" in name:
+                info.components.add(name)
+        info.timelines.update(chunk.timeline_names if not callable(chunk.timeline_names) else chunk.timeline_names())
+    return dict(out)
+
+
+def read_scalars(path: str | os.PathLike, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    """(step, value) arrays of one Scalars entity, sorted by step."""
+    from rerun.chunk import RrdReader
+
+    entity = "/" + entity.lstrip("/")
+    steps, vals = [], []
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        if chunk.entity_path != entity:
+            continue
+        rb = chunk.to_record_batch()
+        if "Scalars:scalars" not in rb.schema.names or "step" not in rb.schema.names:
+            continue
+        s = rb.column("step").to_pylist()
+        v = rb.column("Scalars:scalars").to_pylist()
+        for si, vi in zip(s, v):
+            if vi:
+                steps.append(int(si))
+                vals.append(float(vi[0]))
+    order = np.argsort(steps, kind="stable")
+    return np.asarray(steps)[order], np.asarray(vals)[order]
+
+
+def summarize_rrd(path: str | os.PathLike) -> str:
+    """A short human-readable table of the entities in an ``.rrd``."""
+    info = read_rrd(path)
+    lines = [f"{path}: {len(info)} entities"]
+    for ep in sorted(info):
+        i = info[ep]
+        comps = ", ".join(sorted(c.split(":")[0] for c in i.components))
+        lines.append(f"  {ep:60s} rows {i.rows:5d} static {i.static_rows:3d}  {sorted(set(comps.split(', ')))}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------- viewing
+def rerun_binary() -> str:
+    """The real rerun executable inside the rerun-sdk wheel (the ``rerun`` console script only wraps it)."""
+    import rerun_cli
+
+    exe = os.path.join(os.path.dirname(rerun_cli.__file__), "rerun" + (".exe" if sys.platform.startswith("win") else ""))
+    if not os.path.isfile(exe):
+        raise FileNotFoundError(f"rerun binary not found at {exe}; is rerun-sdk installed?")
+    return exe
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def disable_rerun_analytics() -> None:
+    """``rerun analytics disable`` (writes rerun's own config once; the viewer binary reads only that)."""
+    try:
+        subprocess.run([rerun_binary(), "analytics", "disable"], check=False, capture_output=True, timeout=30)
+    except Exception:
+        pass
+
+
+class RerunWebViewer:
+    """rerun's bundled web viewer serving one ``.rrd`` on ``bind`` (loopback by default), as a child process.
+
+    The child is the rerun binary itself (not the console-script wrapper), started in its own process group;
+    ``stop()`` terminates that group, so nothing outlives us."""
+
+    def __init__(self, rrd: str | os.PathLike, *, bind: str = "127.0.0.1", web_port: int = 0, grpc_port: int = 0,
+                 analytics_off: bool = True):
+        self.rrd = str(rrd)
+        if not os.path.isfile(self.rrd):
+            raise FileNotFoundError(f"{self.rrd}: no such .rrd file")
+        self.bind = bind
+        self.web_port = web_port or free_port(bind if bind not in ("0.0.0.0", "::") else "127.0.0.1")
+        self.grpc_port = grpc_port or free_port(bind if bind not in ("0.0.0.0", "::") else "127.0.0.1")
+        self.analytics_off = analytics_off
+        self.proc: subprocess.Popen | None = None
+        self.log_path: str | None = None
+
+    @property
+    def host(self) -> str:
+        return "127.0.0.1" if self.bind in ("0.0.0.0", "::") else self.bind
+
+    @property
+    def url(self) -> str:
+        from urllib.parse import quote
+
+        proxy = f"rerun+http://{self.host}:{self.grpc_port}/proxy"
+        return f"http://{self.host}:{self.web_port}/?url={quote(proxy, safe='')}"
+
+    def start(self, timeout_s: float = 30.0) -> str:
+        if self.analytics_off:
+            disable_rerun_analytics()
+        import tempfile
+
+        env = dict(os.environ, RERUN_ANALYTICS="0")
+        fd, self.log_path = tempfile.mkstemp(prefix="rerun_viewer_", suffix=".log")
+        cmd = [rerun_binary(), "--serve-web", "--bind", self.bind, "--web-viewer-port", str(self.web_port),
+               "--port", str(self.grpc_port), self.rrd]
+        self.proc = subprocess.Popen(cmd, stdout=fd, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        os.close(fd)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"rerun viewer exited with {self.proc.returncode}: {self.log_text()[-2000:]}")
+            try:
+                with socket.create_connection((self.host, self.web_port), timeout=0.5):
+                    return self.url
+            except OSError:
+                time.sleep(0.2)
+        self.stop()
+        raise TimeoutError(f"rerun web viewer did not listen on {self.host}:{self.web_port} within {timeout_s} s")
+
+    def log_text(self) -> str:
+        try:
+            return Path(self.log_path).read_text(errors="replace") if self.log_path else ""
+        except OSError:
+            return ""
+
+    def stop(self) -> None:
+        p, self.proc = self.proc, None
+        if p is None:
+            return
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait(timeout=10)
+        if self.log_path:
+            try:
+                os.unlink(self.log_path)
+            except OSError:
+                pass
+            self.log_path = None
+
+    def __enter__(self) -> "RerunWebViewer":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def missing_entities(entities: Iterable[str], info: dict[str, EntityInfo]) -> list[str]:
+    """The entity paths of ``entities`` missing from ``info`` (helper for tests and the replay summary)."""
+    have = set(info)
+    return [e for e in entities if "/" + e.lstrip("/") not in have]

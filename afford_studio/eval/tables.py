@@ -1,0 +1,123 @@
+"""Tables of success rates in the paper's layout, ours next to the paper's, as Markdown.
+
+A *cell* is one evaluated configuration: ``{"table", "task", "variant", "split", "level", "rate": Rate.to_dict(),
+"paper": percent or None, ...}``. ``eval`` writes one cell, ``eval-suite`` many; ``suite_markdown`` renders
+the object-specific, unified and ablation tables from whatever cells exist (missing ones show as "-").
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable
+
+from afford_studio.eval.stats import (
+    ABLATION_ROWS, LEVELS, PAPER, SPLITS, TASKS, VARIANT_TO_PAPER, Rate, canonical_task, paper_value,
+)
+
+LEVEL_NAMES = {"easy": "Easy", "median": "Median", "hard": "Hard"}
+SPLIT_NAMES = {"seen_instance": "Seen instance", "unseen_instance": "Unseen instance", "unseen_category": "Unseen category"}
+
+
+def rate_of(results: Iterable[Any]) -> Rate:
+    """Success rate of ``EpisodeResult``s (or their dicts); crashed episodes count as failures."""
+    succ, err = [], []
+    for r in results:
+        d = r if isinstance(r, dict) else r.__dict__
+        succ.append(bool(d.get("success")) and not d.get("error"))
+        err.append(bool(d.get("error")))
+    return Rate.of(succ, err)
+
+
+def make_cell(table: str, task: str, variant: str, split: str, level: str, rate: Rate, **extra: Any) -> dict[str, Any]:
+    """One table cell with the paper's number for the same configuration (None where the paper has none)."""
+    if table == "ablation":
+        row = dict(ABLATION_ROWS).get(variant)
+        col = SPLITS.index(split) if split in SPLITS else -1
+    else:
+        row = VARIANT_TO_PAPER.get(variant)
+        col = (LEVELS.index(level) if level in LEVELS else -1) if table == "object_specific" else (
+            SPLITS.index(split) if split in SPLITS else -1)
+    paper = paper_value(table, task, row, col) if (row is not None and col >= 0) else None
+    return dict(table=table, task=canonical_task(task), variant=variant, split=split, level=level,
+                rate=rate.to_dict(), paper=paper, **extra)
+
+
+def _fmt_cell(cell: dict | None) -> str:
+    if cell is None:
+        return "-"
+    if cell.get("skipped"):
+        return "not run"
+    r = cell["rate"]
+    return Rate(r["successes"], r["n"], r.get("errors", 0)).fmt()
+
+
+def _fmt_paper(v: float | None) -> str:
+    return "-" if v is None else f"{v:.1f}"
+
+
+def _find(cells: list[dict], **kw) -> dict | None:
+    for c in cells:
+        if all(c.get(k) == v for k, v in kw.items()):
+            return c
+    return None
+
+
+def object_specific_markdown(cells: list[dict]) -> str:
+    rows = ["| Task | Method | Easy | Median | Hard |", "|---|---|---|---|---|"]
+    for task in TASKS:
+        for variant in ("dp3", "afforddp"):
+            name = VARIANT_TO_PAPER[variant]
+            ours = [_find(cells, table="object_specific", task=task, variant=variant, level=lv) for lv in LEVELS]
+            paper = PAPER["object_specific"][task][name]
+            rows.append(f"| {task} | {name} (ours) | " + " | ".join(_fmt_cell(c) for c in ours) + " |")
+            rows.append(f"| {task} | {name} (paper) | " + " | ".join(_fmt_paper(v) for v in paper) + " |")
+    return "\n".join(rows)
+
+
+def unified_markdown(cells: list[dict]) -> str:
+    rows = ["| Task | Method | Seen instance | Unseen instance | Unseen category |", "|---|---|---|---|---|"]
+    for task in TASKS:
+        for variant in ("dp3", "afforddp"):
+            name = VARIANT_TO_PAPER[variant]
+            ours = [_find(cells, table="unified", task=task, variant=variant, split=s) for s in SPLITS]
+            paper = PAPER["unified"][task][name]
+            rows.append(f"| {task} | {name} (ours) | " + " | ".join(_fmt_cell(c) for c in ours) + " |")
+            rows.append(f"| {task} | {name} (paper) | " + " | ".join(_fmt_paper(v) for v in paper) + " |")
+    return "\n".join(rows)
+
+
+def ablation_markdown(cells: list[dict], task: str = "OpenDoor") -> str:
+    rows = [f"| {task}, unified | Seen instance | Unseen instance | Unseen category |", "|---|---|---|---|"]
+    for variant, name in ABLATION_ROWS:
+        ours = [_find(cells, table="ablation", task=task, variant=variant, split=s) for s in SPLITS]
+        rows.append(f"| {name} (ours) | " + " | ".join(_fmt_cell(c) for c in ours) + " |")
+        rows.append(f"| {name} (paper) | " + " | ".join(_fmt_paper(v) for v in PAPER["ablation"][name]) + " |")
+    return "\n".join(rows)
+
+
+def suite_markdown(cells: list[dict], title: str = "Closed-loop evaluation", notes: list[str] | None = None) -> str:
+    """All three tables; each of our cells reads ``rate% [95% Wilson CI] (successes/episodes)``."""
+    parts = [f"# {title}", "",
+             "Success rate in percent with the 95% Wilson score interval and the episode count; "
+             "the paper's numbers (AffordDP, CVPR 2025) below ours. Crashed episodes count as failures.", ""]
+    have = {c["table"] for c in cells}
+    if "object_specific" in have:
+        parts += ["## Object-specific training (noise levels)", "", object_specific_markdown(cells), ""]
+    if "unified" in have:
+        parts += ["## Unified training (generalization)", "", unified_markdown(cells), ""]
+    if "ablation" in have:
+        parts += ["## Ablation (OpenDoor, unified)", "", ablation_markdown(cells), ""]
+    for c in cells:
+        if c.get("skipped"):
+            parts.append(f"- not run: {c['table']} {c['task']} {c['variant']} {c['split']} {c['level']}: {c['skipped']}")
+    for n in notes or []:
+        parts.append(f"- {n}")
+    return "\n".join(parts).rstrip() + "\n"
+
+
+def single_markdown(cell: dict) -> str:
+    """One ``eval`` run as a one-row table."""
+    p = cell.get("paper")
+    return (
+        "| Task | Variant | Split | Level | Success (ours) | Paper |\n|---|---|---|---|---|---|\n"
+        f"| {cell['task']} | {cell['variant']} | {cell['split']} | {cell['level']} | {_fmt_cell(cell)} | {_fmt_paper(p)} |\n"
+    )
