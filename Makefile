@@ -5,7 +5,7 @@ setup:
 	@bash scripts/bootstrap.sh
 
 run: setup
-	.venv/bin/afford-studio demo
+	.venv/bin/afford-studio serve
 
 test: setup
 	.venv/bin/python -m pytest -q tests

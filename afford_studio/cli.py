@@ -12,7 +12,19 @@ import sys
 # subcommand name -> "module:function"; the function's signature is the CLI.
 COMMANDS: dict[str, str] = {
     "render": "afford_studio.sim.commands:render",
+    "eval": "afford_studio.eval.commands:eval_cmd",
+    "eval-suite": "afford_studio.eval.commands:eval_suite",
+    "replay": "afford_studio.eval.commands:replay",
+    "spatial-map": "afford_studio.eval.commands:spatial_map",
+    "prepare": "afford_studio.workspace:prepare",
 }
+
+
+def _plugins() -> dict[str, str]:
+    """Commands contributed by other installed packages (the studio's ``serve``) via entry points."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep.value for ep in entry_points(group="afford_studio.commands")}
 
 
 def _load(spec: str):
@@ -24,6 +36,7 @@ def main(argv: list[str] | None = None) -> None:
     import tyro
 
     argv = sys.argv[1:] if argv is None else argv
+    COMMANDS.update({k: v for k, v in _plugins().items() if k not in COMMANDS})
     # Import only the chosen subcommand's module (heavy deps: sapien, torch, open3d).
     if argv and argv[0] in COMMANDS:
         fn = _load(COMMANDS[argv[0]])

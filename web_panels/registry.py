@@ -2,4 +2,45 @@
 
 from __future__ import annotations
 
-PANELS: list[tuple[str, str, str, object]] = []
+
+def _memory(ctx, panels):
+    from web_panels.memory_panel import MemoryPanel
+
+    return MemoryPanel(ctx, panels)
+
+
+def _contact(ctx, panels):
+    from web_panels.contact_panel import ContactPanel
+    from web_panels.transfer_panel import TransferPanel
+
+    contact = ContactPanel(ctx, panels)
+    ctx.client.gui.add_markdown("---\n**Transfer**")
+    panels["transfer"] = TransferPanel(ctx, panels)
+    return contact
+
+
+def _samples(ctx, panels):
+    from web_panels.samples_panel import SamplesPanel
+
+    return SamplesPanel(ctx, panels)
+
+
+def _rollout(ctx, panels):
+    from web_panels.rollout_panel import RolloutPanel
+
+    return RolloutPanel(ctx, panels)
+
+
+def _session(ctx, panels):
+    from web_panels.session_panel import SessionPanel
+
+    return SessionPanel(ctx, panels)
+
+
+PANELS: list[tuple[str, str, str, object]] = [
+    ("memory", "Memory", "database", _memory),
+    ("contact", "Transfer", "hand-click", _contact),
+    ("samples", "Samples", "chart-dots", _samples),
+    ("rollout", "Rollout", "robot", _rollout),
+    ("session", "Session", "device-floppy", _session),
+]

@@ -1,0 +1,58 @@
+"""Job-level pipeline calls shared by the CLI, the benchmarks and the studio (no UI code here).
+
+``predict_for_scene``: policy samples for a static RGB-D scene + affordance, with and without guidance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from afford_studio.perception.rgbd import RGBDScene
+from afford_studio.robot.panda import READY_Q, Panda
+
+
+@dataclass
+class SceneSamples:
+    """Policy samples drawn for one scene: a PredictResult per mode ("unguided", "guided")."""
+
+    results: dict  # mode -> PredictResult (with trace)
+    observation: dict  # point_cloud (1, n_obs, N, 3), state (1, n_obs, 16)
+    affordance: dict  # contact (1, 3), trajectory (1, 8, 3)
+
+
+def observation_from_scene(scene: RGBDScene, n_points: int, n_obs: int, qpos=None, seed: int = 0) -> dict:
+    """The policy's observation of a single frame repeated over ``n_obs`` steps: workspace-cropped, FPS
+    point cloud (world) and the 16-d state (9 joints + TCP position + TCP quaternion wxyz)."""
+    from afford_studio.sim.tasks import crop_and_sample, quat_wxyz
+
+    q = np.asarray(qpos if qpos is not None else scene.meta.get("robot_qpos", READY_Q), dtype=np.float64)
+    tcp = Panda().fk(q)
+    state = np.concatenate([q, tcp[:3, 3], quat_wxyz(tcp[:3, :3])]).astype(np.float32)
+    pc = crop_and_sample(scene.point_cloud(), n_points, np.random.default_rng(seed))
+    return {"point_cloud": np.repeat(pc[None, None], n_obs, axis=1), "state": np.repeat(state[None, None], n_obs, axis=1)}
+
+
+def predict_for_scene(policy, scene: RGBDScene, contact: np.ndarray, trajectory: np.ndarray, n_samples: int = 4,
+                      guidance=None, seed: int = 0, modes: tuple[str, ...] = ("unguided", "guided")) -> SceneSamples:
+    """Draw ``n_samples`` action sequences per mode with identical seeds, returning every intermediate step.
+
+    "unguided" uses the same eta = 1 sampler with guidance disabled, so the two differ only where guidance acted."""
+    import dataclasses
+
+    import torch
+
+    from afford_studio.policy.config import GuidanceConfig
+
+    cfg = policy.cfg
+    obs1 = observation_from_scene(scene, cfg.n_points, cfg.n_obs, seed=seed)
+    obs = {k: np.repeat(v, n_samples, axis=0) for k, v in obs1.items()}
+    aff = {"contact": np.repeat(np.asarray(contact, np.float32)[None], n_samples, 0),
+           "trajectory": np.repeat(np.asarray(trajectory, np.float32)[None], n_samples, 0)}
+    g = guidance or GuidanceConfig()
+    out = {}
+    for mode in modes:
+        gm = dataclasses.replace(g, enabled=(mode == "guided"))
+        out[mode] = policy.predict(obs, aff, guidance=gm, generator=torch.Generator().manual_seed(seed), return_trace=True)
+    return SceneSamples(results=out, observation=obs1, affordance=aff)

@@ -1,0 +1,95 @@
+"""The studio's embedded default workspace: a demo memory, a demo scene and policy checkpoints, built by
+the project's own code on first run (``afford-studio prepare``; ``serve`` calls it when anything is missing)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from afford_studio._vulkan import PROJECT_ROOT
+
+DEFAULT_WORKSPACE = PROJECT_ROOT / "workspace"
+SHIPPED_CHECKPOINTS = PROJECT_ROOT / "checkpoints"  # small cpu-preset checkpoints committed to the repo
+TASKS = ("OpenDoor", "PullDrawer")
+
+
+@dataclass
+class Workspace:
+    """Folders of a studio workspace and what the demo put in them."""
+
+    root: Path
+    demo_scene: Path | None = None
+    memory_entries: int = 0
+    checkpoints: dict[str, Path] = field(default_factory=dict)
+
+    @property
+    def scenes(self) -> Path:
+        return self.root / "scenes"
+
+    @property
+    def memory(self) -> Path:
+        return self.root / "memory"
+
+    @property
+    def checkpoints_dir(self) -> Path:
+        return self.root / "checkpoints"
+
+
+def build_render_memory(memory_dir: Path, tasks=TASKS, split: str = "seen_instance", progress: bool = True) -> int:
+    """Memory entries from first frames of the training objects (ground-truth affordances of the catalog)."""
+    from afford_studio.affordance.memory import AffordanceMemory
+    from afford_studio.assets.splits import task_splits
+    from afford_studio.sim.tasks import render_task_scene
+
+    mem = AffordanceMemory(memory_dir)
+    have = {e.object_id + "/" + e.task for e in mem}
+    todo = [e for t in tasks for e in task_splits(t, split) if f"{e.object_id}/{e.task}" not in have]
+    for entry in tqdm(todo, desc="demo memory", disable=not progress or not todo):
+        ts = render_task_scene(entry.task, entry.category, entry.seed, level="easy", noise_seed=0, part=entry.part)
+        mem.add(entry.task, ts.contact, ts.trajectory, ts.scene, category=entry.category, object_id=entry.object_id,
+                split=entry.split, part=entry.part, origin="render")
+    return len(mem)
+
+
+def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True) -> Workspace:
+    """Create (idempotently) the demo memory, a demo scene of an unseen object, and the checkpoints."""
+    from afford_studio.assets.splits import task_splits
+    from afford_studio.sim.capture import capture_scene
+
+    ws = Workspace(root=Path(root))
+    for d in (ws.scenes, ws.memory, ws.checkpoints_dir):
+        d.mkdir(parents=True, exist_ok=True)
+    ws.memory_entries = build_render_memory(ws.memory, progress=progress)
+    entry = task_splits("OpenDoor", "unseen_instance")[0]
+    demo = ws.scenes / f"demo_OpenDoor_{entry.category}_{entry.seed}"
+    if not (demo / "camera.json").exists():
+        capture_scene("OpenDoor", entry.category, entry.seed, demo, level="easy", noise_seed=1, part=entry.part)
+    ws.demo_scene = demo
+    for task in TASKS:
+        dst = ws.checkpoints_dir / task
+        src = SHIPPED_CHECKPOINTS / task
+        if not dst.exists() and src.is_dir():
+            tmp = dst.with_name(f".{task}.tmp")
+            shutil.rmtree(tmp, ignore_errors=True)
+            shutil.copytree(src, tmp)
+            tmp.rename(dst)
+        if dst.is_dir():
+            ws.checkpoints[task] = dst
+    (ws.root / "workspace.json").write_text(json.dumps({"demo_scene": str(ws.demo_scene), "memory_entries": ws.memory_entries,
+                                                        "checkpoints": {k: str(v) for k, v in ws.checkpoints.items()}}, indent=1))
+    return ws
+
+
+def prepare(workspace: Path = DEFAULT_WORKSPACE) -> None:
+    """Build the studio's demo workspace: memory from the training objects, a demo scene, checkpoints.
+
+    Args:
+        workspace: folder to fill (idempotent: what exists is kept).
+    """
+    ws = prepare_workspace(workspace)
+    print(f"workspace {ws.root}: {ws.memory_entries} memory entries, demo scene {ws.demo_scene}, "
+          f"checkpoints {sorted(ws.checkpoints) or 'none'}")

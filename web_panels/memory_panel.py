@@ -1,0 +1,131 @@
+"""Memory panel: browse entries (task, category, thumbnail, object cloud, contact, trajectory), filter them,
+retrieve the top-k for the current scene with scores, and pick a different source by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from web_panels import resources
+from web_panels.context import TabContext
+from web_panels.draw import SOURCE_COLOR, TRAJ_COLOR, polyline_segments, subsample
+
+PREVIEW_OFFSET = np.array([0.0, 1.3, 0.0])  # entries are drawn beside the current scene
+
+
+class MemoryPanel:
+    def __init__(self, ctx: TabContext, panels: dict):
+        self.ctx = ctx
+        gui = ctx.client.gui
+        self.task = gui.add_dropdown("Task", options=("all", "OpenDoor", "PullDrawer"))
+        self.category = gui.add_dropdown("Category", options=("all",))
+        self.entry = gui.add_dropdown("Entry", options=("(none)",))
+        self.thumb = gui.add_image(np.full((60, 80, 3), 230, np.uint8), label="entry crop")
+        self.details = gui.add_markdown("")
+        self.show_preview = gui.add_checkbox("Show entry beside the scene", True)
+        with gui.add_folder("Retrieval for the current scene"):
+            self.retrieve_button = gui.add_button("Retrieve + transfer", icon="search")
+            self.hits = gui.add_markdown("*load a scene, then retrieve*")
+            self.use_button = gui.add_button("Use selected entry as source", icon="hand-finger")
+        self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+        self.task.on_update(lambda _: self.refresh())
+        self.category.on_update(lambda _: self.refresh(keep_category=True))
+        self.entry.on_update(lambda _: self.show_entry())
+        self.show_preview.on_update(lambda _: self.show_entry())
+        self.retrieve_button.on_click(lambda _: self.retrieve())
+        self.use_button.on_click(lambda _: self.use_selected())
+        ctx.on("memory_changed", lambda: self.refresh(keep_category=True))
+        ctx.on("scene_changed", lambda: setattr(self.hits, "content", "*retrieve for this scene*"))
+        self.refresh()
+
+    @property
+    def memory(self):
+        return resources.memory(self.ctx.resources)
+
+    def filtered(self):
+        task = None if self.task.value == "all" else self.task.value
+        cat = self.category.value
+        return [e for e in self.memory.by_task(task) if cat == "all" or e.category == cat]
+
+    def refresh(self, keep_category: bool = False) -> None:
+        task = None if self.task.value == "all" else self.task.value
+        cats = sorted({e.category for e in self.memory.by_task(task)})
+        if not keep_category:
+            self.category.options = ("all", *cats)
+        entries = self.filtered()
+        self.entry.options = tuple(e.id for e in entries) or ("(none)",)
+        self.show_entry()
+
+    def show_entry(self) -> None:
+        s = self.ctx.client.scene
+        eid = self.entry.value
+        if eid not in self.memory:
+            self.details.content = f"{len(self.memory)} entries in {self.ctx.config.memory_dir.name}/"
+            s.remove_by_name("/memory")
+            return
+        e = self.memory[eid]
+        try:
+            scene = e.scene
+        except Exception as exc:
+            self.ctx.error(f"memory entry {eid} is unreadable", exc)
+            return
+        ys, xs = np.nonzero(scene.mask > 0)
+        crop = scene.color[max(ys.min() - 10, 0): ys.max() + 10, max(xs.min() - 10, 0): xs.max() + 10]
+        step = max(1, crop.shape[1] // 200)
+        self.thumb.image = np.ascontiguousarray(crop[::step, ::step])
+        self.details.content = (f"**{e.id}**  \ntask {e.task} · category {e.category} · object {e.object_id} · "
+                                f"split {e.split} · part {e.part}  \norigin {e.origin}")
+        if not self.show_preview.value:
+            s.remove_by_name("/memory")
+            return
+        pts, cols, _ = scene.point_cloud(scene.mask > 0, with_color=True)
+        pts, cols = subsample(pts, cols, 20000)
+        s.add_point_cloud("/memory/cloud", points=(pts + PREVIEW_OFFSET).astype(np.float32), colors=cols, point_size=0.004)
+        s.add_icosphere("/memory/contact", radius=0.012, color=SOURCE_COLOR, position=e.contact + PREVIEW_OFFSET)
+        s.add_line_segments("/memory/trajectory", polyline_segments(e.trajectory + PREVIEW_OFFSET), colors=TRAJ_COLOR, thickness=0.006)
+        s.add_label("/memory/label", f"memory: {e.id}", position=e.contact + PREVIEW_OFFSET + [0, 0, 0.15])
+
+    # ------------------------------------------------------------------ retrieval and transfer
+    def retrieve(self):
+        st = self.ctx.state
+        if st.scene is None:
+            self.ctx.error("No scene", "load or capture a scene first")
+            return None
+        scene, task = st.scene, st.session.task
+
+        def job(report):
+            pipe = resources.pipeline(self.ctx.resources)
+            report(0.2, "retrieving and transferring")
+            return pipe.transfer(scene, task)
+
+        return self.ctx.run_job("Transfer", job, on_done=self._set_result, progress=self.progress)
+
+    def use_selected(self):
+        st = self.ctx.state
+        eid = self.entry.value
+        if st.transfer is None:
+            self.ctx.error("No transfer yet", "run 'Retrieve + transfer' first")
+            return None
+        if eid not in self.memory:
+            self.ctx.error("No entry selected", "choose an entry in the list")
+            return None
+        if self.memory[eid].task != st.session.task:
+            self.ctx.error("Wrong task", f"{eid} is a {self.memory[eid].task} entry; the scene is {st.session.task}")
+            return None
+        prev = st.transfer
+
+        def job(report):
+            return resources.pipeline(self.ctx.resources).override(prev, source=eid)
+
+        return self.ctx.run_job("Transfer from chosen source", job, on_done=self._set_result, progress=self.progress)
+
+    def _set_result(self, res) -> None:
+        with self.ctx.lock:
+            st = self.ctx.state
+            st.transfer = res
+            st.retrieved = list(res.retrieved)
+            st.session.source_entry = res.source.id
+            st.session.last_transfer = res.summary()
+            st.dirty = True
+        rows = "\n".join(f"| {i + 1} | {r.id} | {r.entry.category} | {r.score:.3f} |" for i, r in enumerate(res.retrieved))
+        self.hits.content = f"| # | entry | category | cosine |\n|---|---|---|---|\n{rows}\n\nsource: **{res.source.id}**"
+        self.ctx.emit("transfer_changed")
