@@ -35,11 +35,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-CATALOG_VERSION = 3
+CATALOG_VERSION = 5
 FRONT_NORMAL = np.array([0.0, -1.0, 0.0])  # scene-synthesizer objects face -y
 
 # How far the expert opens a part (and the ground-truth trajectory spans); success thresholds are lower.
 DOOR_OPEN_TARGET = np.deg2rad(50.0)
+DROP_DOOR_OPEN_TARGET = np.deg2rad(42.0)  # doors hinged at the bottom (oven, dishwasher)
 DRAWER_OPEN_TARGET = 0.21
 
 
@@ -247,13 +248,14 @@ def _make_wall_cabinet(rng, mesh_dir):
 
     shape, htype = _handle_shape(rng, mesh_dir)
     double = rng.random() < 0.6
+    h = _u(rng, 0.4, 0.55)
     params = dict(
         width=_u(rng, 0.5, 0.62) if double else _u(rng, 0.3, 0.4), depth=_u(rng, 0.25, 0.32),
-        height=_u(rng, 0.4, 0.55),
+        height=h,
         compartment_types=("door_right", "door_left") if double else (str(rng.choice(["door_left", "door_right"])),),
         num_shelves=int(rng.integers(1, 3)),
         handle_width=_u(rng, 0.1, 0.16), handle_height=_u(rng, 0.045, 0.06), handle_depth=_u(rng, 0.016, 0.022),
-        handle_offset=(-0.25, 0.05), handle_shape_args=shape,
+        handle_offset=(-(h / 2 - _u(rng, 0.09, 0.14)), 0.05), handle_shape_args=shape,
     )
     asset = pa.WallCabinetAsset(**params)
     return asset, {**params, "handle_type": htype}
@@ -615,7 +617,8 @@ def _annotate(urdf_path: Path, root, link_T: dict[str, np.ndarray], handle_types
         lim = j.find("limit")
         lower, upper = float(lim.get("lower", 0)), float(lim.get("upper", 0))
         kind = "door" if jtype == "revolute" else "drawer"
-        target = DOOR_OPEN_TARGET if kind == "door" else DRAWER_OPEN_TARGET
+        horizontal_hinge = kind == "door" and abs(axis_obj[2]) < 0.5
+        target = (DROP_DOOR_OPEN_TARGET if horizontal_hinge else DOOR_OPEN_TARGET) if kind == "door" else DRAWER_OPEN_TARGET
         target = float(min(target, upper - 1e-3))
         part_name = child[4:] if child.startswith("obj_") else child
         parts[part_name] = PartAnnotation(

@@ -156,6 +156,12 @@ class SimScene:
                 j.set_drive_properties(c.arm_stiffness, c.arm_damping, c.arm_force_limit)
             else:
                 j.set_drive_properties(c.gripper_stiffness, c.gripper_damping, c.gripper_force_limit)
+        # No self-collisions inside the Panda: without its SRDF, PhysX pushes the hand against link7
+        # (2 cm overlap at every pose) and the wrist against link5. Bit 31 of group 2 = same-robot filter.
+        for link in robot.get_links():
+            for shape in link.get_collision_shapes():
+                g = shape.get_collision_groups()
+                shape.set_collision_groups([g[0], g[1], g[2] | (1 << 31), g[3]])
         q = np.asarray(c.robot_qpos, dtype=np.float32)
         robot.set_qpos(q)
         self._targets = q.copy()

@@ -2,7 +2,8 @@
 
 Placement. Objects face the robot: the object frame's front (-y) is turned to world -x (yaw -90 deg)
 and the object is shifted so that the target handle's grip centre sits at ``(HANDLE_X, 0, z)`` in the
-world (``HANDLE_X`` = 0.60 m for drawers, 0.62 m for doors; ``z`` = the handle's own height plus the stand
+world (``HANDLE_X`` = 0.60 m for drawers, 0.62 m for side-hinged doors, 0.70 m for drop-down doors;
+``z`` = the handle's own height plus the stand
 the microwave and wall cabinet sit on; handles land between 0.2 and 0.8 m).
 
 Noise (the paper's supplementary table), every value drawn as ``x + 2*xi*u - xi`` with ``u ~ U[0, 1)``,
@@ -23,8 +24,10 @@ hard       0.1                  0.1              0.05                 0.175 (10 
   the object-frame origin (our choice of magnitude; the paper gives none).
 
 Success. OpenDoor: the designated door is open >= 30 deg and its handle is grasped. PullDrawer: the
-designated drawer is out >= 0.15 m and its handle is grasped. Grasped = both finger links touch the
-part's link at points within 1.5 cm of the handle's grip box (contact impulses from PhysX).
+designated drawer is out >= 0.15 m and its handle is grasped. Grasped = both finger links touched the
+part's link at points within 1.5 cm of the handle's grip box (within 5 control steps of each other:
+PhysX contacts flicker on edge contacts), and since then the TCP stayed within 1.5 cm of that box with
+the finger gap at most the bar's thickness + 2 cm, and a finger still touches it (last 5 steps).
 """
 
 from __future__ import annotations
@@ -44,10 +47,19 @@ from afford_studio.sim.scene import SimConfig, SimScene
 log = logging.getLogger(__name__)
 
 SUCCESS_THRESHOLD = {"OpenDoor": float(np.deg2rad(30.0)), "PullDrawer": 0.15}
-HANDLE_X = {"door": 0.62, "drawer": 0.60}
+HANDLE_X = {"door": 0.62, "drop_door": 0.70, "drawer": 0.60}
+
+
+def handle_x(part: PartAnnotation) -> float:
+    """Nominal world x of the grip centre: doors hinged at the bottom stand further away (their handle
+    comes down toward the robot while opening)."""
+    if part.kind == "door" and abs(part.axis[2]) < 0.5:
+        return HANDLE_X["drop_door"]
+    return HANDLE_X[part.kind]
 OBJECT_NAME = "object"
 FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
 STATE_DIM = 16
+GRASP_MEMORY = 5  # control steps a finger contact counts toward "grasped" (PhysX contacts flicker)
 ACTION_DIM = NQ
 
 
@@ -135,7 +147,7 @@ def nominal_object_pose(inst: AssetInstance, part: PartAnnotation) -> np.ndarray
     """World pose (4x4) of the object frame before noise: facing the robot, handle at HANDLE_X, y = 0."""
     T = yaw_matrix(-np.pi / 2)
     g = T[:3, :3] @ np.asarray(part.grasp_center)
-    T[:3, 3] = [HANDLE_X[part.kind] - g[0], -g[1], inst.stand_height]
+    T[:3, 3] = [handle_x(part) - g[0], -g[1], inst.stand_height]
     return T
 
 
@@ -275,6 +287,9 @@ class TaskEnv:
         q[7:] = 0.04
         self.sim.set_qpos(q)
         self._step = 0
+        self._last_contact = {n: -(10**9) for n in FINGER_LINKS}
+        self._grasp_established = False
+        self._contact_step = -1
         self.noise_sample = {"object_xy": xy.tolist(), "object_yaw": yaw, "tcp0": tcp0[:3, 3].tolist(), "q0": q.tolist()}
         return self.observe()
 
@@ -294,6 +309,7 @@ class TaskEnv:
         q_target = np.asarray(q_target, dtype=np.float64).reshape(NQ)
         self.sim.control_step(q_target)
         self._step += 1
+        self._update_contacts()
 
     # ------------------------------------------------------------------ ground truth and checks
     def part_opening(self) -> float:
@@ -328,9 +344,37 @@ class TaskEnv:
                     counts[name] += 1
         return counts
 
+    def _update_contacts(self) -> None:
+        if self._contact_step == self._step:
+            return
+        self._contact_step = self._step
+        for name, n in self.finger_contacts().items():
+            if n > 0:
+                self._last_contact[name] = self._step
+        near = self._tcp_near_handle()
+        recent = [self._step - self._last_contact[n] <= GRASP_MEMORY for n in FINGER_LINKS]
+        if not near:
+            self._grasp_established = False
+        elif all(recent):
+            self._grasp_established = True
+
+    def _tcp_near_handle(self) -> bool:
+        c, R, size = self.handle_box_world()
+        tcp = self.panda.fk_pos(self.sim.qpos)
+        if not np.all(np.abs((tcp - c) @ R) <= size / 2 + 0.015):
+            return False
+        gap = float(np.sum(self.sim.qpos[7:]))
+        return gap <= float(max(size[1], size[2])) + 0.02
+
     def grasped(self) -> bool:
-        """Both fingers touch the target part's handle."""
-        return all(v > 0 for v in self.finger_contacts().values())
+        """The fingers are closed on the target part's handle: both fingers touched the handle (contact
+        points within 1.5 cm of its grip box, within ``GRASP_MEMORY`` control steps of each other) and
+        since then the TCP stayed within 1.5 cm of the grip box with the finger gap at most the bar's
+        thickness + 2 cm, and at least one finger still touches it (within ``GRASP_MEMORY`` steps)."""
+        self._update_contacts()
+        if not self._grasp_established or not self._tcp_near_handle():
+            return False
+        return any(self._step - self._last_contact[n] <= GRASP_MEMORY for n in FINGER_LINKS)
 
     def success(self) -> bool:
         return self.part_opening() >= SUCCESS_THRESHOLD[self.task] and self.grasped()

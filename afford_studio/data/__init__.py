@@ -1,0 +1,1 @@
+"""Demonstration recording, the zarr replay store and the window sampler."""
