@@ -368,17 +368,22 @@ def episode_task(job: EpisodeJob) -> EpisodeResult:
 
 
 def make_specs(task: str, split: str, level: str, episodes: int, seed: int = 0, affordance: str = "transfer",
-               max_steps: int = 0, categories: list[str] | None = None) -> list[EpisodeSpec]:
+               max_steps: int = 0, categories: list[str] | None = None,
+               objects: list[tuple[str, int]] | None = None) -> list[EpisodeSpec]:
     """``episodes`` specs cycling over the split's objects; episode i gets seed ``seed + i``.
 
-    With 5 objects in a split and 30 episodes each object gets 6 episodes with distinct noise draws."""
+    With 5 objects in a split and 30 episodes each object gets 6 episodes with distinct noise draws.
+    ``categories`` / ``objects`` ((category, instance) pairs) restrict the objects used."""
     from afford_studio.assets.splits import normalize_split, normalize_task, task_splits
 
     task = normalize_task(task)
     split = normalize_split(split)
     entries = [e for e in task_splits(task, split) if not categories or e.category in categories]
+    if objects:
+        want = {(c, int(i)) for c, i in objects}
+        entries = [e for e in entries if (e.category, int(e.seed)) in want]
     if not entries:
-        raise ValueError(f"no objects for task {task} split {split} categories {categories}")
+        raise ValueError(f"no objects for task {task} split {split} categories {categories} objects {objects}")
     out = []
     for i in range(int(episodes)):
         e = entries[i % len(entries)]

@@ -1,0 +1,529 @@
+"""CLI commands of the evaluation layer: ``eval``, ``eval-suite``, ``replay``, ``spatial-map``."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Literal, Optional
+
+Backend = Literal["process", "ray", "serial"]
+Controller = Literal["checkpoint", "oracle", "wrong", "hold"]
+Guidance = Literal["default", "on", "off", "none"]
+AffordanceChoice = Literal["transfer", "gt", "none"]
+TableName = Literal["auto", "object_specific", "unified", "ablation"]
+
+# Networks that are interchangeable: afforddp and contact_traj are one network (guidance on / off at inference).
+_NETWORK = {"afforddp": "contact_traj", "contact_traj": "contact_traj", "contact": "contact", "dp3": "dp3"}
+
+
+def _write_json(path: str, obj) -> None:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(p.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=str))
+    os.replace(tmp, p)
+
+
+def _checkpoint_variant(checkpoint: str) -> str | None:
+    """The variant stored with a checkpoint (``config.json`` next to the weights), without loading torch."""
+    for name in ("config.json", "policy_config.json"):
+        f = Path(checkpoint) / name
+        if f.is_file():
+            try:
+                d = json.loads(f.read_text())
+                d = d.get("policy", d.get("config", d))
+                return d.get("variant")
+            except Exception:
+                return None
+    return None
+
+
+def resolve_source(controller: str, checkpoint: str | None, variant: str, guidance: str,
+                   guidance_theta: float | None = None, guidance_rate: float | None = None):
+    """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
+    afforddp -> on, contact_traj -> off (eta = 0 DDIM, the paper's "+ trajectory" row), others none."""
+    from afford_studio.eval.episode import PolicySource
+
+    if controller != "checkpoint":
+        return PolicySource(kind=controller)
+    if not checkpoint:
+        raise SystemExit("eval: --checkpoint DIR is required (or --controller oracle|wrong|hold)")
+    if not Path(checkpoint).exists():
+        raise SystemExit(f"eval: checkpoint {checkpoint!r} does not exist")
+    stored = _checkpoint_variant(checkpoint)
+    if stored is not None and _NETWORK.get(stored) != _NETWORK.get(variant):
+        raise SystemExit(f"eval: --variant {variant} does not match the checkpoint's network ({stored}) in {checkpoint}")
+    if guidance == "default":
+        guidance = {"afforddp": "on", "contact_traj": "none"}.get(variant, "none")
+    return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance,
+                        guidance_theta=guidance_theta, guidance_rate=guidance_rate)
+
+
+def _auto_table(table: str, split: str, variant: str) -> str:
+    if table != "auto":
+        return table
+    return "object_specific" if split in ("seen_instance", "train") else "unified"
+
+
+def _print_summary(cell: dict, results, elapsed: float) -> None:
+    from afford_studio.eval.tables import single_markdown
+
+    print(single_markdown(cell))
+    errs = [r for r in results if r.error]
+    if errs:
+        print(f"{len(errs)} episode(s) crashed (counted as failures); first error:\n{errs[0].error[-1500:]}", file=sys.stderr)
+    print(f"{len(results)} episodes in {elapsed:.1f} s ({elapsed / max(1, len(results)):.1f} s per episode wall)")
+
+
+def eval_cmd(
+    task: str,
+    checkpoint: Optional[str] = None,
+    variant: Literal["afforddp", "contact", "contact_traj", "dp3"] = "afforddp",
+    split: Literal["seen_instance", "unseen_instance", "unseen_category", "train"] = "seen_instance",
+    level: Literal["easy", "median", "hard", "none"] = "easy",
+    episodes: int = 30,
+    json: str = "eval.json",
+    seed: int = 0,
+    workers: int = 1,
+    backend: Backend = "process",
+    address: Optional[str] = None,
+    affordance: AffordanceChoice = "transfer",
+    memory: Optional[str] = None,
+    guidance: Guidance = "default",
+    guidance_theta: Optional[float] = None,
+    guidance_rate: Optional[float] = None,
+    controller: Controller = "checkpoint",
+    categories: tuple[str, ...] = (),
+    max_steps: int = 0,
+    rrd_dir: Optional[str] = None,
+    trace: bool = False,
+    table: TableName = "auto",
+    markdown: Optional[str] = None,
+    render: Literal["auto", "on", "off"] = "auto",
+    progress: bool = True,
+) -> dict:
+    """Closed-loop success rate of one policy on one task / split / noise level, with a 95% Wilson interval.
+
+    Episode i runs on object ``i mod 5`` of the split with noise seed ``seed + i`` (results are a function of
+    the spec, identical on every backend). ``--backend ray --address HOST:PORT`` runs on a Ray cluster whose
+    nodes have this package installed; ``--backend ray`` alone starts a local Ray with ``--workers`` CPUs.
+    ``--affordance transfer`` needs ``--memory`` (the affordance memory folder); ``gt`` uses the ground truth.
+    ``--controller oracle`` replays the scripted expert (a check of the runner and the success tests).
+
+    Args:
+        task: OpenDoor or PullDrawer.
+        checkpoint: policy checkpoint folder (from the policy trainer).
+        variant: afforddp (guidance on), contact_traj (same network, no guidance), contact, dp3.
+        split: object split.
+        level: noise level.
+        episodes: number of episodes.
+        json: where the JSON report goes (per-episode results + summary cell).
+        seed: seed of episode 0.
+        workers: parallel worker processes (or local Ray CPUs).
+        backend: process (spawn pool), ray, or serial (in this process).
+        address: Ray cluster address ("auto" = the running local cluster).
+        affordance: where the policy's affordance comes from.
+        memory: affordance memory folder (for --affordance transfer).
+        guidance: default (from --variant), on, off (eta=1 sampler, guidance disabled), none (eta=0 DDIM).
+        guidance_theta: override the guidance gate radius (m).
+        guidance_rate: override the guidance mix rate g.
+        controller: checkpoint, or a scripted reference (oracle / wrong / hold).
+        categories: only these object categories of the split.
+        max_steps: control-step limit (0 = the task default).
+        rrd_dir: write one rerun recording per episode into this folder.
+        trace: keep per-step traces in the JSON (large).
+        table: which paper table the number is compared with (auto: seen_instance -> object_specific).
+        markdown: also write the one-row Markdown table here.
+        render: camera rendering (off: physics only, for scripted controllers with --affordance gt).
+        progress: show a progress bar.
+    """
+    from afford_studio.eval.episode import RunOptions
+    from afford_studio.eval.runner import make_specs, run_episodes
+    from afford_studio.eval.tables import make_cell, rate_of, single_markdown
+
+    src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate)
+    uses_aff = controller == "checkpoint" and variant != "dp3"
+    if affordance == "transfer" and uses_aff and not memory:
+        raise SystemExit("eval: --affordance transfer needs --memory DIR (or use --affordance gt)")
+    specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
+                       max_steps=max_steps, categories=list(categories) or None)
+    opts = RunOptions(memory=memory, rrd=rrd_dir, keep_trace=trace, render=render)
+    t0 = time.perf_counter()
+    label = f"{specs[0].task} {variant if controller == 'checkpoint' else controller} {split} {level}"
+    results = run_episodes(specs, src, opts, workers=workers, backend=backend, address=address, progress=progress, desc=label)
+    elapsed = time.perf_counter() - t0
+    rate = rate_of(results)
+    cell = make_cell(_auto_table(table, specs[0].split, variant), specs[0].task, variant if controller == "checkpoint" else controller,
+                     specs[0].split, level, rate, checkpoint=checkpoint, guidance=src.guidance, affordance=affordance,
+                     controller=controller)
+    report = {
+        "cell": cell,
+        "args": dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes,
+                     seed=seed, workers=workers, backend=backend, address=address, affordance=affordance, memory=memory,
+                     guidance=src.guidance, controller=controller, max_steps=max_steps),
+        "elapsed_s": elapsed,
+        "episodes": [r.to_dict(trace=trace) for r in results],
+        "markdown": single_markdown(cell),
+    }
+    _write_json(json, report)
+    if markdown:
+        Path(markdown).write_text(single_markdown(cell))
+    _print_summary(cell, results, elapsed)
+    print(f"wrote {json}")
+    return report
+
+
+# ---------------------------------------------------------------------------------------------- suite
+@dataclasses.dataclass(frozen=True)
+class SuiteCell:
+    table: str
+    task: str
+    variant: str  # the row: dp3 / afforddp / contact / contact_traj
+    network: str  # checkpoint folder variant name used in the pattern
+    setting: str  # object / unified
+    split: str
+    level: str
+
+
+def suite_cells(tables: tuple[str, ...], tasks: tuple[str, ...], unified_level: str) -> list[SuiteCell]:
+    from afford_studio.eval.stats import LEVELS, SPLITS
+
+    cells = []
+    if "object_specific" in tables:
+        for t in tasks:
+            for v in ("dp3", "afforddp"):
+                for lv in LEVELS:
+                    cells.append(SuiteCell("object_specific", t, v, v, "object", "seen_instance", lv))
+    if "unified" in tables:
+        for t in tasks:
+            for v in ("dp3", "afforddp"):
+                for s in SPLITS:
+                    cells.append(SuiteCell("unified", t, v, v, "unified", s, unified_level))
+    if "ablation" in tables:
+        for v, net in (("contact", "contact"), ("contact_traj", "afforddp"), ("afforddp", "afforddp")):
+            for s in SPLITS:
+                cells.append(SuiteCell("ablation", "OpenDoor", v, net, "unified", s, unified_level))
+    return cells
+
+
+def _find_checkpoint(pattern: str, root: str, c: SuiteCell) -> str | None:
+    names = [c.network] + (["contact_traj"] if c.network == "afforddp" else ["afforddp"] if c.network == "contact_traj" else [])
+    for net in names:
+        p = pattern.format(root=root, setting=c.setting, task=c.task, variant=net)
+        if Path(p).exists():
+            return p
+    return None
+
+
+def eval_suite(
+    checkpoints: str = "runs",
+    out: str = "eval_suite",
+    episodes: int = 30,
+    tables: tuple[Literal["object_specific", "unified", "ablation"], ...] = ("object_specific", "unified", "ablation"),
+    tasks: tuple[str, ...] = ("PullDrawer", "OpenDoor"),
+    pattern: str = "{root}/{setting}/{task}/{variant}",
+    memory: Optional[str] = "{root}/{setting}/{task}/memory",
+    affordance: AffordanceChoice = "transfer",
+    unified_level: Literal["easy", "median", "hard", "none"] = "easy",
+    object_category: Optional[str] = None,
+    seed: int = 0,
+    workers: int = 1,
+    backend: Backend = "process",
+    address: Optional[str] = None,
+    max_steps: int = 0,
+    resume: bool = True,
+    dry_run: bool = False,
+    progress: bool = True,
+) -> dict:
+    """The paper's tables: object-specific (Easy/Median/Hard), unified (seen/unseen instance/unseen category)
+    and the OpenDoor ablation (contact only; + trajectory; + guidance), AffordDP vs DP3, ours next to the paper's.
+
+    Checkpoints are found with ``pattern`` (fields root, setting = object|unified, task, variant); the
+    "+ trajectory" row uses the AffordDP network with guidance off (no separate training), "+ guidance" is the
+    AffordDP row itself (same episodes, run once). Cells without a checkpoint are listed as not run. Results
+    go to ``OUT/suite.json`` (cells + per-episode results, rewritten after every cell; ``--resume`` skips cells
+    already there) and ``OUT/suite.md``.
+
+    Args:
+        checkpoints: root folder of the checkpoints ({root} in the patterns).
+        out: output folder.
+        episodes: episodes per cell.
+        tables: which tables to run.
+        tasks: tasks of the object-specific and unified tables.
+        pattern: checkpoint folder pattern.
+        memory: affordance memory folder pattern (same fields; for --affordance transfer).
+        affordance: transfer (from the memory), gt (ground truth) or none.
+        unified_level: noise level of the unified and ablation tables.
+        object_category: object-specific tables evaluate on this category's first seen instance
+            (default: the split's first object).
+        seed: seed of episode 0 of every cell (all cells see the same noise draws).
+        workers: parallel workers.
+        backend: process, ray or serial.
+        address: Ray cluster address.
+        max_steps: control-step limit (0 = task default).
+        resume: skip cells already in OUT/suite.json.
+        dry_run: list the cells and their checkpoints, run nothing.
+        progress: progress bars.
+    """
+    from afford_studio.assets.splits import task_splits
+    from afford_studio.eval.episode import RunOptions
+    from afford_studio.eval.runner import make_specs, run_episodes
+    from afford_studio.eval.tables import make_cell, rate_of, suite_markdown
+
+    outdir = Path(out)
+    outdir.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = outdir / "suite.json", outdir / "suite.md"
+    done: dict[str, dict] = {}
+    if resume and json_path.is_file():
+        old = json.loads(json_path.read_text())
+        done = {c["id"]: c for c in old.get("cells", []) if not c.get("skipped")}
+    cells_out: list[dict] = []
+    cache: dict[tuple, list] = {}  # (checkpoint, guidance, spec tuple) -> results (ablation "+ guidance" reuse)
+    plan = suite_cells(tuple(tables), tuple(tasks), unified_level)
+    t_suite = time.perf_counter()
+    for c in plan:
+        cid = f"{c.table}/{c.task}/{c.variant}/{c.split}/{c.level}"
+        ckpt = _find_checkpoint(pattern, checkpoints, c)
+        mem = memory.format(root=checkpoints, setting=c.setting, task=c.task, variant=c.network) if memory else None
+        if ckpt is None:
+            p = pattern.format(root=checkpoints, setting=c.setting, task=c.task, variant=c.network)
+            cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=f"no checkpoint at {p}", rate={"successes": 0, "n": 0}))
+            print(f"[suite] {cid}: no checkpoint at {p}; skipped")
+            continue
+        uses_aff = c.variant != "dp3"
+        aff = affordance if uses_aff else "none"
+        if aff == "transfer" and (mem is None or not Path(mem).exists()):
+            cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=f"no affordance memory at {mem}", rate={"successes": 0, "n": 0}))
+            print(f"[suite] {cid}: no affordance memory at {mem}; skipped")
+            continue
+        if dry_run:
+            print(f"[suite] {cid}: {ckpt} memory={mem if uses_aff else '-'}")
+            continue
+        if cid in done:
+            cells_out.append(done[cid])
+            print(f"[suite] {cid}: already done ({done[cid]['rate']['successes']}/{done[cid]['rate']['n']})")
+            continue
+        objects = None
+        if c.table == "object_specific":  # trained and evaluated on one object
+            ents = task_splits(c.task, "seen_instance")
+            e0 = next((e for e in ents if object_category is None or e.category == object_category), ents[0])
+            objects = [(e0.category, int(e0.seed))]
+        specs = make_specs(c.task, c.split, c.level, episodes, seed=seed, affordance=aff, max_steps=max_steps, objects=objects)
+        src = resolve_source("checkpoint", ckpt, c.variant, "default")
+        key = (ckpt, src.guidance, tuple(specs))
+        t0 = time.perf_counter()
+        if key in cache:
+            results = cache[key]
+        else:
+            results = run_episodes(specs, src, RunOptions(memory=mem if uses_aff else None, keep_trace=False),
+                                   workers=workers, backend=backend, address=address, progress=progress, desc=cid)
+            cache[key] = results
+        rate = rate_of(results)
+        cell = make_cell(c.table, c.task, c.variant, c.split, c.level, rate, checkpoint=ckpt, guidance=src.guidance,
+                         affordance=aff, memory=mem if uses_aff else None)
+        cell.update(id=cid, elapsed_s=time.perf_counter() - t0, episodes=[r.to_dict() for r in results])
+        cells_out.append(cell)
+        print(f"[suite] {cid}: {rate.fmt()}  (paper {cell['paper']})")
+        _write_json(str(json_path), {"cells": cells_out + [d for k, d in done.items() if k not in {x['id'] for x in cells_out}]})
+    md = suite_markdown(cells_out)
+    report = {"cells": cells_out, "elapsed_s": time.perf_counter() - t_suite,
+              "args": dict(checkpoints=checkpoints, episodes=episodes, tables=list(tables), tasks=list(tasks), pattern=pattern,
+                           memory=memory, affordance=affordance, unified_level=unified_level, seed=seed)}
+    if not dry_run:
+        _write_json(str(json_path), report)
+        md_path.write_text(md)
+        print(md)
+        print(f"wrote {json_path} and {md_path}")
+    return report
+
+
+# ---------------------------------------------------------------------------------------------- replay
+def replay(
+    file: str,
+    port: int = 9090,
+    grpc_port: int = 0,
+    bind: str = "127.0.0.1",
+    seconds: float = 0.0,
+    summary: bool = True,
+    analytics_off: bool = True,
+) -> None:
+    """Open an ``.rrd`` rollout recording in rerun's bundled web viewer (served locally; prints the URL).
+
+    The viewer is the rerun binary, run as a child process bound to ``--bind`` (loopback by default); it is
+    stopped on Ctrl-C, after ``--seconds`` (0 = until interrupted), or when this command exits.
+
+    Args:
+        file: the .rrd file.
+        port: HTTP port of the web viewer (0 = any free port).
+        grpc_port: gRPC port the viewer reads the recording from (0 = any free port).
+        bind: address to listen on; keep 127.0.0.1 unless you mean to expose it.
+        seconds: stop after this many seconds (0 = run until Ctrl-C).
+        summary: print the entities of the recording first (read with rerun's own reader).
+        analytics_off: run ``rerun analytics disable`` before starting the viewer.
+    """
+    from afford_studio.eval.rerun_log import RerunWebViewer, summarize_rrd
+
+    if not Path(file).is_file():
+        raise SystemExit(f"replay: {file}: no such file")
+    if summary:
+        print("\n".join(l for l in summarize_rrd(file).splitlines() if "_geometries/" not in l))
+    viewer = RerunWebViewer(file, bind=bind, web_port=port, grpc_port=grpc_port, analytics_off=analytics_off)
+    try:
+        url = viewer.start()
+        print(f"rerun web viewer: {url}", flush=True)
+        t0 = time.monotonic()
+        while seconds <= 0 or time.monotonic() - t0 < seconds:
+            if viewer.proc is None or viewer.proc.poll() is not None:
+                print("rerun viewer exited", file=sys.stderr)
+                break
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.stop()
+        print("viewer stopped", flush=True)
+
+
+# ---------------------------------------------------------------------------------------------- spatial map
+def spatial_map(
+    checkpoint: Optional[str] = None,
+    task: str = "PullDrawer",
+    variant: Literal["afforddp", "contact", "contact_traj", "dp3"] = "afforddp",
+    positions: int = 1000,
+    category: Optional[str] = None,
+    instance: Optional[int] = None,
+    half_extent: tuple[float, float] = (0.10, 0.20),
+    center: Optional[tuple[float, float]] = None,
+    level: Literal["easy", "median", "hard", "none"] = "easy",
+    demo_seeds: int = 30,
+    demo_level: Literal["easy", "median", "hard", "none"] = "easy",
+    demo_positions: Optional[str] = None,
+    affordance: AffordanceChoice = "transfer",
+    memory: Optional[str] = None,
+    guidance: Guidance = "default",
+    controller: Controller = "checkpoint",
+    seed: int = 0,
+    workers: int = 1,
+    backend: Backend = "process",
+    address: Optional[str] = None,
+    max_steps: int = 0,
+    out: str = "spatial_map.png",
+    json: Optional[str] = None,
+    render: Literal["auto", "on", "off"] = "auto",
+    progress: bool = True,
+) -> dict:
+    """Spatial generalization map: the object at many random positions, success per position, PNG scatter.
+
+    The object (default: the task's first training object) is placed with its frame origin at positions drawn
+    uniformly in ``center +- half_extent`` (world x, y; default centre = its nominal position); robot and yaw
+    noise follow ``--level``. The training demonstrations' object positions are overlaid: read from
+    ``--demo-positions`` (a JSON list of [x, y] or an eval/dataset JSON with ``object_xy`` entries) or
+    recomputed for noise seeds ``0..demo_seeds-1`` at ``--demo-level`` (the recorder's seeds). The number of
+    successes is printed (paper: DP3 65 / 1000, AffordDP 170 / 1000 on PullDrawer).
+
+    Args:
+        checkpoint: policy checkpoint folder.
+        task: task.
+        variant: policy variant (selects guidance, see eval).
+        positions: number of object positions.
+        category: object category (default: the first training object's).
+        instance: object instance seed (default: the first training object's).
+        half_extent: half size (m) of the sampled rectangle in x and y.
+        center: centre of the rectangle (default: the object's nominal position).
+        level: noise level of everything but the object position.
+        demo_seeds: number of demo noise seeds to recompute positions for.
+        demo_level: noise level the demos were recorded at.
+        demo_positions: file with the demos' object positions.
+        affordance: transfer, gt or none.
+        memory: affordance memory folder.
+        guidance: see eval.
+        controller: checkpoint or a scripted reference.
+        seed: seed of the position draw and of episode 0.
+        workers: parallel workers.
+        backend: process, ray or serial.
+        address: Ray address.
+        max_steps: control-step limit.
+        out: PNG path.
+        json: JSON path (default: next to the PNG).
+        render: camera rendering (off: physics only, for scripted controllers with --affordance gt).
+        progress: progress bar.
+    """
+    import numpy as np
+
+    from afford_studio.assets.splits import normalize_task, task_splits
+    from afford_studio.eval.episode import EpisodeSpec, RunOptions
+    from afford_studio.eval.runner import run_episodes
+    from afford_studio.eval.spatial import plot_spatial_map, sample_positions
+    from afford_studio.eval.tables import rate_of
+
+    task = normalize_task(task)
+    ents = task_splits(task, "seen_instance")
+    e0 = next((e for e in ents if (category is None or e.category == category) and (instance is None or e.seed == instance)), None)
+    if e0 is None:
+        raise SystemExit(f"spatial-map: no training object {category}-{instance} for {task}")
+    nominal = _nominal_object_xy(task, e0)
+    c = np.asarray(center if center is not None else nominal, dtype=float)
+    xy = sample_positions(positions, c, half_extent, seed=seed)
+    src = resolve_source(controller, checkpoint, variant, guidance)
+    uses_aff = controller == "checkpoint" and variant != "dp3"
+    if affordance == "transfer" and uses_aff and not memory:
+        raise SystemExit("spatial-map: --affordance transfer needs --memory DIR (or --affordance gt)")
+    specs = [EpisodeSpec(task=task, category=e0.category, instance=int(e0.seed), split="seen_instance", level=level,
+                         seed=seed + i, part=e0.part, affordance=affordance if uses_aff else "none",
+                         object_xy=(float(p[0]), float(p[1])), max_steps=max_steps, episode=i) for i, p in enumerate(xy)]
+    t0 = time.perf_counter()
+    results = run_episodes(specs, src, RunOptions(memory=memory, keep_trace=False, render=render), workers=workers, backend=backend,
+                           address=address, progress=progress, desc=f"spatial {task}")
+    succ = np.array([r.success and not r.error for r in results])
+    demos = _demo_positions(task, e0, demo_positions, demo_seeds, demo_level)
+    label = variant if controller == "checkpoint" else controller
+    png = plot_spatial_map(xy, succ, out, demos, title=f"{task} {e0.object_id} {label}")
+    rate = rate_of(results)
+    paper = {"dp3": 65, "afforddp": 170}.get(variant) if task == "PullDrawer" and controller == "checkpoint" else None
+    report = {"task": task, "object": e0.object_id, "variant": label, "checkpoint": checkpoint, "positions": xy.tolist(),
+              "success": succ.tolist(), "successes": int(succ.sum()), "n": len(succ), "rate": rate.to_dict(),
+              "paper_successes_of_1000": paper, "demo_positions": None if demos is None else np.asarray(demos).tolist(),
+              "center": c.tolist(), "half_extent": list(half_extent), "elapsed_s": time.perf_counter() - t0,
+              "errors": sum(bool(r.error) for r in results), "png": png}
+    jp = json or str(Path(out).with_suffix(".json"))
+    _write_json(jp, report)
+    print(f"{task} {e0.object_id} {label}: {int(succ.sum())} successes of {len(succ)} positions ({rate.fmt()})"
+          + (f"; paper {paper} of 1000" if paper is not None else ""))
+    print(f"wrote {png} and {jp}")
+    return report
+
+
+def _nominal_object_xy(task: str, entry) -> tuple[float, float]:
+    from afford_studio.assets.catalog import get_asset
+    from afford_studio.sim.tasks import nominal_object_pose
+
+    inst = get_asset(entry.category, entry.seed)
+    T = nominal_object_pose(inst, inst.part(entry.part))
+    return float(T[0, 3]), float(T[1, 3])
+
+
+def _demo_positions(task: str, entry, path: str | None, n: int, level: str):
+    """Object x, y of the training demos: from a file, or recomputed from the recorder's noise seeds."""
+    import numpy as np
+
+    if path:
+        d = json.loads(Path(path).read_text())
+        if isinstance(d, dict):
+            d = d.get("demo_positions") or [e.get("object_xy") for e in d.get("episodes", []) if e.get("object_xy")]
+        return np.asarray(d, dtype=float).reshape(-1, 2)
+    if n <= 0:
+        return None
+    from afford_studio.sim.scene import SimConfig
+    from afford_studio.sim.tasks import TaskEnv
+
+    env = TaskEnv(task, entry, level=level, seed=0, sim_config=SimConfig(render="off"), n_points=16)
+    out = []
+    for s in range(n):
+        env.reset(seed=s)
+        out.append(env.object_pose[:2, 3].copy())
+    env.close()
+    return np.asarray(out)

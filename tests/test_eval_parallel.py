@@ -1,0 +1,62 @@
+"""Parallel backends: the spawn process pool and Ray return the same per-episode results as a serial run.
+
+The Ray test starts its own small local instance (2 CPUs, no dashboard) and shuts it down."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from afford_studio.eval.episode import PolicySource, RunOptions
+from afford_studio.eval.parallel import Progress, run_many
+from afford_studio.eval.runner import make_specs, run_episodes
+
+PHYS = RunOptions(render="off", keep_trace=True)
+
+
+def _specs():
+    # two tasks, two objects, short episodes: oracle (succeeds quickly on PullDrawer) and hard noise
+    a = make_specs("PullDrawer", "seen_instance", "median", 2, seed=11, affordance="gt")
+    b = make_specs("OpenDoor", "unseen_instance", "hard", 1, seed=4, affordance="gt", max_steps=60)
+    return a + b
+
+
+def test_run_many_orders_results_and_reports_progress():
+    seen: list[Progress] = []
+    out = run_many(abs, [-3, 2, -1], backend="serial", progress=False, callback=seen.append,
+                   success_of=lambda r: r > 1)
+    assert out == [3, 2, 1]
+    assert [p.done for p in seen] == [1, 2, 3] and seen[-1].successes == 2 and seen[-1].total == 3
+    with pytest.raises(ValueError):
+        run_many(abs, [1], backend="nope")
+
+
+@pytest.fixture(scope="module")
+def serial_results():
+    return run_episodes(_specs(), PolicySource(kind="oracle"), dataclasses.replace(PHYS, threads=1),
+                        backend="serial", progress=False)
+
+
+def _same(res, ref):
+    for a, b in zip(res, ref):
+        assert a.error is None, a.error
+        assert a.outcome() == b.outcome(), (a.outcome(), b.outcome())
+        assert a.joints == b.joints, f"{a.spec.key()}: joint traces differ"
+    assert len(res) == len(ref)
+
+
+def test_process_pool_matches_serial(serial_results):
+    res = run_episodes(_specs(), PolicySource(kind="oracle"), PHYS, workers=2, backend="process", progress=False)
+    _same(res, serial_results)
+    assert res[0].success and res[1].success  # the oracle on PullDrawer seen instances
+
+
+def test_ray_matches_process(serial_results):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        res = run_episodes(_specs(), PolicySource(kind="oracle"), PHYS, workers=2, backend="ray", progress=False)
+    finally:
+        ray.shutdown()
+    _same(res, serial_results)
