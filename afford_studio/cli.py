@@ -17,6 +17,8 @@ COMMANDS: dict[str, str] = {
     "replay": "afford_studio.eval.commands:replay",
     "spatial-map": "afford_studio.eval.commands:spatial_map",
     "prepare": "afford_studio.workspace:prepare",
+    "train": "afford_studio.policy.commands:train",
+    "bench-policy": "afford_studio.policy.commands:bench_policy",
 }
 
 

@@ -1,0 +1,231 @@
+"""Checkpoint files of a training run and ``load_policy``.
+
+Run directory layout (written by ``afford_studio.policy.train``; every file is written to a temporary
+name first and moved into place with ``os.replace``):
+
+    run.json                      config + data path of the run (checked on resume)
+    latest.json                   {"checkpoint": "checkpoints/step_0000500", "step": 500}
+    checkpoints/step_XXXXXXX/     one complete training state:
+        model.safetensors         raw weights (normalizer statistics included)
+        ema.safetensors           EMA weights (what is deployed)
+        optimizer.pt              {"optimizer": ..., "lr_scheduler": ...}: tensors and plain Python
+                                  values only, loads with ``torch.load(weights_only=True)``
+        train_state.safetensors   per-step training loss (S,)
+        state.json                step, epoch, config, EMA step, library versions
+    policy.safetensors            EMA weights of the latest checkpoint, config JSON in the metadata
+    policy.json                   the same config, step, source checkpoint (human readable)
+    loss.png                      training curve
+
+No pickles: only safetensors, JSON, and the weights-only torch format for the optimizer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, safe_open, save_file
+
+from afford_studio.policy.config import PolicyConfig
+from afford_studio.policy.policy import AffordancePolicy
+
+FORMAT = "afford_studio.policy/1"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, corrupt, or does not fit the requested policy (message names the file)."""
+
+
+# ---------------------------------------------------------------------- atomic writes
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def _tmp_path(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def atomic_save_safetensors(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None) -> None:
+    path = Path(path)
+    tmp = _tmp_path(path)
+    try:
+        save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp), metadata=metadata)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def atomic_torch_save(path: Path, obj: Any) -> None:
+    path = Path(path)
+    tmp = _tmp_path(path)
+    try:
+        torch.save(obj, str(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+# ---------------------------------------------------------------------- reading
+def read_json(path: Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"missing file {path}")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"corrupt JSON file {path}: {e}") from e
+
+
+def read_safetensors(path: Path, device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"missing file {path}")
+    try:
+        return load_file(str(path), device=str(device))
+    except (SafetensorError, OSError, ValueError) as e:
+        raise CheckpointError(f"corrupt safetensors file {path}: {e}") from e
+
+
+def safetensors_metadata(path: Path) -> dict[str, str]:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"missing file {path}")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return dict(f.metadata() or {})
+    except (SafetensorError, OSError, ValueError) as e:
+        raise CheckpointError(f"corrupt safetensors file {path}: {e}") from e
+
+
+def read_torch(path: Path, device: str | torch.device = "cpu") -> Any:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"missing file {path}")
+    try:
+        return torch.load(str(path), map_location=device, weights_only=True)
+    except Exception as e:  # unpickling errors come in many types
+        raise CheckpointError(f"corrupt or unsafe torch file {path}: {e}") from e
+
+
+def config_from(d: dict, source: Path) -> PolicyConfig:
+    try:
+        return PolicyConfig.from_dict(d)
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{source}: the stored policy config is invalid: {e}") from e
+
+
+def check_state(model: torch.nn.Module, state: dict[str, torch.Tensor], source: Path) -> None:
+    """Raise ``CheckpointError`` listing missing/unexpected/mis-shaped keys of ``state`` for ``model``."""
+    expected = model.state_dict()
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    shapes = [
+        f"{k}: file {tuple(state[k].shape)} vs policy {tuple(v.shape)}"
+        for k, v in expected.items()
+        if k in state and tuple(state[k].shape) != tuple(v.shape)
+    ]
+    if missing or unexpected or shapes:
+        parts = []
+        if shapes:
+            parts.append(f"{len(shapes)} shape mismatches ({'; '.join(shapes[:4])})")
+        if missing:
+            parts.append(f"{len(missing)} missing keys ({', '.join(missing[:4])})")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected keys ({', '.join(unexpected[:4])})")
+        raise CheckpointError(f"{source} does not fit the policy built from its config: " + "; ".join(parts))
+
+
+def load_state_checked(model: torch.nn.Module, state: dict[str, torch.Tensor], source: Path) -> None:
+    """``model.load_state_dict(state)`` after :func:`check_state`."""
+    check_state(model, state, source)
+    model.load_state_dict(state, strict=True)
+
+
+# ---------------------------------------------------------------------- loading a policy
+def resolve_weights(path: Path, ema: bool = True) -> tuple[Path, PolicyConfig]:
+    """Find the weights file and config for ``path`` (a run dir, a checkpoint dir or a .safetensors file)."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint at {path} (the path does not exist)")
+    if path.is_file():
+        meta = safetensors_metadata(path)
+        if "config" in meta:
+            return path, config_from(json.loads(meta["config"]), path)
+        side = path.parent / "state.json"
+        if side.is_file():
+            return path, config_from(read_json(side)["config"], side)
+        raise CheckpointError(f"{path} carries no policy config (no 'config' metadata, no state.json beside it)")
+    if (path / "state.json").is_file():  # a checkpoint directory
+        state = read_json(path / "state.json")
+        return path / ("ema.safetensors" if ema else "model.safetensors"), config_from(state["config"], path / "state.json")
+    if ema and (path / "policy.safetensors").is_file():  # a run directory
+        return resolve_weights(path / "policy.safetensors")
+    if (path / "latest.json").is_file():
+        latest = read_json(path / "latest.json")
+        return resolve_weights(path / latest["checkpoint"], ema=ema)
+    raise CheckpointError(
+        f"{path} holds no policy: expected policy.safetensors, latest.json (a run directory) or state.json "
+        "(a checkpoint directory)"
+    )
+
+
+def load_policy(
+    path: str | Path,
+    variant: str | None = None,
+    ema: bool = True,
+    device: str | torch.device | None = None,
+    expect: dict[str, Any] | None = None,
+) -> AffordancePolicy:
+    """Load a trained policy (EMA weights by default) in eval mode.
+
+    ``path``: a run directory (its ``policy.safetensors``, else its latest checkpoint), a checkpoint
+    directory, or a ``.safetensors`` file with the config in its metadata. ``variant``: raise
+    ``CheckpointError`` unless the checkpoint is that variant. ``expect``: other config fields that must
+    match (e.g. ``{"n_obs": 2, "horizon": 16}``). ``device``: default CUDA when available.
+    """
+    weights, cfg = resolve_weights(Path(path), ema=ema)
+    if variant is not None and cfg.variant != variant:
+        raise CheckpointError(
+            f"{weights} is a {cfg.variant!r} policy, expected {variant!r}"
+            + (" (afforddp and contact_traj share one network; pass variant=None to load it anyway)"
+               if {cfg.variant, variant} == {"afforddp", "contact_traj"} else "")
+        )
+    for k, v in (expect or {}).items():
+        have = getattr(cfg, k, None)
+        if isinstance(have, tuple):
+            v = tuple(v)
+        if have != v:
+            raise CheckpointError(f"{weights}: config field {k} is {have!r}, expected {v!r}")
+    if device is None:
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    policy = AffordancePolicy(cfg)
+    load_state_checked(policy, read_safetensors(weights), weights)
+    return policy.to(device).eval()
+
+
+def policy_metadata(cfg: PolicyConfig, step: int) -> dict[str, str]:
+    return {"format": FORMAT, "config": json.dumps(cfg.to_dict()), "step": str(step)}

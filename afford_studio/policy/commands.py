@@ -1,0 +1,103 @@
+"""CLI entry points of the policy layer (``afford-studio train`` and ``afford-studio bench-policy``)."""
+
+from __future__ import annotations
+
+import json as _json
+from pathlib import Path
+from typing import Literal
+
+from afford_studio.policy.config import Variant
+
+
+def train(
+    data: Path,
+    out: Path,
+    variant: Variant = "afforddp",
+    preset: Literal["cpu", "paper"] = "cpu",
+    steps: int | None = None,
+    epochs: int | None = None,
+    batch_size: int | None = None,
+    n_points: int | None = None,
+    lr: float | None = None,
+    seed: int | None = None,
+    checkpoint_every: int | None = None,
+    normalize_affordance: bool | None = None,
+    device: str | None = None,
+    threads: int | None = None,
+    stop_at: int | None = None,
+    progress: bool = True,
+) -> None:
+    """Train a policy on a collected zarr dataset; rerunning the same command resumes from the last checkpoint.
+
+    Args:
+        data: the collector's zarr replay buffer (data/point_cloud, state, action, contact, trajectory).
+        out: run directory (checkpoints/, policy.safetensors, loss.png); an existing run there is resumed.
+        variant: afforddp (contact + trajectory, guided at inference), contact_traj, contact, or dp3.
+        preset: cpu (small, minutes on 2 cores) or paper (the paper's sizes; needs a GPU).
+        steps: total optimizer steps (overrides the preset; takes precedence over epochs).
+        epochs: total epochs (used when steps is not given and the preset counts epochs).
+        batch_size: override the preset's batch size.
+        n_points: points per cloud (the dataset must hold at least this many; a prefix is used).
+        lr: override the learning rate.
+        seed: run seed (weights, batch order, noise).
+        checkpoint_every: checkpoint period in optimizer steps.
+        normalize_affordance: min-max normalize the affordance (the release fed it raw).
+        device: cuda or cpu (default: cuda when available).
+        threads: torch CPU threads (default: torch's choice).
+        stop_at: stop after this many total steps (a planned interruption; rerun to continue).
+        progress: show a tqdm progress bar.
+    """
+    import torch
+
+    from afford_studio.policy.config import preset as make_preset
+    from afford_studio.policy.train import train_policy
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    overrides = {
+        k: v
+        for k, v in dict(
+            batch_size=batch_size, n_points=n_points, lr=lr, seed=seed, checkpoint_every=checkpoint_every,
+            normalize_affordance=normalize_affordance,
+        ).items()
+        if v is not None
+    }
+    if steps is not None:
+        overrides["max_steps"] = steps
+    elif epochs is not None:
+        overrides.update(epochs=epochs, max_steps=None)
+    cfg = make_preset(preset, variant, **overrides)
+    result = train_policy(cfg, data, out, device=device, stop_at=stop_at, progress=progress)
+    state = "resumed from step %d, " % result.resumed_from if result.resumed_from else ""
+    print(
+        f"{state}{result.step}/{result.total_steps} steps, final loss {result.final_loss:.4f}, "
+        f"{result.seconds:.0f} s; policy: {result.policy_path}; curve: {Path(out) / 'loss.png'}"
+    )
+
+
+def bench_policy(
+    json: Path | None = None,
+    preset: Literal["cpu", "paper"] = "cpu",
+    threads: int = 2,
+    repeats: int = 20,
+    device: str = "cpu",
+) -> dict:
+    """Batch-1 latency of point encoding + DDIM sampling, unguided vs guided (targets: ratio <= 1.3, unguided <= 50 ms).
+
+    Args:
+        json: write the numbers to this JSON file too.
+        preset: which policy size to time (untrained weights; latency does not depend on them).
+        threads: torch CPU threads.
+        repeats: timed repetitions per mode (median reported).
+        device: cpu or cuda.
+    """
+    from afford_studio.policy.bench import run_bench
+
+    res = run_bench(preset=preset, threads=threads, repeats=repeats, device=device)
+    text = _json.dumps(res, indent=2)
+    print(text)
+    if json is not None:
+        from afford_studio.policy.checkpoint import atomic_write_json
+
+        atomic_write_json(Path(json), res)
+    return res

@@ -1,0 +1,289 @@
+"""Configuration dataclasses of the policy layer: the network/training config and the guidance config.
+
+Two presets of :class:`PolicyConfig` exist (:func:`preset`):
+
+``paper``  the AffordDP paper table (METHOD.md section 5): 4096 points, horizon 16, 2 observation steps,
+           8 action steps, U-Net 512/1024/2048, step embedding 128, kernel 5, 8 groups, batch 128,
+           4000 epochs, 500 train timesteps (squaredcos_cap_v2), 10 DDIM steps, AdamW lr 1e-4 wd 1e-6
+           betas (0.95, 0.999), cosine schedule with 500 warm-up steps, EMA power 0.75 max 0.9999, no
+           gradient clipping (as in the DP3 code the release builds on). ~255 M parameters; GPU only.
+
+``cpu``    sized so one task trains on 2 CPU cores in well under an hour and batch-1 inference (point
+           encoding + 10 DDIM steps) stays well below 50 ms:
+           512 points (DP3's MetaWorld setting), horizon 16, n_obs 2, n_action 8 (the paper's horizon
+           layout), U-Net 64/128/256, step embedding 64, kernel 5, 8 groups (~2.1 M parameters),
+           batch 64, 6000 optimizer steps (measured ~0.25 s/step on 2 cores -> ~25 min), 200 warm-up
+           steps, checkpoint every 500 steps, gradient clipping at 1.0. Same diffusion settings as
+           ``paper`` (500 train timesteps, 10 inference steps, squaredcos_cap_v2, epsilon, clip_sample).
+
+The variant selects which conditions enter the network:
+
+``afforddp``      point cloud + state + contact point + trajectory, guidance on by default at inference
+``contact_traj``  the same network, guidance off by default (the paper's "+ trajectory" ablation)
+``contact``       point cloud + state + contact point (the "contact only" ablation)
+``dp3``           point cloud + state (the DP3 baseline; affordance inputs are ignored)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Literal
+
+Variant = Literal["afforddp", "contact", "contact_traj", "dp3"]
+VARIANTS: tuple[str, ...] = ("afforddp", "contact", "contact_traj", "dp3")
+
+
+@dataclass
+class GuidanceConfig:
+    """Adaptive affordance guidance (METHOD.md section 6) applied inside eta=1 DDIM sampling.
+
+    Passing any ``GuidanceConfig`` to ``AffordancePolicy.predict`` switches the sampler to the stochastic
+    (eta = 1) DDIM / DSG form; with ``enabled=False`` (or when no horizon step lies within ``theta``) the
+    update is exactly the plain eta = 1 DDIM step with the same random draws, so "guided" and "unguided"
+    runs with one seed differ only where guidance acted. ``predict(guidance=None)`` instead runs the
+    deterministic eta = 0 DDIM of Diffusion Policy / DP3.
+    """
+
+    enabled: bool = True
+    theta: float = 0.05
+    """Gate radius in metres: a horizon step contributes ||p_ee - c|| to L_g only if that norm is < theta
+    (the paper's gate; the release stores 0.15 and 0.05 but never gates)."""
+    rate: float = 0.5
+    """g, the mix between the stochastic DDIM offset (0) and the guidance direction (1); release 0.5."""
+    every: int = 1
+    """Apply guidance on every ``every``-th DDIM iteration (counted from ``first_step``)."""
+    first_step: int = 0
+    """First DDIM iteration index (0 = the noisiest step) at which guidance may act."""
+    last_step: int | None = None
+    """Guidance acts on iterations ``first_step <= i < last_step`` (None = through the end)."""
+    n_mode: Literal["TD", "D"] = "TD"
+    """Radius r = sqrt(n) sigma_k and the norms of the DSG step taken over the whole (horizon x 9)
+    sample per batch item ("TD", DSG) or per horizon row with n = 9 ("D", the release)."""
+    grad_through: Literal["x0", "network"] = "x0"
+    """"x0": gradient of L_g through a0_hat with eps held fixed (release, cheap); "network": through the
+    U-Net as well (DSG; one extra forward+backward on guided iterations)."""
+    horizon_start: int = 0
+    """First horizon index whose TCP position may enter L_g."""
+    horizon_stop: int | None = None
+    """Horizon indices ``horizon_start <= h < horizon_stop`` may enter L_g (None = to the end)."""
+    open_gripper_only: bool = False
+    """Extension (not in the paper): only gate in steps whose predicted finger opening (sum of the two
+    finger joints) is above ``open_width``, i.e. approach steps, so post-grasp steps are not pulled back."""
+    open_width: float = 0.06
+
+    def validate(self, horizon: int, n_inference_steps: int) -> None:
+        if self.theta < 0:
+            raise ValueError(f"GuidanceConfig.theta must be >= 0, got {self.theta}")
+        if not 0.0 <= self.rate <= 1.0:
+            raise ValueError(f"GuidanceConfig.rate must be in [0, 1], got {self.rate}")
+        if self.every < 1:
+            raise ValueError(f"GuidanceConfig.every must be >= 1, got {self.every}")
+        if self.n_mode not in ("TD", "D"):
+            raise ValueError(f"GuidanceConfig.n_mode must be 'TD' or 'D', got {self.n_mode!r}")
+        if self.grad_through not in ("x0", "network"):
+            raise ValueError(f"GuidanceConfig.grad_through must be 'x0' or 'network', got {self.grad_through!r}")
+        stop = horizon if self.horizon_stop is None else self.horizon_stop
+        if not 0 <= self.horizon_start < stop <= horizon:
+            raise ValueError(f"guidance horizon range [{self.horizon_start}, {stop}) outside [0, {horizon})")
+        last = n_inference_steps if self.last_step is None else self.last_step
+        if not 0 <= self.first_step <= last:
+            raise ValueError(f"guidance step range [{self.first_step}, {last}) is invalid")
+
+    def applies_at(self, i: int, n_inference_steps: int) -> bool:
+        """Whether guidance may act at DDIM iteration ``i`` (0 = first, noisiest)."""
+        last = n_inference_steps if self.last_step is None else self.last_step
+        return self.enabled and self.first_step <= i < last and (i - self.first_step) % self.every == 0
+
+
+@dataclass
+class PolicyConfig:
+    """Everything that defines a policy network and its training run (saved with every checkpoint)."""
+
+    variant: Variant = "afforddp"
+    # ---- observation / action layout
+    n_points: int = 512
+    horizon: int = 16
+    n_obs: int = 2
+    n_action: int = 8
+    action_dim: int = 9
+    state_dim: int = 16
+    traj_len: int = 8
+    # ---- encoders
+    point_feat: int = 64
+    state_feat: int = 64
+    contact_feat: int = 64
+    traj_feat: int = 64
+    traj_heads: int = 4
+    traj_layers: int = 4
+    traj_dropout: float = 0.1
+    traj_positions: Literal["sinusoidal", "learned"] = "sinusoidal"
+    # ---- U-Net
+    down_dims: tuple[int, ...] = (64, 128, 256)
+    step_embed_dim: int = 64
+    kernel_size: int = 5
+    n_groups: int = 8
+    # ---- diffusion
+    train_timesteps: int = 500
+    inference_steps: int = 10
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: bool = True
+    # ---- normalization
+    normalize_affordance: bool = False
+    """Release quirk: the affordance went into the network in raw world coordinates (like the point
+    cloud, which is never normalized). True: min-max normalize contact and trajectory with one shared
+    per-axis (x, y, z) range fitted over all contact and trajectory points."""
+    # ---- optimization
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    betas: tuple[float, float] = (0.95, 0.999)
+    batch_size: int = 64
+    epochs: int | None = None
+    """Total epochs; used only when ``max_steps`` is None (the paper counts epochs)."""
+    max_steps: int | None = 6000
+    """Total optimizer steps (takes precedence over ``epochs``)."""
+    warmup_steps: int = 200
+    ema_power: float = 0.75
+    ema_inv_gamma: float = 1.0
+    ema_min: float = 0.0
+    ema_max: float = 0.9999
+    grad_clip: float | None = 1.0
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 2
+    seed: int = 0
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def use_contact(self) -> bool:
+        return self.variant in ("afforddp", "contact", "contact_traj")
+
+    @property
+    def use_traj(self) -> bool:
+        return self.variant in ("afforddp", "contact_traj")
+
+    @property
+    def obs_feat_dim(self) -> int:
+        """Feature width of one observation step (256 for afforddp with the default widths)."""
+        return (
+            self.point_feat
+            + self.state_feat
+            + (self.contact_feat if self.use_contact else 0)
+            + (self.traj_feat if self.use_traj else 0)
+        )
+
+    @property
+    def global_cond_dim(self) -> int:
+        return self.obs_feat_dim * self.n_obs
+
+    def default_guidance(self) -> GuidanceConfig | None:
+        """The guidance this variant is evaluated with: on for ``afforddp``, None (eta=0 DDIM) otherwise."""
+        return GuidanceConfig() if self.variant == "afforddp" else None
+
+    def total_steps(self, batches_per_epoch: int) -> int:
+        if self.max_steps is not None:
+            return int(self.max_steps)
+        if self.epochs is None:
+            raise ValueError("PolicyConfig needs max_steps or epochs")
+        return int(self.epochs) * max(1, batches_per_epoch)
+
+    def validate(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown policy variant {self.variant!r}; choose one of {VARIANTS}")
+        if self.n_obs < 1 or self.n_action < 1 or self.n_obs - 1 + self.n_action > self.horizon:
+            raise ValueError(
+                f"need n_obs - 1 + n_action <= horizon, got n_obs={self.n_obs} n_action={self.n_action} "
+                f"horizon={self.horizon}"
+            )
+        factor = 2 ** (len(self.down_dims) - 1)
+        if self.horizon % factor:
+            raise ValueError(f"horizon {self.horizon} must be divisible by {factor} for down_dims {self.down_dims}")
+        for d in self.down_dims:
+            if d % self.n_groups:
+                raise ValueError(f"U-Net width {d} not divisible by n_groups {self.n_groups}")
+        if self.traj_feat % self.traj_heads:
+            raise ValueError(f"traj_feat {self.traj_feat} not divisible by traj_heads {self.traj_heads}")
+        if self.step_embed_dim % 2:
+            raise ValueError("step_embed_dim must be even")
+        if not 1 <= self.inference_steps <= self.train_timesteps:
+            raise ValueError("need 1 <= inference_steps <= train_timesteps")
+
+    # ------------------------------------------------------------------ (de)serialization
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["down_dims"] = list(self.down_dims)
+        d["betas"] = list(self.betas)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "PolicyConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown PolicyConfig fields {sorted(unknown)}")
+        d = dict(d)
+        if "down_dims" in d:
+            d["down_dims"] = tuple(int(x) for x in d["down_dims"])
+        if "betas" in d:
+            d["betas"] = tuple(float(x) for x in d["betas"])
+        cfg = cls(**d)
+        cfg.validate()
+        return cfg
+
+    def replace(self, **kw: Any) -> "PolicyConfig":
+        cfg = dataclasses.replace(self, **kw)
+        cfg.validate()
+        return cfg
+
+
+def preset(name: Literal["cpu", "paper"], variant: Variant = "afforddp", **overrides: Any) -> PolicyConfig:
+    """A named preset (see the module docstring) with ``variant`` and any field overrides applied."""
+    if name == "cpu":
+        cfg = PolicyConfig(variant=variant)
+    elif name == "paper":
+        cfg = PolicyConfig(
+            variant=variant,
+            n_points=4096,
+            horizon=16,
+            n_obs=2,
+            n_action=8,
+            down_dims=(512, 1024, 2048),
+            step_embed_dim=128,
+            batch_size=128,
+            epochs=4000,
+            max_steps=None,
+            warmup_steps=500,
+            grad_clip=None,
+            checkpoint_every=5000,
+        )
+    else:
+        raise ValueError(f"unknown preset {name!r}; choose 'cpu' or 'paper'")
+    return cfg.replace(**overrides)
+
+
+def tiny_config(variant: Variant = "afforddp", **overrides: Any) -> PolicyConfig:
+    """A very small config for unit tests and smoke runs (seconds on a CPU)."""
+    base = dict(
+        variant=variant,
+        n_points=64,
+        horizon=8,
+        n_obs=2,
+        n_action=4,
+        point_feat=32,
+        state_feat=32,
+        contact_feat=32,
+        traj_feat=32,
+        traj_heads=4,
+        traj_layers=1,
+        down_dims=(32, 64),
+        step_embed_dim=32,
+        n_groups=8,
+        batch_size=16,
+        max_steps=200,
+        warmup_steps=10,
+        checkpoint_every=50,
+    )
+    base.update(overrides)
+    cfg = PolicyConfig(**base)
+    cfg.validate()
+    return cfg
+

@@ -1,0 +1,122 @@
+"""A minimal in-memory windowed dataset over the collector's zarr replay buffer.
+
+Layout (zarr v3 group, Diffusion Policy's replay-buffer layout):
+``data/point_cloud`` (T, N, 3), ``data/state`` (T, 16), ``data/action`` (T, 9), ``data/contact`` (T, 3),
+``data/trajectory`` (T, 8, 3), ``meta/episode_ends`` (E,) exclusive cumulative ends. When the root attribute ``committed_episodes``
+exists (the collector's commit marker) only that many episodes are read; rows past them are ignored.
+
+Windows follow Diffusion Policy's SequenceSampler: a window of ``horizon`` frames may start up to
+``n_obs - 1`` frames before an episode's first frame and end up to ``n_action - 1`` frames after its last;
+the missing frames repeat the episode's edge frame. Observations are the window's first ``n_obs`` frames,
+actions all ``horizon`` frames. When the stored clouds have more than ``n_points`` points the first
+``n_points`` are kept: a prefix of a farthest-point-sampled set is itself farthest-point sampled.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+REQUIRED_KEYS = ("data/point_cloud", "data/state", "data/action", "data/contact", "data/trajectory", "meta/episode_ends")
+
+
+def window_indices(episode_ends: np.ndarray, horizon: int, pad_before: int, pad_after: int) -> np.ndarray:
+    """Frame indices (W, horizon) of every window, edge-padded inside its episode."""
+    rows = []
+    start = 0
+    for end in np.asarray(episode_ends, dtype=np.int64):
+        length = int(end) - start
+        if length <= 0:
+            start = int(end)
+            continue
+        for s in range(-pad_before, length - horizon + pad_after + 1):
+            rows.append(start + np.clip(np.arange(s, s + horizon), 0, length - 1))
+        start = int(end)
+    if not rows:
+        raise ValueError(f"no windows of horizon {horizon} in episodes ending at {list(episode_ends)}")
+    return np.stack(rows).astype(np.int64)
+
+
+class WindowDataset(Dataset):
+    """Horizon windows of a replay buffer, all arrays held in memory as torch tensors.
+
+    ``__getitem__`` returns ``dict(obs=dict(point_cloud (n_obs, N, 3), state (n_obs, 16)),
+    affordance=dict(contact (3,), trajectory (L, 3)), action (horizon, 9))``; ``batch(idx)`` returns the
+    same with a leading batch axis, gathered without Python loops (used by the trainer).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        horizon: int,
+        n_obs: int,
+        n_action: int,
+        n_points: int | None = None,
+        episodes: list[int] | None = None,
+    ):
+        import zarr
+
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"dataset {path} does not exist")
+        root = zarr.open_group(str(path), mode="r")
+        missing = [k for k in REQUIRED_KEYS if k not in root]
+        if missing:
+            raise KeyError(f"dataset {path} lacks {missing} (needs {list(REQUIRED_KEYS)})")
+        ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
+        committed = root.attrs.get("committed_episodes")  # the collector's commit marker, when present
+        if committed is not None:
+            ends = ends[: int(committed)]
+        if len(ends) == 0:
+            raise ValueError(f"dataset {path} holds no (committed) episodes")
+        total = int(ends[-1])
+        arrays = {k.split("/")[1]: np.asarray(root[k][:total], dtype=np.float32) for k in REQUIRED_KEYS[:-1]}
+        for k, a in arrays.items():
+            if a.shape[0] != total:
+                raise ValueError(f"{path}: data/{k} has {a.shape[0]} frames but episode_ends ends at {total}")
+        if n_points is not None:
+            n_have = arrays["point_cloud"].shape[1]
+            if n_have < n_points:
+                raise ValueError(f"{path}: clouds have {n_have} points, the policy needs {n_points}")
+            arrays["point_cloud"] = np.ascontiguousarray(arrays["point_cloud"][:, :n_points])
+        if episodes is not None:  # keep a subset of episodes (e.g. a train/val split)
+            starts = np.concatenate([[0], ends[:-1]])
+            keep = np.concatenate([np.arange(starts[e], ends[e]) for e in episodes])
+            arrays = {k: a[keep] for k, a in arrays.items()}
+            ends = np.cumsum([ends[e] - starts[e] for e in episodes]).astype(np.int64)
+
+        self.path = path
+        self.horizon, self.n_obs, self.n_action = horizon, n_obs, n_action
+        self.episode_ends = ends
+        self.arrays = {k: torch.from_numpy(a) for k, a in arrays.items()}
+        self.index = torch.from_numpy(window_indices(ends, horizon, n_obs - 1, n_action - 1))  # (W, horizon)
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.episode_ends)
+
+    def __len__(self) -> int:
+        return self.index.shape[0]
+
+    def batch(self, idx: torch.Tensor) -> dict:
+        """Windows ``idx`` (B,) stacked: obs point_cloud (B, n_obs, N, 3), state (B, n_obs, 16),
+        affordance contact (B, 3), trajectory (B, L, 3), action (B, horizon, 9)."""
+        frames = self.index[idx]  # (B, horizon)
+        obs_frames = frames[:, : self.n_obs]  # (B, n_obs)
+        a = self.arrays
+        return dict(
+            obs=dict(point_cloud=a["point_cloud"][obs_frames], state=a["state"][obs_frames]),
+            affordance=dict(contact=a["contact"][frames[:, 0]], trajectory=a["trajectory"][frames[:, 0]]),
+            action=a["action"][frames],
+        )
+
+    def __getitem__(self, i: int) -> dict:
+        b = self.batch(torch.tensor([i]))
+        return dict(
+            obs={k: v[0] for k, v in b["obs"].items()},
+            affordance={k: v[0] for k, v in b["affordance"].items()},
+            action=b["action"][0],
+        )

@@ -1,0 +1,133 @@
+"""Adaptive affordance guidance (METHOD.md section 6): a gated contact loss and the DSG update.
+
+At DDIM iteration k with noisy sample a_k and predicted noise eps:
+
+1. a0_hat = clip((a_k - sqrt(1 - ab_k) eps) / sqrt(ab_k)); un-normalized to joints q (T, 9);
+   p_ee = tcp_positions(q) (T, 3), differentiable (pinocchio Jacobian in the backward pass).
+2. L_g = sum over horizon steps h in the considered range of ||p_ee[h] - c|| * [||p_ee[h] - c|| < theta]
+   (optionally also only steps whose predicted gripper is open). Steps outside the gate contribute 0.
+3. Gradient of L_g:
+   * ``grad_through="x0"`` (default, release): w.r.t. a0_hat with eps held fixed. Since
+     d a0_hat / d a_k = I / sqrt(ab_k), this is the gradient w.r.t. a_k up to a positive factor, which the
+     normalization in step 4 removes. It is taken at the clipped a0_hat (the value that enters mu), so
+     clipped coordinates still receive the gradient (straight-through clip).
+   * ``grad_through="network"`` (DSG): w.r.t. a_k through a second, grad-enabled U-Net forward
+     (straight-through clip again). The gate is decided on the no-grad a0_hat first, so iterations with
+     nothing in the gate never run the extra forward.
+4. DSG step with eta = 1: mu = sqrt(ab_prev) a0_hat + sqrt(1 - ab_prev - sigma^2) eps,
+   r = sqrt(n) sigma, d* = -r grad / ||grad||, d_sample = sigma z, mix = d_sample + g (d* - d_sample),
+   a_{k-1} = mu + r mix / ||mix||. Norms (and n) are per batch item over the whole (T x 9) sample
+   (``n_mode="TD"``, DSG) or per horizon row with n = 9 (``"D"``, the release).
+   Where the gradient is exactly zero (nothing in the gate for that item, or that row in "D" mode) the
+   update is the plain eta = 1 DDIM step mu + sigma z with the same z, bit for bit. The last DDIM step has
+   sigma = 0, so guidance cannot act there (r = 0) and the result is a0_hat, as in DSG.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from afford_studio.policy.config import GuidanceConfig
+from afford_studio.policy.normalizer import LinearNormalizer
+from afford_studio.robot.torch_fk import tcp_positions
+
+
+@dataclass
+class GateResult:
+    """Gated contact loss of a batch of action sequences."""
+
+    loss: torch.Tensor  # (B,) L_g per batch item
+    dist: torch.Tensor  # (B, T) ||p_ee - c|| per horizon step
+    active: torch.Tensor  # (B, T) bool, steps inside the gate
+    tcp: torch.Tensor  # (B, T, 3) TCP positions
+
+
+def gated_contact_loss(
+    a0: torch.Tensor,  # (B, T, 9) normalized actions
+    normalizer: LinearNormalizer,
+    contact: torch.Tensor,  # (B, 3) world frame
+    cfg: GuidanceConfig,
+    base_pose: np.ndarray | torch.Tensor | None = None,
+) -> GateResult:
+    """L_g of METHOD.md section 6 (differentiable w.r.t. ``a0`` where a0 requires grad)."""
+    q = normalizer.unnormalize("action", a0)  # (B, T, 9) joints
+    tcp = tcp_positions(q, base_pose)  # (B, T, 3)
+    diff = tcp - contact[:, None, :]
+    dist = diff.square().sum(-1).clamp_min(1e-18).sqrt()  # (B, T), safe gradient at 0
+    T = a0.shape[1]
+    stop = T if cfg.horizon_stop is None else cfg.horizon_stop
+    in_range = torch.zeros(T, dtype=torch.bool, device=a0.device)
+    in_range[cfg.horizon_start : stop] = True
+    active = (dist.detach() < cfg.theta) & in_range
+    if cfg.open_gripper_only:
+        active &= (q[..., 7] + q[..., 8]).detach() > cfg.open_width
+    loss = torch.where(active, dist, torch.zeros_like(dist)).sum(-1)  # (B,)
+    return GateResult(loss=loss, dist=dist.detach(), active=active, tcp=tcp.detach())
+
+
+def dsg_update(
+    mu: torch.Tensor,  # (B, T, D) DDIM mean
+    d_sample: torch.Tensor,  # (B, T, D) sigma_k z, the stochastic DDIM offset
+    sigma: float,
+    grad: torch.Tensor,  # (B, T, D) gradient of L_g (zeros where no guidance)
+    rate: float,
+    n_mode: str,
+) -> torch.Tensor:  # (B, T, D) a_{k-1}
+    """The DSG update; exactly ``mu + d_sample`` wherever ``grad`` is zero (per item or per row)."""
+    plain = mu + d_sample
+    dims = (1, 2) if n_mode == "TD" else (2,)
+    n = mu.shape[1] * mu.shape[2] if n_mode == "TD" else mu.shape[2]
+    r = math.sqrt(n) * sigma
+    gnorm = grad.norm(dim=dims, keepdim=True)
+    has = gnorm > 0
+    d_star = -r * grad / gnorm.clamp_min(1e-30)
+    mix = d_sample + rate * (d_star - d_sample)
+    guided = mu + r * mix / mix.norm(dim=dims, keepdim=True).clamp_min(1e-30)
+    return torch.where(has, guided, plain)
+
+
+def x0_gradient(
+    a0: torch.Tensor,  # (B, T, 9) normalized, clipped a0_hat (no grad)
+    normalizer: LinearNormalizer,
+    contact: torch.Tensor,  # (B, 3)
+    cfg: GuidanceConfig,
+    base_pose=None,
+    need_grad: bool = True,
+) -> tuple[torch.Tensor | None, GateResult]:
+    """Gate at a0_hat and, if anything is active and ``need_grad``, d L_g / d a0_hat (B, T, 9)."""
+    with torch.enable_grad():
+        leaf = a0.detach().requires_grad_(True)
+        gate = gated_contact_loss(leaf, normalizer, contact, cfg, base_pose)
+        if not need_grad or not bool(gate.active.any()):
+            return None, gate
+        (grad,) = torch.autograd.grad(gate.loss.sum(), leaf)
+    return grad, gate
+
+
+def network_gradient(
+    sample: torch.Tensor,  # (B, T, D) a_k
+    eps_fn,  # callable a_k -> eps (B, T, D), differentiable
+    sqrt_ab: float,
+    sqrt_1m_ab: float,
+    clip: bool,
+    normalizer: LinearNormalizer,
+    contact: torch.Tensor,
+    cfg: GuidanceConfig,
+    base_pose=None,
+) -> torch.Tensor:
+    """d L_g / d a_k through the noise prediction network (straight-through clip of a0_hat)."""
+    with torch.enable_grad():
+        leaf = sample.detach().requires_grad_(True)
+        eps = eps_fn(leaf)
+        a0 = (leaf - sqrt_1m_ab * eps) / sqrt_ab
+        if clip:
+            a0 = a0 + (a0.clamp(-1.0, 1.0) - a0).detach()
+        gate = gated_contact_loss(a0, normalizer, contact, cfg, base_pose)
+        if not bool(gate.active.any()):
+            return torch.zeros_like(sample)
+        (grad,) = torch.autograd.grad(gate.loss.sum(), leaf)
+    return grad

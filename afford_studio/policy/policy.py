@@ -1,0 +1,260 @@
+"""``AffordancePolicy``: encoders + conditional U-Net + normalizer + DDIM sampling with optional guidance."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from afford_studio.policy.config import GuidanceConfig, PolicyConfig
+from afford_studio.policy.diffusion import ddim_mean, ddim_steps, make_scheduler, predict_x0
+from afford_studio.policy.encoders import ObservationEncoder
+from afford_studio.policy.guidance import dsg_update, gated_contact_loss, network_gradient, x0_gradient
+from afford_studio.policy.normalizer import LinearNormalizer
+from afford_studio.policy.unet import ConditionalUnet1D
+from afford_studio.robot.torch_fk import tcp_positions
+
+
+@dataclass
+class SampleTrace:
+    """Everything the sampler went through (CPU tensors; S = number of DDIM steps; joints un-normalized)."""
+
+    timesteps: torch.Tensor  # (S,) int64 train timesteps, noisiest first
+    sigma: torch.Tensor  # (S,) eta = 1 sigma_k of each step (the sampler used eta = 0 when guidance is None)
+    samples: torch.Tensor  # (S+1, B, T, 9) a_K (initial noise) ... a_0, un-normalized
+    x0: torch.Tensor  # (S, B, T, 9) a0_hat estimates (clipped), un-normalized
+    tcp: torch.Tensor  # (S+1, B, T, 3) TCP path of every intermediate sample
+    tcp_x0: torch.Tensor  # (S, B, T, 3) TCP path of every a0_hat estimate
+    dist: torch.Tensor  # (S, B, T) ||TCP(a0_hat) - c|| (NaN without a contact point)
+    active: torch.Tensor  # (S, B, T) bool, steps inside the gate (theta, horizon range) at a0_hat; all False
+    #                        when guidance is None
+    guided: torch.Tensor  # (S,) bool, iterations on which guidance was allowed to act (see ``active``)
+    loss: torch.Tensor  # (S, B) L_g at a0_hat
+    grad_norm: torch.Tensor  # (S, B) ||grad L_g|| per batch item (0 where inactive)
+
+
+@dataclass
+class PredictResult:
+    """Output of ``AffordancePolicy.predict`` (joint targets, 7 arm + 2 fingers, un-normalized)."""
+
+    action: torch.Tensor  # (B, n_action, 9) executable chunk starting at obs step n_obs - 1
+    action_full: torch.Tensor  # (B, horizon, 9) the whole predicted sequence
+    trace: SampleTrace | None = None
+
+
+def _as_tensor(x, device) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x, dtype=torch.float32).to(device)
+
+
+class AffordancePolicy(nn.Module):
+    """AffordDP / ablations / DP3 policy (variant from ``cfg.variant``).
+
+    Submodules: ``encoder`` (ObservationEncoder), ``unet`` (ConditionalUnet1D), ``normalizer``
+    (LinearNormalizer; its statistics live in the state_dict, so a checkpoint is self-contained).
+    """
+
+    def __init__(self, cfg: PolicyConfig):
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        self.encoder = ObservationEncoder(cfg)
+        self.unet = ConditionalUnet1D(
+            cfg.action_dim, cfg.global_cond_dim, cfg.down_dims, cfg.step_embed_dim, cfg.kernel_size, cfg.n_groups
+        )
+        self.normalizer = LinearNormalizer({"action": cfg.action_dim, "state": cfg.state_dim, "affordance": 3})
+        self.scheduler = make_scheduler(cfg)
+        self.register_buffer("alphas_cumprod", self.scheduler.alphas_cumprod.clone().float(), persistent=False)
+        self.steps = ddim_steps(self.scheduler, cfg.inference_steps)
+
+    @property
+    def device(self) -> torch.device:
+        return self.alphas_cumprod.device
+
+    # ------------------------------------------------------------------ normalizer
+    def fit_normalizer(self, arrays: dict[str, torch.Tensor]) -> None:
+        """Fit the normalizer from raw arrays: action (T, 9), state (T, 16), contact (T, 3), trajectory (T, L, 3)."""
+        self.normalizer.fit("action", arrays["action"])
+        self.normalizer.fit("state", arrays["state"])
+        if self.cfg.normalize_affordance:
+            pts = torch.cat([arrays["contact"].reshape(-1, 3), arrays["trajectory"].reshape(-1, 3)])
+            self.normalizer.fit("affordance", pts)
+
+    def _affordance(self, affordance: dict | None, B: int) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Raw (contact (B, 3), trajectory (B, L, 3)) as tensors on the policy's device, or None."""
+        if affordance is None:
+            return None, None
+        c = affordance.get("contact")
+        tr = affordance.get("trajectory")
+        c = None if c is None else _as_tensor(c, self.device).reshape(-1, 3)
+        tr = None if tr is None else _as_tensor(tr, self.device).reshape(-1, self.cfg.traj_len, 3)
+        if c is not None and c.shape[0] == 1 and B > 1:
+            c = c.expand(B, 3)
+        if tr is not None and tr.shape[0] == 1 and B > 1:
+            tr = tr.expand(B, -1, -1)
+        return c, tr
+
+    def encode(self, obs: dict, affordance: dict | None) -> torch.Tensor:  # -> (B, global_cond_dim)
+        """Global condition from raw observations (B, n_obs, ...) and the raw affordance."""
+        pc = obs["point_cloud"]  # (B, n_obs, N, 3)
+        state = self.normalizer.normalize("state", obs["state"])  # (B, n_obs, 16)
+        c, tr = self._affordance(affordance, pc.shape[0])
+        if self.cfg.normalize_affordance:
+            c = None if c is None else self.normalizer.normalize("affordance", c)
+            tr = None if tr is None else self.normalizer.normalize("affordance", tr)
+        return self.encoder(pc, state, c if self.cfg.use_contact else None, tr if self.cfg.use_traj else None)
+
+    # ------------------------------------------------------------------ training
+    def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Epsilon-prediction MSE on a batch of windows (``WindowDataset.batch`` layout, any device)."""
+        dev = self.device
+        obs = {k: v.to(dev) for k, v in batch["obs"].items()}
+        aff = {k: v.to(dev) for k, v in batch["affordance"].items()}
+        action = self.normalizer.normalize("action", batch["action"].to(dev))  # (B, T, 9)
+        B = action.shape[0]
+        cond = self.encode(obs, aff)
+        gen_dev = generator.device if generator is not None else dev
+        noise = torch.randn(action.shape, generator=generator, device=gen_dev).to(dev)
+        t = torch.randint(0, self.cfg.train_timesteps, (B,), generator=generator, device=gen_dev).to(dev)
+        ab = self.alphas_cumprod[t][:, None, None]
+        noisy = ab.sqrt() * action + (1 - ab).sqrt() * noise
+        pred = self.unet(noisy, t, cond)
+        return F.mse_loss(pred, noise)
+
+    # ------------------------------------------------------------------ inference
+    def _prepare_obs(self, obs: dict, affordance: dict | None) -> tuple[dict, dict | None]:
+        pc = _as_tensor(obs["point_cloud"], self.device)
+        st = _as_tensor(obs["state"], self.device)
+        if pc.ndim == 3:  # unbatched (n_obs, N, 3)
+            pc, st = pc[None], st[None]
+        if pc.shape[1] != self.cfg.n_obs or st.shape[1] != self.cfg.n_obs:
+            raise ValueError(
+                f"policy needs {self.cfg.n_obs} observation steps, got point_cloud {tuple(pc.shape)} "
+                f"state {tuple(st.shape)}"
+            )
+        if st.shape[-1] != self.cfg.state_dim:
+            raise ValueError(f"state has {st.shape[-1]} values, policy expects {self.cfg.state_dim}")
+        if pc.shape[2] > self.cfg.n_points:  # prefix of an FPS set (as in training)
+            pc = pc[:, :, : self.cfg.n_points]
+        return dict(point_cloud=pc, state=st), affordance
+
+    def _randn(self, shape, generator: torch.Generator | None) -> torch.Tensor:
+        dev = generator.device if generator is not None else self.device
+        return torch.randn(shape, generator=generator, device=dev).to(self.device)
+
+    @torch.no_grad()
+    def predict(
+        self,
+        obs: dict,
+        affordance: dict | None = None,
+        guidance: GuidanceConfig | None = None,
+        generator: torch.Generator | None = None,
+        return_trace: bool = False,
+        base_pose: np.ndarray | None = None,
+        seed: int | None = None,
+    ) -> PredictResult:
+        """Sample an action sequence.
+
+        ``obs``: point_cloud (B, n_obs, N, 3) world frame, state (B, n_obs, 16) raw (unbatched inputs get
+        B = 1). ``affordance``: contact (B, 3) and trajectory (B, L, 3), raw world frame (needed by the
+        affordance variants and by guidance). ``guidance=None``: deterministic eta = 0 DDIM (Diffusion
+        Policy / DP3); a ``GuidanceConfig``: eta = 1 DDIM with the DSG update wherever guidance acts
+        (``GuidanceConfig(enabled=False)`` is the matching unguided sampler). ``generator``/``seed`` make
+        the sample reproducible. ``base_pose``: the robot base in the world (4x4) for FK, default identity.
+        """
+        if seed is not None and generator is None:
+            generator = torch.Generator().manual_seed(seed)
+        was_training = self.training
+        self.eval()
+        try:
+            return self._predict(obs, affordance, guidance, generator, return_trace, base_pose)
+        finally:
+            self.train(was_training)
+
+    def _predict(self, obs, affordance, guidance, generator, return_trace, base_pose) -> PredictResult:
+        cfg = self.cfg
+        obs, affordance = self._prepare_obs(obs, affordance)
+        B = obs["point_cloud"].shape[0]
+        cond = self.encode(obs, affordance)  # (B, global_cond_dim)
+        contact, _ = self._affordance(affordance, B)
+        if guidance is not None:
+            guidance.validate(cfg.horizon, cfg.inference_steps)
+            if guidance.enabled and contact is None:
+                raise ValueError("guidance needs affordance['contact'] (B, 3)")
+        eta = 0.0 if guidance is None else 1.0
+        shape = (B, cfg.horizon, cfg.action_dim)
+        sample = self._randn(shape, generator)  # (B, T, 9) a_K
+
+        S = len(self.steps)
+        tr = None
+        if return_trace:
+            tr = dict(samples=[sample], x0=[], dist=[], active=[], loss=[], grad_norm=[], guided=[])
+
+        # FiLM parameters of all S steps in one pass: [(S*B, 2C, 1)] per block
+        ts = torch.tensor([s.t for s in self.steps], device=self.device).repeat_interleave(B)
+        films = self.unet.film(ts, cond.repeat(S, 1))
+
+        for i, step in enumerate(self.steps):
+            film = [f[i * B : (i + 1) * B] for f in films]
+            eps_fn = lambda a, film=film: self.unet(a, None, None, film=film)  # noqa: E731
+            eps = eps_fn(sample)  # (B, T, 9)
+            x0 = predict_x0(sample, eps, step, cfg.clip_sample)
+            mu, std = ddim_mean(x0, eps, step, eta)
+            grad = None
+            gate = None
+            guide_now = guidance is not None and guidance.applies_at(i, S) and std > 0
+            if guidance is not None:
+                d_sample = std * self._randn(shape, generator)  # same draw whether guided or not
+                if guide_now:
+                    want = guidance.grad_through == "x0"
+                    grad, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=want)
+                    if guidance.grad_through == "network" and bool(gate.active.any()):
+                        grad = network_gradient(
+                            sample, eps_fn, step.sqrt_ab, step.sqrt_1m_ab,
+                            cfg.clip_sample, self.normalizer, contact, guidance, base_pose,
+                        )
+                elif return_trace and contact is not None:
+                    _, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=False)
+                if grad is not None:
+                    sample = dsg_update(mu, d_sample, std, grad, guidance.rate, guidance.n_mode)
+                else:
+                    sample = mu + d_sample
+            else:
+                sample = mu
+            if tr is not None:
+                if gate is None and contact is not None:  # eta = 0 sampler: distances only, no gate
+                    gate = gated_contact_loss(x0, self.normalizer, contact, GuidanceConfig(theta=0.0), base_pose)
+                tr["samples"].append(sample)
+                tr["x0"].append(x0)
+                tr["guided"].append(guide_now)
+                nan = torch.full((B, cfg.horizon), float("nan"))
+                tr["dist"].append(gate.dist.cpu() if gate is not None else nan)
+                tr["active"].append(gate.active.cpu() if gate is not None else torch.zeros(B, cfg.horizon, dtype=torch.bool))
+                tr["loss"].append(gate.loss.detach().cpu() if gate is not None else torch.zeros(B))
+                tr["grad_norm"].append(grad.flatten(1).norm(dim=1).cpu() if grad is not None else torch.zeros(B))
+
+        action_full = self.normalizer.unnormalize("action", sample)  # (B, T, 9)
+        start = cfg.n_obs - 1
+        result = PredictResult(action=action_full[:, start : start + cfg.n_action], action_full=action_full)
+        if tr is not None:
+            result.trace = self._finish_trace(tr, base_pose)
+        return result
+
+    def _finish_trace(self, tr: dict, base_pose) -> SampleTrace:
+        un = lambda x: self.normalizer.unnormalize("action", torch.stack(x)).cpu()  # noqa: E731
+        samples, x0 = un(tr["samples"]), un(tr["x0"])
+        return SampleTrace(
+            timesteps=torch.tensor([s.t for s in self.steps], dtype=torch.int64),
+            sigma=torch.tensor([s.sigma for s in self.steps], dtype=torch.float32),
+            samples=samples,
+            x0=x0,
+            tcp=tcp_positions(samples, base_pose),
+            tcp_x0=tcp_positions(x0, base_pose),
+            dist=torch.stack(tr["dist"]),
+            active=torch.stack(tr["active"]),
+            guided=torch.tensor(tr["guided"], dtype=torch.bool),
+            loss=torch.stack(tr["loss"]),
+            grad_norm=torch.stack(tr["grad_norm"]),
+        )

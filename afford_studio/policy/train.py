@@ -1,0 +1,356 @@
+"""The training loop: AdamW + cosine warm-up schedule + EMA + gradient clipping + resumable checkpoints.
+
+Rerunning the same ``train_policy`` call on the same output directory continues from the last complete
+checkpoint (``latest.json``), and the result is bit-identical to an uninterrupted run: the batch order is
+a permutation drawn from ``(seed, epoch)``, and the noise, timesteps and dropout of step ``s`` are drawn
+from generators seeded with ``(seed, s)``, so no RNG state has to be carried across the interruption
+(the global RNG is forked per step and left untouched). Ctrl-C / SIGTERM saves a checkpoint first.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import shutil
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from afford_studio.policy.checkpoint import (
+    FORMAT,
+    CheckpointError,
+    atomic_save_safetensors,
+    atomic_torch_save,
+    atomic_write_bytes,
+    atomic_write_json,
+    check_state,
+    config_from,
+    load_state_checked,
+    policy_metadata,
+    read_json,
+    read_safetensors,
+    read_torch,
+)
+from afford_studio.policy.config import PolicyConfig
+from afford_studio.policy.dataset import WindowDataset
+from afford_studio.policy.policy import AffordancePolicy
+
+# Fields that may change between an interrupted run and its resumption (bookkeeping, not results;
+# changing max_steps/epochs re-stretches the cosine schedule from the resumed step on).
+RESUMABLE_CHANGES = {"max_steps", "epochs", "checkpoint_every", "keep_checkpoints"}
+
+
+class EMA:
+    """Exponential moving average of a model's state (Diffusion Policy's schedule).
+
+    decay(step) = clamp(1 - (1 + step / inv_gamma) ** -power, min, max), with decay 0 for the first
+    update (the EMA starts as a copy); floating parameters are averaged, buffers copied.
+    """
+
+    def __init__(self, model: torch.nn.Module, power: float, inv_gamma: float, min_value: float, max_value: float):
+        self.power, self.inv_gamma, self.min_value, self.max_value = power, inv_gamma, min_value, max_value
+        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        self.params = {k for k, _ in model.named_parameters()}
+        self.step = 0
+
+    def decay(self) -> float:
+        s = self.step - 1
+        if s <= 0:
+            return 0.0
+        return min(self.max_value, max(self.min_value, 1.0 - (1.0 + s / self.inv_gamma) ** -self.power))
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.step += 1
+        d = self.decay()
+        for k, v in model.state_dict().items():
+            if k in self.params and v.dtype.is_floating_point:
+                self.shadow[k].mul_(d).add_(v.detach(), alpha=1.0 - d)
+            else:
+                self.shadow[k].copy_(v)
+
+
+@dataclass
+class TrainResult:
+    """What a (possibly resumed) training run produced."""
+
+    out: Path
+    step: int  # optimizer steps done in total
+    total_steps: int
+    losses: list[float] = field(default_factory=list)  # per step, from step 0
+    resumed_from: int | None = None
+    interrupted: bool = False
+    seconds: float = 0.0  # wall time of this call
+    policy_path: Path | None = None
+
+    @property
+    def final_loss(self) -> float:
+        return self.losses[-1] if self.losses else float("nan")
+
+
+def cosine_with_warmup(optimizer: torch.optim.Optimizer, warmup: int, total: int) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warm-up to the base lr over ``warmup`` steps, then half a cosine to 0 at ``total``."""
+    from diffusers.optimization import get_cosine_schedule_with_warmup
+
+    return get_cosine_schedule_with_warmup(optimizer, num_warmup_steps=warmup, num_training_steps=max(total, 1))
+
+
+def _step_seed(seed: int, step: int) -> int:
+    return (seed * 1_000_003 + step * 7_919 + 12_345) % (2**63 - 1)
+
+
+def _epoch_perm(seed: int, epoch: int, n: int) -> torch.Tensor:
+    return torch.randperm(n, generator=torch.Generator().manual_seed(_step_seed(seed + 17, epoch)))
+
+
+def plot_losses(path: Path, losses: list[float], title: str = "") -> None:
+    """Loss curve PNG (raw per-step loss and a moving average, log scale), written atomically."""
+    import io
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    if losses:
+        t = torch.tensor(losses, dtype=torch.float64)
+        ax.plot(range(len(losses)), losses, lw=0.5, alpha=0.35, color="tab:blue", label="loss")
+        w = max(1, min(100, len(losses) // 20))
+        if w > 1:
+            sm = torch.nn.functional.avg_pool1d(t[None, None], w, stride=1).flatten().tolist()
+            ax.plot(range(w - 1, len(losses)), sm, lw=1.5, color="tab:orange", label=f"mean of {w}")
+        if min(losses) > 0:
+            ax.set_yscale("log")
+        ax.legend(loc="upper right")
+    ax.set_xlabel("optimizer step")
+    ax.set_ylabel("noise MSE")
+    ax.set_title(title or "training loss")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _versions() -> dict[str, str]:
+    import diffusers
+
+    return {"torch": torch.__version__, "diffusers": diffusers.__version__, "python": platform.python_version()}
+
+
+class _Trainer:
+    def __init__(self, cfg: PolicyConfig, data: Path, out: Path, device: str, progress: bool):
+        self.cfg, self.data, self.out, self.device, self.progress = cfg, Path(data), Path(out), device, progress
+        self.ds = WindowDataset(self.data, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.n_points)
+        self.bs = min(cfg.batch_size, len(self.ds))
+        self.bpe = max(1, len(self.ds) // self.bs)  # drop the last incomplete batch
+        self.total = cfg.total_steps(self.bpe)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)  # weight initialization
+            self.policy = AffordancePolicy(cfg)
+        self.policy.fit_normalizer(self.ds.arrays)
+        self.policy.to(device)
+        self.opt = torch.optim.AdamW(
+            self.policy.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay
+        )
+        self.sched = cosine_with_warmup(self.opt, cfg.warmup_steps, self.total)
+        self.ema = EMA(self.policy, cfg.ema_power, cfg.ema_inv_gamma, cfg.ema_min, cfg.ema_max)
+        self.step = 0
+        self.losses: list[float] = []
+        self._perm_epoch = -1
+        self._perm: torch.Tensor | None = None
+
+    # ------------------------------------------------------------------ checkpoints
+    def ckpt_dir(self, step: int) -> Path:
+        return self.out / "checkpoints" / f"step_{step:07d}"
+
+    def save(self) -> Path:
+        final = self.ckpt_dir(self.step)
+        latest = self.out / "latest.json"
+        if final.is_dir() and latest.is_file() and read_json(latest).get("step") == self.step:
+            return final  # this exact state is already on disk
+        tmp = final.with_name(final.name + f".tmp{threading.get_ident()}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        meta = policy_metadata(self.cfg, self.step)
+        atomic_save_safetensors(tmp / "model.safetensors", self.policy.state_dict(), meta)
+        atomic_save_safetensors(tmp / "ema.safetensors", self.ema.shadow, meta)
+        atomic_torch_save(tmp / "optimizer.pt", {"optimizer": self.opt.state_dict(), "lr_scheduler": self.sched.state_dict()})
+        atomic_save_safetensors(tmp / "train_state.safetensors", {"loss": torch.tensor(self.losses, dtype=torch.float32)})
+        atomic_write_json(
+            tmp / "state.json",
+            {
+                "format": FORMAT,
+                "step": self.step,
+                "epoch": self.step // self.bpe,
+                "batches_per_epoch": self.bpe,
+                "total_steps": self.total,
+                "ema_step": self.ema.step,
+                "ema_decay": self.ema.decay(),
+                "config": self.cfg.to_dict(),
+                "data": str(self.data),
+                "versions": _versions(),
+                "time": time.time(),
+            },
+        )
+        if final.exists():
+            shutil.rmtree(final)
+        tmp.replace(final)
+        rel = final.relative_to(self.out).as_posix()
+        atomic_write_json(latest, {"checkpoint": rel, "step": self.step})
+        atomic_save_safetensors(self.out / "policy.safetensors", self.ema.shadow, meta)
+        atomic_write_json(
+            self.out / "policy.json",
+            {"format": FORMAT, "step": self.step, "checkpoint": rel, "config": self.cfg.to_dict(), "weights": "ema"},
+        )
+        plot_losses(self.out / "loss.png", self.losses, f"{self.cfg.variant} — step {self.step}/{self.total}")
+        self._prune(keep=final)
+        return final
+
+    def _prune(self, keep: Path) -> None:
+        dirs = sorted(p for p in (self.out / "checkpoints").glob("step_*") if p.is_dir() and ".tmp" not in p.name)
+        old = [p for p in dirs if p != keep][: max(0, len(dirs) - max(1, self.cfg.keep_checkpoints))]
+        for p in old:
+            shutil.rmtree(p, ignore_errors=True)
+
+    def try_resume(self) -> int | None:
+        latest = self.out / "latest.json"
+        if not latest.is_file():
+            return None
+        ck = self.out / read_json(latest)["checkpoint"]
+        state = read_json(ck / "state.json")
+        saved = config_from(state["config"], ck / "state.json")
+        diff = {
+            k: (v, getattr(self.cfg, k))
+            for k, v in saved.to_dict().items()
+            if k not in RESUMABLE_CHANGES and v != self.cfg.to_dict()[k]
+        }
+        if diff:
+            raise CheckpointError(
+                f"{ck / 'state.json'} was trained with a different config; refusing to resume into it "
+                f"(field: saved vs now) {diff}; use another --out or delete the directory"
+            )
+        load_state_checked(self.policy, read_safetensors(ck / "model.safetensors", self.device), ck / "model.safetensors")
+        ema_state = read_safetensors(ck / "ema.safetensors", self.device)
+        check_state(self.policy, ema_state, ck / "ema.safetensors")
+        self.ema.shadow = {k: v.clone() for k, v in ema_state.items()}
+        self.ema.step = int(state["ema_step"])
+        opt = read_torch(ck / "optimizer.pt", self.device)
+        self.opt.load_state_dict(opt["optimizer"])
+        self.sched.load_state_dict(opt["lr_scheduler"])
+        if self.total != state["total_steps"]:  # max_steps changed: re-stretch the schedule
+            self.sched = cosine_with_warmup(self.opt, self.cfg.warmup_steps, self.total)
+            self.sched.last_epoch = -1
+            for _ in range(int(state["step"])):
+                self.sched.step()
+        self.losses = read_safetensors(ck / "train_state.safetensors")["loss"].tolist()
+        self.step = int(state["step"])
+        return self.step
+
+    # ------------------------------------------------------------------ loop
+    def batch_indices(self, step: int) -> torch.Tensor:
+        epoch, b = divmod(step, self.bpe)
+        if epoch != self._perm_epoch:
+            self._perm = _epoch_perm(self.cfg.seed, epoch, len(self.ds))
+            self._perm_epoch = epoch
+        return self._perm[b * self.bs : (b + 1) * self.bs]
+
+    def train_step(self) -> float:
+        cfg = self.cfg
+        self.policy.train()
+        batch = self.ds.batch(self.batch_indices(self.step))
+        seed = _step_seed(cfg.seed, self.step)
+        devices = [torch.device(self.device)] if torch.device(self.device).type == "cuda" else []
+        with torch.random.fork_rng(devices=devices, device_type="cuda"):
+            torch.manual_seed(seed)  # dropout
+            gen = torch.Generator().manual_seed(seed)  # noise and timesteps
+            loss = self.policy.compute_loss(batch, gen)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+        if cfg.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.grad_clip)
+        self.opt.step()
+        self.sched.step()
+        self.ema.update(self.policy)
+        self.step += 1
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise FloatingPointError(f"training loss became {value} at step {self.step}")
+        self.losses.append(value)
+        return value
+
+
+def _default_device() -> str:
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def train_policy(
+    cfg: PolicyConfig,
+    data: str | Path,
+    out: str | Path,
+    device: str | None = None,
+    stop_at: int | None = None,
+    progress: bool = True,
+    resume: bool = True,
+) -> TrainResult:
+    """Train ``cfg`` on the zarr replay buffer ``data`` into run directory ``out`` (resuming if possible).
+
+    ``stop_at``: stop (with a checkpoint) once this many steps are done, as an interruption would; the
+    next call continues. ``resume=False`` refuses to run into a directory that has checkpoints.
+    Returns a :class:`TrainResult`; the deployable EMA policy is ``out/policy.safetensors``.
+    """
+    from tqdm import tqdm
+
+    cfg.validate()
+    t0 = time.time()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = device or _default_device()
+    tr = _Trainer(cfg, Path(data), out, device, progress)
+    if not resume and (out / "latest.json").exists():
+        raise CheckpointError(f"{out} already holds a run (latest.json); pass resume=True or another directory")
+    resumed = tr.try_resume()
+    atomic_write_json(out / "run.json", {"format": FORMAT, "config": cfg.to_dict(), "data": str(data)})
+    end = tr.total if stop_at is None else min(tr.total, stop_at)
+
+    interrupted = False
+    old_handler = None
+    if threading.current_thread() is threading.main_thread():
+        def _sigterm(signum, frame):  # turn SIGTERM into a graceful stop
+            raise KeyboardInterrupt
+
+        old_handler = signal.signal(signal.SIGTERM, _sigterm)
+    bar = tqdm(total=tr.total, initial=tr.step, disable=not progress, desc=f"train {cfg.variant}", dynamic_ncols=True)
+    try:
+        while tr.step < end:
+            loss = tr.train_step()
+            bar.update(1)
+            if tr.step % 10 == 0 or tr.step == end:
+                bar.set_postfix(loss=f"{loss:.4f}", lr=f"{tr.sched.get_last_lr()[0]:.2e}")
+            if tr.step % cfg.checkpoint_every == 0 and tr.step < end:
+                tr.save()
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+        if old_handler is not None:
+            signal.signal(signal.SIGTERM, old_handler)
+        if tr.step > 0 or not (out / "latest.json").exists():
+            tr.save()
+    if interrupted:
+        raise KeyboardInterrupt(f"training interrupted at step {tr.step}; checkpoint saved in {out}, rerun to resume")
+    return TrainResult(
+        out=out,
+        step=tr.step,
+        total_steps=tr.total,
+        losses=list(tr.losses),
+        resumed_from=resumed,
+        interrupted=interrupted,
+        seconds=time.time() - t0,
+        policy_path=out / "policy.safetensors",
+    )
