@@ -12,6 +12,8 @@ import sys
 # subcommand name -> "module:function"; the function's signature is the CLI.
 COMMANDS: dict[str, str] = {
     "render": "afford_studio.sim.commands:render",
+    "objects": "afford_studio.assets.commands:objects",
+    "collect": "afford_studio.data.collect:collect",
     "eval": "afford_studio.eval.commands:eval_cmd",
     "eval-suite": "afford_studio.eval.commands:eval_suite",
     "replay": "afford_studio.eval.commands:replay",

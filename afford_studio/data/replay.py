@@ -17,7 +17,7 @@ Keys (exact; other modules depend on them)::
 
 Root attrs: ``committed_episodes`` (the commit marker), ``episodes`` (one info dict per episode:
 task, category, seed, split, part, level, object_id, noise_seed, attempt, steps, opening, ...),
-``failed_attempts`` (attempt ids whose demo failed the task test), ``format``.
+``failures`` (one info dict per attempt whose demo failed the task test and was discarded), ``format``.
 
 Appending is crash-safe: an episode's rows and per-episode entries are written first, and the episode
 counts only once ``committed_episodes`` (one atomic file write of the root ``zarr.json``) says so.
@@ -109,7 +109,7 @@ class ReplayWriter:
             self.root = zarr.open_group(self.path, mode="w", zarr_format=3)
             self.n_points = int(n_points)
             _create_arrays(self.root, self.n_points)
-            self.root.attrs.update({"format": FORMAT, "committed_episodes": 0, "episodes": [], "failed_attempts": []})
+            self.root.attrs.update({"format": FORMAT, "committed_episodes": 0, "episodes": [], "failures": []})
 
     # ------------------------------------------------------------------ state
     @property
@@ -121,10 +121,15 @@ class ReplayWriter:
         E = self.n_episodes
         return int(self.root["meta/episode_ends"][E - 1]) if E else 0
 
-    def attempts_done(self) -> set[int]:
-        """Attempt ids already stored (successes) or recorded as failed."""
+    def attempts_done(self, **match) -> set[int]:
+        """Attempt ids already stored (successes) or recorded as failed, among episodes / failures whose
+        info matches every ``key=value`` of ``match`` (e.g. task, split, level, collect_seed)."""
+        def ok(d):
+            return all(d.get(k) == v for k, v in match.items())
+
         eps = self.root.attrs.get("episodes", [])[: self.n_episodes]
-        return {int(e["attempt"]) for e in eps if "attempt" in e} | {int(a) for a in self.root.attrs.get("failed_attempts", [])}
+        fails = self.root.attrs.get("failures", [])
+        return {int(e["attempt"]) for e in eps if "attempt" in e and ok(e)} | {int(f["attempt"]) for f in fails if ok(f)}
 
     def _truncate_uncommitted(self) -> None:
         E, T = self.n_episodes, self.n_steps
@@ -201,14 +206,11 @@ class ReplayWriter:
         attrs.update({"K": np.asarray(sc["K"]).tolist(), "cam_to_world": np.asarray(sc["cam_to_world"]).tolist(), "meta": meta})
         g.attrs.update(_jsonable(attrs))
 
-    def record_failure(self, attempt: int, info: dict | None = None) -> None:
-        fails = list(self.root.attrs.get("failed_attempts", []))
-        if attempt not in fails:
-            fails.append(int(attempt))
-        logs = list(self.root.attrs.get("failure_log", []))
-        if info is not None:
-            logs.append(_jsonable(info))
-        self.root.attrs.update({"failed_attempts": fails, "failure_log": logs[-500:]})
+    def record_failure(self, info: dict) -> None:
+        """Count a failed attempt (its info must hold ``attempt``); atomic like an append."""
+        fails = list(self.root.attrs.get("failures", []))
+        fails.append(_jsonable(info))
+        self.root.attrs["failures"] = fails
 
 
 def _jsonable(x):

@@ -103,14 +103,16 @@ def farthest_point_sample(points: np.ndarray, n: int, rng: np.random.Generator |
     base = np.arange(m)
     if m > pre * n:
         base = rng.choice(m, pre * n, replace=False)
-    P = points[base].astype(np.float64)
-    k = min(n, len(P))
+    x, y, z = np.ascontiguousarray(np.asarray(points[base], dtype=np.float64).T)
+    k = min(n, len(base))
     idx = np.empty(k, dtype=np.int64)
-    idx[0] = int(rng.integers(len(P)))
-    d = np.sum((P - P[idx[0]]) ** 2, axis=1)
+    j = int(rng.integers(len(base)))
+    idx[0] = j
+    d = (x - x[j]) ** 2 + (y - y[j]) ** 2 + (z - z[j]) ** 2
     for i in range(1, k):
-        idx[i] = int(np.argmax(d))
-        d = np.minimum(d, np.sum((P - P[idx[i]]) ** 2, axis=1))
+        j = int(d.argmax())
+        idx[i] = j
+        np.minimum(d, (x - x[j]) ** 2 + (y - y[j]) ** 2 + (z - z[j]) ** 2, out=d)
     out = base[idx]
     if k < n:
         out = np.concatenate([out, rng.choice(out, n - k)])
@@ -298,11 +300,21 @@ class TaskEnv:
         tcp = self.panda.fk(q)
         state = np.concatenate([q, tcp[:3, 3], quat_wxyz(tcp[:3, :3])]).astype(np.float32)
         if with_points and self.sim.render_enabled:
-            pts = self.capture(with_meta=False).point_cloud()
-            pc = crop_and_sample(pts, self.n_points, self.rng)
+            pc = crop_and_sample(self.world_points(), self.n_points, self.rng)
         else:
             pc = np.zeros((self.n_points, 3), dtype=np.float32)
         return Observation(point_cloud=pc, state=state, qpos=q, tcp=tcp, step=self._step)
+
+    def world_points(self) -> np.ndarray:
+        """All valid camera points (M, 3) in the world frame (one Position render, no colour)."""
+        cam = self.sim.camera
+        self.sim.scene.update_render()
+        cam.take_picture()
+        pos = cam.get_picture("Position")
+        valid = pos[..., 3] < 1.0
+        p = pos[valid][:, :3].astype(np.float64)  # OpenGL camera frame
+        M = np.asarray(cam.get_model_matrix(), dtype=np.float64)
+        return p @ M[:3, :3].T + M[:3, 3]
 
     def step(self, q_target: np.ndarray) -> None:
         """One control step toward absolute joint targets (9 = 7 arm + 2 fingers)."""

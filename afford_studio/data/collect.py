@@ -1,0 +1,183 @@
+"""Collect scripted-expert demonstrations into a zarr replay store, resumably, with worker processes.
+
+Attempt ``i`` of a collection is fully determined by ``(task, split, level, seed, i)``: it uses object
+``entries[i % len(entries)]`` and noise seed ``seed * 1_000_003 + i``. Finished attempts are appended
+(successes) or recorded as failed, each atomically, by the main process only; a new call on the same
+``--out`` skips every attempt already stored, so an interrupted run resumes without duplicates and a
+crash loses at most the episodes in flight.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+_WORKER_ENVS: dict = {}
+
+
+@dataclass(frozen=True)
+class CollectSpec:
+    task: str
+    split: str
+    level: str
+    seed: int
+    n_points: int
+    width: int
+    height: int
+
+
+def attempt_plan(spec: CollectSpec, entries, attempt: int):
+    return entries[attempt % len(entries)], spec.seed * 1_000_003 + attempt
+
+
+def _episode(spec: CollectSpec, attempt: int):
+    """Run one attempt in this process; returns ("ok", Episode) or ("fail", info)."""
+    from afford_studio.assets.splits import task_splits
+    from afford_studio.data.recorder import EpisodeRecorder
+    from afford_studio.demos.expert import run_expert
+    from afford_studio.sim.scene import CameraConfig, SimConfig
+    from afford_studio.sim.tasks import TaskEnv
+
+    entries = task_splits(spec.task, spec.split)
+    entry, noise_seed = attempt_plan(spec, entries, attempt)
+    key = (spec, entry)
+    env = _WORKER_ENVS.get(key)
+    if env is None:
+        cfg = SimConfig(render="on", camera=CameraConfig(width=spec.width, height=spec.height))
+        env = TaskEnv(spec.task, entry, spec.level, seed=noise_seed, sim_config=cfg, n_points=spec.n_points)
+        _WORKER_ENVS[key] = env
+    t0 = time.perf_counter()
+    env.reset(seed=noise_seed)
+    first = env.capture()
+    rec = EpisodeRecorder()
+    res = run_expert(env, reset=False, on_step=rec.on_step)
+    info = {**env.meta(), "noise_seed": int(noise_seed), "attempt": int(attempt), "opening": float(res.opening),
+            "success_step": int(res.success_step), "seconds": time.perf_counter() - t0,
+            "pitch_deg": float(res.plan.pitch) if res.plan else None}
+    if not res.success:
+        info["error"] = res.error or f"task test failed (opening {res.opening:.3f}, grasped {res.grasped})"
+        return "fail", info
+    return "ok", rec.finish(env, res, first, info)
+
+
+def _worker(args):
+    spec, attempt = args
+    try:
+        return attempt, *_episode(spec, attempt)
+    except Exception as exc:  # a crash in one attempt is a failed attempt, not a dead collection
+        log.exception("attempt %d crashed", attempt)
+        return attempt, "fail", {"attempt": attempt, "error": f"{type(exc).__name__}: {exc}"}
+
+
+def collect_demos(task: str, split: str, episodes: int, level: str, out: str, seed: int = 0, workers: int = 1,
+                  n_points: int = 1024, width: int = 640, height: int = 480, max_attempts: int | None = None,
+                  progress: bool = True, stop_after: int | None = None) -> dict:
+    """Collect until ``out`` holds ``episodes`` successful demos of this collection (or attempts run out).
+
+    Returns a summary: stored, new, attempts, failures, success_rate, seconds. ``stop_after`` ends the
+    call after that many new attempts finish (for tests of resuming)."""
+    from tqdm import tqdm
+
+    from afford_studio.assets.splits import normalize_split, normalize_task, task_splits
+    from afford_studio.data.replay import ReplayWriter
+    from afford_studio.sim.tasks import LEVEL_ALIASES, LEVELS
+
+    task = normalize_task(task)
+    split = normalize_split(split)
+    level = LEVEL_ALIASES.get(level, level)
+    if level not in LEVELS:
+        raise ValueError(f"unknown level {level!r}")
+    spec = CollectSpec(task, split, level, int(seed), int(n_points), int(width), int(height))
+    entries = task_splits(task, split)  # builds (and caches) the objects before workers start
+    writer = ReplayWriter(out, n_points=n_points)
+    key = {"task": task, "split": split, "level": level, "collect_seed": int(seed)}
+    mine = [e for e in writer.root.attrs.get("episodes", [])[: writer.n_episodes] if all(e.get(k) == v for k, v in key.items())]
+    done = writer.attempts_done(**key)
+    have = len(mine)
+    max_attempts = max_attempts if max_attempts is not None else max(3 * episodes, episodes + 10)
+    t0 = time.time()
+    new = fails = finished = 0
+    bar = tqdm(total=episodes, initial=min(have, episodes), desc=f"{task}/{split}/{level}", unit="demo",
+               disable=not progress, dynamic_ncols=True)
+
+    def handle(attempt, status, payload):
+        nonlocal have, new, fails, finished
+        finished += 1
+        if status == "ok":
+            payload.info.update(key)
+            writer.append(payload)
+            have += 1
+            new += 1
+            bar.update(1)
+        else:
+            writer.record_failure({**payload, **key, "attempt": int(attempt)})
+            fails += 1
+        tried = new + fails
+        bar.set_postfix(success=f"{new}/{tried}", rate=f"{new / max(tried, 1):.0%}")
+
+    next_attempt = 0
+    try:
+        if workers <= 1:
+            while have < episodes and next_attempt < max_attempts:
+                if stop_after is not None and finished >= stop_after:
+                    break
+                a = next_attempt
+                next_attempt += 1
+                if a in done:
+                    continue
+                handle(*_worker((spec, a)))
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers) as pool:
+                while have < episodes and next_attempt < max_attempts:
+                    if stop_after is not None and finished >= stop_after:
+                        break
+                    batch = []
+                    want = episodes - have
+                    while len(batch) < max(want, workers) and next_attempt < max_attempts:
+                        if next_attempt not in done:
+                            batch.append(next_attempt)
+                        next_attempt += 1
+                    for res in pool.imap_unordered(_worker, [(spec, a) for a in batch]):
+                        handle(*res)
+                        if stop_after is not None and finished >= stop_after:
+                            pool.terminate()
+                            break
+    finally:
+        bar.close()
+    tried = new + fails
+    return {"out": str(out), "stored": writer.n_episodes, "collection_episodes": have, "new": new, "failures": fails,
+            "attempts": tried, "success_rate": new / max(tried, 1), "seconds": time.time() - t0}
+
+
+def collect(task: str, split: str = "train", episodes: int = 10, level: str = "easy", out: str = "runs/demos.zarr",
+            seed: int = 0, workers: int = 1, n_points: int = 1024, width: int = 640, height: int = 480,
+            max_attempts: int | None = None) -> None:
+    """Collect scripted-expert demos (point clouds, states, actions, affordances) into a zarr store.
+
+    Resumes an interrupted run on the same --out without duplicating episodes; failed demos are
+    discarded and counted.
+
+    Args:
+        task: OpenDoor or PullDrawer.
+        split: train (= seen_instance), unseen_instance or unseen_category.
+        episodes: successful demos wanted in --out for this (task, split, level, seed).
+        level: noise level: easy, median or hard.
+        out: the zarr store (created or appended to).
+        seed: collection seed; attempt i uses noise seed seed*1000003+i.
+        workers: worker processes (multiprocessing spawn context).
+        n_points: points per cloud after farthest point sampling.
+        width: camera image width (pixels).
+        height: camera image height (pixels).
+        max_attempts: give up after this many attempts (default max(3*episodes, episodes+10)).
+    """
+    s = collect_demos(task, split, episodes, level, out, seed, workers, n_points, width, height, max_attempts)
+    print(f"{s['out']}: {s['collection_episodes']} demos of this collection ({s['stored']} in the store); "
+          f"this run: {s['new']} new, {s['failures']} failed, success rate {s['success_rate']:.1%}, {s['seconds']:.0f} s")
