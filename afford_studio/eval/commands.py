@@ -29,14 +29,13 @@ def _write_json(path: str, obj) -> None:
 
 
 def _checkpoint_variant(checkpoint: str) -> str | None:
-    """The variant stored with a checkpoint (``config.json`` next to the weights), without loading torch."""
-    for name in ("config.json", "policy_config.json"):
-        f = Path(checkpoint) / name
+    """The variant stored with a checkpoint (policy.json / run.json / state.json), without loading torch."""
+    p = Path(checkpoint)
+    for f in (p / "policy.json", p / "run.json", p / "state.json", p.parent / "state.json"):
         if f.is_file():
             try:
                 d = json.loads(f.read_text())
-                d = d.get("policy", d.get("config", d))
-                return d.get("variant")
+                return (d.get("config") or d).get("variant")
             except Exception:
                 return None
     return None

@@ -399,7 +399,7 @@ def run_episodes(specs: list[EpisodeSpec], source: PolicySource, options: RunOpt
     from afford_studio.eval.parallel import run_many
 
     opts = options or RunOptions()
-    if backend != "serial" and opts.threads is None:
+    if opts.threads is None:  # one torch thread per episode: faster for these small nets, and reproducible
         opts = dataclasses.replace(opts, threads=1)
     jobs = [EpisodeJob(s, source, opts) for s in specs]
     return run_many(episode_task, jobs, workers=workers, backend=backend, address=address, progress=progress,
