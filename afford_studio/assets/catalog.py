@@ -35,7 +35,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-CATALOG_VERSION = 5
+CATALOG_VERSION = 6
 FRONT_NORMAL = np.array([0.0, -1.0, 0.0])  # scene-synthesizer objects face -y
 
 # How far the expert opens a part (and the ground-truth trajectory spans); success thresholds are lower.
@@ -370,8 +370,8 @@ CATEGORIES: dict[str, Category] = {
                  stand=(0.32, 0.4), colors=((0.2, 0.2, 0.22, 1.0), (0.85, 0.85, 0.85, 1.0))),
         Category("refrigerator", ("door",), "toy-sized refrigerator (0.85-1 m), freezer above the main door",
                  _make_refrigerator, colors=((0.95, 0.95, 0.95, 1.0), (0.75, 0.77, 0.8, 1.0))),
-        Category("oven", ("door", "drawer"), "range: drop-down oven door, storage drawer, stove plates", _make_oven,
-                 colors=((0.15, 0.15, 0.16, 1.0), (0.8, 0.8, 0.82, 1.0))),
+        Category("oven", ("door", "drawer"), "range on a plinth: drop-down oven door, storage drawer, stove plates",
+                 _make_oven, stand=(0.13, 0.17), colors=((0.15, 0.15, 0.16, 1.0), (0.8, 0.8, 0.82, 1.0))),
         Category("dishwasher", ("door",), "dishwasher: drop-down door, baskets", _make_dishwasher,
                  colors=((0.8, 0.81, 0.83, 1.0), (0.25, 0.25, 0.27, 1.0))),
         Category("kitchen_island", ("drawer", "door"), "kitchen island: drawers, doors and open shelves under a top",

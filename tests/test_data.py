@@ -1,0 +1,162 @@
+"""Replay store round trip, crash safety, window sampler padding, and a resumed collection."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import zarr
+
+from afford_studio.data.dataset import AffordDataset, SequenceSampler, create_indices
+from afford_studio.data.replay import Episode, ReplayWriter, episode_infos, load_episode_scene
+
+N = 32
+
+
+def _episode(i: int, T: int, rng) -> Episode:
+    H, W = 12, 16
+    return Episode(
+        point_cloud=rng.random((T, N, 3)).astype(np.float32),
+        state=np.tile(np.arange(T, dtype=np.float32)[:, None], (1, 16)) + 100 * i,
+        action=np.tile(np.arange(T, dtype=np.float32)[:, None], (1, 9)) + 100 * i,
+        contact=np.array([i, i + 0.5, 0.3], dtype=np.float32),
+        trajectory=rng.random((8, 3)).astype(np.float32),
+        scene={"color": rng.integers(0, 255, (H, W, 3), dtype=np.uint8), "depth": rng.random((H, W)).astype(np.float32),
+               "mask": (rng.random((H, W)) > 0.5).astype(np.uint8) * 255, "K": np.eye(3) * 10,
+               "cam_to_world": np.eye(4), "meta": {"robot_qpos": [0.0] * 9}},
+        info={"task": "PullDrawer", "category": "drawer_cabinet", "seed": i, "split": "seen_instance", "part": "drawer_0_0",
+              "level": "easy", "object_id": f"drawer_cabinet-{i}", "noise_seed": i, "attempt": i},
+    )
+
+
+def test_round_trip_exact_keys(tmp_path):
+    path = tmp_path / "d.zarr"
+    rng = np.random.default_rng(0)
+    eps = [_episode(i, T, rng) for i, T in enumerate([5, 9, 3])]
+    w = ReplayWriter(path, n_points=N)
+    for e in eps:
+        w.append(e)
+    root = zarr.open_group(str(path), mode="r")
+    assert root["data/point_cloud"].shape == (17, N, 3) and root["data/point_cloud"].dtype == np.float32
+    assert root["data/state"].shape == (17, 16) and root["data/action"].shape == (17, 9)
+    assert root["data/contact"].shape == (17, 3) and root["data/trajectory"].shape == (17, 8, 3)
+    for k in ("state", "action", "contact", "trajectory"):
+        assert root[f"data/{k}"].dtype == np.float32
+    assert root["meta/episode_ends"].dtype == np.int64
+    assert root["meta/episode_ends"][:].tolist() == [5, 14, 17]
+    assert root["meta/contact"].shape == (3, 3) and root["meta/trajectory"].shape == (3, 8, 3)
+    assert np.allclose(root["data/point_cloud"][5:14], eps[1].point_cloud)
+    assert np.allclose(root["data/contact"][5:14], eps[1].contact)  # repeated on every step
+    assert np.allclose(root["data/trajectory"][14:17], eps[2].trajectory)
+    g = root["meta/scenes/ep_00001"]
+    assert g["color"].dtype == np.uint8 and g["depth"].dtype == np.float32 and g["mask"].dtype == np.uint8
+    for k in ("K", "cam_to_world", "task", "category", "seed", "split", "part", "level"):
+        assert k in g.attrs
+    sc = load_episode_scene(path, 1)
+    assert np.array_equal(sc.color, eps[1].scene["color"]) and np.array_equal(sc.mask, eps[1].scene["mask"])
+    assert np.allclose(sc.depth, eps[1].scene["depth"]) and sc.meta["seed"] == 1
+    infos = episode_infos(path)
+    assert [i["steps"] for i in infos] == [5, 9, 3] and infos[1]["start"] == 5 and infos[1]["end"] == 14
+    assert infos[2]["object_id"] == "drawer_cabinet-2"
+
+
+def test_crash_mid_append_loses_only_that_episode(tmp_path):
+    path = tmp_path / "d.zarr"
+    rng = np.random.default_rng(1)
+    w = ReplayWriter(path, n_points=N)
+    w.append(_episode(0, 4, rng))
+    # simulate a crash after the step rows and part of the per-episode rows were written, before the commit
+    root = zarr.open_group(str(path), mode="r+")
+    for k, shape in (("data/point_cloud", (N, 3)), ("data/action", (9,))):
+        a = root[k]
+        a.resize((a.shape[0] + 6,) + shape)
+    root["meta/episode_ends"].resize((2,))
+    root["meta/scenes"].create_group("ep_00001")
+    w2 = ReplayWriter(path)
+    assert w2.n_episodes == 1 and root["data/point_cloud"].shape[0] == 4 and root["data/action"].shape[0] == 4
+    assert "ep_00001" not in root["meta/scenes"]
+    w2.append(_episode(1, 3, rng))
+    assert episode_infos(path)[1]["end"] == 7
+    assert zarr.open_group(str(path), mode="r")["meta/episode_ends"][:].tolist() == [4, 7]
+
+
+def _reference_windows(ends, L, pb, pa):
+    """Brute force: every window of L steps starting at -pb .. len-L+pa, indices clamped into the episode."""
+    out = []
+    start = 0
+    for end in ends:
+        n = end - start
+        for s in range(-pb, n - L + pa + 1):
+            out.append([start + min(max(t, 0), n - 1) for t in range(s, s + L)])
+        start = end
+    return out
+
+
+@pytest.mark.parametrize("L,pb,pa", [(4, 1, 3), (16, 1, 7), (2, 0, 0), (6, 5, 5)])
+def test_sampler_pads_like_sequence_sampler(L, pb, pa):
+    ends = np.array([5, 12, 13, 30])
+    x = np.arange(30)[:, None].astype(np.float32)
+    s = SequenceSampler({"x": x}, ends, L, pb, pa)
+    ref = _reference_windows(ends.tolist(), L, min(pb, L - 1), min(pa, L - 1))
+    got = [s.sample_sequence(i)["x"][:, 0].astype(int).tolist() for i in range(len(s))]
+    assert got == ref
+    idx = create_indices(ends, L, pb, pa)
+    assert idx.shape == (len(ref), 4)
+
+
+def test_dataset_windows(tmp_path):
+    path = tmp_path / "d.zarr"
+    rng = np.random.default_rng(2)
+    w = ReplayWriter(path, n_points=N)
+    for i, T in enumerate([10, 6]):
+        w.append(_episode(i, T, rng))
+    ds = AffordDataset(path, horizon=4, n_obs_steps=2, n_action_steps=3)
+    # windows per episode: T - horizon + pad_before + pad_after + 1
+    assert len(ds) == (10 - 4 + 1 + 2 + 1) + (6 - 4 + 1 + 2 + 1)
+    first = ds[0]
+    assert first["obs"]["point_cloud"].shape == (2, N, 3) and first["obs"]["state"].shape == (2, 16)
+    assert first["action"].shape == (4, 9) and first["contact"].shape == (3,) and first["trajectory"].shape == (8, 3)
+    assert first["action"][:, 0].tolist() == [0, 0, 1, 2]  # padded with the first step
+    last = ds[len(ds) - 1]
+    assert last["action"][:, 0].tolist() == [104, 105, 105, 105]  # padded with the last step of episode 1
+    assert np.allclose(last["contact"], [1, 1.5, 0.3])
+    val = AffordDataset(path, horizon=4, n_obs_steps=2, n_action_steps=3, val_ratio=0.5, validation=True)
+    trn = AffordDataset(path, horizon=4, n_obs_steps=2, n_action_steps=3, val_ratio=0.5)
+    assert len(val) + len(trn) == len(ds) and len(val) > 0
+    sub = AffordDataset(path, horizon=4, episode_filter=lambda info: info["seed"] == 1)
+    assert len(sub) == 6 - 4 + 1 + 1 + 3  # default pads: n_obs 2 -> 1 before; n_action 8 -> capped at horizon-1 = 3
+    st = ds.stats()
+    assert st["action"]["max"][0] == 105
+    t = AffordDataset(path, horizon=4, as_torch=True)[3]
+    assert tuple(t["action"].shape) == (4, 9)
+
+
+@pytest.mark.render
+def test_collect_resumes_without_duplicates(tmp_path, render_ok):
+    from afford_studio.data.collect import collect_demos
+
+    out = tmp_path / "demos.zarr"
+    kw = dict(task="PullDrawer", split="train", level="easy", out=str(out), seed=5, n_points=64, width=96, height=72,
+              progress=False)
+    s1 = collect_demos(episodes=3, stop_after=1, **kw)  # "interrupted" after one episode
+    assert s1["new"] + s1["failures"] == 1
+    s2 = collect_demos(episodes=2, **kw)
+    infos = episode_infos(out)
+    assert len(infos) == 2 and s2["collection_episodes"] == 2
+    attempts = [i["attempt"] for i in infos]
+    assert len(set(attempts)) == len(attempts)
+    assert {i["object_id"] for i in infos} == {"drawer_cabinet-0", "drawer_cabinet-1"}
+    s3 = collect_demos(episodes=2, **kw)  # already complete: nothing new
+    assert s3["new"] == 0 and len(episode_infos(out)) == 2
+    root = zarr.open_group(str(out), mode="r")
+    E = root["meta/episode_ends"][:]
+    T = int(E[-1])
+    assert root["data/point_cloud"].shape == (T, 64, 3) and root["data/state"].shape == (T, 16)
+    pc = root["data/point_cloud"][:]
+    assert np.isfinite(pc).all() and pc[:, :, 2].min() >= 0.01
+    tau, c = root["meta/trajectory"][:], root["meta/contact"][:]
+    assert np.allclose(tau[:, 0], c, atol=1e-6)
+    assert np.all(np.linalg.norm(tau[:, -1] - tau[:, 0], axis=1) > 0.15)  # the drawer came out >= 15 cm
+    sc = load_episode_scene(out, 0)
+    assert sc.mask.max() == 255 and sc.meta["split"] == "seen_instance"
+    ds = AffordDataset(out, horizon=16, n_obs_steps=2, n_action_steps=8)
+    assert len(ds) > 0 and ds[0]["obs"]["point_cloud"].shape == (2, 64, 3)
