@@ -9,19 +9,28 @@ import tyro
 
 
 def objects(
-    action: tyro.conf.Positional[Literal["list", "categories"]] = "list",
+    action: tyro.conf.Positional[Literal["list", "categories", "screenshots"]] = "list",
     task: str | None = None,
     split: str = "all",
     json: bool = False,
+    out: str = "docs/images/catalog",
+    seed: int = 0,
 ) -> None:
-    """List the objects of the task splits (category, seed, split, target part), or the categories.
+    """List the objects of the task splits (category, seed, split, target part), the categories, or
+    render one instance of every category in front of the robot (screenshots).
 
     Args:
-        action: list (task split entries) or categories.
+        action: list (task split entries), categories, or screenshots.
         task: OpenDoor or PullDrawer (default: both).
         split: all, train (= seen_instance), unseen_instance or unseen_category.
         json: print JSON instead of a table.
+        out: folder for the screenshots (one PNG per category).
+        seed: object seed of the screenshots.
     """
+    if action == "screenshots":
+        for path in catalog_screenshots(out, seed):
+            print(path)
+        return
     from afford_studio.assets.catalog import CATEGORIES
     from afford_studio.assets.splits import TASKS, normalize_task, task_splits
 
@@ -41,3 +50,38 @@ def objects(
     print(f"{'task':11s} {'split':16s} {'category':16s} {'seed':>5s}  part")
     for r in rows:
         print(f"{r['task']:11s} {r['split']:16s} {r['category']:16s} {r['seed']:5d}  {r['part']}")
+
+
+def catalog_screenshots(out: str = "docs/images/catalog", seed: int = 0, width: int = 800, height: int = 600) -> list[str]:
+    """One PNG per category: the object (seed ``seed``, default part marked) placed in front of the Panda."""
+    from pathlib import Path
+
+    import numpy as np
+    from PIL import Image, ImageDraw
+
+    from afford_studio.assets.catalog import CATEGORIES
+    from afford_studio.sim.scene import CameraConfig, SimConfig
+    from afford_studio.sim.tasks import build_demo_scene
+
+    Path(out).mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name in CATEGORIES:
+        sim, env = build_demo_scene(name, seed, sim_config=SimConfig(render="on", camera=CameraConfig(width=width, height=height)))
+        c = env.gt_contact()
+        (x0, y0, z0), (x1, y1, z1) = env.asset.bounds
+        top = z1 + env.asset.stand_height
+        sim.set_camera_pose((0.05, -1.0, max(1.15, top + 0.4)), (0.7, 0.0, 0.45 * top))
+        sc = sim.capture("object")
+        img = Image.fromarray(sc.color)
+        d = ImageDraw.Draw(img)
+        u, v = sc.world_to_pixel(c)
+        d.ellipse([u - 6, v - 6, u + 6, v + 6], outline=(255, 40, 40), width=3)
+        traj = sc.world_to_pixel(env.gt_trajectory())
+        d.line([tuple(p) for p in traj], fill=(40, 200, 255), width=3)
+        d.text((10, 10), f"{name}-{seed}  part {env.entry.part}  ({env.part_ann.handle_type}, {env.part_ann.handle_orientation})",
+               fill=(0, 0, 0))
+        p = str(Path(out) / f"{name}.png")
+        img.save(p)
+        paths.append(p)
+        env.close()
+    return paths
