@@ -81,6 +81,7 @@ def bench_policy(
     threads: int = 2,
     repeats: int = 20,
     device: str = "cpu",
+    warmup: int = 3,
 ) -> dict:
     """Batch-1 latency of point encoding + DDIM sampling, unguided vs guided (targets: ratio <= 1.3, unguided <= 50 ms).
 
@@ -90,10 +91,11 @@ def bench_policy(
         threads: torch CPU threads.
         repeats: timed repetitions per mode (median reported).
         device: cpu or cuda.
+        warmup: untimed runs per mode first.
     """
     from afford_studio.policy.bench import run_bench
 
-    res = run_bench(preset=preset, threads=threads, repeats=repeats, device=device)
+    res = run_bench(preset=preset, threads=threads, repeats=repeats, device=device, warmup=warmup)
     text = _json.dumps(res, indent=2)
     print(text)
     if json is not None:

@@ -137,6 +137,28 @@ def plot_losses(path: Path, losses: list[float], title: str = "") -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+@torch.no_grad()
+def evaluate_loss(policy: AffordancePolicy, dataset: WindowDataset, repeats: int = 4, seed: int = 0,
+                  batch_size: int = 256) -> float:
+    """Mean noise-prediction MSE over every window of ``dataset`` with fixed draws (eval mode).
+
+    The draws (noise, timesteps) depend only on ``seed``, so two models can be compared on equal terms.
+    """
+    was = policy.training
+    policy.eval()
+    gen = torch.Generator().manual_seed(seed)
+    total, count = 0.0, 0
+    try:
+        for _ in range(repeats):
+            for start in range(0, len(dataset), batch_size):
+                idx = torch.arange(start, min(len(dataset), start + batch_size))
+                total += float(policy.compute_loss(dataset.batch(idx), gen)) * len(idx)
+                count += len(idx)
+    finally:
+        policy.train(was)
+    return total / max(count, 1)
+
+
 def _versions() -> dict[str, str]:
     import diffusers
 
