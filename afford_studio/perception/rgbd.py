@@ -64,10 +64,14 @@ class RGBDScene:
         """World-frame points (M, 3) of valid depth pixels (optionally only where ``mask`` is true).
 
         With ``with_color`` also returns colours (M, 3) uint8 and pixel indices (M, 2)."""
-        pts, pix = self.points_camera()
-        if mask is not None:
-            keep = mask[pix[:, 0], pix[:, 1]].astype(bool)
-            pts, pix = pts[keep], pix[keep]
+        if mask is not None:  # back-project only the masked pixels (same result, much cheaper for objects)
+            v, u = np.nonzero((self.depth > 0) & mask.astype(bool))
+            z = self.depth[v, u].astype(np.float64)
+            fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+            pts = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
+            pix = np.stack([v, u], axis=1)
+        else:
+            pts, pix = self.points_camera()
         world = pts @ self.cam_to_world[:3, :3].T + self.cam_to_world[:3, 3]
         if with_color:
             return world, self.color[pix[:, 0], pix[:, 1]], pix

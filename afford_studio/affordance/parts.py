@@ -1,0 +1,198 @@
+"""Promptable part segmentation of an object's RGB-D points, prompted by a 3D contact point (stand-in for
+Point-SAM).
+
+A ``PartSegmenter`` is any callable ``(scene, object_mask, prompt (3,), **hints) -> PartSegmentation``.
+
+- ``GeometricPartSegmenter`` (default, works on plain RGB-D): the part is the panel (door or drawer front) the
+  prompted handle sits on, plus the handle. The handle is the detected protrusion nearest the prompt
+  (``geometry.detect_handles``); the panel lies in the plane the handle protrudes from; its extent is found by
+  walking from the handle's base along +-(handle axis) and +-(the in-plane perpendicular) until the surface
+  leaves the plane backwards (a gap, a step, the silhouette) or crosses an image edge (door gaps render as
+  dark lines): ``geometry.edge_distance``. Those four distances (``extents``) also tell where a door's hinge
+  is (its far edge from the handle). Without a handle near the prompt it falls back to region growing:
+  RANSAC plane around the prompt facing the camera, its radius-connected inliers near the prompt, plus the
+  connected points in front of it near the prompt.
+- ``SegmentationIdPartSegmenter``: the simulator's per-pixel link ids (``scene.segmentation``): the link under
+  the prompt. Needs a simulator frame; falls back to the geometric segmenter otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from afford_studio.affordance.geometry import Handle, Plane, detect_handles, edge_distance, image_gradient
+from afford_studio.perception.pointcloud import connected_components, fit_plane_ransac, voxel_groups
+from afford_studio.perception.rgbd import RGBDScene
+
+
+@dataclass
+class PartSegmentation:
+    mask: np.ndarray  # (H, W) bool part pixels
+    points: np.ndarray  # (M, 3) world part points (voxel-downsampled)
+    plane: Plane | None = None  # the panel's plane (normal toward the camera)
+    handle: Handle | None = None  # the prompted handle
+    frame: np.ndarray | None = None  # (3, 3) columns (a, b, n): handle axis, in-plane perpendicular, normal
+    origin: np.ndarray | None = None  # (3,) the handle's base point on the plane (frame origin)
+    extents: dict = field(default_factory=dict)  # edge distances along "+a", "-a", "+b", "-b" (m)
+    info: dict = field(default_factory=dict)
+
+
+class PartSegmenter(Protocol):
+    def __call__(self, scene: RGBDScene, object_mask: np.ndarray, prompt: np.ndarray, **hints) -> PartSegmentation: ...
+
+
+class GeometricPartSegmenter:
+    """Handle + the panel it sits on (see module doc)."""
+
+    name = "geometric"
+
+    def __init__(self, voxel: float = 0.006, handle_radius: float = 0.06, plane_tol: float = 0.008,
+                 max_extent: float = 1.2, grad_thresh: float | None = None, radius: float = 0.35):
+        self.voxel, self.handle_radius, self.plane_tol = voxel, handle_radius, plane_tol
+        self.max_extent, self.grad_thresh, self.radius = max_extent, grad_thresh, radius
+
+    def __call__(self, scene: RGBDScene, object_mask: np.ndarray, prompt: np.ndarray,
+                 handles: list[Handle] | None = None, cloud: tuple[np.ndarray, np.ndarray] | None = None,
+                 grad: np.ndarray | None = None, **_) -> PartSegmentation:
+        """``handles``: detected handles of the object (else detected here); ``cloud``: the object's
+        (world points, pixel indices) if already computed."""
+        prompt = np.asarray(prompt, dtype=np.float64)
+        m = object_mask.astype(bool)
+        if cloud is not None:
+            world, pix = cloud
+        else:
+            world, _, pix = scene.point_cloud(m, with_color=True)
+        if len(world) < 20:
+            raise ValueError("object mask has too few valid depth pixels")
+        if handles is None:
+            handles = detect_handles(world, scene.cam_to_world[:3, 3])
+        h = None
+        if handles:
+            d = [float(np.min(np.linalg.norm(x.points - prompt, axis=1))) for x in handles]
+            k = int(np.argmin(d))
+            if d[k] < self.handle_radius:
+                h = handles[k]
+        if h is None or h.plane is None:
+            return self._region(scene, m, world, pix, prompt)
+        pl = h.plane
+        a = h.axis
+        b = np.cross(pl.n, a)
+        base = pl.project(h.face_center + ((prompt - h.face_center) @ a) * a)
+        if self.grad_thresh is not None and grad is None:
+            grad = image_gradient(scene.color)
+        hb = (h.points - base) @ b
+        ext, why = {}, []
+        for name, dirn, skip in (("+a", a, h.length / 2 + 0.006), ("-a", -a, h.length / 2 + 0.006),
+                                 ("+b", b, max(float(hb.max()), 0.0) + 0.006), ("-b", -b, max(float(-hb.min()), 0.0) + 0.006)):
+            ext[name] = edge_distance(scene, m, pl, base, dirn, max_dist=self.max_extent, skip=skip,
+                                      tol=self.plane_tol, grad=grad if self.grad_thresh is not None else None,
+                                      grad_thresh=self.grad_thresh or 0.0, why=why)
+        # a neighbouring parallel handle at the same height (double doors, drawer rows): the gap between the
+        # two parts lies halfway, whatever the walk saw
+        neighbours = {}
+        for g in handles:
+            if g is h or abs(float(g.axis @ a)) < 0.9:
+                continue
+            r = g.face_center - h.face_center
+            along, across = float(r @ a), float(r @ b)
+            if abs(along) < 0.5 * max(h.length, g.length) and 0.04 < abs(across) < 0.5:
+                side = "+b" if across > 0 else "-b"
+                if side not in neighbours or abs(across) < neighbours[side]:
+                    neighbours[side] = abs(across)
+        g_img = grad if grad is not None else image_gradient(scene.color)
+        for side, dist in neighbours.items():
+            if ext[side] <= dist / 2:
+                continue
+            # one part boundary lies between the two handles: the strongest image edge on the plane there
+            dirn = b if side == "+b" else -b
+            ts = np.arange(0.3 * dist, 0.9 * dist, 0.003)
+            P = pl.project(base) + ts[:, None] * dirn
+            uv = np.round(scene.world_to_pixel(P)).astype(int)
+            H, W = scene.depth.shape
+            okp = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+            gv = np.zeros(len(ts))
+            gv[okp] = g_img[uv[okp, 1], uv[okp, 0]]
+            k = int(np.argmax(gv)) if len(gv) else 0
+            if len(gv) and gv[k] > 0.3:
+                ext[side] = float(ts[k])
+                why[list(ext).index(side)] = f"edge between handles {gv[k]:.2f}"
+            else:
+                ext[side] = dist / 2
+                why[list(ext).index(side)] = "neighbour handle"
+        rel = world - base
+        ca, cb, cn = rel @ a, rel @ b, rel @ pl.n
+        on = (np.abs(cn) < self.plane_tol) & (ca <= ext["+a"]) & (ca >= -ext["-a"]) & (cb <= ext["+b"]) & (cb >= -ext["-b"])
+        tree = cKDTree(h.points)
+        near_h = tree.query(world, distance_upper_bound=0.006)[0] < np.inf
+        sel = on | near_h
+        mask = np.zeros(scene.depth.shape, dtype=bool)
+        mask[pix[sel, 0], pix[sel, 1]] = True
+        first, _ = voxel_groups(world[sel], self.voxel)
+        return PartSegmentation(mask=mask, points=world[sel][first], plane=pl, handle=h,
+                                frame=np.stack([a, b, pl.n], axis=1), origin=base, extents=ext,
+                                info={"method": "handle-panel", "stops": dict(zip(ext, why))})
+
+    def _region(self, scene, m, world, pix, prompt) -> PartSegmentation:
+        first, inv = voxel_groups(world, self.voxel)
+        vox = world[first]
+        local = np.nonzero(np.linalg.norm(vox - prompt, axis=1) < self.radius)[0]
+        if len(local) < 20:
+            local = np.argsort(np.linalg.norm(vox - prompt, axis=1))[: min(len(vox), 400)]
+        toward = scene.cam_to_world[:3, 3] - prompt
+        toward /= np.linalg.norm(toward)
+        plane = fit_plane_ransac(vox[local], self.plane_tol, iters=250, normal_hint=toward, max_angle_deg=70.0)
+        sel = np.zeros(len(vox), dtype=bool)
+        info: dict = {"method": "region"}
+        pl = None
+        if plane is None:
+            sel[local] = True
+        else:
+            n, d, _ = plane
+            pl = Plane(n=n, d=float(d), inliers=0)
+            hgt = vox[local] @ n + d
+            face = local[np.abs(hgt) < self.plane_tol]
+            front = local[(hgt >= self.plane_tol) & (hgt < 0.12)]
+            if len(face):
+                lab = connected_components(vox[face], 2.5 * self.voxel)
+                k = lab[int(np.argmin(np.linalg.norm(vox[face] - pl.project(prompt), axis=1)))]
+                sel[face[lab == k]] = True
+            if len(front):
+                lab = connected_components(vox[front], 2.5 * self.voxel)
+                dist = np.linalg.norm(vox[front] - prompt, axis=1)
+                j = int(np.argmin(dist))
+                if dist[j] < self.handle_radius:
+                    sel[front[lab == lab[j]]] = True
+            if not sel.any():
+                sel[local] = True
+        mask = np.zeros(scene.depth.shape, dtype=bool)
+        pm = sel[inv]
+        mask[pix[pm, 0], pix[pm, 1]] = True
+        return PartSegmentation(mask=mask, points=vox[sel], plane=pl, info=info)
+
+
+class SegmentationIdPartSegmenter:
+    """The simulator link under the prompt (``scene.segmentation`` ids); geometric fallback without them."""
+
+    name = "segid"
+
+    def __init__(self, voxel: float = 0.006, fallback: PartSegmenter | None = None):
+        self.voxel = voxel
+        self.fallback = fallback or GeometricPartSegmenter()
+
+    def __call__(self, scene: RGBDScene, object_mask: np.ndarray, prompt: np.ndarray, **hints) -> PartSegmentation:
+        base = self.fallback(scene, object_mask, prompt, **hints)
+        if scene.segmentation is None:
+            return base
+        world, _, pix = scene.point_cloud(object_mask.astype(bool), with_color=True)
+        j = int(cKDTree(world).query(prompt)[1])
+        sid = scene.segmentation[pix[j, 0], pix[j, 1]]
+        mask = (scene.segmentation == sid) & object_mask.astype(bool) & (scene.depth > 0)
+        pts = scene.point_cloud(mask)
+        first, _ = voxel_groups(pts, self.voxel)
+        base.mask, base.points = mask, pts[first]
+        base.info = {**base.info, "segmentation_id": int(sid)}
+        return base

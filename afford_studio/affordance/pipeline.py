@@ -1,0 +1,326 @@
+"""The affordance transfer pipeline: one call from an RGB-D scene + task to (c_T, tau_T).
+
+    pipe = TransferPipeline(memory)                # loads the models once
+    res = pipe.transfer(scene, "OpenDoor")         # TransferResult
+    res2 = pipe.override(res, contact=p3d)         # user-corrected contact: re-runs parts + ICP + tau only
+    res3 = pipe.override(res, pixel=(u, v), source="entry-id")
+
+Stages (``TransferResult.timings`` keys): ``segment`` (object mask), ``embed`` (global feature), ``retrieve``,
+``static`` (dense features + matching + refinement), ``parts`` (part segmentation, source and target),
+``icp``, ``trajectory``, ``total``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from afford_studio.affordance.dynamic import (RegistrationResult, arc_scale, articulated_transfer, frame_rotation,
+                                              register_parts, transfer_trajectory)
+from afford_studio.affordance.geometry import Handle, detect_handles
+from afford_studio.affordance.memory import AffordanceMemory, EntryUnreadable, MemoryEntry
+from afford_studio.affordance.parts import GeometricPartSegmenter, PartSegmentation, PartSegmenter
+from afford_studio.affordance.retrieval import Retrieved, embed_scene, retrieve
+from afford_studio.affordance.static import DenseView, StaticResult, StaticTransfer, nearest_mask_pixel
+from afford_studio.perception.features import DenseFeaturizer, GlobalEncoder, make_global_encoder, torch_threads
+from afford_studio.perception.rgbd import RGBDScene
+from afford_studio.perception.segmentation import AutoSegmenter, ObjectSegmenter
+
+
+@dataclass
+class TransferResult:
+    task: str
+    retrieved: list[Retrieved]  # top-k entries of the task, best first, with cosine scores
+    source: MemoryEntry  # the entry the affordance was transferred from
+    object_mask: np.ndarray  # (H, W) bool target object mask
+    c2d: np.ndarray  # (2,) int (u, v) target contact pixel
+    c3d: np.ndarray  # (3,) world target contact point c_T
+    c2d_source: np.ndarray  # (2,) (u, v) source contact pixel
+    static: StaticResult | None  # details of the static transfer (None after a contact override)
+    part_mask: np.ndarray  # (H, W) bool target part pixels
+    part_points: np.ndarray  # (M, 3) target part points (world)
+    source_part_mask: np.ndarray  # (H, W) bool in the source scene
+    source_part_points: np.ndarray  # (M, 3) source part points (world)
+    R: np.ndarray  # (3, 3) source -> target part rotation
+    fitness: float  # ICP fitness of the kept start
+    registration: RegistrationResult
+    scale: float  # trajectory scale used (1 unless scale_mode says otherwise)
+    tau: np.ndarray  # (N, 3) world target trajectory, tau[0] == c3d
+    timings: dict[str, float] = field(default_factory=dict)
+    overridden: bool = False
+    info: dict[str, Any] = field(default_factory=dict)
+    # kept for override()
+    scene: RGBDScene | None = field(default=None, repr=False)
+    _target_view: DenseView | None = field(default=None, repr=False)
+    _target_points: np.ndarray | None = field(default=None, repr=False)
+    _target_handles: list | None = field(default=None, repr=False)
+    _target_cloud: tuple | None = field(default=None, repr=False)
+
+    @property
+    def source_id(self) -> str:
+        return self.source.id
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "task": self.task, "source": self.source.id, "source_category": self.source.category,
+            "retrieved": [(r.id, round(r.score, 4)) for r in self.retrieved],
+            "c2d": self.c2d.tolist(), "c3d": self.c3d.tolist(), "fitness": self.fitness, "scale": self.scale,
+            "rotation_deg": self.registration.angle_deg, "icp_init": self.registration.init,
+            "tau": self.tau.tolist(), "timings": self.timings, "overridden": self.overridden,
+        }
+
+
+class _LRU(OrderedDict):
+    def __init__(self, n: int):
+        super().__init__()
+        self.n = n
+
+    def get_or(self, key, fn):
+        if key in self:
+            self.move_to_end(key)
+            return self[key]
+        v = fn()
+        self[key] = v
+        if len(self) > self.n:
+            self.popitem(last=False)
+        return v
+
+
+class TransferPipeline:
+    """Loads the models once; ``transfer()`` and ``override()`` reuse them.
+
+    memory: the ``AffordanceMemory`` (or pass one per call).
+    encoder: global appearance encoder (default EfficientNet-Lite0; "clip:<weights>" spec or an object).
+    featurizer: dense features for static transfer (default XFeat + EfficientNet-Lite0 stride 8/16 fusion).
+    segmenter: object segmenter (default: scene mask if present, else geometric).
+    part_segmenter: promptable part segmenter (default geometric front face + handle).
+    refine: snap the matched contact onto the nearest handle-like protrusion.
+    rotation: "frame" (default): R aligns the source and target handle frames (handle axis, panel normal),
+        the sign chosen so the door hinge lies on the panel's far side from the handle, with ICP refinement
+        reported; "icp": the paper's R from point-to-plane ICP of the part clouds. Falls back to ICP where a
+        part has no detected handle.
+    scale_mode: "arc" (default): door arcs are rebuilt about the target hinge (radius from the target panel);
+        "none": tau_T = c_T + R (tau_S - c_S) (the paper); "part": scaled by the part-radius ratio (release).
+    top_k: retrieved entries; ``source_rule``: "top1" (paper) or "vote" (category vote among the top-k with the
+    best-scoring entry of the winning category).
+    """
+
+    def __init__(self, memory: AffordanceMemory | None = None, encoder: GlobalEncoder | str | None = None,
+                 featurizer: DenseFeaturizer | None = None, segmenter: ObjectSegmenter | None = None,
+                 part_segmenter: PartSegmenter | None = None, refine: bool = True, rotation: str = "frame",
+                 scale_mode: str = "arc", top_k: int = 5, icp_inits: tuple[str, ...] = ("identity", "pca"),
+                 source_rule: str = "top1", position_prior: float = 0.0, cache_size: int = 64):
+        self.memory = memory
+        self.encoder = make_global_encoder(encoder) if (encoder is None or isinstance(encoder, str)) else encoder
+        self.static = StaticTransfer(featurizer or DenseFeaturizer(), refiner=True if refine else None,
+                                     position_prior=position_prior)
+        self.segmenter = segmenter or AutoSegmenter()
+        self.part_segmenter = part_segmenter or GeometricPartSegmenter()
+        if scale_mode not in ("none", "part", "arc"):
+            raise ValueError(f"scale_mode must be none, part or arc, got {scale_mode!r}")
+        if rotation not in ("frame", "icp"):
+            raise ValueError(f"rotation must be frame or icp, got {rotation!r}")
+        self.scale_mode = scale_mode
+        self.rotation = rotation
+        self.top_k = top_k
+        self.icp_inits = tuple(icp_inits)
+        self.source_rule = source_rule
+        self._views = _LRU(cache_size)  # entry id -> DenseView of the source crop
+        self._parts = _LRU(cache_size)  # entry id -> PartSegmentation of the source part
+
+    # ------------------------------------------------------------------ cached source data
+    def source_view(self, e: MemoryEntry) -> DenseView:
+        return self._views.get_or((e.id, e.created), lambda: self.static.view(e.scene, e.mask))
+
+    def source_part(self, e: MemoryEntry) -> PartSegmentation:
+        def make():
+            sc = e.scene
+            hs = detect_handles(sc.point_cloud(e.mask), sc.cam_to_world[:3, 3])
+            return self.part_segmenter(sc, e.mask, e.contact, handles=hs)
+
+        return self._parts.get_or((e.id, e.created), make)
+
+    def warm_up(self, memory: AffordanceMemory | None = None, task: str | None = None) -> None:
+        """Compute retrieval features (and cache nothing else); call once after loading."""
+        memory = memory or self.memory
+        if memory is not None:
+            memory.features(self.encoder, task)
+
+    # ------------------------------------------------------------------ main entry
+    def transfer(self, scene: RGBDScene, task: str, memory: AffordanceMemory | None = None, k: int | None = None,
+                 source: str | MemoryEntry | None = None, object_mask: np.ndarray | None = None,
+                 exclude: set[str] | None = None, refine: bool | None = None) -> TransferResult:
+        """Retrieve, transfer the contact point (static) and the trajectory (dynamic) into ``scene``.
+
+        ``source`` forces the source entry (id or entry); ``exclude`` drops entry ids from retrieval;
+        ``object_mask`` overrides the segmenter; ``refine`` overrides the handle refinement."""
+        with torch_threads():
+            return self._transfer(scene, task, memory, k, source, object_mask, exclude, refine)
+
+    def _transfer(self, scene, task, memory, k, source, object_mask, exclude, refine) -> TransferResult:
+        memory = memory or self.memory
+        if memory is None:
+            raise ValueError("no memory: pass memory= to the pipeline or the call")
+        tm: dict[str, float] = {}
+        t0 = time.perf_counter()
+        mask = object_mask.astype(bool) if object_mask is not None else self.segmenter(scene)
+        t1 = time.perf_counter()
+        tm["segment"] = t1 - t0
+        z = embed_scene(self.encoder, scene.color, mask)
+        t2 = time.perf_counter()
+        tm["embed"] = t2 - t1
+        retrieved = retrieve(memory, task, z, self.encoder, k=k or self.top_k, exclude=exclude)
+        if source is not None:
+            src = memory[source] if isinstance(source, str) else source
+        else:
+            src = self._choose_source(retrieved)
+        t3 = time.perf_counter()
+        tm["retrieve"] = t3 - t2
+        tgt_view = self.static.view(scene, mask)
+        tgt_points, _, tgt_pix = scene.point_cloud(mask, with_color=True)
+        tgt_handles = detect_handles(tgt_points, scene.cam_to_world[:3, 3]) if self.static.refiner is not None else None
+        src_view = None
+        for cand in [src] + [r.entry for r in retrieved if r.entry is not src]:
+            try:
+                src_view = self.source_view(cand)
+                src = cand
+                break
+            except EntryUnreadable as exc:  # skip an entry whose scene is broken, with the warning
+                memory._warn(cand.id, exc.path, exc.problem)
+        if src_view is None:
+            raise RuntimeError("no retrieved entry has a readable source scene")
+        sp = self.source_part(src)
+        st = self.static.transfer(src.scene, src.mask, src.contact, scene, mask, src_view=src_view,
+                                  tgt_view=tgt_view, tgt_points=tgt_points, tgt_handles=tgt_handles or [],
+                                  src_handle=sp.handle, refine=refine)
+        t4 = time.perf_counter()
+        tm["static"] = t4 - t3
+        res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix))
+        res.static = st
+        res._target_view, res._target_points, res._target_handles = tgt_view, tgt_points, tgt_handles
+        res._target_cloud = (tgt_points, tgt_pix)
+        res.timings["total"] = time.perf_counter() - t0
+        return res
+
+    def _choose_source(self, retrieved: list[Retrieved]) -> MemoryEntry:
+        if self.source_rule == "vote" and len(retrieved) > 1:
+            votes: dict[str, float] = {}
+            for r in retrieved:
+                votes[r.entry.category] = votes.get(r.entry.category, 0.0) + r.score
+            cat = max(votes, key=votes.get)
+            return next(r.entry for r in retrieved if r.entry.category == cat)
+        return retrieved[0].entry
+
+    def _dynamic(self, scene: RGBDScene, task: str, retrieved, src: MemoryEntry, mask: np.ndarray,
+                 c3d: np.ndarray, c2d: np.ndarray, tm: dict[str, float],
+                 tgt_handles: list[Handle] | None = None, cloud=None) -> TransferResult:
+        t0 = time.perf_counter()
+        sp = self.source_part(src)
+        if cloud is None:
+            w, _, px = scene.point_cloud(mask, with_color=True)
+            cloud = (w, px)
+        if tgt_handles is None:
+            tgt_handles = detect_handles(cloud[0], scene.cam_to_world[:3, 3])
+        tp = self.part_segmenter(scene, mask, c3d, handles=tgt_handles, cloud=cloud)
+        t1 = time.perf_counter()
+        tm["parts"] = t1 - t0
+        info: dict[str, Any] = {"source_part": sp.info, "target_part": tp.info}
+        use_frame = self.rotation == "frame" and sp.frame is not None and tp.frame is not None
+        extra = []
+        if use_frame:
+            tau, R_f, s, ainfo = articulated_transfer(src.trajectory, src.contact, sp.frame, c3d, tp.frame,
+                                                      tp.extents, mode="arc" if self.scale_mode == "arc" else "rigid")
+            info["articulation"] = ainfo
+            extra = [("frame", R_f)]
+        inits = ("identity",) if use_frame else self.icp_inits
+        reg = register_parts(sp.points, tp.points, inits=inits, extra_starts=extra)
+        t2 = time.perf_counter()
+        tm["icp"] = t2 - t1
+        if use_frame:
+            R = R_f
+            if self.scale_mode == "part":
+                s = reg.scale_ratio
+                tau = transfer_trajectory(src.trajectory, src.contact, c3d, R, s)
+            info["rotation"] = "frame"
+        else:
+            R = reg.R
+            if self.scale_mode == "part":
+                s = reg.scale_ratio
+            elif self.scale_mode == "arc":
+                s, info["arc"] = arc_scale(src.trajectory, src.contact, R, c3d, tp.points)
+            else:
+                s = 1.0
+            tau = transfer_trajectory(src.trajectory, src.contact, c3d, R, s)
+            info["rotation"] = "icp"
+        tm["trajectory"] = time.perf_counter() - t2
+        return TransferResult(task=task, retrieved=retrieved, source=src, object_mask=mask, c2d=np.asarray(c2d),
+                              c3d=np.asarray(c3d, dtype=np.float64),
+                              c2d_source=src.scene.world_to_pixel(src.contact), static=None,
+                              part_mask=tp.mask, part_points=tp.points, source_part_mask=sp.mask,
+                              source_part_points=sp.points, R=R, fitness=reg.fitness, registration=reg,
+                              scale=float(s), tau=tau, timings=tm, info=info, scene=scene)
+
+    # ------------------------------------------------------------------ manual override
+    def override(self, result: TransferResult, contact: np.ndarray | None = None,
+                 pixel: tuple[float, float] | None = None, source: str | MemoryEntry | None = None,
+                 memory: AffordanceMemory | None = None) -> TransferResult:
+        """Recompute what depends on a user correction: a 3D ``contact`` or a target ``pixel`` (u, v), and/or a
+        different ``source`` entry. With a new source and no new contact, the static match is redone against the
+        cached target features."""
+        with torch_threads():
+            return self._override(result, contact, pixel, source, memory)
+
+    def _override(self, result, contact, pixel, source, memory) -> TransferResult:
+        memory = memory or self.memory
+        scene = result.scene
+        if scene is None:
+            raise ValueError("the result does not carry its scene")
+        tm: dict[str, float] = {}
+        t0 = time.perf_counter()
+        src = result.source
+        if source is not None:
+            src = (memory[source] if isinstance(source, str) else source)
+        st = None
+        if pixel is not None:
+            u, v = float(pixel[0]), float(pixel[1])
+            valid = result.object_mask & (scene.depth > 0)
+            hit = nearest_mask_pixel(valid, v, u, self.static.snap_px) or nearest_mask_pixel(scene.depth > 0, v, u, 1e4)
+            if hit is None:
+                raise ValueError("no valid depth near the pixel")
+            c3d = scene.pixel_to_world(*hit)
+            c2d = np.array([hit[1], hit[0]])
+        elif contact is not None:
+            c3d = np.asarray(contact, dtype=np.float64).reshape(3)
+            c2d = np.round(scene.world_to_pixel(c3d)).astype(int)
+        elif source is not None:
+            st = self.static.transfer(src.scene, src.mask, src.contact, scene, result.object_mask,
+                                      src_view=self.source_view(src), tgt_view=result._target_view,
+                                      tgt_points=result._target_points, tgt_handles=result._target_handles,
+                                      src_handle=self.source_part(src).handle)
+            c3d, c2d = st.c3d, st.c2d
+        else:
+            raise ValueError("give contact=, pixel= or source=")
+        tm["static"] = time.perf_counter() - t0
+        res = self._dynamic(scene, result.task, result.retrieved, src, result.object_mask, c3d, c2d, tm,
+                            result._target_handles, result._target_cloud)
+        res.static = st
+        res.overridden = True
+        res._target_view, res._target_points = result._target_view, result._target_points
+        res._target_handles, res._target_cloud = result._target_handles, result._target_cloud
+        res.timings["total"] = time.perf_counter() - t0
+        return res
+
+
+_DEFAULT: TransferPipeline | None = None
+
+
+def transfer(scene: RGBDScene, task: str, memory: AffordanceMemory, **kwargs) -> TransferResult:
+    """``TransferPipeline().transfer`` with a process-wide default pipeline (models loaded on first call)."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = TransferPipeline()
+    return _DEFAULT.transfer(scene, task, memory, **kwargs)

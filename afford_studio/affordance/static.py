@@ -1,0 +1,226 @@
+"""Static affordance transfer (where): dense feature matching of the source contact pixel into the target.
+
+1. Source and target object crops (square, on white) -> fused dense feature maps (``DenseFeaturizer``).
+2. The source contact pixel (projection of c_S) picks a source feature; its cosine similarity with every
+   target crop pixel (bilinearly upsampled) is maximised inside the target mask -> c2D_T.
+   (Paper/release: argmax over the image, snapped to the nearest mask pixel within 50 px when it falls off the
+   mask; ``restrict_to_mask=False`` reproduces that.) An optional position prior adds a Gaussian bonus for the
+   same relative position inside the object's bounding box.
+3. c2D_T is back-projected with the target depth -> c3D_T (nearest valid mask pixel within ``snap_px``).
+4. Geometric refinement (``HandleRefiner``, on by default): the object's handle-like protrusions are detected
+   (``geometry.detect_handles``); the handle is the one holding the best-scoring pixel of the similarity map
+   (``select="score"``) or the one nearest c3D_T (``"nearest"``), and the contact moves onto that handle's
+   outward face, at the source contact's position relative to its own handle (``place="relative"``: the middle
+   stays the middle), or at the projection of the match (``"project"``) or the face centre (``"center"``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from afford_studio.affordance.geometry import Handle, detect_handles
+from afford_studio.perception.features import Crop, DenseFeaturizer, make_crop, sample_feature, similarity_map
+from afford_studio.perception.rgbd import RGBDScene
+
+
+class StaticTransferError(RuntimeError):
+    pass
+
+
+@dataclass
+class DenseView:
+    """Dense features of one object crop."""
+
+    fmap: torch.Tensor  # (C, G, G)
+    crop: Crop
+    crop_mask: np.ndarray  # (S, S) bool: object pixels in the crop
+
+
+def dense_view(featurizer: DenseFeaturizer, color: np.ndarray, mask: np.ndarray) -> DenseView:
+    import cv2
+
+    img, crop = make_crop(color, mask, size=featurizer.crop_size)
+    s = crop.scale
+    A = np.array([[s, 0, (0.5 - crop.u0) * s - 0.5], [0, s, (0.5 - crop.v0) * s - 0.5]])
+    cm = cv2.warpAffine(mask.astype(np.uint8), A, (crop.size, crop.size), flags=cv2.INTER_NEAREST) > 0
+    return DenseView(featurizer(img), crop, cm)
+
+
+def nearest_mask_pixel(mask: np.ndarray, v: float, u: float, max_px: float) -> tuple[int, int] | None:
+    """The mask pixel nearest (v, u) within ``max_px``; None when there is none."""
+    H, W = mask.shape
+    vi, ui = int(round(v)), int(round(u))
+    if 0 <= vi < H and 0 <= ui < W and mask[vi, ui]:
+        return vi, ui
+    r = int(np.ceil(max_px))
+    v0, v1, u0, u1 = max(vi - r, 0), min(vi + r + 1, H), max(ui - r, 0), min(ui + r + 1, W)
+    if v0 >= v1 or u0 >= u1:
+        return None
+    vs, us = np.nonzero(mask[v0:v1, u0:u1])
+    if len(vs) == 0:
+        return None
+    d2 = (vs + v0 - v) ** 2 + (us + u0 - u) ** 2
+    k = int(np.argmin(d2))
+    if d2[k] > max_px ** 2:
+        return None
+    return int(vs[k] + v0), int(us[k] + u0)
+
+
+@dataclass
+class StaticResult:
+    c2d_source: np.ndarray  # (2,) (u, v) source contact pixel
+    c2d_match: np.ndarray  # (2,) (u, v) feature argmax in the target image (before snapping)
+    c2d: np.ndarray  # (2,) (u, v) int target contact pixel (of the final contact)
+    c3d_match: np.ndarray  # (3,) back-projected match (before refinement)
+    c3d: np.ndarray  # (3,) final target contact point
+    score: float  # cosine similarity at the match
+    refined: bool = False
+    handle: Handle | None = None  # the target handle the contact sits on (refined only)
+    refine_info: dict = field(default_factory=dict)
+
+
+def score_map(src: DenseView, src_uv: np.ndarray, tgt: DenseView, position_prior: float = 0.0,
+              prior_sigma: float = 0.15) -> tuple[np.ndarray, np.ndarray]:
+    """(similarity map, score map with the position prior), both (S, S) over the target crop."""
+    xy = src.crop.to_crop(np.asarray(src_uv, dtype=np.float64))
+    q = sample_feature(src.fmap, xy, src.crop.size)
+    sim = similarity_map(tgt.fmap, q, tgt.crop.size)
+    if position_prior <= 0:
+        return sim, sim
+    sv, su = np.nonzero(src.crop_mask)
+    tv, tu = np.nonzero(tgt.crop_mask)
+    if not len(sv) or not len(tv):
+        return sim, sim
+    rel = np.array([(xy[0] - su.min()) / max(np.ptp(su), 1), (xy[1] - sv.min()) / max(np.ptp(sv), 1)])
+    S = tgt.crop.size
+    ru = (np.arange(S) - tu.min()) / max(np.ptp(tu), 1)
+    rv = (np.arange(S) - tv.min()) / max(np.ptp(tv), 1)
+    prior = np.exp(-0.5 * ((rv[:, None] - rel[1]) ** 2 + (ru[None, :] - rel[0]) ** 2) / prior_sigma ** 2)
+    return sim, sim + position_prior * prior
+
+
+def argmax_pixel(scores: np.ndarray, tgt: DenseView, restrict_to_mask: bool = True) -> tuple[np.ndarray, tuple[int, int]]:
+    """Target image (u, v) of the best crop pixel (inside the crop mask when asked) and its crop (y, x)."""
+    if restrict_to_mask and tgt.crop_mask.any():
+        scores = np.where(tgt.crop_mask, scores, -np.inf)
+    k = int(np.argmax(scores))
+    y, x = divmod(k, tgt.crop.size)
+    return tgt.crop.to_image(np.array([x, y], dtype=np.float64)), (y, x)
+
+
+def match_pixel(src: DenseView, src_uv: np.ndarray, tgt: DenseView, restrict_to_mask: bool = True,
+                position_prior: float = 0.0) -> tuple[np.ndarray, float]:
+    """Target image pixel (u, v) of highest cosine similarity with the source feature at ``src_uv``."""
+    sim, sc = score_map(src, src_uv, tgt, position_prior)
+    uv, (y, x) = argmax_pixel(sc, tgt, restrict_to_mask)
+    return uv, float(sim[y, x])
+
+
+def handle_relative(h: Handle, p: np.ndarray) -> float:
+    """Position of ``p`` along the handle's face line, in units of the handle length (0 = middle)."""
+    return float((np.asarray(p) - h.face_center) @ h.axis) / max(h.length, 1e-6)
+
+
+def nearest_handle(handles: list[Handle], p: np.ndarray, max_dist: float = np.inf) -> Handle | None:
+    best, bd = None, max_dist
+    for h in handles:
+        d = float(np.min(np.linalg.norm(h.points - p, axis=1)))
+        if d < bd:
+            best, bd = h, d
+    return best
+
+
+class HandleRefiner:
+    """Moves a matched contact onto a detected handle (see module doc)."""
+
+    def __init__(self, select: str = "score", place: str = "relative", max_snap: float = 0.10):
+        if select not in ("score", "nearest") or place not in ("relative", "project", "center"):
+            raise ValueError("select in {score, nearest}; place in {relative, project, center}")
+        self.select, self.place, self.max_snap = select, place, max_snap
+
+    def choose(self, handles: list[Handle], c3d_match: np.ndarray, scene: RGBDScene, tgt: DenseView,
+               scores: np.ndarray) -> tuple[Handle | None, dict]:
+        if not handles:
+            return None, {"n_handles": 0}
+        if self.select == "nearest":
+            h = nearest_handle(handles, c3d_match, self.max_snap)
+            return h, {"n_handles": len(handles)}
+        best, bs = None, -np.inf
+        S = tgt.crop.size
+        per = []
+        for h in handles:
+            xy = tgt.crop.to_crop(scene.world_to_pixel(h.points))
+            x = np.clip(np.round(xy[:, 0]).astype(int), 0, S - 1)
+            y = np.clip(np.round(xy[:, 1]).astype(int), 0, S - 1)
+            s = float(np.max(scores[y, x]))
+            per.append(round(s, 4))
+            if s > bs:
+                best, bs = h, s
+        return best, {"n_handles": len(handles), "handle_scores": per}
+
+    def place_on(self, h: Handle, c3d_match: np.ndarray, rel: float | None) -> np.ndarray:
+        if self.place == "center":
+            return h.face_center.copy()
+        if self.place == "relative" and rel is not None:
+            # the handle axis has no sign: take the side nearer the feature match
+            cands = [h.face_center + s * rel * h.length * h.axis for s in (1.0, -1.0)]
+            return min(cands, key=lambda p: float(np.linalg.norm(p - c3d_match)))
+        return h.project_on_face(c3d_match)
+
+
+class StaticTransfer:
+    """Dense-feature contact transfer (see module doc); reuse one instance (models load once)."""
+
+    def __init__(self, featurizer: DenseFeaturizer | None = None, snap_px: float = 50.0, restrict_to_mask: bool = True,
+                 refiner: HandleRefiner | None | bool = True, position_prior: float = 0.0):
+        self.featurizer = featurizer or DenseFeaturizer()
+        self.snap_px = snap_px
+        self.restrict_to_mask = restrict_to_mask
+        self.refiner = HandleRefiner() if refiner is True else (refiner or None)
+        self.position_prior = position_prior
+
+    def view(self, scene: RGBDScene, mask: np.ndarray) -> DenseView:
+        return dense_view(self.featurizer, scene.color, mask)
+
+    def transfer(self, src_scene: RGBDScene, src_mask: np.ndarray, c_src: np.ndarray, tgt_scene: RGBDScene,
+                 tgt_mask: np.ndarray, src_view: DenseView | None = None, tgt_view: DenseView | None = None,
+                 tgt_handles: list[Handle] | None = None, src_handle: Handle | None = None,
+                 refine: bool | None = None, tgt_points: np.ndarray | None = None) -> StaticResult:
+        """Transfer ``c_src`` (world, source scene) into the target scene. ``tgt_handles`` (detected on the
+        target object) and ``src_handle`` (the source contact's handle) enable the refinement; without
+        ``tgt_handles`` they are detected here."""
+        src_view = src_view or self.view(src_scene, src_mask)
+        tgt_view = tgt_view or self.view(tgt_scene, tgt_mask)
+        src_uv = src_scene.world_to_pixel(np.asarray(c_src, dtype=np.float64))
+        sim, scores = score_map(src_view, src_uv, tgt_view, self.position_prior)
+        uv, (y, x) = argmax_pixel(scores, tgt_view, self.restrict_to_mask)
+        valid = tgt_mask & (tgt_scene.depth > 0)
+        hit = nearest_mask_pixel(valid, uv[1], uv[0], self.snap_px)
+        if hit is None:  # far off the mask: the nearest valid mask pixel at any distance
+            hit = nearest_mask_pixel(valid, uv[1], uv[0], float(np.hypot(*valid.shape)))
+        if hit is None:
+            raise StaticTransferError("target mask has no pixel with valid depth")
+        v, u = hit
+        c3d_match = tgt_scene.pixel_to_world(v, u)
+        res = StaticResult(c2d_source=np.asarray(src_uv), c2d_match=np.asarray(uv), c2d=np.array([u, v]),
+                           c3d_match=np.asarray(c3d_match), c3d=np.asarray(c3d_match), score=float(sim[y, x]))
+        do_refine = (self.refiner is not None) if refine is None else (refine and self.refiner is not None)
+        if not do_refine:
+            return res
+        if tgt_handles is None:
+            pts = tgt_points if tgt_points is not None else tgt_scene.point_cloud(tgt_mask)
+            tgt_handles = detect_handles(pts, tgt_scene.cam_to_world[:3, 3])
+        masked = np.where(tgt_view.crop_mask, scores, -np.inf) if self.restrict_to_mask else scores
+        h, info = self.refiner.choose(tgt_handles, res.c3d_match, tgt_scene, tgt_view, masked)
+        if h is None:
+            res.refine_info = {**info, "snapped": False}
+            return res
+        rel = handle_relative(src_handle, c_src) if src_handle is not None else None
+        c3d = self.refiner.place_on(h, res.c3d_match, rel)
+        res.c3d, res.refined, res.handle = c3d, True, h
+        res.c2d = np.round(tgt_scene.world_to_pixel(c3d)).astype(int)
+        res.refine_info = {**info, "snapped": True, "relative": rel, "moved_m": float(np.linalg.norm(c3d - c3d_match))}
+        return res

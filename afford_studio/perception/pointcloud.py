@@ -1,0 +1,170 @@
+"""Point-cloud helpers shared by segmentation and affordance transfer (numpy + scipy; open3d only where noted).
+
+All functions take and return plain numpy arrays (N, 3) float64 in metres, in whatever frame the caller uses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One int64 key per point identifying its voxel (21 bits per axis, ~2 km range at 1 mm)."""
+    q = np.floor(np.asarray(points) / voxel).astype(np.int64) + (1 << 20)
+    q = np.clip(q, 0, (1 << 21) - 1)
+    return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
+
+
+def voxel_downsample(points: np.ndarray, voxel: float, return_index: bool = False):
+    """Keep one point per voxel (the first seen; deterministic). With ``return_index`` also the kept indices."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0 or voxel <= 0:
+        idx = np.arange(len(points))
+        return (points, idx) if return_index else points
+    _, idx = np.unique(voxel_keys(points, voxel), return_index=True)
+    idx = np.sort(idx)
+    return (points[idx], idx) if return_index else points[idx]
+
+
+def voxel_groups(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """(index of one representative point per voxel, voxel id of every point)."""
+    _, first, inv = np.unique(voxel_keys(points, voxel), return_index=True, return_inverse=True)
+    return first, inv.reshape(-1)
+
+
+def farthest_point_sample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """Indices of ``n`` farthest-point samples (all indices when there are fewer points)."""
+    m = len(points)
+    if m <= n:
+        return np.arange(m)
+    rng = np.random.default_rng(seed)
+    idx = np.empty(n, dtype=np.int64)
+    idx[0] = rng.integers(m)
+    d = np.full(m, np.inf)
+    for i in range(1, n):
+        d = np.minimum(d, np.sum((points - points[idx[i - 1]]) ** 2, axis=1))
+        idx[i] = int(np.argmax(d))
+    return idx
+
+
+def estimate_normals(points: np.ndarray, radius: float = 0.03, max_nn: int = 30,
+                     toward: np.ndarray | None = None) -> np.ndarray:
+    """Unit normals by open3d's hybrid KD-tree PCA; oriented toward the point ``toward`` (e.g. the camera)."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
+    n = np.asarray(pc.normals).copy()
+    if toward is not None and len(n):
+        flip = np.sum(n * (np.asarray(toward) - points), axis=1) < 0
+        n[flip] *= -1
+    return n
+
+
+def fit_plane_ransac(points: np.ndarray, threshold: float = 0.005, iters: int = 200, seed: int = 0,
+                     normal_hint: np.ndarray | None = None, max_angle_deg: float = 90.0, sample: int = 3000):
+    """RANSAC plane ``n . x + d = 0`` with the most inliers; refined by least squares on the inliers.
+
+    ``normal_hint``/``max_angle_deg`` restrict candidate planes to normals within that angle of the hint.
+    Returns (n (3,), d, inlier mask) or None when no plane is found. ``n`` points toward ``normal_hint``
+    when given."""
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 3:
+        return None
+    rng = np.random.default_rng(seed)
+    best, best_cnt = None, -1
+    cos_max = np.cos(np.deg2rad(max_angle_deg))
+    sub = pts if len(pts) <= sample else pts[rng.choice(len(pts), sample, replace=False)]
+    tri = rng.integers(0, len(sub), size=(iters, 3))
+    N = np.cross(sub[tri[:, 1]] - sub[tri[:, 0]], sub[tri[:, 2]] - sub[tri[:, 0]])
+    nn = np.linalg.norm(N, axis=1)
+    ok = nn > 1e-9
+    N = N[ok] / nn[ok, None]
+    A = sub[tri[ok, 0]]
+    if normal_hint is not None:
+        keep = np.abs(N @ normal_hint) >= cos_max
+        N, A = N[keep], A[keep]
+    if len(N):
+        D = -np.sum(N * A, axis=1)
+        cnt = np.zeros(len(N), dtype=np.int64)
+        for i0 in range(0, len(N), 64):  # (chunk, sample) residuals
+            cnt[i0:i0 + 64] = np.count_nonzero(np.abs(sub @ N[i0:i0 + 64].T + D[i0:i0 + 64]) < threshold, axis=0)
+        k = int(np.argmax(cnt))
+        best, best_cnt = (N[k], float(D[k])), int(cnt[k])
+    if best is None:
+        return None
+    n, d = best
+    inl = np.abs(pts @ n + d) < threshold
+    if inl.sum() >= 3:  # least-squares refinement
+        q = pts[inl]
+        c = q.mean(axis=0)
+        _, _, vt = np.linalg.svd(q - c, full_matrices=False)
+        n2 = vt[2]
+        if n2 @ n < 0:
+            n2 = -n2
+        n, d = n2, -float(n2 @ c)
+        inl = np.abs(pts @ n + d) < threshold
+    if normal_hint is not None and n @ normal_hint < 0:
+        n, d = -n, -d
+    return n, d, inl
+
+
+def connected_components(points: np.ndarray, radius: float) -> np.ndarray:
+    """Labels (N,) of the radius-graph connected components (0..k-1, largest first)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as cc
+
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, lab = cc(g, directed=False)
+    counts = np.bincount(lab)
+    order = np.argsort(-counts, kind="stable")
+    remap = np.empty_like(order)
+    remap[order] = np.arange(len(order))
+    return remap[lab]
+
+
+def component_of(points: np.ndarray, seed_index: int, radius: float) -> np.ndarray:
+    """Boolean mask of the radius-connected component holding ``points[seed_index]``."""
+    lab = connected_components(points, radius)
+    return lab == lab[seed_index]
+
+
+def normalize_unit_sphere(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Centre on the centroid and scale into the unit sphere: (normalised points, centroid, scale)."""
+    c = points.mean(axis=0)
+    s = float(np.max(np.linalg.norm(points - c, axis=1))) or 1.0
+    return (points - c) / s, c, s
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle of a rotation matrix in degrees."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rodrigues rotation matrix about a unit ``axis``."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle_rad) * K + (1 - np.cos(angle_rad)) * K @ K
+
+
+def align_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest rotation taking unit vector ``a`` onto unit vector ``b``."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    v = np.cross(a, b)
+    s, c = np.linalg.norm(v), float(a @ b)
+    if s < 1e-9:
+        if c > 0:
+            return np.eye(3)
+        perp = np.cross(a, [1.0, 0, 0])
+        if np.linalg.norm(perp) < 1e-6:
+            perp = np.cross(a, [0, 1.0, 0])
+        return rotation_about(perp, np.pi)
+    return rotation_about(v / s, float(np.arctan2(s, c)))

@@ -1,0 +1,149 @@
+"""Object segmentation for the affordance pipeline: the stand-in for Grounded-SAM.
+
+An ``ObjectSegmenter`` is any callable ``scene -> (H, W) bool mask`` of the object to manipulate.
+
+- ``MaskSegmenter``: the scene's own mask (simulator ground truth, a studio-painted mask, ``mask.png``).
+- ``GeometricSegmenter``: plain RGB-D, no learning: back-project, remove the dominant support plane (the floor
+  or table) and what lies below it, cluster the rest (radius connectivity on a voxel grid), drop clusters that
+  are small or far, and keep the cluster with the most points near the optical axis ("the object in front of
+  the camera"). Robust on the project's scenes (one articulated object on the floor, robot at the side).
+- ``AutoSegmenter`` (the default): the scene's mask when it has one, else the geometric segmenter.
+
+Plug in a learned model by passing any callable with the same signature.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from afford_studio.perception.pointcloud import connected_components, fit_plane_ransac, voxel_groups
+from afford_studio.perception.rgbd import RGBDScene
+
+log = logging.getLogger(__name__)
+
+
+class ObjectSegmenter(Protocol):
+    def __call__(self, scene: RGBDScene) -> np.ndarray: ...
+
+
+class SegmentationError(RuntimeError):
+    """No object could be segmented in the scene."""
+
+
+class MaskSegmenter:
+    """Uses ``scene.mask`` (non-zero = object); ``label`` picks one id of a label image."""
+
+    name = "mask"
+
+    def __init__(self, label: int | None = None):
+        self.label = label
+
+    def __call__(self, scene: RGBDScene) -> np.ndarray:
+        if scene.mask is None:
+            raise SegmentationError("scene has no mask")
+        m = scene.mask == self.label if self.label is not None else scene.mask > 0
+        m = m & (scene.depth > 0)
+        if not m.any():
+            raise SegmentationError("scene mask is empty (or has no valid depth)")
+        return m
+
+
+@dataclass
+class GeometricSegmenter:
+    """Support-plane removal + clustering + the cluster in front of the camera (see module doc)."""
+
+    voxel: float = 0.01
+    max_depth: float = 3.0
+    plane_threshold: float = 0.012
+    cluster_radius: float = 0.025
+    min_points: int = 150  # voxels
+    center_sigma: float = 0.25  # fraction of the image diagonal for the "in front of the camera" weight
+    name: str = "geometric"
+
+    def __call__(self, scene: RGBDScene) -> np.ndarray:
+        H, W = scene.depth.shape
+        pc_cam, pix = scene.points_camera()
+        keep = pc_cam[:, 2] < self.max_depth
+        pc_cam, pix = pc_cam[keep], pix[keep]
+        if len(pc_cam) < 100:
+            raise SegmentationError("too few valid depth pixels")
+        world = pc_cam @ scene.cam_to_world[:3, :3].T + scene.cam_to_world[:3, 3]
+        # voxelise: every pixel gets its voxel's label
+        first, inv = voxel_groups(world, self.voxel)
+        vox = world[first]
+        # support plane: the largest plane whose normal is near the world up axis, else the largest plane
+        up = np.array([0.0, 0.0, 1.0])
+        plane = fit_plane_ransac(vox, self.plane_threshold, iters=300, normal_hint=up, max_angle_deg=30.0)
+        if plane is None or plane[2].sum() < 0.05 * len(vox):
+            plane = fit_plane_ransac(vox, self.plane_threshold, iters=300)
+        fg = np.ones(len(vox), dtype=bool)
+        if plane is not None:
+            n, d, _ = plane
+            cam_c = scene.cam_to_world[:3, 3]
+            if n @ cam_c + d < 0:  # orient the normal toward the camera side
+                n, d = -n, -d
+            fg = (vox @ n + d) > self.plane_threshold
+        idx = np.nonzero(fg)[0]
+        if len(idx) < self.min_points:
+            raise SegmentationError("nothing above the support plane")
+        lab = connected_components(vox[idx], self.cluster_radius)
+        # score each cluster: size weighted by closeness of its pixels to the image centre
+        vlab = np.full(len(vox), -1)
+        vlab[idx] = lab
+        plab = vlab[inv]
+        centre = np.array([H / 2.0, W / 2.0])
+        diag = float(np.hypot(H, W))
+        best, best_score = -1, 0.0
+        for k in range(lab.max() + 1):
+            cnt = int(np.count_nonzero(lab == k))
+            if cnt < self.min_points:
+                break  # labels are sorted by size
+            pk = pix[plab == k]
+            dc = np.linalg.norm(pk.mean(axis=0) - centre) / diag
+            score = cnt * np.exp(-0.5 * (dc / self.center_sigma) ** 2)
+            if score > best_score:
+                best, best_score = k, score
+        if best < 0:
+            raise SegmentationError("no cluster large enough in front of the camera")
+        mask = np.zeros((H, W), dtype=bool)
+        sel = plab == best
+        mask[pix[sel, 0], pix[sel, 1]] = True
+        return _clean_mask(mask)
+
+
+def _clean_mask(mask: np.ndarray) -> np.ndarray:
+    import cv2
+
+    m = mask.astype(np.uint8)
+    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    return m.astype(bool)
+
+
+class AutoSegmenter:
+    """The scene's mask when present, otherwise ``fallback`` (geometric by default)."""
+
+    name = "auto"
+
+    def __init__(self, fallback: Callable[[RGBDScene], np.ndarray] | None = None):
+        self.fallback = fallback or GeometricSegmenter()
+
+    def __call__(self, scene: RGBDScene) -> np.ndarray:
+        if scene.mask is not None and np.any((scene.mask > 0) & (scene.depth > 0)):
+            return MaskSegmenter()(scene)
+        return self.fallback(scene)
+
+
+def mask_bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
+    """(v0, u0, v1, u1) inclusive-exclusive bounding box of a non-empty mask."""
+    vs, us = np.nonzero(mask)
+    return int(vs.min()), int(us.min()), int(vs.max()) + 1, int(us.max()) + 1
+
+
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = a.astype(bool), b.astype(bool)
+    u = np.count_nonzero(a | b)
+    return float(np.count_nonzero(a & b) / u) if u else 0.0

@@ -1,0 +1,188 @@
+"""Affordance memory on disk: add / list / remove / reopen, atomic writes under simulated crashes, corrupt
+entries skipped with a warning naming them, fast lazy loading."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+from afford_studio.affordance import memory as memmod
+from afford_studio.affordance.memory import AffordanceMemory, MemoryEntryWarning
+from afford_studio.perception.rgbd import RGBDScene
+
+
+def small_scene(seed: int = 0, h: int = 48, w: int = 64) -> RGBDScene:
+    rng = np.random.default_rng(seed)
+    color = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    depth = np.full((h, w), 1.0, np.float32)
+    mask = np.zeros((h, w), np.uint8)
+    mask[10:30, 20:40] = 255
+    K = np.array([[60.0, 0, w / 2], [0, 60.0, h / 2], [0, 0, 1]])
+    return RGBDScene(color=color, depth=depth, K=K, cam_to_world=np.eye(4), mask=mask, meta={"i": seed})
+
+
+class FakeEncoder:
+    name = "fake"
+    dim = 8
+    crop_size = 32
+
+    def embed(self, crops):
+        return np.stack([np.resize(c.astype(np.float32).mean(axis=(0, 1)), 8) / 255.0 + 0.01 for c in crops])
+
+
+def traj(c):
+    return np.asarray(c) + np.linspace(0, 0.2, 8)[:, None] * np.array([0, -1.0, 0])
+
+
+def add(mem, i, task="OpenDoor", **kw):
+    c = np.array([0.5, 0.0, 0.4]) + 0.01 * i
+    return mem.add(task, c, traj(c), small_scene(i), category=f"cat{i % 2}", object_id=f"obj{i}",
+                   entry_id=f"e{i:03d}", **kw)
+
+
+def test_add_list_remove_reopen(tmp_path):
+    mem = AffordanceMemory(tmp_path / "m")
+    for i in range(3):
+        add(mem, i)
+    add(mem, 3, task="PullDrawer")
+    assert len(mem) == 4 and mem.tasks() == ["OpenDoor", "PullDrawer"]
+    mem.remove("e001")
+    m2 = AffordanceMemory(tmp_path / "m", create=False)
+    assert sorted(e.id for e in m2) == ["e000", "e002", "e003"]
+    e = m2["e002"]
+    np.testing.assert_allclose(e.contact, [0.52, 0.02, 0.42])
+    np.testing.assert_allclose(e.trajectory[0], e.contact)
+    assert e.scene.color.shape == (48, 64, 3) and e.mask.sum() == 400
+    assert e.points.shape[1] == 3 and len(e.points) > 0
+    assert not (tmp_path / "m" / "entries" / "e001").exists()
+    with pytest.raises(ValueError):
+        add(m2, 2)  # duplicate id
+    ents, Z = m2.features(FakeEncoder(), "OpenDoor")
+    assert [x.id for x in ents] == ["e000", "e002"] and Z.shape == (2, 8)
+    assert (tmp_path / "m" / "features-fake.npz").exists()
+
+
+def test_crash_during_entry_write_leaves_memory_intact(tmp_path, monkeypatch):
+    mem = AffordanceMemory(tmp_path / "m")
+    add(mem, 0)
+    add(mem, 1)
+    real_save = memmod._atomic_save_npy
+
+    def crash(path, arr):  # the process "dies" halfway through writing an entry
+        real_save(path, arr)
+        raise KeyboardInterrupt("simulated crash")
+
+    monkeypatch.setattr(memmod, "_atomic_save_npy", crash)
+    with pytest.raises(KeyboardInterrupt):
+        add(mem, 2)
+    monkeypatch.undo()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a clean reopen: no warnings at all
+        m2 = AffordanceMemory(tmp_path / "m")
+    assert sorted(e.id for e in m2) == ["e000", "e001"]
+    assert not any(p.name.startswith(".tmp") for p in (tmp_path / "m" / "entries").iterdir())
+    add(m2, 2)  # the same id can be written afterwards
+    assert len(AffordanceMemory(tmp_path / "m")) == 3
+
+
+def test_crash_between_entry_and_index_write(tmp_path, monkeypatch):
+    mem = AffordanceMemory(tmp_path / "m")
+    add(mem, 0)
+    real_write = memmod._atomic_write
+
+    def crash_on_index(path, data):
+        if path.name == "index.json":
+            raise KeyboardInterrupt("simulated crash before the index is replaced")
+        real_write(path, data)
+
+    monkeypatch.setattr(memmod, "_atomic_write", crash_on_index)
+    with pytest.raises(KeyboardInterrupt):
+        add(mem, 1)
+    monkeypatch.undo()
+    m2 = AffordanceMemory(tmp_path / "m")
+    # the entry folder exists but was never committed to the index: invisible, then cleaned by repair()
+    assert [e.id for e in m2] == ["e000"]
+    assert (tmp_path / "m" / "entries" / "e001").exists()
+    assert "e001" in m2.repair()
+    assert not (tmp_path / "m" / "entries" / "e001").exists()
+    json.loads((tmp_path / "m" / "index.json").read_text())  # index never half-written
+
+
+def test_crash_during_index_write_keeps_old_index(tmp_path, monkeypatch):
+    mem = AffordanceMemory(tmp_path / "m")
+    add(mem, 0)
+
+    def torn_fsync_write(path, data):  # writes half the bytes of the temp file, then dies
+        with open(path, "wb") as f:
+            f.write(data[: len(data) // 2])
+        raise KeyboardInterrupt("simulated crash")
+
+    monkeypatch.setattr(memmod, "_fsync_write", torn_fsync_write)
+    with pytest.raises(KeyboardInterrupt):
+        add(mem, 1)
+    monkeypatch.undo()
+    m2 = AffordanceMemory(tmp_path / "m")
+    assert [e.id for e in m2] == ["e000"]
+
+
+def test_corrupt_entries_are_skipped_with_a_warning_naming_them(tmp_path):
+    mem = AffordanceMemory(tmp_path / "m")
+    for i in range(4):
+        add(mem, i)
+    root = tmp_path / "m" / "entries"
+    (root / "e001" / "entry.json").write_text("{ not json")
+    (root / "e002" / "scene" / "color.png").write_bytes(b"garbage")
+    (root / "e003" / "points.npy").write_bytes(b"\x93NUMPY garbage")
+    with pytest.warns(MemoryEntryWarning, match="e001"):
+        m2 = AffordanceMemory(tmp_path / "m")
+    assert sorted(e.id for e in m2) == ["e000", "e002", "e003"]
+    # e002's scene is unreadable: retrieval features skip it with a warning naming it
+    with pytest.warns(MemoryEntryWarning, match="e002"):
+        ents, Z = m2.features(FakeEncoder(), "OpenDoor")
+    assert sorted(e.id for e in ents) == ["e000", "e003"]
+    with pytest.raises(memmod.EntryUnreadable, match="e003"):
+        m2["e003"].points
+    # the rest stays usable
+    assert m2["e000"].scene.mask.any()
+    # a corrupt index is rebuilt from the entry folders
+    (tmp_path / "m" / "index.json").write_text("garbage")
+    with pytest.warns(MemoryEntryWarning):
+        m3 = AffordanceMemory(tmp_path / "m")
+    assert "e000" in m3 and "e003" in m3
+
+
+def test_loading_100_entries_is_fast(tmp_path):
+    mem = AffordanceMemory(tmp_path / "m")
+    enc = FakeEncoder()
+    with mem.batch():
+        for i in range(100):
+            add(mem, i, encoder=enc)
+    mem.features(enc)  # writes the consolidated cache
+    t = time.perf_counter()
+    m2 = AffordanceMemory(tmp_path / "m")
+    ents, Z = m2.features(enc, "OpenDoor")
+    dt = time.perf_counter() - t
+    assert len(m2) == 100 and Z.shape == (100, 8)
+    assert dt < 0.5, f"loading 100 entries + features took {dt:.3f} s"
+
+
+def test_entries_dir_never_shows_partial_entries(tmp_path, monkeypatch):
+    """While an entry is being written, a concurrent reader sees only committed entries."""
+    mem = AffordanceMemory(tmp_path / "m")
+    add(mem, 0)
+    seen = []
+    real_save = memmod._atomic_save_npy
+
+    def spy(path, arr):
+        real_save(path, arr)
+        seen.append(sorted(e.id for e in AffordanceMemory(tmp_path / "m")))
+
+    monkeypatch.setattr(memmod, "_atomic_save_npy", spy)
+    add(mem, 1)
+    assert seen and all(s == ["e000"] for s in seen)
+    assert os.path.isdir(tmp_path / "m" / "entries" / "e001")
