@@ -106,7 +106,7 @@ def test_handles_reachable_when_placed():
             T = nominal_object_pose(inst, p)
             g = T[:3, :3] @ p.grasp_center + T[:3, 3]
             assert 0.2 <= g[2] <= 0.8, (category, g)
-            assert 0.55 <= g[0] <= 0.75
+            assert 0.55 <= g[0] <= 0.76
             # the object is in front of the robot and faces it (handle normal points to -x)
             n = T[:3, :3] @ np.asarray(p.handle.rotation)[:, 2]
             assert n[0] < -0.99

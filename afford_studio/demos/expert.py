@@ -35,7 +35,8 @@ class ExpertConfig:
     pull_step_door: float = float(np.deg2rad(1.0))  # rad per control step
     pull_step_drawer: float = 0.004  # m per control step
     hold_steps: int = 6
-    ik_tol: float = 4e-3  # m; waypoints the IK misses by more make the plan infeasible
+    ik_tol: float = 5e-3  # m; waypoints the IK misses by more make the plan infeasible
+    ik_rot_tol: float = 0.04  # rad, likewise
     n_ik_seeds: int = 16  # random IK starts for the pre-grasp configuration
     max_candidates: int = 4  # pre-grasp configurations tried per finger orientation and pitch
     pitches_deg: tuple[float, ...] = (0.0, 20.0, 35.0, 50.0, 65.0)  # approach tilts tried, in order
@@ -118,7 +119,7 @@ class ScriptedExpert:
         return qs, err
 
     def _check(self, r) -> None:
-        if r.pos_err > self.cfg.ik_tol or r.rot_err > 0.03:
+        if r.pos_err > self.cfg.ik_tol or r.rot_err > self.cfg.ik_rot_tol:
             raise PlanningError(f"IK misses a waypoint by {r.pos_err * 1000:.1f} mm / {np.rad2deg(r.rot_err):.1f} deg")
 
     def _densify(self, qs: list[np.ndarray], q_start: np.ndarray) -> list[np.ndarray]:

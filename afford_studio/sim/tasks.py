@@ -2,7 +2,7 @@
 
 Placement. Objects face the robot: the object frame's front (-y) is turned to world -x (yaw -90 deg)
 and the object is shifted so that the target handle's grip centre sits at ``(HANDLE_X, 0, z)`` in the
-world (``HANDLE_X`` = 0.60 m for drawers, 0.62 m for side-hinged doors, 0.70 m for drop-down doors;
+world (``HANDLE_X`` = 0.60 m for drawers, 0.62 m for side-hinged doors, 0.75 m for drop-down doors;
 ``z`` = the handle's own height plus the stand
 the microwave and wall cabinet sit on; handles land between 0.2 and 0.8 m).
 
@@ -47,7 +47,7 @@ from afford_studio.sim.scene import SimConfig, SimScene
 log = logging.getLogger(__name__)
 
 SUCCESS_THRESHOLD = {"OpenDoor": float(np.deg2rad(30.0)), "PullDrawer": 0.15}
-HANDLE_X = {"door": 0.62, "drop_door": 0.70, "drawer": 0.60}
+HANDLE_X = {"door": 0.62, "drop_door": 0.75, "drawer": 0.60}
 
 
 def handle_x(part: PartAnnotation) -> float:
@@ -214,6 +214,7 @@ class TaskEnv:
         self.obj = None
         self.object_pose = np.eye(4)
         self._step = 0
+        self._warned_no_points = False
         self._episode = 0
         self.rng = np.random.default_rng(self.seed)
 
@@ -302,6 +303,9 @@ class TaskEnv:
         if with_points and self.sim.render_enabled:
             pc = crop_and_sample(self.world_points(), self.n_points, self.rng)
         else:
+            if with_points and not self._warned_no_points:
+                log.warning("no renderer (%s): observations carry all-zero point clouds", self.sim.render_reason)
+                self._warned_no_points = True
             pc = np.zeros((self.n_points, 3), dtype=np.float32)
         return Observation(point_cloud=pc, state=state, qpos=q, tcp=tcp, step=self._step)
 
