@@ -18,3 +18,21 @@ def render_ok():
     if not ok:
         pytest.skip(reason)
     return True
+
+
+@pytest.fixture(scope="session")
+def workspace(tmp_path_factory, render_ok):
+    """A small workspace: 2 OpenDoor memory entries from training objects + a demo scene of an unseen one."""
+    from afford_studio.affordance.memory import AffordanceMemory
+    from afford_studio.assets.splits import task_splits
+    from afford_studio.sim.capture import capture_scene
+    from afford_studio.sim.tasks import render_task_scene
+
+    root = tmp_path_factory.mktemp("ws")  # noqa: shared by the studio tests
+    mem = AffordanceMemory(root / "memory")
+    for e in task_splits("OpenDoor", "seen_instance")[:2]:
+        ts = render_task_scene(e.task, e.category, e.seed, part=e.part)
+        mem.add(e.task, ts.contact, ts.trajectory, ts.scene, category=e.category, object_id=e.object_id, split=e.split, part=e.part)
+    target = task_splits("OpenDoor", "unseen_instance")[0]
+    capture_scene("OpenDoor", target.category, target.seed, root / "scenes" / "demo", noise_seed=1, part=target.part)
+    return root

@@ -24,6 +24,7 @@ class ContactPanel:
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
         self.gizmo = None
         self._auto_result = None  # the un-corrected transfer, for reset
+        self.last_click = None  # (ray origin, direction) of the last click on the 3D view
         self.pixel_button.on_click(lambda _: self.set_pixel(int(self.u.value), int(self.v.value)))
         self.reset_button.on_click(lambda _: self.reset())
         ctx.client.scene.on_click()(self._on_click)
@@ -40,6 +41,7 @@ class ContactPanel:
 
     # ------------------------------------------------------------------ input
     def _on_click(self, event) -> None:
+        self.last_click = (event.ray_origin, event.ray_direction)
         if not self.click_mode.value or self.ctx.state.scene is None or event.ray_origin is None:
             return
         self.pick(event.ray_origin, event.ray_direction)

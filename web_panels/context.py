@@ -59,7 +59,7 @@ class Resources:
 
     def __init__(self, config: StudioConfig):
         self.config = config
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # factories may ask for other resources (pipeline -> memory)
         self._cache: dict[str, Any] = {}
         self.sim_lock = threading.Lock()
         self.executor = ThreadPoolExecutor(max_workers=3, thread_name_prefix="studio-job")

@@ -47,4 +47,6 @@ def ray_pick(points: np.ndarray, origin, direction, max_dist: float = 0.01) -> i
         if not ok.any():
             return None
     idx = np.nonzero(ok)[0]
-    return int(idx[np.argmin(t[idx])])
+    # the first surface along the ray, then the point of it closest to the ray (grazing views)
+    front = idx[t[idx] < t[idx].min() + 0.02]
+    return int(front[np.argmin(perp[front])])

@@ -3,7 +3,7 @@ draw its coloured point cloud, the camera frustum with its image, and the Panda 
 
 from __future__ import annotations
 
-from functools import partial
+import os
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +20,13 @@ def _panda_urdf():
     from afford_studio.robot import panda_paths
 
     p = panda_paths()
-    handler = partial(yourdfpy.filename_handler_magic, dir=p.package_dir)
+
+    def handler(fname: str) -> str:
+        # package://example-robot-data/... lives under <site-packages>/cmeel.prefix/share/
+        if fname.startswith("package://"):
+            return os.path.join(p.package_dir, fname[len("package://"):])
+        return yourdfpy.filename_handler_magic(fname, dir=os.path.dirname(p.urdf))
+
     return yourdfpy.URDF.load(p.urdf, filename_handler=handler, load_meshes=True)
 
 

@@ -1,0 +1,111 @@
+"""Studio main flow, in process, driven over the websocket like a browser: default scene, retrieval +
+transfer, click-to-correct the contact, session save/reload, add to memory, a short rollout."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.viser_client import FakeBrowser, wait_until
+
+
+@pytest.fixture()
+def studio_tab(workspace, tmp_path):
+    from web_panels.app import Studio
+    from web_panels.context import StudioConfig
+
+    st = Studio(StudioConfig(port=0, workspace=workspace, sessions_dir=tmp_path / "sessions", autosave_s=0.5),
+                default_scene=workspace / "scenes" / "demo")
+    b = FakeBrowser(st.server.get_port())
+    cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
+    ctx = st.wait_for_tab(cid)
+    yield st, b, ctx, st.panels[cid]
+    b.close()
+    st.stop()
+
+
+def test_main_flow(studio_tab):
+    st, b, ctx, panels = studio_tab
+    assert not ctx.errors, ctx.errors  # every panel built
+    wait_until(lambda: ctx.state.scene is not None, what="default scene")
+    assert ctx.state.session.task == "OpenDoor"
+
+    # retrieval + transfer from the memory tab
+    b.click(panels["memory"].retrieve_button)
+    wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer")
+    res = ctx.state.transfer
+    scores = [r.score for r in res.retrieved]
+    assert scores == sorted(scores, reverse=True) and len(scores) == 2
+    assert np.allclose(res.tau[0], res.c3d, atol=1e-6)
+    assert "source" in panels["memory"].hits.content
+
+    # click the cloud: a ray from the camera through an object point 4 cm from the transferred contact
+    scene = ctx.state.scene
+    obj = scene.point_cloud(scene.mask > 0)
+    d = np.linalg.norm(obj - res.c3d, axis=1)
+    target = obj[np.argmin(np.abs(d - 0.04))]
+    origin = scene.cam_to_world[:3, 3]
+    b.click_scene(origin, target - origin)
+    wait_until(lambda: ctx.state.transfer is not res and ctx.state.transfer.overridden, timeout=60, what="corrected transfer")
+    new = ctx.state.transfer
+    assert np.linalg.norm(new.c3d - target) < 0.01
+    assert np.allclose(new.tau[0], new.c3d, atol=1e-6)
+    assert ctx.state.session.contact_override == pytest.approx(new.c3d.tolist())
+
+    # save, change, reload the session
+    sp = panels["session"]
+    b.set_value(sp.name, "flow-test")
+    wait_until(lambda: sp.name.value == "flow-test")
+    b.click(sp.save_button)
+    path = ctx.config.sessions_dir / "flow-test.json"
+    wait_until(path.exists, what="session file")
+    saved = json.loads(path.read_text())
+    assert saved["contact_override"] == pytest.approx(new.c3d.tolist())
+    assert saved["source_entry"] == new.source.id
+    ctx.state.session.contact_override = None
+    wait_until(lambda: "flow-test" in sp.known.options)
+    b.set_value(sp.known, "flow-test")
+    wait_until(lambda: sp.known.value == "flow-test")
+    b.click(sp.load_button)
+    wait_until(lambda: "loaded" in sp.info.content, timeout=60, what="session reload")
+    assert ctx.state.session.contact_override == pytest.approx(new.c3d.tolist())
+    wait_until(lambda: ctx.state.transfer is not None, timeout=120, what="transfer restored from the session")
+    assert np.allclose(ctx.state.transfer.c3d, new.c3d, atol=1e-6)
+
+    # a confirmed correction becomes a memory entry
+    before = len(panels["memory"].memory)
+    b.set_value(sp.confirm, True)
+    wait_until(lambda: sp.confirm.value)
+    b.click(sp.add_button)
+    wait_until(lambda: len(panels["memory"].memory) == before + 1 or ctx.errors, what="new memory entry")
+    assert not ctx.errors, ctx.errors
+    assert any(e.origin == "studio:flow-test" for e in panels["memory"].memory)
+
+    # a corrupt session file gives a message, not a crash
+    (ctx.config.sessions_dir / "broken.json").write_text("{oops")
+    sp.known.options = sp._options()
+    b.set_value(sp.known, "broken")
+    wait_until(lambda: sp.known.value == "broken")
+    n_err = len(ctx.errors)
+    b.click(sp.load_button)
+    wait_until(lambda: len(ctx.errors) > n_err)
+    assert "broken.json" in ctx.errors[-1] and "not valid JSON" in ctx.errors[-1]
+
+
+def test_short_rollout_with_the_expert(studio_tab):
+    st, b, ctx, panels = studio_tab
+    wait_until(lambda: ctx.state.scene is not None, what="default scene")
+    rp = panels["rollout"]
+    b.set_value(rp.controller, "scripted expert (oracle)")
+    b.set_value(rp.max_steps, 40)
+    wait_until(lambda: rp.controller.value.startswith("scripted") and rp.max_steps.value == 40)
+    b.click(rp.run_button)
+    wait_until(lambda: ctx.state.rollout is not None, timeout=300, what="rollout result")
+    res = ctx.state.rollout
+    assert res.error is None, res.error
+    assert res.steps <= 40 and len(res.joints) == res.steps + 1
+    assert res.rrd and __import__("os").path.getsize(res.rrd) > 1000
+    assert not rp.replay.disabled
+    assert "steps" in rp.result.content
