@@ -43,6 +43,10 @@ def test_rollout_rrd_reads_back(rollout):
     for j in ROBOT_JOINTS:
         e = info[_ep(f"{ENTITY['joints']}/{j}")]
         assert e.rows == steps and "Transform3D:child_frame" in e.components
+    # the object: URDF geometry (static) and its joints over time
+    assert any(e.startswith("/world/object/") and "_geometries/" in e for e in info), "no object geometry"
+    obj_joints = [e for e in info if e.startswith("/" + ENTITY["object_joints"] + "/")]
+    assert obj_joints and all(info[e].rows == steps for e in obj_joints)
     for i in range(9):
         assert info[_ep(f"{ENTITY['joint_scalars']}/{i}")].rows == steps
     # the part's opening and the success flag over time

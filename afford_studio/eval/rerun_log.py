@@ -8,9 +8,13 @@ Entity layout of one rollout (timeline ``step`` = control step, plus ``sim_time`
 ``world/robot/...``                    the Panda, loaded by rerun's own URDF importer (static); its joints are
                                        animated by ``world/robot/joints/<joint name>`` (Transform3D with
                                        parent/child frames, one entity per moving joint)
+``world/object/...``                   the articulated object (URDF importer, static, placed by a static
+                                       transform), its joints animated by ``world/object/joints/<joint>``;
+                                       ``world/object_stand`` the box some objects stand on
 ``world/camera``                       Pinhole + camera pose; ``world/camera/rgb`` (Image), ``world/camera/depth``
                                        (DepthImage, metres)
-``world/observation/point_cloud``      the policy's observed (FPS-sampled) point cloud, Points3D
+``world/observation/point_cloud``      the policy's observed (FPS-sampled) point cloud, Points3D (for
+                                       controllers that observe none: the camera frame's cloud, subsampled)
 ``world/policy/chunk``                 each predicted action chunk as the TCP path it commands (LineStrips3D),
                                        coloured orange when guidance acted on it, blue otherwise;
                                        ``world/policy/chunk_full`` the whole predicted horizon
@@ -54,6 +58,9 @@ GT_COLOR = (30, 200, 60)
 ENTITY = {
     "robot": "world/robot",
     "joints": "world/robot/joints",
+    "object": "world/object",
+    "object_joints": "world/object/joints",
+    "stand": "world/object_stand",
     "camera": "world/camera",
     "rgb": "world/camera/rgb",
     "depth": "world/camera/depth",
@@ -74,7 +81,40 @@ ENTITY = {
     "info": "episode/info",
 }
 
-_URDF_LOCK = threading.Lock()  # ROS_PACKAGE_PATH is process-global while rerun's importer reads it
+_URDF_LOCK = threading.Lock()
+
+
+def rollout_blueprint():
+    """Viewer layout: the 3D scene (robot visuals, clouds, chunks, affordance) beside the camera image,
+    opening / success / grasped / guidance over time, and the joints."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/world", name="scene",
+                              contents=["+ /world/**", "- /world/robot/panda/collision_geometries/**",
+                                        "- /world/object/*/collision_geometries/**", "- /world/camera/**"],
+                              eye_controls=rrb.archetypes.EyeControls3D(position=(1.35, -1.25, 1.05),
+                                                                        look_target=(0.5, 0.0, 0.35),
+                                                                        eye_up=(0.0, 0.0, 1.0))),
+            rrb.Vertical(
+                rrb.Horizontal(
+                    rrb.Spatial2DView(origin="/world/camera", name="camera RGB", contents=["+ /world/camera/rgb"]),
+                    rrb.Spatial2DView(origin="/world/camera", name="depth", contents=["+ /world/camera/depth"]),
+                ),
+                rrb.TimeSeriesView(origin="/metrics", name="opening, success, grasped, guidance",
+                                   contents=["+ /metrics/opening", "+ /metrics/success", "+ /metrics/grasped",
+                                             "+ /metrics/guidance_active"]),
+                rrb.TimeSeriesView(origin="/metrics/joints", name="joint positions"),
+                rrb.TextDocumentView(origin="/episode/info", name="episode"),
+                row_shares=[3, 2, 2, 1],
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
+    )  # ROS_PACKAGE_PATH is process-global while rerun's importer reads it
 
 
 class RolloutLogger:
@@ -96,7 +136,8 @@ class RolloutLogger:
         self.path = str(path)
         Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
-        self.rec.save(self.path)
+        self.rec.save(self.path, default_blueprint=rollout_blueprint())
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.image_every = max(1, int(image_every))
         self._camera_calls = 0
         self._camera_static_done = False
@@ -147,6 +188,11 @@ class RolloutLogger:
                     os.environ.pop("ROS_PACKAGE_PATH", None)
                 else:
                     os.environ["ROS_PACKAGE_PATH"] = old
+        # The importer puts the robot in its own frame tree rooted at "panda_link0"; the robot base sits at
+        # the world origin, so tie that root to the implicit frame of the "world" entity (identity).
+        self.rec.log(f"{ENTITY['robot']}/base_in_world",
+                     rr.Transform3D(translation=[0.0, 0.0, 0.0], parent_frame="tf#/world", child_frame="panda_link0"),
+                     static=True)
         tree = rru.UrdfTree.from_file_path(paths.urdf, ENTITY["robot"])
         self._joints = [j for j in tree.joints() if j.joint_type != "fixed"]  # 7 revolute + 2 prismatic
         self.counts["robot"] += 1
@@ -154,6 +200,38 @@ class RolloutLogger:
     def log_info(self, info: dict[str, Any]) -> None:
         text = "```json\n" + json.dumps(info, indent=2, default=_json_default) + "\n```"
         self._log("info", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+
+    def log_object(self, urdf: str, pose: np.ndarray, stand: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """The articulated object (rerun's URDF importer, static) placed at ``pose`` (4x4 object -> world);
+        its joints are animated by ``log_object_joints``. ``stand``: (centre, half size) of a support box."""
+        import rerun.urdf as rru
+
+        urdf = str(urdf)
+        with _URDF_LOCK:
+            self.rec.log_file_from_path(urdf, entity_path_prefix=ENTITY["object"], static=True)
+            self.rec.flush()
+        tree = rru.UrdfTree.from_file_path(urdf)
+        T = np.asarray(pose, dtype=np.float64)
+        self.rec.log(f"{ENTITY['object']}/pose_in_world",
+                     rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3], parent_frame="tf#/world",
+                                    child_frame=tree.root_link().name), static=True)
+        self._object_joints = {j.name: j for j in tree.joints() if j.joint_type != "fixed"}
+        if stand is not None:
+            c, h = stand
+            self._log("stand", rr.Boxes3D(centers=[np.asarray(c, float)], half_sizes=[np.asarray(h, float)],
+                                          colors=[(140, 128, 115)], fill_mode="solid"), static=True)
+        self.counts["object"] += 1
+
+    def log_object_joints(self, values: dict[str, float]) -> None:
+        """Object joint positions by URDF joint name (radians / metres)."""
+        joints = getattr(self, "_object_joints", None)
+        if not joints:
+            return
+        for name, v in values.items():
+            j = joints.get(name)
+            if j is not None:
+                self.rec.log(f"{ENTITY['object_joints']}/{name}", j.compute_transform(float(v), clamp=False))
+        self.counts["object_joints"] += 1
 
     def log_gt_affordance(self, contact: np.ndarray | None, trajectory: np.ndarray | None) -> None:
         if contact is not None:

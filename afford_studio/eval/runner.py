@@ -110,6 +110,38 @@ def rrd_path_for(spec: EpisodeSpec, rrd: str) -> str:
     return str(Path(rrd) / name)
 
 
+def _log_object(logger, env) -> None:
+    """The env's object (URDF at its episode pose) and the stand it may sit on, into a RolloutLogger."""
+    if not hasattr(logger, "log_object"):
+        return
+    asset = env.asset
+    stand = None
+    h = float(getattr(asset, "stand_height", 0.0) or 0.0)
+    if h > 0:
+        (x0, y0, _), (x1, y1, _) = asset.bounds
+        T = env.object_pose
+        c = T[:3, :3] @ np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0]) + T[:3, 3]
+        c[2] = h / 2
+        stand = (c, np.array([max((x1 - x0) / 2 - 0.01, 0.05), max((y1 - y0) / 2 - 0.01, 0.05), h / 2]))
+    logger.log_object(asset.urdf, env.object_pose, stand)
+    _log_object_joints(logger, env)
+
+
+def _log_object_joints(logger, env) -> None:
+    if hasattr(logger, "log_object_joints") and getattr(env, "obj", None) is not None:
+        names = [j.get_name() for j in env.obj.get_active_joints()]
+        logger.log_object_joints(dict(zip(names, np.asarray(env.obj.get_qpos(), dtype=float))))
+
+
+def _frame_cloud(frame, n: int = 6000):
+    """World points and colours of an RGB-D frame, uniformly subsampled to ``n`` (deterministic)."""
+    pts, col, _ = frame.point_cloud(with_color=True)
+    if len(pts) > n:
+        idx = np.linspace(0, len(pts) - 1, n).astype(int)
+        pts, col = pts[idx], col[idx]
+    return pts, col
+
+
 # ---------------------------------------------------------------------------------------------- main
 def run_episode(
     spec: EpisodeSpec,
@@ -217,6 +249,7 @@ def run_episode(
             info = {"spec": spec.to_dict(), "policy": result.policy, "entry": entry.to_dict(),
                     "noise": getattr(env, "noise_sample", {}), "transfer": result.transfer}
             logger.log_info(info)
+            _log_object(logger, env)
             logger.log_gt_affordance(gt_c, gt_t)
             logger.set_step(0, 0.0)
             if first is not None:
@@ -273,11 +306,15 @@ def run_episode(
             if logger is not None:
                 t0 = time.perf_counter()
                 logger.set_step(step, step * dt)
-                logger.log_point_cloud(history[-1].point_cloud)
+                frame = first if step == 0 else None
+                if step > 0 and env.sim.render_enabled and (result.n_chunks - 1) % logger.image_every == 0:
+                    frame = env.capture(with_meta=False)
+                    logger.log_camera(frame, force=True)
+                if needs_points:
+                    logger.log_point_cloud(history[-1].point_cloud)
+                elif frame is not None:  # the controller observes no cloud: show the camera's
+                    logger.log_point_cloud(*_frame_cloud(frame))
                 logger.log_chunk(tcp_chunk, rec.guidance_active, tcp_full)
-                if step > 0 and env.sim.render_enabled and logger.image_every > 0:
-                    if (result.n_chunks - 1) % logger.image_every == 0:
-                        logger.log_camera(env.capture(with_meta=False), force=True)
                 timings["log"] += time.perf_counter() - t0
             m = len(acts)
             new_chunk = rec
@@ -316,6 +353,7 @@ def run_episode(
                     logger.set_step(step, step * dt)
                     logger.log_robot(q, tcp)
                     logger.log_status(opening, success, grasped)
+                    _log_object_joints(logger, env)
                     timings["log"] += time.perf_counter() - t0
                 emit(StepUpdate("rollout", step, max_steps, opening, success, grasped, q, tcp, new_chunk))
                 new_chunk = None
