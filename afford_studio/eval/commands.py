@@ -236,6 +236,7 @@ def eval_suite(
     max_steps: int = 0,
     resume: bool = True,
     dry_run: bool = False,
+    render: Literal["auto", "on", "off"] = "auto",
     progress: bool = True,
 ) -> dict:
     """The paper's tables: object-specific (Easy/Median/Hard), unified (seen/unseen instance/unseen category)
@@ -266,6 +267,7 @@ def eval_suite(
         max_steps: control-step limit (0 = task default).
         resume: skip cells already in OUT/suite.json.
         dry_run: list the cells and their checkpoints, run nothing.
+        render: camera rendering (off: physics only, empty point clouds; plumbing checks only).
         progress: progress bars.
     """
     from afford_studio.assets.splits import task_splits
@@ -318,7 +320,7 @@ def eval_suite(
         if key in cache:
             results = cache[key]
         else:
-            results = run_episodes(specs, src, RunOptions(memory=mem if uses_aff else None, keep_trace=False),
+            results = run_episodes(specs, src, RunOptions(memory=mem if uses_aff else None, keep_trace=False, render=render),
                                    workers=workers, backend=backend, address=address, progress=progress, desc=cid)
             cache[key] = results
         rate = rate_of(results)
