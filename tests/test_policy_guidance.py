@@ -160,3 +160,26 @@ def test_guidance_requires_contact_and_validates(setup):
         _run(pol, b, GuidanceConfig(rate=2.0))
     with pytest.raises(ValueError, match="horizon range"):
         _run(pol, b, GuidanceConfig(horizon_start=5, horizon_stop=3))
+
+
+@pytest.mark.parametrize("base", [None, "moved"])
+def test_closed_form_gradient_matches_autograd_through_tcp_positions(setup, base):
+    from afford_studio.policy.guidance import x0_gradient, x0_gradient_autograd
+
+    pol, b = setup
+    base_pose = None
+    if base == "moved":
+        c, s = math.cos(0.3), math.sin(0.3)
+        base_pose = torch.tensor([[c, -s, 0, 0.1], [s, c, 0, -0.2], [0, 0, 1, 0.05], [0, 0, 0, 1]], dtype=torch.float64)
+    a0 = pol.normalizer.normalize("action", b["action"])
+    tcp = tcp_positions(b["action"], base_pose)
+    contact = tcp[:, 3] + 0.02
+    cfg = GuidanceConfig(theta=0.1, horizon_start=1)
+    g1, gate1 = x0_gradient(a0, pol.normalizer, contact, cfg, base_pose)
+    g2, gate2 = x0_gradient_autograd(a0, pol.normalizer, contact, cfg, base_pose)
+    assert gate1.active.any() and torch.equal(gate1.active, gate2.active)
+    assert not gate1.active[:, 0].any()  # outside the horizon range
+    torch.testing.assert_close(gate1.tcp, gate2.tcp, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(gate1.loss, gate2.loss, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(g1, g2, atol=1e-4, rtol=1e-4)
+    assert torch.equal(g1[..., 7:], torch.zeros_like(g1[..., 7:]))  # fingers do not move the TCP

@@ -26,6 +26,7 @@ At DDIM iteration k with noisy sample a_k and predicted noise eps:
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +34,7 @@ import torch
 
 from afford_studio.policy.config import GuidanceConfig
 from afford_studio.policy.normalizer import LinearNormalizer
+from afford_studio.robot.panda import Panda
 from afford_studio.robot.torch_fk import tcp_positions
 
 
@@ -90,6 +92,18 @@ def dsg_update(
     return torch.where(has, guided, plain)
 
 
+_local = threading.local()
+
+
+def _panda(base_pose) -> Panda:
+    """A thread-local pinocchio Panda placed at ``base_pose`` (pinocchio Data is not thread-safe)."""
+    if not hasattr(_local, "panda"):
+        _local.panda = Panda()
+    base = np.eye(4) if base_pose is None else np.asarray(torch.as_tensor(base_pose, dtype=torch.float64))
+    _local.panda.set_base_pose(base)
+    return _local.panda
+
+
 def x0_gradient(
     a0: torch.Tensor,  # (B, T, 9) normalized, clipped a0_hat (no grad)
     normalizer: LinearNormalizer,
@@ -98,11 +112,50 @@ def x0_gradient(
     base_pose=None,
     need_grad: bool = True,
 ) -> tuple[torch.Tensor | None, GateResult]:
-    """Gate at a0_hat and, if anything is active and ``need_grad``, d L_g / d a0_hat (B, T, 9)."""
+    """Gate at a0_hat and, if anything is active and ``need_grad``, d L_g / d a0_hat (B, T, 9).
+
+    Closed form of what autograd gives through ``tcp_positions`` (checked in the tests): with
+    q = (a0 - offset) / scale and the TCP position Jacobian J(q) (3 x 9),
+    dL/da0[h] = J(q[h])^T (p[h] - c) / ||p[h] - c|| / scale for gated steps h, 0 elsewhere.
+    One pinocchio pass gives p and J together; no autograd graph is built (about 4x cheaper).
+    """
+    B, T, D = a0.shape
+    mod = getattr(normalizer, "action")
+    # numpy on these tiny arrays is several times cheaper than torch's per-op overhead
+    q = normalizer.unnormalize("action", a0.detach()).reshape(-1, D).cpu().double().numpy()  # (BT, 9)
+    P, J = _panda(base_pose).fk_pos_jac_batch(q)  # (BT, 3), (BT, 3, 9)
+    diff = P.reshape(B, T, 3) - contact.detach().cpu().double().numpy()[:, None, :]
+    dist = np.sqrt((diff * diff).sum(-1))  # (B, T)
+    active = dist < cfg.theta
+    active[:, : cfg.horizon_start] = False
+    if cfg.horizon_stop is not None:
+        active[:, cfg.horizon_stop :] = False
+    if cfg.open_gripper_only:
+        active &= (q[:, 7] + q[:, 8]).reshape(B, T) > cfg.open_width
+    loss = np.where(active, dist, 0.0).sum(-1)
+    dev, dt = a0.device, a0.dtype
+    gate = GateResult(
+        loss=torch.from_numpy(loss).to(dev, dt),
+        dist=torch.from_numpy(dist).to(dev, dt),
+        active=torch.from_numpy(active).to(dev),
+        tcp=torch.from_numpy(P.reshape(B, T, 3)).to(dev, dt),
+    )
+    if not need_grad or not active.any():
+        return None, gate
+    g_p = np.where(active[..., None], diff / np.maximum(dist, 1e-12)[..., None], 0.0).reshape(-1, 3)
+    g_q = np.einsum("ni,nij->nj", g_p, J).reshape(B, T, D)
+    grad = torch.from_numpy(g_q).to(dev, dt) / mod.scale  # d q / d a0 = 1 / scale
+    return grad, gate
+
+
+def x0_gradient_autograd(
+    a0: torch.Tensor, normalizer: LinearNormalizer, contact: torch.Tensor, cfg: GuidanceConfig, base_pose=None
+) -> tuple[torch.Tensor | None, GateResult]:
+    """Reference for :func:`x0_gradient`: the same gradient through ``tcp_positions`` with autograd."""
     with torch.enable_grad():
         leaf = a0.detach().requires_grad_(True)
         gate = gated_contact_loss(leaf, normalizer, contact, cfg, base_pose)
-        if not need_grad or not bool(gate.active.any()):
+        if not bool(gate.active.any()):
             return None, gate
         (grad,) = torch.autograd.grad(gate.loss.sum(), leaf)
     return grad, gate
