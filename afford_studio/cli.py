@@ -21,6 +21,9 @@ COMMANDS: dict[str, str] = {
     "prepare": "afford_studio.workspace:prepare",
     "train": "afford_studio.policy.commands:train",
     "bench-policy": "afford_studio.policy.commands:bench_policy",
+    "memory": "afford_studio.affordance.commands:memory",
+    "transfer": "afford_studio.affordance.commands:transfer",
+    "transfer-bench": "afford_studio.affordance.commands:transfer_bench",
 }
 
 

@@ -78,51 +78,11 @@ class GeometricPartSegmenter:
                 h = handles[k]
         if h is None or h.plane is None:
             return self._region(scene, m, world, pix, prompt)
+        ext, why, base = panel_extents(scene, m, h, handles, prompt, plane_tol=self.plane_tol,
+                                       max_extent=self.max_extent, grad=grad, grad_thresh=self.grad_thresh)
         pl = h.plane
         a = h.axis
         b = np.cross(pl.n, a)
-        base = pl.project(h.face_center + ((prompt - h.face_center) @ a) * a)
-        if self.grad_thresh is not None and grad is None:
-            grad = image_gradient(scene.color)
-        hb = (h.points - base) @ b
-        ext, why = {}, []
-        for name, dirn, skip in (("+a", a, h.length / 2 + 0.006), ("-a", -a, h.length / 2 + 0.006),
-                                 ("+b", b, max(float(hb.max()), 0.0) + 0.006), ("-b", -b, max(float(-hb.min()), 0.0) + 0.006)):
-            ext[name] = edge_distance(scene, m, pl, base, dirn, max_dist=self.max_extent, skip=skip,
-                                      tol=self.plane_tol, grad=grad if self.grad_thresh is not None else None,
-                                      grad_thresh=self.grad_thresh or 0.0, why=why)
-        # a neighbouring parallel handle at the same height (double doors, drawer rows): the gap between the
-        # two parts lies halfway, whatever the walk saw
-        neighbours = {}
-        for g in handles:
-            if g is h or abs(float(g.axis @ a)) < 0.9:
-                continue
-            r = g.face_center - h.face_center
-            along, across = float(r @ a), float(r @ b)
-            if abs(along) < 0.5 * max(h.length, g.length) and 0.04 < abs(across) < 0.5:
-                side = "+b" if across > 0 else "-b"
-                if side not in neighbours or abs(across) < neighbours[side]:
-                    neighbours[side] = abs(across)
-        g_img = grad if grad is not None else image_gradient(scene.color)
-        for side, dist in neighbours.items():
-            if ext[side] <= dist / 2:
-                continue
-            # one part boundary lies between the two handles: the strongest image edge on the plane there
-            dirn = b if side == "+b" else -b
-            ts = np.arange(0.3 * dist, 0.9 * dist, 0.003)
-            P = pl.project(base) + ts[:, None] * dirn
-            uv = np.round(scene.world_to_pixel(P)).astype(int)
-            H, W = scene.depth.shape
-            okp = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
-            gv = np.zeros(len(ts))
-            gv[okp] = g_img[uv[okp, 1], uv[okp, 0]]
-            k = int(np.argmax(gv)) if len(gv) else 0
-            if len(gv) and gv[k] > 0.3:
-                ext[side] = float(ts[k])
-                why[list(ext).index(side)] = f"edge between handles {gv[k]:.2f}"
-            else:
-                ext[side] = dist / 2
-                why[list(ext).index(side)] = "neighbour handle"
         rel = world - base
         ca, cb, cn = rel @ a, rel @ b, rel @ pl.n
         on = (np.abs(cn) < self.plane_tol) & (ca <= ext["+a"]) & (ca >= -ext["-a"]) & (cb <= ext["+b"]) & (cb >= -ext["-b"])
@@ -196,3 +156,66 @@ class SegmentationIdPartSegmenter:
         base.mask, base.points = mask, pts[first]
         base.info = {**base.info, "segmentation_id": int(sid)}
         return base
+
+
+def panel_extents(scene: RGBDScene, m: np.ndarray, h: Handle, handles: list[Handle], prompt: np.ndarray | None = None,
+                  plane_tol: float = 0.008, max_extent: float = 1.2, grad: np.ndarray | None = None,
+                  grad_thresh: float | None = None) -> tuple[dict, list, np.ndarray]:
+    """Edge distances of the panel holding handle ``h`` along +-a (handle axis) and +-b (in-plane
+    perpendicular), the stop reasons, and the walk origin (the handle base on the plane)."""
+    prompt = h.face_center if prompt is None else np.asarray(prompt, dtype=np.float64)
+    pl = h.plane
+    a = h.axis
+    b = np.cross(pl.n, a)
+    base = pl.project(h.face_center + ((prompt - h.face_center) @ a) * a)
+    if grad_thresh is not None and grad is None:
+        grad = image_gradient(scene.color)
+    hb = (h.points - base) @ b
+    ext, why = {}, []
+    for name, dirn, skip in (("+a", a, h.length / 2 + 0.006), ("-a", -a, h.length / 2 + 0.006),
+                             ("+b", b, max(float(hb.max()), 0.0) + 0.006), ("-b", -b, max(float(-hb.min()), 0.0) + 0.006)):
+        ext[name] = edge_distance(scene, m, pl, base, dirn, max_dist=max_extent, skip=skip,
+                                  tol=plane_tol, grad=grad if grad_thresh is not None else None,
+                                  grad_thresh=grad_thresh or 0.0, why=why)
+    # a neighbouring parallel handle at the same height (double doors, drawer rows): the gap between the
+    # two parts lies halfway, whatever the walk saw
+    neighbours = {}
+    for g in handles:
+        if g is h or abs(float(g.axis @ a)) < 0.9:
+            continue
+        r = g.face_center - h.face_center
+        along, across = float(r @ a), float(r @ b)
+        if abs(along) < 0.5 * max(h.length, g.length) and 0.04 < abs(across) < 0.5:
+            side = "+b" if across > 0 else "-b"
+            if side not in neighbours or abs(across) < neighbours[side]:
+                neighbours[side] = abs(across)
+    g_img = grad if grad is not None else image_gradient(scene.color)
+    for side, dist in neighbours.items():
+        if ext[side] <= dist / 2:
+            continue
+        # one part boundary lies between the two handles: the strongest image edge on the plane there
+        dirn = b if side == "+b" else -b
+        ts = np.arange(0.3 * dist, 0.9 * dist, 0.003)
+        P = pl.project(base) + ts[:, None] * dirn
+        uv = np.round(scene.world_to_pixel(P)).astype(int)
+        H, W = scene.depth.shape
+        okp = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        gv = np.zeros(len(ts))
+        gv[okp] = g_img[uv[okp, 1], uv[okp, 0]]
+        k = int(np.argmax(gv)) if len(gv) else 0
+        if len(gv) and gv[k] > 0.3:
+            ext[side] = float(ts[k])
+            why[list(ext).index(side)] = f"edge between handles {gv[k]:.2f}"
+        else:
+            ext[side] = dist / 2
+            why[list(ext).index(side)] = "neighbour handle"
+    return ext, why, base
+
+
+def layout_descriptor(ext: dict) -> np.ndarray:
+    """Where the handle sits on its panel: (asymmetry along b, asymmetry along a), 0 = centred, 1 = at an edge."""
+    def asym(p, q):
+        return abs(p - q) / max(p + q, 1e-6)
+
+    return np.array([asym(ext["+b"], ext["-b"]), asym(ext["+a"], ext["-a"])])
+

@@ -113,10 +113,14 @@ class TransferPipeline:
                  featurizer: DenseFeaturizer | None = None, segmenter: ObjectSegmenter | None = None,
                  part_segmenter: PartSegmenter | None = None, refine: bool = True, rotation: str = "frame",
                  scale_mode: str = "arc", top_k: int = 5, icp_inits: tuple[str, ...] = ("identity", "pca"),
-                 source_rule: str = "top1", position_prior: float = 0.0, cache_size: int = 64):
+                 source_rule: str = "top1", position_prior: float = 0.0, cache_size: int = 64,
+                 handle_cues: dict[str, float] | None = None):
         self.memory = memory
         self.encoder = make_global_encoder(encoder) if (encoder is None or isinstance(encoder, str)) else encoder
-        self.static = StaticTransfer(featurizer or DenseFeaturizer(), refiner=True if refine else None,
+        from afford_studio.affordance.static import HandleRefiner
+
+        self.static = StaticTransfer(featurizer or DenseFeaturizer(),
+                                     refiner=HandleRefiner(**(handle_cues or {})) if refine else None,
                                      position_prior=position_prior)
         self.segmenter = segmenter or AutoSegmenter()
         self.part_segmenter = part_segmenter or GeometricPartSegmenter()
@@ -196,7 +200,7 @@ class TransferPipeline:
         sp = self.source_part(src)
         st = self.static.transfer(src.scene, src.mask, src.contact, scene, mask, src_view=src_view,
                                   tgt_view=tgt_view, tgt_points=tgt_points, tgt_handles=tgt_handles or [],
-                                  src_handle=sp.handle, refine=refine)
+                                  src_part=sp, refine=refine)
         t4 = time.perf_counter()
         tm["static"] = t4 - t3
         res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix))
@@ -300,7 +304,7 @@ class TransferPipeline:
             st = self.static.transfer(src.scene, src.mask, src.contact, scene, result.object_mask,
                                       src_view=self.source_view(src), tgt_view=result._target_view,
                                       tgt_points=result._target_points, tgt_handles=result._target_handles,
-                                      src_handle=self.source_part(src).handle)
+                                      src_part=self.source_part(src))
             c3d, c2d = st.c3d, st.c2d
         else:
             raise ValueError("give contact=, pixel= or source=")

@@ -134,31 +134,65 @@ def nearest_handle(handles: list[Handle], p: np.ndarray, max_dist: float = np.in
 
 
 class HandleRefiner:
-    """Moves a matched contact onto a detected handle (see module doc)."""
+    """Moves a matched contact onto a detected handle (see module doc).
 
-    def __init__(self, select: str = "score", place: str = "relative", max_snap: float = 0.10):
+    With ``select="score"`` every detected handle is scored by the best similarity-map value over its pixels,
+    plus optional geometric cues that compare it with the source contact's handle:
+    ``w_layout`` x (1 - difference of where the handle sits on its panel: centred like a drawer's, or at one
+    edge like a door's), ``w_axis`` x |cos| between the handle axes (world frame: objects stand upright), and
+    ``w_world`` x exp(-d^2 / 2 sigma^2) for its distance d to the source contact in the world frame (the
+    task places objects so that the target handle is in front of the robot)."""
+
+    def __init__(self, select: str = "score", place: str = "relative", max_snap: float = 0.10,
+                 w_layout: float = 0.0, w_axis: float = 0.0, w_world: float = 0.0, world_sigma: float = 0.15):
         if select not in ("score", "nearest") or place not in ("relative", "project", "center"):
             raise ValueError("select in {score, nearest}; place in {relative, project, center}")
         self.select, self.place, self.max_snap = select, place, max_snap
+        self.w_layout, self.w_axis, self.w_world, self.world_sigma = w_layout, w_axis, w_world, world_sigma
 
     def choose(self, handles: list[Handle], c3d_match: np.ndarray, scene: RGBDScene, tgt: DenseView,
-               scores: np.ndarray) -> tuple[Handle | None, dict]:
+               scores: np.ndarray, mask: np.ndarray | None = None, src_part=None,
+               c_src: np.ndarray | None = None) -> tuple[Handle | None, dict]:
         if not handles:
             return None, {"n_handles": 0}
         if self.select == "nearest":
             h = nearest_handle(handles, c3d_match, self.max_snap)
             return h, {"n_handles": len(handles)}
-        best, bs = None, -np.inf
         S = tgt.crop.size
-        per = []
+        src_h = getattr(src_part, "handle", None)
+        src_layout = None
+        if self.w_layout > 0 and src_part is not None and src_part.extents:
+            from afford_studio.affordance.parts import layout_descriptor
+
+            src_layout = layout_descriptor(src_part.extents)
+        best, bs, per = None, -np.inf, []
         for h in handles:
             xy = tgt.crop.to_crop(scene.world_to_pixel(h.points))
             x = np.clip(np.round(xy[:, 0]).astype(int), 0, S - 1)
             y = np.clip(np.round(xy[:, 1]).astype(int), 0, S - 1)
-            s = float(np.max(scores[y, x]))
-            per.append(round(s, 4))
-            if s > bs:
-                best, bs = h, s
+            feat = float(np.max(scores[y, x]))
+            total = feat
+            terms = {"feature": round(feat, 4)}
+            if src_layout is not None and mask is not None and h.plane is not None:
+                from afford_studio.affordance.parts import layout_descriptor, panel_extents
+
+                ext, _, _ = panel_extents(scene, mask, h, handles)
+                lay = 1.0 - 0.5 * float(np.abs(layout_descriptor(ext) - src_layout).sum())
+                total += self.w_layout * lay
+                terms["layout"] = round(lay, 3)
+            if self.w_axis > 0 and src_h is not None:
+                ax = abs(float(h.axis @ src_h.axis))
+                total += self.w_axis * ax
+                terms["axis"] = round(ax, 3)
+            if self.w_world > 0 and c_src is not None:
+                d = float(np.linalg.norm(h.face_center - np.asarray(c_src)))
+                pw = float(np.exp(-0.5 * (d / self.world_sigma) ** 2))
+                total += self.w_world * pw
+                terms["world"] = round(pw, 3)
+            terms["total"] = round(total, 4)
+            per.append(terms)
+            if total > bs:
+                best, bs = h, total
         return best, {"n_handles": len(handles), "handle_scores": per}
 
     def place_on(self, h: Handle, c3d_match: np.ndarray, rel: float | None) -> np.ndarray:
@@ -188,10 +222,10 @@ class StaticTransfer:
     def transfer(self, src_scene: RGBDScene, src_mask: np.ndarray, c_src: np.ndarray, tgt_scene: RGBDScene,
                  tgt_mask: np.ndarray, src_view: DenseView | None = None, tgt_view: DenseView | None = None,
                  tgt_handles: list[Handle] | None = None, src_handle: Handle | None = None,
-                 refine: bool | None = None, tgt_points: np.ndarray | None = None) -> StaticResult:
+                 refine: bool | None = None, tgt_points: np.ndarray | None = None, src_part=None) -> StaticResult:
         """Transfer ``c_src`` (world, source scene) into the target scene. ``tgt_handles`` (detected on the
-        target object) and ``src_handle`` (the source contact's handle) enable the refinement; without
-        ``tgt_handles`` they are detected here."""
+        target object; detected here when None) and ``src_handle`` / ``src_part`` (the source contact's handle
+        and its ``PartSegmentation``) feed the refinement."""
         src_view = src_view or self.view(src_scene, src_mask)
         tgt_view = tgt_view or self.view(tgt_scene, tgt_mask)
         src_uv = src_scene.world_to_pixel(np.asarray(c_src, dtype=np.float64))
@@ -214,7 +248,10 @@ class StaticTransfer:
             pts = tgt_points if tgt_points is not None else tgt_scene.point_cloud(tgt_mask)
             tgt_handles = detect_handles(pts, tgt_scene.cam_to_world[:3, 3])
         masked = np.where(tgt_view.crop_mask, scores, -np.inf) if self.restrict_to_mask else scores
-        h, info = self.refiner.choose(tgt_handles, res.c3d_match, tgt_scene, tgt_view, masked)
+        if src_handle is None and src_part is not None:
+            src_handle = src_part.handle
+        h, info = self.refiner.choose(tgt_handles, res.c3d_match, tgt_scene, tgt_view, masked, mask=tgt_mask,
+                                      src_part=src_part, c_src=c_src)
         if h is None:
             res.refine_info = {**info, "snapped": False}
             return res

@@ -62,6 +62,7 @@ class GeometricSegmenter:
     cluster_radius: float = 0.025
     min_points: int = 150  # voxels
     center_sigma: float = 0.25  # fraction of the image diagonal for the "in front of the camera" weight
+    merge_radius: float = 0.06
     name: str = "geometric"
 
     def __call__(self, scene: RGBDScene) -> np.ndarray:
@@ -80,6 +81,16 @@ class GeometricSegmenter:
         plane = fit_plane_ransac(vox, self.plane_threshold, iters=300, normal_hint=up, max_angle_deg=30.0)
         if plane is None or plane[2].sum() < 0.05 * len(vox):
             plane = fit_plane_ransac(vox, self.plane_threshold, iters=300)
+        if plane is not None and abs(plane[0] @ up) > 0.85:
+            # a table top or counter can out-vote the floor: take the lowest large horizontal plane
+            n0, d0, _ = plane
+            if n0 @ up < 0:
+                n0, d0 = -n0, -d0
+            below = (vox @ n0 + d0) < -0.05
+            if below.sum() > 0.03 * len(vox):
+                p2 = fit_plane_ransac(vox[below], self.plane_threshold, iters=300, normal_hint=up, max_angle_deg=30.0)
+                if p2 is not None and p2[2].sum() > 0.03 * len(vox):
+                    plane = p2
         fg = np.ones(len(vox), dtype=bool)
         if plane is not None:
             n, d, _ = plane
@@ -109,8 +120,23 @@ class GeometricSegmenter:
                 best, best_score = k, score
         if best < 0:
             raise SegmentationError("no cluster large enough in front of the camera")
+        # parts of one object can be split by depth gaps (a counter top overhanging the front): merge the
+        # large clusters that come within ``merge_radius`` of the chosen one
+        from scipy.spatial import cKDTree
+
+        chosen = {best}
+        sub = vox[idx]
+        tree = cKDTree(sub[lab == best])
+        for k in range(lab.max() + 1):
+            if k in chosen:
+                continue
+            ck = sub[lab == k]
+            if len(ck) < self.min_points:
+                break
+            if np.min(tree.query(ck, distance_upper_bound=self.merge_radius)[0]) < self.merge_radius:
+                chosen.add(k)
         mask = np.zeros((H, W), dtype=bool)
-        sel = plab == best
+        sel = np.isin(plab, list(chosen))
         mask[pix[sel, 0], pix[sel, 1]] = True
         return _clean_mask(mask)
 

@@ -1,0 +1,228 @@
+"""CLI commands of the affordance layer: ``memory``, ``transfer``, ``transfer-bench``."""
+
+from __future__ import annotations
+
+import json as _json
+import sys
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+
+def build_memory_from_demos(data: list[Path], out: Path, append: bool = False, per_object: int = 0,
+                            encoder: str | None = None, progress: bool = True) -> tuple[int, list[str]]:
+    """Add one entry per demonstration episode (first-frame scene, contact, trajectory) of the zarr datasets.
+
+    Returns (entries written, problems). ``per_object`` > 0 keeps at most that many episodes per object."""
+    import shutil
+
+    from tqdm import tqdm
+
+    from afford_studio.affordance.memory import AffordanceMemory
+    from afford_studio.data.replay import episode_infos, load_episode_scene
+    from afford_studio.perception.features import make_global_encoder
+
+    if out.exists() and not append:
+        shutil.rmtree(out)
+    mem = AffordanceMemory(out)
+    enc = make_global_encoder(encoder)
+    problems: list[str] = []
+    n = 0
+    jobs = []
+    for path in data:
+        try:
+            infos = episode_infos(path)
+        except Exception as exc:
+            problems.append(f"{path}: unreadable dataset ({exc.__class__.__name__}: {exc})")
+            continue
+        counts: dict[str, int] = {}
+        for info in infos:
+            oid = str(info.get("object_id") or f"{info.get('category')}-{info.get('seed')}")
+            counts[oid] = counts.get(oid, 0) + 1
+            if per_object and counts[oid] > per_object:
+                continue
+            jobs.append((path, info, oid))
+    with mem.batch():
+        for path, info, oid in tqdm(jobs, desc="memory build", disable=not progress, unit="episode"):
+            ep = int(info["episode"])
+            try:
+                sc = load_episode_scene(path, ep)
+                c = sc.meta["contact"]
+                tau = sc.meta["trajectory"]
+                mem.add(str(info.get("task")), c, tau, sc, category=str(info.get("category", "")), object_id=oid,
+                        split=str(info.get("split", "")), part=str(info.get("part", "")),
+                        origin=f"demo:{Path(path).name}#{ep}", entry_id=f"{info.get('task')}-{oid}-{Path(path).stem}-{ep:05d}",
+                        meta={k: info.get(k) for k in ("level", "noise_seed", "attempt") if k in info},
+                        encoder=enc, overwrite=True)
+                n += 1
+            except Exception as exc:
+                problems.append(f"{path} episode {ep}: {exc.__class__.__name__}: {exc}")
+    mem.features(enc)  # consolidated feature cache
+    return n, problems
+
+
+def memory(
+    action: tyro.conf.Positional[Literal["build", "list", "add", "remove", "repair"]] = "list",
+    out: Path = Path("workspace/memory"),
+    data: list[Path] = [],
+    append: bool = False,
+    per_object: int = 0,
+    task: str | None = None,
+    scene: Path | None = None,
+    contact: tuple[float, float, float] | None = None,
+    trajectory: Path | None = None,
+    category: str = "",
+    object_id: str = "",
+    entry: str | None = None,
+    encoder: str = "effnet-lite0",
+    json: bool = False,
+) -> None:
+    """The affordance memory: build it from demonstrations, list, add or remove entries, repair after a crash.
+
+    Args:
+        action: build (from --data zarr datasets), list, add (one scene folder + affordance), remove (--entry),
+            repair (delete crash leftovers).
+        out: the memory folder.
+        data: zarr demonstration datasets (build).
+        append: build adds to an existing memory instead of replacing it.
+        per_object: build keeps at most this many episodes per object (0 = all).
+        task: task of the entry (add) or filter (list).
+        scene: scene folder of the entry (add; its mask.png is the object mask).
+        contact: world contact point x y z (add; default: the scene's meta.json "contact").
+        trajectory: JSON file with the (N, 3) world trajectory (add; default: meta.json "trajectory").
+        category: object category (add).
+        object_id: object instance id (add).
+        entry: entry id (remove; add: the id to write).
+        encoder: appearance encoder for the features ("effnet-lite0" or "clip:<weights>[@model]").
+        json: list prints JSON.
+    """
+    from afford_studio.affordance.memory import AffordanceMemory
+
+    if action == "build":
+        if not data:
+            raise SystemExit("memory build needs --data FILE.zarr [FILE.zarr ...]")
+        n, problems = build_memory_from_demos(list(data), out, append=append, per_object=per_object, encoder=encoder)
+        for p in problems:
+            print(f"warning: {p}", file=sys.stderr)
+        print(f"wrote {n} entries to {out} ({len(AffordanceMemory(out))} in total)")
+        return
+    if action == "repair":
+        mem = AffordanceMemory(out, create=False)
+        gone = mem.repair()
+        print(f"removed {len(gone)} leftovers" + (f": {', '.join(gone)}" if gone else ""))
+        return
+    if action == "add":
+        from afford_studio.perception.features import make_global_encoder
+        from afford_studio.perception.rgbd import load_scene
+
+        if scene is None or task is None:
+            raise SystemExit("memory add needs --scene DIR and --task T")
+        sc = load_scene(scene)
+        c = contact if contact is not None else sc.meta.get("contact")
+        tau = _json.loads(Path(trajectory).read_text()) if trajectory else sc.meta.get("trajectory")
+        if c is None or tau is None:
+            raise SystemExit("give --contact and --trajectory (or put them in the scene's meta.json)")
+        mem = AffordanceMemory(out)
+        e = mem.add(task, c, tau, sc, category=category or sc.meta.get("category", ""),
+                    object_id=object_id or sc.meta.get("object_id", ""), origin=f"scene:{scene}", entry_id=entry,
+                    encoder=make_global_encoder(encoder))
+        print(f"added {e.id} to {out} ({len(mem)} entries)")
+        return
+    if action == "remove":
+        if not entry:
+            raise SystemExit("memory remove needs --entry ID")
+        mem = AffordanceMemory(out, create=False)
+        mem.remove(entry)
+        print(f"removed {entry} ({len(mem)} entries left)")
+        return
+    mem = AffordanceMemory(out, create=False)
+    rows = [e.light() | {"path": str(e.path)} for e in mem.by_task(task)]
+    if json:
+        print(_json.dumps({"memory": str(out), "entries": rows, "skipped": mem.skipped}, indent=1))
+        return
+    print(f"{out}: {len(mem)} entries, tasks: {', '.join(mem.tasks()) or '-'}" +
+          (f", {len(mem.skipped)} unreadable (skipped)" if mem.skipped else ""))
+    print(f"{'id':44s} {'task':11s} {'category':16s} {'object':20s} contact")
+    for r in rows:
+        c = ", ".join(f"{v:.3f}" for v in r["contact"])
+        print(f"{r['id']:44s} {r['task']:11s} {r['category']:16s} {r['object_id']:20s} ({c})")
+
+
+def transfer(
+    scene: Path,
+    task: str,
+    memory: Path = Path("workspace/memory"),
+    json: Path | None = None,
+    top_k: int = 5,
+    contact_pixel: tuple[int, int] | None = None,
+) -> None:
+    """Transfer an affordance from the memory into one RGB-D scene folder and print (or write) the result.
+
+    Args:
+        scene: scene folder (color/depth/camera[/mask]); without mask.png the object is segmented geometrically.
+        task: OpenDoor or PullDrawer (any task name stored in the memory).
+        memory: the memory folder.
+        json: write the result (contact, trajectory, source, scores, timings) to this file.
+        top_k: retrieved entries.
+        contact_pixel: manual override of the contact pixel (u v): recomputes part, rotation, trajectory.
+    """
+    from afford_studio.affordance.memory import AffordanceMemory
+    from afford_studio.affordance.pipeline import TransferPipeline
+    from afford_studio.perception.rgbd import load_scene
+
+    mem = AffordanceMemory(memory, create=False)
+    pipe = TransferPipeline(mem, top_k=top_k)
+    res = pipe.transfer(load_scene(scene), task)
+    if contact_pixel is not None:
+        res = pipe.override(res, pixel=contact_pixel)
+    s = res.summary()
+    if json:
+        Path(json).write_text(_json.dumps(s, indent=1))
+        print(f"wrote {json}")
+    print(f"source {s['source']} ({s['source_category']}), retrieved {s['retrieved']}")
+    print(f"contact {[round(v, 4) for v in s['c3d']]} pixel {s['c2d']}, ICP fitness {s['fitness']:.3f}, scale {s['scale']:.2f}")
+    print("trajectory " + " ".join(f"({p[0]:.3f},{p[1]:.3f},{p[2]:.3f})" for p in s["tau"]))
+    print("timings " + ", ".join(f"{k} {v:.3f}s" for k, v in s["timings"].items()))
+
+
+def transfer_bench(
+    task: str,
+    json: Path,
+    seed: int = 0,
+    instances: int = 5,
+    poses: int = 2,
+    memory_poses: int = 2,
+    level: Literal["none", "easy", "median", "hard"] = "easy",
+    cache: Path | None = None,
+    variants: bool = True,
+    rotation: Literal["frame", "icp"] = "frame",
+    scale_mode: Literal["arc", "none", "part"] = "arc",
+    refine: bool = True,
+) -> None:
+    """Affordance-transfer benchmark on the catalog: memory from the training instances, transfer into seen
+    instances (new poses), unseen instances and unseen categories; writes per-split errors and timings.
+
+    Args:
+        task: OpenDoor or PullDrawer.
+        json: output JSON file.
+        seed: changes poses, and for seed != 0 the unseen instances/categories' object seeds.
+        instances: objects per split.
+        poses: poses (noise draws) per object.
+        memory_poses: memory entries per training object (different poses).
+        level: object/robot placement noise.
+        cache: folder caching rendered scenes between runs.
+        variants: also run the ablations (paper pipeline, no refinement, ICP rotation, release scale, rigid).
+        rotation: default pipeline rotation (frame or icp).
+        scale_mode: default pipeline trajectory scale (arc, none, part).
+        refine: default pipeline handle refinement.
+    """
+    from afford_studio.affordance.bench import run_transfer_bench, summary_table
+
+    res = run_transfer_bench(task, seed=seed, instances=instances, poses=poses, memory_poses=memory_poses,
+                             level=level, cache=cache, variants=variants,
+                             pipeline_kwargs={"rotation": rotation, "scale_mode": scale_mode, "refine": refine})
+    json.parent.mkdir(parents=True, exist_ok=True)
+    json.write_text(_json.dumps(res, indent=1))
+    print(summary_table(res))
+    print(f"wrote {json}")

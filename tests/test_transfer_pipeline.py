@@ -1,0 +1,111 @@
+"""End to end on rendered task scenes: retrieval picks the same instance under pose noise, the pipeline
+transfers contact and trajectory within a few cm, manual override recomputes the dynamic part, the geometric
+object segmenter finds the object without a mask."""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+from afford_studio.perception.rgbd import RGBDScene
+
+pytestmark = pytest.mark.render
+
+TASK = "OpenDoor"
+MEMORY_OBJECTS = [("cabinet", 1), ("microwave", 0), ("wall_cabinet", 0)]
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    from afford_studio.sim.scene import SimScene, render_available
+
+    ok, why = render_available()
+    if not ok:
+        pytest.skip(why)
+    from afford_studio.sim.tasks import render_task_scene
+
+    keep = SimScene()  # keeps the renderer warm across the scenes below (first frame of each scene is fast)
+    keep.capture()
+    out = {}
+    for cat, seed in MEMORY_OBJECTS:
+        out[(cat, seed, 0)] = render_task_scene(TASK, cat, seed, level="easy", noise_seed=0)
+    out[("cabinet", 1, 7)] = render_task_scene(TASK, "cabinet", 1, level="median", noise_seed=7)
+    del keep
+    return out
+
+
+@pytest.fixture(scope="module")
+def pipeline(scenes, tmp_path_factory):
+    from afford_studio.affordance.memory import AffordanceMemory
+    from afford_studio.affordance.pipeline import TransferPipeline
+
+    mem = AffordanceMemory(tmp_path_factory.mktemp("mem") / "memory")
+    for cat, seed in MEMORY_OBJECTS:
+        ts = scenes[(cat, seed, 0)]
+        mem.add(TASK, ts.contact, ts.trajectory, ts.scene, category=cat, object_id=f"{cat}-{seed}",
+                entry_id=f"{cat}-{seed}")
+    pipe = TransferPipeline(mem)
+    pipe.warm_up()
+    return pipe
+
+
+def test_retrieval_picks_same_instance_under_pose_noise(scenes, pipeline):
+    from afford_studio.affordance.retrieval import embed_scene, retrieve
+
+    ts = scenes[("cabinet", 1, 7)]  # median noise: +-5 cm, +-5 deg
+    z = embed_scene(pipeline.encoder, ts.scene.color, ts.scene.mask > 0)
+    top = retrieve(pipeline.memory, TASK, z, pipeline.encoder, k=3)
+    assert top[0].entry.object_id == "cabinet-1", [(r.id, r.score) for r in top]
+    assert top[0].score > top[1].score
+    # other tasks are never returned
+    from afford_studio.affordance.retrieval import NoMemoryForTask
+
+    with pytest.raises(NoMemoryForTask):
+        retrieve(pipeline.memory, "PullDrawer", z, pipeline.encoder)
+
+
+def test_pipeline_transfers_contact_and_trajectory(scenes, pipeline):
+    ts = scenes[("cabinet", 1, 7)]
+    res = pipeline.transfer(ts.scene, TASK)
+    assert res.source.object_id == "cabinet-1"
+    assert np.linalg.norm(res.c3d - ts.contact) < 0.02
+    np.testing.assert_allclose(res.tau[0], res.c3d, atol=1e-9)
+    assert np.mean(np.linalg.norm(res.tau - ts.trajectory, axis=1)) < 0.03
+    assert res.part_mask.any() and len(res.part_points) > 50 and 0 <= res.fitness <= 1
+    assert set(res.timings) >= {"segment", "embed", "retrieve", "static", "parts", "icp", "trajectory", "total"}
+    assert [r.score for r in res.retrieved] == sorted([r.score for r in res.retrieved], reverse=True)
+
+
+def test_manual_override_recomputes_dynamic_part(scenes, pipeline):
+    ts = scenes[("cabinet", 1, 7)]
+    res = pipeline.transfer(ts.scene, TASK)
+    t = time.perf_counter()
+    o = pipeline.override(res, contact=ts.contact)
+    dt = time.perf_counter() - t
+    np.testing.assert_allclose(o.tau[0], ts.contact, atol=1e-9)
+    assert o.overridden and o.static is None
+    assert set(o.timings) >= {"parts", "icp", "trajectory"} and "embed" not in o.timings
+    assert dt < 2.0  # the 0.3 s target is measured in bench/bench_transfer.py, not asserted under test load
+    # a pixel works too, and a different source re-matches against the cached target features
+    u, v = np.round(ts.scene.world_to_pixel(ts.contact)).astype(int)
+    o2 = pipeline.override(res, pixel=(u, v))
+    assert np.linalg.norm(o2.c3d - ts.contact) < 0.01
+    o3 = pipeline.override(res, source="wall_cabinet-0")
+    assert o3.source.id == "wall_cabinet-0" and o3.static is not None
+
+
+def test_geometric_segmentation_without_mask(scenes, pipeline):
+    from afford_studio.perception.segmentation import GeometricSegmenter, mask_iou
+
+    ts = scenes[("cabinet", 1, 7)]
+    sc = ts.scene
+    bare = RGBDScene(color=sc.color, depth=sc.depth, K=sc.K, cam_to_world=sc.cam_to_world)
+    m = GeometricSegmenter()(bare)
+    assert mask_iou(m, sc.mask > 0) > 0.9
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = pipeline.transfer(bare, TASK)  # the default segmenter falls back to geometry
+    assert np.linalg.norm(res.c3d - ts.contact) < 0.03
