@@ -161,3 +161,17 @@ def test_trace_fields(zarr_path):
     assert torch.equal(tr.grad_norm > 0, has)
     plain = pol.predict(b["obs"], b["affordance"], seed=0, return_trace=True).trace
     assert not plain.active.any() and torch.isfinite(plain.dist).all()
+
+
+def test_predict_accepts_unbatched_numpy(zarr_path):
+    pol, ds = _policy(zarr_path)
+    item = ds[3]
+    obs = {k: v.numpy() for k, v in item["obs"].items()}
+    aff = {k: v.numpy() for k, v in item["affordance"].items()}
+    r = pol.predict(obs, aff, seed=2)
+    b = ds.batch(torch.tensor([3]))
+    ref = pol.predict(b["obs"], b["affordance"], seed=2)
+    assert r.action.shape == (1, pol.cfg.n_action, 9)
+    assert torch.equal(r.action, ref.action)
+    with pytest.raises(ValueError, match="observation steps"):
+        pol.predict({"point_cloud": obs["point_cloud"][:1], "state": obs["state"][:1]}, aff)

@@ -13,7 +13,7 @@ from afford_studio.policy.config import tiny_config
 from afford_studio.policy.dataset import WindowDataset
 from afford_studio.policy.policy import AffordancePolicy
 from afford_studio.policy.synthetic import write_synthetic_zarr
-from afford_studio.policy.train import train_policy
+from afford_studio.policy.train import _Trainer, train_policy
 
 
 @pytest.fixture(autouse=True)
@@ -63,6 +63,26 @@ def test_resume_is_bit_exact(data, tmp_path):
     assert len(list((tmp_path / "a" / "checkpoints").glob("step_*"))) == 2
     assert (tmp_path / "a" / "loss.png").stat().st_size > 1000
     assert (tmp_path / "a" / "policy.safetensors").is_file()
+
+
+def test_ctrl_c_saves_a_checkpoint_and_the_rerun_continues(data, tmp_path, monkeypatch):
+    cfg = _small(max_steps=8)
+    orig = _Trainer.train_step
+
+    def interrupted(self):
+        if self.step == 5:
+            raise KeyboardInterrupt
+        return orig(self)
+
+    monkeypatch.setattr(_Trainer, "train_step", interrupted)
+    with pytest.raises(KeyboardInterrupt, match="rerun to resume"):
+        train_policy(cfg, data["two"], tmp_path / "i", progress=False)
+    assert json.loads((tmp_path / "i" / "latest.json").read_text())["step"] == 5
+    monkeypatch.undo()
+    res = train_policy(cfg, data["two"], tmp_path / "i", progress=False)
+    straight = train_policy(cfg, data["two"], tmp_path / "s", progress=False)
+    assert res.resumed_from == 5 and res.losses == straight.losses
+    assert not list((tmp_path / "i" / "checkpoints").glob("*.tmp*"))
 
 
 def test_checkpoint_round_trip_and_errors(data, tmp_path):

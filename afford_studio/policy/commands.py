@@ -67,7 +67,11 @@ def train(
     elif epochs is not None:
         overrides.update(epochs=epochs, max_steps=None)
     cfg = make_preset(preset, variant, **overrides)
-    result = train_policy(cfg, data, out, device=device, stop_at=stop_at, progress=progress)
+    try:
+        result = train_policy(cfg, data, out, device=device, stop_at=stop_at, progress=progress)
+    except KeyboardInterrupt as e:
+        print(f"afford-studio train: {e}")
+        raise SystemExit(130) from None
     state = "resumed from step %d, " % result.resumed_from if result.resumed_from else ""
     print(
         f"{state}{result.step}/{result.total_steps} steps, final loss {result.final_loss:.4f}, "

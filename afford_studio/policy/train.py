@@ -203,8 +203,9 @@ class _Trainer:
         latest = self.out / "latest.json"
         if final.is_dir() and latest.is_file() and read_json(latest).get("step") == self.step:
             return final  # this exact state is already on disk
-        tmp = final.with_name(final.name + f".tmp{threading.get_ident()}")
-        shutil.rmtree(tmp, ignore_errors=True)
+        for stale in final.parent.glob("step_*.tmp*"):  # left by a crash in the middle of a save
+            shutil.rmtree(stale, ignore_errors=True)
+        tmp = final.with_name(final.name + ".tmp")
         tmp.mkdir(parents=True)
         meta = policy_metadata(self.cfg, self.step)
         atomic_save_safetensors(tmp / "model.safetensors", self.policy.state_dict(), meta)
