@@ -32,13 +32,13 @@ def test_browser_main_flow(workspace, tmp_path):
     shots.mkdir(parents=True, exist_ok=True)
     try:
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS + [f"--user-data-dir={tmp_path / 'profile'}"])
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)  # playwright makes a fresh profile
             page = browser.new_page(viewport={"width": 1400, "height": 850})
             page.goto(f"http://127.0.0.1:{st.server.get_port()}")
             cid = wait_until(lambda: sorted(st.tabs), timeout=60, what="browser tab")[0]
             ctx = st.wait_for_tab(cid)
             wait_until(lambda: ctx.state.scene is not None, timeout=60, what="default scene")
-            page.wait_for_selector("canvas", timeout=30000)
+            page.wait_for_function("Array.from(document.querySelectorAll('canvas')).some(c => c.width > 100)", timeout=60000)
             page.wait_for_timeout(3000)
             page.screenshot(path=str(shots / "1-scene.png"))
             page.get_by_role("tab", name="Memory").click()
@@ -49,10 +49,14 @@ def test_browser_main_flow(workspace, tmp_path):
             page.screenshot(path=str(shots / "2-transfer.png"))
             first = ctx.state.transfer
             # click the 3D canvas where the contact point is drawn: project it with the browser camera
-            canvas = page.locator("canvas").first
-            box = canvas.bounding_box()
+            boxes = [c.bounding_box() for c in page.locator("canvas").all()]
+            box = max((b for b in boxes if b), key=lambda b: b["width"] * b["height"])  # the 3D view
             cam = ctx.client.camera
-            uv = _project(first.c3d + np.array([0.0, 0.0, 0.03]), cam, box["width"], box["height"])
+            scene = ctx.state.scene
+            obj = scene.point_cloud(scene.mask > 0)
+            d = np.linalg.norm(obj - first.c3d, axis=1)  # away from the contact's drag gizmo
+            aim = obj[np.argmin(np.abs(d - 0.18) + 10 * (obj[:, 2] < first.c3d[2]))]
+            uv = _project(aim, cam, box["width"], box["height"])
             page.mouse.click(box["x"] + uv[0], box["y"] + uv[1])
             wait_until(lambda: st.panels[cid]["contact"].last_click is not None,
                        timeout=30, what="scene click reaching the server")

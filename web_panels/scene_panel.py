@@ -125,14 +125,20 @@ class ScenePanel:
     def draw(self, scene: RGBDScene) -> None:
         s = self.ctx.client.scene
         pts, cols, _ = scene.point_cloud(with_color=True)
-        pts, cols = subsample(pts, cols, self.ctx.config.max_points)
+        near = np.all((pts > [-0.6, -1.2, -0.05]) & (pts < [1.8, 1.2, 2.0]), axis=1)  # drop far-away floor
+        pts, cols = subsample(pts[near], cols[near], self.ctx.config.max_points)
         s.add_point_cloud("/scene/cloud", points=pts.astype(np.float32), colors=cols, point_size=0.004, point_shape="rounded")
         T = scene.cam_to_world
         fy = scene.K[1, 1]
         fov = 2 * np.arctan2(scene.height / 2, fy)
         thumb = scene.color[::4, ::4]
-        s.add_camera_frustum("/scene/camera", fov=float(fov), aspect=scene.width / scene.height, scale=0.15,
+        s.add_camera_frustum("/scene/camera", fov=float(fov), aspect=scene.width / scene.height, scale=0.08, thickness=0.004,
                              image=thumb, wxyz=rotation_wxyz(T[:3, :3]), position=T[:3, 3])
+        # look at the object from behind and above the RGB-D camera
+        target = scene.point_cloud(scene.mask > 0).mean(0) if scene.mask is not None and (scene.mask > 0).any() else pts.mean(0)
+        back = T[:3, 3] - target
+        self.ctx.client.camera.position = tuple(target + 1.35 * back + np.array([0.0, 0.0, 0.25]))
+        self.ctx.client.camera.look_at = tuple(target)
         q = scene.meta.get("robot_qpos")
         self.set_robot(np.asarray(q) if q is not None else None)
 
