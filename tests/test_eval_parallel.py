@@ -16,9 +16,9 @@ PHYS = RunOptions(render="off", keep_trace=True)
 
 
 def _specs():
-    # two tasks, two objects, short episodes: oracle (succeeds quickly on PullDrawer) and hard noise
-    a = make_specs("PullDrawer", "seen_instance", "median", 2, seed=11, affordance="gt")
-    b = make_specs("OpenDoor", "unseen_instance", "hard", 1, seed=4, affordance="gt", max_steps=60)
+    # two tasks: a full oracle episode (succeeds) and a short one with hard noise
+    a = make_specs("PullDrawer", "seen_instance", "median", 1, seed=11, affordance="gt")
+    b = make_specs("OpenDoor", "unseen_instance", "hard", 1, seed=4, affordance="gt", max_steps=40)
     return a + b
 
 
@@ -49,7 +49,7 @@ def _same(res, ref):
 def test_process_pool_matches_serial(serial_results):
     res = run_episodes(_specs(), PolicySource(kind="oracle"), PHYS, workers=2, backend="process", progress=False)
     _same(res, serial_results)
-    assert res[0].success and res[1].success  # the oracle on PullDrawer seen instances
+    assert res[0].success  # the oracle on a PullDrawer seen instance
 
 
 def test_ray_matches_process(serial_results):

@@ -50,12 +50,14 @@ def test_checkpoint_rollout_with_guidance(tiny_run, tmp_path):
     assert list(s) == [0, 4] and list(v) == [1.0, 1.0]
     info = read_rrd(rrd)
     assert info["/" + ENTITY["chunk_full"]].rows == 2
-    # same spec -> same rollout (sampling noise from the spec seed)
-    r2 = run_episode(_spec(), src, RunOptions(threads=1))
-    assert r2.joints == r.joints and r2.targets == r.targets
+    # same spec -> same rollout (sampling noise from the spec seed); physics only to keep this test short
+    phys = RunOptions(threads=1, render="off")
+    r2a = run_episode(_spec(), src, phys)
+    r2b = run_episode(_spec(), src, phys)
+    assert r2a.error is None and r2a.joints == r2b.joints and r2a.targets == r2b.targets
     # guidance "none" (eta = 0 DDIM): no guidance recorded, different samples
-    r3 = run_episode(_spec(), dataclasses.replace(src, guidance="none"), RunOptions(threads=1))
-    assert r3.error is None and r3.guidance_chunks == 0 and r3.targets != r.targets
+    r3 = run_episode(_spec(), dataclasses.replace(src, guidance="none"), phys)
+    assert r3.error is None and r3.guidance_chunks == 0 and r3.targets != r2a.targets
 
 
 def test_eval_cli_checkpoint(tiny_run, tmp_path):
@@ -63,7 +65,8 @@ def test_eval_cli_checkpoint(tiny_run, tmp_path):
 
     out = tmp_path / "e.json"
     main(["eval", "--task", "PullDrawer", "--checkpoint", str(tiny_run), "--variant", "afforddp", "--affordance", "gt",
-          "--episodes", "1", "--max-steps", "4", "--backend", "serial", "--json", str(out), "--no-progress", "--trace"])
+          "--episodes", "1", "--max-steps", "4", "--backend", "serial", "--render", "off", "--json", str(out),
+          "--no-progress", "--trace"])
     rep = json.loads(out.read_text())
     assert rep["cell"]["rate"]["n"] == 1 and rep["cell"]["guidance"] == "on"
     ep = rep["episodes"][0]
