@@ -109,3 +109,40 @@ def test_short_rollout_with_the_expert(studio_tab):
     assert res.rrd and __import__("os").path.getsize(res.rrd) > 1000
     assert not rp.replay.disabled
     assert "steps" in rp.result.content
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(workspace, tmp_path_factory):
+    """A tiny afforddp policy trained for a few steps on synthetic episodes, installed as the OpenDoor checkpoint."""
+    from afford_studio.policy.config import tiny_config
+    from afford_studio.policy.synthetic import write_synthetic_zarr
+    from afford_studio.policy.train import train_policy
+
+    d = tmp_path_factory.mktemp("policy")
+    data = write_synthetic_zarr(d / "syn.zarr", n_episodes=3, n_points=64)
+    out = workspace / "checkpoints" / "OpenDoor"
+    train_policy(tiny_config("afforddp", max_steps=20, checkpoint_every=20), data, out, progress=False)
+    return out
+
+
+def test_guided_and_unguided_samples(studio_tab, tiny_policy):
+    st, b, ctx, panels = studio_tab
+    wait_until(lambda: ctx.state.scene is not None, what="default scene")
+    b.click(panels["memory"].retrieve_button)
+    wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer")
+    sp = panels["samples"]
+    b.set_value(sp.n, 3)
+    b.set_value(sp.theta, 0.5)
+    wait_until(lambda: sp.n.value == 3 and sp.theta.value == 0.5)
+    b.click(sp.draw_button)
+    wait_until(lambda: ctx.state.samples or ctx.errors, timeout=120, what="samples")
+    assert not ctx.errors, ctx.errors
+    guided, unguided = ctx.state.samples["guided"], ctx.state.samples["unguided"]
+    assert guided.action_full.shape[0] == 3 and guided.trace.tcp.shape[1:3] == (3, guided.action_full.shape[1])
+    assert not sp.step.disabled and sp.step.max == guided.trace.samples.shape[0] - 1
+    # the studio slider walks the denoising steps; guidance was active somewhere with theta = 0.5 m
+    b.set_value(sp.step, 0)
+    wait_until(lambda: "step 0/" in sp.info.content)
+    assert bool(guided.trace.active.any())
+    assert not np.allclose(guided.action_full.numpy(), unguided.action_full.numpy())
+    assert ctx.state.session.settings["theta"] == 0.5
