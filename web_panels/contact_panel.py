@@ -25,6 +25,7 @@ class ContactPanel:
         self.gizmo = None
         self._auto_result = None  # the un-corrected transfer, for reset
         self.last_click = None  # (ray origin, direction) of the last click on the 3D view
+        self._cloud = None  # (scene, its world points) for ray picking
         self.pixel_button.on_click(lambda _: self.set_pixel(int(self.u.value), int(self.v.value)))
         self.reset_button.on_click(lambda _: self.reset())
         ctx.client.scene.on_click()(self._on_click)
@@ -49,7 +50,9 @@ class ContactPanel:
     def pick(self, origin, direction):
         """Ray from the browser camera -> nearest scene point -> corrected contact."""
         scene = self.ctx.state.scene
-        pts = scene.point_cloud()
+        if self._cloud is None or self._cloud[0] is not scene:
+            self._cloud = (scene, scene.point_cloud())  # back-projected once per scene
+        pts = self._cloud[1]
         i = ray_pick(pts, origin, direction)
         if i is None:
             self.ctx.notify("No point under the cursor", "click on the object's points", color="yellow")
