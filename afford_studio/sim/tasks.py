@@ -303,7 +303,7 @@ class TaskEnv:
         if with_points and self.sim.render_enabled:
             pc = crop_and_sample(self.world_points(), self.n_points, self.rng)
         else:
-            if with_points and not self._warned_no_points:
+            if with_points and not self._warned_no_points and self.sim_config.render != "off":
                 log.warning("no renderer (%s): observations carry all-zero point clouds", self.sim.render_reason)
                 self._warned_no_points = True
             pc = np.zeros((self.n_points, 3), dtype=np.float32)
