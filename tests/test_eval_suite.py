@@ -47,7 +47,7 @@ def test_suite_runs_found_cells_and_writes_tables(ckpt_root, tmp_path, capsys):
         plain = cells[f"ablation/OpenDoor/contact_traj/{s}/easy"]
         assert aff["guidance"] == "on" and plain["guidance"] == "none"
         assert guided["episodes"] == aff["episodes"]  # the "+ guidance" row is the AffordDP run itself
-        assert [e["spec"]["seed"] for e in aff["episodes"]] == [0, 1]
+        assert [e["spec"]["seed"] for e in aff["episodes"]] == [500_000, 500_001]  # disjoint from demo seeds
         assert aff["paper"] is not None
     md = (out / "suite.md").read_text()
     assert "## Unified" in md and "## Ablation" in md and "| OpenDoor | AffordDP (paper) | 74.4 | 52.5 | 26.7 |" in md

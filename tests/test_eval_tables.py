@@ -85,7 +85,9 @@ def test_eval_cli_oracle(tmp_path):
           "--backend", "serial", "--render", "off", "--json", str(out), "--markdown", str(md), "--no-progress"])
     rep = json.loads(out.read_text())
     assert rep["cell"]["rate"]["successes"] == 2 and rep["cell"]["rate"]["n"] == 2
-    assert [e["spec"]["seed"] for e in rep["episodes"]] == [0, 1]
+    from afford_studio.eval.commands import EVAL_SEED
+
+    assert [e["spec"]["seed"] for e in rep["episodes"]] == [EVAL_SEED, EVAL_SEED + 1]
     assert [e["spec"]["category"] for e in rep["episodes"]] == ["drawer_cabinet", "drawer_cabinet"]
     assert "| PullDrawer | oracle | seen_instance | easy | 100.0" in md.read_text()
 

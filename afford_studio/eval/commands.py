@@ -16,6 +16,10 @@ Guidance = Literal["default", "on", "off", "none"]
 AffordanceChoice = Literal["transfer", "gt", "none"]
 TableName = Literal["auto", "object_specific", "unified", "ablation"]
 
+# Episode i of an evaluation uses noise seed EVAL_SEED + i. The demo collector uses seed*1_000_003 + attempt
+# (0, 1, 2, ... for collection seed 0), so evaluation never replays a training demo's initial state.
+EVAL_SEED = 500_000
+
 # Networks that are interchangeable: afforddp and contact_traj are one network (guidance on / off at inference).
 _NETWORK = {"afforddp": "contact_traj", "contact_traj": "contact_traj", "contact": "contact", "dp3": "dp3"}
 
@@ -86,7 +90,7 @@ def eval_cmd(
     level: Literal["easy", "median", "hard", "none"] = "easy",
     episodes: int = 30,
     json: str = "eval.json",
-    seed: int = 0,
+    seed: int = EVAL_SEED,
     workers: int = 1,
     backend: Backend = "process",
     address: Optional[str] = None,
@@ -121,7 +125,7 @@ def eval_cmd(
         level: noise level.
         episodes: number of episodes.
         json: where the JSON report goes (per-episode results + summary cell).
-        seed: seed of episode 0.
+        seed: noise seed of episode 0 (episode i uses seed + i; default disjoint from the collector's seeds).
         workers: parallel worker processes (or local Ray CPUs).
         backend: process (spawn pool), ray, or serial (in this process).
         address: Ray cluster address ("auto" = the running local cluster).
@@ -229,7 +233,7 @@ def eval_suite(
     affordance: AffordanceChoice = "transfer",
     unified_level: Literal["easy", "median", "hard", "none"] = "easy",
     object_category: Optional[str] = None,
-    seed: int = 0,
+    seed: int = EVAL_SEED,
     workers: int = 1,
     backend: Backend = "process",
     address: Optional[str] = None,
@@ -403,11 +407,12 @@ def spatial_map(
     demo_seeds: int = 30,
     demo_level: Literal["easy", "median", "hard", "none"] = "easy",
     demo_positions: Optional[str] = None,
+    demos: Optional[str] = None,
     affordance: AffordanceChoice = "transfer",
     memory: Optional[str] = None,
     guidance: Guidance = "default",
     controller: Controller = "checkpoint",
-    seed: int = 0,
+    seed: int = EVAL_SEED,
     workers: int = 1,
     backend: Backend = "process",
     address: Optional[str] = None,
@@ -439,6 +444,7 @@ def spatial_map(
         demo_seeds: number of demo noise seeds to recompute positions for.
         demo_level: noise level the demos were recorded at.
         demo_positions: file with the demos' object positions.
+        demos: the demonstrations' zarr replay store: positions recomputed from its episodes' noise seeds.
         affordance: transfer, gt or none.
         memory: affordance memory folder.
         guidance: see eval.
@@ -480,14 +486,14 @@ def spatial_map(
     results = run_episodes(specs, src, RunOptions(memory=memory, keep_trace=False, render=render), workers=workers, backend=backend,
                            address=address, progress=progress, desc=f"spatial {task}")
     succ = np.array([r.success and not r.error for r in results])
-    demos = _demo_positions(task, e0, demo_positions, demo_seeds, demo_level)
+    demo_xy = _demo_positions(task, e0, demo_positions, demo_seeds, demo_level, demos)
     label = variant if controller == "checkpoint" else controller
-    png = plot_spatial_map(xy, succ, out, demos, title=f"{task} {e0.object_id} {label}")
+    png = plot_spatial_map(xy, succ, out, demo_xy, title=f"{task} {e0.object_id} {label}")
     rate = rate_of(results)
     paper = {"dp3": 65, "afforddp": 170}.get(variant) if task == "PullDrawer" and controller == "checkpoint" else None
     report = {"task": task, "object": e0.object_id, "variant": label, "checkpoint": checkpoint, "positions": xy.tolist(),
               "success": succ.tolist(), "successes": int(succ.sum()), "n": len(succ), "rate": rate.to_dict(),
-              "paper_successes_of_1000": paper, "demo_positions": None if demos is None else np.asarray(demos).tolist(),
+              "paper_successes_of_1000": paper, "demo_positions": None if demo_xy is None else np.asarray(demo_xy).tolist(),
               "center": c.tolist(), "half_extent": list(half_extent), "elapsed_s": time.perf_counter() - t0,
               "errors": sum(bool(r.error) for r in results), "png": png}
     jp = json or str(Path(out).with_suffix(".json"))
@@ -507,8 +513,9 @@ def _nominal_object_xy(task: str, entry) -> tuple[float, float]:
     return float(T[0, 3]), float(T[1, 3])
 
 
-def _demo_positions(task: str, entry, path: str | None, n: int, level: str):
-    """Object x, y of the training demos: from a file, or recomputed from the recorder's noise seeds."""
+def _demo_positions(task: str, entry, path: str | None, n: int, level: str, demos: str | None = None):
+    """Object x, y of the training demos: from a positions file, from a demo zarr (its episodes' noise seeds,
+    replayed physics-only), or recomputed for noise seeds 0..n-1 (the collector's seeds for collection seed 0)."""
     import numpy as np
 
     if path:
@@ -516,15 +523,28 @@ def _demo_positions(task: str, entry, path: str | None, n: int, level: str):
         if isinstance(d, dict):
             d = d.get("demo_positions") or [e.get("object_xy") for e in d.get("episodes", []) if e.get("object_xy")]
         return np.asarray(d, dtype=float).reshape(-1, 2)
-    if n <= 0:
+    plan: list[tuple[int, str]] = []
+    if demos:
+        from afford_studio.data.replay import episode_infos
+
+        for e in episode_infos(demos):
+            if e.get("task") == task and e.get("category") == entry.category and int(e.get("seed", -1)) == int(entry.seed):
+                plan.append((int(e["noise_seed"]), str(e.get("level", level))))
+    else:
+        plan = [(s, level) for s in range(max(0, n))]
+    if not plan:
         return None
     from afford_studio.sim.scene import SimConfig
     from afford_studio.sim.tasks import TaskEnv
 
-    env = TaskEnv(task, entry, level=level, seed=0, sim_config=SimConfig(render="off"), n_points=16)
     out = []
-    for s in range(n):
+    envs: dict[str, TaskEnv] = {}
+    for s, lv in plan:
+        env = envs.get(lv)
+        if env is None:
+            env = envs[lv] = TaskEnv(task, entry, level=lv, seed=0, sim_config=SimConfig(render="off"), n_points=16)
         env.reset(seed=s)
         out.append(env.object_pose[:2, 3].copy())
-    env.close()
+    for env in envs.values():
+        env.close()
     return np.asarray(out)
