@@ -259,7 +259,9 @@ def run_episode(
             timings["log"] += time.perf_counter() - t0
 
         # ---- rollout
-        ctrl.reset(env, affordance, spec.seed)
+        t0 = time.perf_counter()
+        ctrl.reset(env, affordance, spec.seed)  # scripted controllers plan here
+        timings["controller_reset"] = time.perf_counter() - t0
         n_obs = int(ctrl.n_obs)
         needs_points = bool(getattr(ctrl, "needs_points", True))
         history: deque = deque([obs] * n_obs, maxlen=n_obs)
