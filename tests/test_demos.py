@@ -49,5 +49,6 @@ def test_trajectory_resampling():
     assert np.allclose(r, [[0, 0, 0], [0.5, 0, 0], [1, 0, 0], [1, 0.5, 0], [1, 1, 0]])
     c = np.array([5.0, 5.0, 5.0])
     tau = demo_trajectory(path, c, 8)
-    assert tau.shape == (8, 3) and np.allclose(tau[0], c)
-    assert np.allclose(np.linalg.norm(np.diff(tau, axis=0), axis=1), 2 / 7, atol=1e-6)
+    assert tau.shape == (8, 3) and np.allclose(tau[0], c) and np.allclose(tau[-1], c + [1, 1, 0])
+    line = demo_trajectory(np.array([[0, 0, 0], [0.1, 0, 0], [0.4, 0, 0]]), np.zeros(3), 8)
+    assert np.allclose(np.diff(line[:, 0]), 0.4 / 7)  # uniform in arc length, whatever the input spacing

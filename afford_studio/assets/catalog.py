@@ -35,11 +35,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-CATALOG_VERSION = 6
+CATALOG_VERSION = 8  # cache folder version: bump on any change of files or annotations
+GEOMETRY_STREAM = 6  # random stream of the shape parameters: bump only to re-draw every instance
 FRONT_NORMAL = np.array([0.0, -1.0, 0.0])  # scene-synthesizer objects face -y
 
 # How far the expert opens a part (and the ground-truth trajectory spans); success thresholds are lower.
-DOOR_OPEN_TARGET = np.deg2rad(50.0)
+DOOR_OPEN_TARGET = np.deg2rad(45.0)
 DROP_DOOR_OPEN_TARGET = np.deg2rad(42.0)  # doors hinged at the bottom (oven, dishwasher)
 DRAWER_OPEN_TARGET = 0.21
 
@@ -656,7 +657,7 @@ def _build(category: str, seed: int, out: Path) -> AssetInstance:
     import scene_synthesizer as synth
 
     cat = CATEGORIES[category]
-    rng = np.random.default_rng([CATALOG_VERSION, _stable_hash(category), seed])
+    rng = np.random.default_rng([GEOMETRY_STREAM, _stable_hash(category), seed])
     mesh_tmp = tempfile.mkdtemp(prefix="ss-mesh-")
     try:
         asset, params = cat.make(rng, mesh_tmp)
@@ -717,6 +718,7 @@ def get_asset(category: str, seed: int) -> AssetInstance:
         d = inst.to_json()
         d["urdf"] = "object.urdf"
         (tmp / "instance.json").write_text(json.dumps(d, indent=1))
+        os.chmod(tmp, 0o755)
         try:
             os.rename(tmp, final)
         except OSError:  # another process won the race: use theirs
