@@ -122,6 +122,7 @@ def test_dataset_windows(tmp_path):
     val = AffordDataset(path, horizon=4, n_obs_steps=2, n_action_steps=3, val_ratio=0.5, validation=True)
     trn = AffordDataset(path, horizon=4, n_obs_steps=2, n_action_steps=3, val_ratio=0.5)
     assert len(val) + len(trn) == len(ds) and len(val) > 0
+    assert len(trn.get_validation_dataset()) == len(val)
     sub = AffordDataset(path, horizon=4, episode_filter=lambda info: info["seed"] == 1)
     assert len(sub) == 6 - 4 + 1 + 1 + 3  # default pads: n_obs 2 -> 1 before; n_action 8 -> capped at horizon-1 = 3
     st = ds.stats()

@@ -90,6 +90,9 @@ class AffordDataset:
                  validation: bool = False, episode_filter=None, as_torch: bool = False, n_points: int | None = None):
         from afford_studio.data.replay import episode_infos
 
+        self._kwargs = dict(zarr_path=zarr_path, horizon=horizon, n_obs_steps=n_obs_steps, n_action_steps=n_action_steps,
+                            pad_before=pad_before, pad_after=pad_after, val_ratio=val_ratio, seed=seed,
+                            episode_filter=episode_filter, as_torch=as_torch, n_points=n_points)
         self.zarr_path = str(zarr_path)
         self.horizon, self.n_obs_steps, self.n_action_steps = int(horizon), int(n_obs_steps), int(n_action_steps)
         self.pad_before = self.n_obs_steps - 1 if pad_before is None else int(pad_before)
@@ -107,7 +110,8 @@ class AffordDataset:
         self.as_torch = as_torch
 
     def get_validation_dataset(self) -> "AffordDataset":
-        raise NotImplementedError("construct AffordDataset(..., validation=True) with the same val_ratio and seed")
+        """The held-out episodes of the same ``val_ratio`` / ``seed`` split (Diffusion Policy's API)."""
+        return AffordDataset(**{**self._kwargs, "validation": True})
 
     def stats(self) -> dict[str, dict[str, np.ndarray]]:
         """min / max / mean / std of action and state over the selected episodes (for normalizers)."""
