@@ -45,6 +45,16 @@ def _checkpoint_variant(checkpoint: str) -> str | None:
     return None
 
 
+def default_memory() -> str | None:
+    """The studio workspace's memory (``afford-studio prepare``), used when ``--memory`` is not given."""
+    try:
+        from afford_studio.workspace import DEFAULT_WORKSPACE
+    except Exception:
+        return None
+    p = Path(DEFAULT_WORKSPACE) / "memory"
+    return str(p) if (p / "index.json").is_file() or (p / "entries").is_dir() else None
+
+
 def resolve_source(controller: str, checkpoint: str | None, variant: str, guidance: str,
                    guidance_theta: float | None = None, guidance_rate: float | None = None):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
@@ -130,7 +140,7 @@ def eval_cmd(
         backend: process (spawn pool), ray, or serial (in this process).
         address: Ray cluster address ("auto" = the running local cluster).
         affordance: where the policy's affordance comes from.
-        memory: affordance memory folder (for --affordance transfer).
+        memory: affordance memory folder (for --affordance transfer; default: workspace/memory if present).
         guidance: default (from --variant), on, off (eta=1 sampler, guidance disabled), none (eta=0 DDIM).
         guidance_theta: override the guidance gate radius (m).
         guidance_rate: override the guidance mix rate g.
@@ -151,7 +161,11 @@ def eval_cmd(
     src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate)
     uses_aff = controller == "checkpoint" and variant != "dp3"
     if affordance == "transfer" and uses_aff and not memory:
-        raise SystemExit("eval: --affordance transfer needs --memory DIR (or use --affordance gt)")
+        memory = default_memory()
+        if memory is None:
+            raise SystemExit("eval: --affordance transfer needs --memory DIR (none given and no workspace/memory; "
+                             "run `afford-studio prepare` or `afford-studio memory build`, or use --affordance gt)")
+        print(f"eval: using the affordance memory {memory}")
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
                        max_steps=max_steps, categories=list(categories) or None)
     opts = RunOptions(memory=memory, rrd=rrd_dir, keep_trace=trace, render=render)
@@ -478,7 +492,9 @@ def spatial_map(
     src = resolve_source(controller, checkpoint, variant, guidance)
     uses_aff = controller == "checkpoint" and variant != "dp3"
     if affordance == "transfer" and uses_aff and not memory:
-        raise SystemExit("spatial-map: --affordance transfer needs --memory DIR (or --affordance gt)")
+        memory = default_memory()
+        if memory is None:
+            raise SystemExit("spatial-map: --affordance transfer needs --memory DIR (or --affordance gt)")
     specs = [EpisodeSpec(task=task, category=e0.category, instance=int(e0.seed), split="seen_instance", level=level,
                          seed=seed + i, part=e0.part, affordance=affordance if uses_aff else "none",
                          object_xy=(float(p[0]), float(p[1])), max_steps=max_steps, episode=i) for i, p in enumerate(xy)]
