@@ -102,3 +102,5 @@ def test_should_stop_and_errors_become_results():
     assert bad.error is None
     r2 = run_episode(dataclasses.replace(_spec(), category="no_such_category"), PolicySource(kind="oracle"), PHYS)
     assert r2.error and not r2.success
+    r3 = run_episode(_spec(), PolicySource(kind="checkpoint", path="/nonexistent/run"), PHYS)
+    assert r3.error and "/nonexistent/run" in r3.error and not r3.success and r3.steps == 0

@@ -169,20 +169,11 @@ def run_episode(
     opts = options or RunOptions()
     t_start = time.perf_counter()
     timings: dict[str, float] = {"setup": 0.0, "affordance": 0.0, "observe": 0.0, "predict": 0.0, "sim": 0.0, "log": 0.0}
-    ctrl = load_controller(policy) if isinstance(policy, PolicySource) else policy
-    task = normalize_task(spec.task)
+    label = policy.label if isinstance(policy, PolicySource) else getattr(policy, "label", type(policy).__name__)
+    result = EpisodeResult(spec=spec, policy=label)
+    task = spec.task
     max_steps = int(spec.max_steps or DEFAULT_MAX_STEPS.get(task, 300))
-    result = EpisodeResult(spec=spec, policy=getattr(ctrl, "label", str(policy)))
     own_logger = False
-    if logger is None and opts.rrd:
-        from afford_studio.eval.rerun_log import RolloutLogger
-
-        result.rrd = rrd_path_for(spec, opts.rrd)
-        logger = RolloutLogger(result.rrd, image_every=opts.rrd_images_every,
-                               recording_id=f"{spec.key()}".replace("/", "_"))
-        own_logger = True
-    elif logger is not None:
-        result.rrd = getattr(logger, "path", None)
 
     def emit(u: StepUpdate) -> None:
         if progress is not None:
@@ -190,6 +181,19 @@ def run_episode(
 
     env = None
     try:
+        task = normalize_task(spec.task)
+        max_steps = int(spec.max_steps or DEFAULT_MAX_STEPS.get(task, 300))
+        ctrl = load_controller(policy) if isinstance(policy, PolicySource) else policy
+        result.policy = getattr(ctrl, "label", label)
+        if logger is None and opts.rrd:
+            from afford_studio.eval.rerun_log import RolloutLogger
+
+            result.rrd = rrd_path_for(spec, opts.rrd)
+            logger = RolloutLogger(result.rrd, image_every=opts.rrd_images_every,
+                                   recording_id=f"{spec.key()}".replace("/", "_"))
+            own_logger = True
+        elif logger is not None:
+            result.rrd = getattr(logger, "path", None)
         if opts.threads is not None:
             import torch
 
