@@ -5,6 +5,8 @@ The Ray test starts its own small local instance (2 CPUs, no dashboard) and shut
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 
 import pytest
 
@@ -57,6 +59,12 @@ def test_ray_matches_process(serial_results):
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         res = run_episodes(_specs(), PolicySource(kind="oracle"), PHYS, workers=2, backend="ray", progress=False)
+        # another driver joins the same cluster by address (what `--backend ray --address ...` does)
+        addr = ray.get_runtime_context().gcs_address
+        code = ("from afford_studio.eval.parallel import run_many; "
+                f"print(run_many(abs, [-1, -2, 3], backend='ray', address={addr!r}, progress=False))")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=240)
+        assert out.returncode == 0 and "[1, 2, 3]" in out.stdout, out.stderr[-2000:]
     finally:
         ray.shutdown()
     _same(res, serial_results)
