@@ -39,11 +39,13 @@ TARGETS_CM = {  # (median contact error, mean trajectory error)
 }
 # variants: name -> TransferPipeline keyword overrides
 VARIANTS: dict[str, dict[str, Any]] = {
-    "no_refine": {"refine": False},
-    "paper": {"refine": False, "rotation": "icp", "scale_mode": "none"},
-    "icp_rotation": {"rotation": "icp", "scale_mode": "none"},
-    "release_scale": {"rotation": "icp", "scale_mode": "part"},
-    "frame_rigid": {"scale_mode": "none"},
+    "paper": {"refine": False, "rotation": "icp", "scale_mode": "none"},  # argmax match, ICP R, tau = R(.)+c
+    "no_refine": {"refine": False},  # our dynamic part, the paper's static match
+    "no_handle_cues": {"handle_cues": {}, "vote_k": 1},  # refinement on feature score only
+    "no_world_prior": {"handle_cues": {"w_layout": 0.6}},
+    "icp_rotation": {"rotation": "icp", "scale_mode": "none"},  # our static part, the paper's dynamic one
+    "release_scale": {"rotation": "icp", "scale_mode": "part"},  # ... with the release's part-size scaling
+    "frame_rigid": {"scale_mode": "none"},  # frame rotation without rebuilding the arc
 }
 
 

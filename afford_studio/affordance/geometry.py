@@ -113,7 +113,7 @@ def front_plane(points: np.ndarray, cam_pos: np.ndarray, voxel: float = 0.008, t
 def handle_candidates(points: np.ndarray, plane: Plane, voxel: float = 0.004, hmin: float = 0.012,
                       hmax: float = 0.10, radius: float = 0.012, min_points: int = 10,
                       max_length: float = 0.5, max_width: float = 0.08, face_tol: float = 0.006,
-                      footprint: bool = False) -> list[Handle]:
+                      min_peak: float = 0.025, footprint: bool = False) -> list[Handle]:
     """Protrusion clusters in front of ``plane`` (see module doc), largest first."""
     pts = np.asarray(points, dtype=np.float64)
     h = plane.height(pts)
@@ -127,6 +127,8 @@ def handle_candidates(points: np.ndarray, plane: Plane, voxel: float = 0.004, hm
         if len(c) < min_points:
             break
         hc = plane.height(c)
+        if hc.max() < min_peak:  # fingers need a grip that stands out: trims, seams and lips are not handles
+            continue
         top = c[hc >= hc.max() - face_tol]
         flat = plane.project(c)
         m = flat.mean(axis=0)
@@ -148,7 +150,7 @@ def handle_candidates(points: np.ndarray, plane: Plane, voxel: float = 0.004, hm
 def edge_distance(scene: RGBDScene, mask: np.ndarray, plane: Plane, start: np.ndarray, direction: np.ndarray,
                   max_dist: float = 1.2, step: float = 0.003, skip: float = 0.02, tol: float = 0.008,
                   grad: np.ndarray | None = None, grad_thresh: float = 1.0, min_recess: float = 0.03,
-                  why: list | None = None) -> float:
+                  min_on: int = 4, why: list | None = None) -> float:
     """Distance from ``start`` (on the plane) along ``direction`` (in the plane) to the part's edge.
 
     The walk stops at an image edge on the plane (gradient above ``grad_thresh``: door gaps render as dark
@@ -185,6 +187,7 @@ def edge_distance(scene: RGBDScene, mask: np.ndarray, plane: Plane, start: np.nd
     last_on = skip
     reason = "max"
     i = 0
+    n_on = 0
     while i < len(ts):
         if edge[i]:
             reason = f"edge {grad[v[i], u[i]]:.2f}"
@@ -194,6 +197,9 @@ def edge_distance(scene: RGBDScene, mask: np.ndarray, plane: Plane, start: np.nd
             while j < len(ts) and not on[j]:
                 j += 1
             width = (ts[j] if j < len(ts) else ts[-1]) - ts[i]
+            if n_on < min_on and j < len(ts):
+                i = j  # still beside the handle (silhouette pixels, occlusion): not a part boundary yet
+                continue
             if j >= len(ts) or width < min_recess:
                 reason = "step back" if j < len(ts) else "end"
                 break
@@ -201,6 +207,7 @@ def edge_distance(scene: RGBDScene, mask: np.ndarray, plane: Plane, start: np.nd
             continue
         if on[i]:
             last_on = ts[i]
+            n_on += 1
         i += 1
     else:
         reason = "image border" if n_in < len(inside) else "max"

@@ -177,45 +177,61 @@ def panel_extents(scene: RGBDScene, m: np.ndarray, h: Handle, handles: list[Hand
         ext[name] = edge_distance(scene, m, pl, base, dirn, max_dist=max_extent, skip=skip,
                                   tol=plane_tol, grad=grad if grad_thresh is not None else None,
                                   grad_thresh=grad_thresh or 0.0, why=why)
-    # a neighbouring parallel handle at the same height (double doors, drawer rows): the gap between the
-    # two parts lies halfway, whatever the walk saw
-    neighbours = {}
+    # other handles beside this one (double doors, drawer rows and columns, a door under a drawer): one part
+    # boundary lies between the two, whatever the walk saw -- the strongest image edge on the plane there,
+    # else halfway
+    own = {"+a": h.length / 2, "-a": h.length / 2, "+b": max(float(hb.max()), 0.0), "-b": max(float(-hb.min()), 0.0)}
+    neighbours: dict[str, float] = {}
     for g in handles:
-        if g is h or abs(float(g.axis @ a)) < 0.9:
+        if g is h:
             continue
-        r = g.face_center - h.face_center
-        along, across = float(r @ a), float(r @ b)
-        if abs(along) < 0.5 * max(h.length, g.length) and 0.04 < abs(across) < 0.5:
-            side = "+b" if across > 0 else "-b"
-            if side not in neighbours or abs(across) < neighbours[side]:
-                neighbours[side] = abs(across)
+        rel = g.points - base
+        ga, gb = rel @ a, rel @ b
+        for side, coord, other, span in (("+b", gb, ga, h.length / 2 + 0.1), ("-b", -gb, ga, h.length / 2 + 0.1),
+                                         ("+a", ga, gb, 0.1), ("-a", -ga, gb, 0.1)):
+            sel = np.abs(other) < span
+            if not sel.any():
+                continue
+            near = float(coord[sel].min())
+            if near > own[side] + 0.03 and near < 0.6 and (side not in neighbours or near < neighbours[side]):
+                neighbours[side] = near
     g_img = grad if grad is not None else image_gradient(scene.color)
+    dirs = {"+a": a, "-a": -a, "+b": b, "-b": -b}
     for side, dist in neighbours.items():
-        if ext[side] <= dist / 2:
+        lo = own[side]
+        if ext[side] <= lo + 0.5 * (dist - lo):
             continue
-        # one part boundary lies between the two handles: the strongest image edge on the plane there
-        dirn = b if side == "+b" else -b
-        ts = np.arange(0.3 * dist, 0.9 * dist, 0.003)
-        P = pl.project(base) + ts[:, None] * dirn
+        ts = np.arange(lo + 0.3 * (dist - lo), lo + 0.9 * (dist - lo), 0.003)
+        P = pl.project(base) + ts[:, None] * dirs[side]
         uv = np.round(scene.world_to_pixel(P)).astype(int)
         H, W = scene.depth.shape
         okp = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
         gv = np.zeros(len(ts))
         gv[okp] = g_img[uv[okp, 1], uv[okp, 0]]
         k = int(np.argmax(gv)) if len(gv) else 0
-        if len(gv) and gv[k] > 0.3:
+        idx = list(ext).index(side)
+        if len(gv) and gv[k] > 0.12:
             ext[side] = float(ts[k])
-            why[list(ext).index(side)] = f"edge between handles {gv[k]:.2f}"
+            why[idx] = f"edge between handles {gv[k]:.2f}"
         else:
-            ext[side] = dist / 2
-            why[list(ext).index(side)] = "neighbour handle"
+            ext[side] = lo + 0.5 * (dist - lo)
+            why[idx] = "neighbour handle"
     return ext, why, base
 
 
 def layout_descriptor(ext: dict) -> np.ndarray:
-    """Where the handle sits on its panel: (asymmetry along b, asymmetry along a), 0 = centred, 1 = at an edge."""
+    """Where the handle sits on its panel and the panel's size: (asymmetry along b, asymmetry along a,
+    log width along b, log width along a); asymmetry 0 = centred (drawers), 1 = at an edge (doors)."""
     def asym(p, q):
         return abs(p - q) / max(p + q, 1e-6)
 
-    return np.array([asym(ext["+b"], ext["-b"]), asym(ext["+a"], ext["-a"])])
+    return np.array([asym(ext["+b"], ext["-b"]), asym(ext["+a"], ext["-a"]),
+                     np.log(max(ext["+b"] + ext["-b"], 1e-3)), np.log(max(ext["+a"] + ext["-a"], 1e-3))])
 
+
+def layout_similarity(d1: np.ndarray, d2: np.ndarray) -> float:
+    """1 for the same layout; minus half the mean asymmetry difference and half the mean |log size ratio|
+    (capped at 1)."""
+    da = np.abs(d1[:2] - d2[:2]).mean()
+    ds = np.minimum(np.abs(d1[2:] - d2[2:]), 1.0).mean()
+    return float(1.0 - 0.5 * da - 0.5 * ds)

@@ -90,6 +90,11 @@ class _LRU(OrderedDict):
         return v
 
 
+# handle choice: feature score + 0.6 x panel-layout similarity + 1.0 x the demonstrations' spatial prior
+# (chosen on the seed-0 benchmark, checked on seed 1; see docs/affordance.md)
+DEFAULT_HANDLE_CUES: dict[str, float] = {"w_world": 1.0, "w_layout": 0.6}
+
+
 class TransferPipeline:
     """Loads the models once; ``transfer()`` and ``override()`` reuse them.
 
@@ -107,6 +112,10 @@ class TransferPipeline:
         "none": tau_T = c_T + R (tau_S - c_S) (the paper); "part": scaled by the part-radius ratio (release).
     top_k: retrieved entries; ``source_rule``: "top1" (paper) or "vote" (category vote among the top-k with the
     best-scoring entry of the winning category).
+    handle_cues: weights of the handle-choice cues of ``static.HandleRefiner`` (default ``DEFAULT_HANDLE_CUES``;
+        ``{}`` = feature score only).
+    vote_k: the handle is chosen on the mean score map of the top ``vote_k`` retrieved sources (1 = the chosen
+        source only).
     """
 
     def __init__(self, memory: AffordanceMemory | None = None, encoder: GlobalEncoder | str | None = None,
@@ -114,13 +123,14 @@ class TransferPipeline:
                  part_segmenter: PartSegmenter | None = None, refine: bool = True, rotation: str = "frame",
                  scale_mode: str = "arc", top_k: int = 5, icp_inits: tuple[str, ...] = ("identity", "pca"),
                  source_rule: str = "top1", position_prior: float = 0.0, cache_size: int = 64,
-                 handle_cues: dict[str, float] | None = None):
+                 handle_cues: dict[str, float] | None = None, vote_k: int = 3):
         self.memory = memory
         self.encoder = make_global_encoder(encoder) if (encoder is None or isinstance(encoder, str)) else encoder
         from afford_studio.affordance.static import HandleRefiner
 
         self.static = StaticTransfer(featurizer or DenseFeaturizer(),
-                                     refiner=HandleRefiner(**(handle_cues or {})) if refine else None,
+                                     refiner=HandleRefiner(**(DEFAULT_HANDLE_CUES if handle_cues is None else handle_cues))
+                                     if refine else None,
                                      position_prior=position_prior)
         self.segmenter = segmenter or AutoSegmenter()
         self.part_segmenter = part_segmenter or GeometricPartSegmenter()
@@ -133,6 +143,7 @@ class TransferPipeline:
         self.top_k = top_k
         self.icp_inits = tuple(icp_inits)
         self.source_rule = source_rule
+        self.vote_k = vote_k
         self._views = _LRU(cache_size)  # entry id -> DenseView of the source crop
         self._parts = _LRU(cache_size)  # entry id -> PartSegmentation of the source part
 
@@ -147,6 +158,11 @@ class TransferPipeline:
             return self.part_segmenter(sc, e.mask, e.contact, handles=hs)
 
         return self._parts.get_or((e.id, e.created), make)
+
+    def _task_contacts(self, memory: AffordanceMemory, task: str) -> np.ndarray | None:
+        """Contacts of the memory's entries of ``task`` (the demonstrations' spatial prior)."""
+        c = [e.contact for e in memory.by_task(task)]
+        return np.asarray(c) if c else None
 
     def warm_up(self, memory: AffordanceMemory | None = None, task: str | None = None) -> None:
         """Compute retrieval features (and cache nothing else); call once after loading."""
@@ -198,9 +214,19 @@ class TransferPipeline:
         if src_view is None:
             raise RuntimeError("no retrieved entry has a readable source scene")
         sp = self.source_part(src)
+        votes = []
+        if self.vote_k > 1:
+            for r in retrieved[: self.vote_k]:
+                if r.entry is src:
+                    continue
+                try:
+                    votes.append((self.source_view(r.entry), r.entry.scene.world_to_pixel(r.entry.contact)))
+                except EntryUnreadable:
+                    pass
         st = self.static.transfer(src.scene, src.mask, src.contact, scene, mask, src_view=src_view,
                                   tgt_view=tgt_view, tgt_points=tgt_points, tgt_handles=tgt_handles or [],
-                                  src_part=sp, refine=refine)
+                                  src_part=sp, refine=refine, prior_contacts=self._task_contacts(memory, task),
+                                  vote_sources=votes)
         t4 = time.perf_counter()
         tm["static"] = t4 - t3
         res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix))
@@ -304,7 +330,8 @@ class TransferPipeline:
             st = self.static.transfer(src.scene, src.mask, src.contact, scene, result.object_mask,
                                       src_view=self.source_view(src), tgt_view=result._target_view,
                                       tgt_points=result._target_points, tgt_handles=result._target_handles,
-                                      src_part=self.source_part(src))
+                                      src_part=self.source_part(src),
+                                      prior_contacts=self._task_contacts(memory, result.task))
             c3d, c2d = st.c3d, st.c2d
         else:
             raise ValueError("give contact=, pixel= or source=")

@@ -140,11 +140,14 @@ class HandleRefiner:
     plus optional geometric cues that compare it with the source contact's handle:
     ``w_layout`` x (1 - difference of where the handle sits on its panel: centred like a drawer's, or at one
     edge like a door's), ``w_axis`` x |cos| between the handle axes (world frame: objects stand upright), and
-    ``w_world`` x exp(-d^2 / 2 sigma^2) for its distance d to the source contact in the world frame (the
-    task places objects so that the target handle is in front of the robot)."""
+    ``w_world`` x a spatial prior over world positions learnt from the demonstrations: the mean over the
+    memory's contacts of the task of exp(-|p - c_e|^2 / 2) in units of the per-axis spread of those contacts
+    (floored at ``world_sigma``), i.e. "where the demonstrations acted" (the task places objects so that the
+    target handle is in front of the robot; the handle height varies with the object). Without memory
+    contacts it falls back to the distance to the source contact."""
 
     def __init__(self, select: str = "score", place: str = "relative", max_snap: float = 0.10,
-                 w_layout: float = 0.0, w_axis: float = 0.0, w_world: float = 0.0, world_sigma: float = 0.15):
+                 w_layout: float = 0.0, w_axis: float = 0.0, w_world: float = 0.0, world_sigma: float = 0.03):
         if select not in ("score", "nearest") or place not in ("relative", "project", "center"):
             raise ValueError("select in {score, nearest}; place in {relative, project, center}")
         self.select, self.place, self.max_snap = select, place, max_snap
@@ -152,7 +155,7 @@ class HandleRefiner:
 
     def choose(self, handles: list[Handle], c3d_match: np.ndarray, scene: RGBDScene, tgt: DenseView,
                scores: np.ndarray, mask: np.ndarray | None = None, src_part=None,
-               c_src: np.ndarray | None = None) -> tuple[Handle | None, dict]:
+               c_src: np.ndarray | None = None, prior_contacts: np.ndarray | None = None) -> tuple[Handle | None, dict]:
         if not handles:
             return None, {"n_handles": 0}
         if self.select == "nearest":
@@ -174,19 +177,18 @@ class HandleRefiner:
             total = feat
             terms = {"feature": round(feat, 4)}
             if src_layout is not None and mask is not None and h.plane is not None:
-                from afford_studio.affordance.parts import layout_descriptor, panel_extents
+                from afford_studio.affordance.parts import layout_descriptor, layout_similarity, panel_extents
 
                 ext, _, _ = panel_extents(scene, mask, h, handles)
-                lay = 1.0 - 0.5 * float(np.abs(layout_descriptor(ext) - src_layout).sum())
+                lay = layout_similarity(layout_descriptor(ext), src_layout)
                 total += self.w_layout * lay
                 terms["layout"] = round(lay, 3)
             if self.w_axis > 0 and src_h is not None:
                 ax = abs(float(h.axis @ src_h.axis))
                 total += self.w_axis * ax
                 terms["axis"] = round(ax, 3)
-            if self.w_world > 0 and c_src is not None:
-                d = float(np.linalg.norm(h.face_center - np.asarray(c_src)))
-                pw = float(np.exp(-0.5 * (d / self.world_sigma) ** 2))
+            if self.w_world > 0 and (c_src is not None or prior_contacts is not None):
+                pw = self.world_prior(h.face_center, prior_contacts if prior_contacts is not None else np.asarray(c_src)[None])
                 total += self.w_world * pw
                 terms["world"] = round(pw, 3)
             terms["total"] = round(total, 4)
@@ -194,6 +196,11 @@ class HandleRefiner:
             if total > bs:
                 best, bs = h, total
         return best, {"n_handles": len(handles), "handle_scores": per}
+
+    def world_prior(self, p: np.ndarray, contacts: np.ndarray) -> float:
+        C = np.asarray(contacts, dtype=np.float64).reshape(-1, 3)
+        sig = np.maximum(C.std(axis=0), self.world_sigma) if len(C) > 1 else np.full(3, self.world_sigma)
+        return float(np.mean(np.exp(-0.5 * np.sum(((np.asarray(p) - C) / sig) ** 2, axis=1))))
 
     def place_on(self, h: Handle, c3d_match: np.ndarray, rel: float | None) -> np.ndarray:
         if self.place == "center":
@@ -222,7 +229,9 @@ class StaticTransfer:
     def transfer(self, src_scene: RGBDScene, src_mask: np.ndarray, c_src: np.ndarray, tgt_scene: RGBDScene,
                  tgt_mask: np.ndarray, src_view: DenseView | None = None, tgt_view: DenseView | None = None,
                  tgt_handles: list[Handle] | None = None, src_handle: Handle | None = None,
-                 refine: bool | None = None, tgt_points: np.ndarray | None = None, src_part=None) -> StaticResult:
+                 refine: bool | None = None, tgt_points: np.ndarray | None = None, src_part=None,
+                 prior_contacts: np.ndarray | None = None,
+                 vote_sources: list[tuple[DenseView, np.ndarray]] | None = None) -> StaticResult:
         """Transfer ``c_src`` (world, source scene) into the target scene. ``tgt_handles`` (detected on the
         target object; detected here when None) and ``src_handle`` / ``src_part`` (the source contact's handle
         and its ``PartSegmentation``) feed the refinement."""
@@ -247,11 +256,14 @@ class StaticTransfer:
         if tgt_handles is None:
             pts = tgt_points if tgt_points is not None else tgt_scene.point_cloud(tgt_mask)
             tgt_handles = detect_handles(pts, tgt_scene.cam_to_world[:3, 3])
+        if vote_sources:  # handle choice on the mean score map of several retrieved sources
+            maps = [scores] + [score_map(v, uv_s, tgt_view, self.position_prior)[1] for v, uv_s in vote_sources]
+            scores = np.mean(maps, axis=0)
         masked = np.where(tgt_view.crop_mask, scores, -np.inf) if self.restrict_to_mask else scores
         if src_handle is None and src_part is not None:
             src_handle = src_part.handle
         h, info = self.refiner.choose(tgt_handles, res.c3d_match, tgt_scene, tgt_view, masked, mask=tgt_mask,
-                                      src_part=src_part, c_src=c_src)
+                                      src_part=src_part, c_src=c_src, prior_contacts=prior_contacts)
         if h is None:
             res.refine_info = {**info, "snapped": False}
             return res
