@@ -186,3 +186,38 @@ def test_entries_dir_never_shows_partial_entries(tmp_path, monkeypatch):
     add(mem, 1)
     assert seen and all(s == ["e000"] for s in seen)
     assert os.path.isdir(tmp_path / "m" / "entries" / "e001")
+
+
+def test_memory_build_from_demo_dataset_and_cli(tmp_path, capsys):
+    """``memory build`` reads the demonstration zarr (first-frame scene, contact, trajectory per episode)."""
+    from afford_studio.affordance.commands import build_memory_from_demos, memory
+    from afford_studio.data.replay import Episode, ReplayWriter
+
+    path = tmp_path / "demos.zarr"
+    w = ReplayWriter(path, n_points=16)
+    for i in range(3):
+        sc = small_scene(i)
+        c = np.array([0.5, 0.0, 0.4]) + 0.01 * i
+        T = 4
+        w.append(Episode(
+            point_cloud=np.zeros((T, 16, 3), np.float32), state=np.zeros((T, 16), np.float32),
+            action=np.zeros((T, 9), np.float32), contact=c.astype(np.float32), trajectory=traj(c).astype(np.float32),
+            scene={"color": sc.color, "depth": sc.depth, "mask": sc.mask, "K": sc.K, "cam_to_world": sc.cam_to_world,
+                   "meta": {}},
+            info={"task": "OpenDoor", "category": "cabinet", "seed": i % 2, "split": "seen_instance", "part": "door_0_0",
+                  "level": "easy", "object_id": f"cabinet-{i % 2}", "noise_seed": i, "attempt": i}))
+    n, problems = build_memory_from_demos([path], tmp_path / "mem", encoder=None, progress=False)
+    assert n == 3 and not problems
+    mem = AffordanceMemory(tmp_path / "mem", create=False)
+    assert len(mem) == 3 and {e.object_id for e in mem} == {"cabinet-0", "cabinet-1"}
+    e = sorted(mem, key=lambda e: e.id)[0]
+    np.testing.assert_allclose(e.trajectory[0], e.contact, atol=1e-6)
+    assert e.scene.mask.any() and e.origin.startswith("demo:")
+    # per-object limit, and the CLI list
+    n2, _ = build_memory_from_demos([path], tmp_path / "mem2", per_object=1, progress=False)
+    assert n2 == 2
+    memory("list", out=tmp_path / "mem")
+    out = capsys.readouterr().out
+    assert "3 entries" in out and "cabinet-1" in out
+    memory("remove", out=tmp_path / "mem", entry=e.id)
+    assert len(AffordanceMemory(tmp_path / "mem")) == 2

@@ -52,6 +52,11 @@ def pipeline(scenes, tmp_path_factory):
     return pipe
 
 
+@pytest.fixture(scope="module")
+def result(scenes, pipeline):
+    return pipeline.transfer(scenes[("cabinet", 1, 7)].scene, TASK)
+
+
 def test_retrieval_picks_same_instance_under_pose_noise(scenes, pipeline):
     from afford_studio.affordance.retrieval import embed_scene, retrieve
 
@@ -67,9 +72,9 @@ def test_retrieval_picks_same_instance_under_pose_noise(scenes, pipeline):
         retrieve(pipeline.memory, "PullDrawer", z, pipeline.encoder)
 
 
-def test_pipeline_transfers_contact_and_trajectory(scenes, pipeline):
+def test_pipeline_transfers_contact_and_trajectory(scenes, result):
     ts = scenes[("cabinet", 1, 7)]
-    res = pipeline.transfer(ts.scene, TASK)
+    res = result
     assert res.source.object_id == "cabinet-1"
     assert np.linalg.norm(res.c3d - ts.contact) < 0.02
     np.testing.assert_allclose(res.tau[0], res.c3d, atol=1e-9)
@@ -79,9 +84,9 @@ def test_pipeline_transfers_contact_and_trajectory(scenes, pipeline):
     assert [r.score for r in res.retrieved] == sorted([r.score for r in res.retrieved], reverse=True)
 
 
-def test_manual_override_recomputes_dynamic_part(scenes, pipeline):
+def test_manual_override_recomputes_dynamic_part(scenes, pipeline, result):
     ts = scenes[("cabinet", 1, 7)]
-    res = pipeline.transfer(ts.scene, TASK)
+    res = result
     t = time.perf_counter()
     o = pipeline.override(res, contact=ts.contact)
     dt = time.perf_counter() - t

@@ -229,7 +229,8 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int = 5, poses: int 
                     meta={"noise_seed": ns, "level": level})
             bar.update(1)
     kw = dict(pipeline_kwargs or {})
-    pipe = TransferPipeline(mem, **kw)
+    enc_spec, dense_spec = kw.pop("encoder", None), kw.pop("featurizer", None)
+    pipe = TransferPipeline(mem, encoder=enc_spec, featurizer=dense_spec, **kw)
     pipe.warm_up(mem, task)
     pipes = {"default": pipe}
     if variants:
@@ -253,8 +254,11 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int = 5, poses: int 
         "memory": {"entries": len(mem), "poses_per_instance": memory_poses,
                    "objects": [f"{c}-{s}" for c, s, _ in objs["seen_instance"]]},
         "objects": {k: [f"{c}-{s}:{p}" for c, s, p in v] for k, v in objs.items()},
-        "pipeline": {"rotation": pipe.rotation, "scale_mode": pipe.scale_mode, "refine": pipe.static.refiner is not None,
-                     "encoder": pipe.encoder.name, "dense": pipe.static.featurizer.name, **{k: str(v) for k, v in kw.items()}},
+        "pipeline": {**{k: str(v) for k, v in kw.items()}, "rotation": pipe.rotation, "scale_mode": pipe.scale_mode,
+                     "refine": pipe.static.refiner is not None, "encoder": pipe.encoder.name,
+                     "dense": pipe.static.featurizer.name, "vote_k": pipe.vote_k,
+                     "handle_cues": None if pipe.static.refiner is None else
+                     {k: getattr(pipe.static.refiner, k) for k in ("w_layout", "w_axis", "w_world", "world_sigma")}},
         "targets_cm": {k: {"contact_median": v[0], "traj_mean": v[1]} for k, v in TARGETS_CM.items()},
         "splits": {}, "meets_targets": {}, "variants": {},
     }

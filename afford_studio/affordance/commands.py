@@ -156,6 +156,8 @@ def transfer(
     json: Path | None = None,
     top_k: int = 5,
     contact_pixel: tuple[int, int] | None = None,
+    encoder: str | None = None,
+    dense: str | None = None,
 ) -> None:
     """Transfer an affordance from the memory into one RGB-D scene folder and print (or write) the result.
 
@@ -166,13 +168,17 @@ def transfer(
         json: write the result (contact, trajectory, source, scores, timings) to this file.
         top_k: retrieved entries.
         contact_pixel: manual override of the contact pixel (u v): recomputes part, rotation, trajectory.
+        encoder: appearance encoder spec ("effnet-lite0", "clip:<local weights>[@model]"); default
+            $AFFORD_STUDIO_ENCODER or effnet-lite0. Must match the one the memory's features were made with
+            (features are cached per encoder, computed on first use).
+        dense: dense feature spec ("xfeat,effnet", "dinov2:<local weights>,xfeat"); default $AFFORD_STUDIO_DENSE.
     """
     from afford_studio.affordance.memory import AffordanceMemory
     from afford_studio.affordance.pipeline import TransferPipeline
     from afford_studio.perception.rgbd import load_scene
 
     mem = AffordanceMemory(memory, create=False)
-    pipe = TransferPipeline(mem, top_k=top_k)
+    pipe = TransferPipeline(mem, top_k=top_k, encoder=encoder, featurizer=dense)
     res = pipe.transfer(load_scene(scene), task)
     if contact_pixel is not None:
         res = pipe.override(res, pixel=contact_pixel)
@@ -199,6 +205,8 @@ def transfer_bench(
     rotation: Literal["frame", "icp"] = "frame",
     scale_mode: Literal["arc", "none", "part"] = "arc",
     refine: bool = True,
+    encoder: str | None = None,
+    dense: str | None = None,
 ) -> None:
     """Affordance-transfer benchmark on the catalog: memory from the training instances, transfer into seen
     instances (new poses), unseen instances and unseen categories; writes per-split errors and timings.
@@ -216,12 +224,15 @@ def transfer_bench(
         rotation: default pipeline rotation (frame or icp).
         scale_mode: default pipeline trajectory scale (arc, none, part).
         refine: default pipeline handle refinement.
+        encoder: appearance encoder spec (default $AFFORD_STUDIO_ENCODER or effnet-lite0).
+        dense: dense feature spec (default $AFFORD_STUDIO_DENSE or "xfeat,effnet").
     """
     from afford_studio.affordance.bench import run_transfer_bench, summary_table
 
     res = run_transfer_bench(task, seed=seed, instances=instances, poses=poses, memory_poses=memory_poses,
                              level=level, cache=cache, variants=variants,
-                             pipeline_kwargs={"rotation": rotation, "scale_mode": scale_mode, "refine": refine})
+                             pipeline_kwargs={"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
+                                              "encoder": encoder, "featurizer": dense})
     json.parent.mkdir(parents=True, exist_ok=True)
     json.write_text(_json.dumps(res, indent=1))
     print(summary_table(res))

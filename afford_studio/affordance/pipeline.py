@@ -26,7 +26,8 @@ from afford_studio.affordance.memory import AffordanceMemory, EntryUnreadable, M
 from afford_studio.affordance.parts import GeometricPartSegmenter, PartSegmentation, PartSegmenter
 from afford_studio.affordance.retrieval import Retrieved, embed_scene, retrieve
 from afford_studio.affordance.static import DenseView, StaticResult, StaticTransfer, nearest_mask_pixel
-from afford_studio.perception.features import DenseFeaturizer, GlobalEncoder, make_global_encoder, torch_threads
+from afford_studio.perception.features import (DenseFeaturizer, GlobalEncoder, make_featurizer, make_global_encoder,
+                                               torch_threads)
 from afford_studio.perception.rgbd import RGBDScene
 from afford_studio.perception.segmentation import AutoSegmenter, ObjectSegmenter
 
@@ -99,8 +100,10 @@ class TransferPipeline:
     """Loads the models once; ``transfer()`` and ``override()`` reuse them.
 
     memory: the ``AffordanceMemory`` (or pass one per call).
-    encoder: global appearance encoder (default EfficientNet-Lite0; "clip:<weights>" spec or an object).
-    featurizer: dense features for static transfer (default XFeat + EfficientNet-Lite0 stride 8/16 fusion).
+    encoder: global appearance encoder: an object or a spec ("effnet-lite0", "clip:<weights>[@model]");
+        default ``$AFFORD_STUDIO_ENCODER`` or EfficientNet-Lite0.
+    featurizer: dense features for static transfer: an object or a spec ("xfeat,effnet",
+        "dinov2:<weights>,xfeat"); default ``$AFFORD_STUDIO_DENSE`` or XFeat + EfficientNet-Lite0 stride 8/16.
     segmenter: object segmenter (default: scene mask if present, else geometric).
     part_segmenter: promptable part segmenter (default geometric front face + handle).
     refine: snap the matched contact onto the nearest handle-like protrusion.
@@ -119,7 +122,7 @@ class TransferPipeline:
     """
 
     def __init__(self, memory: AffordanceMemory | None = None, encoder: GlobalEncoder | str | None = None,
-                 featurizer: DenseFeaturizer | None = None, segmenter: ObjectSegmenter | None = None,
+                 featurizer: DenseFeaturizer | str | None = None, segmenter: ObjectSegmenter | None = None,
                  part_segmenter: PartSegmenter | None = None, refine: bool = True, rotation: str = "frame",
                  scale_mode: str = "arc", top_k: int = 5, icp_inits: tuple[str, ...] = ("identity", "pca"),
                  source_rule: str = "top1", position_prior: float = 0.0, cache_size: int = 64,
@@ -128,7 +131,9 @@ class TransferPipeline:
         self.encoder = make_global_encoder(encoder) if (encoder is None or isinstance(encoder, str)) else encoder
         from afford_studio.affordance.static import HandleRefiner
 
-        self.static = StaticTransfer(featurizer or DenseFeaturizer(),
+        if featurizer is None or isinstance(featurizer, str):
+            featurizer = make_featurizer(featurizer)
+        self.static = StaticTransfer(featurizer,
                                      refiner=HandleRefiner(**(DEFAULT_HANDLE_CUES if handle_cues is None else handle_cues))
                                      if refine else None,
                                      position_prior=position_prior)

@@ -246,7 +246,10 @@ class ClipEncoder:
 
 
 def make_global_encoder(spec: str | None = None) -> GlobalEncoder:
-    """``None``/"effnet-lite0" -> EfficientNet-Lite0; "clip:<path>[@model]" -> ``ClipEncoder``."""
+    """``"effnet-lite0"`` -> EfficientNet-Lite0; ``"clip:<path>[@model]"`` -> ``ClipEncoder``. ``None`` reads
+    ``$AFFORD_STUDIO_ENCODER`` (unset: EfficientNet-Lite0)."""
+    if spec is None:
+        spec = os.environ.get("AFFORD_STUDIO_ENCODER") or None
     if spec in (None, "", "effnet-lite0", "default"):
         return EfficientNetLiteEncoder()
     if spec.startswith("clip:"):
@@ -368,6 +371,30 @@ class DenseFeaturizer:
                 parts.append(m * float(np.sqrt(w / len(maps))))
         f = torch.cat(parts, dim=1)[0]
         return F.normalize(f, dim=0)
+
+
+def make_featurizer(spec: str | None = None, crop_size: int = 320, grid: int = 40) -> DenseFeaturizer:
+    """Dense featurizer from a spec: comma-separated backbones with optional ``*weight``:
+    ``"xfeat,effnet"`` (default), ``"dinov2:<weights>[@arch][#hub_dir]*2,xfeat"`` (DINOv2 from local weights).
+    ``None`` reads ``$AFFORD_STUDIO_DENSE``."""
+    spec = spec or os.environ.get("AFFORD_STUDIO_DENSE") or "xfeat,effnet"
+    backbones, weights = [], []
+    for item in spec.split(","):
+        item = item.strip()
+        name, _, w = item.partition("*")
+        weights.append(float(w) if w else 1.0)
+        if name == "xfeat":
+            backbones.append(XFeatDense())
+        elif name == "effnet":
+            backbones.append(EfficientNetDense())
+        elif name.startswith("dinov2:"):
+            rest = name[7:]
+            rest, _, hub = rest.partition("#")
+            path, _, arch = rest.partition("@")
+            backbones.append(Dinov2Dense(path, arch or "dinov2_vits14", hub or None))
+        else:
+            raise ValueError(f"unknown dense backbone {name!r} (xfeat, effnet, dinov2:<weights>)")
+    return DenseFeaturizer(backbones, weights, crop_size=crop_size, grid=grid)
 
 
 def sample_feature(fmap: torch.Tensor, xy: np.ndarray, crop_size: int) -> torch.Tensor:
