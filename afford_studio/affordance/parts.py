@@ -195,7 +195,7 @@ def panel_extents(scene: RGBDScene, m: np.ndarray, h: Handle, handles: list[Hand
             near = float(coord[sel].min())
             if near > own[side] + 0.03 and near < 0.6 and (side not in neighbours or near < neighbours[side]):
                 neighbours[side] = near
-    g_img = grad if grad is not None else image_gradient(scene.color)
+    g_img = grad if (grad is not None or not neighbours) else image_gradient(scene.color)
     dirs = {"+a": a, "-a": -a, "+b": b, "-b": -b}
     for side, dist in neighbours.items():
         lo = own[side]

@@ -169,6 +169,11 @@ class HandleRefiner:
 
             src_layout = layout_descriptor(src_part.extents)
         best, bs, per = None, -np.inf, []
+        grad = None
+        if src_layout is not None and mask is not None:
+            from afford_studio.affordance.geometry import image_gradient
+
+            grad = image_gradient(scene.color)
         for h in handles:
             xy = tgt.crop.to_crop(scene.world_to_pixel(h.points))
             x = np.clip(np.round(xy[:, 0]).astype(int), 0, S - 1)
@@ -179,7 +184,7 @@ class HandleRefiner:
             if src_layout is not None and mask is not None and h.plane is not None:
                 from afford_studio.affordance.parts import layout_descriptor, layout_similarity, panel_extents
 
-                ext, _, _ = panel_extents(scene, mask, h, handles)
+                ext, _, _ = panel_extents(scene, mask, h, handles, grad=grad)
                 lay = layout_similarity(layout_descriptor(ext), src_layout)
                 total += self.w_layout * lay
                 terms["layout"] = round(lay, 3)

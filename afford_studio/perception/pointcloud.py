@@ -128,6 +128,46 @@ def connected_components(points: np.ndarray, radius: float) -> np.ndarray:
     return remap[lab]
 
 
+def voxel_components(points: np.ndarray, voxel: float, reach: float) -> np.ndarray:
+    """Connected components of points seen as occupied voxels, linked when their voxel centres are within
+    ``reach`` (hash lookups of neighbour offsets: much cheaper than radius queries on dense clouds). Labels
+    per point, 0..k-1 largest (in voxels) first."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as cc
+
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) == 0:
+        return np.zeros(0, dtype=np.int64)
+    q = np.floor(pts / voxel).astype(np.int64)
+    keys = voxel_keys(pts, voxel)
+    uk, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    qv = q[first]
+    r = int(np.ceil(reach / voxel))
+    offs = [(i, j, k) for i in range(-r, r + 1) for j in range(-r, r + 1) for k in range(-r, r + 1)
+            if (i, j, k) > (0, 0, 0) and (i * i + j * j + k * k) * voxel * voxel <= reach * reach + 1e-12]
+    rows, cols = [], []
+    base = qv + (1 << 20)
+    for o in offs:
+        nb = np.clip(base + np.asarray(o), 0, (1 << 21) - 1)
+        nk = (nb[:, 0] << 42) | (nb[:, 1] << 21) | nb[:, 2]
+        pos = np.searchsorted(uk, nk)
+        pos = np.minimum(pos, len(uk) - 1)
+        hit = uk[pos] == nk
+        rows.append(np.nonzero(hit)[0])
+        cols.append(pos[hit])
+    rows_a = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    cols_a = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    n = len(uk)
+    g = coo_matrix((np.ones(len(rows_a)), (rows_a, cols_a)), shape=(n, n))
+    _, lab = cc(g, directed=False)
+    counts = np.bincount(lab)
+    order = np.argsort(-counts, kind="stable")
+    remap = np.empty_like(order)
+    remap[order] = np.arange(len(order))
+    return remap[lab][inv]
+
+
 def component_of(points: np.ndarray, seed_index: int, radius: float) -> np.ndarray:
     """Boolean mask of the radius-connected component holding ``points[seed_index]``."""
     lab = connected_components(points, radius)

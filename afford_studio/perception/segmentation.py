@@ -20,7 +20,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from afford_studio.perception.pointcloud import connected_components, fit_plane_ransac, voxel_groups
+from afford_studio.perception.pointcloud import fit_plane_ransac, voxel_components, voxel_groups
 from afford_studio.perception.rgbd import RGBDScene
 
 log = logging.getLogger(__name__)
@@ -101,23 +101,22 @@ class GeometricSegmenter:
         idx = np.nonzero(fg)[0]
         if len(idx) < self.min_points:
             raise SegmentationError("nothing above the support plane")
-        lab = connected_components(vox[idx], self.cluster_radius)
+        lab = voxel_components(vox[idx], self.voxel, self.cluster_radius)
         # score each cluster: size weighted by closeness of its pixels to the image centre
         vlab = np.full(len(vox), -1)
         vlab[idx] = lab
         plab = vlab[inv]
         centre = np.array([H / 2.0, W / 2.0])
         diag = float(np.hypot(H, W))
-        best, best_score = -1, 0.0
-        for k in range(lab.max() + 1):
-            cnt = int(np.count_nonzero(lab == k))
-            if cnt < self.min_points:
-                break  # labels are sorted by size
-            pk = pix[plab == k]
-            dc = np.linalg.norm(pk.mean(axis=0) - centre) / diag
-            score = cnt * np.exp(-0.5 * (dc / self.center_sigma) ** 2)
-            if score > best_score:
-                best, best_score = k, score
+        nl = int(lab.max()) + 1
+        cnt = np.bincount(lab, minlength=nl)
+        pk = plab >= 0
+        npx = np.bincount(plab[pk], minlength=nl).astype(np.float64)
+        cv = np.bincount(plab[pk], weights=pix[pk, 0], minlength=nl) / np.maximum(npx, 1)
+        cu = np.bincount(plab[pk], weights=pix[pk, 1], minlength=nl) / np.maximum(npx, 1)
+        dc = np.hypot(cv - centre[0], cu - centre[1]) / diag
+        score = np.where(cnt >= self.min_points, cnt * np.exp(-0.5 * (dc / self.center_sigma) ** 2), 0.0)
+        best = int(np.argmax(score)) if score.max() > 0 else -1
         if best < 0:
             raise SegmentationError("no cluster large enough in front of the camera")
         # parts of one object can be split by depth gaps (a counter top overhanging the front): merge the
@@ -127,14 +126,12 @@ class GeometricSegmenter:
         chosen = {best}
         sub = vox[idx]
         tree = cKDTree(sub[lab == best])
-        for k in range(lab.max() + 1):
-            if k in chosen:
-                continue
-            ck = sub[lab == k]
-            if len(ck) < self.min_points:
-                break
-            if np.min(tree.query(ck, distance_upper_bound=self.merge_radius)[0]) < self.merge_radius:
-                chosen.add(k)
+        big = [k for k in np.nonzero(cnt >= self.min_points)[0] if k != best]
+        if big:
+            cand = np.isin(lab, big)
+            d, _ = tree.query(sub[cand], distance_upper_bound=self.merge_radius)
+            near = np.unique(lab[cand][d < self.merge_radius])
+            chosen.update(int(k) for k in near)
         mask = np.zeros((H, W), dtype=bool)
         sel = np.isin(plab, list(chosen))
         mask[pix[sel, 0], pix[sel, 1]] = True
