@@ -56,4 +56,4 @@ def test_bench_numbers(tmp_path):
     out = tmp_path / "b.json"
     main(["bench-policy", "--json", str(out), "--threads", "1", "--repeats", "1", "--warmup", "0"])
     saved = json.loads(out.read_text())
-    assert saved["preset"] == "cpu" and saved["n_points"] == 512 and saved["unguided_ms"] > 0
+    assert saved["preset"] == "cpu" and saved["n_points"] == 256 and saved["unguided_ms"] > 0

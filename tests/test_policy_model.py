@@ -49,7 +49,7 @@ def test_presets_and_feature_widths():
     with pytest.raises(ValueError, match="unknown policy variant"):
         PolicyConfig(variant="nope").validate()
     with pytest.raises(ValueError, match="divisible"):
-        PolicyConfig(horizon=10).validate()
+        PolicyConfig(horizon=9).validate()
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
@@ -92,7 +92,7 @@ def test_encoder_affordance_same_for_all_obs_steps():
 
 
 def test_temporal_conv_fast_path_matches_stock():
-    for cin, cout, k, T, B in [(9, 32, 5, 16, 1), (64, 32, 1, 4, 2), (32, 32, 5, 8, 64)]:
+    for cin, cout, k, T, B in [(9, 32, 5, 16, 1), (256, 128, 1, 4, 2), (128, 128, 5, 8, 1), (128, 128, 5, 8, 64)]:
         m = TemporalConv(cin, cout, k, padding=k // 2)
         x = torch.randn(B, cin, T)
         torch.testing.assert_close(m(x), torch.nn.Conv1d.forward(m, x), atol=1e-5, rtol=1e-5)

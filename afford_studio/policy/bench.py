@@ -9,6 +9,8 @@ interleaved so that load changes on a shared machine hit every mode alike):
                         FK + Jacobian + the DSG update on all 9 steps with sigma > 0)
 ``guided_gate_only``    guidance on, nothing within theta (FK for the gate only)
 
+Wall-clock medians are what a caller sees; on a shared machine they include waiting for the CPU, so
+the process CPU time (``cpu_ms``) and the 1-minute load average are reported next to them.
 The weights are untrained (latency does not depend on them); the action normalizer spans the Panda's
 joint limits so the FK sees realistic joint values.
 """
@@ -58,7 +60,7 @@ def bench_setup(cfg: PolicyConfig, device: str = "cpu") -> tuple[AffordancePolic
 
 def run_bench(
     preset: str = "cpu",
-    threads: int = 2,
+    threads: int = 1,
     repeats: int = 20,
     device: str = "cpu",
     cfg: PolicyConfig | None = None,
@@ -76,12 +78,12 @@ def run_bench(
     }
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
 
-    def once(g) -> float:
+    def once(g) -> tuple[float, float]:
         sync()
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         pol.predict(obs, aff, guidance=g, seed=0)
         sync()
-        return (time.perf_counter() - t) * 1e3
+        return (time.perf_counter() - t) * 1e3, (time.process_time() - c) * 1e3
 
     def encode_once() -> float:
         sync()
@@ -96,10 +98,13 @@ def run_bench(
             once(g)
     load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     times: dict[str, list[float]] = {k: [] for k in modes}
+    cpu: dict[str, list[float]] = {k: [] for k in modes}
     enc: list[float] = []
     for _ in range(repeats):
         for k, g in modes.items():
-            times[k].append(once(g))
+            wall, c = once(g)
+            times[k].append(wall)
+            cpu[k].append(c)
         enc.append(encode_once())
     load1 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     med = {k: statistics.median(v) for k, v in times.items()}
@@ -112,6 +117,8 @@ def run_bench(
         "ratio": round(med["guided"] / med["unguided"], 3),
         "ratio_vs_eta1": round(med["guided"] / med["unguided_eta1"], 3),
         "min_ms": {k: round(min(v), 2) for k, v in times.items()},
+        # process CPU time (all threads): with threads=1 this is the latency without competing load
+        "cpu_ms": {k: round(statistics.median(v), 2) for k, v in cpu.items()},
         "inference_steps": cfg.inference_steps,
         "preset": preset,
         "down_dims": list(cfg.down_dims),

@@ -82,7 +82,7 @@ def train(
 def bench_policy(
     json: Path | None = None,
     preset: Literal["cpu", "paper"] = "cpu",
-    threads: int = 2,
+    threads: int = 1,
     repeats: int = 20,
     device: str = "cpu",
     warmup: int = 3,
@@ -92,7 +92,7 @@ def bench_policy(
     Args:
         json: write the numbers to this JSON file too.
         preset: which policy size to time (untrained weights; latency does not depend on them).
-        threads: torch CPU threads.
+        threads: torch CPU threads (1 is fastest at batch 1 here; 2 threads collapse under competing load).
         repeats: timed repetitions per mode (median reported).
         device: cpu or cuda.
         warmup: untimed runs per mode first.

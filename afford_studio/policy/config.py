@@ -6,15 +6,21 @@ Two presets of :class:`PolicyConfig` exist (:func:`preset`):
            8 action steps, U-Net 512/1024/2048, step embedding 128, kernel 5, 8 groups, batch 128,
            4000 epochs, 500 train timesteps (squaredcos_cap_v2), 10 DDIM steps, AdamW lr 1e-4 wd 1e-6
            betas (0.95, 0.999), cosine schedule with 500 warm-up steps, EMA power 0.75 max 0.9999, no
-           gradient clipping (as in the DP3 code the release builds on). ~255 M parameters; GPU only.
+           gradient clipping (as in the DP3 code the release builds on). ~263 M parameters; GPU only.
 
-``cpu``    sized so one task trains on 2 CPU cores in well under an hour and batch-1 inference (point
-           encoding + 10 DDIM steps) stays well below 50 ms:
-           512 points (DP3's MetaWorld setting), horizon 16, n_obs 2, n_action 8 (the paper's horizon
-           layout), U-Net 64/128/256, step embedding 64, kernel 5, 8 groups (~2.1 M parameters),
-           batch 64, 6000 optimizer steps (measured ~0.25 s/step on 2 cores -> ~25 min), 200 warm-up
-           steps, checkpoint every 500 steps, gradient clipping at 1.0. Same diffusion settings as
-           ``paper`` (500 train timesteps, 10 inference steps, squaredcos_cap_v2, epsilon, clip_sample).
+``cpu``    sized for one task on 2 shared CPU cores (numbers measured on this machine, AMD EPYC, while
+           other jobs kept the 1-minute load at 7-15):
+           256 points (a prefix of the collector's 512-point FPS clouds, itself FPS; ``n_points=512`` is
+           DP3's MetaWorld setting at ~1.7x the training cost), horizon 16, n_obs 2, n_action 8 (the
+           paper's layout), U-Net 96/192 (two levels), step embedding 64, kernel 5, 8 groups (3.7 M
+           parameters; 64/128/256 has 6.2 M and costs ~1.5x the inference time: 51-61 ms vs 37-40 ms),
+           batch 64, 4000 optimizer steps, lr 1e-3 (10x the paper: the budget is ~50 epochs of 30 demos,
+           not 4000; on a 2-demo set, 300 steps reached noise-MSE 0.54 / 0.26 / 0.09 at lr 1e-4 / 3e-4 /
+           1e-3), 200 warm-up steps, gradient clipping 1.0, checkpoint every 500 steps.
+           Training: ~0.53 s CPU time per step with 1 thread (~35 min for 4000 steps; wall time is 2-3x
+           that under the load above, and 2 threads collapse under such load: use ``--threads 1`` on a
+           shared machine). Batch-1 inference (encoding + 10 DDIM steps): 40-48 ms CPU time, guided
+           1.1-1.2x (see ``bench-policy``). Same diffusion settings as ``paper``.
 
 The variant selects which conditions enter the network:
 
@@ -104,7 +110,7 @@ class PolicyConfig:
 
     variant: Variant = "afforddp"
     # ---- observation / action layout
-    n_points: int = 512
+    n_points: int = 256
     horizon: int = 16
     n_obs: int = 2
     n_action: int = 8
@@ -121,7 +127,7 @@ class PolicyConfig:
     traj_dropout: float = 0.1
     traj_positions: Literal["sinusoidal", "learned"] = "sinusoidal"
     # ---- U-Net
-    down_dims: tuple[int, ...] = (64, 128, 256)
+    down_dims: tuple[int, ...] = (96, 192)
     step_embed_dim: int = 64
     kernel_size: int = 5
     n_groups: int = 8
@@ -136,13 +142,13 @@ class PolicyConfig:
     cloud, which is never normalized). True: min-max normalize contact and trajectory with one shared
     per-axis (x, y, z) range fitted over all contact and trajectory points."""
     # ---- optimization
-    lr: float = 1e-4
+    lr: float = 1e-3
     weight_decay: float = 1e-6
     betas: tuple[float, float] = (0.95, 0.999)
     batch_size: int = 64
     epochs: int | None = None
     """Total epochs; used only when ``max_steps`` is None (the paper counts epochs)."""
-    max_steps: int | None = 6000
+    max_steps: int | None = 4000
     """Total optimizer steps (takes precedence over ``epochs``)."""
     warmup_steps: int = 200
     ema_power: float = 0.75
@@ -254,6 +260,7 @@ def preset(name: Literal["cpu", "paper"], variant: Variant = "afforddp", **overr
             epochs=4000,
             max_steps=None,
             warmup_steps=500,
+            lr=1e-4,
             grad_clip=None,
             checkpoint_every=5000,
         )

@@ -21,15 +21,17 @@ class TemporalConv(nn.Conv1d):
     At batch 1 PyTorch's CPU conv falls back to an im2col + GEMM whose layout (C_out x C_in k) @ (C_in k x T)
     with T = 4..16 is several times slower than the transposed product on this hardware. For small inputs
     (B * T <= ``SMALL``; the sampler's batch-1 case), and stride 1 with "same" padding, the conv is computed
-    as ``unfold(x)^T @ W^T`` instead; larger inputs (training batches) use the stock kernel (oneDNN).
+    as ``unfold(x)^T @ W^T`` instead; larger inputs (training batches) and small kernels (fewer than
+    ``MIN_WEIGHTS`` weights, where the stock kernel is faster) use the stock kernel.
     """
 
     SMALL = 256
+    MIN_WEIGHTS = 32768
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, C_in, T) -> (B, C_out, T)
         B, C, T = x.shape
         k = self.kernel_size[0]
-        if B * T > self.SMALL or self.stride[0] != 1 or self.groups != 1 or self.padding[0] != k // 2 or x.is_cuda:
+        if B * T > self.SMALL or self.weight.numel() < self.MIN_WEIGHTS or self.stride[0] != 1 or self.groups != 1 or self.padding[0] != k // 2 or x.is_cuda:
             return super().forward(x)
         p = k // 2
         xp = F.pad(x, (p, p)) if p else x
