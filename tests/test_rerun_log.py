@@ -67,7 +67,7 @@ def test_rollout_rrd_reads_back(rollout):
     assert info[_ep(ENTITY["tcp"])].rows == steps
     assert {"step", "sim_time"} <= info[_ep(ENTITY["opening"])].timelines
     if render_available()[0]:  # camera RGB + depth at the first frame and at every chunk after it
-        assert info[_ep(ENTITY["rgb"])].rows == 3 and "Image:buffer" in info[_ep(ENTITY["rgb"])].components
+        assert info[_ep(ENTITY["rgb"])].rows == 3 and "EncodedImage:blob" in info[_ep(ENTITY["rgb"])].components
         assert info[_ep(ENTITY["depth"])].rows == 3
         assert "Pinhole:image_from_camera" in info[_ep(ENTITY["camera"])].components
 

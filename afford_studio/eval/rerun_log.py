@@ -11,8 +11,8 @@ Entity layout of one rollout (timeline ``step`` = control step, plus ``sim_time`
 ``world/object/...``                   the articulated object (URDF importer, static, placed by a static
                                        transform), its joints animated by ``world/object/joints/<joint>``;
                                        ``world/object_stand`` the box some objects stand on
-``world/camera``                       Pinhole + camera pose; ``world/camera/rgb`` (Image), ``world/camera/depth``
-                                       (DepthImage, metres)
+``world/camera``                       Pinhole + camera pose; ``world/camera/rgb`` (JPEG EncodedImage),
+                                       ``world/camera/depth`` (DepthImage, uint16 millimetres)
 ``world/observation/point_cloud``      the policy's observed (FPS-sampled) point cloud, Points3D (for
                                        controllers that observe none: the camera frame's cloud, subsampled)
 ``world/policy/chunk``                 each predicted action chunk as the TCP path it commands (LineStrips3D),
@@ -132,6 +132,7 @@ class RolloutLogger:
         recording_id: str | None = None,
         robot_model: bool = True,
         image_every: int = 1,
+        jpeg_quality: int | None = 90,
     ):
         self.path = str(path)
         Path(self.path).parent.mkdir(parents=True, exist_ok=True)
@@ -139,6 +140,7 @@ class RolloutLogger:
         self.rec.save(self.path, default_blueprint=rollout_blueprint())
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.image_every = max(1, int(image_every))
+        self.jpeg_quality = jpeg_quality  # camera RGB as JPEG (None: raw pixels)
         self._camera_calls = 0
         self._camera_static_done = False
         self._tcp_path: list[np.ndarray] = []
@@ -273,8 +275,10 @@ class RolloutLogger:
                 static=True,
             )
             self._camera_static_done = True
-        self._log("rgb", rr.Image(np.asarray(scene.color)))
-        self._log("depth", rr.DepthImage(np.asarray(scene.depth, dtype=np.float32), meter=1.0))
+        self._log("rgb", rr.Image(np.ascontiguousarray(scene.color)).compress(jpeg_quality=self.jpeg_quality)
+                  if self.jpeg_quality else rr.Image(np.asarray(scene.color)))
+        depth_mm = np.clip(np.round(np.asarray(scene.depth, dtype=np.float64) * 1000.0), 0, 65535).astype(np.uint16)
+        self._log("depth", rr.DepthImage(depth_mm, meter=1000.0))  # millimetres, 0 = invalid
         return True
 
     def log_point_cloud(self, points: np.ndarray, colors: np.ndarray | None = None) -> None:
