@@ -3,6 +3,17 @@
 Public API: ``PolicyConfig``/``GuidanceConfig``/``preset`` (config), ``AffordancePolicy``/``PredictResult``/
 ``SampleTrace`` (policy), ``WindowDataset`` (dataset), ``train_policy`` (train), ``load_policy``/
 ``CheckpointError`` (checkpoint). Submodules are imported lazily so ``import afford_studio.policy`` is cheap.
+
+Typical use::
+
+    policy = load_policy("runs/opendoor_afforddp", variant="afforddp")      # EMA weights, eval mode
+    out = policy.predict(obs, affordance, guidance=policy.cfg.default_guidance(), seed=0)
+    out.action  # (B, n_action, 9) absolute joint targets to execute
+
+For a like-for-like guidance ablation compare ``GuidanceConfig(enabled=False)`` (the same eta = 1
+sampler and random stream) with a guided ``GuidanceConfig``; ``guidance=None`` is DP3's eta = 0 DDIM.
+On a shared CPU use ``torch.set_num_threads(1)``: at batch 1 a second thread gains nothing and, under
+competing load, OpenMP waiting made 2-thread sampling 5-10x slower here.
 """
 
 from __future__ import annotations
@@ -20,6 +31,7 @@ _EXPORTS = {
     "WindowDataset": "dataset",
     "train_policy": "train",
     "TrainResult": "train",
+    "evaluate_loss": "train",
     "load_policy": "checkpoint",
     "CheckpointError": "checkpoint",
 }
