@@ -42,7 +42,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"refine": False, "rotation": "icp", "scale_mode": "none"},  # argmax match, ICP R, tau = R(.)+c
     "no_refine": {"refine": False},  # our dynamic part, the paper's static match
     "no_handle_cues": {"handle_cues": {}, "vote_k": 1},  # refinement on feature score only
-    "no_world_prior": {"handle_cues": {"w_layout": 0.6}},
+    "no_world_prior": {"handle_cues": {"w_layout": 1.0}},
+    "no_layout": {"handle_cues": {"w_world": 1.0}},
     "icp_rotation": {"rotation": "icp", "scale_mode": "none"},  # our static part, the paper's dynamic one
     "release_scale": {"rotation": "icp", "scale_mode": "part"},  # ... with the release's part-size scaling
     "frame_rigid": {"scale_mode": "none"},  # frame rotation without rebuilding the arc

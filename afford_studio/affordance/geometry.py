@@ -150,7 +150,7 @@ def handle_candidates(points: np.ndarray, plane: Plane, voxel: float = 0.004, hm
 def edge_distance(scene: RGBDScene, mask: np.ndarray, plane: Plane, start: np.ndarray, direction: np.ndarray,
                   max_dist: float = 1.2, step: float = 0.003, skip: float = 0.02, tol: float = 0.008,
                   grad: np.ndarray | None = None, grad_thresh: float = 1.0, min_recess: float = 0.03,
-                  min_on: int = 4, why: list | None = None) -> float:
+                  min_on: int = 4, ignore: np.ndarray | None = None, why: list | None = None) -> float:
     """Distance from ``start`` (on the plane) along ``direction`` (in the plane) to the part's edge.
 
     The walk stops at an image edge on the plane (gradient above ``grad_thresh``: door gaps render as dark
@@ -184,6 +184,8 @@ def edge_distance(scene: RGBDScene, mask: np.ndarray, plane: Plane, start: np.nd
     on = np.abs(hq) <= tol
     back = hq < -tol
     edge = on & (grad[v, u] > grad_thresh) if grad is not None else np.zeros_like(on)
+    if ignore is not None:  # e.g. the handle's silhouette: its outline is no part boundary
+        edge &= ~ignore[v, u]
     last_on = skip
     reason = "max"
     i = 0

@@ -323,7 +323,7 @@ class AffordanceMemory:
         if mask.shape != scene.depth.shape or not np.any(mask & (scene.depth > 0)):
             raise ValueError("object mask is empty or does not match the scene size")
         if entry_id is None:
-            entry_id = "-".join(_slug(x) for x in (task, category or "obj", object_id or "") if x) + "-" + secrets.token_hex(3)
+            entry_id = f"{_slug(task)}-{_slug(object_id or category or 'obj')}-{secrets.token_hex(3)}"
         entry_id = _slug(entry_id)
         if entry_id in self._entries and not overwrite:
             raise ValueError(f"entry {entry_id!r} already exists")

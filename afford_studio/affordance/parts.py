@@ -57,9 +57,10 @@ class GeometricPartSegmenter:
 
     def __call__(self, scene: RGBDScene, object_mask: np.ndarray, prompt: np.ndarray,
                  handles: list[Handle] | None = None, cloud: tuple[np.ndarray, np.ndarray] | None = None,
-                 grad: np.ndarray | None = None, **_) -> PartSegmentation:
+                 grad: np.ndarray | None = None, grad_thresh: float | None = None, **_) -> PartSegmentation:
         """``handles``: detected handles of the object (else detected here); ``cloud``: the object's
-        (world points, pixel indices) if already computed."""
+        (world points, pixel indices) if already computed; ``grad_thresh``: stop the panel walks at image
+        edges stronger than this too (overrides the segmenter's setting; None = its own)."""
         prompt = np.asarray(prompt, dtype=np.float64)
         m = object_mask.astype(bool)
         if cloud is not None:
@@ -78,8 +79,9 @@ class GeometricPartSegmenter:
                 h = handles[k]
         if h is None or h.plane is None:
             return self._region(scene, m, world, pix, prompt)
+        gt = self.grad_thresh if grad_thresh is None else grad_thresh
         ext, why, base = panel_extents(scene, m, h, handles, prompt, plane_tol=self.plane_tol,
-                                       max_extent=self.max_extent, grad=grad, grad_thresh=self.grad_thresh)
+                                       max_extent=self.max_extent, grad=grad, grad_thresh=gt)
         pl = h.plane
         a = h.axis
         b = np.cross(pl.n, a)
@@ -168,15 +170,18 @@ def panel_extents(scene: RGBDScene, m: np.ndarray, h: Handle, handles: list[Hand
     a = h.axis
     b = np.cross(pl.n, a)
     base = pl.project(h.face_center + ((prompt - h.face_center) @ a) * a)
-    if grad_thresh is not None and grad is None:
-        grad = image_gradient(scene.color)
+    ignore = None
+    if grad_thresh is not None:
+        if grad is None:
+            grad = image_gradient(scene.color)
+        ignore = _footprint(scene, h)
     hb = (h.points - base) @ b
     ext, why = {}, []
     for name, dirn, skip in (("+a", a, h.length / 2 + 0.006), ("-a", -a, h.length / 2 + 0.006),
                              ("+b", b, max(float(hb.max()), 0.0) + 0.006), ("-b", -b, max(float(-hb.min()), 0.0) + 0.006)):
         ext[name] = edge_distance(scene, m, pl, base, dirn, max_dist=max_extent, skip=skip,
                                   tol=plane_tol, grad=grad if grad_thresh is not None else None,
-                                  grad_thresh=grad_thresh or 0.0, why=why)
+                                  grad_thresh=grad_thresh or 0.0, ignore=ignore, why=why)
     # other handles beside this one (double doors, drawer rows and columns, a door under a drawer): one part
     # boundary lies between the two, whatever the walk saw -- the strongest image edge on the plane there,
     # else halfway
@@ -201,13 +206,16 @@ def panel_extents(scene: RGBDScene, m: np.ndarray, h: Handle, handles: list[Hand
         lo = own[side]
         if ext[side] <= lo + 0.5 * (dist - lo):
             continue
-        ts = np.arange(lo + 0.3 * (dist - lo), lo + 0.9 * (dist - lo), 0.003)
+        ts = np.arange(lo + 0.1 * (dist - lo), lo + 0.9 * (dist - lo), 0.003)
         P = pl.project(base) + ts[:, None] * dirs[side]
         uv = np.round(scene.world_to_pixel(P)).astype(int)
         H, W = scene.depth.shape
         okp = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
         gv = np.zeros(len(ts))
         gv[okp] = g_img[uv[okp, 1], uv[okp, 0]]
+        if ignore is None:
+            ignore = _footprint(scene, h)
+        gv[okp] *= ~ignore[uv[okp, 1], uv[okp, 0]]
         k = int(np.argmax(gv)) if len(gv) else 0
         idx = list(ext).index(side)
         if len(gv) and gv[k] > 0.12:
@@ -217,6 +225,19 @@ def panel_extents(scene: RGBDScene, m: np.ndarray, h: Handle, handles: list[Hand
             ext[side] = lo + 0.5 * (dist - lo)
             why[idx] = "neighbour handle"
     return ext, why, base
+
+
+def _footprint(scene: RGBDScene, h: Handle, grow_px: int = 5) -> np.ndarray:
+    """Image pixels of the handle, grown by ``grow_px``: its outline is no part boundary."""
+    import cv2
+
+    H, W = scene.depth.shape
+    uv = np.round(scene.world_to_pixel(h.points)).astype(int)
+    ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    fp = np.zeros((H, W), np.uint8)
+    fp[uv[ok, 1], uv[ok, 0]] = 1
+    k = 2 * grow_px + 1
+    return cv2.dilate(fp, np.ones((k, k), np.uint8)) > 0
 
 
 def layout_descriptor(ext: dict) -> np.ndarray:
@@ -230,8 +251,8 @@ def layout_descriptor(ext: dict) -> np.ndarray:
 
 
 def layout_similarity(d1: np.ndarray, d2: np.ndarray) -> float:
-    """1 for the same layout; minus half the mean asymmetry difference and half the mean |log size ratio|
-    (capped at 1)."""
+    """1 for the same layout; minus half the mean asymmetry difference and the mean |log size ratio| (each
+    capped at 1): parts that do the same job have similar sizes (a drawer front is not an oven door)."""
     da = np.abs(d1[:2] - d2[:2]).mean()
     ds = np.minimum(np.abs(d1[2:] - d2[2:]), 1.0).mean()
-    return float(1.0 - 0.5 * da - 0.5 * ds)
+    return float(1.0 - 0.5 * da - 1.0 * ds)

@@ -91,9 +91,9 @@ class _LRU(OrderedDict):
         return v
 
 
-# handle choice: feature score + 0.6 x panel-layout similarity + 1.0 x the demonstrations' spatial prior
-# (chosen on the seed-0 benchmark, checked on seed 1; see docs/affordance.md)
-DEFAULT_HANDLE_CUES: dict[str, float] = {"w_world": 1.0, "w_layout": 0.6}
+# handle choice: feature score + 1.0 x panel-layout similarity + 1.0 x the demonstrations' spatial prior
+# (weights chosen on the transfer-bench seeds 0 and 1, held out: seed 2)
+DEFAULT_HANDLE_CUES: dict[str, float] = {"w_world": 1.0, "w_layout": 1.0}
 
 
 class TransferPipeline:
@@ -149,6 +149,7 @@ class TransferPipeline:
         self.icp_inits = tuple(icp_inits)
         self.source_rule = source_rule
         self.vote_k = vote_k
+        self.source_edge_thresh = None  # e.g. 1.0: drawer sources' panel walks also stop at image edges
         self._views = _LRU(cache_size)  # entry id -> DenseView of the source crop
         self._parts = _LRU(cache_size)  # entry id -> PartSegmentation of the source part
 
@@ -158,9 +159,15 @@ class TransferPipeline:
 
     def source_part(self, e: MemoryEntry) -> PartSegmentation:
         def make():
+            from afford_studio.affordance.dynamic import fit_circle_3d
+
             sc = e.scene
             hs = detect_handles(sc.point_cloud(e.mask), sc.cam_to_world[:3, 3])
-            return self.part_segmenter(sc, e.mask, e.contact, handles=hs)
+            # a source that slides (drawer) has a plain front: its panel also ends at image edges (the gap
+            # lines between drawers and doors); door panels keep depth-only walks (windows draw inner edges)
+            linear = fit_circle_3d(e.trajectory) is None
+            return self.part_segmenter(sc, e.mask, e.contact, handles=hs,
+                                       grad_thresh=self.source_edge_thresh if linear else None)
 
         return self._parts.get_or((e.id, e.created), make)
 
@@ -219,19 +226,20 @@ class TransferPipeline:
         if src_view is None:
             raise RuntimeError("no retrieved entry has a readable source scene")
         sp = self.source_part(src)
-        votes = []
+        votes, vote_parts = [], [sp]
         if self.vote_k > 1:
             for r in retrieved[: self.vote_k]:
                 if r.entry is src:
                     continue
                 try:
                     votes.append((self.source_view(r.entry), r.entry.scene.world_to_pixel(r.entry.contact)))
+                    vote_parts.append(self.source_part(r.entry))
                 except EntryUnreadable:
                     pass
         st = self.static.transfer(src.scene, src.mask, src.contact, scene, mask, src_view=src_view,
                                   tgt_view=tgt_view, tgt_points=tgt_points, tgt_handles=tgt_handles or [],
                                   src_part=sp, refine=refine, prior_contacts=self._task_contacts(memory, task),
-                                  vote_sources=votes)
+                                  vote_sources=votes, vote_parts=vote_parts)
         t4 = time.perf_counter()
         tm["static"] = t4 - t3
         res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix))

@@ -155,7 +155,8 @@ class HandleRefiner:
 
     def choose(self, handles: list[Handle], c3d_match: np.ndarray, scene: RGBDScene, tgt: DenseView,
                scores: np.ndarray, mask: np.ndarray | None = None, src_part=None,
-               c_src: np.ndarray | None = None, prior_contacts: np.ndarray | None = None) -> tuple[Handle | None, dict]:
+               c_src: np.ndarray | None = None, prior_contacts: np.ndarray | None = None,
+               src_parts: list | None = None) -> tuple[Handle | None, dict]:
         if not handles:
             return None, {"n_handles": 0}
         if self.select == "nearest":
@@ -163,11 +164,12 @@ class HandleRefiner:
             return h, {"n_handles": len(handles)}
         S = tgt.crop.size
         src_h = getattr(src_part, "handle", None)
-        src_layout = None
-        if self.w_layout > 0 and src_part is not None and src_part.extents:
+        src_layout = None  # layouts of the source part(s): the chosen source and the voting ones
+        parts = [p for p in (src_parts or [src_part]) if p is not None and p.extents]
+        if self.w_layout > 0 and parts:
             from afford_studio.affordance.parts import layout_descriptor
 
-            src_layout = layout_descriptor(src_part.extents)
+            src_layout = [layout_descriptor(p.extents) for p in parts]
         best, bs, per = None, -np.inf, []
         grad = None
         if src_layout is not None and mask is not None:
@@ -185,7 +187,8 @@ class HandleRefiner:
                 from afford_studio.affordance.parts import layout_descriptor, layout_similarity, panel_extents
 
                 ext, _, _ = panel_extents(scene, mask, h, handles, grad=grad)
-                lay = layout_similarity(layout_descriptor(ext), src_layout)
+                dt = layout_descriptor(ext)
+                lay = float(np.mean([layout_similarity(dt, d) for d in src_layout]))
                 total += self.w_layout * lay
                 terms["layout"] = round(lay, 3)
             if self.w_axis > 0 and src_h is not None:
@@ -236,7 +239,8 @@ class StaticTransfer:
                  tgt_handles: list[Handle] | None = None, src_handle: Handle | None = None,
                  refine: bool | None = None, tgt_points: np.ndarray | None = None, src_part=None,
                  prior_contacts: np.ndarray | None = None,
-                 vote_sources: list[tuple[DenseView, np.ndarray]] | None = None) -> StaticResult:
+                 vote_sources: list[tuple[DenseView, np.ndarray]] | None = None,
+                 vote_parts: list | None = None) -> StaticResult:
         """Transfer ``c_src`` (world, source scene) into the target scene. ``tgt_handles`` (detected on the
         target object; detected here when None) and ``src_handle`` / ``src_part`` (the source contact's handle
         and its ``PartSegmentation``) feed the refinement."""
@@ -268,7 +272,8 @@ class StaticTransfer:
         if src_handle is None and src_part is not None:
             src_handle = src_part.handle
         h, info = self.refiner.choose(tgt_handles, res.c3d_match, tgt_scene, tgt_view, masked, mask=tgt_mask,
-                                      src_part=src_part, c_src=c_src, prior_contacts=prior_contacts)
+                                      src_part=src_part, c_src=c_src, prior_contacts=prior_contacts,
+                                      src_parts=vote_parts)
         if h is None:
             res.refine_info = {**info, "snapped": False}
             return res
