@@ -28,6 +28,7 @@ def main() -> None:
     ap.add_argument("--task", default="OpenDoor")
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--no-mask", action="store_true", help="drop the target masks: time the geometric segmenter too")
     args = ap.parse_args()
 
     from afford_studio.affordance.memory import AffordanceMemory
@@ -47,6 +48,9 @@ def main() -> None:
             ts = render_task_scene(args.task, e.category, e.seed, noise_seed=ns, part=e.part)
             mem.add(args.task, ts.contact, ts.trajectory, ts.scene, category=e.category, object_id=e.object_id)
     targets = [render_task_scene(args.task, e.category, e.seed, noise_seed=5, part=e.part) for e in test]
+    if args.no_mask:
+        for ts in targets:
+            ts.scene.mask = None
     del keep
     t0 = time.perf_counter()
     pipe = TransferPipeline(mem)
@@ -70,7 +74,7 @@ def main() -> None:
             pipe.override(res, contact=ts.contact)
             ovr.append(time.perf_counter() - t)
     out = {
-        "task": args.task, "image": [int(targets[0].scene.width), int(targets[0].scene.height)],
+        "task": args.task, "target_masks": not args.no_mask, "image": [int(targets[0].scene.width), int(targets[0].scene.height)],
         "memory_entries": len(mem), "model_load_s": t_load, "repeats": args.repeats,
         "transfer_s": {"median": float(np.median(tot)), "p90": float(np.percentile(tot, 90)), "max": float(np.max(tot))},
         "override_s": {"median": float(np.median(ovr)), "p90": float(np.percentile(ovr, 90)), "max": float(np.max(ovr))},
