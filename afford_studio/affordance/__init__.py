@@ -21,8 +21,8 @@ Where this differs from the paper (all switchable, all measured by ``transfer-be
       or ``$AFFORD_STUDIO_ENCODER`` / ``$AFFORD_STUDIO_DENSE``).
     * Static refinement (on by default): the feature argmax alone often lands beside the handle or on a twin
       handle; the contact moves onto a detected handle's outward face (the catalog's contact definition),
-      the handle chosen by feature score (mean score map of the top-3 retrieved sources) + panel-layout
-      similarity (drawer-like centred handle vs door-like edge handle, panel size) + a spatial prior from the
+      the handle chosen by feature score (mean score map of the top-3 retrieved sources) + panel-size
+      similarity to the source parts (a drawer front is not an oven door) + a spatial prior from the
       demonstrations' contact positions (the task places the target handle in front of the robot).
     * Rotation: default ``rotation="frame"``: R aligns the source and target handle frames (handle axis, panel
       normal, in-plane perpendicular), with the sign chosen so the door's hinge sits on the panel's far edge

@@ -216,9 +216,11 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int = 5, poses: int 
     else:
         shutil.rmtree(memory_dir, ignore_errors=True)
     mem = AffordanceMemory(memory_dir)
-    jobs_mem = [(c, s, p, 100_000 + 1000 * seed + j) for (c, s, p) in objs["seen_instance"] for j in range(memory_poses)]
-    jobs = [(split, c, s, p, 1000 * seed + 10 * i + j) for split in SPLITS for i, (c, s, p) in enumerate(objs[split])
-            for j in range(poses)]
+    # noise seeds: distinct per (split, object, pose) so that no two scenes share a placement draw
+    jobs_mem = [(c, s, p, 100_000 + 1000 * seed + 10 * i + j) for i, (c, s, p) in enumerate(objs["seen_instance"])
+                for j in range(memory_poses)]
+    jobs = [(split, c, s, p, 1000 * seed + 200 * k + 10 * i + j) for k, split in enumerate(SPLITS)
+            for i, (c, s, p) in enumerate(objs[split]) for j in range(poses)]
     bar = tqdm(total=len(jobs_mem) + len(jobs), desc=f"transfer-bench {task} seed {seed}", disable=not progress,
                unit="scene")
     with mem.batch():

@@ -250,9 +250,10 @@ def layout_descriptor(ext: dict) -> np.ndarray:
                      np.log(max(ext["+b"] + ext["-b"], 1e-3)), np.log(max(ext["+a"] + ext["-a"], 1e-3))])
 
 
-def layout_similarity(d1: np.ndarray, d2: np.ndarray) -> float:
-    """1 for the same layout; minus half the mean asymmetry difference and the mean |log size ratio| (each
-    capped at 1): parts that do the same job have similar sizes (a drawer front is not an oven door)."""
+def layout_similarity(d1: np.ndarray, d2: np.ndarray, w_asym: float = 0.5, w_size: float = 1.0) -> float:
+    """1 for the same layout; minus ``w_asym`` x the mean asymmetry difference and ``w_size`` x the mean
+    |log size ratio| (capped at 1): parts that do the same job have similar sizes (a drawer front is not an
+    oven door)."""
     da = np.abs(d1[:2] - d2[:2]).mean()
     ds = np.minimum(np.abs(d1[2:] - d2[2:]), 1.0).mean()
-    return float(1.0 - 0.5 * da - 1.0 * ds)
+    return float(1.0 - w_asym * da - w_size * ds)

@@ -138,20 +138,24 @@ class HandleRefiner:
 
     With ``select="score"`` every detected handle is scored by the best similarity-map value over its pixels,
     plus optional geometric cues that compare it with the source contact's handle:
-    ``w_layout`` x (1 - difference of where the handle sits on its panel: centred like a drawer's, or at one
-    edge like a door's), ``w_axis`` x |cos| between the handle axes (world frame: objects stand upright), and
+    ``w_layout`` x the similarity of the handle's panel to the source's (``parts.layout_similarity``: the
+    panel sizes along and across the handle -- a drawer front is not an oven door -- and, with
+    ``layout_asym`` > 0, where the handle sits on it: centred like a drawer's or at one edge like a door's;
+    off by default, the walks that measure it are the least reliable part), ``w_axis`` x |cos| between the handle axes (world frame: objects stand upright), and
     ``w_world`` x a spatial prior over world positions learnt from the demonstrations: the mean over the
     memory's contacts of the task of exp(-|p - c_e|^2 / 2) in units of the per-axis spread of those contacts
-    (floored at ``world_sigma``), i.e. "where the demonstrations acted" (the task places objects so that the
+    (floored at ``world_sigma``, which also absorbs the target's own placement noise), i.e. "where the demonstrations acted" (the task places objects so that the
     target handle is in front of the robot; the handle height varies with the object). Without memory
     contacts it falls back to the distance to the source contact."""
 
     def __init__(self, select: str = "score", place: str = "relative", max_snap: float = 0.10,
-                 w_layout: float = 0.0, w_axis: float = 0.0, w_world: float = 0.0, world_sigma: float = 0.03):
+                 w_layout: float = 0.0, w_axis: float = 0.0, w_world: float = 0.0, world_sigma: float = 0.08,
+                 layout_asym: float = 0.0):
         if select not in ("score", "nearest") or place not in ("relative", "project", "center"):
             raise ValueError("select in {score, nearest}; place in {relative, project, center}")
         self.select, self.place, self.max_snap = select, place, max_snap
         self.w_layout, self.w_axis, self.w_world, self.world_sigma = w_layout, w_axis, w_world, world_sigma
+        self.layout_asym = layout_asym
 
     def choose(self, handles: list[Handle], c3d_match: np.ndarray, scene: RGBDScene, tgt: DenseView,
                scores: np.ndarray, mask: np.ndarray | None = None, src_part=None,
@@ -188,7 +192,7 @@ class HandleRefiner:
 
                 ext, _, _ = panel_extents(scene, mask, h, handles, grad=grad)
                 dt = layout_descriptor(ext)
-                lay = float(np.mean([layout_similarity(dt, d) for d in src_layout]))
+                lay = float(np.mean([layout_similarity(dt, d, w_asym=self.layout_asym) for d in src_layout]))
                 total += self.w_layout * lay
                 terms["layout"] = round(lay, 3)
             if self.w_axis > 0 and src_h is not None:
