@@ -36,3 +36,14 @@ def workspace(tmp_path_factory, render_ok):
     target = task_splits("OpenDoor", "unseen_instance")[0]
     capture_scene("OpenDoor", target.category, target.seed, root / "scenes" / "demo", noise_seed=1, part=target.part)
     return root
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One torch thread per test: on 2 shared cores OpenMP spin-waiting makes 2 threads 10-40x slower."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -14,14 +14,6 @@ from afford_studio.policy.config import tiny_config
 from afford_studio.policy.synthetic import write_synthetic_zarr
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_commands_registered():
     assert COMMANDS["train"] == "afford_studio.policy.commands:train"
     assert COMMANDS["bench-policy"] == "afford_studio.policy.commands:bench_policy"

@@ -16,14 +16,6 @@ from afford_studio.policy.synthetic import write_synthetic_zarr
 from afford_studio.robot.torch_fk import tcp_positions
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _make(path, variant):
     cfg = tiny_config(variant)
     ds = WindowDataset(path, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.n_points)

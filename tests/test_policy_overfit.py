@@ -10,14 +10,6 @@ from afford_studio.policy.synthetic import write_synthetic_zarr
 from afford_studio.policy.train import _Trainer, evaluate_loss
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_overfits_tiny_dataset(tmp_path):
     data = {"one": write_synthetic_zarr(tmp_path / "one.zarr", n_episodes=1, n_points=32, seed=1)}
     cfg = tiny_config(

@@ -16,14 +16,6 @@ from afford_studio.policy.synthetic import write_synthetic_zarr
 from afford_studio.policy.train import _Trainer, train_policy
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     root = tmp_path_factory.mktemp("train")
