@@ -161,3 +161,15 @@ def test_collect_resumes_without_duplicates(tmp_path, render_ok):
     assert sc.mask.max() == 255 and sc.meta["split"] == "seen_instance"
     ds = AffordDataset(out, horizon=16, n_obs_steps=2, n_action_steps=8)
     assert len(ds) > 0 and ds[0]["obs"]["point_cloud"].shape == (2, 64, 3)
+
+
+def test_collect_object_filter_names_the_split_objects(tmp_path):
+    from afford_studio.data.collect import CollectSpec, attempt_plan, spec_entries
+
+    spec = CollectSpec("PullDrawer", "seen_instance", "easy", 0, 64, 96, 72, category="drawer_cabinet", instance=1)
+    entries = spec_entries(spec)
+    assert [(e.category, int(e.seed)) for e in entries] == [("drawer_cabinet", 1)]
+    assert all(attempt_plan(spec, entries, a)[0].seed == 1 for a in range(4))  # every attempt on that object
+    bad = CollectSpec("PullDrawer", "seen_instance", "easy", 0, 64, 96, 72, category="fridge", instance=0)
+    with pytest.raises(ValueError, match=r"no PullDrawer object fridge-0 in split seen_instance.*drawer_cabinet-0"):
+        spec_entries(bad)

@@ -31,6 +31,22 @@ class CollectSpec:
     n_points: int
     width: int
     height: int
+    category: str | None = None  # restrict to one object (object-specific training) ...
+    instance: int | None = None  # ... of this category and instance seed
+
+
+def spec_entries(spec: CollectSpec):
+    """The catalog entries attempts cycle over: the split's objects, or the one named by the spec."""
+    from afford_studio.assets.splits import task_splits
+
+    entries = [e for e in task_splits(spec.task, spec.split)
+               if (spec.category is None or e.category == spec.category)
+               and (spec.instance is None or int(e.seed) == int(spec.instance))]
+    if not entries:
+        names = sorted({f"{e.category}-{e.seed}" for e in task_splits(spec.task, spec.split)})
+        raise ValueError(f"no {spec.task} object {spec.category}-{spec.instance} in split {spec.split} "
+                         f"(it has {', '.join(names)})")
+    return entries
 
 
 def attempt_plan(spec: CollectSpec, entries, attempt: int):
@@ -39,13 +55,12 @@ def attempt_plan(spec: CollectSpec, entries, attempt: int):
 
 def _episode(spec: CollectSpec, attempt: int):
     """Run one attempt in this process; returns ("ok", Episode) or ("fail", info)."""
-    from afford_studio.assets.splits import task_splits
     from afford_studio.data.recorder import EpisodeRecorder
     from afford_studio.demos.expert import run_expert
     from afford_studio.sim.scene import CameraConfig, SimConfig
     from afford_studio.sim.tasks import TaskEnv
 
-    entries = task_splits(spec.task, spec.split)
+    entries = spec_entries(spec)
     entry, noise_seed = attempt_plan(spec, entries, attempt)
     key = (spec, entry)
     env = _WORKER_ENVS.get(key)
@@ -78,14 +93,16 @@ def _worker(args):
 
 def collect_demos(task: str, split: str, episodes: int, level: str, out: str, seed: int = 0, workers: int = 1,
                   n_points: int = 1024, width: int = 640, height: int = 480, max_attempts: int | None = None,
-                  progress: bool = True, stop_after: int | None = None) -> dict:
+                  progress: bool = True, stop_after: int | None = None, category: str | None = None,
+                  instance: int | None = None) -> dict:
     """Collect until ``out`` holds ``episodes`` successful demos of this collection (or attempts run out).
 
     Returns a summary: stored, new, attempts, failures, success_rate, seconds. ``stop_after`` ends the
-    call after that many new attempts finish (for tests of resuming)."""
+    call after that many new attempts finish (for tests of resuming). ``category``/``instance`` restrict the
+    collection to one object (the paper's object-specific training)."""
     from tqdm import tqdm
 
-    from afford_studio.assets.splits import normalize_split, normalize_task, task_splits
+    from afford_studio.assets.splits import normalize_split, normalize_task
     from afford_studio.data.replay import ReplayWriter
     from afford_studio.sim.tasks import LEVEL_ALIASES, LEVELS
 
@@ -94,10 +111,13 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
     level = LEVEL_ALIASES.get(level, level)
     if level not in LEVELS:
         raise ValueError(f"unknown level {level!r}")
-    spec = CollectSpec(task, split, level, int(seed), int(n_points), int(width), int(height))
-    entries = task_splits(task, split)  # builds (and caches) the objects before workers start
+    spec = CollectSpec(task, split, level, int(seed), int(n_points), int(width), int(height), category,
+                       None if instance is None else int(instance))
+    spec_entries(spec)  # builds (and caches) the objects before workers start; unknown objects fail here
     writer = ReplayWriter(out, n_points=n_points)
     key = {"task": task, "split": split, "level": level, "collect_seed": int(seed)}
+    if category is not None or instance is not None:
+        key["object"] = f"{category or '*'}-{'*' if instance is None else int(instance)}"
     mine = [e for e in writer.root.attrs.get("episodes", [])[: writer.n_episodes] if all(e.get(k) == v for k, v in key.items())]
     done = writer.attempts_done(**key)
     have = len(mine)
@@ -159,7 +179,7 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
 
 def collect(task: str, split: str = "train", episodes: int = 10, level: str = "easy", out: str = "runs/demos.zarr",
             seed: int = 0, workers: int = 1, n_points: int = 1024, width: int = 640, height: int = 480,
-            max_attempts: int | None = None) -> None:
+            max_attempts: int | None = None, category: str | None = None, instance: int | None = None) -> None:
     """Collect scripted-expert demos (point clouds, states, actions, affordances) into a zarr store.
 
     Resumes an interrupted run on the same --out without duplicating episodes; failed demos are
@@ -177,7 +197,10 @@ def collect(task: str, split: str = "train", episodes: int = 10, level: str = "e
         width: camera image width (pixels).
         height: camera image height (pixels).
         max_attempts: give up after this many attempts (default max(3*episodes, episodes+10)).
+        category: only this object category (object-specific training; with --instance).
+        instance: only this instance seed of the category.
     """
-    s = collect_demos(task, split, episodes, level, out, seed, workers, n_points, width, height, max_attempts)
+    s = collect_demos(task, split, episodes, level, out, seed, workers, n_points, width, height, max_attempts,
+                      category=category, instance=instance)
     print(f"{s['out']}: {s['collection_episodes']} demos of this collection ({s['stored']} in the store); "
           f"this run: {s['new']} new, {s['failures']} failed, success rate {s['success_rate']:.1%}, {s['seconds']:.0f} s")
