@@ -68,3 +68,15 @@ def test_ray_matches_process(serial_results):
     finally:
         ray.shutdown()
     _same(res, serial_results)
+
+
+def test_object_filter_keeps_one_object_and_distinct_seeds():
+    from afford_studio.eval.commands import parse_object
+
+    specs = make_specs("PullDrawer", "seen_instance", "easy", 4, seed=100, objects=[parse_object("drawer_cabinet-1")])
+    assert {(s.category, s.instance) for s in specs} == {("drawer_cabinet", 1)}
+    assert [s.seed for s in specs] == [100, 101, 102, 103]
+    with pytest.raises(SystemExit, match="CATEGORY-INSTANCE"):
+        parse_object("drawer_cabinet")
+    with pytest.raises(ValueError, match="no objects"):
+        make_specs("PullDrawer", "seen_instance", "easy", 1, objects=[("oven", 0)])

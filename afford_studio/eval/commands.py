@@ -92,6 +92,14 @@ def _print_summary(cell: dict, results, elapsed: float) -> None:
     print(f"{len(results)} episodes in {elapsed:.1f} s ({elapsed / max(1, len(results)):.1f} s per episode wall)")
 
 
+def parse_object(text: str) -> tuple[str, int]:
+    """``"drawer_cabinet-0"`` -> ``("drawer_cabinet", 0)`` (the catalog's object id)."""
+    cat, sep, inst = str(text).rpartition("-")
+    if not sep or not cat or not inst.lstrip("-").isdigit():
+        raise SystemExit(f"eval: --objects wants CATEGORY-INSTANCE such as drawer_cabinet-0, got {text!r}")
+    return cat, int(inst)
+
+
 def eval_cmd(
     task: str,
     checkpoint: Optional[str] = None,
@@ -111,6 +119,7 @@ def eval_cmd(
     guidance_rate: Optional[float] = None,
     controller: Controller = "checkpoint",
     categories: tuple[str, ...] = (),
+    objects: tuple[str, ...] = (),
     max_steps: int = 0,
     rrd_dir: Optional[str] = None,
     trace: bool = False,
@@ -146,6 +155,8 @@ def eval_cmd(
         guidance_rate: override the guidance mix rate g.
         controller: checkpoint, or a scripted reference (oracle / wrong / hold).
         categories: only these object categories of the split.
+        objects: only these objects of the split, as CATEGORY-INSTANCE (e.g. drawer_cabinet-0: the
+            object-specific setting, evaluated on the one object the policy was trained on).
         max_steps: control-step limit (0 = the task default).
         rrd_dir: write one rerun recording per episode into this folder.
         trace: keep per-step traces in the JSON (large).
@@ -167,7 +178,8 @@ def eval_cmd(
                              "run `afford-studio prepare` or `afford-studio memory build`, or use --affordance gt)")
         print(f"eval: using the affordance memory {memory}")
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
-                       max_steps=max_steps, categories=list(categories) or None)
+                       max_steps=max_steps, categories=list(categories) or None,
+                       objects=[parse_object(o) for o in objects] or None)
     opts = RunOptions(memory=memory, rrd=rrd_dir, keep_trace=trace, render=render)
     t0 = time.perf_counter()
     label = f"{specs[0].task} {variant if controller == 'checkpoint' else controller} {split} {level}"
@@ -179,7 +191,7 @@ def eval_cmd(
                      controller=controller)
     report = {
         "cell": cell,
-        "args": dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes,
+        "args": dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes, objects=list(objects),
                      seed=seed, workers=workers, backend=backend, address=address, affordance=affordance, memory=memory,
                      guidance=src.guidance, controller=controller, max_steps=max_steps),
         "elapsed_s": elapsed,
