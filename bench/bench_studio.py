@@ -25,7 +25,7 @@ def main() -> None:
     from afford_studio.affordance.pipeline import TransferPipeline
     from afford_studio.perception.rgbd import load_scene
     from afford_studio.workspace import prepare_workspace
-    from web_panels.draw import ray_pick
+    from afford_studio.perception.pointcloud import ray_pick
 
     root = Path(args.workspace) if args.workspace else Path(tempfile.mkdtemp(prefix="afford-bench-"))
     ws = prepare_workspace(root)

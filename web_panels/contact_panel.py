@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from afford_studio.perception.pointcloud import ray_pick
 from web_panels import resources
 from web_panels.context import TabContext
-from web_panels.draw import SOURCE_COLOR, TARGET_COLOR, ray_pick
+from web_panels.draw import SOURCE_COLOR, TARGET_COLOR
 from web_panels.memory_panel import PREVIEW_OFFSET
 
 

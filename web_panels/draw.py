@@ -31,22 +31,3 @@ def rotation_wxyz(R: np.ndarray) -> np.ndarray:
 
     x, y, z, w = Rotation.from_matrix(R).as_quat()
     return np.array([w, x, y, z])
-
-
-def ray_pick(points: np.ndarray, origin, direction, max_dist: float = 0.01) -> int | None:
-    """Index of the point nearest the camera among those within ``max_dist`` of the ray, or None."""
-    o = np.asarray(origin, dtype=np.float64)
-    d = np.asarray(direction, dtype=np.float64)
-    d = d / np.linalg.norm(d)
-    rel = points - o
-    t = rel @ d
-    perp = np.linalg.norm(rel - t[:, None] * d, axis=1)
-    ok = (t > 0) & (perp < max_dist)
-    if not ok.any():
-        ok = (t > 0) & (perp < 3 * max_dist)
-        if not ok.any():
-            return None
-    idx = np.nonzero(ok)[0]
-    # the first surface along the ray, then the point of it closest to the ray (grazing views)
-    front = idx[t[idx] < t[idx].min() + 0.02]
-    return int(front[np.argmin(perp[front])])

@@ -208,3 +208,23 @@ def align_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             perp = np.cross(a, [0, 1.0, 0])
         return rotation_about(perp, np.pi)
     return rotation_about(v / s, float(np.arctan2(s, c)))
+
+
+def ray_pick(points: np.ndarray, origin, direction, max_dist: float = 0.01) -> int | None:
+    """Index of the cloud point a click ray hits: the first surface along the ray (points within ``max_dist``
+    of it, widened 3x when none is), then its point closest to the ray; None when the ray misses the cloud."""
+    o = np.asarray(origin, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    rel = points - o
+    t = rel @ d
+    perp = np.linalg.norm(rel - t[:, None] * d, axis=1)
+    ok = (t > 0) & (perp < max_dist)
+    if not ok.any():
+        ok = (t > 0) & (perp < 3 * max_dist)
+        if not ok.any():
+            return None
+    idx = np.nonzero(ok)[0]
+    # the first surface along the ray, then the point of it closest to the ray (grazing views)
+    front = idx[t[idx] < t[idx].min() + 0.02]
+    return int(front[np.argmin(perp[front])])
