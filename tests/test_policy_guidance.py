@@ -43,9 +43,9 @@ class GaussianDenoiser(nn.Module):
     network's are) and independent of the affordance (so moving the contact changes only the guidance).
     """
 
-    def __init__(self, alphas_cumprod: torch.Tensor, m: torch.Tensor, s: float):
+    def __init__(self, alphas_cumprod: torch.Tensor, m: torch.Tensor, s: float, prediction_type: str = "epsilon"):
         super().__init__()
-        self.ab, self.m, self.s = alphas_cumprod, m, s
+        self.ab, self.m, self.s, self.prediction_type = alphas_cumprod, m, s, prediction_type
 
     def film(self, t, cond):
         return [self.ab[t][:, None, None]]
@@ -54,16 +54,17 @@ class GaussianDenoiser(nn.Module):
         ab = film[0] if film is not None else self.ab[torch.as_tensor(t).expand(x.shape[0])][:, None, None]
         sa, v = ab.sqrt(), self.s**2
         x0 = self.m + sa * v / (ab * v + 1 - ab) * (x - sa * self.m)
-        return (x - sa * x0) / (1 - ab).sqrt()
+        return x0 if self.prediction_type == "sample" else (x - sa * x0) / (1 - ab).sqrt()
 
 
-@pytest.fixture(scope="module")
-def setup_gauss(zarr_path):
-    cfg = tiny_config("dp3")
+@pytest.fixture(scope="module", params=["epsilon", "sample"])
+def setup_gauss(zarr_path, request):
+    cfg = tiny_config("dp3", prediction_type=request.param)
     ds = WindowDataset(zarr_path, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.n_points)
     pol = AffordancePolicy(cfg)
     pol.fit_normalizer(ds.arrays)
-    pol.unet = GaussianDenoiser(pol.alphas_cumprod, pol.normalizer.normalize("action", ds.arrays["action"]).mean(0), 0.3)
+    m = pol.normalizer.normalize("action", ds.arrays["action"]).mean(0)
+    pol.unet = GaussianDenoiser(pol.alphas_cumprod, m, 0.3, request.param)
     return pol.eval(), ds.batch(torch.arange(0, 36, 3))  # 12 windows
 
 

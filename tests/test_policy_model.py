@@ -175,3 +175,15 @@ def test_predict_accepts_unbatched_numpy(zarr_path):
     assert torch.equal(r.action, ref.action)
     with pytest.raises(ValueError, match="observation steps"):
         pol.predict({"point_cloud": obs["point_cloud"][:1], "state": obs["state"][:1]}, aff)
+
+
+def test_configs_without_prediction_type_load_as_epsilon():
+    """Checkpoints written before ``prediction_type`` existed were all epsilon-prediction networks."""
+    from afford_studio.policy.config import PolicyConfig, preset
+
+    old = preset("cpu").to_dict()
+    del old["prediction_type"]
+    assert PolicyConfig.from_dict(old).prediction_type == "epsilon"
+    assert preset("cpu").prediction_type == "sample" and preset("paper").prediction_type == "epsilon"
+    with pytest.raises(ValueError, match="prediction_type"):
+        preset("cpu", prediction_type="v_prediction")

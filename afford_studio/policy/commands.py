@@ -22,6 +22,7 @@ def train(
     seed: int | None = None,
     checkpoint_every: int | None = None,
     normalize_affordance: bool | None = None,
+    prediction_type: Literal["epsilon", "sample"] | None = None,
     device: str | None = None,
     threads: int | None = None,
     stop_at: int | None = None,
@@ -42,6 +43,7 @@ def train(
         seed: run seed (weights, batch order, noise).
         checkpoint_every: checkpoint period in optimizer steps.
         normalize_affordance: min-max normalize the affordance (the release fed it raw).
+        prediction_type: what the network predicts: epsilon (the paper) or sample (DP3's default).
         device: cuda or cpu (default: cuda when available).
         threads: torch CPU threads (default: torch's choice).
         stop_at: stop after this many total steps (a planned interruption; rerun to continue).
@@ -58,7 +60,7 @@ def train(
         k: v
         for k, v in dict(
             batch_size=batch_size, n_points=n_points, lr=lr, seed=seed, checkpoint_every=checkpoint_every,
-            normalize_affordance=normalize_affordance,
+            normalize_affordance=normalize_affordance, prediction_type=prediction_type,
         ).items()
         if v is not None
     }

@@ -4,23 +4,23 @@ Two presets of :class:`PolicyConfig` exist (:func:`preset`):
 
 ``paper``  the AffordDP paper table (METHOD.md section 5): 4096 points, horizon 16, 2 observation steps,
            8 action steps, U-Net 512/1024/2048, step embedding 128, kernel 5, 8 groups, batch 128,
-           4000 epochs, 500 train timesteps (squaredcos_cap_v2), 10 DDIM steps, AdamW lr 1e-4 wd 1e-6
+           4000 epochs, epsilon prediction, 500 train timesteps (squaredcos_cap_v2), 10 DDIM steps, AdamW lr 1e-4 wd 1e-6
            betas (0.95, 0.999), cosine schedule with 500 warm-up steps, EMA power 0.75 max 0.9999, no
            gradient clipping (as in the DP3 code the release builds on). ~263 M parameters; GPU only.
 
-``cpu``    sized for one task on 2 shared CPU cores (numbers measured on this machine, AMD EPYC, while
-           other jobs kept the 1-minute load at 7-15):
+``cpu``    sized for one task on 2 shared CPU cores (numbers measured on this machine, AMD EPYC):
            256 points (a prefix of the collector's 512-point FPS clouds, itself FPS; ``n_points=512`` is
            DP3's MetaWorld setting at ~1.7x the training cost), horizon 16, n_obs 2, n_action 8 (the
            paper's layout), U-Net 96/192 (two levels), step embedding 64, kernel 5, 8 groups (3.7 M
            parameters; 64/128/256 has 6.2 M and costs ~1.5x the inference time: 51-61 ms vs 37-40 ms),
-           batch 64, 4000 optimizer steps, lr 1e-3 (10x the paper: the budget is ~50 epochs of 30 demos,
-           not 4000; on a 2-demo set, 300 steps reached noise-MSE 0.54 / 0.26 / 0.09 at lr 1e-4 / 3e-4 /
-           1e-3), 200 warm-up steps, gradient clipping 1.0, checkpoint every 500 steps.
-           Training: ~0.53 s CPU time per step with 1 thread (~35 min for 4000 steps; wall time is 2-3x
-           that under the load above, and 2 threads collapse under such load: use ``--threads 1`` on a
-           shared machine). Batch-1 inference (encoding + 10 DDIM steps): 40-48 ms CPU time, guided
-           1.1-1.2x (see ``bench-policy``). Same diffusion settings as ``paper``.
+           **sample prediction** (DP3's choice; epsilon, the paper's, fitted 5x slower here, see
+           ``PolicyConfig.prediction_type``), batch 64, 2000 optimizer steps, lr 1e-3 (10x the paper: the
+           budget is ~25 epochs of 30 demos, not 4000; on a 2-demo set, 300 steps reached noise-MSE
+           0.54 / 0.26 / 0.09 at lr 1e-4 / 3e-4 / 1e-3), 200 warm-up steps, gradient clipping 1.0,
+           checkpoint every 500 steps.
+           Training: ~0.4 s per step with 1 thread on a quiet machine (~15 min for 2000 steps; 2 threads
+           collapse under load: use ``--threads 1`` on a shared machine). Batch-1 inference (encoding + 10
+           DDIM steps): 40-48 ms CPU time, guided 1.1-1.2x (see ``bench-policy``).
 
 The variant selects which conditions enter the network:
 
@@ -136,6 +136,11 @@ class PolicyConfig:
     inference_steps: int = 10
     beta_schedule: str = "squaredcos_cap_v2"
     clip_sample: bool = True
+    prediction_type: Literal["epsilon", "sample"] = "sample"
+    """What the U-Net predicts: the noise (the paper, Diffusion Policy; the ``paper`` preset) or the clean
+    action sequence (DP3's default; the ``cpu`` preset: on 30 PullDrawer demos, 800 steps reached a 2.0 cm
+    mean open-loop TCP error against 11 cm for epsilon, and epsilon needed 2500 steps for 2.8 cm). Both give
+    the DDIM mean and the a0_hat that guidance differentiates."""
     # ---- normalization
     normalize_affordance: bool = False
     """Release quirk: the affordance went into the network in raw world coordinates (like the point
@@ -148,7 +153,7 @@ class PolicyConfig:
     batch_size: int = 64
     epochs: int | None = None
     """Total epochs; used only when ``max_steps`` is None (the paper counts epochs)."""
-    max_steps: int | None = 4000
+    max_steps: int | None = 2000
     """Total optimizer steps (takes precedence over ``epochs``)."""
     warmup_steps: int = 200
     ema_power: float = 0.75
@@ -214,6 +219,8 @@ class PolicyConfig:
             raise ValueError("step_embed_dim must be even")
         if not 1 <= self.inference_steps <= self.train_timesteps:
             raise ValueError("need 1 <= inference_steps <= train_timesteps")
+        if self.prediction_type not in ("epsilon", "sample"):
+            raise ValueError(f"prediction_type must be 'epsilon' or 'sample', got {self.prediction_type!r}")
 
     # ------------------------------------------------------------------ (de)serialization
     def to_dict(self) -> dict[str, Any]:
@@ -229,6 +236,7 @@ class PolicyConfig:
         if unknown:
             raise ValueError(f"unknown PolicyConfig fields {sorted(unknown)}")
         d = dict(d)
+        d.setdefault("prediction_type", "epsilon")  # checkpoints written before the field existed
         if "down_dims" in d:
             d["down_dims"] = tuple(int(x) for x in d["down_dims"])
         if "betas" in d:
@@ -262,6 +270,7 @@ def preset(name: Literal["cpu", "paper"], variant: Variant = "afforddp", **overr
             warmup_steps=500,
             lr=1e-4,
             grad_clip=None,
+            prediction_type="epsilon",
             checkpoint_every=5000,
         )
     else:

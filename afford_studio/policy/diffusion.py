@@ -32,7 +32,7 @@ def make_scheduler(cfg: PolicyConfig) -> DDIMScheduler:
         clip_sample=cfg.clip_sample,
         set_alpha_to_one=True,
         steps_offset=0,
-        prediction_type="epsilon",
+        prediction_type=cfg.prediction_type,
     )
 
 
@@ -76,10 +76,20 @@ def ddim_steps(scheduler: DDIMScheduler, n_steps: int) -> list[DDIMStep]:
     return steps
 
 
-def predict_x0(sample: torch.Tensor, eps: torch.Tensor, step: DDIMStep, clip: bool) -> torch.Tensor:
-    """a0_hat (B, T, D) from the noisy sample and predicted noise (both (B, T, D))."""
-    x0 = (sample - step.sqrt_1m_ab * eps) / step.sqrt_ab
-    return x0.clamp(-1.0, 1.0) if clip else x0
+def x0_and_eps(sample: torch.Tensor, out: torch.Tensor, step: DDIMStep, prediction_type: str, clip: bool,
+               straight_through: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """(a0_hat, eps), both (B, T, D), from the network output ``out`` as ``DDIMScheduler.step`` derives them:
+    epsilon prediction: eps = out, a0_hat from it; sample prediction: a0_hat = out, eps from the unclipped
+    a0_hat. The clip of a0_hat to [-1, 1] is straight-through (identity gradient) when asked."""
+    if prediction_type == "epsilon":
+        eps = out
+        x0 = (sample - step.sqrt_1m_ab * eps) / step.sqrt_ab
+    else:
+        x0 = out
+        eps = (sample - step.sqrt_ab * x0) / step.sqrt_1m_ab
+    if clip:
+        x0 = x0 + (x0.clamp(-1.0, 1.0) - x0).detach() if straight_through else x0.clamp(-1.0, 1.0)
+    return x0, eps
 
 
 def ddim_mean(x0: torch.Tensor, eps: torch.Tensor, step: DDIMStep, eta: float) -> tuple[torch.Tensor, float]:

@@ -163,22 +163,16 @@ def x0_gradient_autograd(
 
 def network_gradient(
     sample: torch.Tensor,  # (B, T, D) a_k
-    eps_fn,  # callable a_k -> eps (B, T, D), differentiable
-    sqrt_ab: float,
-    sqrt_1m_ab: float,
-    clip: bool,
+    denoise,  # callable a_k -> a0_hat (B, T, D), differentiable (clip straight-through)
     normalizer: LinearNormalizer,
     contact: torch.Tensor,
     cfg: GuidanceConfig,
     base_pose=None,
 ) -> torch.Tensor:
-    """d L_g / d a_k through the noise prediction network (straight-through clip of a0_hat)."""
+    """d L_g / d a_k through the denoising network (``denoise`` maps the noisy sample to a0_hat)."""
     with torch.enable_grad():
         leaf = sample.detach().requires_grad_(True)
-        eps = eps_fn(leaf)
-        a0 = (leaf - sqrt_1m_ab * eps) / sqrt_ab
-        if clip:
-            a0 = a0 + (a0.clamp(-1.0, 1.0) - a0).detach()
+        a0 = denoise(leaf)
         gate = gated_contact_loss(a0, normalizer, contact, cfg, base_pose)
         if not bool(gate.active.any()):
             return torch.zeros_like(sample)

@@ -10,7 +10,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from afford_studio.policy.config import GuidanceConfig, PolicyConfig
-from afford_studio.policy.diffusion import ddim_mean, ddim_steps, make_scheduler, predict_x0
+from afford_studio.policy.diffusion import ddim_mean, ddim_steps, make_scheduler, x0_and_eps
 from afford_studio.policy.encoders import ObservationEncoder
 from afford_studio.policy.guidance import dsg_update, gated_contact_loss, network_gradient, x0_gradient
 from afford_studio.policy.normalizer import LinearNormalizer
@@ -108,7 +108,8 @@ class AffordancePolicy(nn.Module):
 
     # ------------------------------------------------------------------ training
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Epsilon-prediction MSE on a batch of windows (``WindowDataset.batch`` layout, any device)."""
+        """Diffusion MSE on a batch of windows (``WindowDataset.batch`` layout, any device): against the noise
+        (``prediction_type="epsilon"``) or the clean normalized actions (``"sample"``)."""
         dev = self.device
         obs = {k: v.to(dev) for k, v in batch["obs"].items()}
         aff = {k: v.to(dev) for k, v in batch["affordance"].items()}
@@ -121,7 +122,7 @@ class AffordancePolicy(nn.Module):
         ab = self.alphas_cumprod[t][:, None, None]
         noisy = ab.sqrt() * action + (1 - ab).sqrt() * noise
         pred = self.unet(noisy, t, cond)
-        return F.mse_loss(pred, noise)
+        return F.mse_loss(pred, noise if self.cfg.prediction_type == "epsilon" else action)
 
     # ------------------------------------------------------------------ inference
     def _prepare_obs(self, obs: dict, affordance: dict | None) -> tuple[dict, dict | None]:
@@ -198,9 +199,8 @@ class AffordancePolicy(nn.Module):
 
         for i, step in enumerate(self.steps):
             film = [f[i * B : (i + 1) * B] for f in films]
-            eps_fn = lambda a, film=film: self.unet(a, None, None, film=film)  # noqa: E731
-            eps = eps_fn(sample)  # (B, T, 9)
-            x0 = predict_x0(sample, eps, step, cfg.clip_sample)
+            net = lambda a, film=film: self.unet(a, None, None, film=film)  # noqa: E731
+            x0, eps = x0_and_eps(sample, net(sample), step, cfg.prediction_type, cfg.clip_sample)  # (B, T, 9) each
             mu, std = ddim_mean(x0, eps, step, eta)
             grad = None
             gate = None
@@ -211,10 +211,9 @@ class AffordancePolicy(nn.Module):
                     want = guidance.grad_through == "x0"
                     grad, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=want)
                     if guidance.grad_through == "network" and bool(gate.active.any()):
-                        grad = network_gradient(
-                            sample, eps_fn, step.sqrt_ab, step.sqrt_1m_ab,
-                            cfg.clip_sample, self.normalizer, contact, guidance, base_pose,
-                        )
+                        denoise = lambda a, net=net, step=step: x0_and_eps(  # noqa: E731
+                            a, net(a), step, cfg.prediction_type, cfg.clip_sample, straight_through=True)[0]
+                        grad = network_gradient(sample, denoise, self.normalizer, contact, guidance, base_pose)
                 elif return_trace and contact is not None:
                     _, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=False)
                 if grad is not None:
