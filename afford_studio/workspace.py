@@ -55,6 +55,15 @@ def build_render_memory(memory_dir: Path, tasks=TASKS, split: str = "seen_instan
     return len(mem)
 
 
+def _stale_copy(src: Path, dst: Path) -> bool:
+    """Whether ``dst`` is an unchanged copy of an older shipped checkpoint (its policy.json differs from the
+    shipped one and nothing but the shipped files is in it), so a new release may replace it."""
+    a, b = src / "policy.json", dst / "policy.json"
+    if not (a.is_file() and b.is_file()) or a.read_bytes() == b.read_bytes():
+        return False
+    return {p.name for p in dst.iterdir()} <= {p.name for p in src.iterdir()} | {"policy.json", "policy.safetensors", "loss.png"}
+
+
 def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True) -> Workspace:
     """Create (idempotently) the demo memory, a demo scene of an unseen object, and the checkpoints."""
     from afford_studio.assets.splits import task_splits
@@ -72,10 +81,12 @@ def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True) -> 
     for task in TASKS:
         dst = ws.checkpoints_dir / task
         src = SHIPPED_CHECKPOINTS / task
-        if not dst.exists() and src.is_dir():
+        if src.is_dir() and (not dst.exists() or _stale_copy(src, dst)):
             tmp = dst.with_name(f".{task}.tmp")
             shutil.rmtree(tmp, ignore_errors=True)
             shutil.copytree(src, tmp)
+            if dst.exists():  # an older shipped copy: the new one replaces it whole
+                shutil.rmtree(dst)
             tmp.rename(dst)
         if dst.is_dir():
             ws.checkpoints[task] = dst
