@@ -30,6 +30,8 @@ def test_suite_runs_found_cells_and_writes_tables(ckpt_root, tmp_path, capsys):
     from afford_studio.cli import main
 
     out = tmp_path / "suite"
+    # a DP3 run folder whose training has not written a policy yet does not count as a checkpoint
+    (ckpt_root / "unified" / "OpenDoor" / "dp3" / "checkpoints").mkdir(parents=True, exist_ok=True)
     args = ["eval-suite", "--checkpoints", str(ckpt_root), "--out", str(out), "--tables", "unified", "ablation",
             "--tasks", "OpenDoor", "--episodes", "2", "--affordance", "gt", "--max-steps", "4", "--render", "off",
             "--backend", "serial", "--no-progress"]

@@ -241,10 +241,17 @@ def suite_cells(tables: tuple[str, ...], tasks: tuple[str, ...], unified_level: 
 
 def _find_checkpoint(pattern: str, root: str, c: SuiteCell) -> str | None:
     names = [c.network] + (["contact_traj"] if c.network == "afforddp" else ["afforddp"] if c.network == "contact_traj" else [])
+    from afford_studio.policy.checkpoint import CheckpointError, resolve_weights
+
     for net in names:
         p = pattern.format(root=root, setting=c.setting, task=c.task, variant=net)
-        if Path(p).exists():
-            return p
+        if not Path(p).exists():
+            continue
+        try:  # a run folder whose training has not written a policy yet is not a checkpoint
+            resolve_weights(Path(p))
+        except (CheckpointError, ValueError, OSError):
+            continue
+        return p
     return None
 
 
@@ -311,7 +318,9 @@ def eval_suite(
     done: dict[str, dict] = {}
     if resume and json_path.is_file():
         old = json.loads(json_path.read_text())
-        done = {c["id"]: c for c in old.get("cells", []) if not c.get("skipped")}
+        # cells whose every episode crashed (e.g. a checkpoint that vanished) are run again
+        done = {c["id"]: c for c in old.get("cells", [])
+                if not c.get("skipped") and c.get("rate", {}).get("errors", 0) < max(1, c.get("rate", {}).get("n", 0))}
     cells_out: list[dict] = []
     cache: dict[tuple, list] = {}  # (checkpoint, guidance, spec tuple) -> results (ablation "+ guidance" reuse)
     plan = suite_cells(tuple(tables), tuple(tasks), unified_level)
