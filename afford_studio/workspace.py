@@ -56,8 +56,10 @@ def build_render_memory(memory_dir: Path, tasks=TASKS, split: str = "seen_instan
 
 
 def _stale_copy(src: Path, dst: Path) -> bool:
-    """Whether ``dst`` is an unchanged copy of an older shipped checkpoint (its policy.json differs from the
-    shipped one and nothing but the shipped files is in it), so a new release may replace it."""
+    """Whether ``dst`` looks like a copy an older ``prepare`` made of a previous shipped checkpoint: its
+    policy.json differs from the shipped one and it holds only the shipped file names (a training run has
+    checkpoints/, latest.json, ...), so the new release may replace it. Contents are not compared: a copy
+    edited in place under the same names is replaced too."""
     a, b = src / "policy.json", dst / "policy.json"
     if not (a.is_file() and b.is_file()) or a.read_bytes() == b.read_bytes():
         return False

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 import warnings
 
 import numpy as np
@@ -156,19 +155,29 @@ def test_corrupt_entries_are_skipped_with_a_warning_naming_them(tmp_path):
     assert "e000" in m3 and "e003" in m3
 
 
-def test_loading_100_entries_is_fast(tmp_path):
+def test_loading_100_entries_reads_no_scene_and_embeds_nothing(tmp_path):
+    """Opening a memory and its retrieval features comes from the index and the feature cache: no entry's
+    scene is read and the encoder is not run (the speed of this is measured by the benchmarks)."""
     mem = AffordanceMemory(tmp_path / "m")
     enc = FakeEncoder()
     with mem.batch():
         for i in range(100):
             add(mem, i, encoder=enc)
-    mem.features(enc)  # writes the consolidated cache
-    t = time.perf_counter()
+    ents0, Z0 = mem.features(enc, "OpenDoor")  # writes the consolidated cache
+
+    class CountingEncoder(FakeEncoder):
+        calls = 0
+
+        def embed(self, crops):
+            CountingEncoder.calls += 1
+            return super().embed(crops)
+
     m2 = AffordanceMemory(tmp_path / "m")
-    ents, Z = m2.features(enc, "OpenDoor")
-    dt = time.perf_counter() - t
+    ents, Z = m2.features(CountingEncoder(), "OpenDoor")
     assert len(m2) == 100 and Z.shape == (100, 8)
-    assert dt < 0.5, f"loading 100 entries + features took {dt:.3f} s"
+    np.testing.assert_array_equal(Z, Z0)
+    assert CountingEncoder.calls == 0
+    assert all(e._scene is None for e in ents)  # scenes stay on disk until asked for
 
 
 def test_entries_dir_never_shows_partial_entries(tmp_path, monkeypatch):

@@ -13,14 +13,6 @@ from afford_studio.policy.synthetic import write_synthetic_zarr
 from afford_studio.policy.unet import ConditionalUnet1D, TemporalConv
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)  # 2 shared cores: avoid OpenMP oversubscription
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def zarr_path(tmp_path_factory):
     return write_synthetic_zarr(tmp_path_factory.mktemp("pol") / "syn.zarr", n_episodes=2, n_points=64, seed=0)

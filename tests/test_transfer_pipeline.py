@@ -4,7 +4,6 @@ object segmenter finds the object without a mask."""
 
 from __future__ import annotations
 
-import time
 import warnings
 
 import numpy as np
@@ -87,13 +86,11 @@ def test_pipeline_transfers_contact_and_trajectory(scenes, result):
 def test_manual_override_recomputes_dynamic_part(scenes, pipeline, result):
     ts = scenes[("cabinet", 1, 7)]
     res = result
-    t = time.perf_counter()
     o = pipeline.override(res, contact=ts.contact)
-    dt = time.perf_counter() - t
     np.testing.assert_allclose(o.tau[0], ts.contact, atol=1e-9)
     assert o.overridden and o.static is None
     assert set(o.timings) >= {"parts", "icp", "trajectory"} and "embed" not in o.timings
-    assert dt < 2.0  # the 0.3 s target is measured in bench/bench_transfer.py, not asserted under test load
+    # (its 0.3 s latency target is measured by bench/bench_transfer.py, not asserted here)
     # a pixel works too, and a different source re-matches against the cached target features
     u, v = np.round(ts.scene.world_to_pixel(ts.contact)).astype(int)
     o2 = pipeline.override(res, pixel=(u, v))

@@ -57,10 +57,9 @@ class GeometricPartSegmenter:
 
     def __call__(self, scene: RGBDScene, object_mask: np.ndarray, prompt: np.ndarray,
                  handles: list[Handle] | None = None, cloud: tuple[np.ndarray, np.ndarray] | None = None,
-                 grad: np.ndarray | None = None, grad_thresh: float | None = None, **_) -> PartSegmentation:
+                 grad: np.ndarray | None = None, **_) -> PartSegmentation:
         """``handles``: detected handles of the object (else detected here); ``cloud``: the object's
-        (world points, pixel indices) if already computed; ``grad_thresh``: stop the panel walks at image
-        edges stronger than this too (overrides the segmenter's setting; None = its own)."""
+        (world points, pixel indices) if already computed."""
         prompt = np.asarray(prompt, dtype=np.float64)
         m = object_mask.astype(bool)
         if cloud is not None:
@@ -79,9 +78,8 @@ class GeometricPartSegmenter:
                 h = handles[k]
         if h is None or h.plane is None:
             return self._region(scene, m, world, pix, prompt)
-        gt = self.grad_thresh if grad_thresh is None else grad_thresh
         ext, why, base = panel_extents(scene, m, h, handles, prompt, plane_tol=self.plane_tol,
-                                       max_extent=self.max_extent, grad=grad, grad_thresh=gt)
+                                       max_extent=self.max_extent, grad=grad, grad_thresh=self.grad_thresh)
         pl = h.plane
         a = h.axis
         b = np.cross(pl.n, a)

@@ -149,7 +149,6 @@ class TransferPipeline:
         self.icp_inits = tuple(icp_inits)
         self.source_rule = source_rule
         self.vote_k = vote_k
-        self.source_edge_thresh = None  # e.g. 1.0: drawer sources' panel walks also stop at image edges
         self._views = _LRU(cache_size)  # entry id -> DenseView of the source crop
         self._parts = _LRU(cache_size)  # entry id -> PartSegmentation of the source part
 
@@ -159,15 +158,9 @@ class TransferPipeline:
 
     def source_part(self, e: MemoryEntry) -> PartSegmentation:
         def make():
-            from afford_studio.affordance.dynamic import fit_circle_3d
-
             sc = e.scene
             hs = detect_handles(sc.point_cloud(e.mask), sc.cam_to_world[:3, 3])
-            # a source that slides (drawer) has a plain front: its panel also ends at image edges (the gap
-            # lines between drawers and doors); door panels keep depth-only walks (windows draw inner edges)
-            linear = fit_circle_3d(e.trajectory) is None
-            return self.part_segmenter(sc, e.mask, e.contact, handles=hs,
-                                       grad_thresh=self.source_edge_thresh if linear else None)
+            return self.part_segmenter(sc, e.mask, e.contact, handles=hs)
 
         return self._parts.get_or((e.id, e.created), make)
 

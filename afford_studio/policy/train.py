@@ -145,7 +145,8 @@ def plot_losses(path: Path, losses: list[float], title: str = "") -> None:
 @torch.no_grad()
 def evaluate_loss(policy: AffordancePolicy, dataset: WindowDataset, repeats: int = 4, seed: int = 0,
                   batch_size: int = 256) -> float:
-    """Mean diffusion MSE (noise or sample target, per the config) over every window of ``dataset`` with fixed draws (eval mode).
+    """Mean diffusion MSE (noise or sample target, per the config) over every window of ``dataset`` with
+    fixed draws (eval mode).
 
     The draws (noise, timesteps) depend only on ``seed``, so two models can be compared on equal terms.
     """
