@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 import zarr
 
-from afford_studio.data.dataset import AffordDataset, SequenceSampler, create_indices
+from afford_studio.data.dataset import WindowDataset, select_episodes, split_episodes, window_indices
 from afford_studio.data.replay import Episode, ReplayWriter, episode_infos, load_episode_scene
 
 N = 32
@@ -91,44 +92,48 @@ def _reference_windows(ends, L, pb, pa):
     return out
 
 
-@pytest.mark.parametrize("L,pb,pa", [(4, 1, 3), (16, 1, 7), (2, 0, 0), (6, 5, 5)])
-def test_sampler_pads_like_sequence_sampler(L, pb, pa):
+@pytest.mark.parametrize("L,pb,pa", [(4, 1, 3), (16, 1, 7), (2, 0, 0), (6, 5, 5), (4, 9, 9)])
+def test_windows_pad_like_sequence_sampler(L, pb, pa):
     ends = np.array([5, 12, 13, 30])
-    x = np.arange(30)[:, None].astype(np.float32)
-    s = SequenceSampler({"x": x}, ends, L, pb, pa)
     ref = _reference_windows(ends.tolist(), L, min(pb, L - 1), min(pa, L - 1))
-    got = [s.sample_sequence(i)["x"][:, 0].astype(int).tolist() for i in range(len(s))]
-    assert got == ref
-    idx = create_indices(ends, L, pb, pa)
-    assert idx.shape == (len(ref), 4)
+    assert window_indices(ends, L, pb, pa).tolist() == ref
 
 
-def test_dataset_windows(tmp_path):
+def test_dataset_windows_and_episode_subsets(tmp_path):
     path = tmp_path / "d.zarr"
     rng = np.random.default_rng(2)
     w = ReplayWriter(path, n_points=N)
-    for i, T in enumerate([10, 6]):
+    for i, T in enumerate([10, 6, 7]):
         w.append(_episode(i, T, rng))
-    ds = AffordDataset(path, horizon=4, n_obs_steps=2, n_action_steps=3)
-    # windows per episode: T - horizon + pad_before + pad_after + 1
-    assert len(ds) == (10 - 4 + 1 + 2 + 1) + (6 - 4 + 1 + 2 + 1)
+    ds = WindowDataset(path, horizon=4, n_obs=2, n_action=3)
+    per_ep = [T - 4 + 1 + 1 + 2 for T in (10, 6, 7)]  # T - horizon + 1 + pad_before + pad_after
+    assert len(ds) == sum(per_ep) and ds.n_episodes == 3
     first = ds[0]
     assert first["obs"]["point_cloud"].shape == (2, N, 3) and first["obs"]["state"].shape == (2, 16)
-    assert first["action"].shape == (4, 9) and first["contact"].shape == (3,) and first["trajectory"].shape == (8, 3)
+    assert first["action"].shape == (4, 9)
+    assert first["affordance"]["contact"].shape == (3,) and first["affordance"]["trajectory"].shape == (8, 3)
     assert first["action"][:, 0].tolist() == [0, 0, 1, 2]  # padded with the first step
-    last = ds[len(ds) - 1]
-    assert last["action"][:, 0].tolist() == [104, 105, 105, 105]  # padded with the last step of episode 1
-    assert np.allclose(last["contact"], [1, 1.5, 0.3])
-    val = AffordDataset(path, horizon=4, n_obs_steps=2, n_action_steps=3, val_ratio=0.5, validation=True)
-    trn = AffordDataset(path, horizon=4, n_obs_steps=2, n_action_steps=3, val_ratio=0.5)
-    assert len(val) + len(trn) == len(ds) and len(val) > 0
-    assert len(trn.get_validation_dataset()) == len(val)
-    sub = AffordDataset(path, horizon=4, episode_filter=lambda info: info["seed"] == 1)
-    assert len(sub) == 6 - 4 + 1 + 1 + 3  # default pads: n_obs 2 -> 1 before; n_action 8 -> capped at horizon-1 = 3
-    st = ds.stats()
-    assert st["action"]["max"][0] == 105
-    t = AffordDataset(path, horizon=4, as_torch=True)[3]
-    assert tuple(t["action"].shape) == (4, 9)
+    assert first["obs"]["state"][:, 0].tolist() == [0, 0]
+    last_of_1 = ds[per_ep[0] + per_ep[1] - 1]
+    assert last_of_1["action"][:, 0].tolist() == [104, 105, 105, 105]  # padded with the last step of episode 1
+    assert np.allclose(last_of_1["affordance"]["contact"], [1, 1.5, 0.3])
+    b = ds.batch(torch.arange(5))
+    assert b["obs"]["point_cloud"].shape == (5, 2, N, 3) and b["action"].shape == (5, 4, 9)
+
+    train, val = split_episodes(3, val_ratio=0.34, seed=0)
+    assert sorted(train + val) == [0, 1, 2] and len(val) == 1
+    assert split_episodes(3, 0.34, seed=0) == (train, val)  # seeded
+    assert split_episodes(1, 0.9) == ([0], [])  # never holds out the only episode
+    t_ds, v_ds = WindowDataset(path, 4, 2, 3, episodes=train), WindowDataset(path, 4, 2, 3, episodes=val)
+    assert len(t_ds) + len(v_ds) == len(ds)
+    assert v_ds[0]["action"][0, 0] == 100 * val[0]  # the held-out episode's own frames
+
+    sub = select_episodes(path, lambda info: info["object_id"] == "drawer_cabinet-1")
+    assert sub == [1]
+    one = WindowDataset(path, 4, 2, 3, episodes=sub)
+    assert len(one) == per_ep[1] and float(one.arrays["action"][:, 0].min()) == 100
+    with pytest.raises(ValueError, match=r"d\.zarr: episodes \[7\] not among its 3 committed episodes"):
+        WindowDataset(path, 4, 2, 3, episodes=[0, 7])
 
 
 @pytest.mark.render
@@ -159,7 +164,7 @@ def test_collect_resumes_without_duplicates(tmp_path, render_ok):
     assert np.all(np.linalg.norm(tau[:, -1] - tau[:, 0], axis=1) > 0.15)  # the drawer came out >= 15 cm
     sc = load_episode_scene(out, 0)
     assert sc.mask.max() == 255 and sc.meta["split"] == "seen_instance"
-    ds = AffordDataset(out, horizon=16, n_obs_steps=2, n_action_steps=8)
+    ds = WindowDataset(out, horizon=16, n_obs=2, n_action=8)
     assert len(ds) > 0 and ds[0]["obs"]["point_cloud"].shape == (2, 64, 3)
 
 

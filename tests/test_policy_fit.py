@@ -30,7 +30,7 @@ class _Replay:
 
 
 def test_open_loop_fit_zero_for_replay_and_grows_with_offset(tmp_path):
-    from afford_studio.policy.dataset import WindowDataset
+    from afford_studio.data.dataset import WindowDataset
 
     path = write_synthetic_zarr(tmp_path / "d.zarr", n_episodes=1, n_points=32, seed=3)
     cfg = tiny_config(n_points=32)

@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from afford_studio.policy.config import GuidanceConfig, tiny_config
-from afford_studio.policy.dataset import WindowDataset
+from afford_studio.data.dataset import WindowDataset
 from afford_studio.policy.guidance import dsg_update
 from afford_studio.policy.policy import AffordancePolicy
 from afford_studio.policy.synthetic import write_synthetic_zarr

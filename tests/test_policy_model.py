@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from afford_studio.policy.config import VARIANTS, GuidanceConfig, PolicyConfig, preset, tiny_config
-from afford_studio.policy.dataset import WindowDataset
+from afford_studio.data.dataset import WindowDataset
 from afford_studio.policy.encoders import ObservationEncoder
 from afford_studio.policy.policy import AffordancePolicy
 from afford_studio.policy.synthetic import write_synthetic_zarr

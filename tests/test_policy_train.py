@@ -10,7 +10,7 @@ import torch
 
 from afford_studio.policy.checkpoint import CheckpointError, load_policy, read_safetensors
 from afford_studio.policy.config import tiny_config
-from afford_studio.policy.dataset import WindowDataset
+from afford_studio.data.dataset import WindowDataset
 from afford_studio.policy.policy import AffordancePolicy
 from afford_studio.policy.synthetic import write_synthetic_zarr
 from afford_studio.policy.train import _Trainer, train_policy

@@ -1,8 +1,9 @@
 """The policy layer: AffordDP's affordance-conditioned point-cloud diffusion policy (and its ablations).
 
 Public API: ``PolicyConfig``/``GuidanceConfig``/``preset`` (config), ``AffordancePolicy``/``PredictResult``/
-``SampleTrace`` (policy), ``WindowDataset`` (dataset), ``train_policy`` (train), ``load_policy``/
-``CheckpointError`` (checkpoint). Submodules are imported lazily so ``import afford_studio.policy`` is cheap.
+``SampleTrace`` (policy), ``train_policy`` (train), ``load_policy``/``CheckpointError`` (checkpoint); the
+training windows are ``afford_studio.data.dataset.WindowDataset``. Submodules are imported lazily so
+``import afford_studio.policy`` is cheap.
 
 Typical use::
 
@@ -28,7 +29,6 @@ _EXPORTS = {
     "AffordancePolicy": "policy",
     "PredictResult": "policy",
     "SampleTrace": "policy",
-    "WindowDataset": "dataset",
     "train_policy": "train",
     "TrainResult": "train",
     "evaluate_loss": "train",

@@ -25,7 +25,7 @@ class FitReport:
 
 def open_loop_fit(policy, data: str, windows: int = 40, seed: int = 0) -> FitReport:
     """Sample ``windows`` random windows of ``data`` (a collector zarr) and score the policy's chunks on them."""
-    from afford_studio.policy.dataset import WindowDataset
+    from afford_studio.data.dataset import WindowDataset
     from afford_studio.robot.panda import Panda
 
     cfg = policy.cfg

@@ -37,7 +37,7 @@ from afford_studio.policy.checkpoint import (
     read_torch,
 )
 from afford_studio.policy.config import PolicyConfig
-from afford_studio.policy.dataset import WindowDataset
+from afford_studio.data.dataset import WindowDataset
 from afford_studio.policy.policy import AffordancePolicy
 
 # Fields that may change between an interrupted run and its resumption (bookkeeping, not results;
