@@ -58,3 +58,8 @@ def test_suite_runs_found_cells_and_writes_tables(ckpt_root, tmp_path, capsys):
     capsys.readouterr()
     main(args)
     assert capsys.readouterr().out.count("already done") == 9
+    # a later call for one table keeps the other table's finished cells in suite.json and suite.md
+    main(args[:6] + ["unified"] + args[8:])
+    rep2 = json.loads((out / "suite.json").read_text())
+    assert {c["id"] for c in rep2["cells"] if not c.get("skipped")} == {c["id"] for c in ran}
+    assert "## Ablation" in (out / "suite.md").read_text()

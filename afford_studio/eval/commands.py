@@ -368,9 +368,12 @@ def eval_suite(
         cell.update(id=cid, elapsed_s=time.perf_counter() - t0, episodes=[r.to_dict() for r in results])
         cells_out.append(cell)
         print(f"[suite] {cid}: {rate.fmt()}  (paper {cell['paper']})")
-        _write_json(str(json_path), {"cells": cells_out + [d for k, d in done.items() if k not in {x['id'] for x in cells_out}]})
-    md = suite_markdown(cells_out)
-    report = {"cells": cells_out, "elapsed_s": time.perf_counter() - t_suite,
+        _write_json(str(json_path), {"cells": cells_out + _kept(done, cells_out)})
+    # finished cells of tables outside this call's plan stay in the report (a later --tables unified run
+    # must not drop the object-specific table measured before it)
+    all_cells = cells_out + _kept(done, cells_out)
+    md = suite_markdown(all_cells)
+    report = {"cells": all_cells, "elapsed_s": time.perf_counter() - t_suite,
               "args": dict(checkpoints=checkpoints, episodes=episodes, tables=list(tables), tasks=list(tasks), pattern=pattern,
                            memory=memory, affordance=affordance, unified_level=unified_level, seed=seed)}
     if not dry_run:
@@ -379,6 +382,12 @@ def eval_suite(
         print(md)
         print(f"wrote {json_path} and {md_path}")
     return report
+
+
+def _kept(done: dict[str, dict], cells: list[dict]) -> list[dict]:
+    """Finished cells of an earlier run that this run did not produce again."""
+    ids = {c["id"] for c in cells}
+    return [d for k, d in done.items() if k not in ids]
 
 
 # ---------------------------------------------------------------------------------------------- replay
