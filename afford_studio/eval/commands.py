@@ -308,7 +308,7 @@ def eval_suite(
         progress: progress bars.
     """
     from afford_studio.assets.splits import task_splits
-    from afford_studio.eval.episode import RunOptions
+    from afford_studio.eval.episode import EpisodeResult, RunOptions
     from afford_studio.eval.runner import make_specs, run_episodes
     from afford_studio.eval.tables import make_cell, rate_of, suite_markdown
 
@@ -322,7 +322,13 @@ def eval_suite(
         done = {c["id"]: c for c in old.get("cells", [])
                 if not c.get("skipped") and c.get("rate", {}).get("errors", 0) < max(1, c.get("rate", {}).get("n", 0))}
     cells_out: list[dict] = []
-    cache: dict[tuple, list] = {}  # (checkpoint, guidance, spec tuple) -> results (ablation "+ guidance" reuse)
+    # (checkpoint, guidance, spec tuple) -> results: the ablation's "+ guidance" row is the AffordDP cell,
+    # also when that cell was finished by an earlier call
+    cache: dict[tuple, list] = {}
+    for d in done.values():
+        eps = [EpisodeResult.from_dict(e) for e in d.get("episodes", [])]
+        if eps and d.get("checkpoint"):
+            cache[(d["checkpoint"], d.get("guidance"), tuple(e.spec for e in eps))] = eps
     plan = suite_cells(tuple(tables), tuple(tasks), unified_level)
     t_suite = time.perf_counter()
     for c in plan:
@@ -343,10 +349,6 @@ def eval_suite(
         if dry_run:
             print(f"[suite] {cid}: {ckpt} memory={mem if uses_aff else '-'}")
             continue
-        if cid in done:
-            cells_out.append(done[cid])
-            print(f"[suite] {cid}: already done ({done[cid]['rate']['successes']}/{done[cid]['rate']['n']})")
-            continue
         objects = None
         if c.table == "object_specific":  # trained and evaluated on one object
             ents = task_splits(c.task, "seen_instance")
@@ -355,6 +357,10 @@ def eval_suite(
         specs = make_specs(c.task, c.split, c.level, episodes, seed=seed, affordance=aff, max_steps=max_steps, objects=objects)
         src = resolve_source("checkpoint", ckpt, c.variant, "default")
         key = (ckpt, src.guidance, tuple(specs))
+        if cid in done:
+            cells_out.append(done[cid])
+            print(f"[suite] {cid}: already done ({done[cid]['rate']['successes']}/{done[cid]['rate']['n']})")
+            continue
         t0 = time.perf_counter()
         if key in cache:
             results = cache[key]
