@@ -57,13 +57,18 @@ def build_render_memory(memory_dir: Path, tasks=TASKS, split: str = "seen_instan
 
 def _stale_copy(src: Path, dst: Path) -> bool:
     """Whether ``dst`` looks like a copy an older ``prepare`` made of a previous shipped checkpoint: its
-    policy.json differs from the shipped one and it holds only the shipped file names (a training run has
-    checkpoints/, latest.json, ...), so the new release may replace it. Contents are not compared: a copy
-    edited in place under the same names is replaced too."""
-    a, b = src / "policy.json", dst / "policy.json"
-    if not (a.is_file() and b.is_file()) or a.read_bytes() == b.read_bytes():
+    policy.json or weights differ from the shipped ones and it holds only the shipped file names (a training
+    run has checkpoints/, latest.json, ...), so the new release may replace it. A copy edited in place under
+    the same names is replaced too."""
+    if not all((d / "policy.json").is_file() for d in (src, dst)):
+        return False
+    if all(_same_bytes(src / n, dst / n) for n in ("policy.json", "policy.safetensors")):
         return False
     return {p.name for p in dst.iterdir()} <= {p.name for p in src.iterdir()} | {"policy.json", "policy.safetensors", "loss.png"}
+
+
+def _same_bytes(a: Path, b: Path) -> bool:
+    return a.is_file() == b.is_file() and (not a.is_file() or (a.stat().st_size == b.stat().st_size and a.read_bytes() == b.read_bytes()))
 
 
 def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True) -> Workspace:
