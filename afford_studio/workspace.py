@@ -68,7 +68,10 @@ def _stale_copy(src: Path, dst: Path) -> bool:
 
 
 def _same_bytes(a: Path, b: Path) -> bool:
-    return a.is_file() == b.is_file() and (not a.is_file() or (a.stat().st_size == b.stat().st_size and a.read_bytes() == b.read_bytes()))
+    """Both files absent, or both present with equal contents."""
+    if not (a.is_file() and b.is_file()):
+        return a.is_file() == b.is_file()
+    return a.stat().st_size == b.stat().st_size and a.read_bytes() == b.read_bytes()
 
 
 def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True) -> Workspace:

@@ -65,13 +65,12 @@ def test_suite_runs_found_cells_and_writes_tables(ckpt_root, tmp_path, capsys):
     assert "## Ablation" in (out / "suite.md").read_text()
     # the unified table alone first, the ablation later: its "+ guidance" row still reuses those episodes
     out2 = tmp_path / "suite2"
-    args2 = [out2 if a == str(out) else a for a in args]
-    args2 = [str(a) for a in args2]
+    args2 = [str(out2) if a == str(out) else a for a in args]
     main(args2[:6] + ["unified"] + args2[8:])
     capsys.readouterr()
     main(args2[:6] + ["ablation"] + args2[8:])
     printed = capsys.readouterr().out
     cells2 = {c["id"]: c for c in json.loads((out2 / "suite.json").read_text())["cells"]}
-    for s in ("seen_instance", "unseen_instance", "unseen_category"):
+    for s in ("seen_instance", "unseen_instance", "unseen_category"):  # records hold wall times: equal = reused
         assert cells2[f"ablation/OpenDoor/afforddp/{s}/easy"]["episodes"] == cells2[f"unified/OpenDoor/afforddp/{s}/easy"]["episodes"]
     assert len({c for c in cells2 if not cells2[c].get("skipped")}) == 9 and "already done" not in printed

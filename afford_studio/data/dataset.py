@@ -118,7 +118,6 @@ class WindowDataset(Dataset):
 
         self.path = path
         self.horizon, self.n_obs, self.n_action = horizon, n_obs, n_action
-        self.episodes = episodes
         self.episode_ends = ends
         self.arrays = {k: torch.from_numpy(a) for k, a in arrays.items()}
         self.index = torch.from_numpy(window_indices(ends, horizon, n_obs - 1, n_action - 1))  # (W, horizon)

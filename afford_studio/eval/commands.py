@@ -349,6 +349,10 @@ def eval_suite(
         if dry_run:
             print(f"[suite] {cid}: {ckpt} memory={mem if uses_aff else '-'}")
             continue
+        if cid in done:
+            cells_out.append(done[cid])
+            print(f"[suite] {cid}: already done ({done[cid]['rate']['successes']}/{done[cid]['rate']['n']})")
+            continue
         objects = None
         if c.table == "object_specific":  # trained and evaluated on one object
             ents = task_splits(c.task, "seen_instance")
@@ -357,10 +361,6 @@ def eval_suite(
         specs = make_specs(c.task, c.split, c.level, episodes, seed=seed, affordance=aff, max_steps=max_steps, objects=objects)
         src = resolve_source("checkpoint", ckpt, c.variant, "default")
         key = (ckpt, src.guidance, tuple(specs))
-        if cid in done:
-            cells_out.append(done[cid])
-            print(f"[suite] {cid}: already done ({done[cid]['rate']['successes']}/{done[cid]['rate']['n']})")
-            continue
         t0 = time.perf_counter()
         if key in cache:
             results = cache[key]
