@@ -22,8 +22,6 @@ No pickles: only safetensors, JSON, and the weights-only torch format for the op
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +29,8 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
+from afford_studio.io import atomic_write_bytes, atomic_write_with
+from afford_studio.io import atomic_write_json as _io_write_json
 from afford_studio.policy.config import PolicyConfig
 from afford_studio.policy.policy import AffordancePolicy
 
@@ -42,51 +42,20 @@ class CheckpointError(RuntimeError):
 
 
 # ---------------------------------------------------------------------- atomic writes
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+# One home: afford_studio.io (atomic_write_bytes is re-exported from here for older callers).
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
-
-
-def _tmp_path(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    _io_write_json(path, obj, indent=2, sort_keys=True)
 
 
 def atomic_save_safetensors(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None) -> None:
-    path = Path(path)
-    tmp = _tmp_path(path)
-    try:
-        save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp), metadata=metadata)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    data = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
+    atomic_write_with(path, lambda tmp: save_file(data, str(tmp), metadata=metadata))
 
 
 def atomic_torch_save(path: Path, obj: Any) -> None:
-    path = Path(path)
-    tmp = _tmp_path(path)
-    try:
-        torch.save(obj, str(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write_with(path, lambda tmp: torch.save(obj, str(tmp)))
 
 
 # ---------------------------------------------------------------------- reading
