@@ -1,34 +1,64 @@
 """RGB-D scene folders: load, validate, save, back-project.
 
-A scene folder holds ``color.png`` (8-bit RGB), ``depth.png`` (16-bit, millimetres by default),
-``camera.json`` (``K`` 3x3, ``cam_to_world`` 4x4 in the OpenCV convention x right / y down / z forward,
-``width``, ``height``, ``depth_scale`` = depth units per metre) and optionally ``mask.png`` (8-bit object
-mask, 0 = background) and ``meta.json`` (free-form: task, category, seed, robot joints ...). This is what
-RealSense-style capture tools already write. Every problem is reported as a ``SceneFileError`` naming the
-file and what is wrong.
+A scene folder holds ``color.png`` (8-bit RGB), ``depth.png`` (16-bit, millimetres by default), the camera
+and optionally ``mask.png`` (8-bit object mask, 0 = background) and ``meta.json`` (a JSON object: task,
+category, seed, robot joints ...). The camera is read from the first of:
+
+* ``camera.json`` (native): ``K`` 3x3 row-major, ``cam_to_world`` 4x4 in the OpenCV convention (x right /
+  y down / z forward), ``width``, ``height``, ``depth_scale`` = depth units per metre (default 1000);
+* ``camera.json`` / ``intrinsic.json`` / ``camera_intrinsic.json`` in Open3D's format
+  (``write_pinhole_camera_intrinsic``: ``intrinsic_matrix`` 9 numbers **column-major**, ``width``,
+  ``height``; or ``PinholeCameraParameters`` with ``intrinsic`` and a world-to-camera ``extrinsic``);
+* ``intrinsics.json`` as RealSense tools dump it (``fx, fy, ppx, ppy, width, height``, ``depth_scale`` in
+  **metres per unit**, RealSense's convention, default 0.001).
+
+Without a pose (Open3D intrinsics, RealSense) ``cam_to_world`` is the identity, with a ``SceneWarning``.
+:func:`save_scene` writes the native ``camera.json`` and an Open3D-readable ``intrinsic.json``.
+
+Validation (every problem is a ``SceneFileError`` naming the file and what is wrong, raised before any
+pixel is decoded where possible): numbers are JSON numbers (not strings or booleans), finite; width and
+height positive integers matching the images; K is upper triangular with last row [0, 0, 1], positive
+focal lengths within a sane field of view for the image size (see :data:`FX_RANGE`), negligible skew and
+the principal point inside the image; ``cam_to_world`` is rigid; ``depth_scale`` within
+:data:`DEPTH_SCALE_RANGE`; images are at most :data:`afford_studio.errors.MAX_IMAGE_PIXELS` pixels
+(read from the PNG header before decoding); JSON files within the size and nesting limits of
+:mod:`afford_studio.errors`.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
-import shutil
-import tempfile
+import warnings
 from dataclasses import dataclass, field
+from numbers import Real
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from PIL import Image
 
+from afford_studio.errors import MAX_IMAGE_PIXELS, AffordStudioError, load_json_file
+from afford_studio.io import atomic_folder, atomic_write_json, json_default
 
-class SceneFileError(ValueError):
-    """A scene folder or one of its files is missing or malformed."""
+#: plausible depth units per metre: from 1 unit = 1 m to 1 unit = 10 micrometres
+DEPTH_SCALE_RANGE = (1.0, 1e5)
+#: focal length in pixels as a multiple of the image width: field of view from ~170 deg down to ~0.6 deg
+FX_RANGE = (0.04, 100.0)
+#: the camera files load_scene looks for, in order
+CAMERA_FILES = ("camera.json", "intrinsic.json", "camera_intrinsic.json", "intrinsics.json")
+
+
+class SceneFileError(AffordStudioError, ValueError):
+    """A scene folder or one of its files is missing or malformed (``.path`` the file, ``.problem`` what)."""
 
     def __init__(self, path: str | os.PathLike, problem: str):
-        self.path = str(path)
-        self.problem = problem
-        super().__init__(f"{self.path}: {problem}")
+        super().__init__(path, problem)
+
+
+class SceneWarning(UserWarning):
+    """A scene folder loaded with an assumption (no camera pose: identity)."""
 
 
 @dataclass
@@ -103,130 +133,286 @@ def _check_rigid(T: np.ndarray, where: Path) -> None:
         raise SceneFileError(where, "cam_to_world is not a rigid transform (rotation part not orthonormal with det +1)")
     if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
         raise SceneFileError(where, f"cam_to_world last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    if np.linalg.norm(T[:3, 3]) > 1e4:
+        raise SceneFileError(where, f"cam_to_world places the camera {np.linalg.norm(T[:3, 3]):.3g} m from the origin")
 
 
-def _read_image(path: Path) -> np.ndarray:
+def _number(v: Any, name: str, where: Path) -> float:
+    """A JSON number (int or float, not bool or string), finite."""
+    if isinstance(v, bool) or not isinstance(v, Real):
+        raise SceneFileError(where, f"{name} must be a number, got {type(v).__name__} {_short(v)}")
+    try:
+        f = float(v)
+    except OverflowError:
+        raise SceneFileError(where, f"{name} is too large ({len(str(v))} digits)") from None
+    if not math.isfinite(f):
+        raise SceneFileError(where, f"{name} contains NaN or inf (must be finite, got {f})")
+    return f
+
+
+def _int(v: Any, name: str, where: Path, lo: int = 1, hi: int = 1 << 20) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise SceneFileError(where, f"{name} must be an integer, got {type(v).__name__} {_short(v)}")
+    if not lo <= v <= hi:
+        raise SceneFileError(where, f"{name} must be in [{lo}, {hi}], got {v}")
+    return int(v)
+
+
+def _short(v: Any) -> str:
+    r = repr(v)
+    return r if len(r) <= 40 else r[:37] + "..."
+
+
+def _matrix(v: Any, rows: int, cols: int, name: str, where: Path) -> np.ndarray:
+    """A ``rows`` x ``cols`` nested list of JSON numbers -> float64 array (typed error otherwise)."""
+    if not isinstance(v, list) or len(v) != rows or not all(isinstance(r, list) and len(r) == cols for r in v):
+        shape = np.shape(v) if isinstance(v, list) and len(v) < 100 else type(v).__name__
+        raise SceneFileError(where, f"{name} must be {rows}x{cols}, got shape {shape}")
+    return np.array([[_number(x, name, where) for x in r] for r in v], dtype=np.float64)
+
+
+def check_intrinsics(K: np.ndarray, width: int, height: int, where: str | os.PathLike) -> None:
+    """Refuse intrinsics that cannot be a pinhole camera of a ``width`` x ``height`` image."""
+    where = Path(where)
+    if K.shape != (3, 3):
+        raise SceneFileError(where, f"K must be 3x3, got shape {K.shape}")
+    if not np.all(np.isfinite(K)):
+        raise SceneFileError(where, "K contains NaN or inf")
+    if not np.array_equal(K[2], [0.0, 0.0, 1.0]):
+        raise SceneFileError(where, f"K's last row must be [0, 0, 1], got {K[2].tolist()} (a transposed or "
+                                    "column-major matrix read as row-major?)")
+    if K[1, 0] != 0.0:
+        raise SceneFileError(where, f"K[1][0] must be 0, got {K[1, 0]} (K is upper triangular)")
+    fx, fy, cx, cy, skew = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+    if fx <= 0 or fy <= 0:
+        raise SceneFileError(where, f"K focal lengths must be positive, got fx={fx} fy={fy}")
+    lo, hi = FX_RANGE
+    for n, f in (("fx", fx), ("fy", fy)):
+        if not lo * width <= f <= hi * width:
+            raise SceneFileError(where, f"{n}={f:.6g} px is implausible for a {width} px wide image "
+                                        f"(expected {lo * width:.4g}..{hi * width:.4g})")
+    if not 0.2 <= fx / fy <= 5.0:
+        raise SceneFileError(where, f"fx/fy = {fx / fy:.3g}: pixels that far from square are not supported")
+    if abs(skew) > 1e-6 * fx:
+        raise SceneFileError(where, f"K has skew {skew}; back-projection assumes none")
+    if not (0.0 <= cx <= width and 0.0 <= cy <= height):
+        raise SceneFileError(where, f"principal point ({cx:.6g}, {cy:.6g}) lies outside the {width}x{height} image")
+    if np.linalg.cond(K) > 1e12:
+        raise SceneFileError(where, "K is singular")
+
+
+@dataclass
+class Camera:
+    """What a camera file says: K (3, 3), cam_to_world (4, 4), image size, depth units per metre."""
+
+    K: np.ndarray
+    cam_to_world: np.ndarray
+    width: int | None
+    height: int | None
+    depth_scale: float
+    path: Path
+    kind: str  # "native", "open3d", "realsense"
+
+
+def _identity_pose(path: Path, kind: str) -> np.ndarray:
+    warnings.warn(f"{path}: {kind} camera file carries no pose; using cam_to_world = identity "
+                  "(points stay in the camera frame)", SceneWarning, stacklevel=4)
+    return np.eye(4)
+
+
+def _o3d_intrinsic(d: Any, path: Path, name: str = "intrinsic_matrix") -> tuple[np.ndarray, int, int]:
+    if not isinstance(d, dict):
+        raise SceneFileError(path, "intrinsic must be a JSON object")
+    for key in ("width", "height", name):
+        if key not in d:
+            raise SceneFileError(path, f"missing key {key!r} (Open3D intrinsic format)")
+    m = d[name]
+    if not isinstance(m, list) or len(m) != 9:
+        raise SceneFileError(path, f"{name} must list 9 numbers (column-major 3x3), got {_short(m)}")
+    vals = [_number(x, name, path) for x in m]
+    K = np.array(vals, dtype=np.float64).reshape(3, 3).T  # Open3D stores the matrix column-major
+    return K, _int(d["width"], "width", path), _int(d["height"], "height", path)
+
+
+def read_camera(folder: str | os.PathLike) -> Camera:
+    """The camera of a scene folder from the first file of :data:`CAMERA_FILES` present (see module doc)."""
+    folder = Path(folder)
+    path = next((folder / n for n in CAMERA_FILES if (folder / n).exists()), None)
+    if path is None:
+        raise SceneFileError(folder / "camera.json", "file is missing (also looked for intrinsic.json, "
+                                                     "camera_intrinsic.json, intrinsics.json)")
+    cam = load_json_file(path, SceneFileError)
+    if not isinstance(cam, dict):
+        raise SceneFileError(path, "must hold a JSON object")
+    width = _int(cam["width"], "width", path) if "width" in cam else None
+    height = _int(cam["height"], "height", path) if "height" in cam else None
+    if "K" in cam or path.name == "camera.json" and "intrinsic_matrix" not in cam and "intrinsic" not in cam:
+        for key in ("K", "cam_to_world"):
+            if key not in cam:
+                raise SceneFileError(path, f"missing key {key!r}")
+        K = _matrix(cam["K"], 3, 3, "K", path)
+        T = _matrix(cam["cam_to_world"], 4, 4, "cam_to_world", path)
+        ds = _number(cam.get("depth_scale", 1000.0), "depth_scale", path)
+        kind = "native"
+    elif "intrinsic_matrix" in cam:  # Open3D PinholeCameraIntrinsic
+        K, width, height = _o3d_intrinsic(cam, path)
+        T = _identity_pose(path, "Open3D intrinsic")
+        ds = _number(cam.get("depth_scale", 1000.0), "depth_scale", path)
+        kind = "open3d"
+    elif "intrinsic" in cam:  # Open3D PinholeCameraParameters (intrinsic + world-to-camera extrinsic)
+        K, width, height = _o3d_intrinsic(cam["intrinsic"], path)
+        if "extrinsic" in cam:
+            e = cam["extrinsic"]
+            if not isinstance(e, list) or len(e) != 16:
+                raise SceneFileError(path, "extrinsic must list 16 numbers (column-major 4x4)")
+            W2C = np.array([_number(x, "extrinsic", path) for x in e]).reshape(4, 4).T
+            _check_rigid(W2C, path)
+            T = np.linalg.inv(W2C)
+        else:
+            T = _identity_pose(path, "Open3D camera parameters")
+        ds = 1000.0
+        kind = "open3d"
+    elif "fx" in cam:  # RealSense rs2_intrinsics as JSON
+        for key in ("fx", "fy", "ppx", "ppy", "width", "height"):
+            if key not in cam:
+                raise SceneFileError(path, f"missing key {key!r} (RealSense intrinsics format)")
+        fx, fy, ppx, ppy = (_number(cam[k], k, path) for k in ("fx", "fy", "ppx", "ppy"))
+        K = np.array([[fx, 0.0, ppx], [0.0, fy, ppy], [0.0, 0.0, 1.0]])
+        T = _identity_pose(path, "RealSense intrinsics")
+        m_per_unit = _number(cam.get("depth_scale", 0.001), "depth_scale", path)
+        if m_per_unit <= 0:
+            raise SceneFileError(path, f"depth_scale must be a positive number of metres per unit, got {m_per_unit}")
+        ds = 1.0 / m_per_unit
+        kind = "realsense"
+    else:
+        raise SceneFileError(path, "missing key 'K' (nor Open3D 'intrinsic_matrix' nor RealSense 'fx')")
+    _check_rigid(T, path)
+    lo, hi = DEPTH_SCALE_RANGE
+    if not lo <= ds <= hi:
+        raise SceneFileError(path, f"depth_scale must be a positive number of depth units per metre in "
+                                   f"[{lo:g}, {hi:g}], got {cam.get('depth_scale')!r}")
+    return Camera(K=K, cam_to_world=T, width=width, height=height, depth_scale=ds, path=path, kind=kind)
+
+
+def _open_image(path: Path) -> Image.Image:
+    """Open (header only) and check the pixel count before anything is decoded."""
     if not path.is_file():
         raise SceneFileError(path, "file is missing")
     try:
-        with Image.open(path) as im:
+        im = Image.open(path)
+    except Exception as exc:  # PIL raises many types for broken files
+        raise SceneFileError(path, f"not a readable image ({exc.__class__.__name__}: {exc})") from None
+    w, h = im.size
+    if w * h > MAX_IMAGE_PIXELS:
+        im.close()
+        raise SceneFileError(path, f"image is {w}x{h} = {w * h} pixels, more than the {MAX_IMAGE_PIXELS} pixel "
+                                   "limit (checked from the header; nothing was decoded)")
+    return im
+
+
+def _decode(im: Image.Image, path: Path) -> np.ndarray:
+    try:
+        with im:
             im.load()
             return np.array(im)
-    except Exception as exc:  # PIL raises many types for broken files
+    except Exception as exc:
         raise SceneFileError(path, f"not a readable image ({exc.__class__.__name__}: {exc})") from None
 
 
+def _read_image(path: Path) -> np.ndarray:
+    return _decode(_open_image(path), path)
+
+
 def load_scene(folder: str | os.PathLike) -> RGBDScene:
-    """Load and validate a scene folder; raises ``SceneFileError`` with the file and problem."""
+    """Load and validate a scene folder; raises ``SceneFileError`` with the file and problem.
+
+    Everything small (camera, image headers) is checked before any image is decoded."""
     folder = Path(folder)
+    if len(os.fspath(folder)) > 4096:
+        raise SceneFileError(os.fspath(folder)[:80] + "...", "path is too long")
     if not folder.is_dir():
         raise SceneFileError(folder, "scene folder does not exist" if not folder.exists() else "not a folder")
-    cam_path = folder / "camera.json"
-    if not cam_path.is_file():
-        raise SceneFileError(cam_path, "file is missing")
-    try:
-        cam = json.loads(cam_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SceneFileError(cam_path, f"not valid JSON ({exc})") from None
-    if not isinstance(cam, dict):
-        raise SceneFileError(cam_path, "must hold a JSON object")
-    for key in ("K", "cam_to_world"):
-        if key not in cam:
-            raise SceneFileError(cam_path, f"missing key {key!r}")
-    try:
-        K = np.asarray(cam["K"], dtype=np.float64)
-        T = np.asarray(cam["cam_to_world"], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise SceneFileError(cam_path, "K and cam_to_world must be numeric matrices") from None
-    if K.shape != (3, 3):
-        raise SceneFileError(cam_path, f"K must be 3x3, got shape {K.shape}")
-    if not np.all(np.isfinite(K)):
-        raise SceneFileError(cam_path, "K contains NaN or inf")
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise SceneFileError(cam_path, "K focal lengths must be positive")
-    _check_rigid(T, cam_path)
-    depth_scale = float(cam.get("depth_scale", 1000.0))
-    if not np.isfinite(depth_scale) or depth_scale <= 0:
-        raise SceneFileError(cam_path, f"depth_scale must be a positive number, got {cam.get('depth_scale')!r}")
+    cam = read_camera(folder)
+    cam_path = cam.path
 
     color_path, depth_path = folder / "color.png", folder / "depth.png"
-    color = _read_image(color_path)
+    mask_path, meta_path = folder / "mask.png", folder / "meta.json"
+    cim, dim = _open_image(color_path), _open_image(depth_path)
+    mim = _open_image(mask_path) if mask_path.exists() else None
+    w, h = cim.size
+    if dim.size != (w, h):
+        raise SceneFileError(depth_path, f"size {dim.size} does not match color.png size {(w, h)}")
+    if dim.mode in ("1", "L", "P", "LA", "RGB", "RGBA"):
+        raise SceneFileError(depth_path, f"is 8-bit ({dim.mode}); depth must be a 16-bit single-channel PNG")
+    if mim is not None and mim.size != (w, h):
+        raise SceneFileError(mask_path, f"size {mim.size} does not match depth.png size {(w, h)}")
+    if (cam.width is not None and cam.width != w) or (cam.height is not None and cam.height != h):
+        raise SceneFileError(cam_path, f"width x height {cam.width}x{cam.height} does not match the images ({w}x{h})")
+    check_intrinsics(cam.K, w, h, cam_path)
+    meta: dict[str, Any] = {}
+    if meta_path.exists():
+        meta = load_json_file(meta_path, SceneFileError)
+        if not isinstance(meta, dict):
+            raise SceneFileError(meta_path, "must hold a JSON object")
+
+    color = _decode(cim, color_path)
     if color.ndim == 3 and color.shape[2] == 4:
         color = color[..., :3]
     if color.ndim != 3 or color.shape[2] != 3 or color.dtype != np.uint8:
         raise SceneFileError(color_path, f"must be 8-bit RGB, got dtype {color.dtype} shape {color.shape}")
-    depth_raw = _read_image(depth_path)
+    depth_raw = _decode(dim, depth_path)
     if depth_raw.ndim != 2 or depth_raw.dtype not in (np.uint16, np.int32) or (
-        depth_raw.dtype == np.int32 and depth_raw.max(initial=0) > 65535
+        depth_raw.dtype == np.int32 and (depth_raw.max(initial=0) > 65535 or depth_raw.min(initial=0) < 0)
     ):
         raise SceneFileError(depth_path, f"must be a 16-bit single-channel PNG, got dtype {depth_raw.dtype} shape {depth_raw.shape}")
-    if depth_raw.dtype == np.uint8:
-        raise SceneFileError(depth_path, "is 8-bit; depth must be 16-bit")
-    if color.shape[:2] != depth_raw.shape:
-        raise SceneFileError(depth_path, f"size {depth_raw.shape[::-1]} does not match color.png size {color.shape[1::-1]}")
-    w, h = int(cam.get("width", color.shape[1])), int(cam.get("height", color.shape[0]))
-    if (h, w) != color.shape[:2]:
-        raise SceneFileError(cam_path, f"width x height {w}x{h} does not match the images ({color.shape[1]}x{color.shape[0]})")
-    depth = depth_raw.astype(np.float32) / depth_scale
+    depth = depth_raw.astype(np.float32) / np.float32(cam.depth_scale)
 
     mask = None
-    mask_path = folder / "mask.png"
-    if mask_path.exists():
-        mask = _read_image(mask_path)
+    if mim is not None:
+        mask = _decode(mim, mask_path)
         if mask.ndim == 3:
             mask = mask[..., 0]
         if mask.shape != depth.shape:
             raise SceneFileError(mask_path, f"size {mask.shape[::-1]} does not match depth.png size {depth.shape[::-1]}")
+        if mask.dtype not in (np.uint8, np.bool_) and (mask.max(initial=0) > 255 or mask.min(initial=0) < 0):
+            raise SceneFileError(mask_path, f"must be an 8-bit mask, got values up to {mask.max()}")
         mask = mask.astype(np.uint8)
-    meta = {}
-    meta_path = folder / "meta.json"
-    if meta_path.exists():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise SceneFileError(meta_path, f"not valid JSON ({exc})") from None
-    return RGBDScene(color=color, depth=depth, K=K, cam_to_world=T, mask=mask, meta=meta)
+    return RGBDScene(color=color, depth=depth, K=cam.K.copy(), cam_to_world=cam.cam_to_world, mask=mask, meta=meta)
+
+
+def open3d_intrinsic(K: np.ndarray, width: int, height: int) -> dict[str, Any]:
+    """Open3D's ``PinholeCameraIntrinsic`` JSON (what ``read_pinhole_camera_intrinsic`` reads): column-major."""
+    return {"width": int(width), "height": int(height),
+            "intrinsic_matrix": np.asarray(K, dtype=np.float64).T.reshape(-1).tolist()}
 
 
 def save_scene(scene: RGBDScene, folder: str | os.PathLike, depth_scale: float = 1000.0) -> Path:
-    """Write a scene folder atomically: into a temp sibling folder, then renamed over ``folder``."""
+    """Write a scene folder atomically (built under a temp name, swapped in whole): color/depth/mask PNGs,
+    ``camera.json`` and Open3D's ``intrinsic.json``. The scene is validated first: nothing is written for a
+    scene that :func:`load_scene` would refuse."""
     folder = Path(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
+    h, w = scene.depth.shape[:2]
+    K = np.asarray(scene.K, dtype=np.float64)
+    T = np.asarray(scene.cam_to_world, dtype=np.float64)
     if not np.all(np.isfinite(scene.depth)):
         raise SceneFileError(folder, "depth contains NaN or inf")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-    try:
+    if scene.color.shape[:2] != (h, w):
+        raise SceneFileError(folder, f"color size {scene.color.shape[1::-1]} does not match depth size {(w, h)}")
+    if scene.mask is not None and scene.mask.shape[:2] != (h, w):
+        raise SceneFileError(folder, f"mask size {scene.mask.shape[1::-1]} does not match depth size {(w, h)}")
+    if not DEPTH_SCALE_RANGE[0] <= depth_scale <= DEPTH_SCALE_RANGE[1]:
+        raise SceneFileError(folder, f"depth_scale {depth_scale} outside {DEPTH_SCALE_RANGE}")
+    check_intrinsics(K, w, h, folder / "camera.json")
+    _check_rigid(T, folder / "camera.json")
+    with atomic_folder(folder) as tmp:
         Image.fromarray(np.ascontiguousarray(scene.color[..., :3]).astype(np.uint8)).save(tmp / "color.png")
         d = np.clip(np.round(scene.depth * depth_scale), 0, 65535).astype(np.uint16)
         Image.fromarray(d).save(tmp / "depth.png")
         if scene.mask is not None:
             Image.fromarray(scene.mask.astype(np.uint8)).save(tmp / "mask.png")
-        cam = {
-            "K": np.asarray(scene.K).tolist(),
-            "cam_to_world": np.asarray(scene.cam_to_world).tolist(),
-            "width": scene.width,
-            "height": scene.height,
-            "depth_scale": depth_scale,
-        }
-        (tmp / "camera.json").write_text(json.dumps(cam, indent=1))
+        cam = {"K": K.tolist(), "cam_to_world": T.tolist(), "width": w, "height": h, "depth_scale": depth_scale}
+        atomic_write_json(tmp / "camera.json", cam)
+        atomic_write_json(tmp / "intrinsic.json", open3d_intrinsic(K, w, h))
         if scene.meta:
-            (tmp / "meta.json").write_text(json.dumps(scene.meta, indent=1, default=_json_default))
-        old = None
-        if folder.exists():
-            old = folder.with_name(f".{folder.name}.old-{os.getpid()}")
-            os.replace(folder, old)
-        os.replace(tmp, folder)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+            (tmp / "meta.json").write_text(json.dumps(scene.meta, indent=1, default=json_default))
     return folder
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o)}")
