@@ -34,6 +34,10 @@ class UsageError(AffordStudioError, ValueError):
     """Command-line arguments that cannot work together (a missing option, a refused output folder)."""
 
 
+class DatasetError(AffordStudioError, ValueError):
+    """A demonstration dataset (zarr store) that is missing, not a replay store, or holds no episodes."""
+
+
 class ResourceLimitError(AffordStudioError, ValueError):
     """An input larger than the documented limits (image pixels, JSON size or depth)."""
 

@@ -39,7 +39,7 @@ def traj(c):
 
 
 def add(mem, i, task="OpenDoor", **kw):
-    c = np.array([0.5, 0.0, 0.4]) + 0.01 * i
+    c = np.array([0.5, 0.0, 0.4]) + 0.01 * (i % 40)  # inside the scene's bounds (validated on add)
     return mem.add(task, c, traj(c), small_scene(i), category=f"cat{i % 2}", object_id=f"obj{i}",
                    entry_id=f"e{i:03d}", **kw)
 
@@ -92,41 +92,47 @@ def test_crash_during_entry_write_leaves_memory_intact(tmp_path, monkeypatch):
 def test_crash_between_entry_and_index_write(tmp_path, monkeypatch):
     mem = AffordanceMemory(tmp_path / "m")
     add(mem, 0)
-    real_write = memmod._atomic_write
+    real_write = memmod.atomic_write_json
 
-    def crash_on_index(path, data):
+    def crash_on_index(path, obj, *a, **k):
         if path.name == "index.json":
             raise KeyboardInterrupt("simulated crash before the index is replaced")
-        real_write(path, data)
+        return real_write(path, obj, *a, **k)
 
-    monkeypatch.setattr(memmod, "_atomic_write", crash_on_index)
+    monkeypatch.setattr(memmod, "atomic_write_json", crash_on_index)
     with pytest.raises(KeyboardInterrupt):
         add(mem, 1)
     monkeypatch.undo()
     m2 = AffordanceMemory(tmp_path / "m")
-    # the entry folder exists but was never committed to the index: invisible, then cleaned by repair()
+    # the entry folder exists but was never committed to the index: invisible at load; it is complete on
+    # disk, so repair() puts it back in the index instead of deleting it
     assert [e.id for e in m2] == ["e000"]
     assert (tmp_path / "m" / "entries" / "e001").exists()
-    assert "e001" in m2.repair()
-    assert not (tmp_path / "m" / "entries" / "e001").exists()
+    assert "recovered e001" in m2.repair()
+    assert (tmp_path / "m" / "entries" / "e001").exists()
+    assert sorted(e.id for e in AffordanceMemory(tmp_path / "m")) == ["e000", "e001"]
     json.loads((tmp_path / "m" / "index.json").read_text())  # index never half-written
 
 
 def test_crash_during_index_write_keeps_old_index(tmp_path, monkeypatch):
     mem = AffordanceMemory(tmp_path / "m")
     add(mem, 0)
+    real_write = memmod.atomic_write_json
 
-    def torn_fsync_write(path, data):  # writes half the bytes of the temp file, then dies
-        with open(path, "wb") as f:
-            f.write(data[: len(data) // 2])
+    def torn_write(path, obj, *a, **k):  # writes half the bytes of a temp file, then dies
+        if path.name != "index.json":
+            return real_write(path, obj, *a, **k)
+        data = json.dumps(obj).encode()
+        (path.parent / f".{path.name}.x.tmp").write_bytes(data[: len(data) // 2])
         raise KeyboardInterrupt("simulated crash")
 
-    monkeypatch.setattr(memmod, "_fsync_write", torn_fsync_write)
+    monkeypatch.setattr(memmod, "atomic_write_json", torn_write)
     with pytest.raises(KeyboardInterrupt):
         add(mem, 1)
     monkeypatch.undo()
     m2 = AffordanceMemory(tmp_path / "m")
     assert [e.id for e in m2] == ["e000"]
+    assert "deleted .index.json.x.tmp" in m2.repair()
 
 
 def test_corrupt_entries_are_skipped_with_a_warning_naming_them(tmp_path):
@@ -206,7 +212,7 @@ def test_memory_build_from_demo_dataset_and_cli(tmp_path, capsys):
     w = ReplayWriter(path, n_points=16)
     for i in range(3):
         sc = small_scene(i)
-        c = np.array([0.5, 0.0, 0.4]) + 0.01 * i
+        c = np.array([0.5, 0.0, 0.4]) + 0.01 * (i % 40)  # inside the scene's bounds (validated on add)
         T = 4
         w.append(Episode(
             point_cloud=np.zeros((T, 16, 3), np.float32), state=np.zeros((T, 16), np.float32),

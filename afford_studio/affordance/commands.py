@@ -10,32 +10,76 @@ from typing import Literal
 import tyro
 
 
+def _dataset_infos(path: Path) -> list[dict]:
+    """The committed episodes of one dataset, or ``DatasetError`` naming it (nothing is written yet)."""
+    from afford_studio.data.replay import episode_infos
+    from afford_studio.errors import DatasetError
+
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(path, "dataset does not exist")
+    try:
+        infos = episode_infos(path)
+    except Exception as exc:  # zarr raises many types for a folder that is not a store
+        raise DatasetError(path, f"not a readable replay store ({exc.__class__.__name__}: {exc})") from None
+    if not infos:
+        raise DatasetError(path, "holds no committed episodes")
+    return infos
+
+
+def check_memory_output(out: Path, append: bool) -> None:
+    """Refuse an output that ``memory build`` must not replace: an existing folder that is not a memory
+    (it would be deleted) or a file. ``UsageError`` names it; nothing is touched."""
+    from afford_studio.affordance.memory import is_memory_folder
+    from afford_studio.errors import UsageError
+
+    out = Path(out)
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise UsageError(out, "--out exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not is_memory_folder(out):
+        raise UsageError(out, "--out is a non-empty folder that is not an afford-studio memory; refusing to "
+                              + ("add to" if append else "replace") + " it (choose another --out)")
+
+
 def build_memory_from_demos(data: list[Path], out: Path, append: bool = False, per_object: int = 0,
                             encoder: str | None = None, progress: bool = True) -> tuple[int, list[str]]:
     """Add one entry per demonstration episode (first-frame scene, contact, trajectory) of the zarr datasets.
 
+    Every dataset is validated before ``out`` is touched (``DatasetError``); ``out`` must be missing, empty
+    or a memory (``UsageError``). Without ``append`` the new memory is built under a temp name and swapped
+    in whole, so a failed build leaves the old one. With ``append`` the entries are committed to the
+    existing memory's index under its lock (other writers keep theirs).
+
     Returns (entries written, problems). ``per_object`` > 0 keeps at most that many episodes per object."""
-    import shutil
-
-    from tqdm import tqdm
-
     from afford_studio.affordance.memory import AffordanceMemory
-    from afford_studio.data.replay import episode_infos, load_episode_scene
+    from afford_studio.io import atomic_folder
     from afford_studio.perception.features import make_global_encoder
 
-    if out.exists() and not append:
-        shutil.rmtree(out)
-    mem = AffordanceMemory(out)
+    out = Path(out)
+    all_infos = [(Path(path), _dataset_infos(path)) for path in data]  # raises before anything is written
+    check_memory_output(out, append)
     enc = make_global_encoder(encoder)
+    if not append:
+        with atomic_folder(out) as tmp:
+            n, problems = _build_into(AffordanceMemory(tmp), all_infos, per_object, enc, progress)
+            if n == 0:
+                from afford_studio.errors import DatasetError
+
+                raise DatasetError(", ".join(str(p) for p, _ in all_infos),
+                                   "no episode could be added (" + "; ".join(problems[:3]) + ")")
+        return n, problems
+    return _build_into(AffordanceMemory(out), all_infos, per_object, enc, progress)
+
+
+def _build_into(mem, all_infos, per_object: int, enc, progress: bool) -> tuple[int, list[str]]:
+    from tqdm import tqdm
+
+    from afford_studio.data.replay import load_episode_scene
+
     problems: list[str] = []
     n = 0
     jobs = []
-    for path in data:
-        try:
-            infos = episode_infos(path)
-        except Exception as exc:
-            problems.append(f"{path}: unreadable dataset ({exc.__class__.__name__}: {exc})")
-            continue
+    for path, infos in all_infos:
         counts: dict[str, int] = {}
         for info in infos:
             oid = str(info.get("object_id") or f"{info.get('category')}-{info.get('seed')}")
@@ -82,7 +126,8 @@ def memory(
 
     Args:
         action: build (from --data zarr datasets), list, add (one scene folder + affordance), remove (--entry),
-            repair (delete crash leftovers).
+            repair (put complete entries missing from the index back, delete crash leftovers; never
+            deletes a complete entry).
         out: the memory folder.
         data: zarr demonstration datasets (build).
         append: build adds to an existing memory instead of replacing it.
@@ -97,41 +142,58 @@ def memory(
         encoder: appearance encoder for the features ("effnet-lite0" or "clip:<weights>[@model]").
         json: list prints JSON.
     """
-    from afford_studio.affordance.memory import AffordanceMemory
+    from afford_studio.affordance.memory import AffordanceMemory, check_entry_id, is_memory_folder
+    from afford_studio.errors import UsageError
 
     if action == "build":
         if not data:
-            raise SystemExit("memory build needs --data FILE.zarr [FILE.zarr ...]")
+            raise UsageError("--data", "memory build needs --data FILE.zarr [FILE.zarr ...]")
         n, problems = build_memory_from_demos(list(data), out, append=append, per_object=per_object, encoder=encoder)
         for p in problems:
             print(f"warning: {p}", file=sys.stderr)
-        print(f"wrote {n} entries to {out} ({len(AffordanceMemory(out))} in total)")
+        print(f"wrote {n} entries to {out} ({len(AffordanceMemory(out, create=False))} in total)")
+        if n == 0:
+            raise SystemExit(1)
         return
+    if action in ("repair", "remove", "list") and Path(out).is_dir() and not is_memory_folder(Path(out)):
+        raise UsageError(out, "not an afford-studio memory (no index.json of ours, no entries/ folder)")
     if action == "repair":
         mem = AffordanceMemory(out, create=False)
-        gone = mem.repair()
-        print(f"removed {len(gone)} leftovers" + (f": {', '.join(gone)}" if gone else ""))
+        done = mem.repair()
+        print(f"{out}: {len(done)} repairs" + ("".join(f"\n  {d}" for d in done) if done else "") +
+              f"\n{len(mem)} entries in the index")
         return
     if action == "add":
+        from afford_studio.errors import load_json_file
         from afford_studio.perception.features import make_global_encoder
         from afford_studio.perception.rgbd import load_scene
 
         if scene is None or task is None:
-            raise SystemExit("memory add needs --scene DIR and --task T")
+            raise UsageError("--scene/--task", "memory add needs --scene DIR and --task T")
+        if entry is not None:
+            check_entry_id(entry)
+        check_memory_output(out, append=True)
         sc = load_scene(scene)
         c = contact if contact is not None else sc.meta.get("contact")
-        tau = _json.loads(Path(trajectory).read_text()) if trajectory else sc.meta.get("trajectory")
+        tau = load_json_file(trajectory, UsageError) if trajectory else sc.meta.get("trajectory")
         if c is None or tau is None:
-            raise SystemExit("give --contact and --trajectory (or put them in the scene's meta.json)")
+            raise UsageError(scene, "give --contact and --trajectory (or put them in the scene's meta.json)")
+        if sc.mask is None:
+            raise UsageError(Path(scene) / "mask.png", "file is missing (a memory entry needs the object mask)")
+        enc = make_global_encoder(encoder)
         mem = AffordanceMemory(out)
-        e = mem.add(task, c, tau, sc, category=category or sc.meta.get("category", ""),
-                    object_id=object_id or sc.meta.get("object_id", ""), origin=f"scene:{scene}", entry_id=entry,
-                    encoder=make_global_encoder(encoder))
+        try:
+            e = mem.add(task, c, tau, sc, category=category or sc.meta.get("category", ""),
+                        object_id=object_id or sc.meta.get("object_id", ""), origin=f"scene:{scene}", entry_id=entry,
+                        encoder=enc)
+        except ValueError as exc:
+            raise UsageError(scene, str(exc)) from None
         print(f"added {e.id} to {out} ({len(mem)} entries)")
         return
     if action == "remove":
         if not entry:
-            raise SystemExit("memory remove needs --entry ID")
+            raise UsageError("--entry", "memory remove needs --entry ID")
+        check_entry_id(entry)
         mem = AffordanceMemory(out, create=False)
         mem.remove(entry)
         print(f"removed {entry} ({len(mem)} entries left)")

@@ -9,10 +9,23 @@ Layout of a memory folder::
     entries/<id>/feat-<enc>.npy     appearance feature z per encoder (computed on demand, cached)
     features-<enc>.npz              consolidated feature cache (ids + matrix) for fast retrieval
 
-Atomicity: an entry is written in full into ``entries/.tmp-<id>-<pid>`` and renamed into place, then
-``index.json`` is rewritten to a temp file and ``os.replace``d. The index is the commit record: an entry
-folder not in the index (a crash between the rename and the index write) is ignored, and temp folders are
-never read; ``repair()`` deletes both. Removal drops the id from the index first, then deletes the folder.
+Atomicity: an entry is written in full into ``entries/.tmp-<id>-<pid>-<hex>`` and renamed into place, then
+``index.json`` is rewritten atomically (:mod:`afford_studio.io`). The index is the commit record: an entry
+folder not in the index (a crash between the rename and the index write) is ignored at load, and temp
+folders are never read. Removal drops the id from the index first, then deletes the folder.
+
+Concurrency: every change of the index happens under ``<memory>/.lock`` (:class:`afford_studio.io.FileLock`,
+``fcntl.flock``): the writer takes the lock, re-reads ``index.json`` (entries other processes committed
+meanwhile are merged in, entries they removed dropped), applies its own additions/removals and writes the
+index. Two ``memory add`` or ``memory build --append`` at once therefore both keep their entries. A
+:meth:`AffordanceMemory.batch` (``build``) writes its entry folders without holding the lock and commits
+them all in one locked step at the end.
+
+Repair (:meth:`AffordanceMemory.repair`, ``afford-studio memory repair``) never deletes an entry that is
+complete on disk: an entry folder missing from the index whose ``entry.json``, ``points.npy`` and scene load
+is put back in the index; only temp folders of dead processes, half-written folders and stray temp files are
+deleted. Entry ids are validated like session names (:func:`check_entry_id`), so no id reaches outside
+``entries/``.
 
 Robustness: an entry whose folder or ``entry.json`` is missing or unreadable is skipped at load with a
 ``MemoryEntryWarning`` naming it; an entry whose heavy files (scene, points, feature) turn out unreadable
@@ -38,6 +51,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from afford_studio.errors import AffordStudioError, load_json_file
+from afford_studio.io import FileLock, atomic_write_bytes, atomic_write_json
 from afford_studio.perception.pointcloud import voxel_downsample
 from afford_studio.perception.rgbd import RGBDScene, SceneFileError, load_scene, save_scene
 
@@ -46,41 +61,66 @@ log = logging.getLogger(__name__)
 FORMAT = "afford-studio-memory"
 VERSION = 1
 MAX_POINTS = 8192
+#: how long a writer waits for another process's lock on the index (a build commits in one short step)
+LOCK_TIMEOUT_S = 600.0
+#: a contact must lie within this margin (m) of the scene's bounds (its cloud and the camera); the trajectory
+#: within TRAJECTORY_REACH_M of the contact
+CONTACT_MARGIN_M = 1.0
+TRAJECTORY_REACH_M = 3.0
+_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 
 
 class MemoryEntryWarning(UserWarning):
     """An entry of the memory is unreadable and was skipped."""
 
 
-class MemoryError_(RuntimeError):
-    """A memory folder cannot be used at all (not a memory, unwritable)."""
+class MemoryFolderError(AffordStudioError, RuntimeError):
+    """A memory folder cannot be used at all (not a memory, unwritable), or a request on it is invalid
+    (a bad entry id, an entry that does not exist)."""
 
 
-class EntryUnreadable(RuntimeError):
+MemoryError_ = MemoryFolderError  # the older name
+
+
+class EntryUnreadable(AffordStudioError, RuntimeError):
     def __init__(self, entry_id: str, path: str | Path, problem: str):
-        self.entry_id, self.path, self.problem = entry_id, str(path), problem
-        super().__init__(f"memory entry {entry_id!r} ({path}): {problem}")
+        self.entry_id = entry_id
+        super().__init__(path, problem)
+        self.args = (f"memory entry {entry_id!r} ({path}): {problem}",)
+
+    def __str__(self) -> str:
+        return self.args[0]
 
 
 def _slug(s: Any) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", str(s)).strip("_") or "x"
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", str(s)).strip("_.") or "x"
 
 
-def _fsync_write(path: Path, data: bytes) -> None:
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+def check_entry_id(entry_id: Any, where: str | Path = "--entry") -> str:
+    """An entry id is 1-128 letters, digits, '_', '-' or '.', starting with a letter or digit (like a
+    session name), so it always names a folder directly inside ``entries/``."""
+    if not isinstance(entry_id, str) or not _ID.match(entry_id):
+        raise MemoryFolderError(where, f"entry id {str(entry_id)[:80]!r}: use 1-128 letters, digits, '_', '-' or "
+                                       "'.', starting with a letter or digit")
+    return entry_id
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(2)}")
+def is_memory_folder(path: Path) -> bool:
+    """True when ``path`` holds an afford-studio memory (an ``index.json`` of our format, or an ``entries/``
+    folder and nothing but memory files)."""
+    path = Path(path)
+    if not path.is_dir():
+        return False
     try:
-        _fsync_write(tmp, data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        idx = json.loads((path / "index.json").read_text())
+        if isinstance(idx, dict) and idx.get("format") == FORMAT:
+            return True
+    except Exception:
+        pass
+    ours = {"entries", "index.json", ".lock"}
+    names = {p.name for p in path.iterdir()}
+    return "entries" in names and all(n in ours or n.startswith("features-") or n.startswith(".index.json.")
+                                      for n in names)
 
 
 def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
@@ -88,17 +128,17 @@ def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
 
     buf = io.BytesIO()
     np.save(buf, arr)
-    _atomic_write(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue())
 
 
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o)}")
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 @dataclass
@@ -169,6 +209,14 @@ class MemoryEntry:
             raise ValueError(f"contact must be (3,) and trajectory (N, 3); got {c.shape} and {tau.shape}")
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(tau))):
             raise ValueError("contact/trajectory contain NaN or inf")
+        if np.abs(c).max() > 1e3 or np.abs(tau).max() > 1e3:
+            raise ValueError("contact/trajectory lie more than 1 km from the origin")
+        for key in ("id", "task"):
+            if not isinstance(d.get(key), str):
+                raise ValueError(f"{key} must be a string")
+        check_entry_id(d["id"])
+        if not isinstance(d.get("meta", {}), dict):
+            raise ValueError("meta must be an object")
         return cls(id=str(d["id"]), task=str(d["task"]), contact=c, trajectory=tau,
                    category=str(d.get("category", "")), object_id=str(d.get("object_id", "")),
                    split=str(d.get("split", "")), part=str(d.get("part", "")), origin=str(d.get("origin", "")),
@@ -185,6 +233,15 @@ def object_points(scene: RGBDScene, mask: np.ndarray, voxel: float = 0.004, max_
     return pts.astype(np.float32)
 
 
+def scene_bounds(scene: RGBDScene, margin: float = CONTACT_MARGIN_M) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned world bounds (lo (3,), hi (3,)) of the scene's cloud and camera, grown by ``margin``."""
+    sub = RGBDScene(color=scene.color[::4, ::4], depth=scene.depth[::4, ::4], K=scene.K.copy(),
+                    cam_to_world=scene.cam_to_world)
+    sub.K[:2] /= 4.0  # (pixel u at 4u' + 0: same rays, a quarter of the pixels)
+    pts = np.concatenate([sub.point_cloud(), np.asarray(scene.cam_to_world, np.float64)[None, :3, 3]])
+    return pts.min(0) - margin, pts.max(0) + margin
+
+
 class AffordanceMemory:
     """A memory folder (see the module doc). Open with ``AffordanceMemory(path)``; ``create=False`` requires
     it to exist."""
@@ -196,83 +253,151 @@ class AffordanceMemory:
         self._entries: dict[str, MemoryEntry] = {}
         self.skipped: dict[str, str] = {}  # id -> reason
         self._defer_index = 0
+        self._added: list[str] = []  # ids written since the last commit (merged into the index under the lock)
+        self._removed: set[str] = set()
         self._feat_cache: dict[str, tuple[list[str], np.ndarray]] = {}
+        self.lock = FileLock(self.root / ".lock", timeout=LOCK_TIMEOUT_S)
+        if len(os.fspath(self.root)) > 4096:
+            raise MemoryFolderError(os.fspath(self.root)[:80] + "...", "path is too long")
         if not self.root.exists():
             if not create:
-                raise MemoryError_(f"{self.root}: memory folder does not exist")
+                raise MemoryFolderError(self.root, "memory folder does not exist")
             self.entries_dir.mkdir(parents=True, exist_ok=True)
-            self._write_index()
+            with self.lock:
+                if not self.index_path.exists():
+                    self._write_index_now(self._entries)
         elif not self.root.is_dir():
-            raise MemoryError_(f"{self.root}: not a folder")
+            raise MemoryFolderError(self.root, "not a folder")
         else:
+            if not self.entries_dir.exists() and not create and not self.index_path.exists():
+                raise MemoryFolderError(self.root, "not an afford-studio memory (no index.json, no entries/)")
             self.entries_dir.mkdir(exist_ok=True)
             self._load()
 
     # ------------------------------------------------------------------ loading
-    def _warn(self, entry_id: str, where: Path | str, problem: str) -> None:
+    def skip(self, entry_id: str, where: Path | str, problem: str) -> None:
+        """Record an unreadable entry (``skipped``) and warn once with a ``MemoryEntryWarning``."""
         msg = f"skipping memory entry {entry_id!r} ({where}): {problem}"
+        first = self.skipped.get(entry_id) != problem
         self.skipped[entry_id] = problem
-        warnings.warn(msg, MemoryEntryWarning, stacklevel=3)
-        log.warning(msg)
+        if first:
+            warnings.warn(msg, MemoryEntryWarning, stacklevel=3)
+            log.warning(msg)
 
-    def _load(self) -> None:
-        ids: list[str]
+    _warn = skip  # the older private name (pipeline callers)
+
+    def _read_index_ids(self) -> list[str] | None:
+        """Ids listed by ``index.json`` (None: missing or unreadable)."""
         if not self.index_path.exists():
-            if any(p for p in self.entries_dir.iterdir() if not p.name.startswith(".")):
-                warnings.warn(f"{self.index_path} is missing; rebuilding it from the entry folders", MemoryEntryWarning, stacklevel=3)
-                ids = self._scan_ids()
-                self._load_ids(ids)
-                self._write_index()
-            return
+            return None
         try:
-            idx = json.loads(self.index_path.read_text())
-            if not isinstance(idx, dict) or idx.get("format") != FORMAT:
+            idx = load_json_file(self.index_path, MemoryFolderError)
+            if not isinstance(idx, dict) or idx.get("format") != FORMAT or not isinstance(idx.get("entries"), list):
                 raise ValueError("not an afford-studio memory index")
-            ids = [str(e["id"]) for e in idx["entries"]]
+            ids = []
+            for e in idx["entries"]:
+                eid = e.get("id") if isinstance(e, dict) else None
+                try:
+                    ids.append(check_entry_id(eid, self.index_path))
+                except MemoryFolderError as exc:
+                    self.skip(str(eid)[:80], self.index_path, exc.problem)
+            return ids
         except Exception as exc:
             warnings.warn(f"{self.index_path} is unreadable ({exc}); rebuilding it from the entry folders",
-                          MemoryEntryWarning, stacklevel=3)
-            ids = self._scan_ids()
+                          MemoryEntryWarning, stacklevel=4)
+            return None
+
+    def _load(self) -> None:
+        ids = self._read_index_ids()
+        if ids is not None:
             self._load_ids(ids)
-            self._write_index()
             return
-        self._load_ids(ids)
+        if not self.index_path.exists() and not any(p for p in self.entries_dir.iterdir() if not p.name.startswith(".")):
+            return
+        if not self.index_path.exists():
+            warnings.warn(f"{self.index_path} is missing; rebuilding it from the entry folders", MemoryEntryWarning, stacklevel=3)
+        with self.lock:
+            ids = self._read_index_ids()  # another process may have rebuilt it meanwhile
+            if ids is None:
+                ids = self._scan_ids()
+                self._load_ids(ids)
+                self._write_index_now(self._entries)
+            else:
+                self._load_ids(ids)
 
     def _scan_ids(self) -> list[str]:
-        return sorted(p.name for p in self.entries_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
+        return sorted(p.name for p in self.entries_dir.iterdir()
+                      if p.is_dir() and not p.is_symlink() and _ID.match(p.name))
+
+    def _read_entry(self, eid: str) -> MemoryEntry | None:
+        d = self.entries_dir / eid
+        ej = d / "entry.json"
+        if d.is_symlink() or not d.is_dir():
+            self.skip(eid, d, "entry folder is missing" if not d.is_symlink() else "entry folder is a symlink")
+            return None
+        try:
+            e = MemoryEntry.from_light(load_json_file(ej, MemoryFolderError), d)
+            if e.id != eid:
+                raise ValueError(f"entry.json names id {e.id!r}")
+        except MemoryFolderError as exc:
+            self.skip(eid, ej, "entry.json is missing" if exc.problem == "file is missing" else exc.problem)
+            return None
+        except Exception as exc:
+            self.skip(eid, ej, f"entry.json is unreadable ({exc.__class__.__name__}: {exc})")
+            return None
+        return e
 
     def _load_ids(self, ids: list[str]) -> None:
         for eid in ids:
-            d = self.entries_dir / eid
-            ej = d / "entry.json"
-            if not d.is_dir():
-                self._warn(eid, d, "entry folder is missing")
-                continue
-            try:
-                e = MemoryEntry.from_light(json.loads(ej.read_text()), d)
-                if e.id != eid:
-                    raise ValueError(f"entry.json names id {e.id!r}")
-            except FileNotFoundError:
-                self._warn(eid, ej, "entry.json is missing")
-                continue
-            except Exception as exc:
-                self._warn(eid, ej, f"entry.json is unreadable ({exc.__class__.__name__}: {exc})")
-                continue
-            self._entries[eid] = e
+            e = self._read_entry(eid)
+            if e is not None:
+                self._entries[eid] = e
 
-    def _write_index(self) -> None:
-        if self._defer_index:
-            return
-        self.root.mkdir(parents=True, exist_ok=True)
+    def _write_index_now(self, entries: dict[str, MemoryEntry]) -> None:
         data = {"format": FORMAT, "version": VERSION, "written": time.time(),
                 "entries": [{"id": e.id, "task": e.task, "category": e.category, "object_id": e.object_id,
-                             "split": e.split} for e in self._entries.values()]}
-        _atomic_write(self.index_path, json.dumps(data, indent=1).encode())
+                             "split": e.split} for e in entries.values()]}
+        atomic_write_json(self.index_path, data)
+
+    def _merge_disk(self) -> None:
+        """Under the lock: take the index on disk as the truth for entries this object did not touch."""
+        disk = self._read_index_ids()
+        if disk is None:
+            return
+        merged: dict[str, MemoryEntry] = {}
+        for eid in disk:
+            if eid in self._removed:
+                continue
+            if eid in self._entries:
+                merged[eid] = self._entries[eid]
+            else:
+                e = self._read_entry(eid)
+                if e is not None:
+                    merged[eid] = e
+        for eid in self._added:
+            if eid in self._entries and eid not in self._removed:
+                merged[eid] = self._entries[eid]
+        self._entries = merged
+
+    def _write_index(self) -> None:
+        """Commit this object's additions/removals: lock, merge with the index on disk, write it."""
+        if self._defer_index:
+            return
+        with self.lock:
+            self._merge_disk()
+            self._write_index_now(self._entries)
+        self._added.clear()
+        self._removed.clear()
+
+    def reload(self) -> None:
+        """Re-read the index from disk (entries other processes added or removed)."""
+        with self.lock:
+            self._merge_disk()
 
     @contextmanager
     def batch(self):
-        """Defer index writes to the end of the block (each entry is still written atomically; a crash inside
-        the block loses only the entries of the block)."""
+        """Defer the index commit to the end of the block (each entry folder is still written atomically; a
+        crash inside the block leaves complete entry folders that ``repair`` puts back in the index)."""
         self._defer_index += 1
         try:
             yield self
@@ -311,10 +436,15 @@ class AffordanceMemory:
             encoder=None, points: np.ndarray | None = None, overwrite: bool = False) -> MemoryEntry:
         """Add one entry (atomically). ``mask`` defaults to ``scene.mask``; ``encoder`` (a ``GlobalEncoder``)
         computes and stores z now (otherwise on first retrieval)."""
-        contact = np.asarray(contact, dtype=np.float64).reshape(3)
-        trajectory = np.asarray(trajectory, dtype=np.float64)
-        if trajectory.ndim != 2 or trajectory.shape[1] != 3:
+        try:
+            contact = np.asarray(contact, dtype=np.float64).reshape(3)
+            trajectory = np.asarray(trajectory, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError(f"contact must be 3 numbers and trajectory (N, 3) numbers ({exc})") from None
+        if trajectory.ndim != 2 or trajectory.shape[1] != 3 or len(trajectory) < 1:
             raise ValueError(f"trajectory must be (N, 3), got {trajectory.shape}")
+        if not (np.all(np.isfinite(contact)) and np.all(np.isfinite(trajectory))):
+            raise ValueError("contact and trajectory must be finite numbers")
         if mask is None:
             if scene.mask is None:
                 raise ValueError("the entry needs an object mask (scene.mask or mask=)")
@@ -324,13 +454,21 @@ class AffordanceMemory:
             raise ValueError("object mask is empty or does not match the scene size")
         if entry_id is None:
             entry_id = f"{_slug(task)}-{_slug(object_id or category or 'obj')}-{secrets.token_hex(3)}"
-        entry_id = _slug(entry_id)
+        entry_id = check_entry_id(_slug(entry_id)[:128])
         if entry_id in self._entries and not overwrite:
             raise ValueError(f"entry {entry_id!r} already exists")
         e = MemoryEntry(id=entry_id, task=task, contact=contact, trajectory=trajectory, category=str(category),
                         object_id=str(object_id), split=str(split), part=str(part or ""), origin=origin,
                         created=time.time(), meta=dict(meta or {}))
         pts = object_points(scene, mask) if points is None else np.asarray(points, dtype=np.float32)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0 or not np.all(np.isfinite(pts)):
+            raise ValueError(f"object points must be a finite non-empty (M, 3) array, got {pts.shape}")
+        lo, hi = scene_bounds(scene)
+        if np.any(contact < lo) or np.any(contact > hi):
+            raise ValueError(f"contact {np.round(contact, 4).tolist()} lies outside the scene's bounds "
+                             f"{np.round(lo, 3).tolist()}..{np.round(hi, 3).tolist()} (margin {CONTACT_MARGIN_M} m)")
+        if np.linalg.norm(trajectory - contact, axis=1).max() > TRAJECTORY_REACH_M:
+            raise ValueError(f"trajectory reaches more than {TRAJECTORY_REACH_M} m from the contact")
         src = RGBDScene(color=scene.color, depth=scene.depth, K=scene.K, cam_to_world=scene.cam_to_world,
                         mask=mask.astype(np.uint8) * 255, meta=dict(scene.meta))
         final = self.entries_dir / entry_id
@@ -344,47 +482,121 @@ class AffordanceMemory:
 
                 crop, _ = make_crop(src.color, mask, size=getattr(encoder, "crop_size", 224))
                 _atomic_save_npy(tmp / f"feat-{_slug(encoder.name)}.npy", encoder.embed([crop])[0])
-            _atomic_write(tmp / "entry.json", json.dumps(e.light(), indent=1, default=_json_default).encode())
+            atomic_write_json(tmp / "entry.json", e.light())
             old = None
-            if final.exists():
-                old = self.entries_dir / f".old-{entry_id}-{os.getpid()}"
-                os.replace(final, old)
-            os.replace(tmp, final)
+            with self.lock:  # the existence check and the rename are one step against other writers
+                if final.exists() or final.is_symlink():
+                    if not overwrite:
+                        raise ValueError(f"entry {entry_id!r} already exists (written by another process)")
+                    old = self.entries_dir / f".old-{entry_id}-{os.getpid()}-{secrets.token_hex(2)}"
+                    os.replace(final, old)
+                os.replace(tmp, final)
+                e.path = final
+                e._points = pts
+                self._entries[entry_id] = e
+                self._added.append(entry_id)
+                self._removed.discard(entry_id)
+                self.skipped.pop(entry_id, None)
+                self._write_index()
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-        e.path = final
-        e._points = pts
-        self._entries[entry_id] = e
-        self.skipped.pop(entry_id, None)
-        self._write_index()
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
         return e
 
     def remove(self, entry_id: str) -> None:
-        """Remove an entry: out of the index first (atomic), then its folder."""
-        if entry_id not in self._entries and not (self.entries_dir / entry_id).exists():
-            raise KeyError(entry_id)
-        self._entries.pop(entry_id, None)
-        self.skipped.pop(entry_id, None)
-        self._write_index()
-        for enc, (ids, Z) in list(self._feat_cache.items()):
-            if entry_id in ids:
-                self._feat_cache.pop(enc)
-        shutil.rmtree(self.entries_dir / entry_id, ignore_errors=True)
+        """Remove an entry: out of the index first (atomic, under the lock), then its folder.
+
+        ``entry_id`` must be a valid id naming an entry of this memory (``MemoryFolderError`` otherwise);
+        only a real folder directly inside ``entries/`` is ever deleted (never a symlink's target)."""
+        check_entry_id(entry_id)
+        with self.lock:
+            self._merge_disk()
+            d = self.entries_dir / entry_id
+            on_disk = d.is_dir() and not d.is_symlink() and (d / "entry.json").is_file()
+            if entry_id not in self._entries and entry_id not in self.skipped and not on_disk:
+                raise MemoryFolderError(self.root, f"no entry {entry_id!r} in this memory")
+            self._entries.pop(entry_id, None)
+            self.skipped.pop(entry_id, None)
+            self._removed.add(entry_id)
+            self._write_index()
+            for enc, (ids, Z) in list(self._feat_cache.items()):
+                if entry_id in ids:
+                    self._feat_cache.pop(enc)
+            if d.is_symlink():
+                d.unlink()
+            elif d.is_dir() and d.resolve().parent == self.entries_dir.resolve():
+                shutil.rmtree(d, ignore_errors=True)
+
+    def _complete_on_disk(self, eid: str) -> MemoryEntry | None:
+        """The entry in ``entries/<eid>`` when its entry.json, points.npy and scene (with mask) all load."""
+        e = self._read_entry(eid)
+        if e is None:
+            return None
+        try:
+            e.points
+            e.scene
+        except (EntryUnreadable, AffordStudioError, OSError, ValueError):
+            return None
+        e._scene = None
+        return e
 
     def repair(self) -> list[str]:
-        """Delete temp folders and entry folders the index does not list (crash leftovers); returns their names."""
-        gone = []
-        for p in self.entries_dir.iterdir():
-            if p.name.startswith(".") or (p.is_dir() and p.name not in self._entries and p.name not in self.skipped):
-                shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
-                gone.append(p.name)
-        for p in self.root.glob(".*.tmp-*"):
-            p.unlink(missing_ok=True)
-            gone.append(p.name)
-        return gone
+        """Clean up after a crash, under the lock; returns what was done, one line per item.
+
+        * an entry folder the index does not list but that is complete on disk is put back in the index
+          ("recovered <id>"), never deleted;
+        * temp folders of processes that are no longer running, ``.old-*`` folders, half-written entry
+          folders (no loadable entry.json) and stray temp files are deleted;
+        * index entries whose folder is gone are dropped from the index.
+        """
+        done: list[str] = []
+        with self.lock:
+            self._merge_disk()
+            for p in sorted(self.entries_dir.iterdir()):
+                name = p.name
+                if p.is_symlink():
+                    p.unlink()
+                    done.append(f"deleted symlink {name}")
+                    continue
+                if name.startswith(".tmp-"):
+                    try:
+                        pid = int(name.rsplit("-", 2)[-2])
+                    except (ValueError, IndexError):
+                        pid = -1
+                    if pid > 0 and pid != os.getpid() and _pid_alive(pid):
+                        continue  # another process is writing this entry right now
+                    shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+                    done.append(f"deleted {name}")
+                    continue
+                if name.startswith("."):
+                    shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+                    done.append(f"deleted {name}")
+                    continue
+                if not p.is_dir() or not _ID.match(name) or name in self._entries:
+                    continue
+                e = self._complete_on_disk(name)
+                if e is not None:
+                    self._entries[name] = e
+                    self._added.append(name)
+                    self.skipped.pop(name, None)
+                    done.append(f"recovered {name}")
+                elif not (p / "entry.json").exists() and not any(p.iterdir()):
+                    p.rmdir()
+                    done.append(f"deleted empty folder {name}")
+                else:
+                    done.append(f"kept incomplete {name} (not in the index; inspect or remove it by hand)")
+            for eid in [i for i in self.skipped if i not in self._entries]:
+                if not (self.entries_dir / eid).exists():
+                    self._removed.add(eid)
+                    self.skipped.pop(eid)
+                    done.append(f"dropped missing {eid} from the index")
+            for p in self.root.glob(".*.tmp"):
+                p.unlink(missing_ok=True)
+                done.append(f"deleted {p.name}")
+            self._write_index()
+        return done
 
     # ------------------------------------------------------------------ features
     def entry_feature(self, e: MemoryEntry, encoder) -> np.ndarray:
@@ -402,6 +614,8 @@ class AffordanceMemory:
         sc = e.scene
         crop, _ = make_crop(sc.color, sc.mask > 0, size=getattr(encoder, "crop_size", 224))
         z = encoder.embed([crop])[0].astype(np.float32)
+        if not np.all(np.isfinite(z)):
+            raise EntryUnreadable(e.id, p, "the appearance feature is not finite")
         try:
             _atomic_save_npy(p, z)
         except OSError as exc:  # read-only memory: keep it in RAM only
@@ -425,13 +639,16 @@ class AffordanceMemory:
                     log.warning("feature cache %s unreadable (%s); recomputing", cache_path, exc)
             changed = False
             for eid in ids_all:
-                if eid in cached and cached[eid].shape == (encoder.dim,):
+                if eid in cached and cached[eid].shape == (encoder.dim,) and np.all(np.isfinite(cached[eid])):
                     continue
+                if eid in cached:
+                    log.warning("feature cache %s: row of %r is not finite; recomputing it", cache_path, eid)
+                    cached.pop(eid)
                 try:
                     cached[eid] = self.entry_feature(self._entries[eid], encoder)
                     changed = True
                 except EntryUnreadable as exc:
-                    self._warn(eid, exc.path, exc.problem)
+                    self.skip(eid, exc.path, exc.problem)
             ids = [i for i in ids_all if i in cached]
             Z = np.stack([cached[i] for i in ids]).astype(np.float32) if ids else np.zeros((0, encoder.dim), np.float32)
             if changed or set(cached) != set(ids):
@@ -440,7 +657,7 @@ class AffordanceMemory:
 
                     buf = io.BytesIO()
                     np.savez(buf, ids=np.array(ids, dtype=str), Z=Z)
-                    _atomic_write(cache_path, buf.getvalue())
+                    atomic_write_bytes(cache_path, buf.getvalue())
                 except OSError as exc:
                     log.info("could not write feature cache %s: %s", cache_path, exc)
             self._feat_cache[key] = (ids, Z)
