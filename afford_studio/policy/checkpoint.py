@@ -17,6 +17,13 @@ name first and moved into place with ``os.replace``):
     loss.png                      training curve
 
 No pickles: only safetensors, JSON, and the weights-only torch format for the optimizer.
+
+Loading checks, in order, before a network is built: the JSON files parse within the size/depth limits and
+hold the keys they must; ``policy.json`` (when present) agrees with the config stored in the weights file;
+the file's tensor shapes (read from the safetensors header, nothing loaded) match a network built from the
+config on PyTorch's ``meta`` device (no memory allocated, so a config asking for huge widths fails in
+milliseconds); then the weights load and must be finite. Every failure is a ``CheckpointError`` naming the
+file.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
+from afford_studio.errors import AffordStudioError, load_json_file
 from afford_studio.io import atomic_write_bytes, atomic_write_with
 from afford_studio.io import atomic_write_json as _io_write_json
 from afford_studio.policy.config import PolicyConfig
@@ -37,7 +45,7 @@ from afford_studio.policy.policy import AffordancePolicy
 FORMAT = "afford_studio.policy/1"
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(AffordStudioError, RuntimeError):
     """A checkpoint is missing, corrupt, or does not fit the requested policy (message names the file)."""
 
 
@@ -59,24 +67,61 @@ def atomic_torch_save(path: Path, obj: Any) -> None:
 
 
 # ---------------------------------------------------------------------- reading
-def read_json(path: Path) -> dict:
+def read_json(path: Path, keys: tuple[str, ...] = ()) -> dict:
+    """A JSON object file holding ``keys`` (``CheckpointError`` naming the file otherwise)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"missing file {path}")
     try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CheckpointError(f"corrupt JSON file {path}: {e}") from e
+        d = load_json_file(path, AffordStudioError)
+    except AffordStudioError as e:
+        raise CheckpointError(f"corrupt JSON file {path}: {e.problem}") from None
+    if not isinstance(d, dict):
+        raise CheckpointError(f"corrupt JSON file {path}: must hold a JSON object")
+    missing = [k for k in keys if k not in d]
+    if missing:
+        raise CheckpointError(f"{path}: missing key {missing[0]!r}")
+    return d
 
 
-def read_safetensors(path: Path, device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+def read_safetensors(path: Path, device: str | torch.device = "cpu", finite: bool = True) -> dict[str, torch.Tensor]:
+    """All tensors of a safetensors file; with ``finite`` every floating tensor must be free of NaN/inf."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"missing file {path}")
     try:
-        return load_file(str(path), device=str(device))
-    except (SafetensorError, OSError, ValueError) as e:
+        state = load_file(str(path), device=str(device))
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
         raise CheckpointError(f"corrupt safetensors file {path}: {e}") from e
+    if finite:
+        bad = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+        if bad:
+            raise CheckpointError(f"{path}: {len(bad)} tensors hold NaN or inf ({', '.join(bad[:4])})")
+    return state
+
+
+def file_shapes(path: Path) -> dict[str, tuple[int, ...]]:
+    """Tensor name -> shape from a safetensors header (no tensor data is read)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"missing file {path}")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"corrupt safetensors file {path}: {e}") from e
+
+
+def expected_shapes(cfg: PolicyConfig) -> dict[str, tuple[int, ...]]:
+    """State-dict shapes of the policy ``cfg`` describes, from a network built on the ``meta`` device."""
+    with torch.device("meta"):
+        nets = torch.nn.ModuleDict(AffordancePolicy.networks(cfg))
+    return {k: tuple(v.shape) for k, v in nets.state_dict().items()}
+
+
+def check_file_shapes(cfg: PolicyConfig, weights: Path) -> None:
+    """Compare the file's tensor shapes with the config's network before anything is allocated."""
+    _compare_shapes(expected_shapes(cfg), file_shapes(weights), weights)
 
 
 def safetensors_metadata(path: Path) -> dict[str, str]:
@@ -101,21 +146,27 @@ def read_torch(path: Path, device: str | torch.device = "cpu") -> Any:
 
 
 def config_from(d: dict, source: Path) -> PolicyConfig:
+    if not isinstance(d, dict):
+        raise CheckpointError(f"{source}: the stored policy config must be a JSON object, got {type(d).__name__}")
     try:
         return PolicyConfig.from_dict(d)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:
         raise CheckpointError(f"{source}: the stored policy config is invalid: {e}") from e
 
 
 def check_state(model: torch.nn.Module, state: dict[str, torch.Tensor], source: Path) -> None:
     """Raise ``CheckpointError`` listing missing/unexpected/mis-shaped keys of ``state`` for ``model``."""
-    expected = model.state_dict()
+    _compare_shapes({k: tuple(v.shape) for k, v in model.state_dict().items()},
+                    {k: tuple(v.shape) for k, v in state.items()}, source)
+
+
+def _compare_shapes(expected: dict[str, tuple[int, ...]], state: dict[str, tuple[int, ...]], source: Path) -> None:
     missing = [k for k in expected if k not in state]
     unexpected = [k for k in state if k not in expected]
     shapes = [
-        f"{k}: file {tuple(state[k].shape)} vs policy {tuple(v.shape)}"
+        f"{k}: file {state[k]} vs policy {v}"
         for k, v in expected.items()
-        if k in state and tuple(state[k].shape) != tuple(v.shape)
+        if k in state and state[k] != v
     ]
     if missing or unexpected or shapes:
         parts = []
@@ -143,19 +194,36 @@ def resolve_weights(path: Path, ema: bool = True) -> tuple[Path, PolicyConfig]:
     if path.is_file():
         meta = safetensors_metadata(path)
         if "config" in meta:
-            return path, config_from(json.loads(meta["config"]), path)
+            try:
+                stored = json.loads(meta["config"])
+            except (json.JSONDecodeError, RecursionError) as e:
+                raise CheckpointError(f"{path}: the 'config' metadata is not valid JSON ({e})") from None
+            if not isinstance(stored, dict):
+                raise CheckpointError(f"{path}: the 'config' metadata must be a JSON object")
+            return path, config_from(stored, path)
         side = path.parent / "state.json"
         if side.is_file():
-            return path, config_from(read_json(side)["config"], side)
+            return path, config_from(read_json(side, ("config",))["config"], side)
         raise CheckpointError(f"{path} carries no policy config (no 'config' metadata, no state.json beside it)")
     if (path / "state.json").is_file():  # a checkpoint directory
-        state = read_json(path / "state.json")
+        state = read_json(path / "state.json", ("config",))
         return path / ("ema.safetensors" if ema else "model.safetensors"), config_from(state["config"], path / "state.json")
     if ema and (path / "policy.safetensors").is_file():  # a run directory
-        return resolve_weights(path / "policy.safetensors")
+        weights, cfg = resolve_weights(path / "policy.safetensors")
+        if (path / "policy.json").is_file():
+            side = read_json(path / "policy.json", ("config",))
+            side_cfg = config_from(side["config"], path / "policy.json")
+            if side_cfg.to_dict() != cfg.to_dict():
+                diff = sorted(k for k, v in side_cfg.to_dict().items() if cfg.to_dict().get(k) != v)
+                raise CheckpointError(f"{path / 'policy.json'} disagrees with the config stored in {weights} "
+                                      f"(fields {', '.join(diff[:6])})")
+        return weights, cfg
     if (path / "latest.json").is_file():
-        latest = read_json(path / "latest.json")
-        return resolve_weights(path / latest["checkpoint"], ema=ema)
+        latest = read_json(path / "latest.json", ("checkpoint",))
+        rel = latest["checkpoint"]
+        if not isinstance(rel, str) or Path(rel).is_absolute() or ".." in Path(rel).parts:
+            raise CheckpointError(f"{path / 'latest.json'}: checkpoint must be a relative path inside the run, got {rel!r}")
+        return resolve_weights(path / rel, ema=ema)
     raise CheckpointError(
         f"{path} holds no policy: expected policy.safetensors, latest.json (a run directory) or state.json "
         "(a checkpoint directory)"
@@ -191,8 +259,10 @@ def load_policy(
             raise CheckpointError(f"{weights}: config field {k} is {have!r}, expected {v!r}")
     if device is None:
         device = "cuda" if torch.cuda.is_available() else "cpu"
+    check_file_shapes(cfg, weights)  # before anything is allocated
+    state = read_safetensors(weights)
     policy = AffordancePolicy(cfg)
-    load_state_checked(policy, read_safetensors(weights), weights)
+    load_state_checked(policy, state, weights)
     return policy.to(device).eval()
 
 

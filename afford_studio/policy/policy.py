@@ -60,14 +60,22 @@ class AffordancePolicy(nn.Module):
         super().__init__()
         cfg.validate()
         self.cfg = cfg
-        self.encoder = ObservationEncoder(cfg)
-        self.unet = ConditionalUnet1D(
-            cfg.action_dim, cfg.global_cond_dim, cfg.down_dims, cfg.step_embed_dim, cfg.kernel_size, cfg.n_groups
-        )
-        self.normalizer = LinearNormalizer({"action": cfg.action_dim, "state": cfg.state_dim, "affordance": 3})
+        for name, module in self.networks(cfg).items():
+            setattr(self, name, module)
         self.scheduler = make_scheduler(cfg)
         self.register_buffer("alphas_cumprod", self.scheduler.alphas_cumprod.clone().float(), persistent=False)
         self.steps = ddim_steps(self.scheduler, cfg.inference_steps)
+
+    @staticmethod
+    def networks(cfg: PolicyConfig) -> dict[str, nn.Module]:
+        """The modules holding the weights (state_dict prefixes); built alone on the ``meta`` device by
+        ``checkpoint.check_file_shapes`` to compare a file's tensor shapes before allocating anything."""
+        return {
+            "encoder": ObservationEncoder(cfg),
+            "unet": ConditionalUnet1D(cfg.action_dim, cfg.global_cond_dim, cfg.down_dims, cfg.step_embed_dim,
+                                      cfg.kernel_size, cfg.n_groups),
+            "normalizer": LinearNormalizer({"action": cfg.action_dim, "state": cfg.state_dim, "affordance": 3}),
+        }
 
     @property
     def device(self) -> torch.device:
