@@ -2,6 +2,12 @@
 
 Each layer keeps its command functions in its own ``commands.py`` (typed arguments with docstrings);
 this module only maps names to them, importing lazily so ``afford-studio --help`` stays fast.
+
+Exit codes: 0 success; 1 a run that produced nothing (a ``collect`` that recorded no demonstration, an
+``eval`` whose every episode crashed) or an operating-system error; 2 a refused input: every
+:class:`afford_studio.errors.AffordStudioError` (a bad scene, memory, checkpoint, dataset or argument)
+is printed as one line ``afford-studio <cmd>: <file>: <problem>`` on stderr, with no traceback (set
+``AFFORD_STUDIO_DEBUG=1`` for one); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -39,6 +45,37 @@ def _load(spec: str):
     return getattr(importlib.import_module(mod), fn)
 
 
+def run_command(name: str, call) -> None:
+    """Run one subcommand; refused inputs become one line on stderr and exit code 2 (see the module doc)."""
+    import os
+
+    from afford_studio.errors import AffordStudioError
+    from afford_studio.io import LockTimeout
+
+    debug = bool(os.environ.get("AFFORD_STUDIO_DEBUG"))
+    try:
+        call()
+    except (AffordStudioError, LockTimeout) as exc:
+        if debug:
+            raise
+        print(f"afford-studio {name}: {_one_line(exc)}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except OSError as exc:
+        if debug:
+            raise
+        where = f"{str(exc.filename)[:200]}: " if exc.filename else ""
+        print(f"afford-studio {name}: {where}{exc.strerror or exc}", file=sys.stderr)
+        raise SystemExit(1) from None
+    except KeyboardInterrupt:
+        print(f"afford-studio {name}: interrupted", file=sys.stderr)
+        raise SystemExit(130) from None
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= 2000 else text[:1997] + "..."
+
+
 def main(argv: list[str] | None = None) -> None:
     import tyro
 
@@ -47,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
     # Import only the chosen subcommand's module (heavy deps: sapien, torch, open3d).
     if argv and argv[0] in COMMANDS:
         fn = _load(COMMANDS[argv[0]])
-        tyro.cli(fn, args=argv[1:], prog=f"afford-studio {argv[0]}")
+        run_command(argv[0], lambda: tyro.cli(fn, args=argv[1:], prog=f"afford-studio {argv[0]}"))
         return
     if argv and not argv[0].startswith("-"):
         print(f"afford-studio: unknown command {argv[0]!r}; choose one of: {', '.join(COMMANDS)}", file=sys.stderr)

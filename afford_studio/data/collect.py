@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -204,3 +205,6 @@ def collect(task: str, split: str = "train", episodes: int = 10, level: str = "e
                       category=category, instance=instance)
     print(f"{s['out']}: {s['collection_episodes']} demos of this collection ({s['stored']} in the store); "
           f"this run: {s['new']} new, {s['failures']} failed, success rate {s['success_rate']:.1%}, {s['seconds']:.0f} s")
+    if s["new"] == 0 and s["collection_episodes"] < episodes:  # asked for demos, recorded none: a failed run
+        print(f"collect: no demonstration was recorded ({s['failures']} attempts failed)", file=sys.stderr)
+        raise SystemExit(1)

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import sys
 import time
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
+
+import tyro
 
 Backend = Literal["process", "ray", "serial"]
 Controller = Literal["checkpoint", "oracle", "wrong", "hold"]
@@ -25,11 +26,16 @@ _NETWORK = {"afforddp": "contact_traj", "contact_traj": "contact_traj", "contact
 
 
 def _write_json(path: str, obj) -> None:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(p.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=str))
-    os.replace(tmp, p)
+    """Reports through afford_studio.io (unique temp name, fsync, rename); numpy types as JSON, others as str."""
+    from afford_studio.io import atomic_write_text, json_default
+
+    def default(o):
+        try:
+            return json_default(o)
+        except TypeError:
+            return str(o)
+
+    atomic_write_text(path, json.dumps(obj, indent=1, default=default) + "\n")
 
 
 def _checkpoint_variant(checkpoint: str) -> str | None:
@@ -203,6 +209,10 @@ def eval_cmd(
         Path(markdown).write_text(single_markdown(cell))
     _print_summary(cell, results, elapsed)
     print(f"wrote {json}")
+    if results and all(r.error for r in results):
+        print(f"eval: every one of the {len(results)} episodes crashed; the rate above measures nothing",
+              file=sys.stderr)
+        raise SystemExit(1)
     return report
 
 
@@ -398,7 +408,7 @@ def _kept(done: dict[str, dict], cells: list[dict]) -> list[dict]:
 
 # ---------------------------------------------------------------------------------------------- replay
 def replay(
-    file: str,
+    file: Annotated[str, tyro.conf.Positional],
     port: int = 9090,
     grpc_port: int = 0,
     bind: str = "127.0.0.1",

@@ -48,6 +48,18 @@ DEPTH_SCALE_RANGE = (1.0, 1e5)
 FX_RANGE = (0.04, 100.0)
 #: the camera files load_scene looks for, in order
 CAMERA_FILES = ("camera.json", "intrinsic.json", "camera_intrinsic.json", "intrinsics.json")
+#: every file a scene folder written by the project may hold (save_scene + capture's preview)
+SCENE_FILES = frozenset({"color.png", "depth.png", "mask.png", "meta.json", "preview.png", *CAMERA_FILES})
+
+
+def is_scene_folder(folder: str | os.PathLike) -> bool:
+    """True when ``folder`` holds a scene (color.png and a camera file) and nothing but scene files, so
+    replacing it whole loses nothing the project did not write."""
+    folder = Path(folder)
+    if not folder.is_dir() or folder.is_symlink():
+        return False
+    names = {p.name for p in folder.iterdir()}
+    return "color.png" in names and bool(names & set(CAMERA_FILES)) and names <= SCENE_FILES
 
 
 class SceneFileError(AffordStudioError, ValueError):
