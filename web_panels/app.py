@@ -85,7 +85,9 @@ class Studio:
 
 def serve_forever(studio: Studio) -> None:
     host, port = studio.config.host, studio.server.get_port()
-    print(f"afford-studio is up: http://{host if host not in ('0.0.0.0', '') else '127.0.0.1'}:{port}  (Ctrl-C stops it)")
+    from web_panels.serve import studio_urls
+
+    print(f"afford-studio is up: {' or '.join(studio_urls(host, port))}  (Ctrl-C stops it)")
     try:
         while True:
             time.sleep(3600)

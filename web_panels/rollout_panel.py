@@ -9,6 +9,7 @@ import time
 import numpy as np
 
 from web_panels.context import TabContext
+from web_panels.paths import PathNotAllowed, confined_child, safe_stem
 
 
 class RolloutPanel:
@@ -72,7 +73,11 @@ class RolloutPanel:
             source = PolicySource(kind="oracle")
         runs = self.ctx.config.runs_dir
         runs.mkdir(parents=True, exist_ok=True)
-        rrd = runs / f"{st_name(self.ctx)}-{time.strftime('%Y%m%d-%H%M%S')}.rrd"
+        try:  # the session name comes from a file: confine the recording to runs/
+            rrd = confined_child(runs, f"{safe_stem(st_name(self.ctx))}-{time.strftime('%Y%m%d-%H%M%S')}.rrd")
+        except PathNotAllowed as exc:
+            self.ctx.error("Cannot start a rollout", exc)
+            return None
         opts = RunOptions(memory=str(self.ctx.config.memory_dir), rrd=str(rrd))
         self._stop = False
 

@@ -11,7 +11,7 @@ import numpy as np
 from afford_studio.perception.rgbd import RGBDScene, load_scene
 from web_panels.context import TabContext
 from web_panels.draw import rotation_wxyz, subsample
-from web_panels.paths import find_scene_folders, resolve_inside
+from web_panels.paths import check_files_inside, find_scene_folders, resolve_inside
 
 
 def _panda_urdf():
@@ -79,7 +79,7 @@ class ScenePanel:
     def load(self, text: str):
         """Load the scene folder typed or picked in the browser (confined to the allowed roots)."""
         try:
-            folder = resolve_inside(text, self.ctx.config.roots)
+            folder = check_files_inside(resolve_inside(text, self.ctx.config.roots), self.ctx.config.roots)
             scene = load_scene(folder)
         except ValueError as exc:  # PathNotAllowed, SceneFileError
             self.ctx.error("Could not load the scene", exc)

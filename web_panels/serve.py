@@ -5,6 +5,19 @@ from __future__ import annotations
 from pathlib import Path
 
 
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def studio_urls(host: str, port: int) -> list[str]:
+    """The URLs the studio answers at: a wildcard bind (0.0.0.0, ::) is reachable locally and at this
+    machine's name; any other host only at itself."""
+    if host in ("0.0.0.0", "::", ""):
+        import socket
+
+        return [f"http://127.0.0.1:{port}", f"http://{socket.gethostname() or 'localhost'}:{port} (all interfaces)"]
+    return [f"http://{'[' + host + ']' if ':' in host else host}:{port}"]
+
+
 def serve(host: str = "127.0.0.1", port: int = 8080, workspace: Path | None = None, scene: Path | None = None,
           prepare: bool = True) -> None:
     """Start the afford-studio web app (viser) on the demo workspace.
@@ -20,11 +33,18 @@ def serve(host: str = "127.0.0.1", port: int = 8080, workspace: Path | None = No
     from web_panels.app import Studio, serve_forever
     from web_panels.context import StudioConfig
 
+    if host not in LOOPBACK:
+        import sys
+
+        print(f"warning: --host {host} exposes the studio (which reads and writes the workspace) to other "
+              "machines on the network; use 127.0.0.1 unless you mean that", file=sys.stderr)
     root = Path(workspace) if workspace else DEFAULT_WORKSPACE
     demo = None
     if prepare:
         ws = prepare_workspace(root)
         demo = ws.demo_scene
-    cfg = StudioConfig(host=host, port=port, workspace=root)
+    # sessions belong to the workspace given (the default workspace keeps the repo's sessions/)
+    cfg = StudioConfig(host=host, port=port, workspace=root,
+                       **({"sessions_dir": root / "sessions"} if workspace else {}))
     studio = Studio(cfg, default_scene=Path(scene) if scene else demo)
     serve_forever(studio)

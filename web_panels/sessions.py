@@ -82,6 +82,8 @@ def load_session(path: Path) -> StudioSession:
         s = StudioSession(**raw)
     except TypeError as exc:
         raise SessionError(f"{path}: {exc}") from None
+    if not isinstance(s.name, str) or not _NAME.match(s.name):  # the name becomes file names (rollouts)
+        raise SessionError(f"{path}: session name {str(s.name)[:80]!r} is not a valid session name")
     if s.contact_override is not None and (len(s.contact_override) != 3):
         raise SessionError(f"{path}: contact_override must have 3 numbers")
     return s
