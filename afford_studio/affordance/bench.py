@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from afford_studio.io import atomic_folder, atomic_write_json
 from afford_studio.perception.rgbd import RGBDScene, load_scene, save_scene
 
 log = logging.getLogger(__name__)
@@ -137,13 +138,9 @@ class SceneSource:
         sc = env.capture()
         bs = BenchScene(key, split, cat, seed, part, noise_seed, sc, env.gt_contact(), env.gt_trajectory())
         if folder is not None:
-            tmp = folder.with_name(f".{key}.tmp-{os.getpid()}")
-            shutil.rmtree(tmp, ignore_errors=True)
-            tmp.mkdir(parents=True)
-            save_scene(sc, tmp / "scene")
-            (tmp / "gt.json").write_text(json.dumps({"contact": bs.contact.tolist(), "trajectory": bs.trajectory.tolist()}))
-            shutil.rmtree(folder, ignore_errors=True)
-            os.replace(tmp, folder)
+            with atomic_folder(folder) as tmp:
+                save_scene(sc, tmp / "scene")
+                atomic_write_json(tmp / "gt.json", {"contact": bs.contact, "trajectory": bs.trajectory})
             bs.scene = load_scene(folder / "scene")  # what a cached re-run will see (depth quantised to 1 mm)
         return bs
 
@@ -213,8 +210,11 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int = 5, poses: int 
 
         tmp_mem = tempfile.mkdtemp(prefix="afford-bench-mem-")
         memory_dir = tmp_mem
-    else:
-        shutil.rmtree(memory_dir, ignore_errors=True)
+    elif Path(memory_dir).exists():
+        from afford_studio.affordance.memory import check_memory_output
+
+        check_memory_output(Path(memory_dir), append=False)  # never delete a folder that is not a memory
+        shutil.rmtree(memory_dir)
     mem = AffordanceMemory(memory_dir)
     # noise seeds: distinct per (split, object, pose) so that no two scenes share a placement draw
     jobs_mem = [(c, s, p, 100_000 + 1000 * seed + 10 * i + j) for i, (c, s, p) in enumerate(objs["seen_instance"])

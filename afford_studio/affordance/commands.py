@@ -27,20 +27,6 @@ def _dataset_infos(path: Path) -> list[dict]:
     return infos
 
 
-def check_memory_output(out: Path, append: bool) -> None:
-    """Refuse an output that ``memory build`` must not replace: an existing folder that is not a memory
-    (it would be deleted) or a file. ``UsageError`` names it; nothing is touched."""
-    from afford_studio.affordance.memory import is_memory_folder
-    from afford_studio.errors import UsageError
-
-    out = Path(out)
-    if out.is_symlink() or (out.exists() and not out.is_dir()):
-        raise UsageError(out, "--out exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not is_memory_folder(out):
-        raise UsageError(out, "--out is a non-empty folder that is not an afford-studio memory; refusing to "
-                              + ("add to" if append else "replace") + " it (choose another --out)")
-
-
 def build_memory_from_demos(data: list[Path], out: Path, append: bool = False, per_object: int = 0,
                             encoder: str | None = None, progress: bool = True) -> tuple[int, list[str]]:
     """Add one entry per demonstration episode (first-frame scene, contact, trajectory) of the zarr datasets.
@@ -51,7 +37,7 @@ def build_memory_from_demos(data: list[Path], out: Path, append: bool = False, p
     existing memory's index under its lock (other writers keep theirs).
 
     Returns (entries written, problems). ``per_object`` > 0 keeps at most that many episodes per object."""
-    from afford_studio.affordance.memory import AffordanceMemory
+    from afford_studio.affordance.memory import AffordanceMemory, check_memory_output
     from afford_studio.io import atomic_folder
     from afford_studio.perception.features import make_global_encoder
 
@@ -142,7 +128,7 @@ def memory(
         encoder: appearance encoder for the features ("effnet-lite0" or "clip:<weights>[@model]").
         json: list prints JSON.
     """
-    from afford_studio.affordance.memory import AffordanceMemory, check_entry_id, is_memory_folder
+    from afford_studio.affordance.memory import AffordanceMemory, check_entry_id, check_memory_output, is_memory_folder
     from afford_studio.errors import UsageError
 
     if action == "build":
@@ -246,7 +232,9 @@ def transfer(
         res = pipe.override(res, pixel=contact_pixel)
     s = res.summary()
     if json:
-        Path(json).write_text(_json.dumps(s, indent=1))
+        from afford_studio.io import atomic_write_json
+
+        atomic_write_json(json, s)
         print(f"wrote {json}")
     print(f"source {s['source']} ({s['source_category']}), retrieved {s['retrieved']}")
     print(f"contact {[round(v, 4) for v in s['c3d']]} pixel {s['c2d']}, ICP fitness {s['fitness']:.3f}, scale {s['scale']:.2f}")
@@ -295,7 +283,8 @@ def transfer_bench(
                              level=level, cache=cache, variants=variants,
                              pipeline_kwargs={"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
                                               "encoder": encoder, "featurizer": dense})
-    json.parent.mkdir(parents=True, exist_ok=True)
-    json.write_text(_json.dumps(res, indent=1))
+    from afford_studio.io import atomic_write_json
+
+    atomic_write_json(json, res)
     print(summary_table(res))
     print(f"wrote {json}")

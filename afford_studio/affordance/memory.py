@@ -123,6 +123,19 @@ def is_memory_folder(path: Path) -> bool:
                                       for n in names)
 
 
+def check_memory_output(out: Path, append: bool) -> None:
+    """Refuse an output that ``memory build`` must not replace: an existing folder that is not a memory
+    (it would be deleted) or a file. ``UsageError`` names it; nothing is touched."""
+    from afford_studio.errors import UsageError
+
+    out = Path(out)
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise UsageError(out, "--out exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not is_memory_folder(out):
+        raise UsageError(out, "--out is a non-empty folder that is not an afford-studio memory; refusing to "
+                              + ("add to" if append else "replace") + " it (choose another --out)")
+
+
 def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
     import io
 

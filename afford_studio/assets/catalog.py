@@ -35,6 +35,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from afford_studio.io import to_jsonable
+
 CATALOG_VERSION = 8  # cache folder version: bump on any change of files or annotations
 GEOMETRY_STREAM = 6  # random stream of the shape parameters: bump only to re-draw every instance
 FRONT_NORMAL = np.array([0.0, -1.0, 0.0])  # scene-synthesizer objects face -y
@@ -677,7 +679,7 @@ def _build(category: str, seed: int, out: Path) -> AssetInstance:
     if isinstance(params.get("handle_shape_args"), dict):
         params["handle_shape_args"] = {k: v for k, v in params["handle_shape_args"].items() if k != "tmp_mesh_dir"}
     inst = AssetInstance(category=category, seed=int(seed), urdf=str(urdf), parts=parts, default_part=default,
-                         bounds=bounds, params=_jsonable(params), stand_height=float(stand))
+                         bounds=bounds, params=to_jsonable(params), stand_height=float(stand))
     return inst
 
 
@@ -685,18 +687,6 @@ def _stable_hash(s: str) -> int:
     import zlib
 
     return zlib.crc32(s.encode())
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    return x
 
 
 @lru_cache(maxsize=256)

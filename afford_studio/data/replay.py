@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from afford_studio.io import to_jsonable
+
 FORMAT = "afford-studio-replay/1"
 STEP_KEYS = ("point_cloud", "state", "action", "contact", "trajectory")
 N_TRAJ = 8
@@ -182,7 +184,7 @@ class ReplayWriter:
             a.resize((E + 1,) + a.shape[1:])
             a[E : E + 1] = v
         self._write_scene(E, ep)
-        info = _jsonable({**ep.info, "steps": L})
+        info = to_jsonable({**ep.info, "steps": L})
         eps = list(self.root.attrs.get("episodes", []))[:E] + [info]
         # single atomic write of the root zarr.json = the commit
         self.root.attrs.update({"episodes": eps, "committed_episodes": E + 1})
@@ -204,25 +206,13 @@ class ReplayWriter:
         meta = dict(sc.get("meta", {}))
         attrs = {k: ep.info.get(k) for k in ("task", "category", "seed", "split", "part", "level", "object_id", "noise_seed", "attempt")}
         attrs.update({"K": np.asarray(sc["K"]).tolist(), "cam_to_world": np.asarray(sc["cam_to_world"]).tolist(), "meta": meta})
-        g.attrs.update(_jsonable(attrs))
+        g.attrs.update(to_jsonable(attrs))
 
     def record_failure(self, info: dict) -> None:
         """Count a failed attempt (its info must hold ``attempt``); atomic like an append."""
         fails = list(self.root.attrs.get("failures", []))
-        fails.append(_jsonable(info))
+        fails.append(to_jsonable(info))
         self.root.attrs["failures"] = fails
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
 
 
 # ----------------------------------------------------------------------------- reading
