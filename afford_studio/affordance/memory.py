@@ -181,11 +181,15 @@ class MemoryEntry:
             if self.path is None:
                 raise EntryUnreadable(self.id, "<memory>", "entry has no folder")
             try:
-                self._scene = load_scene(self.path / "scene")
+                sc = load_scene(self.path / "scene")
             except SceneFileError as exc:
                 raise EntryUnreadable(self.id, exc.path, exc.problem) from None
-            if self._scene.mask is None:
-                raise EntryUnreadable(self.id, self.path / "scene" / "mask.png", "the scene has no object mask")
+            # cached only once complete: a scene without its mask must fail every time, not only the first
+            # (a later e.mask on a cached maskless scene was the TypeError that broke every transfer)
+            if sc.mask is None or not np.any(sc.mask > 0):
+                raise EntryUnreadable(self.id, self.path / "scene" / "mask.png",
+                                      "mask.png is missing" if sc.mask is None else "the object mask is empty")
+            self._scene = sc
         return self._scene
 
     @property

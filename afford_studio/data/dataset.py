@@ -83,34 +83,43 @@ class WindowDataset(Dataset):
     ):
         import zarr
 
+        from afford_studio.errors import DatasetError
+
         path = Path(path)
         if not path.exists():
-            raise FileNotFoundError(f"dataset {path} does not exist")
-        root = zarr.open_group(str(path), mode="r")
+            raise DatasetError(path, "dataset does not exist")
+        try:
+            root = zarr.open_group(str(path), mode="r")
+        except Exception as exc:  # zarr raises many types for a folder that is not a store
+            raise DatasetError(path, f"not a zarr store ({exc.__class__.__name__}: {exc})") from None
         missing = [k for k in REQUIRED_KEYS if k not in root]
         if missing:
-            raise KeyError(f"dataset {path} lacks {missing} (needs {list(REQUIRED_KEYS)})")
+            raise DatasetError(path, f"lacks {missing} (needs {list(REQUIRED_KEYS)})")
         ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
         committed = root.attrs.get("committed_episodes")  # the collector's commit marker, when present
         if committed is not None:
             ends = ends[: int(committed)]
         if len(ends) == 0:
-            raise ValueError(f"dataset {path} holds no (committed) episodes")
+            raise DatasetError(path, "holds no (committed) episodes")
+        if np.any(np.diff(ends) <= 0) or ends[0] <= 0:
+            raise DatasetError(path, f"meta/episode_ends must increase strictly from > 0, got {ends[:8].tolist()}")
         total = int(ends[-1])
         arrays = {k.split("/")[1]: np.asarray(root[k][:total], dtype=np.float32) for k in REQUIRED_KEYS[:-1]}
         for k, a in arrays.items():
             if a.shape[0] != total:
-                raise ValueError(f"{path}: data/{k} has {a.shape[0]} frames but episode_ends ends at {total}")
+                raise DatasetError(path, f"data/{k} has {a.shape[0]} frames but episode_ends ends at {total}")
+            if not np.all(np.isfinite(a)):
+                raise DatasetError(path, f"data/{k} holds NaN or inf")
         if n_points is not None:
             n_have = arrays["point_cloud"].shape[1]
             if n_have < n_points:
-                raise ValueError(f"{path}: clouds have {n_have} points, the policy needs {n_points}")
+                raise DatasetError(path, f"clouds have {n_have} points, the policy needs {n_points}")
             arrays["point_cloud"] = np.ascontiguousarray(arrays["point_cloud"][:, :n_points])
         if episodes is not None:
             episodes = [int(e) for e in episodes]
             bad = [e for e in episodes if not 0 <= e < len(ends)]
             if bad or not episodes:
-                raise ValueError(f"{path}: episodes {bad or episodes} not among its {len(ends)} committed episodes")
+                raise DatasetError(path, f"episodes {bad or episodes} not among its {len(ends)} committed episodes")
             starts = np.concatenate([[0], ends[:-1]])
             keep = np.concatenate([np.arange(starts[e], ends[e]) for e in episodes])
             arrays = {k: a[keep] for k, a in arrays.items()}
