@@ -5,6 +5,7 @@ with progress; show success and opening over time, replay the robot in the 3D vi
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -71,10 +72,8 @@ class RolloutPanel:
             source = PolicySource(kind="checkpoint", path=str(ckpt), guidance=self.guidance.value)
         else:
             source = PolicySource(kind="oracle")
-        runs = self.ctx.config.runs_dir
-        runs.mkdir(parents=True, exist_ok=True)
-        try:  # the session name comes from a file: confine the recording to runs/
-            rrd = confined_child(runs, f"{safe_stem(st_name(self.ctx))}-{time.strftime('%Y%m%d-%H%M%S')}.rrd")
+        try:
+            rrd = recording_path(self.ctx)
         except PathNotAllowed as exc:
             self.ctx.error("Cannot start a rollout", exc)
             return None
@@ -144,6 +143,14 @@ class RolloutPanel:
 
 def st_name(ctx: TabContext) -> str:
     return ctx.state.session.name
+
+
+def recording_path(ctx: TabContext) -> Path:
+    """``<workspace>/runs/<session name>-<time>.rrd``; the session name comes from a file, so it is made a
+    plain file name and the result confined to runs/ (``PathNotAllowed`` otherwise)."""
+    runs = ctx.config.runs_dir
+    runs.mkdir(parents=True, exist_ok=True)
+    return confined_child(runs, f"{safe_stem(st_name(ctx))}-{time.strftime('%Y%m%d-%H%M%S')}.rrd")
 
 
 def _sparkline(values, width: int = 40) -> str:

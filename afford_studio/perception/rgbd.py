@@ -178,8 +178,9 @@ def _short(v: Any) -> str:
 def _matrix(v: Any, rows: int, cols: int, name: str, where: Path) -> np.ndarray:
     """A ``rows`` x ``cols`` nested list of JSON numbers -> float64 array (typed error otherwise)."""
     if not isinstance(v, list) or len(v) != rows or not all(isinstance(r, list) and len(r) == cols for r in v):
-        shape = np.shape(v) if isinstance(v, list) and len(v) < 100 else type(v).__name__
-        raise SceneFileError(where, f"{name} must be {rows}x{cols}, got shape {shape}")
+        shape = ([len(r) if isinstance(r, list) else type(r).__name__ for r in v[:5]] if isinstance(v, list)
+                 else type(v).__name__)
+        raise SceneFileError(where, f"{name} must be {rows}x{cols}, got {shape}")
     return np.array([[_number(x, name, where) for x in r] for r in v], dtype=np.float64)
 
 
@@ -312,6 +313,9 @@ def _open_image(path: Path) -> Image.Image:
         raise SceneFileError(path, "file is missing")
     try:
         im = Image.open(path)
+    except Image.DecompressionBombError as exc:  # PIL's own guard (> 2x its limit) fires while opening
+        raise SceneFileError(path, f"image is larger than the {MAX_IMAGE_PIXELS} pixel limit (checked from the "
+                                   f"header; nothing was decoded: {exc})") from None
     except Exception as exc:  # PIL raises many types for broken files
         raise SceneFileError(path, f"not a readable image ({exc.__class__.__name__}: {exc})") from None
     w, h = im.size

@@ -1,0 +1,30 @@
+"""Helpers of the fuzz tests: a byte-exact snapshot of a folder, to assert that a refused input changed
+nothing on disk."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+
+def snapshot(root: Path, ignore: tuple[str, ...] = ()) -> dict[str, str]:
+    """relative path -> sha1 of the content ('<dir>' for folders, '-> target' for links) of everything
+    under ``root`` (``root`` itself missing: {})."""
+    root = Path(root)
+    out: dict[str, str] = {}
+    if not root.exists() and not root.is_symlink():
+        return out
+    for dirpath, dirnames, filenames in os.walk(root):
+        for n in dirnames + filenames:
+            p = Path(dirpath) / n
+            rel = str(p.relative_to(root))
+            if n in ignore:
+                continue
+            if p.is_symlink():
+                out[rel] = "-> " + os.readlink(p)
+            elif p.is_dir():
+                out[rel] = "<dir>"
+            else:
+                out[rel] = hashlib.sha1(p.read_bytes()).hexdigest()
+    return out
