@@ -63,9 +63,12 @@ def run_command(name: str, call) -> None:
     except OSError as exc:
         if debug:
             raise
+        import errno
+
         where = f"{str(exc.filename)[:200]}: " if exc.filename else ""
         print(f"afford-studio {name}: {where}{exc.strerror or exc}", file=sys.stderr)
-        raise SystemExit(1) from None
+        # a path the system cannot even look up is a refused input; other OS errors are the machine's
+        raise SystemExit(2 if exc.errno in (errno.ENAMETOOLONG, errno.EINVAL) else 1) from None
     except KeyboardInterrupt:
         print(f"afford-studio {name}: interrupted", file=sys.stderr)
         raise SystemExit(130) from None

@@ -408,7 +408,7 @@ def _kept(done: dict[str, dict], cells: list[dict]) -> list[dict]:
 
 # ---------------------------------------------------------------------------------------------- replay
 def replay(
-    file: Annotated[str, tyro.conf.Positional],
+    file: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="FILE.rrd")],
     port: int = 9090,
     grpc_port: int = 0,
     bind: str = "127.0.0.1",
@@ -433,7 +433,9 @@ def replay(
     from afford_studio.eval.rerun_log import RerunWebViewer, summarize_rrd
 
     if not Path(file).is_file():
-        raise SystemExit(f"replay: {file}: no such file")
+        from afford_studio.errors import UsageError
+
+        raise UsageError(file, "no such file")
     if summary:
         print("\n".join(l for l in summarize_rrd(file).splitlines() if "_geometries/" not in l))
     viewer = RerunWebViewer(file, bind=bind, web_port=port, grpc_port=grpc_port, analytics_off=analytics_off)
