@@ -11,11 +11,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from afford_studio.errors import AffordStudioError, load_json_file
+
 SESSION_VERSION = 1
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
-class SessionError(ValueError):
+class SessionError(AffordStudioError, ValueError):
     """A session file is missing, corrupt, or has a bad name."""
 
 
@@ -66,16 +68,15 @@ def save_session(session: StudioSession, folder: Path) -> Path:
 def load_session(path: Path) -> StudioSession:
     if not path.is_file():
         raise SessionError(f"{path}: session file is missing")
-    try:
-        raw = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SessionError(f"{path}: not valid JSON ({exc})") from None
+    raw = load_json_file(path, SessionError)  # size / nesting limits, typed errors
     if not isinstance(raw, dict):
         raise SessionError(f"{path}: must hold a JSON object")
     known = set(StudioSession.__dataclass_fields__)
     unknown = set(raw) - known
     if unknown:
         raise SessionError(f"{path}: unknown fields {sorted(unknown)}")
+    if not isinstance(raw.get("version", SESSION_VERSION), int) or isinstance(raw.get("version"), bool):
+        raise SessionError(f"{path}: version must be an integer")
     if raw.get("version", SESSION_VERSION) > SESSION_VERSION:
         raise SessionError(f"{path}: written by a newer afford-studio (version {raw['version']})")
     try:
@@ -84,7 +85,9 @@ def load_session(path: Path) -> StudioSession:
         raise SessionError(f"{path}: {exc}") from None
     if not isinstance(s.name, str) or not _NAME.match(s.name):  # the name becomes file names (rollouts)
         raise SessionError(f"{path}: session name {str(s.name)[:80]!r} is not a valid session name")
-    if s.contact_override is not None and (len(s.contact_override) != 3):
+    co = s.contact_override
+    if co is not None and not (isinstance(co, list) and len(co) == 3 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e3 for v in co)):
         raise SessionError(f"{path}: contact_override must have 3 numbers")
     return s
 
