@@ -143,3 +143,28 @@ def test_replay_takes_the_file_positionally(capsys):
         main(["replay", "--help"])
     assert ex.value.code == 0
     assert "FILE.rrd" in capsys.readouterr().out
+
+
+def test_eval_whose_every_episode_crashed_exits_1(tmp_path, monkeypatch, capsys):
+    import afford_studio.eval.runner as runner
+    from afford_studio.eval.episode import EpisodeResult
+
+    calls = []
+
+    def crashed(specs, src, opts, **kw):
+        calls.append(len(specs))
+        return [EpisodeResult(spec=s, policy="oracle", error="Traceback ...\nRuntimeError: boom") for s in specs]
+
+    monkeypatch.setattr(runner, "run_episodes", crashed)
+    out = tmp_path / "e.json"
+    argv = ["eval", "--task", "OpenDoor", "--controller", "oracle", "--episodes", "2", "--affordance", "gt",
+            "--render", "off", "--backend", "serial", "--json", str(out), "--no-progress"]
+    with pytest.raises(SystemExit) as ex:
+        main(argv)
+    assert ex.value.code == 1 and calls == [2]
+    assert "every one of the 2 episodes crashed" in capsys.readouterr().err
+    assert len(json.loads(out.read_text())["episodes"]) == 2  # the report is still written
+    # one good episode among crashed ones: a measurement, exit 0
+    monkeypatch.setattr(runner, "run_episodes", lambda specs, src, opts, **kw: [
+        EpisodeResult(spec=s, policy="oracle", success=i == 0, error=None if i == 0 else "boom") for i, s in enumerate(specs)])
+    main(argv)

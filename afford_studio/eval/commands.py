@@ -69,13 +69,15 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
 
     if controller != "checkpoint":
         return PolicySource(kind=controller)
+    from afford_studio.errors import UsageError  # refused arguments: one line, exit code 2
+
     if not checkpoint:
-        raise SystemExit("eval: --checkpoint DIR is required (or --controller oracle|wrong|hold)")
+        raise UsageError("--checkpoint", "eval: --checkpoint DIR is required (or --controller oracle|wrong|hold)")
     if not Path(checkpoint).exists():
-        raise SystemExit(f"eval: checkpoint {checkpoint!r} does not exist")
+        raise UsageError(checkpoint, "checkpoint does not exist")
     stored = _checkpoint_variant(checkpoint)
     if stored is not None and _NETWORK.get(stored) != _NETWORK.get(variant):
-        raise SystemExit(f"eval: --variant {variant} does not match the checkpoint's network ({stored}) in {checkpoint}")
+        raise UsageError(checkpoint, f"--variant {variant} does not match the checkpoint's network ({stored})")
     if guidance == "default":
         guidance = {"afforddp": "on", "contact_traj": "none"}.get(variant, "none")
     return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance,
