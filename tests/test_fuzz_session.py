@@ -149,3 +149,33 @@ def test_linked_scene_folder_is_resolved_before_the_check(roots, tmp_path):
     os.symlink(outside, ws / "scenes" / "link")
     with pytest.raises(PathNotAllowed):
         resolve_inside("scenes/link", [ws])
+
+
+def test_serve_prints_the_urls_it_answers_at():
+    import socket
+
+    from web_panels.serve import studio_urls
+
+    assert studio_urls("127.0.0.1", 8080) == ["http://127.0.0.1:8080"]
+    urls = studio_urls("0.0.0.0", 8080)
+    assert urls[0] == "http://127.0.0.1:8080" and socket.gethostname() in urls[1] and "all interfaces" in urls[1]
+    assert studio_urls("::1", 9) == ["http://[::1]:9"]
+
+
+def test_serve_warns_on_a_non_loopback_host(monkeypatch, capsys, tmp_path):
+    import web_panels.app as app
+    import web_panels.serve as serve
+
+    seen = {}
+
+    class FakeStudio:
+        def __init__(self, cfg, default_scene=None):
+            seen["cfg"] = cfg
+
+    monkeypatch.setattr(app, "Studio", FakeStudio)
+    monkeypatch.setattr(app, "serve_forever", lambda studio: None)
+    serve.serve(host="0.0.0.0", port=1, workspace=tmp_path, prepare=False)
+    assert "exposes the studio" in capsys.readouterr().err
+    assert seen["cfg"].sessions_dir == tmp_path / "sessions"  # sessions belong to the workspace given
+    serve.serve(host="127.0.0.1", port=1, workspace=tmp_path, prepare=False)
+    assert capsys.readouterr().err == ""
