@@ -259,7 +259,7 @@ def read_camera(folder: str | os.PathLike) -> Camera:
         raise SceneFileError(path, "must hold a JSON object")
     width = _int(cam["width"], "width", path) if "width" in cam else None
     height = _int(cam["height"], "height", path) if "height" in cam else None
-    if "K" in cam or path.name == "camera.json" and "intrinsic_matrix" not in cam and "intrinsic" not in cam:
+    if "K" in cam or not {"intrinsic_matrix", "intrinsic", "fx"} & set(cam):
         for key in ("K", "cam_to_world"):
             if key not in cam:
                 raise SceneFileError(path, f"missing key {key!r}")
