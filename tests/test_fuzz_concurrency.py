@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from afford_studio.affordance.memory import AffordanceMemory
-from afford_studio.perception.rgbd import RGBDScene
 from tests.test_memory import FakeEncoder, small_scene, traj
 
 ROOT = Path(__file__).resolve().parents[1]
