@@ -48,7 +48,7 @@ def test_round_trip_exact_keys(tmp_path):
     assert np.allclose(root["data/point_cloud"][5:14], eps[1].point_cloud)
     assert np.allclose(root["data/contact"][5:14], eps[1].contact)  # repeated on every step
     assert np.allclose(root["data/trajectory"][14:17], eps[2].trajectory)
-    g = root["meta/scenes/ep_00001"]
+    g = root["scenes/ep_00001"]
     assert g["color"].dtype == np.uint8 and g["depth"].dtype == np.float32 and g["mask"].dtype == np.uint8
     for k in ("K", "cam_to_world", "task", "category", "seed", "split", "part", "level"):
         assert k in g.attrs
@@ -71,10 +71,10 @@ def test_crash_mid_append_loses_only_that_episode(tmp_path):
         a = root[k]
         a.resize((a.shape[0] + 6,) + shape)
     root["meta/episode_ends"].resize((2,))
-    root["meta/scenes"].create_group("ep_00001")
+    root["scenes"].create_group("ep_00001")
     w2 = ReplayWriter(path)
     assert w2.n_episodes == 1 and root["data/point_cloud"].shape[0] == 4 and root["data/action"].shape[0] == 4
-    assert "ep_00001" not in root["meta/scenes"]
+    assert "ep_00001" not in root["scenes"]
     w2.append(_episode(1, 3, rng))
     assert episode_infos(path)[1]["end"] == 7
     assert zarr.open_group(str(path), mode="r")["meta/episode_ends"][:].tolist() == [4, 7]

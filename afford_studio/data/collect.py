@@ -33,6 +33,7 @@ class CollectSpec:
     height: int
     category: str | None = None  # restrict to one object (object-specific training) ...
     instance: int | None = None  # ... of this category and instance seed
+    image_height: int | None = None  # --store-images: per-step frames this many rows high (None = none)
 
 
 def spec_entries(spec: CollectSpec):
@@ -71,7 +72,10 @@ def _episode(spec: CollectSpec, attempt: int):
     t0 = time.perf_counter()
     env.reset(seed=noise_seed)
     first = env.capture()
-    rec = EpisodeRecorder()
+    from afford_studio.data.recorder import image_size
+
+    hw = None if spec.image_height is None else image_size(spec.image_height, (spec.height, spec.width))
+    rec = EpisodeRecorder(env if hw else None, hw)
     res = run_expert(env, reset=False, on_step=rec.on_step)
     info = {**env.meta(), "noise_seed": int(noise_seed), "attempt": int(attempt), "opening": float(res.opening),
             "success_step": int(res.success_step), "seconds": time.perf_counter() - t0,
@@ -94,12 +98,13 @@ def _worker(args):
 def collect_demos(task: str, split: str, episodes: int, level: str, out: str, seed: int = 0, workers: int = 1,
                   n_points: int = 1024, width: int = 640, height: int = 480, max_attempts: int | None = None,
                   progress: bool = True, stop_after: int | None = None, category: str | None = None,
-                  instance: int | None = None) -> dict:
+                  instance: int | None = None, store_images: bool = False, image_height: int = 84) -> dict:
     """Collect until ``out`` holds ``episodes`` successful demos of this collection (or attempts run out).
 
     Returns a summary: stored, new, attempts, failures, success_rate, seconds. ``stop_after`` ends the
     call after that many new attempts finish (for tests of resuming). ``category``/``instance`` restrict the
-    collection to one object (the paper's object-specific training)."""
+    collection to one object (the paper's object-specific training). ``store_images``: also store per-step
+    ``img`` / ``depth`` frames ``image_height`` rows high (a new store only)."""
     from tqdm import tqdm
 
     from afford_studio.assets.splits import normalize_split, normalize_task
@@ -111,10 +116,20 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
     level = LEVEL_ALIASES.get(level, level)
     if level not in LEVELS:
         raise ValueError(f"unknown level {level!r}")
+    from afford_studio.data.recorder import image_size
+    from afford_studio.sim.scene import SimConfig
+
     spec = CollectSpec(task, split, level, int(seed), int(n_points), int(width), int(height), category,
-                       None if instance is None else int(instance))
+                       None if instance is None else int(instance), int(image_height) if store_images else None)
     spec_entries(spec)  # builds (and caches) the objects before workers start; unknown objects fail here
-    writer = ReplayWriter(out, n_points=n_points)
+    sim = SimConfig()
+    writer = ReplayWriter(out, n_points=n_points,
+                          image_hw=image_size(image_height, (height, width)) if store_images else None,
+                          settings={"fps": 1.0 / (sim.timestep * sim.control_substeps),
+                                    "camera_resolution": [int(width), int(height)]})
+    if writer.image_hw is not None and not store_images:
+        raise ValueError(f"{out} stores per-step images {writer.image_hw}: resume it with --store-images "
+                         f"--image-height {writer.image_hw[0]}")
     key = {"task": task, "split": split, "level": level, "collect_seed": int(seed)}
     if category is not None or instance is not None:
         key["object"] = f"{category or '*'}-{'*' if instance is None else int(instance)}"
@@ -179,7 +194,8 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
 
 def collect(task: str, split: str = "train", episodes: int = 10, level: str = "easy", out: str = "runs/demos.zarr",
             seed: int = 0, workers: int = 1, n_points: int = 1024, width: int = 640, height: int = 480,
-            max_attempts: int | None = None, category: str | None = None, instance: int | None = None) -> None:
+            max_attempts: int | None = None, category: str | None = None, instance: int | None = None,
+            store_images: bool = False, image_height: int = 84) -> None:
     """Collect scripted-expert demos (point clouds, states, actions, affordances) into a zarr store.
 
     Resumes an interrupted run on the same --out without duplicating episodes; failed demos are
@@ -199,8 +215,10 @@ def collect(task: str, split: str = "train", episodes: int = 10, level: str = "e
         max_attempts: give up after this many attempts (default max(3*episodes, episodes+10)).
         category: only this object category (object-specific training; with --instance).
         instance: only this instance seed of the category.
+        store_images: also store per-step RGB (img, T x h x w x 3 uint8) and depth frames (a new store only).
+        image_height: rows of the stored frames (width follows the camera's aspect; 84 -> 84 x 112).
     """
     s = collect_demos(task, split, episodes, level, out, seed, workers, n_points, width, height, max_attempts,
-                      category=category, instance=instance)
+                      category=category, instance=instance, store_images=store_images, image_height=image_height)
     print(f"{s['out']}: {s['collection_episodes']} demos of this collection ({s['stored']} in the store); "
           f"this run: {s['new']} new, {s['failures']} failed, success rate {s['success_rate']:.1%}, {s['seconds']:.0f} s")

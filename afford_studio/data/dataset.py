@@ -1,9 +1,12 @@
 """The one windowed training dataset over the collector's zarr replay store (Diffusion Policy semantics).
 
-Layout read (zarr v3 group, Diffusion Policy's replay-buffer layout): ``data/point_cloud`` (T, N, 3),
-``data/state`` (T, 16), ``data/action`` (T, 9), ``data/contact`` (T, 3), ``data/trajectory`` (T, 8, 3),
-``meta/episode_ends`` (E,) exclusive cumulative ends. When the root attribute ``committed_episodes``
-exists (the collector's commit marker) only that many episodes are read; rows past them are ignored.
+Layout read (a zarr group of format 2 or 3 in Diffusion Policy's replay-buffer layout): ``data/point_cloud``
+(T, N, 3) (or (T, N, 3 + C) as DP3 stores xyz + rgb: the first three channels are used), ``data/state``
+(T, 16), ``data/action`` (T, 9), ``meta/episode_ends`` (E,) exclusive cumulative ends, and, only for the
+variants that are conditioned on them (``affordance=True``), ``data/contact`` (T, 3) and
+``data/trajectory`` (T, 8, 3). When the root attribute ``committed_episodes`` exists (the collector's
+commit marker) only that many episodes are read; rows past them are ignored. A store without it (written
+by another tool, e.g. DP3's generators) is read whole.
 
 Windows follow Diffusion Policy's SequenceSampler: a window of ``horizon`` frames may start up to
 ``n_obs - 1`` frames before an episode's first frame and end up to ``n_action - 1`` frames after its last
@@ -24,7 +27,9 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-REQUIRED_KEYS = ("data/point_cloud", "data/state", "data/action", "data/contact", "data/trajectory", "meta/episode_ends")
+BASE_KEYS = ("data/point_cloud", "data/state", "data/action")
+AFFORDANCE_KEYS = ("data/contact", "data/trajectory")
+REQUIRED_KEYS = BASE_KEYS + AFFORDANCE_KEYS + ("meta/episode_ends",)  # what the affordance variants need
 
 
 def window_indices(episode_ends: np.ndarray, horizon: int, pad_before: int, pad_after: int) -> np.ndarray:
@@ -69,7 +74,8 @@ class WindowDataset(Dataset):
     ``__getitem__`` returns ``dict(obs=dict(point_cloud (n_obs, N, 3), state (n_obs, 16)),
     affordance=dict(contact (3,), trajectory (L, 3)), action (horizon, 9))``; ``batch(idx)`` returns the
     same with a leading batch axis, gathered without Python loops (used by the trainer). ``episodes``
-    keeps only those episodes (in that order).
+    keeps only those episodes (in that order). ``affordance=False`` (the ``dp3`` variant) neither needs
+    nor loads ``contact`` / ``trajectory``; ``affordance`` is then an empty dict.
     """
 
     def __init__(
@@ -80,27 +86,30 @@ class WindowDataset(Dataset):
         n_action: int,
         n_points: int | None = None,
         episodes: list[int] | None = None,
+        affordance: bool = True,
     ):
-        import zarr
+        from afford_studio.data.replay import committed_count, open_replay
 
         path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"dataset {path} does not exist")
-        root = zarr.open_group(str(path), mode="r")
-        missing = [k for k in REQUIRED_KEYS if k not in root]
+        root = open_replay(path)
+        needed = BASE_KEYS + (AFFORDANCE_KEYS if affordance else ())
+        missing = [k for k in needed if k not in root]
         if missing:
-            raise KeyError(f"dataset {path} lacks {missing} (needs {list(REQUIRED_KEYS)})")
-        ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
-        committed = root.attrs.get("committed_episodes")  # the collector's commit marker, when present
-        if committed is not None:
-            ends = ends[: int(committed)]
+            why = "" if affordance else " (the dp3 variant needs no contact / trajectory)"
+            raise KeyError(f"dataset {path} lacks {missing} (needs {list(needed) + ['meta/episode_ends']}){why}")
+        ends = np.asarray(root["meta/episode_ends"][: committed_count(root)], dtype=np.int64)
         if len(ends) == 0:
             raise ValueError(f"dataset {path} holds no (committed) episodes")
         total = int(ends[-1])
-        arrays = {k.split("/")[1]: np.asarray(root[k][:total], dtype=np.float32) for k in REQUIRED_KEYS[:-1]}
+        arrays = {k.split("/")[1]: np.asarray(root[k][:total], dtype=np.float32) for k in needed}
         for k, a in arrays.items():
             if a.shape[0] != total:
                 raise ValueError(f"{path}: data/{k} has {a.shape[0]} frames but episode_ends ends at {total}")
+        pc = arrays["point_cloud"]
+        if pc.ndim != 3 or pc.shape[2] < 3:
+            raise ValueError(f"{path}: data/point_cloud has shape {pc.shape}, expected (T, N, 3) or (T, N, 3 + C)")
+        if pc.shape[2] > 3:  # DP3's xyz + rgb clouds: the encoders take xyz
+            arrays["point_cloud"] = np.ascontiguousarray(pc[..., :3])
         if n_points is not None:
             n_have = arrays["point_cloud"].shape[1]
             if n_have < n_points:
@@ -135,9 +144,10 @@ class WindowDataset(Dataset):
         frames = self.index[idx]  # (B, horizon)
         obs_frames = frames[:, : self.n_obs]  # (B, n_obs)
         a = self.arrays
+        aff = {k: a[k][frames[:, 0]] for k in ("contact", "trajectory") if k in a}
         return dict(
             obs=dict(point_cloud=a["point_cloud"][obs_frames], state=a["state"][obs_frames]),
-            affordance=dict(contact=a["contact"][frames[:, 0]], trajectory=a["trajectory"][frames[:, 0]]),
+            affordance=aff,
             action=a["action"][frames],
         )
 

@@ -14,6 +14,7 @@ def train(
     out: Path,
     variant: Variant = "afforddp",
     preset: Literal["cpu", "paper"] = "cpu",
+    recipe: Literal["default", "dp3"] = "default",
     steps: int | None = None,
     epochs: int | None = None,
     batch_size: int | None = None,
@@ -35,6 +36,8 @@ def train(
         out: run directory (checkpoints/, policy.safetensors, loss.png); an existing run there is resumed.
         variant: afforddp (contact + trajectory, guided at inference), contact_traj, contact, or dp3.
         preset: cpu (small, minutes on 2 cores) or paper (the paper's sizes; needs a GPU).
+        recipe: default, or dp3: DP3's diffusion recipe (100 train timesteps, sample prediction, point clouds
+            normalized to [-1, 1]) on the preset's sizes; with --variant dp3 the faithful DP3 baseline.
         steps: total optimizer steps (overrides the preset; takes precedence over epochs).
         epochs: total epochs (used when steps is not given and the preset counts epochs).
         batch_size: override the preset's batch size.
@@ -68,7 +71,7 @@ def train(
         overrides["max_steps"] = steps
     elif epochs is not None:
         overrides.update(epochs=epochs, max_steps=None)
-    cfg = make_preset(preset, variant, **overrides)
+    cfg = make_preset(preset, variant, recipe=recipe, **overrides)
     try:
         result = train_policy(cfg, data, out, device=device, stop_at=stop_at, progress=progress)
     except KeyboardInterrupt as e:

@@ -22,6 +22,12 @@ Two presets of :class:`PolicyConfig` exist (:func:`preset`):
            collapse under load: use ``--threads 1`` on a shared machine). Batch-1 inference (encoding + 10
            DDIM steps): 40-48 ms CPU time, guided 1.1-1.2x (see ``bench-policy``).
 
+Either preset takes ``recipe="dp3"`` (``train --recipe dp3``): DP3's diffusion recipe (Ze et al. 2024, the
+``dp3.yaml`` of its release) on top of the preset's sizes and optimizer: 100 training timesteps instead of
+500, sample prediction, and the point cloud min-max normalized per axis to [-1, 1] by a normalizer fitted on
+the training clouds (DP3's ``LinearNormalizer`` "limits" mode; ours otherwise feeds raw world coordinates).
+It is the faithful DP3 baseline when used with ``variant="dp3"`` (:data:`DP3_RECIPE`).
+
 The variant selects which conditions enter the network:
 
 ``afforddp``      point cloud + state + contact point + trajectory, guidance on by default at inference
@@ -38,6 +44,11 @@ from typing import Any, Literal
 
 Variant = Literal["afforddp", "contact", "contact_traj", "dp3"]
 VARIANTS: tuple[str, ...] = ("afforddp", "contact", "contact_traj", "dp3")
+Recipe = Literal["default", "dp3"]
+RECIPES: tuple[str, ...] = ("default", "dp3")
+DP3_RECIPE: dict[str, Any] = {"train_timesteps": 100, "prediction_type": "sample", "normalize_point_cloud": True}
+"""The fields in which DP3's training recipe differs from ours (DP3 release: ``noise_scheduler.num_train_timesteps:
+100``, ``prediction_type: sample``, and its dataset normalizer fits ``point_cloud`` in "limits" mode)."""
 
 
 @dataclass
@@ -146,6 +157,9 @@ class PolicyConfig:
     """Release quirk: the affordance went into the network in raw world coordinates (like the point
     cloud, which is never normalized). True: min-max normalize contact and trajectory with one shared
     per-axis (x, y, z) range fitted over all contact and trajectory points."""
+    normalize_point_cloud: bool = False
+    """DP3's recipe: min-max normalize the point cloud per axis (x, y, z) to [-1, 1] with a range fitted on
+    all training points before the encoder. False (ours, the release's): raw world coordinates."""
     # ---- optimization
     lr: float = 1e-3
     weight_decay: float = 1e-6
@@ -251,8 +265,12 @@ class PolicyConfig:
         return cfg
 
 
-def preset(name: Literal["cpu", "paper"], variant: Variant = "afforddp", **overrides: Any) -> PolicyConfig:
-    """A named preset (see the module docstring) with ``variant`` and any field overrides applied."""
+def preset(name: Literal["cpu", "paper"], variant: Variant = "afforddp", recipe: Recipe = "default",
+           **overrides: Any) -> PolicyConfig:
+    """A named preset (see the module docstring) with ``variant``, the diffusion ``recipe`` ("dp3":
+    :data:`DP3_RECIPE`) and any field overrides applied (overrides win over the recipe)."""
+    if recipe not in RECIPES:
+        raise ValueError(f"unknown recipe {recipe!r}; choose one of {RECIPES}")
     if name == "cpu":
         cfg = PolicyConfig(variant=variant)
     elif name == "paper":
@@ -275,6 +293,8 @@ def preset(name: Literal["cpu", "paper"], variant: Variant = "afforddp", **overr
         )
     else:
         raise ValueError(f"unknown preset {name!r}; choose 'cpu' or 'paper'")
+    if recipe == "dp3":
+        cfg = cfg.replace(**DP3_RECIPE)
     return cfg.replace(**overrides)
 
 

@@ -65,6 +65,8 @@ class AffordancePolicy(nn.Module):
             cfg.action_dim, cfg.global_cond_dim, cfg.down_dims, cfg.step_embed_dim, cfg.kernel_size, cfg.n_groups
         )
         self.normalizer = LinearNormalizer({"action": cfg.action_dim, "state": cfg.state_dim, "affordance": 3})
+        if cfg.normalize_point_cloud:  # DP3's recipe; only then, so older checkpoints keep their state_dict keys
+            self.normalizer.add_key("point_cloud", 3)
         self.scheduler = make_scheduler(cfg)
         self.register_buffer("alphas_cumprod", self.scheduler.alphas_cumprod.clone().float(), persistent=False)
         self.steps = ddim_steps(self.scheduler, cfg.inference_steps)
@@ -75,9 +77,12 @@ class AffordancePolicy(nn.Module):
 
     # ------------------------------------------------------------------ normalizer
     def fit_normalizer(self, arrays: dict[str, torch.Tensor]) -> None:
-        """Fit the normalizer from raw arrays: action (T, 9), state (T, 16), contact (T, 3), trajectory (T, L, 3)."""
+        """Fit the normalizer from raw arrays: action (T, 9), state (T, 16), point_cloud (T, N, 3) (DP3's recipe),
+        contact (T, 3), trajectory (T, L, 3) (``normalize_affordance``)."""
         self.normalizer.fit("action", arrays["action"])
         self.normalizer.fit("state", arrays["state"])
+        if self.cfg.normalize_point_cloud:
+            self.normalizer.fit("point_cloud", arrays["point_cloud"].reshape(-1, 3))
         if self.cfg.normalize_affordance:
             pts = torch.cat([arrays["contact"].reshape(-1, 3), arrays["trajectory"].reshape(-1, 3)])
             self.normalizer.fit("affordance", pts)
@@ -99,6 +104,8 @@ class AffordancePolicy(nn.Module):
     def encode(self, obs: dict, affordance: dict | None) -> torch.Tensor:  # -> (B, global_cond_dim)
         """Global condition from raw observations (B, n_obs, ...) and the raw affordance."""
         pc = obs["point_cloud"]  # (B, n_obs, N, 3)
+        if self.cfg.normalize_point_cloud:
+            pc = self.normalizer.normalize("point_cloud", pc)
         state = self.normalizer.normalize("state", obs["state"])  # (B, n_obs, 16)
         c, tr = self._affordance(affordance, pc.shape[0])
         if self.cfg.normalize_affordance:

@@ -174,7 +174,8 @@ def _versions() -> dict[str, str]:
 class _Trainer:
     def __init__(self, cfg: PolicyConfig, data: Path, out: Path, device: str, progress: bool):
         self.cfg, self.data, self.out, self.device, self.progress = cfg, Path(data), Path(out), device, progress
-        self.ds = WindowDataset(self.data, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.n_points)
+        self.ds = WindowDataset(self.data, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.n_points,
+                                affordance=cfg.use_contact or cfg.use_traj or cfg.normalize_affordance)
         self.bs = min(cfg.batch_size, len(self.ds))
         self.bpe = max(1, len(self.ds) // self.bs)  # drop the last incomplete batch
         self.total = cfg.total_steps(self.bpe)
