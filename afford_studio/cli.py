@@ -26,6 +26,14 @@ COMMANDS: dict[str, str] = {
     "transfer-bench": "afford_studio.affordance.commands:transfer_bench",
 }
 
+# command groups: "afford-studio dataset export ..." -> {subcommand: "module:function"}
+GROUPS: dict[str, dict[str, str]] = {
+    "dataset": {
+        "export": "afford_studio.data.commands:export",
+        "view": "afford_studio.eval.rerun_log_demos:view",
+    },
+}
+
 
 def _plugins() -> dict[str, str]:
     """Commands contributed by other installed packages (the studio's ``serve``) via entry points."""
@@ -45,17 +53,29 @@ def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     COMMANDS.update({k: v for k, v in _plugins().items() if k not in COMMANDS})
     # Import only the chosen subcommand's module (heavy deps: sapien, torch, open3d).
+    if argv and argv[0] in GROUPS:
+        subs = GROUPS[argv[0]]
+        if len(argv) > 1 and argv[1] in subs:
+            tyro.cli(_load(subs[argv[1]]), args=argv[2:], prog=f"afford-studio {argv[0]} {argv[1]}")
+            return
+        print(f"usage: afford-studio {argv[0]} {{{','.join(subs)}}} [--help]", file=sys.stderr)
+        raise SystemExit(0 if len(argv) > 1 and argv[1] in ("-h", "--help") else 2)
     if argv and argv[0] in COMMANDS:
         fn = _load(COMMANDS[argv[0]])
         tyro.cli(fn, args=argv[1:], prog=f"afford-studio {argv[0]}")
         return
     if argv and not argv[0].startswith("-"):
-        print(f"afford-studio: unknown command {argv[0]!r}; choose one of: {', '.join(COMMANDS)}", file=sys.stderr)
+        print(f"afford-studio: unknown command {argv[0]!r}; choose one of: {', '.join([*COMMANDS, *GROUPS])}",
+              file=sys.stderr)
         raise SystemExit(2)
-    print("usage: afford-studio {" + ",".join(COMMANDS) + "} [--help]\n")
+    print("usage: afford-studio {" + ",".join([*COMMANDS, *GROUPS]) + "} [--help]\n")
     for name, spec in COMMANDS.items():
         doc = (_load(spec).__doc__ or "").strip().splitlines()
         print(f"  {name:16s} {doc[0] if doc else ''}")
+    for group, subs in GROUPS.items():
+        for name, spec in subs.items():
+            doc = (_load(spec).__doc__ or "").strip().splitlines()
+            print(f"  {group + ' ' + name:16s} {doc[0] if doc else ''}")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,14 @@
-"""rerun recordings of rollouts: writing (``RolloutLogger``), reading back (``read_rrd``) and viewing (``serve_rrd``).
+"""rerun recordings of rollouts: the writer (``RolloutLogger``) and the entity layout.
+
+Reading back lives in :mod:`afford_studio.eval.rerun_log_read` (``read_rrd``, ``read_scalars``,
+``summarize_rrd``), the viewer process and chunk compaction in :mod:`afford_studio.eval.rerun_log_view`
+(``RerunWebViewer``, ``optimize_rrd``), recordings of demonstration datasets in
+:mod:`afford_studio.eval.rerun_log_demos`; the names are re-exported here.
 
 Every logger owns its own ``rr.RecordingStream`` (never the global one), so rollouts that run at the same
-time in threads of one process (the studio) write separate files.
+time in threads of one process (the studio) write separate files. ``close()`` compacts the finished file
+with rerun's own ``rerun rrd optimize`` (a rollout logs thousands of small chunks; compacted it loads
+faster and is ~40 % smaller), unless the logger was made with ``optimize=False``.
 
 Entity layout of one rollout (timeline ``step`` = control step, plus ``sim_time`` in seconds):
 
@@ -31,23 +38,28 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import socket
-import subprocess
-import sys
 import threading
-import time
 import uuid
 from collections import defaultdict
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
-os.environ.setdefault("RERUN_ANALYTICS", "0")
+from afford_studio.eval.rerun_log_read import EntityInfo, missing_entities, read_rrd, read_scalars, summarize_rrd
+from afford_studio.eval.rerun_log_view import (
+    RerunWebViewer,
+    disable_rerun_analytics,
+    free_port,
+    optimize_rrd,
+    quiet_rerun,
+    rerun_binary,
+)
+from afford_studio.io import json_default
 
-import rerun as rr  # noqa: E402
+__all__ = ["ENTITY", "EntityInfo", "RerunWebViewer", "RolloutLogger", "disable_rerun_analytics", "free_port",
+           "missing_entities", "optimize_rrd", "read_rrd", "read_scalars", "rerun_binary", "rollout_blueprint",
+           "summarize_rrd"]
 
 GUIDED_COLOR = (255, 140, 0)
 PLAIN_COLOR = (40, 120, 255)
@@ -82,11 +94,13 @@ ENTITY = {
 }
 
 _URDF_LOCK = threading.Lock()
+rr: Any = None  # the rerun module, imported by the first logger (quiet_rerun), not at import time
 
 
 def rollout_blueprint():
     """Viewer layout: the 3D scene (robot visuals, clouds, chunks, affordance) beside the camera image,
     opening / success / grasped / guidance over time, and the joints."""
+    quiet_rerun()
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
@@ -133,8 +147,13 @@ class RolloutLogger:
         robot_model: bool = True,
         image_every: int = 1,
         jpeg_quality: int | None = 90,
+        optimize: bool = True,
     ):
+        global rr
+        rr = quiet_rerun()
         self.path = str(path)
+        self.optimize = optimize
+        self.optimized: bool | None = None  # set by close(): whether the compaction ran
         Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
         self.rec.save(self.path, default_blueprint=rollout_blueprint())
@@ -162,6 +181,8 @@ class RolloutLogger:
         self.rec.flush()
         self.rec.disconnect()
         self.rec = None
+        if self.optimize:
+            self.optimized = optimize_rrd(self.path)
 
     def _log(self, key: str, archetype, static: bool = False, path: str | None = None) -> None:
         self.rec.log(path or ENTITY[key], archetype, static=static)
@@ -199,9 +220,9 @@ class RolloutLogger:
         self._joints = [j for j in tree.joints() if j.joint_type != "fixed"]  # 7 revolute + 2 prismatic
         self.counts["robot"] += 1
 
-    def log_info(self, info: dict[str, Any]) -> None:
+    def log_info(self, info: dict[str, Any], static: bool = True) -> None:
         text = "```json\n" + json.dumps(info, indent=2, default=_json_default) + "\n```"
-        self._log("info", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+        self._log("info", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=static)
 
     def log_object(self, urdf: str, pose: np.ndarray, stand: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """The articulated object (rerun's URDF importer, static) placed at ``pose`` (4x4 object -> world);
@@ -308,192 +329,8 @@ class RolloutLogger:
 
 
 def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    return str(o)
-
-
-# ---------------------------------------------------------------------------------------------- reading
-@dataclass
-class EntityInfo:
-    """What an ``.rrd`` holds for one entity path (summed over its chunks)."""
-
-    rows: int = 0
-    static_rows: int = 0
-    components: set[str] = field(default_factory=set)
-    timelines: set[str] = field(default_factory=set)
-
-
-def read_rrd(path: str | os.PathLike) -> dict[str, EntityInfo]:
-    """Entity path -> rows, components and timelines, read with rerun's own reader (``rerun.chunk.RrdReader``)."""
-    from rerun.chunk import RrdReader
-
-    out: dict[str, EntityInfo] = defaultdict(EntityInfo)
-    for chunk in RrdReader(str(path)).stream().to_chunks():
-        rb = chunk.to_record_batch()
-        info = out[chunk.entity_path]
-        if chunk.is_static:
-            info.static_rows += rb.num_rows
-        else:
-            info.rows += rb.num_rows
-        for name in rb.schema.names:
-            if ":" in name:
-                info.components.add(name)
-        info.timelines.update(chunk.timeline_names if not callable(chunk.timeline_names) else chunk.timeline_names())
-    return dict(out)
-
-
-def read_scalars(path: str | os.PathLike, entity: str) -> tuple[np.ndarray, np.ndarray]:
-    """(step, value) arrays of one Scalars entity, sorted by step."""
-    from rerun.chunk import RrdReader
-
-    entity = "/" + entity.lstrip("/")
-    steps, vals = [], []
-    for chunk in RrdReader(str(path)).stream().to_chunks():
-        if chunk.entity_path != entity:
-            continue
-        rb = chunk.to_record_batch()
-        if "Scalars:scalars" not in rb.schema.names or "step" not in rb.schema.names:
-            continue
-        s = rb.column("step").to_pylist()
-        v = rb.column("Scalars:scalars").to_pylist()
-        for si, vi in zip(s, v):
-            if vi:
-                steps.append(int(si))
-                vals.append(float(vi[0]))
-    order = np.argsort(steps, kind="stable")
-    return np.asarray(steps)[order], np.asarray(vals)[order]
-
-
-def summarize_rrd(path: str | os.PathLike) -> str:
-    """A short human-readable table of the entities in an ``.rrd``."""
-    info = read_rrd(path)
-    lines = [f"{path}: {len(info)} entities"]
-    for ep in sorted(info):
-        i = info[ep]
-        comps = ", ".join(sorted(c.split(":")[0] for c in i.components))
-        lines.append(f"  {ep:60s} rows {i.rows:5d} static {i.static_rows:3d}  {sorted(set(comps.split(', ')))}")
-    return "\n".join(lines)
-
-
-# ---------------------------------------------------------------------------------------------- viewing
-def rerun_binary() -> str:
-    """The real rerun executable inside the rerun-sdk wheel (the ``rerun`` console script only wraps it)."""
-    import rerun_cli
-
-    exe = os.path.join(os.path.dirname(rerun_cli.__file__), "rerun" + (".exe" if sys.platform.startswith("win") else ""))
-    if not os.path.isfile(exe):
-        raise FileNotFoundError(f"rerun binary not found at {exe}; is rerun-sdk installed?")
-    return exe
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
-def disable_rerun_analytics() -> None:
-    """``rerun analytics disable`` (writes rerun's own config once; the viewer binary reads only that)."""
+    """numpy via the project's JSON hook; anything else (enums, dataclasses) as its ``str``."""
     try:
-        subprocess.run([rerun_binary(), "analytics", "disable"], check=False, capture_output=True, timeout=30)
-    except Exception:
-        pass
-
-
-class RerunWebViewer:
-    """rerun's bundled web viewer serving one ``.rrd`` on ``bind`` (loopback by default), as a child process.
-
-    The child is the rerun binary itself (not the console-script wrapper), started in its own process group;
-    ``stop()`` terminates that group, so nothing outlives us."""
-
-    def __init__(self, rrd: str | os.PathLike, *, bind: str = "127.0.0.1", web_port: int = 0, grpc_port: int = 0,
-                 analytics_off: bool = True):
-        self.rrd = str(rrd)
-        if not os.path.isfile(self.rrd):
-            raise FileNotFoundError(f"{self.rrd}: no such .rrd file")
-        self.bind = bind
-        self.web_port = web_port or free_port(bind if bind not in ("0.0.0.0", "::") else "127.0.0.1")
-        self.grpc_port = grpc_port or free_port(bind if bind not in ("0.0.0.0", "::") else "127.0.0.1")
-        self.analytics_off = analytics_off
-        self.proc: subprocess.Popen | None = None
-        self.log_path: str | None = None
-
-    @property
-    def host(self) -> str:
-        return "127.0.0.1" if self.bind in ("0.0.0.0", "::") else self.bind
-
-    @property
-    def url(self) -> str:
-        from urllib.parse import quote
-
-        proxy = f"rerun+http://{self.host}:{self.grpc_port}/proxy"
-        return f"http://{self.host}:{self.web_port}/?url={quote(proxy, safe='')}"
-
-    def start(self, timeout_s: float = 30.0) -> str:
-        if self.analytics_off:
-            disable_rerun_analytics()
-        import tempfile
-
-        env = dict(os.environ, RERUN_ANALYTICS="0")
-        fd, self.log_path = tempfile.mkstemp(prefix="rerun_viewer_", suffix=".log")
-        cmd = [rerun_binary(), "--serve-web", "--bind", self.bind, "--web-viewer-port", str(self.web_port),
-               "--port", str(self.grpc_port), self.rrd]
-        self.proc = subprocess.Popen(cmd, stdout=fd, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-        os.close(fd)
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"rerun viewer exited with {self.proc.returncode}: {self.log_text()[-2000:]}")
-            try:
-                with socket.create_connection((self.host, self.web_port), timeout=0.5):
-                    return self.url
-            except OSError:
-                time.sleep(0.2)
-        self.stop()
-        raise TimeoutError(f"rerun web viewer did not listen on {self.host}:{self.web_port} within {timeout_s} s")
-
-    def log_text(self) -> str:
-        try:
-            return Path(self.log_path).read_text(errors="replace") if self.log_path else ""
-        except OSError:
-            return ""
-
-    def stop(self) -> None:
-        p, self.proc = self.proc, None
-        if p is None:
-            return
-        if p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                p.wait(timeout=10)
-        if self.log_path:
-            try:
-                os.unlink(self.log_path)
-            except OSError:
-                pass
-            self.log_path = None
-
-    def __enter__(self) -> "RerunWebViewer":
-        self.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-
-def missing_entities(entities: Iterable[str], info: dict[str, EntityInfo]) -> list[str]:
-    """The entity paths of ``entities`` missing from ``info`` (helper for tests and the replay summary)."""
-    have = set(info)
-    return [e for e in entities if "/" + e.lstrip("/") not in have]
+        return json_default(o)
+    except TypeError:
+        return str(o)
