@@ -31,6 +31,12 @@ def _rollout(ctx, panels):
     return RolloutPanel(ctx, panels)
 
 
+def _demos(ctx, panels):
+    from web_panels.demos_panel import DemosPanel
+
+    return DemosPanel(ctx, panels)
+
+
 def _session(ctx, panels):
     from web_panels.session_panel import SessionPanel
 
@@ -42,5 +48,6 @@ PANELS: list[tuple[str, str, str, object]] = [
     ("contact", "Transfer", "hand-click", _contact),
     ("samples", "Samples", "chart-dots", _samples),
     ("rollout", "Rollout", "robot", _rollout),
+    ("demos", "Demos", "movie", _demos),
     ("session", "Session", "device-floppy", _session),
 ]

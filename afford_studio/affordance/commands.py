@@ -10,6 +10,23 @@ from typing import Literal
 import tyro
 
 
+def add_demo_episode(mem, path: Path, info: dict, encoder=None):
+    """Add episode ``info["episode"]`` of dataset ``path`` (first-frame scene, demonstrated contact and
+    trajectory) to memory ``mem`` under a stable id (re-adding replaces it). ``info``: one
+    ``episode_infos`` dict. Returns the entry."""
+    from afford_studio.data.replay import load_episode_scene
+
+    ep = int(info["episode"])
+    oid = str(info.get("object_id") or f"{info.get('category')}-{info.get('seed')}")
+    sc = load_episode_scene(path, ep)
+    return mem.add(str(info.get("task")), sc.meta["contact"], sc.meta["trajectory"], sc,
+                   category=str(info.get("category", "")), object_id=oid, split=str(info.get("split", "")),
+                   part=str(info.get("part", "")), origin=f"demo:{Path(path).name}#{ep}",
+                   entry_id=f"{info.get('task')}-{oid}-{Path(path).stem}-{ep:05d}",
+                   meta={k: info.get(k) for k in ("level", "noise_seed", "attempt") if k in info},
+                   encoder=encoder, overwrite=True)
+
+
 def build_memory_from_demos(data: list[Path], out: Path, append: bool = False, per_object: int = 0,
                             encoder: str | None = None, progress: bool = True) -> tuple[int, list[str]]:
     """Add one entry per demonstration episode (first-frame scene, contact, trajectory) of the zarr datasets.
@@ -20,7 +37,7 @@ def build_memory_from_demos(data: list[Path], out: Path, append: bool = False, p
     from tqdm import tqdm
 
     from afford_studio.affordance.memory import AffordanceMemory
-    from afford_studio.data.replay import episode_infos, load_episode_scene
+    from afford_studio.data.replay import episode_infos
     from afford_studio.perception.features import make_global_encoder
 
     if out.exists() and not append:
@@ -47,14 +64,7 @@ def build_memory_from_demos(data: list[Path], out: Path, append: bool = False, p
         for path, info, oid in tqdm(jobs, desc="memory build", disable=not progress, unit="episode"):
             ep = int(info["episode"])
             try:
-                sc = load_episode_scene(path, ep)
-                c = sc.meta["contact"]
-                tau = sc.meta["trajectory"]
-                mem.add(str(info.get("task")), c, tau, sc, category=str(info.get("category", "")), object_id=oid,
-                        split=str(info.get("split", "")), part=str(info.get("part", "")),
-                        origin=f"demo:{Path(path).name}#{ep}", entry_id=f"{info.get('task')}-{oid}-{Path(path).stem}-{ep:05d}",
-                        meta={k: info.get(k) for k in ("level", "noise_seed", "attempt") if k in info},
-                        encoder=enc, overwrite=True)
+                add_demo_episode(mem, path, info, enc)
                 n += 1
             except Exception as exc:
                 problems.append(f"{path} episode {ep}: {exc.__class__.__name__}: {exc}")
