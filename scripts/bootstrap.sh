@@ -42,8 +42,14 @@ if [ ! -f "$DEPS/mesa/lvp_icd.json" ] && command -v apt-get >/dev/null 2>&1 && [
   rm -rf "$DEPS/apt" "$DEPS/debs" "$DEPS/mesa.tmp"
   mkdir -p "$DEPS/apt/lists/partial" "$DEPS/apt/empty" "$DEPS/debs" "$DEPS/mesa.tmp"
   keyring=/usr/share/keyrings/debian-archive-keyring.gpg
-  mirror="$(sed -n 's/^URIs: *//p' /etc/apt/sources.list.d/debian.sources 2>/dev/null | head -n1)"
-  mirror="${mirror:-http://deb.debian.org/debian}"
+  # the machine's own Debian mirror (deb822 .sources or classic sources.list), never a guessed host
+  # shellcheck source=scripts/apt_mirror.sh
+  . "$ROOT/scripts/apt_mirror.sh"
+  if ! mirror="$(debian_mirror bookworm)"; then
+    log "no apt source for Debian bookworm is configured (looked in /etc/apt/sources.list and"
+    log "/etc/apt/sources.list.d/*.sources, *.list); add your mirror there, then run this again"
+    exit 1
+  fi
   echo "deb [signed-by=$keyring] $mirror bookworm-backports main" > "$DEPS/apt/sources.list"
   APT_OPTS=(-o "Dir::Etc::SourceList=$DEPS/apt/sources.list" -o "Dir::Etc::SourceParts=$DEPS/apt/empty"
             -o "Dir::State::Lists=$DEPS/apt/lists" -o "Debug::NoLocking=1")

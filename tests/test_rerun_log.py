@@ -137,3 +137,72 @@ def _non_loopback_ipv4() -> list[str]:
         return [ip] if not ip.startswith("127.") else []
     except OSError:
         return []
+
+
+def _chunks(path) -> int:
+    from rerun.chunk import RrdReader
+
+    return sum(1 for _ in RrdReader(str(path)).stream().to_chunks())
+
+
+def test_rrd_is_compacted_after_writing(tmp_path):
+    """close() runs rerun's own `rerun rrd optimize`: fewer chunks, the same rows."""
+    def write(path, optimize):
+        lg = RolloutLogger(path, robot_model=False, optimize=optimize)
+        for i in range(150):
+            lg.set_step(i)
+            lg.log_status(0.001 * i, i > 100)
+            lg.log_robot(np.full(9, 0.01 * i), tcp=np.array([0.5, 0.0, 0.01 * i]))
+            if i % 10 == 0:
+                lg.rec.flush()  # as a slow rollout does: the SDK's batcher cuts small chunks
+        lg.close()
+        return lg
+
+    raw, opt = tmp_path / "raw.rrd", tmp_path / "opt.rrd"
+    assert write(raw, False).optimized is None
+    assert write(opt, True).optimized is True
+    assert _chunks(raw) > 100 and _chunks(opt) <= len(read_rrd(opt))  # one chunk per entity after compaction
+    for key in ("opening", "success"):
+        s0, v0 = read_scalars(raw, ENTITY[key])
+        s1, v1 = read_scalars(opt, ENTITY[key])
+        assert list(s0) == list(s1) == list(range(150)) and np.array_equal(v0, v1)
+    assert read_rrd(opt)["/" + ENTITY["tcp"]].rows == 150
+    assert not list(tmp_path.glob(".*tmp*"))  # no temp file left
+
+
+def test_importing_rerun_log_has_no_side_effects():
+    import subprocess
+    import sys
+
+    code = ("import os, sys; os.environ.pop('RERUN_ANALYTICS', None); import afford_studio.eval.rerun_log; "
+            "print('RERUN_ANALYTICS' in os.environ, 'rerun' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.split() == ["False", "False"]
+
+
+def test_dataset_view_recording(tmp_path, capsys):
+    """`afford-studio dataset view`: every frame's cloud and robot, the TCP path per episode, the actions as
+    a path, the demonstrated affordance and the gripper, on the step and episode_step timelines."""
+    import zarr
+
+    from afford_studio.cli import main
+    from afford_studio.eval.rerun_log_demos import DEMO_ENTITY, record_demos
+    from tests.test_studio_demos import _store
+
+    store = tmp_path / "d.zarr"
+    _store(store, [6, 9, 5])
+    rec = record_demos(store, tmp_path / "d.rrd", episodes=[0, 2], robot_model=False)
+    assert rec.episodes == [0, 2] and rec.frames == 11 and rec.optimized
+    info = read_rrd(rec.rrd)
+    assert info[_ep(ENTITY["point_cloud"])].rows == 11 and info[_ep(ENTITY["tcp"])].rows == 11
+    assert info[_ep(DEMO_ENTITY["action_path"])].rows == 2 and info[_ep(ENTITY["contact"])].rows == 2
+    assert info[_ep(ENTITY["trajectory"])].rows == 2 and info[_ep(ENTITY["info"])].rows == 2
+    assert {"step", "episode_step"} <= info[_ep(ENTITY["point_cloud"])].timelines
+    s, g = read_scalars(rec.rrd, DEMO_ENTITY["gripper"])
+    state = zarr.open_group(str(store), mode="r")["data/state"][:]
+    assert list(s) == list(range(6)) + list(range(15, 20))  # global frame index of episodes 0 and 2
+    np.testing.assert_allclose(g, state[s, 7] + state[s, 8], atol=1e-6)
+    with pytest.raises(IndexError, match="not among"):
+        record_demos(store, tmp_path / "x.rrd", episodes=[7])
+    main(["dataset", "view", str(store), "--episodes", "1", "--no-robot-model"])
+    assert "episodes [1], 9 frames" in capsys.readouterr().out and (tmp_path / "d.rrd").is_file()
