@@ -164,3 +164,53 @@ def test_dp3_style_store_trains_dp3_variant(tmp_path):
     assert pol.normalizer.is_fitted("point_cloud")
     lo = pol.normalizer.point_cloud.data_min
     assert torch.all(lo >= 0) and torch.all(pol.normalizer.point_cloud.data_max <= 1)  # fitted on xyz in [0, 1]
+
+
+def test_dp3_recipe_preset_and_checkpoint_compatibility():
+    from afford_studio.policy.config import DP3_RECIPE, preset
+    from afford_studio.policy.policy import AffordancePolicy
+
+    for name in ("cpu", "paper"):
+        cfg = preset(name, "dp3", recipe="dp3")
+        assert (cfg.train_timesteps, cfg.prediction_type, cfg.normalize_point_cloud) == (100, "sample", True)
+        base = preset(name, "dp3")
+        assert not base.normalize_point_cloud and base.train_timesteps == 500
+        # the recipe changes only its three fields; sizes and optimizer stay the preset's
+        assert {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v} <= set(DP3_RECIPE)
+    assert preset("cpu", "dp3", recipe="dp3", train_timesteps=50).train_timesteps == 50  # overrides win
+    with pytest.raises(ValueError, match="unknown recipe"):
+        preset("cpu", "dp3", recipe="dp4")
+    # default-recipe policies keep their state_dict keys (older checkpoints load), the recipe adds one key
+    from afford_studio.policy.config import tiny_config
+
+    plain = set(AffordancePolicy(tiny_config("dp3")).state_dict())
+    dp3 = set(AffordancePolicy(tiny_config("dp3", **DP3_RECIPE)).state_dict())
+    assert not any(k.startswith("normalizer.point_cloud") for k in plain)
+    assert dp3 - plain == {f"normalizer.point_cloud.{b}" for b in ("scale", "offset", "data_min", "data_max", "fitted")}
+
+
+def test_dp3_recipe_normalizes_the_cloud_into_the_encoder():
+    """With the recipe the encoder sees the cloud mapped to [-1, 1] per axis: a cloud shifted and scaled in
+    the world gives the same condition once each normalizer is fitted on its own data."""
+    from afford_studio.policy.config import DP3_RECIPE, tiny_config
+    from afford_studio.policy.policy import AffordancePolicy
+
+    cfg = tiny_config("dp3", n_points=32, **DP3_RECIPE)
+    g = torch.Generator().manual_seed(0)
+    pc = torch.rand(20, 32, 3, generator=g)
+    arrays = {"point_cloud": pc, "state": torch.rand(20, 16, generator=g), "action": torch.rand(20, 9, generator=g)}
+    a = AffordancePolicy(cfg)
+    a.fit_normalizer(arrays)
+    b = AffordancePolicy(cfg)
+    b.load_state_dict(a.state_dict())
+    b.fit_normalizer({**arrays, "point_cloud": pc * 3.0 + torch.tensor([1.0, -2.0, 0.5])})
+    obs_a = {"point_cloud": pc[None, :2], "state": arrays["state"][None, :2]}
+    obs_b = {"point_cloud": (pc * 3.0 + torch.tensor([1.0, -2.0, 0.5]))[None, :2], "state": arrays["state"][None, :2]}
+    a.eval(), b.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(a.encode(obs_a, None), b.encode(obs_b, None), atol=1e-5, rtol=1e-5)
+        plain = AffordancePolicy(tiny_config("dp3", n_points=32))
+        plain.load_state_dict({k: v for k, v in a.state_dict().items() if "point_cloud" not in k})
+        plain.fit_normalizer(arrays)
+        plain.eval()
+        assert not torch.allclose(plain.encode(obs_a, None), plain.encode(obs_b, None), atol=1e-3)

@@ -76,8 +76,9 @@ class GuidanceConfig:
     """Guidance acts on iterations ``first_step <= i < last_step`` (None = through the end)."""
     n_mode: Literal["TD", "D"] = "D"
     """Radius r = sqrt(n) sigma_k and the norms of the DSG step taken per horizon row with n = 9 ("D": the
-    release, and the paper's "n = action dimensions") or over the whole (horizon x 9) sample per batch
-    item ("TD": DSG's choice). The gated gradient is sparse (a few rows), and in "TD" the whole sample's
+    paper's "n = action dimensions" and the release's radius) or over the whole (horizon x 9) sample per
+    batch item ("TD": DSG's choice). Neither is the release's exact update: it normalizes the gradient by one
+    norm over the whole (batch x horizon x 9) tensor and only the mixed step per row. The gated gradient is sparse (a few rows), and in "TD" the whole sample's
     noise radius sqrt(T D) sigma is then spent on those rows, a much larger push than in "D"."""
     grad_through: Literal["x0", "network"] = "x0"
     """"x0": gradient of L_g through a0_hat with eps held fixed (release, cheap); "network": through the
