@@ -31,7 +31,7 @@ import numpy as np
 import tyro
 
 from afford_studio.eval.rerun_log import RolloutLogger
-from afford_studio.eval.rerun_log_view import RerunWebViewer
+from afford_studio.eval.rerun_log_view import RerunWebViewer, quiet_rerun
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +59,7 @@ class DemoRecording:
 
 def demos_blueprint():
     """3D scene beside the first-frame camera image, the per-step frames (if any), gripper and joints."""
+    quiet_rerun()
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
@@ -97,8 +98,6 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
                  max_points: int | None = None, optimize: bool = True) -> DemoRecording:
     """Write episodes ``episodes`` (default: the first ten) of the replay store ``zarr_path`` to ``out``
     (an ``.rrd``; written whole, then compacted). ``max_points``: log only that many points per cloud."""
-    import rerun as rr
-
     from afford_studio.data.replay import committed_count, episode_infos, load_episode_scene, open_replay
     from afford_studio.robot.panda import Panda
 
@@ -111,6 +110,7 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
     if out.exists() and not out.is_file():
         raise ValueError(f"{out} exists and is not a file")
     infos = episode_infos(src)
+    rr = quiet_rerun()
     panda = Panda()
     has = {k: f"data/{k}" in root for k in ("point_cloud", "contact", "trajectory", "img", "depth")}
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.rrd")
