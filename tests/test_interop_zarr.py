@@ -214,3 +214,31 @@ def test_dp3_recipe_normalizes_the_cloud_into_the_encoder():
         plain.fit_normalizer(arrays)
         plain.eval()
         assert not torch.allclose(plain.encode(obs_a, None), plain.encode(obs_b, None), atol=1e-3)
+
+
+def test_recorder_keeps_small_per_step_frames():
+    """--store-images: each control step renders one frame, kept at (h, w) by nearest-pixel sampling."""
+    from types import SimpleNamespace
+
+    from afford_studio.data.recorder import EpisodeRecorder, downsample, image_size
+
+    assert image_size(84, (480, 640)) == (84, 112)
+    img = np.arange(48 * 64).reshape(48, 64)
+    small = downsample(img, (12, 16))  # every 4th pixel, centred
+    assert small.shape == (12, 16) and small[0, 0] == img[2, 2] and small[-1, -1] == img[46, 62]
+
+    class Env:
+        calls = 0
+
+        def capture(self, with_meta=True):
+            Env.calls += 1
+            color = np.full((48, 64, 3), Env.calls, np.uint8)
+            return SimpleNamespace(color=color, depth=np.full((48, 64), 0.5 * Env.calls, np.float32))
+
+    rec = EpisodeRecorder(Env(), (12, 16))
+    for t in range(3):
+        rec.on_step(t, SimpleNamespace(point_cloud=np.zeros((N, 3)), state=np.zeros(16)), np.zeros(9))
+    assert np.stack(rec.img).shape == (3, 12, 16, 3) and [int(i[0, 0, 0]) for i in rec.img] == [1, 2, 3]
+    assert [float(d[0, 0]) for d in rec.depth] == [0.5, 1.0, 1.5]
+    with pytest.raises(ValueError, match="need the env"):
+        EpisodeRecorder(None, (12, 16))
