@@ -9,8 +9,8 @@ import tyro
 
 
 def export(
-    src: Annotated[str, tyro.conf.Positional],
-    out: Annotated[str, tyro.conf.Positional],
+    src: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="SRC.zarr")],
+    out: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="OUT")],
     format: Literal["lerobot", "dp-zarr2"] = "lerobot",
     task_text: str | None = None,
     fps: float | None = None,

@@ -168,7 +168,7 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
 
 
 def view(
-    store: Annotated[str, tyro.conf.Positional],
+    store: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="STORE.zarr")],
     out: str | None = None,
     episodes: list[int] | None = None,
     max_points: int | None = None,
