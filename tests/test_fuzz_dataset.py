@@ -57,9 +57,9 @@ def _nan_row(v):
 
 CASES = [
     ("missing", lambda p: shutil.rmtree(p), "does not exist", {}),
-    ("not-zarr", lambda p: (shutil.rmtree(p), p.mkdir(), (p / "x.txt").write_text("x")), "not a zarr store", {}),
+    ("not-zarr", lambda p: (shutil.rmtree(p), p.mkdir(), (p / "x.txt").write_text("x")), "not a zarr group", {}),
     ("no-action", _delete("data/action"), "lacks ['data/action']", {}),
-    ("no-episode-ends", _delete("meta/episode_ends"), "lacks", {}),
+    ("no-episode-ends", _delete("meta/episode_ends"), "meta/episode_ends", {}),
     ("nothing-committed", _attrs(committed_episodes=0), "no (committed) episodes", {}),
     ("ends-decreasing", _set("meta/episode_ends", lambda v: v[::-1].copy()), "increase strictly", {}),
     ("ends-past-data", _set("meta/episode_ends", lambda v: v * 10), "frames but episode_ends", {}),

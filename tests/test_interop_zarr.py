@@ -13,6 +13,7 @@ import zarr
 
 from afford_studio.data import replay
 from afford_studio.data.dataset import WindowDataset
+from afford_studio.errors import DatasetError
 from afford_studio.data.replay import Episode, ReplayFormatError, ReplayWriter, episode_infos, load_arrays, store_settings
 
 N = 16
@@ -142,7 +143,7 @@ def test_dp3_style_store_reads_as_all_committed(tmp_path):
     assert ds.n_episodes == 3 and ds.arrays["point_cloud"].shape == (31, 32, 3)  # xyz of DP3's xyzrgb
     np.testing.assert_array_equal(ds.arrays["point_cloud"].numpy(), pc[..., :3])
     assert ds[0]["affordance"] == {}
-    with pytest.raises(KeyError, match="data/contact"):
+    with pytest.raises(DatasetError, match="data/contact"):
         WindowDataset(path, horizon=8, n_obs=2, n_action=4)
 
 

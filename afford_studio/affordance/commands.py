@@ -77,7 +77,6 @@ def build_memory_from_demos(data: list[Path], out: Path, append: bool = False, p
 def _build_into(mem, all_infos, per_object: int, enc, progress: bool) -> tuple[int, list[str]]:
     from tqdm import tqdm
 
-
     problems: list[str] = []
     n = 0
     jobs = []

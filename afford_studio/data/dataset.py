@@ -97,6 +97,8 @@ class WindowDataset(Dataset):
             raise DatasetError(path, "dataset does not exist")
         try:
             root = open_replay(path)
+        except DatasetError:
+            raise
         except Exception as exc:  # zarr raises many types for a folder that is not a store
             raise DatasetError(path, f"not a zarr store ({exc.__class__.__name__}: {exc})") from None
         needed = BASE_KEYS + (AFFORDANCE_KEYS if affordance else ())

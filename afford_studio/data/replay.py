@@ -40,6 +40,7 @@ generators) as fully committed.
 
 from __future__ import annotations
 
+from afford_studio.errors import DatasetError
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +58,7 @@ ZARR_FORMAT = 2  # what new stores are written as (Diffusion Policy / DP3 / zarr
 TIME_CHUNK_BYTES = 2_000_000  # ~2 MB chunks along time, Diffusion Policy's target
 
 
-class ReplayFormatError(ValueError):
+class ReplayFormatError(DatasetError):
     """A store that is not (or not compatibly) a replay buffer; the message names the path and the problem."""
 
 
