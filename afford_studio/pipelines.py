@@ -10,7 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from afford_studio.perception.rgbd import RGBDScene
-from afford_studio.robot.panda import READY_Q, Panda
+from afford_studio.robot.panda import READY_Q
+from afford_studio.robot.state import STATE_DIM, robot_state
 
 
 @dataclass
@@ -18,18 +19,17 @@ class SceneSamples:
     """Policy samples drawn for one scene: a PredictResult per mode ("unguided", "guided")."""
 
     results: dict  # mode -> PredictResult (with trace)
-    observation: dict  # point_cloud (1, n_obs, N, 3), state (1, n_obs, 16)
+    observation: dict  # point_cloud (1, n_obs, N, 3), state (1, n_obs, STATE_DIM)
     affordance: dict  # contact (1, 3), trajectory (1, 8, 3)
 
 
 def observation_from_scene(scene: RGBDScene, n_points: int, n_obs: int, qpos=None, seed: int = 0) -> dict:
     """The policy's observation of a single frame repeated over ``n_obs`` steps: workspace-cropped, FPS
-    point cloud (world) and the 16-d state (9 joints + TCP position + TCP quaternion wxyz)."""
-    from afford_studio.sim.tasks import crop_and_sample, quat_wxyz
+    point cloud (world) and the state (``afford_studio.robot.state``: 9 joints, TCP position, TCP quaternion)."""
+    from afford_studio.sim.tasks import crop_and_sample
 
     q = np.asarray(qpos if qpos is not None else scene.meta.get("robot_qpos", READY_Q), dtype=np.float64)
-    tcp = Panda().fk(q)
-    state = np.concatenate([q, tcp[:3, 3], quat_wxyz(tcp[:3, :3])]).astype(np.float32)
+    state = robot_state(q)
     pc = crop_and_sample(scene.point_cloud(), n_points, np.random.default_rng(seed))
     return {"point_cloud": np.repeat(pc[None, None], n_obs, axis=1), "state": np.repeat(state[None, None], n_obs, axis=1)}
 

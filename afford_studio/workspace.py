@@ -11,10 +11,10 @@ from pathlib import Path
 from tqdm import tqdm
 
 from afford_studio._vulkan import PROJECT_ROOT
+from afford_studio.assets.splits import TASKS
 
 DEFAULT_WORKSPACE = PROJECT_ROOT / "workspace"
 SHIPPED_CHECKPOINTS = PROJECT_ROOT / "checkpoints"  # small cpu-preset checkpoints committed to the repo
-TASKS = ("OpenDoor", "PullDrawer")
 
 
 @dataclass

@@ -15,10 +15,12 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+# The one definition of the tasks and splits (their order is the order of every table and listing).
+TASKS = ("OpenDoor", "PullDrawer")
 SPLITS = ("seen_instance", "unseen_instance", "unseen_category")
 SPLIT_ALIASES = {"train": "seen_instance", "seen": "seen_instance", "all": "all"}
-TASKS = ("OpenDoor", "PullDrawer")
 TASK_KIND = {"OpenDoor": "door", "PullDrawer": "drawer"}
+KIND_TASK = {kind: task for task, kind in TASK_KIND.items()}
 
 
 @dataclass(frozen=True)
@@ -65,22 +67,52 @@ def normalize_split(split: str) -> str:
     return s
 
 
+def task_key(name: str) -> str:
+    """The spelling-free key of a task name: 'pull_drawer', 'Pull-Drawer', 'pulldrawer' -> 'pulldrawer'."""
+    return str(name).replace("_", "").replace("-", "").lower()
+
+
 def normalize_task(task: str) -> str:
+    """'pull_drawer', 'pulldrawer', 'PullDrawer' -> 'PullDrawer'; ValueError for anything else."""
     for t in TASKS:
-        if t.lower() == task.lower().replace("_", "").replace("-", ""):
+        if t.lower() == task_key(task):
             return t
     raise ValueError(f"unknown task {task!r}; choose one of {TASKS}")
 
 
 def target_part(task: str, category: str, seed: int) -> str:
     """The part a task manipulates on ``(category, seed)``: the most reachable handle of the task's kind."""
-    from afford_studio.assets.catalog import get_asset, _choose_default
+    from afford_studio.assets.catalog import choose_default_part, get_asset
 
+    kind = TASK_KIND[normalize_task(task)]
     inst = get_asset(category, seed)
-    part = _choose_default(inst.parts, (TASK_KIND[normalize_task(task)],), inst.stand_height)
+    part = choose_default_part(inst.parts, (kind,), inst.stand_height)
     if part is None:
-        raise ValueError(f"{category}-{seed} has no {TASK_KIND[task]} with a graspable handle")
+        raise ValueError(f"{category}-{seed} has no {kind} with a graspable handle")
     return part
+
+
+def find_entry(task: str, category: str, seed: int, part: str | None = None, split: str = "custom") -> CatalogEntry:
+    """The catalog entry of object ``(category, seed)`` for ``task``: its split's entry when the object is
+    listed in one (and ``part``, if given, is that entry's part), else an entry of split ``split`` whose
+    part is ``part`` or the task's default part of the object."""
+    task = normalize_task(task)
+    for e in task_splits(task):
+        if e.category == category and int(e.seed) == int(seed) and (part is None or e.part == part):
+            return e
+    return CatalogEntry(task=task, category=category, seed=int(seed), split=split or "custom",
+                        part=part or target_part(task, category, int(seed)))
+
+
+def default_task(category: str, seed: int | None = None, part: str | None = None) -> str:
+    """The task of a part (needs ``seed``) or, without one, of the category's first part kind
+    (a drawer -> PullDrawer, a door -> OpenDoor)."""
+    from afford_studio.assets.catalog import CATEGORIES, get_asset
+
+    if category not in CATEGORIES:
+        raise ValueError(f"unknown category {category!r}; choose one of {sorted(CATEGORIES)}")
+    kind = get_asset(category, int(seed)).part(part).kind if part and seed is not None else CATEGORIES[category].kinds[0]
+    return KIND_TASK[kind]
 
 
 def task_splits(task: str, split: str = "all") -> list[CatalogEntry]:

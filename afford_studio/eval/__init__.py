@@ -11,5 +11,6 @@ Public entry points (submodules import lazily; heavy dependencies load on first 
 ``afford_studio.eval.stats``       ``wilson_interval``, ``Rate``, ``PAPER``
 ``afford_studio.eval.tables``      ``make_cell``, ``suite_markdown``
 ``afford_studio.eval.spatial``     ``sample_positions``, ``plot_spatial_map``
-``afford_studio.eval.commands``    the CLI: ``eval``, ``eval-suite``, ``replay``, ``spatial-map``
+``afford_studio.eval.commands``    the CLI: ``eval``, ``replay``, ``spatial-map``
+``afford_studio.eval.suite``       the CLI ``eval-suite``: ``eval_suite``, ``suite_cells``
 """

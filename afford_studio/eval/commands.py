@@ -1,14 +1,16 @@
-"""CLI commands of the evaluation layer: ``eval``, ``eval-suite``, ``replay``, ``spatial-map``."""
+"""CLI commands of the evaluation layer: ``eval``, ``replay``, ``spatial-map`` (``eval-suite``: eval/suite.py)."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Literal, Optional
+
+from afford_studio.io import atomic_write_json, atomic_write_text
+from afford_studio.policy.variants import default_guidance, same_network, uses_affordance
+from afford_studio.seeds import EVAL_SEED
 
 Backend = Literal["process", "ray", "serial"]
 Controller = Literal["checkpoint", "oracle", "wrong", "hold"]
@@ -16,20 +18,8 @@ Guidance = Literal["default", "on", "off", "none"]
 AffordanceChoice = Literal["transfer", "gt", "none"]
 TableName = Literal["auto", "object_specific", "unified", "ablation"]
 
-# Episode i of an evaluation uses noise seed EVAL_SEED + i. The demo collector uses seed*1_000_003 + attempt
-# (0, 1, 2, ... for collection seed 0), so evaluation never replays a training demo's initial state.
-EVAL_SEED = 500_000
-
-# Networks that are interchangeable: afforddp and contact_traj are one network (guidance on / off at inference).
-_NETWORK = {"afforddp": "contact_traj", "contact_traj": "contact_traj", "contact": "contact", "dp3": "dp3"}
-
-
-def _write_json(path: str, obj) -> None:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_suffix(p.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=str))
-    os.replace(tmp, p)
+# Episode i of an evaluation uses noise seed EVAL_SEED + i, disjoint from every demo's noise seed
+# (afford_studio.seeds says for which ranges, tests/test_seeds.py checks it).
 
 
 def _checkpoint_variant(checkpoint: str) -> str | None:
@@ -68,18 +58,23 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
     if not Path(checkpoint).exists():
         raise SystemExit(f"eval: checkpoint {checkpoint!r} does not exist")
     stored = _checkpoint_variant(checkpoint)
-    if stored is not None and _NETWORK.get(stored) != _NETWORK.get(variant):
+    if stored is not None and not same_network(stored, variant):
         raise SystemExit(f"eval: --variant {variant} does not match the checkpoint's network ({stored}) in {checkpoint}")
     if guidance == "default":
-        guidance = {"afforddp": "on", "contact_traj": "none"}.get(variant, "none")
+        guidance = default_guidance(variant)
     return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance,
                         guidance_theta=guidance_theta, guidance_rate=guidance_rate)
 
 
-def _auto_table(table: str, split: str, variant: str) -> str:
+def auto_table(table: str, split: str, objects) -> str:
+    """The paper table an ``eval`` run is compared with. ``auto`` follows the evaluation's training setting:
+    the object-specific table (noise levels) only for a run on one seen object (``--objects``: trained and
+    evaluated on that object), the unified table (splits) otherwise, also on ``seen_instance``, whose five
+    objects are the unified training set (the shipped checkpoints are unified policies)."""
     if table != "auto":
         return table
-    return "object_specific" if split in ("seen_instance", "train") else "unified"
+    one_object = objects is not None and len(set(map(tuple, objects))) == 1
+    return "object_specific" if one_object and split in ("seen_instance", "train") else "unified"
 
 
 def _print_summary(cell: dict, results, elapsed: float) -> None:
@@ -160,7 +155,8 @@ def eval_cmd(
         max_steps: control-step limit (0 = the task default).
         rrd_dir: write one rerun recording per episode into this folder.
         trace: keep per-step traces in the JSON (large).
-        table: which paper table the number is compared with (auto: seen_instance -> object_specific).
+        table: which paper table the number is compared with (auto: object_specific for a run on one
+            seen object given by --objects, unified otherwise).
         markdown: also write the one-row Markdown table here.
         render: camera rendering (off: physics only, for scripted controllers with --affordance gt).
         progress: show a progress bar.
@@ -170,7 +166,7 @@ def eval_cmd(
     from afford_studio.eval.tables import make_cell, rate_of, single_markdown
 
     src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate)
-    uses_aff = controller == "checkpoint" and variant != "dp3"
+    uses_aff = controller == "checkpoint" and uses_affordance(variant)
     if affordance == "transfer" and uses_aff and not memory:
         memory = default_memory()
         if memory is None:
@@ -186,7 +182,8 @@ def eval_cmd(
     results = run_episodes(specs, src, opts, workers=workers, backend=backend, address=address, progress=progress, desc=label)
     elapsed = time.perf_counter() - t0
     rate = rate_of(results)
-    cell = make_cell(_auto_table(table, specs[0].split, variant), specs[0].task, variant if controller == "checkpoint" else controller,
+    evaluated = [(sp.category, sp.instance) for sp in specs] if objects else None
+    cell = make_cell(auto_table(table, specs[0].split, evaluated), specs[0].task, variant if controller == "checkpoint" else controller,
                      specs[0].split, level, rate, checkpoint=checkpoint, guidance=src.guidance, affordance=affordance,
                      controller=controller)
     report = {
@@ -198,202 +195,12 @@ def eval_cmd(
         "episodes": [r.to_dict(trace=trace) for r in results],
         "markdown": single_markdown(cell),
     }
-    _write_json(json, report)
+    atomic_write_json(json, report)
     if markdown:
-        Path(markdown).write_text(single_markdown(cell))
+        atomic_write_text(markdown, single_markdown(cell))
     _print_summary(cell, results, elapsed)
     print(f"wrote {json}")
     return report
-
-
-# ---------------------------------------------------------------------------------------------- suite
-@dataclasses.dataclass(frozen=True)
-class SuiteCell:
-    table: str
-    task: str
-    variant: str  # the row: dp3 / afforddp / contact / contact_traj
-    network: str  # checkpoint folder variant name used in the pattern
-    setting: str  # object / unified
-    split: str
-    level: str
-
-
-def suite_cells(tables: tuple[str, ...], tasks: tuple[str, ...], unified_level: str) -> list[SuiteCell]:
-    from afford_studio.eval.stats import LEVELS, SPLITS
-
-    cells = []
-    if "object_specific" in tables:
-        for t in tasks:
-            for v in ("dp3", "afforddp"):
-                for lv in LEVELS:
-                    cells.append(SuiteCell("object_specific", t, v, v, "object", "seen_instance", lv))
-    if "unified" in tables:
-        for t in tasks:
-            for v in ("dp3", "afforddp"):
-                for s in SPLITS:
-                    cells.append(SuiteCell("unified", t, v, v, "unified", s, unified_level))
-    if "ablation" in tables:
-        for v, net in (("contact", "contact"), ("contact_traj", "afforddp"), ("afforddp", "afforddp")):
-            for s in SPLITS:
-                cells.append(SuiteCell("ablation", "OpenDoor", v, net, "unified", s, unified_level))
-    return cells
-
-
-def _find_checkpoint(pattern: str, root: str, c: SuiteCell) -> str | None:
-    names = [c.network] + (["contact_traj"] if c.network == "afforddp" else ["afforddp"] if c.network == "contact_traj" else [])
-    from afford_studio.policy.checkpoint import CheckpointError, resolve_weights
-
-    for net in names:
-        p = pattern.format(root=root, setting=c.setting, task=c.task, variant=net)
-        if not Path(p).exists():
-            continue
-        try:  # a run folder whose training has not written a policy yet is not a checkpoint
-            resolve_weights(Path(p))
-        except (CheckpointError, ValueError, OSError):
-            continue
-        return p
-    return None
-
-
-def eval_suite(
-    checkpoints: str = "runs",
-    out: str = "eval_suite",
-    episodes: int = 30,
-    tables: tuple[Literal["object_specific", "unified", "ablation"], ...] = ("object_specific", "unified", "ablation"),
-    tasks: tuple[str, ...] = ("PullDrawer", "OpenDoor"),
-    pattern: str = "{root}/{setting}/{task}/{variant}",
-    memory: Optional[str] = "{root}/{setting}/{task}/memory",
-    affordance: AffordanceChoice = "transfer",
-    unified_level: Literal["easy", "median", "hard", "none"] = "easy",
-    object_category: Optional[str] = None,
-    seed: int = EVAL_SEED,
-    workers: int = 1,
-    backend: Backend = "process",
-    address: Optional[str] = None,
-    max_steps: int = 0,
-    resume: bool = True,
-    dry_run: bool = False,
-    render: Literal["auto", "on", "off"] = "auto",
-    progress: bool = True,
-) -> dict:
-    """The paper's tables: object-specific (Easy/Median/Hard), unified (seen/unseen instance/unseen category)
-    and the OpenDoor ablation (contact only; + trajectory; + guidance), AffordDP vs DP3, ours next to the paper's.
-
-    Checkpoints are found with ``pattern`` (fields root, setting = object|unified, task, variant); the
-    "+ trajectory" row uses the AffordDP network with guidance off (no separate training), "+ guidance" is the
-    AffordDP row itself (same episodes, run once). Cells without a checkpoint are listed as not run. Results
-    go to ``OUT/suite.json`` (cells + per-episode results, rewritten after every cell; ``--resume`` skips cells
-    already there) and ``OUT/suite.md``.
-
-    Args:
-        checkpoints: root folder of the checkpoints ({root} in the patterns).
-        out: output folder.
-        episodes: episodes per cell.
-        tables: which tables to run.
-        tasks: tasks of the object-specific and unified tables.
-        pattern: checkpoint folder pattern.
-        memory: affordance memory folder pattern (same fields; for --affordance transfer).
-        affordance: transfer (from the memory), gt (ground truth) or none.
-        unified_level: noise level of the unified and ablation tables.
-        object_category: object-specific tables evaluate on this category's first seen instance
-            (default: the split's first object).
-        seed: seed of episode 0 of every cell (all cells see the same noise draws).
-        workers: parallel workers.
-        backend: process, ray or serial.
-        address: Ray cluster address.
-        max_steps: control-step limit (0 = task default).
-        resume: skip cells already in OUT/suite.json.
-        dry_run: list the cells and their checkpoints, run nothing.
-        render: camera rendering (off: physics only, empty point clouds; plumbing checks only).
-        progress: progress bars.
-    """
-    from afford_studio.assets.splits import task_splits
-    from afford_studio.eval.episode import EpisodeResult, RunOptions
-    from afford_studio.eval.runner import make_specs, run_episodes
-    from afford_studio.eval.tables import make_cell, rate_of, suite_markdown
-
-    outdir = Path(out)
-    outdir.mkdir(parents=True, exist_ok=True)
-    json_path, md_path = outdir / "suite.json", outdir / "suite.md"
-    done: dict[str, dict] = {}
-    if resume and json_path.is_file():
-        old = json.loads(json_path.read_text())
-        # cells whose every episode crashed (e.g. a checkpoint that vanished) are run again
-        done = {c["id"]: c for c in old.get("cells", [])
-                if not c.get("skipped") and c.get("rate", {}).get("errors", 0) < max(1, c.get("rate", {}).get("n", 0))}
-    cells_out: list[dict] = []
-    # (checkpoint, guidance, spec tuple) -> results: the ablation's "+ guidance" row is the AffordDP cell,
-    # also when that cell was finished by an earlier call
-    cache: dict[tuple, list] = {}
-    for d in done.values():
-        eps = [EpisodeResult.from_dict(e) for e in d.get("episodes", [])]
-        if eps and d.get("checkpoint"):
-            cache[(d["checkpoint"], d.get("guidance"), tuple(e.spec for e in eps))] = eps
-    plan = suite_cells(tuple(tables), tuple(tasks), unified_level)
-    t_suite = time.perf_counter()
-    for c in plan:
-        cid = f"{c.table}/{c.task}/{c.variant}/{c.split}/{c.level}"
-        ckpt = _find_checkpoint(pattern, checkpoints, c)
-        mem = memory.format(root=checkpoints, setting=c.setting, task=c.task, variant=c.network) if memory else None
-        if ckpt is None:
-            p = pattern.format(root=checkpoints, setting=c.setting, task=c.task, variant=c.network)
-            cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=f"no checkpoint at {p}", rate={"successes": 0, "n": 0}))
-            print(f"[suite] {cid}: no checkpoint at {p}; skipped")
-            continue
-        uses_aff = c.variant != "dp3"
-        aff = affordance if uses_aff else "none"
-        if aff == "transfer" and (mem is None or not Path(mem).exists()):
-            cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=f"no affordance memory at {mem}", rate={"successes": 0, "n": 0}))
-            print(f"[suite] {cid}: no affordance memory at {mem}; skipped")
-            continue
-        if dry_run:
-            print(f"[suite] {cid}: {ckpt} memory={mem if uses_aff else '-'}")
-            continue
-        if cid in done:
-            cells_out.append(done[cid])
-            print(f"[suite] {cid}: already done ({done[cid]['rate']['successes']}/{done[cid]['rate']['n']})")
-            continue
-        objects = None
-        if c.table == "object_specific":  # trained and evaluated on one object
-            ents = task_splits(c.task, "seen_instance")
-            e0 = next((e for e in ents if object_category is None or e.category == object_category), ents[0])
-            objects = [(e0.category, int(e0.seed))]
-        specs = make_specs(c.task, c.split, c.level, episodes, seed=seed, affordance=aff, max_steps=max_steps, objects=objects)
-        src = resolve_source("checkpoint", ckpt, c.variant, "default")
-        key = (ckpt, src.guidance, tuple(specs))
-        t0 = time.perf_counter()
-        if key in cache:
-            results = cache[key]
-        else:
-            results = run_episodes(specs, src, RunOptions(memory=mem if uses_aff else None, keep_trace=False, render=render),
-                                   workers=workers, backend=backend, address=address, progress=progress, desc=cid)
-            cache[key] = results
-        rate = rate_of(results)
-        cell = make_cell(c.table, c.task, c.variant, c.split, c.level, rate, checkpoint=ckpt, guidance=src.guidance,
-                         affordance=aff, memory=mem if uses_aff else None)
-        cell.update(id=cid, elapsed_s=time.perf_counter() - t0, episodes=[r.to_dict() for r in results])
-        cells_out.append(cell)
-        print(f"[suite] {cid}: {rate.fmt()}  (paper {cell['paper']})")
-        _write_json(str(json_path), {"cells": cells_out + _kept(done, cells_out)})
-    # finished cells of tables outside this call's plan stay in the report (a later --tables unified run
-    # must not drop the object-specific table measured before it)
-    all_cells = cells_out + _kept(done, cells_out)
-    md = suite_markdown(all_cells)
-    report = {"cells": all_cells, "elapsed_s": time.perf_counter() - t_suite,
-              "args": dict(checkpoints=checkpoints, episodes=episodes, tables=list(tables), tasks=list(tasks), pattern=pattern,
-                           memory=memory, affordance=affordance, unified_level=unified_level, seed=seed)}
-    if not dry_run:
-        _write_json(str(json_path), report)
-        md_path.write_text(md)
-        print(md)
-        print(f"wrote {json_path} and {md_path}")
-    return report
-
-
-def _kept(done: dict[str, dict], cells: list[dict]) -> list[dict]:
-    """Finished cells of an earlier run that this run did not produce again."""
-    ids = {c["id"] for c in cells}
-    return [d for k, d in done.items() if k not in ids]
 
 
 # ---------------------------------------------------------------------------------------------- replay
@@ -526,7 +333,7 @@ def spatial_map(
     c = np.asarray(center if center is not None else nominal, dtype=float)
     xy = sample_positions(positions, c, half_extent, seed=seed)
     src = resolve_source(controller, checkpoint, variant, guidance)
-    uses_aff = controller == "checkpoint" and variant != "dp3"
+    uses_aff = controller == "checkpoint" and uses_affordance(variant)
     if affordance == "transfer" and uses_aff and not memory:
         memory = default_memory()
         if memory is None:
@@ -549,7 +356,7 @@ def spatial_map(
               "center": c.tolist(), "half_extent": list(half_extent), "elapsed_s": time.perf_counter() - t0,
               "errors": sum(bool(r.error) for r in results), "png": png}
     jp = json or str(Path(out).with_suffix(".json"))
-    _write_json(jp, report)
+    atomic_write_json(jp, report)
     print(f"{task} {e0.object_id} {label}: {int(succ.sum())} successes of {len(succ)} positions ({rate.fmt()})"
           + (f"; paper {paper} of 1000" if paper is not None else ""))
     print(f"wrote {png} and {jp}")
@@ -600,3 +407,12 @@ def _demo_positions(task: str, entry, path: str | None, n: int, level: str, demo
     for env in envs.values():
         env.close()
     return np.asarray(out)
+
+
+def __getattr__(name: str):
+    # ``eval-suite`` moved to afford_studio.eval.suite; the old import path keeps working
+    if name in ("eval_suite", "suite_cells", "SuiteCell"):
+        from afford_studio.eval import suite
+
+        return getattr(suite, name)
+    raise AttributeError(name)

@@ -10,6 +10,8 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Iterable
 
+from afford_studio.assets.splits import SPLITS, TASKS, task_key
+
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
     """95% (by default) Wilson score interval of a binomial proportion, as fractions in [0, 1].
@@ -71,8 +73,7 @@ class Rate:
 
 # ---------------------------------------------------------------------------------------------- paper
 LEVELS = ("easy", "median", "hard")
-SPLITS = ("seen_instance", "unseen_instance", "unseen_category")
-TASKS = ("PullDrawer", "OpenDoor")
+# SPLITS and TASKS: afford_studio.assets.splits (re-exported here for the tables)
 
 # Success rates in percent, from the AffordDP paper (CVPR 2025) as summarised in METHOD.md section 7.
 PAPER = {
@@ -99,7 +100,7 @@ ABLATION_ROWS = (("contact", "contact only"), ("contact_traj", "+ trajectory"), 
 
 def canonical_task(name: str) -> str:
     """'pull_drawer', 'pulldrawer', 'PullDrawer' -> 'PullDrawer' (the paper's spelling); others unchanged."""
-    key = name.replace("_", "").replace("-", "").lower()
+    key = task_key(name)
     for t in TASKS:
         if t.lower() == key:
             return t

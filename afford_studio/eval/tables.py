@@ -114,10 +114,14 @@ def suite_markdown(cells: list[dict], title: str = "Closed-loop evaluation", not
     return "\n".join(parts).rstrip() + "\n"
 
 
+TABLE_NAMES = {"object_specific": "object-specific", "unified": "unified", "ablation": "ablation"}
+
+
 def single_markdown(cell: dict) -> str:
-    """One ``eval`` run as a one-row table."""
+    """One ``eval`` run as a one-row table; the paper column names the table its number is from."""
     p = cell.get("paper")
+    paper = f"Paper ({TABLE_NAMES.get(cell.get('table'), cell.get('table'))})" if cell.get("table") else "Paper"
     return (
-        "| Task | Variant | Split | Level | Success (ours) | Paper |\n|---|---|---|---|---|---|\n"
+        f"| Task | Variant | Split | Level | Success (ours) | {paper} |\n|---|---|---|---|---|---|\n"
         f"| {cell['task']} | {cell['variant']} | {cell['split']} | {cell['level']} | {_fmt_cell(cell)} | {_fmt_paper(p)} |\n"
     )

@@ -16,8 +16,12 @@ At DDIM iteration k with noisy sample a_k and predicted noise eps:
      nothing in the gate never run the extra forward.
 4. DSG step with eta = 1: mu = sqrt(ab_prev) a0_hat + sqrt(1 - ab_prev - sigma^2) eps,
    r = sqrt(n) sigma, d* = -r grad / ||grad||, d_sample = sigma z, mix = d_sample + g (d* - d_sample),
-   a_{k-1} = mu + r mix / ||mix||. Norms (and n) are per batch item over the whole (T x 9) sample
-   (``n_mode="TD"``, DSG) or per horizon row with n = 9 (``"D"``, the release).
+   a_{k-1} = mu + r mix / ||mix||. ``n_mode="TD"`` (DSG): n = T x 9 and the norms of grad and mix are
+   taken per batch item over the whole (T x 9) sample. ``n_mode="D"`` (the default): n = 9, the release's
+   and the paper's "n = action dimensions", and the norms are taken per horizon row, so each gated row is
+   pushed by r = 3 sigma. That per-row normalization is this project's choice, not the release's: the
+   release takes r = sqrt(D) sigma but normalizes the gradient (and the mix) over the whole gradient tensor
+   at once, so all gated rows share that one radius. Neither mode reproduces the release bit for bit.
    Where the gradient is exactly zero (nothing in the gate for that item, or that row in "D" mode) the
    update is the plain eta = 1 DDIM step mu + sigma z with the same z, bit for bit. The last DDIM step has
    sigma = 0, so guidance cannot act there (r = 0) and the result is a0_hat, as in DSG.
@@ -26,7 +30,6 @@ At DDIM iteration k with noisy sample a_k and predicted noise eps:
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +37,7 @@ import torch
 
 from afford_studio.policy.config import GuidanceConfig
 from afford_studio.policy.normalizer import LinearNormalizer
-from afford_studio.robot.panda import Panda
+from afford_studio.robot.panda import thread_panda
 from afford_studio.robot.torch_fk import tcp_positions
 
 
@@ -92,18 +95,6 @@ def dsg_update(
     return torch.where(has, guided, plain)
 
 
-_local = threading.local()
-
-
-def _panda(base_pose) -> Panda:
-    """A thread-local pinocchio Panda placed at ``base_pose`` (pinocchio Data is not thread-safe)."""
-    if not hasattr(_local, "panda"):
-        _local.panda = Panda()
-    base = np.eye(4) if base_pose is None else np.asarray(torch.as_tensor(base_pose, dtype=torch.float64))
-    _local.panda.set_base_pose(base)
-    return _local.panda
-
-
 def x0_gradient(
     a0: torch.Tensor,  # (B, T, 9) normalized, clipped a0_hat (no grad)
     normalizer: LinearNormalizer,
@@ -123,7 +114,8 @@ def x0_gradient(
     mod = getattr(normalizer, "action")
     # numpy on these tiny arrays is several times cheaper than torch's per-op overhead
     q = normalizer.unnormalize("action", a0.detach()).reshape(-1, D).cpu().double().numpy()  # (BT, 9)
-    P, J = _panda(base_pose).fk_pos_jac_batch(q)  # (BT, 3), (BT, 3, 9)
+    base = None if base_pose is None else np.asarray(torch.as_tensor(base_pose, dtype=torch.float64))
+    P, J = thread_panda(base).fk_pos_jac_batch(q)  # (BT, 3), (BT, 3, 9)
     diff = P.reshape(B, T, 3) - contact.detach().cpu().double().numpy()[:, None, :]
     dist = np.sqrt((diff * diff).sum(-1))  # (B, T)
     active = dist < cfg.theta

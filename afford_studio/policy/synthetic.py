@@ -14,25 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from afford_studio.robot.panda import READY_Q, Panda
-
-
-def _quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) -> unit quaternion (w, x, y, z) with w >= 0."""
-    t = np.trace(R)
-    if t > 0:
-        s = np.sqrt(t + 1.0) * 2
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    else:
-        i = int(np.argmax(np.diag(R)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k]) * 2
-        q = np.empty(4)
-        q[0] = (R[k, j] - R[j, k]) / s
-        q[1 + i] = 0.25 * s
-        q[1 + j] = (R[j, i] + R[i, j]) / s
-        q[1 + k] = (R[k, i] + R[i, k]) / s
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
+from afford_studio.robot.state import STATE_DIM, state_from_tcp
 
 
 def synthetic_episode(panda: Panda, rng: np.random.Generator, n_points: int, approach: int = 12) -> dict:
@@ -53,10 +35,9 @@ def synthetic_episode(panda: Panda, rng: np.random.Generator, n_points: int, app
         qs.append(q)
     Q = np.stack(qs).astype(np.float32)  # (T, 9)
     T = len(Q)
-    state = np.zeros((T, 16), np.float32)
+    state = np.zeros((T, STATE_DIM), np.float32)
     for t in range(T):
-        M = panda.fk(Q[t])
-        state[t] = np.concatenate([Q[t], M[:3, 3], _quat_wxyz(M[:3, :3])])
+        state[t] = state_from_tcp(Q[t], panda.fk(Q[t]))
     action = np.concatenate([Q[1:], Q[-1:]])
     n_plate = n_points - n_points // 8
     plate = c + np.stack(

@@ -39,6 +39,7 @@ from afford_studio.policy.checkpoint import (
 from afford_studio.policy.config import PolicyConfig
 from afford_studio.data.dataset import WindowDataset
 from afford_studio.policy.policy import AffordancePolicy
+from afford_studio.seeds import EPOCH_SEED_OFFSET, train_step_seed
 
 # Fields that may change between an interrupted run and its resumption (bookkeeping, not results;
 # changing max_steps/epochs re-stretches the cosine schedule from the resumed step on).
@@ -81,14 +82,14 @@ class EMA:
 
 @dataclass
 class TrainResult:
-    """What a (possibly resumed) training run produced."""
+    """What a (possibly resumed) training run produced. An interrupted run (Ctrl-C, SIGTERM) saves its
+    checkpoint and raises ``KeyboardInterrupt`` instead, so a result always describes a finished call."""
 
     out: Path
     step: int  # optimizer steps done in total
     total_steps: int
     losses: list[float] = field(default_factory=list)  # per step, from step 0
     resumed_from: int | None = None
-    interrupted: bool = False
     seconds: float = 0.0  # wall time of this call
     policy_path: Path | None = None
 
@@ -104,12 +105,8 @@ def cosine_with_warmup(optimizer: torch.optim.Optimizer, warmup: int, total: int
     return get_cosine_schedule_with_warmup(optimizer, num_warmup_steps=warmup, num_training_steps=max(total, 1))
 
 
-def _step_seed(seed: int, step: int) -> int:
-    return (seed * 1_000_003 + step * 7_919 + 12_345) % (2**63 - 1)
-
-
 def _epoch_perm(seed: int, epoch: int, n: int) -> torch.Tensor:
-    return torch.randperm(n, generator=torch.Generator().manual_seed(_step_seed(seed + 17, epoch)))
+    return torch.randperm(n, generator=torch.Generator().manual_seed(train_step_seed(seed + EPOCH_SEED_OFFSET, epoch)))
 
 
 def plot_losses(path: Path, losses: list[float], title: str = "") -> None:
@@ -296,7 +293,7 @@ class _Trainer:
         cfg = self.cfg
         self.policy.train()
         batch = self.ds.batch(self.batch_indices(self.step))
-        seed = _step_seed(cfg.seed, self.step)
+        seed = train_step_seed(cfg.seed, self.step)
         devices = [torch.device(self.device)] if torch.device(self.device).type == "cuda" else []
         with torch.random.fork_rng(devices=devices, device_type="cuda"):
             torch.manual_seed(seed)  # dropout
@@ -382,7 +379,6 @@ def train_policy(
         total_steps=tr.total,
         losses=list(tr.losses),
         resumed_from=resumed,
-        interrupted=interrupted,
         seconds=time.time() - t0,
         policy_path=out / "policy.safetensors",
     )

@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import os
 import sysconfig
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 import pinocchio as pin
+
+from afford_studio.shapes import Jacobian, Joints, JointsBatch, Pose, PositionJacobians, Positions, Vec3
 
 ARM_DOF = 7
 NQ = 9
@@ -51,7 +54,7 @@ def panda_paths() -> PandaPaths:
 class IKResult:
     """Outcome of one IK solve: the joints found and how far the TCP is from the target."""
 
-    q: np.ndarray  # (9,)
+    q: Joints  # (9,)
     success: bool
     pos_err: float  # metres
     rot_err: float  # radians
@@ -61,7 +64,7 @@ class IKResult:
 class Panda:
     """Kinematic model of a fixed-base Panda whose base sits at ``base_pose`` (4x4, world frame)."""
 
-    def __init__(self, base_pose: np.ndarray | None = None, tcp_frame: str = "panda_hand_tcp"):
+    def __init__(self, base_pose: Pose | None = None, tcp_frame: str = "panda_hand_tcp"):
         paths = panda_paths()
         self.model = pin.buildModelFromUrdf(paths.urdf)
         self.data = self.model.createData()
@@ -74,13 +77,13 @@ class Panda:
         self.set_base_pose(np.eye(4) if base_pose is None else base_pose)
 
     # ------------------------------------------------------------------ frames
-    def set_base_pose(self, base_pose: np.ndarray) -> None:
+    def set_base_pose(self, base_pose: Pose) -> None:
         """Place the robot base in the world (4x4 homogeneous transform)."""
         base_pose = np.asarray(base_pose, dtype=np.float64)
         self.base = pin.SE3(base_pose[:3, :3].copy(), base_pose[:3, 3].copy())
         self.base_inv = self.base.inverse()
 
-    def clamp(self, q: np.ndarray) -> np.ndarray:
+    def clamp(self, q: Joints) -> Joints:
         return np.clip(q, self.lower, self.upper)
 
     def _q(self, q: np.ndarray) -> np.ndarray:
@@ -91,24 +94,24 @@ class Panda:
             raise ValueError(f"expected 7 or 9 joint values, got {q.shape[0]}")
         return q
 
-    def fk_se3(self, q: np.ndarray) -> pin.SE3:
+    def fk_se3(self, q: Joints) -> pin.SE3:
         pin.framesForwardKinematics(self.model, self.data, self._q(q))
         return self.base * self.data.oMf[self.tcp_id]
 
-    def fk(self, q: np.ndarray) -> np.ndarray:
+    def fk(self, q: Joints) -> Pose:
         """TCP pose in the world, 4x4."""
         return self.fk_se3(q).homogeneous
 
-    def fk_pos(self, q: np.ndarray) -> np.ndarray:
+    def fk_pos(self, q: Joints) -> Vec3:
         """TCP position in the world, (3,)."""
         return self.fk_se3(q).translation.copy()
 
-    def frame_pose(self, q: np.ndarray, frame: str) -> np.ndarray:
+    def frame_pose(self, q: Joints, frame: str) -> Pose:
         """World pose (4x4) of any named frame of the model (links for visualisation)."""
         pin.framesForwardKinematics(self.model, self.data, self._q(q))
         return (self.base * self.data.oMf[self.model.getFrameId(frame)]).homogeneous
 
-    def jacobian(self, q: np.ndarray) -> np.ndarray:
+    def jacobian(self, q: Joints) -> Jacobian:
         """TCP Jacobian (6, 9) in the world-aligned frame at the TCP: rows vx vy vz wx wy wz."""
         q = self._q(q)
         pin.computeJointJacobians(self.model, self.data, q)
@@ -117,7 +120,7 @@ class Panda:
         R = self.base.rotation
         return np.vstack([R @ J[:3], R @ J[3:]])
 
-    def fk_pos_jac_batch(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def fk_pos_jac_batch(self, Q: JointsBatch) -> tuple[Positions, PositionJacobians]:
         """Batched TCP positions (B, 3) and position Jacobians (B, 3, 9) for joints Q (B, 9)."""
         Q = np.asarray(Q, dtype=np.float64).reshape(-1, NQ)
         P = np.empty((Q.shape[0], 3))
@@ -134,8 +137,8 @@ class Panda:
     # ------------------------------------------------------------------ IK
     def ik(
         self,
-        target: np.ndarray,
-        q0: np.ndarray | None = None,
+        target: Pose | Vec3,
+        q0: Joints | None = None,
         position_only: bool = False,
         max_iters: int = 200,
         pos_tol: float = 1e-4,
@@ -206,3 +209,20 @@ class Panda:
             q = q.copy()
             q[:ARM_DOF] = np.clip(q[:ARM_DOF] + dq, self.lower[:ARM_DOF], self.upper[:ARM_DOF])
         return IKResult(q, False, pos_err, rot_err, max_iters)
+
+
+_thread = threading.local()
+
+
+def thread_panda(base_pose: Pose | None = None) -> Panda:
+    """This thread's Panda, placed at ``base_pose`` (4x4 world pose of the base; None = the world origin).
+
+    The one provider of a shared model: building a pinocchio model costs ~20 ms, and its ``Data`` is not
+    thread-safe, so each thread (the studio samples off the UI thread) gets its own instance, reused by
+    guidance, the differentiable FK and the state builder. Every call sets the base pose, so a caller never
+    sees the placement another caller left behind; keep the returned object within one call."""
+    panda = getattr(_thread, "panda", None)
+    if panda is None:
+        panda = _thread.panda = Panda()
+    panda.set_base_pose(np.eye(4) if base_pose is None else np.asarray(base_pose, dtype=np.float64))
+    return panda

@@ -7,28 +7,17 @@ actions without a torch re-implementation of the kinematic chain.
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import torch
+from jaxtyping import Float
 
-from afford_studio.robot.panda import NQ, Panda
-
-_local = threading.local()
-
-
-def _default_panda() -> Panda:
-    # pinocchio Data is not thread-safe: one model per thread (the studio samples off the UI thread).
-    if not hasattr(_local, "panda"):
-        _local.panda = Panda()
-    return _local.panda
+from afford_studio.robot.panda import NQ, thread_panda
 
 
 class _TcpFK(torch.autograd.Function):
     @staticmethod
     def forward(ctx, q: torch.Tensor, base: torch.Tensor):  # q: (B, 9), base: (4, 4)
-        panda = _default_panda()
-        panda.set_base_pose(base.detach().cpu().numpy())
+        panda = thread_panda(base.detach().cpu().numpy())
         P, J = panda.fk_pos_jac_batch(q.detach().cpu().double().numpy())
         ctx.save_for_backward(torch.from_numpy(J).to(q.device, q.dtype))
         return torch.from_numpy(P).to(q.device, q.dtype)  # (B, 3)
@@ -40,7 +29,9 @@ class _TcpFK(torch.autograd.Function):
         return grad_q, None
 
 
-def tcp_positions(q: torch.Tensor, base_pose: np.ndarray | torch.Tensor | None = None) -> torch.Tensor:
+def tcp_positions(q: Float[torch.Tensor, "*batch nq"],
+                  base_pose: Float[np.ndarray, "4 4"] | Float[torch.Tensor, "4 4"] | None = None
+                  ) -> Float[torch.Tensor, "*batch 3"]:
     """TCP positions (..., 3) in the world for joint vectors q (..., 9); differentiable w.r.t. q."""
     if q.shape[-1] != NQ:
         raise ValueError(f"tcp_positions expects (..., {NQ}) joints, got {tuple(q.shape)}")

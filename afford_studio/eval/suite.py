@@ -1,0 +1,209 @@
+"""``afford-studio eval-suite``: the paper's three tables (object-specific, unified, ablation) in one call.
+
+The plan (``suite_cells``) lists one cell per table row and column; each cell finds its checkpoint by a
+folder pattern (``_find_checkpoint``), runs its episodes through the same ``run_episodes`` as ``eval``
+(identical noise seeds in every cell), and is written to ``OUT/suite.json`` as soon as it finishes, so a
+later call with ``--resume`` goes on where this one stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Literal, Optional
+
+from afford_studio.assets.splits import SPLITS, TASKS, task_splits
+from afford_studio.eval.commands import AffordanceChoice, Backend, resolve_source
+from afford_studio.io import atomic_write_json, atomic_write_text
+from afford_studio.policy.variants import sharing_network, uses_affordance
+from afford_studio.seeds import EVAL_SEED
+
+@dataclasses.dataclass(frozen=True)
+class SuiteCell:
+    table: str
+    task: str
+    variant: str  # the row: dp3 / afforddp / contact / contact_traj
+    network: str  # checkpoint folder variant name used in the pattern
+    setting: str  # object / unified
+    split: str
+    level: str
+
+
+def suite_cells(tables: tuple[str, ...], tasks: tuple[str, ...], unified_level: str) -> list[SuiteCell]:
+    from afford_studio.eval.stats import LEVELS
+
+    cells = []
+    if "object_specific" in tables:
+        for t in tasks:
+            for v in ("dp3", "afforddp"):
+                for lv in LEVELS:
+                    cells.append(SuiteCell("object_specific", t, v, v, "object", "seen_instance", lv))
+    if "unified" in tables:
+        for t in tasks:
+            for v in ("dp3", "afforddp"):
+                for s in SPLITS:
+                    cells.append(SuiteCell("unified", t, v, v, "unified", s, unified_level))
+    if "ablation" in tables:
+        # "+ trajectory" is the AffordDP network with guidance off: it is looked up in the afforddp folder
+        for v, net in (("contact", "contact"), ("contact_traj", "afforddp"), ("afforddp", "afforddp")):
+            for s in SPLITS:
+                cells.append(SuiteCell("ablation", "OpenDoor", v, net, "unified", s, unified_level))
+    return cells
+
+
+def _find_checkpoint(pattern: str, root: str, c: SuiteCell) -> str | None:
+    names = sharing_network(c.network)  # an afforddp folder serves contact_traj and the other way round
+    from afford_studio.policy.checkpoint import CheckpointError, resolve_weights
+
+    for net in names:
+        p = pattern.format(root=root, setting=c.setting, task=c.task, variant=net)
+        if not Path(p).exists():
+            continue
+        try:  # a run folder whose training has not written a policy yet is not a checkpoint
+            resolve_weights(Path(p))
+        except (CheckpointError, ValueError, OSError):
+            continue
+        return p
+    return None
+
+
+def eval_suite(
+    checkpoints: str = "runs",
+    out: str = "eval_suite",
+    episodes: int = 30,
+    tables: tuple[Literal["object_specific", "unified", "ablation"], ...] = ("object_specific", "unified", "ablation"),
+    tasks: tuple[str, ...] = TASKS,
+    pattern: str = "{root}/{setting}/{task}/{variant}",
+    memory: Optional[str] = "{root}/{setting}/{task}/memory",
+    affordance: AffordanceChoice = "transfer",
+    unified_level: Literal["easy", "median", "hard", "none"] = "easy",
+    object_category: Optional[str] = None,
+    seed: int = EVAL_SEED,
+    workers: int = 1,
+    backend: Backend = "process",
+    address: Optional[str] = None,
+    max_steps: int = 0,
+    resume: bool = True,
+    dry_run: bool = False,
+    render: Literal["auto", "on", "off"] = "auto",
+    progress: bool = True,
+) -> dict:
+    """The paper's tables: object-specific (Easy/Median/Hard), unified (seen/unseen instance/unseen category)
+    and the OpenDoor ablation (contact only; + trajectory; + guidance), AffordDP vs DP3, ours next to the paper's.
+
+    Checkpoints are found with ``pattern`` (fields root, setting = object|unified, task, variant); the
+    "+ trajectory" row uses the AffordDP network with guidance off (no separate training), "+ guidance" is the
+    AffordDP row itself (same episodes, run once). Cells without a checkpoint are listed as not run. Results
+    go to ``OUT/suite.json`` (cells + per-episode results, rewritten after every cell; ``--resume`` skips cells
+    already there) and ``OUT/suite.md``.
+
+    Args:
+        checkpoints: root folder of the checkpoints ({root} in the patterns).
+        out: output folder.
+        episodes: episodes per cell.
+        tables: which tables to run.
+        tasks: tasks of the object-specific and unified tables.
+        pattern: checkpoint folder pattern.
+        memory: affordance memory folder pattern (same fields; for --affordance transfer).
+        affordance: transfer (from the memory), gt (ground truth) or none.
+        unified_level: noise level of the unified and ablation tables.
+        object_category: object-specific tables evaluate on this category's first seen instance
+            (default: the split's first object).
+        seed: seed of episode 0 of every cell (all cells see the same noise draws).
+        workers: parallel workers.
+        backend: process, ray or serial.
+        address: Ray cluster address.
+        max_steps: control-step limit (0 = task default).
+        resume: skip cells already in OUT/suite.json.
+        dry_run: list the cells and their checkpoints, run nothing.
+        render: camera rendering (off: physics only, empty point clouds; plumbing checks only).
+        progress: progress bars.
+    """
+    from afford_studio.eval.episode import EpisodeResult, RunOptions
+    from afford_studio.eval.runner import make_specs, run_episodes
+    from afford_studio.eval.tables import make_cell, rate_of, suite_markdown
+
+    outdir = Path(out)
+    outdir.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = outdir / "suite.json", outdir / "suite.md"
+    done: dict[str, dict] = {}
+    if resume and json_path.is_file():
+        old = json.loads(json_path.read_text())
+        # cells whose every episode crashed (e.g. a checkpoint that vanished) are run again
+        done = {c["id"]: c for c in old.get("cells", [])
+                if not c.get("skipped") and c.get("rate", {}).get("errors", 0) < max(1, c.get("rate", {}).get("n", 0))}
+    cells_out: list[dict] = []
+    # (checkpoint, guidance, spec tuple) -> results: the ablation's "+ guidance" row is the AffordDP cell,
+    # also when that cell was finished by an earlier call
+    cache: dict[tuple, list] = {}
+    for d in done.values():
+        eps = [EpisodeResult.from_dict(e) for e in d.get("episodes", [])]
+        if eps and d.get("checkpoint"):
+            cache[(d["checkpoint"], d.get("guidance"), tuple(e.spec for e in eps))] = eps
+    plan = suite_cells(tuple(tables), tuple(tasks), unified_level)
+    t_suite = time.perf_counter()
+    for c in plan:
+        cid = f"{c.table}/{c.task}/{c.variant}/{c.split}/{c.level}"
+        ckpt = _find_checkpoint(pattern, checkpoints, c)
+        mem = memory.format(root=checkpoints, setting=c.setting, task=c.task, variant=c.network) if memory else None
+        if ckpt is None:
+            p = pattern.format(root=checkpoints, setting=c.setting, task=c.task, variant=c.network)
+            cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=f"no checkpoint at {p}", rate={"successes": 0, "n": 0}))
+            print(f"[suite] {cid}: no checkpoint at {p}; skipped")
+            continue
+        uses_aff = uses_affordance(c.variant)
+        aff = affordance if uses_aff else "none"
+        if aff == "transfer" and (mem is None or not Path(mem).exists()):
+            cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=f"no affordance memory at {mem}", rate={"successes": 0, "n": 0}))
+            print(f"[suite] {cid}: no affordance memory at {mem}; skipped")
+            continue
+        if dry_run:
+            print(f"[suite] {cid}: {ckpt} memory={mem if uses_aff else '-'}")
+            continue
+        if cid in done:
+            cells_out.append(done[cid])
+            print(f"[suite] {cid}: already done ({done[cid]['rate']['successes']}/{done[cid]['rate']['n']})")
+            continue
+        objects = None
+        if c.table == "object_specific":  # trained and evaluated on one object
+            ents = task_splits(c.task, "seen_instance")
+            e0 = next((e for e in ents if object_category is None or e.category == object_category), ents[0])
+            objects = [(e0.category, int(e0.seed))]
+        specs = make_specs(c.task, c.split, c.level, episodes, seed=seed, affordance=aff, max_steps=max_steps, objects=objects)
+        src = resolve_source("checkpoint", ckpt, c.variant, "default")
+        key = (ckpt, src.guidance, tuple(specs))
+        t0 = time.perf_counter()
+        if key in cache:
+            results = cache[key]
+        else:
+            results = run_episodes(specs, src, RunOptions(memory=mem if uses_aff else None, keep_trace=False, render=render),
+                                   workers=workers, backend=backend, address=address, progress=progress, desc=cid)
+            cache[key] = results
+        rate = rate_of(results)
+        cell = make_cell(c.table, c.task, c.variant, c.split, c.level, rate, checkpoint=ckpt, guidance=src.guidance,
+                         affordance=aff, memory=mem if uses_aff else None)
+        cell.update(id=cid, elapsed_s=time.perf_counter() - t0, episodes=[r.to_dict() for r in results])
+        cells_out.append(cell)
+        print(f"[suite] {cid}: {rate.fmt()}  (paper {cell['paper']})")
+        atomic_write_json(json_path, {"cells": cells_out + _kept(done, cells_out)})
+    # finished cells of tables outside this call's plan stay in the report (a later --tables unified run
+    # must not drop the object-specific table measured before it)
+    all_cells = cells_out + _kept(done, cells_out)
+    md = suite_markdown(all_cells)
+    report = {"cells": all_cells, "elapsed_s": time.perf_counter() - t_suite,
+              "args": dict(checkpoints=checkpoints, episodes=episodes, tables=list(tables), tasks=list(tasks), pattern=pattern,
+                           memory=memory, affordance=affordance, unified_level=unified_level, seed=seed)}
+    if not dry_run:
+        atomic_write_json(json_path, report)
+        atomic_write_text(md_path, md)
+        print(md)
+        print(f"wrote {json_path} and {md_path}")
+    return report
+
+
+def _kept(done: dict[str, dict], cells: list[dict]) -> list[dict]:
+    """Finished cells of an earlier run that this run did not produce again."""
+    ids = {c["id"] for c in cells}
+    return [d for k, d in done.items() if k not in ids]
