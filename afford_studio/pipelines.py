@@ -11,7 +11,7 @@ import numpy as np
 
 from afford_studio.perception.rgbd import RGBDScene
 from afford_studio.robot.panda import READY_Q
-from afford_studio.robot.state import STATE_DIM, robot_state
+from afford_studio.robot.state import robot_state
 
 
 @dataclass

@@ -14,7 +14,7 @@ import pytest
 import sapien
 import trimesh
 
-from afford_studio.assets import catalog as cat
+from afford_studio.assets import cache, urdf as urdf_io
 from afford_studio.assets.catalog import CATEGORIES, get_asset
 from afford_studio.assets.splits import SPLITS, TASKS, task_splits, train_categories
 from afford_studio.sim._physics import configure_object
@@ -28,13 +28,13 @@ def _handle_mesh(inst, part):
     """The handle's visual meshes of ``part`` in the object frame at the closed configuration."""
     urdf = Path(inst.urdf)
     root = ET.parse(urdf).getroot()
-    T = cat._link_world_transforms(root)
+    T = urdf_io.link_world_transforms(root)
     link = next(l for l in root.findall("link") if l.get("name") == part.link)
     meshes = []
     for vis in link.findall("visual"):
         if "handle" in (vis.get("name") or "").lower():
-            m = cat._geom_mesh(vis.find("geometry"), urdf.parent)
-            m.apply_transform(T[part.link] @ cat._origin_matrix(vis.find("origin")))
+            m = urdf_io.geom_mesh(vis.find("geometry"), urdf.parent)
+            m.apply_transform(T[part.link] @ urdf_io.origin_matrix(vis.find("origin")))
             meshes.append(m)
     return trimesh.util.concatenate(meshes)
 
@@ -113,13 +113,13 @@ def test_handles_reachable_when_placed():
 
 
 def test_reproducible_from_seed(tmp_path):
-    a = cat._build("drawer_cabinet", 123, _mk(tmp_path / "a"))
-    b = cat._build("drawer_cabinet", 123, _mk(tmp_path / "b"))
+    a = cache._build("drawer_cabinet", 123, _mk(tmp_path / "a"))
+    b = cache._build("drawer_cabinet", 123, _mk(tmp_path / "b"))
     da, db = a.to_json(), b.to_json()
     da.pop("urdf"), db.pop("urdf")
     assert json.dumps(da, sort_keys=True) == json.dumps(db, sort_keys=True)
     assert Path(a.urdf).read_text() == Path(b.urdf).read_text()
-    c = cat._build("drawer_cabinet", 124, _mk(tmp_path / "c"))
+    c = cache._build("drawer_cabinet", 124, _mk(tmp_path / "c"))
     assert c.params != a.params
 
 
@@ -139,7 +139,7 @@ def test_cache_is_atomic_and_shared_between_processes(tmp_path):
     assert all(p.returncode == 0 for p in procs)
     assert outs[0] == outs[1] and Path(outs[0]).is_file()
     entries = list((tmp_path / "assets" / "microwave").iterdir())
-    assert [e.name for e in entries] == [f"31337-v{cat.CATALOG_VERSION}"]  # no leftover temp folders
+    assert [e.name for e in entries] == [f"31337-v{cache.CATALOG_VERSION}"]  # no leftover temp folders
     assert (entries[0] / "instance.json").is_file()
 
 

@@ -10,7 +10,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Iterable
 
-from afford_studio.assets.splits import SPLITS, TASKS, task_key
+from afford_studio.assets.splits import SPLITS, TASKS, task_key  # noqa: F401  (SPLITS, TASKS re-exported)
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
