@@ -1,5 +1,5 @@
 # The two commands of the README: `make run` and `make test`. Both set everything up first (idempotent).
-.PHONY: setup run test bench clean-deps
+.PHONY: setup run test test-fast bench clean-deps
 
 setup:
 	@bash scripts/bootstrap.sh
@@ -9,6 +9,11 @@ run: setup
 
 test: setup
 	.venv/bin/python -m pytest -q tests
+
+# The edit loop's tier (under a minute on 2 cores): no slow, rendering or browser tests. `make test` stays
+# the whole suite (what CI runs).
+test-fast: setup
+	.venv/bin/python -m pytest -q -m "not slow and not render and not browser" tests
 
 bench: setup
 	.venv/bin/python bench/run_all.py

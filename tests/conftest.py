@@ -10,6 +10,14 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 os.environ.setdefault("TQDM_DISABLE", "1")
 
 
+def pytest_collection_modifyitems(config, items):
+    """Every test that asks for a renderer (``render_ok``, directly or through ``workspace``) is marked
+    ``render``, so ``-m "not render"`` deselects exactly the tests that would otherwise skip or need Vulkan."""
+    for item in items:
+        if "render_ok" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.render)
+
+
 @pytest.fixture(scope="session")
 def render_ok():
     from afford_studio.sim.scene import render_available

@@ -176,3 +176,35 @@ def test_env_loads_every_split_entry_physics_only():
             env.reset()
             assert abs(env.part_opening()) < 1e-3
             assert not env.success()
+
+
+def test_target_part_error_names_the_kind_for_an_alias_task():
+    from afford_studio.assets.splits import target_part
+
+    # microwaves have doors only: the alias "pull_drawer" must reach the intended message, not a KeyError
+    with pytest.raises(ValueError, match="microwave-0 has no drawer with a graspable handle"):
+        target_part("pull_drawer", "microwave", 0)
+
+
+def test_find_entry_and_default_task():
+    from afford_studio.assets.splits import default_task, find_entry
+
+    e = task_splits("PullDrawer", "unseen_instance")[1]
+    assert find_entry("pull-drawer", e.category, e.seed) == e  # the split's own entry
+    custom = find_entry("OpenDoor", "cabinet", 4242, split="")
+    assert custom.split == "custom" and custom.part == get_asset("cabinet", 4242).default_part
+    assert default_task("drawer_cabinet") == "PullDrawer" and default_task("refrigerator") == "OpenDoor"
+    oven = get_asset("oven", 0)
+    drawer = next(n for n, p in oven.parts.items() if p.kind == "drawer")
+    assert default_task("oven") == "OpenDoor" and default_task("oven", 0, drawer) == "PullDrawer"
+    with pytest.raises(ValueError, match="unknown category"):
+        default_task("sofa")
+
+
+def test_catalog_keeps_its_public_names():
+    from afford_studio.assets import annotation, cache, catalog, generators
+
+    assert catalog.get_asset is cache.get_asset and catalog.CATEGORIES is generators.CATEGORIES
+    assert catalog.PartAnnotation is annotation.PartAnnotation and catalog.choose_default_part is annotation.choose_default_part
+    for name in catalog.__all__:
+        assert hasattr(catalog, name), name

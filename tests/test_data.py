@@ -137,6 +137,7 @@ def test_dataset_windows_and_episode_subsets(tmp_path):
 
 
 @pytest.mark.render
+@pytest.mark.slow  # ~25 s on 2 shared cores: three scripted demos with rendering
 def test_collect_resumes_without_duplicates(tmp_path, render_ok):
     from afford_studio.data.collect import collect_demos
 

@@ -48,12 +48,14 @@ def _same(res, ref):
     assert len(res) == len(ref)
 
 
+@pytest.mark.slow  # ~10 s: spawns a process pool (torch + sapien imports per worker)
 def test_process_pool_matches_serial(serial_results):
     res = run_episodes(_specs(), PolicySource(kind="oracle"), PHYS, workers=2, backend="process", progress=False)
     _same(res, serial_results)
     assert res[0].success  # the oracle on a PullDrawer seen instance
 
 
+@pytest.mark.slow  # ~18 s: starts a local Ray
 def test_ray_matches_process(serial_results):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

@@ -111,3 +111,31 @@ def test_suite_dry_run_lists_missing_checkpoints(tmp_path, capsys):
     main(["eval-suite", "--checkpoints", str(tmp_path / "none"), "--out", str(tmp_path / "s"), "--dry-run"])
     out = capsys.readouterr().out
     assert out.count("no checkpoint at") == 2 * 2 * 3 + 2 * 2 * 3 + 3 * 3  # every cell of the three tables
+
+
+def test_paper_reference_follows_the_evaluation_setting():
+    """seen_instance over the split's objects is the unified table's column (the shipped checkpoints are
+    unified); only a run on one seen object compares with the object-specific table; the row says which."""
+    from afford_studio.eval.commands import auto_table
+    from afford_studio.eval.tables import single_markdown
+
+    assert auto_table("auto", "seen_instance", None) == "unified"
+    assert auto_table("auto", "seen_instance", [("drawer_cabinet", 0)] * 4) == "object_specific"
+    assert auto_table("auto", "unseen_instance", [("drawer_cabinet", 100)]) == "unified"
+    assert auto_table("auto", "seen_instance", [("drawer_cabinet", 0), ("base_cabinet", 0)]) == "unified"
+    assert auto_table("ablation", "seen_instance", None) == "ablation"
+    cell = make_cell(auto_table("auto", "seen_instance", None), "PullDrawer", "afforddp", "seen_instance", "easy", Rate(3, 5))
+    assert cell["paper"] == PAPER["unified"]["PullDrawer"]["AffordDP"][0] == 90.0
+    assert "| Paper (unified) |" in single_markdown(cell) and "| 90.0 |" in single_markdown(cell)
+    one = make_cell(auto_table("auto", "seen_instance", [("drawer_cabinet", 0)]), "PullDrawer", "afforddp", "seen_instance",
+                    "easy", Rate(3, 5))
+    assert one["paper"] == 80.0 and "| Paper (object-specific) |" in single_markdown(one)
+
+
+def test_one_network_rule():
+    from afford_studio.policy.variants import default_guidance, same_network, sharing_network, uses_affordance
+
+    assert same_network("afforddp", "contact_traj") and not same_network("afforddp", "contact")
+    assert sharing_network("afforddp") == ["afforddp", "contact_traj"] and sharing_network("dp3") == ["dp3"]
+    assert default_guidance("afforddp") == "on" and default_guidance("contact_traj") == "none"
+    assert not uses_affordance("dp3") and uses_affordance("contact")

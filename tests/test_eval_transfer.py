@@ -26,7 +26,7 @@ def memory_dir(tmp_path_factory, render_ok):
     return root
 
 
-@pytest.mark.slow  # two scene renders + the transfer models: ~40 s on 2 idle cores
+@pytest.mark.slow  # two scene renders + the transfer models: ~40 s on 2 idle cores (~2 s with warm caches)
 def test_transfer_feeds_the_controller(memory_dir):
     seen = {}
 

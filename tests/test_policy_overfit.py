@@ -11,6 +11,7 @@ from afford_studio.policy.synthetic import write_synthetic_zarr
 from afford_studio.policy.train import _Trainer, evaluate_loss
 
 
+@pytest.mark.slow  # ~27 s each on 2 shared cores (400 training steps)
 @pytest.mark.parametrize("prediction_type", ["epsilon", "sample"])
 def test_overfits_tiny_dataset(tmp_path, prediction_type):
     data = {"one": write_synthetic_zarr(tmp_path / "one.zarr", n_episodes=1, n_points=32, seed=1)}
@@ -29,6 +30,7 @@ def test_overfits_tiny_dataset(tmp_path, prediction_type):
     assert first / last >= 8.0, (first, last)
 
 
+@pytest.mark.slow  # ~26 s on 2 shared cores
 def test_sample_prediction_reproduces_training_actions(tmp_path):
     """Sampled chunks (eta = 0 DDIM) of a policy fitted to one episode land on that episode's actions, measured
     where it matters: the TCP positions of the executed steps (joint space -> FK)."""

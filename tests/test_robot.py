@@ -91,3 +91,52 @@ def test_torch_fk_batched_shapes_match_numpy(panda):
     assert np.allclose(p[0, 0].numpy(), panda.fk_pos(READY_Q), atol=1e-6)
     with pytest.raises(ValueError, match="expects"):
         tcp_positions(torch.zeros(3, 7))
+
+
+def test_state_vector_matches_the_task_env_and_quaternion_round_trips():
+    from scipy.spatial.transform import Rotation
+
+    from afford_studio.assets.splits import task_splits
+    from afford_studio.robot.state import ACTION_DIM, STATE_DIM, quat_wxyz, robot_state
+    from afford_studio.sim.scene import SimConfig
+    from afford_studio.sim.tasks import TaskEnv
+
+    assert (STATE_DIM, ACTION_DIM) == (16, 9)
+    env = TaskEnv("PullDrawer", task_splits("PullDrawer")[0], "easy", seed=0, sim_config=SimConfig(render="off"), n_points=16)
+    obs = env.reset(seed=3)
+    env.close()
+    np.testing.assert_allclose(robot_state(obs.qpos), obs.state, atol=1e-6)  # one layout in both builders
+    rng = np.random.default_rng(0)
+    for R in Rotation.random(20, random_state=1).as_matrix():
+        q = quat_wxyz(R)
+        assert q[0] >= 0 and abs(np.linalg.norm(q) - 1) < 1e-12
+        np.testing.assert_allclose(Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix(), R, atol=1e-12)
+    with pytest.raises(ValueError, match="9 joint values"):
+        robot_state(rng.random(7))
+
+
+def test_thread_panda_is_one_per_thread_and_always_placed():
+    import threading
+
+    from afford_studio.robot.panda import thread_panda
+
+    a = thread_panda()
+    shifted = np.eye(4)
+    shifted[:3, 3] = [0.5, -0.2, 0.1]
+    assert thread_panda(shifted) is a
+    np.testing.assert_allclose(a.fk_pos(READY_Q), Panda().fk_pos(READY_Q) + shifted[:3, 3], atol=1e-12)
+    assert thread_panda() is a and np.allclose(a.fk_pos(READY_Q), Panda().fk_pos(READY_Q))  # placement reset
+    other = []
+    t = threading.Thread(target=lambda: other.append(thread_panda()))
+    t.start()
+    t.join()
+    assert other[0] is not a
+
+
+def test_shape_aliases_check_shapes():
+    from afford_studio.shapes import Joints, JointsBatch, Points, Pose
+
+    assert isinstance(np.zeros((5, 3)), Points) and not isinstance(np.zeros((5, 2)), Points)
+    assert isinstance(np.eye(4), Pose) and not isinstance(np.eye(3), Pose)
+    assert isinstance(READY_Q, Joints) and isinstance(np.zeros((2, 9)), JointsBatch)
+    assert not isinstance(np.zeros(3, dtype=np.int64), Joints)  # dtype is part of the alias

@@ -19,6 +19,7 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftsh
 
 
 @pytest.mark.browser
+@pytest.mark.slow  # ~85 s: a headless chromium drives the studio
 def test_browser_main_flow(workspace, tmp_path):
     if not os.path.exists(CHROMIUM):
         pytest.skip("Debian chromium is not installed (make setup installs it)")

@@ -125,6 +125,7 @@ def tiny_policy(workspace, tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # ~11 s: trains a tiny policy, then samples it through the studio
 def test_guided_and_unguided_samples(studio_tab, tiny_policy):
     st, b, ctx, panels = studio_tab
     wait_until(lambda: ctx.state.scene is not None, what="default scene")
