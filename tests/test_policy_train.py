@@ -189,3 +189,17 @@ def test_normalizer_is_in_state_dict_and_safe(data):
     const = torch.ones(10, 9)
     pol.normalizer.fit("action", const)  # zero range: finite, maps to 0
     assert torch.equal(pol.normalizer.normalize("action", const), torch.zeros(10, 9))
+
+
+def test_loss_plot_says_what_the_loss_is(tmp_path, monkeypatch):
+    from matplotlib.axes import Axes
+
+    from afford_studio.policy.train import plot_losses
+
+    labels = []
+    orig = Axes.set_ylabel
+    monkeypatch.setattr(Axes, "set_ylabel", lambda self, text, *a, **k: (labels.append(text), orig(self, text, *a, **k))[1])
+    plot_losses(tmp_path / "s.png", [1.0, 0.5], prediction_type="sample")
+    plot_losses(tmp_path / "e.png", [1.0, 0.5], prediction_type="epsilon")
+    assert labels[0].startswith("action MSE") and labels[1].startswith("noise MSE")
+    assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"

@@ -329,7 +329,7 @@ def spatial_map(
     e0 = next((e for e in ents if (category is None or e.category == category) and (instance is None or e.seed == instance)), None)
     if e0 is None:
         raise SystemExit(f"spatial-map: no training object {category}-{instance} for {task}")
-    nominal = _nominal_object_xy(task, e0)
+    nominal = _nominal_object_xy(e0)
     c = np.asarray(center if center is not None else nominal, dtype=float)
     xy = sample_positions(positions, c, half_extent, seed=seed)
     src = resolve_source(controller, checkpoint, variant, guidance)
@@ -363,7 +363,8 @@ def spatial_map(
     return report
 
 
-def _nominal_object_xy(task: str, entry) -> tuple[float, float]:
+def _nominal_object_xy(entry) -> tuple[float, float]:
+    """World x, y of the object frame at its nominal (noise-free) placement."""
     from afford_studio.assets.catalog import get_asset
     from afford_studio.sim.tasks import nominal_object_pose
 

@@ -6,17 +6,22 @@ All functions take and return plain numpy arrays (N, 3) float64 in metres, in wh
 from __future__ import annotations
 
 import numpy as np
+from jaxtyping import Int
 from scipy.spatial import cKDTree
 
+from afford_studio.shapes import Indices, Mask, Normals, Points, Rotation, Vec3
 
-def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+Labels = Int[np.ndarray, "n"]  # one component label per point, 0 = the largest
+
+
+def voxel_keys(points: Points, voxel: float) -> Int[np.ndarray, "n"]:
     """One int64 key per point identifying its voxel (21 bits per axis, ~2 km range at 1 mm)."""
     q = np.floor(np.asarray(points) / voxel).astype(np.int64) + (1 << 20)
     q = np.clip(q, 0, (1 << 21) - 1)
     return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
 
 
-def voxel_downsample(points: np.ndarray, voxel: float, return_index: bool = False):
+def voxel_downsample(points: Points, voxel: float, return_index: bool = False) -> Points | tuple[Points, Indices]:
     """Keep one point per voxel (the first seen; deterministic). With ``return_index`` also the kept indices."""
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0 or voxel <= 0:
@@ -27,13 +32,13 @@ def voxel_downsample(points: np.ndarray, voxel: float, return_index: bool = Fals
     return (points[idx], idx) if return_index else points[idx]
 
 
-def voxel_groups(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+def voxel_groups(points: Points, voxel: float) -> tuple[Int[np.ndarray, "k"], Int[np.ndarray, "n"]]:
     """(index of one representative point per voxel, voxel id of every point)."""
     _, first, inv = np.unique(voxel_keys(points, voxel), return_index=True, return_inverse=True)
     return first, inv.reshape(-1)
 
 
-def farthest_point_sample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+def farthest_point_sample(points: Points, n: int, seed: int = 0) -> Int[np.ndarray, "m"]:
     """Indices of ``n`` farthest-point samples (all indices when there are fewer points)."""
     m = len(points)
     if m <= n:
@@ -48,8 +53,8 @@ def farthest_point_sample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarr
     return idx
 
 
-def estimate_normals(points: np.ndarray, radius: float = 0.03, max_nn: int = 30,
-                     toward: np.ndarray | None = None) -> np.ndarray:
+def estimate_normals(points: Points, radius: float = 0.03, max_nn: int = 30,
+                     toward: Vec3 | None = None) -> Normals:
     """Unit normals by open3d's hybrid KD-tree PCA; oriented toward the point ``toward`` (e.g. the camera)."""
     import open3d as o3d
 
@@ -62,8 +67,9 @@ def estimate_normals(points: np.ndarray, radius: float = 0.03, max_nn: int = 30,
     return n
 
 
-def fit_plane_ransac(points: np.ndarray, threshold: float = 0.005, iters: int = 200, seed: int = 0,
-                     normal_hint: np.ndarray | None = None, max_angle_deg: float = 90.0, sample: int = 3000):
+def fit_plane_ransac(points: Points, threshold: float = 0.005, iters: int = 200, seed: int = 0,
+                     normal_hint: Vec3 | None = None, max_angle_deg: float = 90.0, sample: int = 3000
+                     ) -> tuple[Vec3, float, Mask] | None:
     """RANSAC plane ``n . x + d = 0`` with the most inliers; refined by least squares on the inliers.
 
     ``normal_hint``/``max_angle_deg`` restrict candidate planes to normals within that angle of the hint.
@@ -110,7 +116,7 @@ def fit_plane_ransac(points: np.ndarray, threshold: float = 0.005, iters: int = 
     return n, d, inl
 
 
-def connected_components(points: np.ndarray, radius: float) -> np.ndarray:
+def connected_components(points: Points, radius: float) -> Labels:
     """Labels (N,) of the radius-graph connected components (0..k-1, largest first)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components as cc
@@ -128,7 +134,7 @@ def connected_components(points: np.ndarray, radius: float) -> np.ndarray:
     return remap[lab]
 
 
-def voxel_components(points: np.ndarray, voxel: float, reach: float) -> np.ndarray:
+def voxel_components(points: Points, voxel: float, reach: float) -> Labels:
     """Connected components of points seen as occupied voxels, linked when their voxel centres are within
     ``reach`` (hash lookups of neighbour offsets: much cheaper than radius queries on dense clouds). Labels
     per point, 0..k-1 largest (in voxels) first."""
@@ -168,25 +174,25 @@ def voxel_components(points: np.ndarray, voxel: float, reach: float) -> np.ndarr
     return remap[lab][inv]
 
 
-def component_of(points: np.ndarray, seed_index: int, radius: float) -> np.ndarray:
+def component_of(points: Points, seed_index: int, radius: float) -> Mask:
     """Boolean mask of the radius-connected component holding ``points[seed_index]``."""
     lab = connected_components(points, radius)
     return lab == lab[seed_index]
 
 
-def normalize_unit_sphere(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def normalize_unit_sphere(points: Points) -> tuple[Points, Vec3, float]:
     """Centre on the centroid and scale into the unit sphere: (normalised points, centroid, scale)."""
     c = points.mean(axis=0)
     s = float(np.max(np.linalg.norm(points - c, axis=1))) or 1.0
     return (points - c) / s, c, s
 
 
-def rotation_angle_deg(R: np.ndarray) -> float:
+def rotation_angle_deg(R: Rotation) -> float:
     """Angle of a rotation matrix in degrees."""
     return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
-def rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+def rotation_about(axis: Vec3, angle_rad: float) -> Rotation:
     """Rodrigues rotation matrix about a unit ``axis``."""
     a = np.asarray(axis, dtype=np.float64)
     a = a / np.linalg.norm(a)
@@ -194,7 +200,7 @@ def rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle_rad) * K + (1 - np.cos(angle_rad)) * K @ K
 
 
-def align_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def align_vectors(a: Vec3, b: Vec3) -> Rotation:
     """Smallest rotation taking unit vector ``a`` onto unit vector ``b``."""
     a = a / np.linalg.norm(a)
     b = b / np.linalg.norm(b)
@@ -210,7 +216,7 @@ def align_vectors(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return rotation_about(v / s, float(np.arctan2(s, c)))
 
 
-def ray_pick(points: np.ndarray, origin, direction, max_dist: float = 0.01) -> int | None:
+def ray_pick(points: Points, origin: Vec3, direction: Vec3, max_dist: float = 0.01) -> int | None:
     """Index of the cloud point a click ray hits: the first surface along the ray (points within ``max_dist``
     of it, widened 3x when none is), then its point closest to the ray; None when the ray misses the cloud."""
     o = np.asarray(origin, dtype=np.float64)

@@ -109,8 +109,16 @@ def _epoch_perm(seed: int, epoch: int, n: int) -> torch.Tensor:
     return torch.randperm(n, generator=torch.Generator().manual_seed(train_step_seed(seed + EPOCH_SEED_OFFSET, epoch)))
 
 
-def plot_losses(path: Path, losses: list[float], title: str = "") -> None:
-    """Loss curve PNG (raw per-step loss and a moving average, log scale), written atomically."""
+LOSS_LABELS = {
+    "epsilon": "noise MSE  ||eps - eps_pred||^2",
+    "sample": "action MSE  ||a0 - a0_pred||^2 (normalized)",
+}
+"""What the training loss measures, by ``PolicyConfig.prediction_type`` (the y label of ``loss.png``)."""
+
+
+def plot_losses(path: Path, losses: list[float], title: str = "", prediction_type: str = "epsilon") -> None:
+    """Loss curve PNG (raw per-step loss and a moving average, log scale), written atomically. The y label
+    says what the loss is: the noise MSE under epsilon prediction, the clean-action MSE under sample."""
     import io
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -130,7 +138,7 @@ def plot_losses(path: Path, losses: list[float], title: str = "") -> None:
             ax.set_yscale("log")
         ax.legend(loc="upper right")
     ax.set_xlabel("optimizer step")
-    ax.set_ylabel("noise MSE")
+    ax.set_ylabel(LOSS_LABELS.get(prediction_type, f"{prediction_type} MSE"))
     ax.set_title(title or "training loss")
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -236,7 +244,8 @@ class _Trainer:
             self.out / "policy.json",
             {"format": FORMAT, "step": self.step, "checkpoint": rel, "config": self.cfg.to_dict(), "weights": "ema"},
         )
-        plot_losses(self.out / "loss.png", self.losses, f"{self.cfg.variant} — step {self.step}/{self.total}")
+        plot_losses(self.out / "loss.png", self.losses, f"{self.cfg.variant} — step {self.step}/{self.total}",
+                    self.cfg.prediction_type)
         self._prune(keep=final)
         return final
 
