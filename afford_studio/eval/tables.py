@@ -61,28 +61,25 @@ def _find(cells: list[dict], **kw) -> dict | None:
     return None
 
 
-def object_specific_markdown(cells: list[dict]) -> str:
-    rows = ["| Task | Method | Easy | Median | Hard |", "|---|---|---|---|---|"]
+def _methods_markdown(cells: list[dict], table: str, field: str, columns: tuple[str, ...], names: dict[str, str]) -> str:
+    """DP3 and AffordDP rows of one task-by-method table (ours above the paper's), one column per value of
+    ``field`` ("level" for the object-specific table, "split" for the unified one)."""
+    rows = ["| Task | Method | " + " | ".join(names[c] for c in columns) + " |", "|---" * (len(columns) + 2) + "|"]
     for task in TASKS:
         for variant in ("dp3", "afforddp"):
             name = VARIANT_TO_PAPER[variant]
-            ours = [_find(cells, table="object_specific", task=task, variant=variant, level=lv) for lv in LEVELS]
-            paper = PAPER["object_specific"][task][name]
+            ours = [_find(cells, table=table, task=task, variant=variant, **{field: c}) for c in columns]
             rows.append(f"| {task} | {name} (ours) | " + " | ".join(_fmt_cell(c) for c in ours) + " |")
-            rows.append(f"| {task} | {name} (paper) | " + " | ".join(_fmt_paper(v) for v in paper) + " |")
+            rows.append(f"| {task} | {name} (paper) | " + " | ".join(_fmt_paper(v) for v in PAPER[table][task][name]) + " |")
     return "\n".join(rows)
+
+
+def object_specific_markdown(cells: list[dict]) -> str:
+    return _methods_markdown(cells, "object_specific", "level", LEVELS, LEVEL_NAMES)
 
 
 def unified_markdown(cells: list[dict]) -> str:
-    rows = ["| Task | Method | Seen instance | Unseen instance | Unseen category |", "|---|---|---|---|---|"]
-    for task in TASKS:
-        for variant in ("dp3", "afforddp"):
-            name = VARIANT_TO_PAPER[variant]
-            ours = [_find(cells, table="unified", task=task, variant=variant, split=s) for s in SPLITS]
-            paper = PAPER["unified"][task][name]
-            rows.append(f"| {task} | {name} (ours) | " + " | ".join(_fmt_cell(c) for c in ours) + " |")
-            rows.append(f"| {task} | {name} (paper) | " + " | ".join(_fmt_paper(v) for v in paper) + " |")
-    return "\n".join(rows)
+    return _methods_markdown(cells, "unified", "split", SPLITS, SPLIT_NAMES)
 
 
 def ablation_markdown(cells: list[dict], task: str = "OpenDoor") -> str:
