@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from afford_studio.assets.splits import TASKS
+
 
 def timing(args) -> dict:
     from afford_studio.assets.splits import task_splits
@@ -104,7 +106,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("mode", choices=["timing", "success"])
     ap.add_argument("--task", default="PullDrawer")
-    ap.add_argument("--tasks", nargs="+", default=["OpenDoor", "PullDrawer"])
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS))
     ap.add_argument("--split", default="train")
     ap.add_argument("--level", default="easy")
     ap.add_argument("--levels", nargs="+", default=["easy", "median", "hard"])

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Literal, Optional
 
+from afford_studio.assets.splits import SPLITS
 from afford_studio.io import atomic_write_json, atomic_write_text
 from afford_studio.policy.variants import default_guidance, same_network, uses_affordance
 from afford_studio.seeds import EVAL_SEED
@@ -17,6 +18,7 @@ Controller = Literal["checkpoint", "oracle", "wrong", "hold"]
 Guidance = Literal["default", "on", "off", "none"]
 AffordanceChoice = Literal["transfer", "gt", "none"]
 TableName = Literal["auto", "object_specific", "unified", "ablation"]
+SplitChoice = Literal[SPLITS + ("train",)]  # the splits of afford_studio.assets.splits, and its "train" alias
 
 # Episode i of an evaluation uses noise seed EVAL_SEED + i, disjoint from every demo's noise seed
 # (afford_studio.seeds says for which ranges, tests/test_seeds.py checks it).
@@ -99,7 +101,7 @@ def eval_cmd(
     task: str,
     checkpoint: Optional[str] = None,
     variant: Literal["afforddp", "contact", "contact_traj", "dp3"] = "afforddp",
-    split: Literal["seen_instance", "unseen_instance", "unseen_category", "train"] = "seen_instance",
+    split: SplitChoice = "seen_instance",
     level: Literal["easy", "median", "hard", "none"] = "easy",
     episodes: int = 30,
     json: str = "eval.json",
