@@ -10,8 +10,8 @@ run: setup
 test: setup
 	.venv/bin/python -m pytest -q tests
 
-# The edit loop's tier (under a minute on 2 cores): no slow, rendering or browser tests. `make test` stays
-# the whole suite (what CI runs).
+# The edit loop's tier: no slow, rendering or browser tests (~55 s of test time on 2 quiet cores, ~1/6 of the
+# suite; several minutes when other jobs share the cores). `make test` stays the whole suite (what CI runs).
 test-fast: setup
 	.venv/bin/python -m pytest -q -m "not slow and not render and not browser" tests
 
