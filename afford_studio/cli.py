@@ -21,7 +21,7 @@ COMMANDS: dict[str, str] = {
     "objects": "afford_studio.assets.commands:objects",
     "collect": "afford_studio.data.collect:collect",
     "eval": "afford_studio.eval.commands:eval_cmd",
-    "eval-suite": "afford_studio.eval.commands:eval_suite",
+    "eval-suite": "afford_studio.eval.suite:eval_suite",
     "replay": "afford_studio.eval.commands:replay",
     "spatial-map": "afford_studio.eval.commands:spatial_map",
     "prepare": "afford_studio.workspace:prepare",

@@ -420,12 +420,3 @@ def _demo_positions(task: str, entry, path: str | None, n: int, level: str, demo
     for env in envs.values():
         env.close()
     return np.asarray(out)
-
-
-def __getattr__(name: str):
-    # ``eval-suite`` moved to afford_studio.eval.suite; the old import path keeps working
-    if name in ("eval_suite", "suite_cells", "SuiteCell"):
-        from afford_studio.eval import suite
-
-        return getattr(suite, name)
-    raise AttributeError(name)

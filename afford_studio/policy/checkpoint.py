@@ -40,6 +40,7 @@ from afford_studio.errors import AffordStudioError, load_json_file
 from afford_studio.io import atomic_write_bytes, atomic_write_with
 from afford_studio.io import atomic_write_json as _io_write_json
 from afford_studio.policy.config import PolicyConfig
+from afford_studio.policy.variants import same_network
 from afford_studio.policy.policy import AffordancePolicy
 
 FORMAT = "afford_studio.policy/1"
@@ -249,7 +250,7 @@ def load_policy(
         raise CheckpointError(
             f"{weights} is a {cfg.variant!r} policy, expected {variant!r}"
             + (" (afforddp and contact_traj share one network; pass variant=None to load it anyway)"
-               if {cfg.variant, variant} == {"afforddp", "contact_traj"} else "")
+               if same_network(cfg.variant, variant) else "")
         )
     for k, v in (expect or {}).items():
         have = getattr(cfg, k, None)

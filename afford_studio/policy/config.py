@@ -42,6 +42,9 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from afford_studio.policy.variants import network_of
+from afford_studio.robot.state import ACTION_DIM, STATE_DIM
+
 Variant = Literal["afforddp", "contact", "contact_traj", "dp3"]
 VARIANTS: tuple[str, ...] = ("afforddp", "contact", "contact_traj", "dp3")
 Recipe = Literal["default", "dp3"]
@@ -126,8 +129,8 @@ class PolicyConfig:
     horizon: int = 16
     n_obs: int = 2
     n_action: int = 8
-    action_dim: int = 9
-    state_dim: int = 16
+    action_dim: int = ACTION_DIM
+    state_dim: int = STATE_DIM
     traj_len: int = 8
     # ---- encoders
     point_feat: int = 64
@@ -183,11 +186,11 @@ class PolicyConfig:
     # ------------------------------------------------------------------ derived
     @property
     def use_contact(self) -> bool:
-        return self.variant in ("afforddp", "contact", "contact_traj")
+        return network_of(self.variant) in ("contact", "contact_traj")
 
     @property
     def use_traj(self) -> bool:
-        return self.variant in ("afforddp", "contact_traj")
+        return network_of(self.variant) == "contact_traj"
 
     @property
     def obs_feat_dim(self) -> int:

@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
+from afford_studio.assets.splits import TASKS
+
 
 def check_scene_output(out: Path, overwrite: bool = False) -> None:
     """Refuse to replace ``out`` when that would delete something the project did not write (``UsageError``)."""
@@ -21,7 +23,7 @@ def check_scene_output(out: Path, overwrite: bool = False) -> None:
 
 
 def render(category: str = "cabinet", seed: int = 0, out: Path = Path("workspace/scenes/demo"),
-           task: Literal["OpenDoor", "PullDrawer"] | None = None,
+           task: Literal[TASKS] | None = None,
            level: Literal["easy", "median", "hard"] = "easy", noise_seed: int = 0, overwrite: bool = False) -> None:
     """Render an RGB-D scene folder (color/depth/camera/mask + preview.png) of the Panda before an object.
 
