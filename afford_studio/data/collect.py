@@ -5,6 +5,18 @@ Attempt ``i`` of a collection is fully determined by ``(task, split, level, seed
 (successes) or recorded as failed, each atomically, by the main process only; a new call on the same
 ``--out`` skips every attempt already stored, so an interrupted run resumes without duplicates and a
 crash loses at most the episodes in flight.
+
+Workers: every process (the main one with ``workers=1``, or each spawn worker) holds one ``DemoWorker``
+for its life: its ``ScenePool`` keeps SAPIEN's render system, so only the first attempt pays the 5-14 s
+renderer start; each attempt still gets a new PhysX world, so attempt ``i`` is the same demo whichever
+worker runs it and whatever ran before (resuming is exact).
+
+Cameras: the first frame (the scene stored with each episode, the one affordance transfer sees) comes
+from the ``width`` x ``height`` capture camera (640x480); the per-step point clouds from the observation
+camera at ``obs_width`` x ``obs_height`` (320x240 by default: after the workspace crop it still holds far
+more than the 16 x n_points the FPS pre-sample draws from). The store's root attrs say which:
+``obs_resolution`` [w, h], ``capture_resolution`` [w, h], ``control_hz``, ``point_cloud_frame``; a store
+written before these existed made its clouds with its capture camera (``store_obs_resolution``).
 """
 
 from __future__ import annotations
@@ -19,7 +31,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-_WORKER_ENVS: dict = {}
+STORE_ATTRS = ("obs_resolution", "capture_resolution", "control_hz", "point_cloud_frame")
 
 
 @dataclass(frozen=True)
@@ -29,10 +41,46 @@ class CollectSpec:
     level: str
     seed: int
     n_points: int
-    width: int
+    width: int  # capture camera (first frame)
     height: int
     category: str | None = None  # restrict to one object (object-specific training) ...
     instance: int | None = None  # ... of this category and instance seed
+    obs_width: int = 320  # observation camera (point clouds)
+    obs_height: int = 240
+    fast: bool = True  # False: the reference path (own scene per attempt, clouds from the capture camera)
+
+    def sim_config(self):
+        from afford_studio.sim.scene import CameraConfig, SimConfig
+
+        obs = (self.obs_width, self.obs_height) if self.fast else None
+        return SimConfig(render="on", camera=CameraConfig(width=self.width, height=self.height), obs_resolution=obs)
+
+    def store_attrs(self) -> dict:
+        """What the store's root attrs say about how its clouds were made."""
+        cfg = self.sim_config()
+        obs = cfg.obs_resolution or (self.width, self.height)
+        return {"obs_resolution": [int(obs[0]), int(obs[1])], "capture_resolution": [self.width, self.height],
+                "control_hz": float(cfg.control_hz), "point_cloud_frame": "world"}
+
+
+def store_obs_resolution(path) -> tuple[int, int] | None:
+    """The (width, height) of the camera that made a replay store's clouds: its ``obs_resolution`` attr,
+    else (a store written before the attr) the size of its first episode's scene image, which came from
+    the same camera then; None for a store with neither (e.g. synthetic data)."""
+    import zarr
+
+    try:
+        root = zarr.open_group(str(path), mode="r")
+    except Exception:
+        return None
+    res = root.attrs.get("obs_resolution")
+    if res:
+        return int(res[0]), int(res[1])
+    try:
+        h, w = root["meta/scenes/ep_00000/color"].shape[:2]
+    except Exception:  # no committed episode with a scene
+        return None
+    return int(w), int(h)
 
 
 def spec_entries(spec: CollectSpec):
@@ -53,33 +101,67 @@ def attempt_plan(spec: CollectSpec, entries, attempt: int):
     return entries[attempt % len(entries)], spec.seed * 1_000_003 + attempt
 
 
-def _episode(spec: CollectSpec, attempt: int):
-    """Run one attempt in this process; returns ("ok", Episode) or ("fail", info)."""
-    from afford_studio.data.recorder import EpisodeRecorder
-    from afford_studio.demos.expert import run_expert
-    from afford_studio.sim.scene import CameraConfig, SimConfig
-    from afford_studio.sim.tasks import TaskEnv
+class DemoWorker:
+    """One process's demo machinery: a ``ScenePool`` (the renderer kept between attempts). ``close()``."""
 
-    entries = spec_entries(spec)
-    entry, noise_seed = attempt_plan(spec, entries, attempt)
-    key = (spec, entry)
-    env = _WORKER_ENVS.get(key)
-    if env is None:
-        cfg = SimConfig(render="on", camera=CameraConfig(width=spec.width, height=spec.height))
-        env = TaskEnv(spec.task, entry, spec.level, seed=noise_seed, sim_config=cfg, n_points=spec.n_points)
-        _WORKER_ENVS[key] = env
-    t0 = time.perf_counter()
-    env.reset(seed=noise_seed)
-    first = env.capture()
-    rec = EpisodeRecorder()
-    res = run_expert(env, reset=False, on_step=rec.on_step)
-    info = {**env.meta(), "noise_seed": int(noise_seed), "attempt": int(attempt), "opening": float(res.opening),
-            "success_step": int(res.success_step), "seconds": time.perf_counter() - t0,
-            "pitch_deg": float(res.plan.pitch) if res.plan else None}
-    if not res.success:
-        info["error"] = res.error or f"task test failed (opening {res.opening:.3f}, grasped {res.grasped})"
-        return "fail", info
-    return "ok", rec.finish(env, res, first, info)
+    def __init__(self):
+        from afford_studio.sim.pool import ScenePool
+
+        self.scenes = ScenePool()
+
+    def run(self, spec: CollectSpec, attempt: int):
+        """Run one attempt; returns ("ok", Episode) or ("fail", info)."""
+        from afford_studio.data.recorder import EpisodeRecorder
+        from afford_studio.demos.expert import run_expert
+        from afford_studio.sim.tasks import TaskEnv
+
+        entries = spec_entries(spec)
+        entry, noise_seed = attempt_plan(spec, entries, attempt)
+        t0 = time.perf_counter()
+        env = TaskEnv(spec.task, entry, spec.level, seed=noise_seed, sim_config=spec.sim_config(),
+                      n_points=spec.n_points, scenes=self.scenes if spec.fast else None)
+        try:
+            env.reset(seed=noise_seed, with_points=not spec.fast)
+            first = env.capture()
+            rec = EpisodeRecorder()
+            res = run_expert(env, reset=False, on_step=rec.on_step)
+            info = {**env.meta(), "noise_seed": int(noise_seed), "attempt": int(attempt), "opening": float(res.opening),
+                    "success_step": int(res.success_step), "seconds": time.perf_counter() - t0,
+                    "pitch_deg": float(res.plan.pitch) if res.plan else None}
+            if not res.success:
+                info["error"] = res.error or f"task test failed (opening {res.opening:.3f}, grasped {res.grasped})"
+                return "fail", info
+            return "ok", rec.finish(env, res, first, info)
+        finally:
+            env.close()
+
+    def close(self) -> None:
+        self.scenes.close()
+
+
+_WORKER: DemoWorker | None = None  # this process's worker (made on first use, closed at exit)
+
+
+def _process_worker() -> DemoWorker:
+    global _WORKER
+    if _WORKER is None:
+        import atexit
+
+        _WORKER = DemoWorker()
+        atexit.register(_close_process_worker)
+    return _WORKER
+
+
+def _close_process_worker() -> None:
+    global _WORKER
+    w, _WORKER = _WORKER, None
+    if w is not None:
+        w.close()
+
+
+def _episode(spec: CollectSpec, attempt: int):
+    """Run one attempt in this process's ``DemoWorker``; returns ("ok", Episode) or ("fail", info)."""
+    return _process_worker().run(spec, attempt)
 
 
 def _worker(args):
@@ -91,15 +173,34 @@ def _worker(args):
         return attempt, "fail", {"attempt": attempt, "error": f"{type(exc).__name__}: {exc}"}
 
 
+def check_store_attrs(out, writer, spec: CollectSpec) -> dict:
+    """The attrs this collection writes; raises ValueError naming the store when it already holds clouds
+    made another way (another observation camera or control rate), before anything is written."""
+    want = spec.store_attrs()
+    if writer.n_episodes == 0:
+        return want
+    have = {k: writer.root.attrs.get(k) for k in STORE_ATTRS}
+    if have["obs_resolution"] is None:
+        legacy = store_obs_resolution(out)
+        have["obs_resolution"] = list(legacy) if legacy else None
+    for k in ("obs_resolution", "control_hz"):
+        if have.get(k) is not None and list(np.atleast_1d(have[k])) != list(np.atleast_1d(want[k])):
+            raise ValueError(f"{out}: its {writer.n_episodes} episodes have {k} {have[k]}, this collection would "
+                             f"add {want[k]}; one store holds clouds of one camera and rate (use another --out, "
+                             f"or --obs-width/--obs-height {have['obs_resolution']})")
+    return want
+
+
 def collect_demos(task: str, split: str, episodes: int, level: str, out: str, seed: int = 0, workers: int = 1,
                   n_points: int = 1024, width: int = 640, height: int = 480, max_attempts: int | None = None,
                   progress: bool = True, stop_after: int | None = None, category: str | None = None,
-                  instance: int | None = None) -> dict:
+                  instance: int | None = None, obs_width: int = 320, obs_height: int = 240, fast: bool = True) -> dict:
     """Collect until ``out`` holds ``episodes`` successful demos of this collection (or attempts run out).
 
     Returns a summary: stored, new, attempts, failures, success_rate, seconds. ``stop_after`` ends the
     call after that many new attempts finish (for tests of resuming). ``category``/``instance`` restrict the
-    collection to one object (the paper's object-specific training)."""
+    collection to one object (the paper's object-specific training). ``obs_width``/``obs_height``: the
+    observation camera; ``fast=False`` runs the reference path (for the benchmark)."""
     from tqdm import tqdm
 
     from afford_studio.assets.splits import normalize_split, normalize_task
@@ -112,9 +213,10 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
     if level not in LEVELS:
         raise ValueError(f"unknown level {level!r}")
     spec = CollectSpec(task, split, level, int(seed), int(n_points), int(width), int(height), category,
-                       None if instance is None else int(instance))
+                       None if instance is None else int(instance), int(obs_width), int(obs_height), bool(fast))
     spec_entries(spec)  # builds (and caches) the objects before workers start; unknown objects fail here
     writer = ReplayWriter(out, n_points=n_points)
+    store_attrs = check_store_attrs(out, writer, spec)
     key = {"task": task, "split": split, "level": level, "collect_seed": int(seed)}
     if category is not None or instance is not None:
         key["object"] = f"{category or '*'}-{'*' if instance is None else int(instance)}"
@@ -132,6 +234,9 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
         finished += 1
         if status == "ok":
             payload.info.update(key)
+            payload.info.update(store_attrs)
+            if writer.n_episodes == 0 or writer.root.attrs.get("obs_resolution") is None:
+                writer.root.attrs.update(store_attrs)
             writer.append(payload)
             have += 1
             new += 1
@@ -179,7 +284,8 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
 
 def collect(task: str, split: str = "train", episodes: int = 10, level: str = "easy", out: str = "runs/demos.zarr",
             seed: int = 0, workers: int = 1, n_points: int = 1024, width: int = 640, height: int = 480,
-            max_attempts: int | None = None, category: str | None = None, instance: int | None = None) -> None:
+            max_attempts: int | None = None, category: str | None = None, instance: int | None = None,
+            obs_width: int = 320, obs_height: int = 240) -> None:
     """Collect scripted-expert demos (point clouds, states, actions, affordances) into a zarr store.
 
     Resumes an interrupted run on the same --out without duplicating episodes; failed demos are
@@ -194,13 +300,15 @@ def collect(task: str, split: str = "train", episodes: int = 10, level: str = "e
         seed: collection seed; attempt i uses noise seed seed*1000003+i.
         workers: worker processes (multiprocessing spawn context).
         n_points: points per cloud after farthest point sampling.
-        width: camera image width (pixels).
-        height: camera image height (pixels).
+        width: capture camera (first frame, scene stored per episode) width (pixels).
+        height: capture camera height (pixels).
         max_attempts: give up after this many attempts (default max(3*episodes, episodes+10)).
         category: only this object category (object-specific training; with --instance).
         instance: only this instance seed of the category.
+        obs_width: observation camera (point clouds) width (pixels).
+        obs_height: observation camera height (pixels).
     """
     s = collect_demos(task, split, episodes, level, out, seed, workers, n_points, width, height, max_attempts,
-                      category=category, instance=instance)
+                      category=category, instance=instance, obs_width=obs_width, obs_height=obs_height)
     print(f"{s['out']}: {s['collection_episodes']} demos of this collection ({s['stored']} in the store); "
           f"this run: {s['new']} new, {s['failures']} failed, success rate {s['success_rate']:.1%}, {s['seconds']:.0f} s")

@@ -8,7 +8,11 @@ A controller has ``n_obs``, ``n_action``, ``n_points``, ``uses_affordance`` and 
 ``PolicyController`` wraps ``AffordancePolicy.predict``; ``PlanController`` replays a joint plan
 (``oracle``: the scripted expert's plan, which must succeed; ``wrong``: the expert's plan for a handle
 moved sideways, which must fail; ``hold``: the initial joints forever).
-Checkpoints are loaded once per process (``load_controller`` caches by ``PolicySource``).
+A worker loads each checkpoint once (``ControllerCache``, held by ``eval.resources.RolloutResources``).
+
+``obs_resolution`` is the (width, height) of the camera whose clouds the controller expects: a checkpoint's
+``PolicyConfig.obs_resolution`` (checkpoints that record none were trained on 640x480 clouds, the only
+camera before the observation camera existed); the scripted controllers look at no cloud.
 """
 
 from __future__ import annotations
@@ -40,6 +44,8 @@ class Controller(Protocol):
     n_points: int
     uses_affordance: bool
     label: str
+    needs_points: bool  # False: the rollout renders no clouds for it
+    obs_resolution: tuple[int, int]  # (width, height) of the observation camera it expects
 
     def reset(self, env, affordance: dict | None, seed: int) -> None: ...
 
@@ -59,6 +65,8 @@ class PolicyController:
         self.n_action = int(self.cfg.n_action)
         self.n_points = int(self.cfg.n_points)
         self.uses_affordance = bool(self.cfg.use_contact or self.cfg.use_traj or guidance is not None)
+        self.needs_points = True
+        self.obs_resolution = checkpoint_obs_resolution(self.cfg)
         self.generator = None
 
     def reset(self, env, affordance, seed: int) -> None:
@@ -85,6 +93,15 @@ class PolicyController:
         return Chunk(actions=res.action[0].detach().cpu().numpy().astype(np.float64),
                      action_full=res.action_full[0].detach().cpu().numpy().astype(np.float64),
                      guidance_active=active, guided_iterations=iters)
+
+
+def checkpoint_obs_resolution(cfg) -> tuple[int, int]:
+    """The (width, height) of the camera a policy was trained on (``PolicyConfig.obs_resolution``; 640x480
+    when the config predates the field: every cloud was rendered by the 640x480 capture camera then)."""
+    from afford_studio.sim.scene import LEGACY_OBS_RESOLUTION
+
+    res = getattr(cfg, "obs_resolution", None)
+    return tuple(int(x) for x in res) if res else LEGACY_OBS_RESOLUTION
 
 
 def guidance_for(cfg, source: PolicySource):
@@ -120,6 +137,7 @@ class PlanController:
     n_obs = 1
     n_points = 256
     needs_points = False  # plans ignore observations: skip rendering point clouds during the rollout
+    obs_resolution = (320, 240)  # unused (no clouds); what its observation camera would be
 
     def __init__(self, plan_fn: Callable[[Any, dict | None], np.ndarray], n_action: int = 8, label: str = "plan",
                  uses_affordance: bool = False):
@@ -164,23 +182,38 @@ def wrong_plan_fn(offset: float) -> Callable:
 
 
 # ---------------------------------------------------------------------------------------------- loading
-_CACHE: dict[PolicySource, Any] = {}
-_CACHE_LOCK = threading.Lock()
-
-
 def load_checkpoint(path: str, device: str = "cpu"):
-    """``afford_studio.policy.load_policy(path)`` (the policy layer's loader), cached per process."""
-    from afford_studio import policy as pol
+    """``afford_studio.policy.load_policy(path, device)`` (the policy layer's loader)."""
+    from afford_studio.policy import load_policy
 
-    loader = getattr(pol, "load_policy")
-    try:
-        return loader(path, device=device)
-    except TypeError:
-        return loader(path)
+    return load_policy(path, device=device)
 
 
-def load_controller(source: PolicySource) -> Controller:
-    """A fresh controller for one episode (the underlying network is loaded once per process)."""
+class ControllerCache:
+    """Loaded policy networks by ``PolicySource`` (guidance settings ignored: one network serves every
+    guidance mode), so a worker loads each checkpoint once. ``close()`` drops them."""
+
+    def __init__(self):
+        self._policies: dict[PolicySource, Any] = {}
+        self._lock = threading.Lock()
+
+    def policy(self, source: PolicySource):
+        key = dataclasses.replace(source, guidance="default", guidance_theta=None, guidance_rate=None)
+        with self._lock:
+            policy = self._policies.get(key)
+            if policy is None:
+                policy = load_checkpoint(source.path, source.device)
+                self._policies[key] = policy
+        return policy
+
+    def close(self) -> None:
+        with self._lock:
+            self._policies.clear()
+
+
+def load_controller(source: PolicySource, cache: ControllerCache | None = None) -> Controller:
+    """A fresh controller for one episode; a checkpoint's network comes from ``cache`` (loaded once per
+    cache; without one it is loaded now)."""
     if source.kind == "oracle":
         return PlanController(lambda env, aff: expert_plan(env), source.n_action, "oracle")
     if source.kind == "wrong":
@@ -191,10 +224,5 @@ def load_controller(source: PolicySource) -> Controller:
         raise ValueError(f"unknown controller kind {source.kind!r}")
     if not source.path:
         raise ValueError("PolicySource(kind='checkpoint') needs path=<checkpoint folder>")
-    key = dataclasses.replace(source, guidance="default", guidance_theta=None, guidance_rate=None)
-    with _CACHE_LOCK:
-        policy = _CACHE.get(key)
-        if policy is None:
-            policy = load_checkpoint(source.path, source.device)
-            _CACHE[key] = policy
+    policy = cache.policy(source) if cache is not None else load_checkpoint(source.path, source.device)
     return PolicyController(policy, guidance_for(policy.cfg, source), label=source.label, device=source.device)

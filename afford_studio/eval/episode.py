@@ -106,6 +106,12 @@ class RunOptions:
     stop_on_success: bool = True
     render: Literal["auto", "on", "off"] = "auto"
     threads: int | None = None  # torch threads inside the episode (None = leave as is)
+    # fast path: scenes built on the worker's kept renderer, clouds from the observation camera. False =
+    # the reference path (a scene built from nothing per episode, clouds from the 640x480 capture camera)
+    fast: bool = True
+    # (width, height) of the observation camera; None = what the controller expects (a checkpoint's
+    # PolicyConfig.obs_resolution, 640x480 for checkpoints that record none)
+    obs_resolution: tuple[int, int] | None = None
 
 
 @dataclass

@@ -1,10 +1,25 @@
 """The closed-loop rollout runner: ONE entry point, ``run_episode``, for the CLI, the benchmark and the studio.
 
-Per episode: build the object with this episode's noise (task, split, level, seed), render the first frame,
-get the affordance (transferred from the memory, the ground truth, or a given/corrected one), then loop:
-observation history (point cloud + proprioception, ``n_obs`` steps) -> controller chunk -> execute its
-``n_action`` joint targets through the PD controller, one control step each, checking the task's success
-test after every step, until success (``RunOptions.stop_on_success``) or the step limit.
+The loop, in the pieces below::
+
+    env    = make_env(spec, ctrl, opts, resources.scenes)         # scene on the worker's kept renderer
+    obs    = env.reset(spec.seed)                                 # this episode's noise
+    aff    = resolve_affordance(spec, ctrl, env, first_frame)     # transfer | gt | given | none
+    chunks = ChunkExecutor(env, obs, n_obs, max_steps)           # owns the observation history
+    while not chunks.done:
+        chunk = ctrl.act(chunks.history, aff)                     # n_obs observations -> (n_action, 9)
+        acts  = trace.chunk(chunk)                                # TraceRecorder: result, .rrd, progress
+        for st in chunks.execute(acts):                           # one 25 Hz PD control step each,
+            trace.step(st)                                        # success test after every step
+
+``ChunkExecutor`` observes on a fixed schedule (the last ``n_obs`` steps of every chunk, like Diffusion
+Policy's ``MultiStepWrapper``), so observations never depend on timing.
+
+Fast path (default) and reference path (``RunOptions(fast=False)``): the fast path builds each episode's
+scene on the worker's kept render system (``eval.resources``; a new PhysX world every episode) and renders
+the policy's clouds with a geometry-only camera at the resolution the controller was trained on; the
+reference path builds every scene from nothing and observes through the 640x480 capture camera, as the
+runner did before. Noise, physics and the oracle's joints are identical on both (tests/test_eval_runner.py).
 
 Determinism: the noise draws come from ``spec.seed`` (``TaskEnv.reset(seed)``), the policy's sampling noise
 from a ``torch.Generator`` seeded with ``spec.seed``, and observations are taken on a fixed schedule (the
@@ -17,11 +32,10 @@ backends map over; it turns a crash into a failed result with the traceback inst
 from __future__ import annotations
 
 import dataclasses
-import threading
 import time
 import traceback
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -63,34 +77,26 @@ def find_entry(spec: EpisodeSpec):
 
 
 def set_object_xy(env, xy) -> None:
-    """Move the (already reset) object so its frame origin is at world ``xy``, keeping yaw and height."""
-    import sapien
-
-    T = env.object_pose.copy()
-    T[0, 3], T[1, 3] = float(xy[0]), float(xy[1])
-    env.object_pose = T
-    env.obj.set_root_pose(sapien.Pose(T))
-    if hasattr(env, "_place_stand"):
-        env._place_stand()
-    env.noise_sample = dict(getattr(env, "noise_sample", {}), object_xy=[float(xy[0]), float(xy[1])])
+    """Move the (already reset) object so its frame origin is at world ``xy`` (``TaskEnv.set_object_xy``)."""
+    env.set_object_xy(xy)
 
 
-_PIPELINES: dict[str, Any] = {}
-_PIPE_LOCK = threading.Lock()
+def episode_max_steps(spec: EpisodeSpec) -> int:
+    """The spec's step limit, or its task's default (``DEFAULT_MAX_STEPS``)."""
+    from afford_studio.assets.splits import normalize_task
+
+    try:
+        task = normalize_task(spec.task)
+    except Exception:  # an unknown task fails later, inside the episode, with its own message
+        task = spec.task
+    return int(spec.max_steps or DEFAULT_MAX_STEPS.get(task, 300))
 
 
 def transfer_pipeline(memory: str):
-    """A ``TransferPipeline`` over the memory folder, built once per process (models load on first use)."""
-    from afford_studio.affordance.memory import AffordanceMemory
-    from afford_studio.affordance.pipeline import TransferPipeline
+    """A ``TransferPipeline`` over the memory folder, from this process's ``TransferCache``."""
+    from afford_studio.eval.resources import process_resources
 
-    key = str(Path(memory).resolve())
-    with _PIPE_LOCK:
-        p = _PIPELINES.get(key)
-        if p is None:
-            p = TransferPipeline(AffordanceMemory(key, create=False))
-            _PIPELINES[key] = p
-    return p
+    return process_resources().transfers.get(memory)
 
 
 def _transfer_summary(res) -> dict[str, Any]:
@@ -114,16 +120,9 @@ def _log_object(logger, env) -> None:
     """The env's object (URDF at its episode pose) and the stand it may sit on, into a RolloutLogger."""
     if not hasattr(logger, "log_object"):
         return
-    asset = env.asset
-    stand = None
-    h = float(getattr(asset, "stand_height", 0.0) or 0.0)
-    if h > 0:
-        (x0, y0, _), (x1, y1, _) = asset.bounds
-        T = env.object_pose
-        c = T[:3, :3] @ np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0]) + T[:3, 3]
-        c[2] = h / 2
-        stand = (c, np.array([max((x1 - x0) / 2 - 0.01, 0.05), max((y1 - y0) / 2 - 0.01, 0.05), h / 2]))
-    logger.log_object(asset.urdf, env.object_pose, stand)
+    box = env.stand_box() if hasattr(env, "stand_box") else None
+    stand = None if box is None else (box[0][:3, 3].copy(), box[1])
+    logger.log_object(env.asset.urdf, env.object_pose, stand)
     _log_object_joints(logger, env)
 
 
@@ -142,6 +141,251 @@ def _frame_cloud(frame, n: int = 6000):
     return pts, col
 
 
+# ---------------------------------------------------------------------------------------------- pieces
+@dataclass
+class AffordanceOutcome:
+    """What ``resolve_affordance`` decided: the source used and the affordance the controller gets."""
+
+    source: str  # "transfer" | "gt" | "given" | "none"
+    affordance: dict[str, np.ndarray] | None = None  # contact (3,), trajectory (8, 3), world frame
+    transfer: dict[str, Any] = field(default_factory=dict)  # the transfer's summary (scores, source entry)
+
+
+def resolve_affordance(spec: EpisodeSpec, ctrl, env, first, get_pipeline: Callable[[], Any]) -> AffordanceOutcome:
+    """The affordance step: transfer it onto the first frame, take the ground truth, or use the spec's.
+
+    ``first``: the first RGB-D frame (None without a camera); ``get_pipeline()`` returns the
+    ``TransferPipeline`` (called only for ``spec.affordance == "transfer"``). A controller that uses no
+    affordance gets none."""
+    src = spec.affordance if ctrl.uses_affordance else "none"
+    if src == "transfer":
+        if first is None:
+            raise RuntimeError("affordance transfer needs a rendered first frame, but the scene has no camera "
+                               f"({env.sim.render_reason}); use --affordance gt or given")
+        tres = get_pipeline().transfer(first, env.task)
+        aff = {"contact": np.asarray(tres.c3d, float).reshape(3), "trajectory": np.asarray(tres.tau, float).reshape(-1, 3)}
+        return AffordanceOutcome(src, aff, _transfer_summary(tres))
+    if src == "gt":
+        return AffordanceOutcome(src, {"contact": env.gt_contact(), "trajectory": env.gt_trajectory()})
+    if src == "given":
+        if spec.contact is None or spec.trajectory is None:
+            raise ValueError("spec.affordance == 'given' needs spec.contact and spec.trajectory")
+        return AffordanceOutcome(src, {"contact": np.asarray(spec.contact, float),
+                                       "trajectory": np.asarray(spec.trajectory, float)})
+    if src != "none":
+        raise ValueError(f"unknown affordance source {spec.affordance!r}")
+    return AffordanceOutcome(src)
+
+
+@dataclass
+class StepState:
+    """The env after one executed control step (what ``ChunkExecutor.execute`` yields)."""
+
+    step: int  # control steps done so far (1 after the first)
+    target: np.ndarray  # (9,) the joint targets just commanded
+    q: np.ndarray  # (9,) measured joints
+    tcp: np.ndarray  # (3,) TCP position
+    opening: float
+    success: bool
+    grasped: bool
+    last: bool  # the episode ends after this step (success with stop_on_success, or the step limit)
+
+
+class ChunkExecutor:
+    """Executes chunks of joint targets and owns the observation history (Diffusion Policy's
+    ``MultiStepWrapper``): ``history`` holds the last ``n_obs`` observations, oldest first, taken on the
+    last ``n_obs`` steps of every chunk (point clouds only when ``needs_points``); ``done`` once the task
+    succeeded (with ``stop_on_success``) or ``max_steps`` control steps ran."""
+
+    def __init__(self, env, obs, n_obs: int, max_steps: int, needs_points: bool = True,
+                 stop_on_success: bool = True, timings: dict[str, float] | None = None):
+        self.env = env
+        self.n_obs = int(n_obs)
+        self.max_steps = int(max_steps)
+        self.needs_points = bool(needs_points)
+        self.stop_on_success = bool(stop_on_success)
+        self.timings = timings if timings is not None else {}
+        self._history: deque = deque([obs] * self.n_obs, maxlen=self.n_obs)
+        self.step = 0
+        self.success = env.success()
+        self.opening = env.part_opening()
+        self.grasped = env.grasped()
+
+    @property
+    def history(self) -> list:
+        return list(self._history)
+
+    @property
+    def done(self) -> bool:
+        return self.step >= self.max_steps or (self.success and self.stop_on_success)
+
+    def execute(self, actions: np.ndarray):
+        """Run the chunk's targets (n, 9) one control step each, yielding a ``StepState`` after each; stops
+        early when the episode ends (the caller may also stop iterating, e.g. when asked to)."""
+        env, panda, tm = self.env, self.env.panda, self.timings
+        m = len(actions)
+        for k, a in enumerate(actions):
+            t0 = time.perf_counter()
+            env.step(a)
+            self.step += 1
+            self.opening = env.part_opening()
+            self.grasped = env.grasped()
+            self.success = env.success()
+            tm["sim"] = tm.get("sim", 0.0) + time.perf_counter() - t0
+            last = self.done
+            t0 = time.perf_counter()
+            if k >= m - self.n_obs or last:
+                obs = env.observe(with_points=self.needs_points and not last)
+                if not last:
+                    self._history.append(obs)
+                q, tcp = np.asarray(obs.qpos, float), np.asarray(obs.tcp, float)[:3, 3]
+            else:
+                q = np.asarray(env.sim.qpos, float)
+                tcp = panda.fk_pos(q)
+            tm["observe"] = tm.get("observe", 0.0) + time.perf_counter() - t0
+            yield StepState(self.step, np.asarray(a, float), q, tcp, self.opening, self.success, self.grasped, last)
+            if last:
+                return
+
+
+class TraceRecorder:
+    """Writes what happens into the ``EpisodeResult`` (per-step traces when ``keep_trace``), the rerun
+    logger (when given) and the ``progress`` callback."""
+
+    def __init__(self, result: EpisodeResult, env, panda, max_steps: int, keep_trace: bool, logger=None,
+                 progress: Callable[[StepUpdate], None] | None = None, timings: dict[str, float] | None = None):
+        self.result, self.env, self.panda = result, env, panda
+        self.max_steps = max_steps
+        self.keep_trace = keep_trace
+        self.logger = logger
+        self.progress = progress
+        self.timings = timings if timings is not None else {}
+        self.dt = env.sim.config.timestep * env.sim.config.control_substeps
+        self.max_open = 0.0
+        self._new_chunk: ChunkRecord | None = None
+
+    def _log_time(self, t0: float) -> None:
+        self.timings["log"] = self.timings.get("log", 0.0) + time.perf_counter() - t0
+
+    def start(self, spec: EpisodeSpec, entry, first, aff: AffordanceOutcome, q, tcp, opening, success, grasped) -> None:
+        """The episode's set-up (info, object, ground truth, first frame, affordance) and its initial state."""
+        res = self.result
+        res.ever_grasped = grasped
+        self.max_open = opening
+        if self.keep_trace:
+            self._append(q, None, tcp, opening, success, grasped)
+        lg = self.logger
+        if lg is None:
+            return
+        t0 = time.perf_counter()
+        lg.log_info({"spec": spec.to_dict(), "policy": res.policy, "entry": entry.to_dict(),
+                     "noise": getattr(self.env, "noise_sample", {}), "transfer": res.transfer})
+        _log_object(lg, self.env)
+        lg.log_gt_affordance(np.asarray(res.gt_contact), np.asarray(res.gt_trajectory))
+        lg.set_step(0, 0.0)
+        if first is not None:
+            lg.log_camera(first, force=True)
+        if aff.affordance is not None:
+            lg.log_affordance(aff.affordance["contact"], aff.affordance["trajectory"])
+        lg.log_robot(q, tcp)
+        lg.log_status(opening, success, grasped)
+        self._log_time(t0)
+
+    def _append(self, q, target, tcp, opening, success, grasped) -> None:
+        r = self.result
+        r.joints.append(np.asarray(q, float).tolist())
+        if target is not None:
+            r.targets.append(np.asarray(target, float).tolist())
+        r.tcp.append(np.asarray(tcp, float).tolist())
+        r.opening.append(opening)
+        r.success_flags.append(success)
+        r.grasped_flags.append(grasped)
+
+    def chunk(self, step: int, chunk, affordance: dict | None, predict_s: float, history: list, first,
+              needs_points: bool) -> np.ndarray:
+        """Record one controller call (its TCP paths, guidance, distance to the contact); returns the
+        actions (n, 9) to execute."""
+        res, panda = self.result, self.panda
+        acts = np.asarray(chunk.actions, float).reshape(-1, 9)
+        if len(acts) == 0:
+            raise RuntimeError(f"{res.policy} returned an empty chunk")
+        tcp_chunk = np.stack([panda.fk_pos(a) for a in acts])
+        tcp_full = None if chunk.action_full is None else np.stack(
+            [panda.fk_pos(a) for a in np.asarray(chunk.action_full).reshape(-1, 9)])
+        dmin = None
+        if affordance is not None:
+            ref = tcp_full if tcp_full is not None else tcp_chunk
+            dmin = float(np.min(np.linalg.norm(ref - affordance["contact"], axis=1)))
+        rec = ChunkRecord(step=step, tcp=tcp_chunk.tolist(), tcp_full=None if tcp_full is None else tcp_full.tolist(),
+                          guidance_active=bool(chunk.guidance_active), guided_iterations=int(chunk.guided_iterations),
+                          min_contact_dist=dmin, predict_s=predict_s)
+        res.n_chunks += 1
+        res.guidance_chunks += int(rec.guidance_active)
+        if self.keep_trace:
+            res.chunks.append(rec)
+        lg = self.logger
+        if lg is not None:
+            t0 = time.perf_counter()
+            lg.set_step(step, step * self.dt)
+            frame = first if step == 0 else None
+            if step > 0 and self.env.sim.render_enabled and (res.n_chunks - 1) % lg.image_every == 0:
+                frame = self.env.capture(with_meta=False)
+                lg.log_camera(frame, force=True)
+            if needs_points:
+                lg.log_point_cloud(history[-1].point_cloud)
+            elif frame is not None:  # the controller observes no cloud: show the camera's
+                lg.log_point_cloud(*_frame_cloud(frame))
+            lg.log_chunk(tcp_chunk, rec.guidance_active, tcp_full)
+            self._log_time(t0)
+        self._new_chunk = rec
+        return acts
+
+    def step(self, st: StepState) -> None:
+        res = self.result
+        self.max_open = max(self.max_open, st.opening)
+        res.ever_grasped |= st.grasped
+        if st.success and res.success_step is None:
+            res.success_step = st.step
+        if self.keep_trace:
+            self._append(st.q, st.target, st.tcp, st.opening, st.success, st.grasped)
+        lg = self.logger
+        if lg is not None:
+            t0 = time.perf_counter()
+            lg.set_step(st.step, st.step * self.dt)
+            lg.log_robot(st.q, st.tcp)
+            lg.log_status(st.opening, st.success, st.grasped)
+            _log_object_joints(lg, self.env)
+            self._log_time(t0)
+        if self.progress is not None:
+            self.progress(StepUpdate("rollout", st.step, self.max_steps, st.opening, st.success, st.grasped,
+                                     st.q, st.tcp, self._new_chunk))
+        self._new_chunk = None
+
+
+def observation_resolution(ctrl, opts: RunOptions) -> tuple[int, int]:
+    """The observation camera's (width, height): ``opts.obs_resolution`` if set, else the controller's."""
+    from afford_studio.sim.scene import LEGACY_OBS_RESOLUTION
+
+    res = opts.obs_resolution or getattr(ctrl, "obs_resolution", None) or LEGACY_OBS_RESOLUTION
+    return int(res[0]), int(res[1])
+
+
+def make_env(spec: EpisodeSpec, ctrl, opts: RunOptions, scenes=None):
+    """The episode's ``TaskEnv``: on the fast path its scene comes from ``scenes`` (a ``ScenePool``) with an
+    observation camera at ``observation_resolution``; on the reference path it builds its own."""
+    from afford_studio.sim.scene import SimConfig
+    from afford_studio.sim.tasks import TaskEnv, normalize_task
+
+    entry = find_entry(spec)
+    if opts.fast:
+        cfg = SimConfig(render=opts.render, obs_resolution=observation_resolution(ctrl, opts))
+    else:
+        cfg, scenes = SimConfig(render=opts.render), None
+    env = TaskEnv(normalize_task(spec.task), entry, level=spec.level, seed=spec.seed, sim_config=cfg,
+                  n_points=ctrl.n_points, scenes=scenes)
+    return env, entry
+
+
 # ---------------------------------------------------------------------------------------------- main
 def run_episode(
     spec: EpisodeSpec,
@@ -152,27 +396,27 @@ def run_episode(
     logger: Any | None = None,
     progress: Callable[[StepUpdate], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    resources: Any | None = None,
 ) -> EpisodeResult:
     """Run one closed-loop episode and return everything that happened.
 
-    ``policy``: a ``PolicySource`` (loaded/cached here) or a ready controller (see ``controllers``).
-    ``transfer``: a ``TransferPipeline`` to use for ``spec.affordance == "transfer"`` (default: one over
-    ``options.memory``, cached per process). ``logger``: a ``RolloutLogger`` to write to (default: one at
-    ``options.rrd`` if set; a logger passed in is not closed here). ``progress``: called with a ``StepUpdate``
-    after every control step. ``should_stop``: polled every step; True ends the episode early (a failure).
+    ``policy``: a ``PolicySource`` (its network loaded once per ``resources``) or a ready controller (see
+    ``controllers``). ``transfer``: a ``TransferPipeline`` to use for ``spec.affordance == "transfer"``
+    (default: one over ``options.memory`` from ``resources``). ``logger``: a ``RolloutLogger`` to write to
+    (default: one at ``options.rrd`` if set; a logger passed in is not closed here). ``progress``: called
+    with a ``StepUpdate`` after every control step. ``should_stop``: polled every step; True ends the
+    episode early (a failure). ``resources``: the ``eval.resources.RolloutResources`` to reuse (default:
+    this process's, ``process_resources()``).
     """
     from afford_studio.eval.controllers import load_controller
-    from afford_studio.robot.panda import Panda
-    from afford_studio.sim.scene import SimConfig
-    from afford_studio.sim.tasks import TaskEnv, normalize_task
+    from afford_studio.eval.resources import process_resources
 
     opts = options or RunOptions()
     t_start = time.perf_counter()
     timings: dict[str, float] = {"setup": 0.0, "affordance": 0.0, "observe": 0.0, "predict": 0.0, "sim": 0.0, "log": 0.0}
     label = policy.label if isinstance(policy, PolicySource) else getattr(policy, "label", type(policy).__name__)
     result = EpisodeResult(spec=spec, policy=label)
-    task = spec.task
-    max_steps = int(spec.max_steps or DEFAULT_MAX_STEPS.get(task, 300))
+    max_steps = episode_max_steps(spec)
     own_logger = False
 
     def emit(u: StepUpdate) -> None:
@@ -181,9 +425,8 @@ def run_episode(
 
     env = None
     try:
-        task = normalize_task(spec.task)
-        max_steps = int(spec.max_steps or DEFAULT_MAX_STEPS.get(task, 300))
-        ctrl = load_controller(policy) if isinstance(policy, PolicySource) else policy
+        res_ = resources if resources is not None else process_resources()
+        ctrl = load_controller(policy, res_.controllers) if isinstance(policy, PolicySource) else policy
         result.policy = getattr(ctrl, "label", label)
         if logger is None and opts.rrd:
             from afford_studio.eval.rerun_log import RolloutLogger
@@ -199,15 +442,16 @@ def run_episode(
 
             torch.set_num_threads(int(opts.threads))
         emit(StepUpdate("setup", 0, max_steps))
+
+        # ---- scene with this episode's noise
         t0 = time.perf_counter()
-        entry = find_entry(spec)
-        env = TaskEnv(task, entry, level=spec.level, seed=spec.seed, sim_config=SimConfig(render=opts.render),
-                      n_points=ctrl.n_points)
-        obs = env.reset(seed=spec.seed)
+        needs_points = bool(getattr(ctrl, "needs_points", True))
+        env, entry = make_env(spec, ctrl, opts, res_.scenes)
+        # the reference path renders the first cloud whatever the controller needs, as it always did
+        obs = env.reset(seed=spec.seed, with_points=needs_points or not opts.fast)
         if spec.object_xy is not None:
-            set_object_xy(env, spec.object_xy)
-            obs = env.observe()
-        panda = env.panda if hasattr(env, "panda") else Panda()
+            env.set_object_xy(spec.object_xy)
+            obs = env.observe(with_points=needs_points or not opts.fast)
         gt_c, gt_t = env.gt_contact(), env.gt_trajectory()
         result.gt_contact, result.gt_trajectory = gt_c.tolist(), gt_t.tolist()
         timings["setup"] = time.perf_counter() - t0
@@ -218,161 +462,42 @@ def run_episode(
         need_frame = logger is not None or (spec.affordance == "transfer" and ctrl.uses_affordance)
         if need_frame and env.sim.render_enabled:
             first = env.capture()
-        affordance = None
-        src = spec.affordance if ctrl.uses_affordance else "none"
         emit(StepUpdate("affordance", 0, max_steps))
-        if src == "transfer":
-            if first is None:
-                raise RuntimeError("affordance transfer needs a rendered first frame, but the scene has no camera "
-                                   f"({env.sim.render_reason}); use --affordance gt or given")
-            pipe = transfer
-            if pipe is None:
-                if not opts.memory:
-                    raise ValueError("spec.affordance == 'transfer' needs RunOptions.memory (an affordance memory folder)")
-                pipe = transfer_pipeline(opts.memory)
-            tres = pipe.transfer(first, task)
-            affordance = {"contact": np.asarray(tres.c3d, float).reshape(3), "trajectory": np.asarray(tres.tau, float).reshape(-1, 3)}
-            result.transfer = _transfer_summary(tres)
-        elif src == "gt":
-            affordance = {"contact": gt_c, "trajectory": gt_t}
-        elif src == "given":
-            if spec.contact is None or spec.trajectory is None:
-                raise ValueError("spec.affordance == 'given' needs spec.contact and spec.trajectory")
-            affordance = {"contact": np.asarray(spec.contact, float), "trajectory": np.asarray(spec.trajectory, float)}
-        elif src != "none":
-            raise ValueError(f"unknown affordance source {spec.affordance!r}")
-        result.affordance_source = src
+        aff = resolve_affordance(spec, ctrl, env, first, lambda: transfer if transfer is not None else _pipeline(opts, res_))
+        result.affordance_source = aff.source
+        result.transfer = aff.transfer
+        affordance = aff.affordance
         if affordance is not None:
             result.contact = affordance["contact"].tolist()
             result.trajectory = affordance["trajectory"].tolist()
             result.contact_error = float(np.linalg.norm(affordance["contact"] - gt_c))
         timings["affordance"] = time.perf_counter() - t0
 
-        if logger is not None:
-            t0 = time.perf_counter()
-            info = {"spec": spec.to_dict(), "policy": result.policy, "entry": entry.to_dict(),
-                    "noise": getattr(env, "noise_sample", {}), "transfer": result.transfer}
-            logger.log_info(info)
-            _log_object(logger, env)
-            logger.log_gt_affordance(gt_c, gt_t)
-            logger.set_step(0, 0.0)
-            if first is not None:
-                logger.log_camera(first, force=True)
-            if affordance is not None:
-                logger.log_affordance(affordance["contact"], affordance["trajectory"])
-            timings["log"] += time.perf_counter() - t0
-
         # ---- rollout
         t0 = time.perf_counter()
         ctrl.reset(env, affordance, spec.seed)  # scripted controllers plan here
         timings["controller_reset"] = time.perf_counter() - t0
-        n_obs = int(ctrl.n_obs)
-        needs_points = bool(getattr(ctrl, "needs_points", True))
-        history: deque = deque([obs] * n_obs, maxlen=n_obs)
-        dt = env.sim.config.timestep * env.sim.config.control_substeps
-        step = 0
-        q = np.asarray(obs.qpos, float)
-        tcp = np.asarray(obs.tcp, float)[:3, 3]
-        opening = env.part_opening()
-        grasped = env.grasped()
-        success = env.success()
-        result.ever_grasped = grasped
-        if opts.keep_trace:
-            result.joints.append(q.tolist())
-            result.tcp.append(tcp.tolist())
-            result.opening.append(opening)
-            result.success_flags.append(success)
-            result.grasped_flags.append(grasped)
-        if logger is not None:
-            logger.log_robot(q, tcp)
-            logger.log_status(opening, success, grasped)
-        max_open = opening
+        chunks = ChunkExecutor(env, obs, int(ctrl.n_obs), max_steps, needs_points, opts.stop_on_success, timings)
+        trace = TraceRecorder(result, env, env.panda, max_steps, opts.keep_trace, logger, progress, timings)
+        trace.start(spec, entry, first, aff, np.asarray(obs.qpos, float), np.asarray(obs.tcp, float)[:3, 3],
+                    chunks.opening, chunks.success, chunks.grasped)
         stopped = False
-        while step < max_steps and not (success and opts.stop_on_success) and not stopped:
+        while not chunks.done and not stopped:
             t0 = time.perf_counter()
-            chunk = ctrl.act(list(history), affordance)
+            chunk = ctrl.act(chunks.history, affordance)
             t_pred = time.perf_counter() - t0
             timings["predict"] += t_pred
-            acts = np.asarray(chunk.actions, float).reshape(-1, 9)
-            if len(acts) == 0:
-                raise RuntimeError(f"{result.policy} returned an empty chunk")
-            tcp_chunk = np.stack([panda.fk_pos(a) for a in acts])
-            tcp_full = None if chunk.action_full is None else np.stack([panda.fk_pos(a) for a in np.asarray(chunk.action_full).reshape(-1, 9)])
-            dmin = None
-            if affordance is not None:
-                ref = tcp_full if tcp_full is not None else tcp_chunk
-                dmin = float(np.min(np.linalg.norm(ref - affordance["contact"], axis=1)))
-            rec = ChunkRecord(step=step, tcp=tcp_chunk.tolist(), tcp_full=None if tcp_full is None else tcp_full.tolist(),
-                              guidance_active=bool(chunk.guidance_active), guided_iterations=int(chunk.guided_iterations),
-                              min_contact_dist=dmin, predict_s=t_pred)
-            result.n_chunks += 1
-            result.guidance_chunks += int(rec.guidance_active)
-            if opts.keep_trace:
-                result.chunks.append(rec)
-            if logger is not None:
-                t0 = time.perf_counter()
-                logger.set_step(step, step * dt)
-                frame = first if step == 0 else None
-                if step > 0 and env.sim.render_enabled and (result.n_chunks - 1) % logger.image_every == 0:
-                    frame = env.capture(with_meta=False)
-                    logger.log_camera(frame, force=True)
-                if needs_points:
-                    logger.log_point_cloud(history[-1].point_cloud)
-                elif frame is not None:  # the controller observes no cloud: show the camera's
-                    logger.log_point_cloud(*_frame_cloud(frame))
-                logger.log_chunk(tcp_chunk, rec.guidance_active, tcp_full)
-                timings["log"] += time.perf_counter() - t0
-            m = len(acts)
-            new_chunk = rec
-            for k, a in enumerate(acts):
-                t0 = time.perf_counter()
-                env.step(a)
-                step += 1
-                opening = env.part_opening()
-                grasped = env.grasped()
-                success = env.success()
-                timings["sim"] += time.perf_counter() - t0
-                max_open = max(max_open, opening)
-                result.ever_grasped |= grasped
-                if success and result.success_step is None:
-                    result.success_step = step
-                last = (success and opts.stop_on_success) or step >= max_steps
-                t0 = time.perf_counter()
-                if k >= m - n_obs or last:
-                    obs = env.observe(with_points=needs_points and not last)
-                    if not last:
-                        history.append(obs)
-                    q, tcp = np.asarray(obs.qpos, float), np.asarray(obs.tcp, float)[:3, 3]
-                else:
-                    q = np.asarray(env.sim.qpos, float)
-                    tcp = panda.fk_pos(q)
-                timings["observe"] += time.perf_counter() - t0
-                if opts.keep_trace:
-                    result.joints.append(q.tolist())
-                    result.targets.append(a.tolist())
-                    result.tcp.append(tcp.tolist())
-                    result.opening.append(opening)
-                    result.success_flags.append(success)
-                    result.grasped_flags.append(grasped)
-                if logger is not None:
-                    t0 = time.perf_counter()
-                    logger.set_step(step, step * dt)
-                    logger.log_robot(q, tcp)
-                    logger.log_status(opening, success, grasped)
-                    _log_object_joints(logger, env)
-                    timings["log"] += time.perf_counter() - t0
-                emit(StepUpdate("rollout", step, max_steps, opening, success, grasped, q, tcp, new_chunk))
-                new_chunk = None
+            acts = trace.chunk(chunks.step, chunk, affordance, t_pred, chunks.history, first, needs_points)
+            for st in chunks.execute(acts):
+                trace.step(st)
                 if should_stop is not None and should_stop():
                     stopped = True
                     break
-                if last:
-                    break
-        result.steps = step
+        result.steps = chunks.step
         result.success = bool(result.success_step is not None)
-        result.final_opening = float(opening)
-        result.max_opening = float(max_open)
-        result.grasped = bool(grasped)
+        result.final_opening = float(chunks.opening)
+        result.max_opening = float(trace.max_open)
+        result.grasped = bool(chunks.grasped)
         if stopped:
             result.error = "stopped by the caller"
             result.success = False
@@ -393,6 +518,12 @@ def run_episode(
     return result
 
 
+def _pipeline(opts: RunOptions, resources):
+    if not opts.memory:
+        raise ValueError("spec.affordance == 'transfer' needs RunOptions.memory (an affordance memory folder)")
+    return resources.transfers.get(opts.memory)
+
+
 # ---------------------------------------------------------------------------------------------- batch
 @dataclass(frozen=True)
 class EpisodeJob:
@@ -404,7 +535,8 @@ class EpisodeJob:
 
 
 def episode_task(job: EpisodeJob) -> EpisodeResult:
-    """The function the process pool / Ray map over: one episode, failures returned as results."""
+    """The function the process pool / Ray map over: one episode, failures returned as results. A worker
+    process keeps its ``process_resources()`` (renderer, networks) for its whole life."""
     try:
         return run_episode(job.spec, job.source, job.options)
     except Exception:  # run_episode already catches episode errors; this is for loading the controller

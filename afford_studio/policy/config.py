@@ -117,6 +117,9 @@ class PolicyConfig:
     action_dim: int = 9
     state_dim: int = 16
     traj_len: int = 8
+    # (width, height) of the camera that rendered the training clouds (the dataset's obs_resolution attr);
+    # None = a config written before it was recorded: 640x480, the only camera then
+    obs_resolution: tuple[int, int] | None = None
     # ---- encoders
     point_feat: int = 64
     state_feat: int = 64
@@ -241,6 +244,8 @@ class PolicyConfig:
             d["down_dims"] = tuple(int(x) for x in d["down_dims"])
         if "betas" in d:
             d["betas"] = tuple(float(x) for x in d["betas"])
+        if d.get("obs_resolution") is not None:
+            d["obs_resolution"] = tuple(int(x) for x in d["obs_resolution"])
         cfg = cls(**d)
         cfg.validate()
         return cfg

@@ -9,6 +9,8 @@ from generators seeded with ``(seed, s)``, so no RNG state has to be carried acr
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import platform
 import shutil
@@ -42,7 +44,8 @@ from afford_studio.policy.policy import AffordancePolicy
 
 # Fields that may change between an interrupted run and its resumption (bookkeeping, not results;
 # changing max_steps/epochs re-stretches the cosine schedule from the resumed step on).
-RESUMABLE_CHANGES = {"max_steps", "epochs", "checkpoint_every", "keep_checkpoints"}
+RESUMABLE_CHANGES = {"max_steps", "epochs", "checkpoint_every", "keep_checkpoints",
+                     "obs_resolution"}  # metadata read from the data (runs begun before it was recorded resume)
 
 
 class EMA:
@@ -173,6 +176,11 @@ def _versions() -> dict[str, str]:
 
 class _Trainer:
     def __init__(self, cfg: PolicyConfig, data: Path, out: Path, device: str, progress: bool):
+        if cfg.obs_resolution is None:  # the checkpoint says which camera made its clouds (eval renders it)
+            from afford_studio.data.collect import store_obs_resolution
+
+            res = store_obs_resolution(data)
+            cfg = dataclasses.replace(cfg, obs_resolution=res) if res else cfg
         self.cfg, self.data, self.out, self.device, self.progress = cfg, Path(data), Path(out), device, progress
         self.ds = WindowDataset(self.data, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.n_points)
         self.bs = min(cfg.batch_size, len(self.ds))

@@ -1,6 +1,17 @@
 """A SAPIEN 3 scene with a fixed-base Panda (PD joint drives + gravity compensation), ground, lights and
 a side-mounted RGB-D camera.
 
+Two cameras share one pose: the *capture* camera (``SimConfig.camera``, 640x480, SAPIEN's default deferred
+shader: colour, depth, segmentation) makes the frames the affordance transfer and the studio see; the
+*observation* camera (``SimConfig.obs_resolution``) makes the policy's point clouds with SAPIEN's
+``trivial`` shader (one geometry pass, no lighting: its Position buffer equals the default shader's to
+~1e-5 m at the same resolution, at a third of the cost on lavapipe). ``obs_resolution=None`` observes
+through the capture camera itself (the reference path).
+
+A ``SimScene`` can be built on the render system of an earlier one (``render_system=``): the renderer and
+its compiled pipelines are made once per worker (``sim.pool.ScenePool``), while every episode still gets a
+new PhysX world, so its physics is bit for bit that of a scene built from nothing.
+
 Rendering needs a Vulkan device; lavapipe (software Vulkan, set up by ``afford_studio._vulkan``) counts.
 When none exists the scene runs physics only and ``capture()`` raises ``CameraUnavailable`` with the
 reason, printed once.
@@ -8,10 +19,11 @@ reason, printed once.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -47,6 +59,16 @@ class CameraConfig:
     far: float = 6.0
     shader: Literal["default", "minimal"] = "default"
 
+    def intrinsics(self, width: int | None = None, height: int | None = None) -> tuple[float, float, float, float]:
+        """``(fx, fy, cx, cy)`` of this camera, or of the same field of view at ``width`` x ``height``."""
+        w, h = width or self.width, height or self.height
+        fy = (h / 2.0) / np.tan(np.deg2rad(self.fovy_deg) / 2.0)
+        return fy, fy, w / 2.0, h / 2.0
+
+
+OBS_SHADER = "trivial"  # SAPIEN's single-pass geometry shader (Position, Segmentation, base colour)
+LEGACY_OBS_RESOLUTION = (640, 480)  # clouds of collections and checkpoints made before the obs camera
+
 
 @dataclass
 class SimConfig:
@@ -63,6 +85,17 @@ class SimConfig:
     gripper_damping: float = 100.0
     gripper_force_limit: float = 100.0
     robot_qpos: tuple[float, ...] = tuple(READY_Q.tolist())
+    # (width, height) of the observation camera (same pose and vertical field of view as ``camera``);
+    # None = observe through the capture camera (the reference path, 640x480 default shader)
+    obs_resolution: tuple[int, int] | None = None
+
+    @property
+    def control_hz(self) -> float:
+        return 1.0 / (self.timestep * self.control_substeps)
+
+    def scene_key(self) -> str:
+        """What a reusable scene must match (the observation camera is switched per episode)."""
+        return repr(dataclasses.replace(self, obs_resolution=None))
 
 
 _RENDER_OK: bool | None = None
@@ -106,7 +139,9 @@ def look_at_pose(position, target, up=(0.0, 0.0, 1.0)) -> sapien.Pose:
 class SimScene:
     """The Panda at the world origin, ground, lights and one RGB-D camera; objects are added by callers."""
 
-    def __init__(self, config: SimConfig | None = None):
+    def __init__(self, config: SimConfig | None = None, render_system=None):
+        """``render_system``: a ``sapien.render.RenderSystem`` emptied by ``release_render_system()`` of an
+        earlier scene, reused instead of creating one (saves its 5-14 s first frame on lavapipe)."""
         self.config = config or SimConfig()
         want = self.config.render
         ok, reason = render_available() if want != "off" else (False, "rendering disabled by config")
@@ -117,7 +152,10 @@ class SimScene:
         if self.render_enabled:
             if self.config.camera.shader == "minimal":
                 sapien.render.set_camera_shader_dir("minimal")
-            self.scene = sapien.Scene()
+            if render_system is None:
+                self.scene = sapien.Scene()
+            else:
+                self.scene = sapien.Scene([sapien.physx.PhysxCpuSystem(), render_system])
         else:
             self.scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
         self.scene.set_timestep(self.config.timestep)
@@ -128,6 +166,9 @@ class SimScene:
             self.scene.add_point_light([0.5, -0.8, 1.8], [0.8, 0.8, 0.8])
         self.robot = self._load_panda()
         self.camera = self._add_camera() if self.render_enabled else None
+        self._obs_cameras: dict[tuple[int, int], Any] = {}
+        self.obs_camera = None  # None: observations come from ``camera``
+        self.use_obs_resolution(self.config.obs_resolution)
         self.objects: dict[str, sapien.physx.PhysxArticulation] = {}
 
     # ------------------------------------------------------------------ building
@@ -175,9 +216,51 @@ class SimScene:
         cam.set_entity_pose(look_at_pose(c.position, c.look_at))
         return cam
 
+    def use_obs_resolution(self, resolution: tuple[int, int] | None) -> None:
+        """Observe through a ``trivial``-shader camera of ``resolution`` (w, h) at the capture camera's pose
+        and field of view (built once per resolution), or through the capture camera (None)."""
+        self.config = dataclasses.replace(self.config, obs_resolution=None if resolution is None else
+                                          (int(resolution[0]), int(resolution[1])))
+        if not self.render_enabled or resolution is None:
+            self.obs_camera = None
+            return
+        key = self.config.obs_resolution
+        cam = self._obs_cameras.get(key)
+        if cam is None:
+            import sapien.render as sr
+
+            c = self.config.camera
+            cam = sr.RenderCameraComponent(key[0], key[1], _shader_dir(OBS_SHADER))
+            fx, fy, cx, cy = c.intrinsics(*key)
+            cam.set_perspective_parameters(c.near, c.far, fx, fy, cx, cy, 0.0)
+            ent = sapien.Entity()
+            ent.set_name(f"obs_camera_{key[0]}x{key[1]}")
+            ent.add_component(cam)
+            ent.set_pose(self.camera.get_entity_pose())
+            self.scene.add_entity(ent)
+            self._obs_cameras[key] = cam
+        self.obs_camera = cam
+
     def set_camera_pose(self, position, look_at) -> None:
         if self.camera is not None:
-            self.camera.set_entity_pose(look_at_pose(position, look_at))
+            pose = look_at_pose(position, look_at)
+            self.camera.set_entity_pose(pose)
+            for cam in self._obs_cameras.values():
+                cam.entity.set_pose(pose)
+
+    def world_points(self) -> np.ndarray:
+        """All valid observation-camera points (M, 3) in the world frame: one render, Position only."""
+        cam = self.obs_camera if self.obs_camera is not None else self.camera
+        if cam is None:
+            raise CameraUnavailable(self.render_reason)
+        self.scene.update_render()
+        cam.take_picture()
+        pos = cam.get_picture("Position")  # (H, W, 4), OpenGL camera frame
+        # default shader: w < 1 where geometry (background w = 1); trivial shader: w = 0 on background
+        valid = pos[..., 3] > 0.0 if cam is not self.camera else pos[..., 3] < 1.0
+        p = pos[valid][:, :3].astype(np.float64)
+        M = np.asarray(cam.get_model_matrix(), dtype=np.float64)
+        return p @ M[:3, :3].T + M[:3, 3]
 
     # ------------------------------------------------------------------ robot control
     @property
@@ -249,3 +332,33 @@ class SimScene:
 
     def add_object(self, name: str, articulation) -> None:
         self.objects[name] = articulation
+
+    def remove_object(self, name: str) -> None:
+        """Take the named articulation out of the scene (physics and render bodies)."""
+        art = self.objects.pop(name, None)
+        if art is not None:
+            self.scene.remove_articulation(art)
+
+    def release_render_system(self):
+        """Empty this scene (every entity removed) and hand back its render system for a new ``SimScene``;
+        the scene is closed. None when the scene renders nothing."""
+        if self.scene is None or not self.render_enabled:
+            self.close()
+            return None
+        rs = self.scene.render_system
+        for ent in list(self.scene.entities):
+            self.scene.remove_entity(ent)
+        self.close()
+        return rs
+
+    def close(self) -> None:
+        """Drop the SAPIEN scene (objects, robot, cameras); the renderer is freed with the last scene."""
+        self.objects.clear()
+        self._obs_cameras.clear()
+        self.obs_camera = self.camera = self.robot = None
+        self.scene = None
+
+
+def _shader_dir(name: str) -> str:
+    """Absolute folder of one of SAPIEN's bundled camera shaders (a camera's constructor wants a path)."""
+    return os.path.join(os.path.dirname(sapien.__file__), "vulkan_shader", name)

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -43,6 +43,9 @@ from afford_studio.assets.splits import TASK_KIND, CatalogEntry, normalize_task,
 from afford_studio.perception.rgbd import RGBDScene
 from afford_studio.robot.panda import ARM_DOF, NQ, READY_Q, Panda
 from afford_studio.sim.scene import SimConfig, SimScene
+
+if TYPE_CHECKING:
+    from afford_studio.sim.pool import ScenePool
 
 log = logging.getLogger(__name__)
 
@@ -180,11 +183,12 @@ class TaskEnv:
     """One task episode at a time on one catalog object, in a SAPIEN scene.
 
     ``TaskEnv(task, entry, level, seed, sim_config, n_points)``; ``reset()`` builds the scene with this
-    episode's noise and returns the first ``Observation``."""
+    episode's noise and returns the first ``Observation``. With ``scenes`` (a ``ScenePool``) the SAPIEN
+    scene is borrowed from the pool on the first reset and handed back, object removed, by ``close()``."""
 
     def __init__(self, task: str, entry: CatalogEntry | tuple[str, int] | None = None, level: str = "easy",
                  seed: int = 0, sim_config: SimConfig | None = None, n_points: int = 1024, part: str | None = None,
-                 category: str | None = None, object_seed: int | None = None):
+                 category: str | None = None, object_seed: int | None = None, scenes: "ScenePool | None" = None):
         self.task = normalize_task(task)
         self.kind = TASK_KIND[self.task]
         if entry is None:
@@ -210,7 +214,9 @@ class TaskEnv:
         if self.part_ann.kind != self.kind:
             raise ValueError(f"{entry.object_id} part {entry.part} is a {self.part_ann.kind}, task {self.task} needs a {self.kind}")
         self.panda = Panda()
+        self.scenes = scenes
         self.sim: SimScene | None = None
+        self._stand = None
         self.obj = None
         self.object_pose = np.eye(4)
         self._step = 0
@@ -222,7 +228,7 @@ class TaskEnv:
     def _build_scene(self) -> None:
         from afford_studio.sim._physics import configure_object, high_friction
 
-        sim = SimScene(self.sim_config)
+        sim = self.scenes.acquire(self.sim_config) if self.scenes is not None else SimScene(self.sim_config)
         obj = sim.load_urdf(self.asset.urdf, OBJECT_NAME, fix_root=True)
         sim.add_object(OBJECT_NAME, obj)
         self.sim, self.obj = sim, obj
@@ -236,28 +242,54 @@ class TaskEnv:
         self._finger_links = [l for l in sim.robot.get_links() if l.get_name() in FINGER_LINKS]
         self._stand = None
 
-    def _place_stand(self) -> None:
-        import sapien
-
-        h = self.asset.stand_height
+    def stand_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The box the object stands on at its current pose: world pose (4, 4) and half extents (3,), or
+        None for objects that stand on the ground (``asset.stand_height == 0``)."""
+        h = float(self.asset.stand_height or 0.0)
         if h <= 0:
-            return
+            return None
         (x0, y0, _), (x1, y1, _) = self.asset.bounds
-        half = [max((x1 - x0) / 2 - 0.01, 0.05), max((y1 - y0) / 2 - 0.01, 0.05), h / 2]
+        half = np.array([max((x1 - x0) / 2 - 0.01, 0.05), max((y1 - y0) / 2 - 0.01, 0.05), h / 2])
         T = self.object_pose.copy()
         T[:3, 3] = T[:3, :3] @ np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0]) + T[:3, 3]
         T[2, 3] = h / 2
+        return T, half
+
+    def place_stand(self) -> None:
+        """Put the stand (built on first use, kinematic) under the object at its current pose."""
+        import sapien
+
+        box = self.stand_box()
+        if box is None:
+            return
+        T, half = box
         if self._stand is None:
             b = self.sim.scene.create_actor_builder()
-            b.add_box_collision(half_size=half)
+            b.add_box_collision(half_size=half.tolist())
             if self.sim.render_enabled:
-                b.add_box_visual(half_size=half, material=sapien.render.RenderMaterial(base_color=[0.55, 0.5, 0.45, 1.0]))
+                b.add_box_visual(half_size=half.tolist(), material=sapien.render.RenderMaterial(base_color=[0.55, 0.5, 0.45, 1.0]))
             self._stand = b.build_kinematic(name="stand")
         self._stand.set_pose(sapien.Pose(T))
 
+    _place_stand = place_stand  # the name callers used before it was public
+
+    def set_object_xy(self, xy) -> None:
+        """Move the (already reset) object so its frame origin is at world ``xy``, keeping yaw and height;
+        the stand follows. The next ``observe()`` sees it there."""
+        import sapien
+
+        T = self.object_pose.copy()
+        T[0, 3], T[1, 3] = float(xy[0]), float(xy[1])
+        self.object_pose = T
+        self.obj.set_root_pose(sapien.Pose(T))
+        self.place_stand()
+        self.noise_sample = dict(getattr(self, "noise_sample", {}), object_xy=[float(xy[0]), float(xy[1])])
+
     # ------------------------------------------------------------------ episode
-    def reset(self, seed: int | None = None) -> Observation:
-        """New episode: object and robot noise drawn from ``seed`` (default: the env seed + episode count)."""
+    def reset(self, seed: int | None = None, with_points: bool = True) -> Observation:
+        """New episode: object and robot noise drawn from ``seed`` (default: the env seed + episode count).
+
+        Returns the first observation (its point cloud rendered only when ``with_points``)."""
         import sapien
 
         if self.sim is None:
@@ -279,7 +311,7 @@ class TaskEnv:
         q0 = np.zeros(len(self._joint), dtype=np.float32)
         self.obj.set_qpos(q0)
         self.obj.set_qvel(np.zeros_like(q0))
-        self._place_stand()
+        self.place_stand()
         # robot
         tcp0 = self.panda.fk(READY_Q)
         tcp0[:3, 3] = noisy(tcp0[:3, 3], nz.robot_pos, rng)
@@ -294,7 +326,7 @@ class TaskEnv:
         self._grasp_established = False
         self._contact_step = -1
         self.noise_sample = {"object_xy": xy.tolist(), "object_yaw": yaw, "tcp0": tcp0[:3, 3].tolist(), "q0": q.tolist()}
-        return self.observe()
+        return self.observe(with_points=with_points)
 
     def observe(self, with_points: bool = True) -> Observation:
         q = self.sim.qpos
@@ -310,15 +342,8 @@ class TaskEnv:
         return Observation(point_cloud=pc, state=state, qpos=q, tcp=tcp, step=self._step)
 
     def world_points(self) -> np.ndarray:
-        """All valid camera points (M, 3) in the world frame (one Position render, no colour)."""
-        cam = self.sim.camera
-        self.sim.scene.update_render()
-        cam.take_picture()
-        pos = cam.get_picture("Position")
-        valid = pos[..., 3] < 1.0
-        p = pos[valid][:, :3].astype(np.float64)  # OpenGL camera frame
-        M = np.asarray(cam.get_model_matrix(), dtype=np.float64)
-        return p @ M[:3, :3].T + M[:3, 3]
+        """All valid observation-camera points (M, 3) in the world frame (one Position render, no colour)."""
+        return self.sim.world_points()
 
     def step(self, q_target: np.ndarray) -> None:
         """One control step toward absolute joint targets (9 = 7 arm + 2 fingers)."""
@@ -427,8 +452,19 @@ class TaskEnv:
         return sc
 
     def close(self) -> None:
-        self.sim = None
+        """End this env's use of its scene: a pooled scene is emptied and its renderer goes back to the
+        pool; an own scene is dropped."""
+        sim, self.sim = self.sim, None
+        if sim is not None and self.scenes is not None:
+            self.scenes.release(sim)
+        self._stand = None
         self.obj = None
+
+    def __enter__(self) -> "TaskEnv":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 # ----------------------------------------------------------------------------- conveniences
