@@ -1,82 +1,155 @@
-"""Evaluation timings: one closed-loop episode broken down (setup, affordance, observe, predict, sim, rerun
-logging), the cost of writing an .rrd, and episodes per second with 1 vs K spawn workers (and Ray).
+"""Evaluation throughput, old path vs new path, in one run: episodes per minute of the scripted oracle and of
+a checkpoint through ``run_episodes`` with K spawn workers, and their ratio; plus a cProfile table of one
+episode of each path (where the time goes) and the cost of an .rrd.
 
-Run: .venv/bin/python bench/bench_eval.py [--checkpoint RUN_DIR] [--workers 2] [--episodes 4] [--ray] [--json OUT]
-Without --checkpoint the scripted oracle drives (physics + observation costs only). Numbers only; nothing is
-asserted (the machines are shared and noisy).
+Old path = ``RunOptions(fast=False)``: every episode builds its SAPIEN scene from nothing (render system
+included: its first frame costs 5-14 s on lavapipe) and observes through the 640x480 default-shader
+capture camera, exactly as the runner did before the fast path. New path = the default: each worker keeps
+its render system (``ScenePool``; a new PhysX world per episode) and renders clouds with a geometry-only
+camera at the resolution the checkpoint was trained on (640x480 for the shipped checkpoints, which record
+no resolution).
+
+Run: .venv/bin/python bench/bench_eval.py [--checkpoint checkpoints/PullDrawer] [--workers 2] [--episodes 8]
+     [--task PullDrawer] [--skip-profile] [--rrd] [--ray] [--json OUT]
+Worker start-up is included in each throughput (as in a real evaluation). Numbers only; nothing is
+asserted (the machines are shared and noisy: the load average is printed with the numbers).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import dataclasses
+import io
 import json
 import os
+import pstats
 import tempfile
 import time
+from pathlib import Path
 
 os.environ.setdefault("RERUN_ANALYTICS", "0")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def profile_table(fn, top: int = 12) -> tuple[float, str]:
+    """Run ``fn()`` under cProfile; the wall time and the ``top`` functions by own time."""
+    pr = cProfile.Profile()
+    t = time.perf_counter()
+    pr.enable()
+    fn()
+    pr.disable()
+    wall = time.perf_counter() - t
+    buf = io.StringIO()
+    st = pstats.Stats(pr, stream=buf)
+    st.sort_stats("tottime")
+    rows = []
+    for (file, line, name), (cc, nc, tt, ct, _) in sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:top]:
+        where = name if file == "~" else f"{Path(file).name}:{line}({name})"
+        rows.append(f"    {tt:8.3f} s {100 * tt / wall:5.1f}%  {nc:7d} calls  {where}")
+    return wall, "\n".join(rows)
+
+
+def throughput(specs, src, opts, workers: int) -> dict:
+    from afford_studio.eval.runner import run_episodes
+
+    t = time.perf_counter()
+    res = run_episodes(specs, src, opts, workers=workers, backend="process", progress=False)
+    dt = time.perf_counter() - t
+    return {"s": dt, "episodes_per_min": 60 * len(res) / dt, "successes": sum(r.success for r in res),
+            "errors": sum(r.error is not None for r in res), "outcomes": [r.outcome() for r in res]}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", default=None, help="policy run directory (default: the scripted oracle)")
+    ap.add_argument("--checkpoint", default=str(ROOT / "checkpoints" / "PullDrawer"),
+                    help="policy folder for the checkpoint rows ('' to skip them)")
     ap.add_argument("--task", default="PullDrawer")
-    ap.add_argument("--episodes", type=int, default=4)
+    ap.add_argument("--episodes", type=int, default=8, help="episodes per throughput row")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--max-steps", type=int, default=0)
-    ap.add_argument("--ray", action="store_true", help="also time the Ray backend (local instance)")
+    ap.add_argument("--skip-profile", action="store_true")
+    ap.add_argument("--rrd", action="store_true", help="also time one episode writing an .rrd")
+    ap.add_argument("--ray", action="store_true", help="also time the Ray backend (local instance), new path")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
 
     from afford_studio.eval.episode import PolicySource, RunOptions
+    from afford_studio.eval.resources import RolloutResources
     from afford_studio.eval.runner import make_specs, run_episode, run_episodes
 
-    src = PolicySource(kind="checkpoint", path=args.checkpoint) if args.checkpoint else PolicySource(kind="oracle")
     specs = make_specs(args.task, "seen_instance", "easy", args.episodes, seed=0, affordance="gt", max_steps=args.max_steps)
-    out: dict[str, object] = {"controller": src.label, "task": args.task, "episodes": args.episodes}
+    sources = {"oracle": PolicySource(kind="oracle")}
+    if args.checkpoint:
+        sources["checkpoint"] = PolicySource(kind="checkpoint", path=args.checkpoint)
+    old = RunOptions(keep_trace=False, threads=1, fast=False)
+    new = RunOptions(keep_trace=False, threads=1)
+    out: dict[str, object] = {"task": args.task, "episodes": args.episodes, "workers": args.workers,
+                              "cpus": os.cpu_count(), "load_before": _load()}
+    print(f"bench_eval: {args.task}, {args.episodes} episodes a row, {args.workers} workers, "
+          f"{os.cpu_count()} CPUs, load {out['load_before']}", flush=True)
 
-    # one episode, in this process, with and without an .rrd (the second run has the renderer warm)
-    run_episode(specs[0], src, RunOptions(keep_trace=False, threads=1))
-    t = time.perf_counter()
-    r = run_episode(specs[0], src, RunOptions(keep_trace=False, threads=1))
-    out["episode_s"] = time.perf_counter() - t
-    out["episode_steps"] = r.steps
-    out["episode_success"] = r.success
-    out["episode_breakdown_s"] = r.timings
-    with tempfile.TemporaryDirectory() as d:
-        t = time.perf_counter()
-        r2 = run_episode(specs[0], src, RunOptions(keep_trace=False, threads=1, rrd=os.path.join(d, "ep.rrd")))
-        out["episode_with_rrd_s"] = time.perf_counter() - t
-        out["rrd_mb"] = os.path.getsize(r2.rrd) / 1e6
-        out["rrd_log_s"] = r2.timings.get("log")
+    # ---- where the time goes: one episode of each path in this process (a warm-up episode first, so the
+    # new path's kept renderer exists; the old path pays its renderer every episode by design)
+    if not args.skip_profile:
+        for name, src in sources.items():
+            for path, opts in (("old", old), ("new", new)):
+                with RolloutResources() as res:
+                    run_episode(specs[1], src, opts, resources=res)
+                    r_box = {}
+                    wall, table = profile_table(lambda: r_box.setdefault("r", run_episode(specs[0], src, opts, resources=res)))
+                r = r_box["r"]
+                out[f"profile_{name}_{path}"] = {"wall_s": wall, "steps": r.steps, "success": r.success, "timings": r.timings}
+                print(f"\n{name} / {path} path: one episode {wall:.2f} s, {r.steps} steps, success {r.success}; "
+                      f"runner timings {r.timings}\n  cProfile, by own time:\n{table}", flush=True)
 
-    # throughput: serial vs a spawn pool (worker start-up included, as in a real eval)
-    opts = RunOptions(keep_trace=False)
-    for backend, workers in (("serial", 1), ("process", args.workers)):
-        t = time.perf_counter()
-        res = run_episodes(specs, src, opts, workers=workers, backend=backend, progress=False)
-        dt = time.perf_counter() - t
-        out[f"{backend}_{workers}_s"] = dt
-        out[f"{backend}_{workers}_episodes_per_min"] = 60 * len(res) / dt
-        out[f"{backend}_{workers}_successes"] = sum(x.success for x in res)
+    if args.rrd:
+        with tempfile.TemporaryDirectory() as d, RolloutResources() as res:
+            t = time.perf_counter()
+            r2 = run_episode(specs[0], sources["oracle"], dataclasses.replace(new, rrd=os.path.join(d, "ep.rrd")), resources=res)
+            out["episode_with_rrd_s"] = time.perf_counter() - t
+            out["rrd_mb"] = os.path.getsize(r2.rrd) / 1e6
+            out["rrd_log_s"] = r2.timings.get("log")
+
+    # ---- throughput, old vs new, same specs, same machine, one after the other
+    print("\nthroughput (spawn pool, worker start-up included):", flush=True)
+    for name, src in sources.items():
+        row = {}
+        for path, opts in (("old", old), ("new", new)):
+            row[path] = throughput(specs, src, opts, args.workers)
+            print(f"  {name:10s} {path} path: {row[path]['episodes_per_min']:6.2f} episodes/min "
+                  f"({row[path]['s']:.1f} s, {row[path]['successes']}/{args.episodes} successes, "
+                  f"{row[path]['errors']} errors)", flush=True)
+        same = [a["success"] for a in row["old"]["outcomes"]] == [b["success"] for b in row["new"]["outcomes"]]
+        ratio = row["new"]["episodes_per_min"] / row["old"]["episodes_per_min"]
+        print(f"  {name:10s} ratio new/old: {ratio:.2f}x  (same success per episode: {same})", flush=True)
+        out[name] = {p: {k: v for k, v in row[p].items() if k != "outcomes"} for p in row}
+        out[name]["ratio"] = ratio
+        out[name]["same_success_per_episode"] = same
     if args.ray:
         import ray
 
         ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
         try:
             t = time.perf_counter()
-            res = run_episodes(specs, src, opts, workers=args.workers, backend="ray", progress=False)
+            res = run_episodes(specs, sources["oracle"], new, workers=args.workers, backend="ray", progress=False)
             dt = time.perf_counter() - t
         finally:
             ray.shutdown()
-        out[f"ray_{args.workers}_s"] = dt
-        out[f"ray_{args.workers}_episodes_per_min"] = 60 * len(res) / dt
-    for k, v in out.items():
-        print(f"{k:32s} {v:.3f}" if isinstance(v, float) else f"{k:32s} {v}")
+        out["ray_oracle_new_episodes_per_min"] = 60 * len(res) / dt
+        print(f"  oracle     new path on Ray: {60 * len(res) / dt:.2f} episodes/min")
+    out["load_after"] = _load()
+    print(f"load average after: {out['load_after']}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1, default=str)
+        Path(args.json).write_text(json.dumps(out, indent=1, default=str))
 
 
 if __name__ == "__main__":

@@ -166,6 +166,16 @@ def test_collect_resumes_without_duplicates(tmp_path, render_ok):
     assert sc.mask.max() == 255 and sc.meta["split"] == "seen_instance"
     ds = WindowDataset(out, horizon=16, n_obs=2, n_action=8)
     assert len(ds) > 0 and ds[0]["obs"]["point_cloud"].shape == (2, 64, 3)
+    # the store says which camera made the clouds and at what rate the actions run
+    from afford_studio.data.collect import store_obs_resolution
+
+    assert root.attrs["obs_resolution"] == [320, 240] and root.attrs["capture_resolution"] == [96, 72]
+    assert root.attrs["control_hz"] == pytest.approx(25.0) and store_obs_resolution(out) == (320, 240)
+    assert sc.color.shape == (72, 96, 3)  # the first frame comes from the capture camera
+    # clouds of another camera are refused before anything is written
+    with pytest.raises(ValueError, match=r"demos\.zarr: its 2 episodes have obs_resolution \[320, 240\]"):
+        collect_demos(episodes=3, obs_width=160, obs_height=120, **kw)
+    assert len(episode_infos(out)) == 2
 
 
 def test_collect_object_filter_names_the_split_objects(tmp_path):

@@ -104,3 +104,56 @@ def test_should_stop_and_errors_become_results():
     assert r2.error and not r2.success
     r3 = run_episode(_spec(), PolicySource(kind="checkpoint", path="/nonexistent/run"), PHYS)
     assert r3.error and "/nonexistent/run" in r3.error and not r3.success and r3.steps == 0
+
+
+@pytest.mark.render
+def test_fast_path_gives_the_reference_paths_oracle_outcomes_and_joints(render_ok):
+    """For fixed seeds the fast path (scenes on one kept renderer, run back to back on different objects and
+    tasks) gives exactly the reference path's outcomes and joint traces (each episode there builds its
+    scene from nothing and observes through the capture camera)."""
+    from afford_studio.eval.resources import RolloutResources
+
+    specs = [_spec("PullDrawer", level="median", seed=3), _spec("OpenDoor", split="unseen_instance", level="hard", seed=4),
+             _spec("PullDrawer", split="unseen_category", level="easy", seed=5)]
+    fast, ref = RunOptions(), RunOptions(fast=False)
+    with RolloutResources() as res:
+        got = [run_episode(s, PolicySource(kind="oracle"), fast, resources=res) for s in specs]
+        assert res.scenes.built == 1 and res.scenes.reused == len(specs) - 1  # one renderer for all
+    want = [run_episode(s, PolicySource(kind="oracle"), ref, resources=RolloutResources()) for s in specs]
+    for a, b in zip(got, want):
+        assert a.error is None and b.error is None, (a.error, b.error)
+        assert a.outcome() == b.outcome()
+        assert a.joints == b.joints and a.targets == b.targets
+    assert got[0].success and got[1].success
+
+
+def test_observation_resolution_follows_the_checkpoint_config():
+    """A checkpoint says which camera made its training clouds; one that says nothing was trained on 640x480
+    (the only camera then); RunOptions can override it; the scripted controllers need no clouds."""
+    from afford_studio.eval.controllers import PlanController, checkpoint_obs_resolution, hold_plan
+    from afford_studio.eval.runner import observation_resolution
+    from afford_studio.policy.config import PolicyConfig
+
+    legacy = PolicyConfig.from_dict({k: v for k, v in PolicyConfig().to_dict().items() if k != "obs_resolution"})
+    assert legacy.obs_resolution is None and checkpoint_obs_resolution(legacy) == (640, 480)
+    cfg = PolicyConfig.from_dict({**PolicyConfig().to_dict(), "obs_resolution": [320, 240]})
+    assert checkpoint_obs_resolution(cfg) == (320, 240)
+
+    class Ctrl:
+        obs_resolution = (320, 240)
+
+    assert observation_resolution(Ctrl(), RunOptions()) == (320, 240)
+    assert observation_resolution(Ctrl(), RunOptions(obs_resolution=(640, 480))) == (640, 480)
+    assert PlanController(hold_plan).needs_points is False
+
+
+def test_shipped_checkpoints_record_no_resolution_and_are_observed_at_640x480():
+    import json
+    from pathlib import Path
+
+    from afford_studio.eval.controllers import checkpoint_obs_resolution
+    from afford_studio.policy.config import PolicyConfig
+
+    for task in ("PullDrawer", "OpenDoor"):
+        d = json.loads((Path(__file__).resolve().parents[1] / "checkpoints" / task / "policy.json").read_text())
+        assert checkpoint_obs_resolution(PolicyConfig.from_dict(d["config"])) == (640, 480)

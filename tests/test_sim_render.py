@@ -74,3 +74,45 @@ def test_gravity_compensation_holds_pose():
     q0 = sim.qpos.copy()
     sim.step(500)
     assert np.abs(sim.qpos - q0).max() < 1e-3
+
+
+def test_observation_camera_sees_what_the_capture_camera_sees(render_ok):
+    """The trivial-shader observation camera at 640x480 gives the capture camera's points (same pixels, to
+    0.1 mm); at 320x240 it sees the same surfaces at a quarter of the pixels."""
+    sim = SimScene(SimConfig(obs_resolution=None))
+    _box(sim, [0.1, 0.15, 0.2], [0.8, 0.1, 0.2], 0.3)
+    ref = sim.world_points()  # (M, 3) the capture camera's Position buffer (default shader)
+    sim.use_obs_resolution((640, 480))
+    obs = sim.world_points()
+    assert obs.shape == ref.shape
+    assert np.abs(obs - ref).max() < 1e-4
+    sim.use_obs_resolution((320, 240))
+    low = sim.world_points()
+    assert abs(len(low) / len(ref) - 0.25) < 0.01
+    from afford_studio.sim.tasks import WORKSPACE_MAX, WORKSPACE_MIN
+
+    crop = lambda p: p[np.all((p >= WORKSPACE_MIN) & (p <= WORKSPACE_MAX), axis=1)]  # what the policy keeps
+    lo, hi = crop(low), crop(ref)
+    assert np.allclose(lo.min(0), hi.min(0), atol=0.01) and np.allclose(lo.max(0), hi.max(0), atol=0.01)
+    sim.use_obs_resolution(None)  # back to the capture camera
+    assert np.abs(sim.world_points() - ref).max() < 1e-9
+    assert len(sim.capture().point_cloud()) == len(ref)  # the frame the transfer sees is unchanged
+
+
+def test_scene_pool_keeps_the_render_system_and_empties_scenes(render_ok):
+    from afford_studio.sim.pool import ScenePool
+
+    with ScenePool() as pool:
+        a = pool.acquire(SimConfig(obs_resolution=(320, 240)))
+        rs = a.scene.render_system
+        _box(a, [0.1, 0.1, 0.1], [0.8, 0.0, 0.1], 0.0)
+        pool.release(a)
+        assert a.scene is None  # the lent scene is closed on return
+        b = pool.acquire(SimConfig(obs_resolution=(160, 120)))
+        assert b.scene.render_system is rs and pool.built == 1 and pool.reused == 1
+        names = {e.name for e in b.scene.entities}
+        assert "box" not in names and b.obs_camera.get_width() == 160
+        assert np.allclose(b.qpos, b.config.robot_qpos, atol=1e-6)
+        pool.release(b)
+    with pytest.raises(RuntimeError, match="closed"):
+        pool.acquire(SimConfig())

@@ -126,3 +126,21 @@ def test_render_task_scene_and_observe(render_ok):
     assert pc.shape == (512, 3) and np.isfinite(pc).all() and pc[:, 2].min() >= 0.01
     # the cloud covers the object: some points within 3 cm of the handle's contact point
     assert np.min(np.linalg.norm(pc - env.gt_contact(), axis=1)) < 0.03
+
+
+def test_stand_placement_is_a_task_env_method():
+    """The stand under a raised object follows ``set_object_xy``; ``stand_box`` says where it is."""
+    from afford_studio.assets.splits import task_splits
+
+    entry = next(e for s in ("seen_instance", "unseen_instance", "unseen_category") for e in task_splits("OpenDoor", s)
+                 if TaskEnv("OpenDoor", e).asset.stand_height > 0)
+    env = TaskEnv("OpenDoor", entry, "easy", sim_config=SimConfig(render="off"))
+    env.reset(seed=0)
+    T, half = env.stand_box()
+    assert np.allclose(np.asarray(env._stand.get_pose().p), T[:3, 3], atol=1e-6)
+    assert np.isclose(2 * half[2], env.asset.stand_height)
+    env.set_object_xy((0.9, 0.2))
+    T2, _ = env.stand_box()
+    assert np.allclose(env.object_pose[:2, 3], [0.9, 0.2]) and np.allclose(np.asarray(env._stand.get_pose().p), T2[:3, 3], atol=1e-6)
+    assert np.linalg.norm(T2[:2, 3] - T[:2, 3]) > 0.1
+    env.close()
