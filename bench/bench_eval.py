@@ -11,6 +11,9 @@ no resolution).
 
 Run: .venv/bin/python bench/bench_eval.py [--checkpoint checkpoints/PullDrawer] [--workers 2] [--episodes 8]
      [--task PullDrawer] [--skip-profile] [--rrd] [--ray] [--json OUT]
+     .venv/bin/python bench/bench_eval.py --oracle-check [--per-cell 10] [--workers 2] [--json OUT]
+       (the scripted oracle through the runner's new path on 2 tasks x 3 splits x 3 levels, one pool:
+       successes per cell and in all, and episodes per minute)
 Worker start-up is included in each throughput (as in a real evaluation). Numbers only; nothing is
 asserted (the machines are shared and noisy: the load average is printed with the numbers).
 """
@@ -79,8 +82,15 @@ def main() -> None:
     ap.add_argument("--skip-profile", action="store_true")
     ap.add_argument("--rrd", action="store_true", help="also time one episode writing an .rrd")
     ap.add_argument("--ray", action="store_true", help="also time the Ray backend (local instance), new path")
+    ap.add_argument("--also-obs", default=None, metavar="WxH",
+                    help="add a checkpoint row on the new path with the observation camera at WxH (e.g. 320x240: "
+                         "what a checkpoint trained on clouds of that camera costs)")
+    ap.add_argument("--oracle-check", action="store_true", help="run the 180-episode oracle check instead")
+    ap.add_argument("--per-cell", type=int, default=10)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    if args.oracle_check:
+        return oracle_check(args)
 
     from afford_studio.eval.episode import PolicySource, RunOptions
     from afford_studio.eval.resources import RolloutResources
@@ -134,6 +144,14 @@ def main() -> None:
         out[name] = {p: {k: v for k, v in row[p].items() if k != "outcomes"} for p in row}
         out[name]["ratio"] = ratio
         out[name]["same_success_per_episode"] = same
+        if name == "checkpoint" and args.also_obs:
+            w, h = (int(x) for x in args.also_obs.lower().split("x"))
+            r = throughput(specs, src, dataclasses.replace(new, obs_resolution=(w, h)), args.workers)
+            out[name][f"new_obs_{w}x{h}"] = {k: v for k, v in r.items() if k != "outcomes"}
+            out[name][f"ratio_obs_{w}x{h}"] = r["episodes_per_min"] / row["old"]["episodes_per_min"]
+            print(f"  {name:10s} new path, observation camera {w}x{h} (not what this checkpoint was trained on): "
+                  f"{r['episodes_per_min']:6.2f} episodes/min ({r['s']:.1f} s, {r['successes']}/{args.episodes} "
+                  f"successes), ratio to old {out[name][f'ratio_obs_{w}x{h}']:.2f}x", flush=True)
     if args.ray:
         import ray
 
@@ -150,6 +168,30 @@ def main() -> None:
     print(f"load average after: {out['load_after']}")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1, default=str))
+
+
+def oracle_check(args) -> None:
+    from afford_studio.eval.episode import PolicySource, RunOptions
+    from afford_studio.eval.runner import make_specs, run_episodes
+
+    cells = [(t, sp, lv) for t in ("OpenDoor", "PullDrawer") for sp in ("seen_instance", "unseen_instance", "unseen_category")
+             for lv in ("easy", "median", "hard")]
+    specs = [s for t, sp, lv in cells for s in make_specs(t, sp, lv, args.per_cell, seed=0, affordance="gt")]
+    print(f"oracle check: {len(specs)} episodes, {args.workers} workers, new path, load {_load()}", flush=True)
+    t = time.perf_counter()
+    res = run_episodes(specs, PolicySource(kind="oracle"), RunOptions(keep_trace=False), workers=args.workers,
+                       backend="process", progress=False)
+    dt = time.perf_counter() - t
+    out = {"episodes": len(res), "successes": sum(r.success for r in res), "errors": sum(r.error is not None for r in res),
+           "seconds": dt, "episodes_per_min": 60 * len(res) / dt, "load_after": _load(), "cells": {}}
+    for i, (t_, sp, lv) in enumerate(cells):
+        rs = res[i * args.per_cell:(i + 1) * args.per_cell]
+        out["cells"][f"{t_}/{sp}/{lv}"] = sum(r.success for r in rs)
+        print(f"  {t_:10s} {sp:16s} {lv:7s} {sum(r.success for r in rs)}/{len(rs)}")
+    print(f"oracle: {out['successes']}/{out['episodes']} succeeded, {out['errors']} errors, {dt:.0f} s "
+          f"({out['episodes_per_min']:.1f} episodes/min), load after {out['load_after']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

@@ -249,18 +249,21 @@ class SimScene:
                 cam.entity.set_pose(pose)
 
     def world_points(self) -> np.ndarray:
-        """All valid observation-camera points (M, 3) in the world frame: one render, Position only."""
+        """All valid observation-camera points (M, 3) in the world frame: one render, Position only
+        (float32 from the observation camera, float64 from the capture camera)."""
         cam = self.obs_camera if self.obs_camera is not None else self.camera
         if cam is None:
             raise CameraUnavailable(self.render_reason)
         self.scene.update_render()
         cam.take_picture()
         pos = cam.get_picture("Position")  # (H, W, 4), OpenGL camera frame
-        # default shader: w < 1 where geometry (background w = 1); trivial shader: w = 0 on background
-        valid = pos[..., 3] > 0.0 if cam is not self.camera else pos[..., 3] < 1.0
-        p = pos[valid][:, :3].astype(np.float64)
         M = np.asarray(cam.get_model_matrix(), dtype=np.float64)
-        return p @ M[:3, :3].T + M[:3, 3]
+        if cam is self.camera:  # default shader: w < 1 where geometry (background w = 1); float64 as before
+            p = pos[pos[..., 3] < 1.0][:, :3].astype(np.float64)
+            return p @ M[:3, :3].T + M[:3, 3]
+        # trivial shader: w = 0 on background. float32 (the buffer's precision) halves the cost at 640x480
+        p = pos[pos[..., 3] > 0.0][:, :3]
+        return p @ M[:3, :3].T.astype(np.float32) + M[:3, 3].astype(np.float32)
 
     # ------------------------------------------------------------------ robot control
     @property
