@@ -136,11 +136,12 @@ def test_stand_placement_is_a_task_env_method():
                  if TaskEnv("OpenDoor", e).asset.stand_height > 0)
     env = TaskEnv("OpenDoor", entry, "easy", sim_config=SimConfig(render="off"))
     env.reset(seed=0)
+    xy0 = env.object_pose[:2, 3].copy()
     T, half = env.stand_box()
     assert np.allclose(np.asarray(env._stand.get_pose().p), T[:3, 3], atol=1e-6)
     assert np.isclose(2 * half[2], env.asset.stand_height)
     env.set_object_xy((0.9, 0.2))
     T2, _ = env.stand_box()
     assert np.allclose(env.object_pose[:2, 3], [0.9, 0.2]) and np.allclose(np.asarray(env._stand.get_pose().p), T2[:3, 3], atol=1e-6)
-    assert np.linalg.norm(T2[:2, 3] - T[:2, 3]) > 0.1
+    assert np.allclose(T2[:2, 3] - T[:2, 3], np.subtract([0.9, 0.2], xy0), atol=1e-9)  # moved with the object
     env.close()
