@@ -5,6 +5,18 @@ Attempt ``i`` of a collection is fully determined by ``(task, split, level, seed
 (successes) or recorded as failed, each atomically, by the main process only; a new call on the same
 ``--out`` skips every attempt already stored, so an interrupted run resumes without duplicates and a
 crash loses at most the episodes in flight.
+
+Workers: every process (the main one with ``workers=1``, or each spawn worker) holds one ``DemoWorker``
+for its life: its ``ScenePool`` keeps SAPIEN's render system, so only the first attempt pays the 5-14 s
+renderer start; each attempt still gets a new PhysX world, so attempt ``i`` is the same demo whichever
+worker runs it and whatever ran before (resuming is exact).
+
+Cameras: the first frame (the scene stored with each episode, the one affordance transfer sees) comes
+from the ``width`` x ``height`` capture camera (640x480); the per-step point clouds from the observation
+camera at ``obs_width`` x ``obs_height`` (320x240 by default: after the workspace crop it still holds far
+more than the 16 x n_points the FPS pre-sample draws from). The store's root attrs say which:
+``obs_resolution`` [w, h], ``capture_resolution`` [w, h], ``control_hz``, ``point_cloud_frame``; a store
+written before these existed made its clouds with its capture camera (``store_obs_resolution``).
 """
 
 from __future__ import annotations
@@ -20,7 +32,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-_WORKER_ENVS: dict = {}
+STORE_ATTRS = ("obs_resolution", "capture_resolution", "control_hz", "point_cloud_frame")
 
 
 @dataclass(frozen=True)
@@ -30,11 +42,49 @@ class CollectSpec:
     level: str
     seed: int
     n_points: int
-    width: int
+    width: int  # capture camera (first frame)
     height: int
     category: str | None = None  # restrict to one object (object-specific training) ...
     instance: int | None = None  # ... of this category and instance seed
+    obs_width: int = 320  # observation camera (point clouds)
+    obs_height: int = 240
+    fast: bool = True  # False: the reference path (own scene per attempt, clouds from the capture camera)
     image_height: int | None = None  # --store-images: per-step frames this many rows high (None = none)
+
+    def sim_config(self):
+        from afford_studio.sim.scene import CameraConfig, SimConfig
+
+        obs = (self.obs_width, self.obs_height) if self.fast else None
+        return SimConfig(render="on", camera=CameraConfig(width=self.width, height=self.height), obs_resolution=obs)
+
+    def store_attrs(self) -> dict:
+        """What the store's root attrs say about how its clouds were made."""
+        cfg = self.sim_config()
+        obs = cfg.obs_resolution or (self.width, self.height)
+        return {"obs_resolution": [int(obs[0]), int(obs[1])], "capture_resolution": [self.width, self.height],
+                "control_hz": float(cfg.control_hz), "point_cloud_frame": "world"}
+
+
+def store_obs_resolution(path) -> tuple[int, int] | None:
+    """The (width, height) of the camera that made a replay store's clouds: its ``obs_resolution`` attr,
+    else (a store written before the attr) the size of its first episode's scene image, which came from
+    the same camera then; None for a store with neither (e.g. synthetic data)."""
+    import zarr
+
+    try:
+        root = zarr.open_group(str(path), mode="r")
+    except Exception:
+        return None
+    res = root.attrs.get("obs_resolution")
+    if res:
+        return int(res[0]), int(res[1])
+    for key in ("scenes/ep_00000/color", "meta/scenes/ep_00000/color"):  # format 2 / the older format 3
+        try:
+            h, w = root[key].shape[:2]
+        except Exception:  # no committed episode with a scene there
+            continue
+        return int(w), int(h)
+    return None
 
 
 def spec_entries(spec: CollectSpec):
@@ -55,36 +105,68 @@ def attempt_plan(spec: CollectSpec, entries, attempt: int):
     return entries[attempt % len(entries)], spec.seed * 1_000_003 + attempt
 
 
+class DemoWorker:
+    """One process's demo machinery: a ``ScenePool`` (the renderer kept between attempts). ``close()``."""
+
+    def __init__(self):
+        from afford_studio.sim.pool import ScenePool
+
+        self.scenes = ScenePool()
+
+    def run(self, spec: CollectSpec, attempt: int):
+        """Run one attempt; returns ("ok", Episode) or ("fail", info)."""
+        from afford_studio.data.recorder import EpisodeRecorder, image_size
+        from afford_studio.demos.expert import run_expert
+        from afford_studio.sim.tasks import TaskEnv
+
+        entries = spec_entries(spec)
+        entry, noise_seed = attempt_plan(spec, entries, attempt)
+        t0 = time.perf_counter()
+        env = TaskEnv(spec.task, entry, spec.level, seed=noise_seed, sim_config=spec.sim_config(),
+                      n_points=spec.n_points, scenes=self.scenes if spec.fast else None)
+        try:
+            env.reset(seed=noise_seed, with_points=not spec.fast)
+            first = env.capture()
+            hw = None if spec.image_height is None else image_size(spec.image_height, (spec.height, spec.width))
+            rec = EpisodeRecorder(env if hw else None, hw)
+            res = run_expert(env, reset=False, on_step=rec.on_step)
+            info = {**env.meta(), "noise_seed": int(noise_seed), "attempt": int(attempt), "opening": float(res.opening),
+                    "success_step": int(res.success_step), "seconds": time.perf_counter() - t0,
+                    "pitch_deg": float(res.plan.pitch) if res.plan else None}
+            if not res.success:
+                info["error"] = res.error or f"task test failed (opening {res.opening:.3f}, grasped {res.grasped})"
+                return "fail", info
+            return "ok", rec.finish(env, res, first, info)
+        finally:
+            env.close()
+
+    def close(self) -> None:
+        self.scenes.close()
+
+
+_WORKER: DemoWorker | None = None  # this process's worker (made on first use, closed at exit)
+
+
+def _process_worker() -> DemoWorker:
+    global _WORKER
+    if _WORKER is None:
+        import atexit
+
+        _WORKER = DemoWorker()
+        atexit.register(_close_process_worker)
+    return _WORKER
+
+
+def _close_process_worker() -> None:
+    global _WORKER
+    w, _WORKER = _WORKER, None
+    if w is not None:
+        w.close()
+
+
 def _episode(spec: CollectSpec, attempt: int):
-    """Run one attempt in this process; returns ("ok", Episode) or ("fail", info)."""
-    from afford_studio.data.recorder import EpisodeRecorder
-    from afford_studio.demos.expert import run_expert
-    from afford_studio.sim.scene import CameraConfig, SimConfig
-    from afford_studio.sim.tasks import TaskEnv
-
-    entries = spec_entries(spec)
-    entry, noise_seed = attempt_plan(spec, entries, attempt)
-    key = (spec, entry)
-    env = _WORKER_ENVS.get(key)
-    if env is None:
-        cfg = SimConfig(render="on", camera=CameraConfig(width=spec.width, height=spec.height))
-        env = TaskEnv(spec.task, entry, spec.level, seed=noise_seed, sim_config=cfg, n_points=spec.n_points)
-        _WORKER_ENVS[key] = env
-    t0 = time.perf_counter()
-    env.reset(seed=noise_seed)
-    first = env.capture()
-    from afford_studio.data.recorder import image_size
-
-    hw = None if spec.image_height is None else image_size(spec.image_height, (spec.height, spec.width))
-    rec = EpisodeRecorder(env if hw else None, hw)
-    res = run_expert(env, reset=False, on_step=rec.on_step)
-    info = {**env.meta(), "noise_seed": int(noise_seed), "attempt": int(attempt), "opening": float(res.opening),
-            "success_step": int(res.success_step), "seconds": time.perf_counter() - t0,
-            "pitch_deg": float(res.plan.pitch) if res.plan else None}
-    if not res.success:
-        info["error"] = res.error or f"task test failed (opening {res.opening:.3f}, grasped {res.grasped})"
-        return "fail", info
-    return "ok", rec.finish(env, res, first, info)
+    """Run one attempt in this process's ``DemoWorker``; returns ("ok", Episode) or ("fail", info)."""
+    return _process_worker().run(spec, attempt)
 
 
 def _worker(args):
@@ -96,16 +178,36 @@ def _worker(args):
         return attempt, "fail", {"attempt": attempt, "error": f"{type(exc).__name__}: {exc}"}
 
 
+def check_store_attrs(out, writer, spec: CollectSpec) -> dict:
+    """The attrs this collection writes; raises ValueError naming the store when it already holds clouds
+    made another way (another observation camera or control rate), before anything is written."""
+    want = spec.store_attrs()
+    if writer.n_episodes == 0:
+        return want
+    have = {k: writer.root.attrs.get(k) for k in STORE_ATTRS}
+    if have["obs_resolution"] is None:
+        legacy = store_obs_resolution(out)
+        have["obs_resolution"] = list(legacy) if legacy else None
+    for k in ("obs_resolution", "control_hz"):
+        if have.get(k) is not None and list(np.atleast_1d(have[k])) != list(np.atleast_1d(want[k])):
+            raise ValueError(f"{out}: its {writer.n_episodes} episodes have {k} {have[k]}, this collection would "
+                             f"add {want[k]}; one store holds clouds of one camera and rate (use another --out, "
+                             f"or --obs-width/--obs-height {have['obs_resolution']})")
+    return want
+
+
 def collect_demos(task: str, split: str, episodes: int, level: str, out: str, seed: int = 0, workers: int = 1,
                   n_points: int = 1024, width: int = 640, height: int = 480, max_attempts: int | None = None,
                   progress: bool = True, stop_after: int | None = None, category: str | None = None,
-                  instance: int | None = None, store_images: bool = False, image_height: int = 84) -> dict:
+                  instance: int | None = None, obs_width: int = 320, obs_height: int = 240, fast: bool = True,
+                  store_images: bool = False, image_height: int = 84) -> dict:
     """Collect until ``out`` holds ``episodes`` successful demos of this collection (or attempts run out).
 
     Returns a summary: stored, new, attempts, failures, success_rate, seconds. ``stop_after`` ends the
     call after that many new attempts finish (for tests of resuming). ``category``/``instance`` restrict the
-    collection to one object (the paper's object-specific training). ``store_images``: also store per-step
-    ``img`` / ``depth`` frames ``image_height`` rows high (a new store only)."""
+    collection to one object (the paper's object-specific training). ``obs_width``/``obs_height``: the
+    observation camera; ``fast=False`` runs the reference path (for the benchmark). ``store_images``: also
+    store per-step ``img`` / ``depth`` frames ``image_height`` rows high (a new store only)."""
     from tqdm import tqdm
 
     from afford_studio.assets.splits import normalize_split, normalize_task
@@ -118,19 +220,21 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
     if level not in LEVELS:
         raise ValueError(f"unknown level {level!r}")
     from afford_studio.data.recorder import image_size
-    from afford_studio.sim.scene import SimConfig
 
     spec = CollectSpec(task, split, level, int(seed), int(n_points), int(width), int(height), category,
-                       None if instance is None else int(instance), int(image_height) if store_images else None)
+                       None if instance is None else int(instance), int(obs_width), int(obs_height), bool(fast),
+                       int(image_height) if store_images else None)
     spec_entries(spec)  # builds (and caches) the objects before workers start; unknown objects fail here
-    sim = SimConfig()
+    attrs = spec.store_attrs()
+    # fps / camera_resolution are the names Diffusion Policy / LeRobot tools read: the control rate and the
+    # camera that made the clouds (the same values as control_hz / obs_resolution of store_attrs).
     writer = ReplayWriter(out, n_points=n_points,
                           image_hw=image_size(image_height, (height, width)) if store_images else None,
-                          settings={"fps": 1.0 / (sim.timestep * sim.control_substeps),
-                                    "camera_resolution": [int(width), int(height)]})
+                          settings={"fps": attrs["control_hz"], "camera_resolution": attrs["obs_resolution"]})
     if writer.image_hw is not None and not store_images:
         raise ValueError(f"{out} stores per-step images {writer.image_hw}: resume it with --store-images "
                          f"--image-height {writer.image_hw[0]}")
+    store_attrs = check_store_attrs(out, writer, spec)
     key = {"task": task, "split": split, "level": level, "collect_seed": int(seed)}
     if category is not None or instance is not None:
         key["object"] = f"{category or '*'}-{'*' if instance is None else int(instance)}"
@@ -148,6 +252,9 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
         finished += 1
         if status == "ok":
             payload.info.update(key)
+            payload.info.update(store_attrs)
+            if writer.n_episodes == 0 or writer.root.attrs.get("obs_resolution") is None:
+                writer.root.attrs.update(store_attrs)
             writer.append(payload)
             have += 1
             new += 1
@@ -196,7 +303,7 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
 def collect(task: str, split: str = "train", episodes: int = 10, level: str = "easy", out: str = "runs/demos.zarr",
             seed: int = 0, workers: int = 1, n_points: int = 1024, width: int = 640, height: int = 480,
             max_attempts: int | None = None, category: str | None = None, instance: int | None = None,
-            store_images: bool = False, image_height: int = 84) -> None:
+            obs_width: int = 320, obs_height: int = 240, store_images: bool = False, image_height: int = 84) -> None:
     """Collect scripted-expert demos (point clouds, states, actions, affordances) into a zarr store.
 
     Resumes an interrupted run on the same --out without duplicating episodes; failed demos are
@@ -211,16 +318,19 @@ def collect(task: str, split: str = "train", episodes: int = 10, level: str = "e
         seed: collection seed; attempt i uses noise seed seed*1000003+i.
         workers: worker processes (multiprocessing spawn context).
         n_points: points per cloud after farthest point sampling.
-        width: camera image width (pixels).
-        height: camera image height (pixels).
+        width: capture camera (first frame, scene stored per episode) width (pixels).
+        height: capture camera height (pixels).
         max_attempts: give up after this many attempts (default max(3*episodes, episodes+10)).
         category: only this object category (object-specific training; with --instance).
         instance: only this instance seed of the category.
+        obs_width: observation camera (point clouds) width (pixels).
+        obs_height: observation camera height (pixels).
         store_images: also store per-step RGB (img, T x h x w x 3 uint8) and depth frames (a new store only).
         image_height: rows of the stored frames (width follows the camera's aspect; 84 -> 84 x 112).
     """
     s = collect_demos(task, split, episodes, level, out, seed, workers, n_points, width, height, max_attempts,
-                      category=category, instance=instance, store_images=store_images, image_height=image_height)
+                      category=category, instance=instance, obs_width=obs_width, obs_height=obs_height,
+                      store_images=store_images, image_height=image_height)
     print(f"{s['out']}: {s['collection_episodes']} demos of this collection ({s['stored']} in the store); "
           f"this run: {s['new']} new, {s['failures']} failed, success rate {s['success_rate']:.1%}, {s['seconds']:.0f} s")
     if s["new"] == 0 and s["collection_episodes"] < episodes:  # asked for demos, recorded none: a failed run
