@@ -1,7 +1,7 @@
 """Collect scripted-expert demonstrations into a zarr replay store, resumably, with worker processes.
 
 Attempt ``i`` of a collection is fully determined by ``(task, split, level, seed, i)``: it uses object
-``entries[i % len(entries)]`` and noise seed ``seed * 1_000_003 + i``. Finished attempts are appended
+``entries[i % len(entries)]`` and noise seed ``afford_studio.seeds.demo_noise_seed(seed, i)``. Finished attempts are appended
 (successes) or recorded as failed, each atomically, by the main process only; a new call on the same
 ``--out`` skips every attempt already stored, so an interrupted run resumes without duplicates and a
 crash loses at most the episodes in flight.
@@ -29,6 +29,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+
+from afford_studio.seeds import demo_noise_seed
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +104,7 @@ def spec_entries(spec: CollectSpec):
 
 
 def attempt_plan(spec: CollectSpec, entries, attempt: int):
-    return entries[attempt % len(entries)], spec.seed * 1_000_003 + attempt
+    return entries[attempt % len(entries)], demo_noise_seed(spec.seed, attempt)
 
 
 class DemoWorker:

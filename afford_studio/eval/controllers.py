@@ -25,6 +25,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from afford_studio.eval.episode import PolicySource
+from afford_studio.robot.state import ACTION_DIM
 
 
 @dataclass
@@ -145,11 +146,11 @@ class PlanController:
         self.n_action = int(n_action)
         self.label = label
         self.uses_affordance = uses_affordance
-        self.plan = np.zeros((0, 9))
+        self.plan = np.zeros((0, ACTION_DIM))
         self.t = 0
 
     def reset(self, env, affordance, seed: int) -> None:
-        self.plan = np.asarray(self.plan_fn(env, affordance), dtype=np.float64).reshape(-1, 9)
+        self.plan = np.asarray(self.plan_fn(env, affordance), dtype=np.float64).reshape(-1, ACTION_DIM)
         if len(self.plan) == 0:
             raise RuntimeError(f"{self.label}: empty plan")
         self.t = 0

@@ -42,6 +42,7 @@ from typing import Any, Callable
 import numpy as np
 
 from afford_studio.eval.episode import ChunkRecord, EpisodeResult, EpisodeSpec, PolicySource, RunOptions
+from afford_studio.robot.state import ACTION_DIM
 
 # Control runs at 25 Hz (SimConfig: 10 substeps of 4 ms). Default limits leave ~1.6x the expert's length.
 DEFAULT_MAX_STEPS = {"OpenDoor": 300, "PullDrawer": 250}
@@ -65,15 +66,10 @@ class StepUpdate:
 
 # ---------------------------------------------------------------------------------------------- helpers
 def find_entry(spec: EpisodeSpec):
-    """The catalog entry of the spec's object (its split's entry when listed, else a custom one)."""
-    from afford_studio.assets.splits import CatalogEntry, normalize_task, target_part, task_splits
+    """The catalog entry of the spec's object (``afford_studio.assets.splits.find_entry``)."""
+    from afford_studio.assets.splits import find_entry as _find
 
-    task = normalize_task(spec.task)
-    for e in task_splits(task):
-        if e.category == spec.category and int(e.seed) == int(spec.instance) and (spec.part is None or e.part == spec.part):
-            return e
-    part = spec.part or target_part(task, spec.category, int(spec.instance))
-    return CatalogEntry(task=task, category=spec.category, seed=int(spec.instance), split=spec.split or "custom", part=part)
+    return _find(spec.task, spec.category, int(spec.instance), spec.part, split=spec.split or "custom")
 
 
 def set_object_xy(env, xy) -> None:
@@ -306,12 +302,12 @@ class TraceRecorder:
         """Record one controller call (its TCP paths, guidance, distance to the contact); returns the
         actions (n, 9) to execute."""
         res, panda = self.result, self.panda
-        acts = np.asarray(chunk.actions, float).reshape(-1, 9)
+        acts = np.asarray(chunk.actions, float).reshape(-1, ACTION_DIM)
         if len(acts) == 0:
             raise RuntimeError(f"{res.policy} returned an empty chunk")
         tcp_chunk = np.stack([panda.fk_pos(a) for a in acts])
         tcp_full = None if chunk.action_full is None else np.stack(
-            [panda.fk_pos(a) for a in np.asarray(chunk.action_full).reshape(-1, 9)])
+            [panda.fk_pos(a) for a in np.asarray(chunk.action_full).reshape(-1, ACTION_DIM)])
         dmin = None
         if affordance is not None:
             ref = tcp_full if tcp_full is not None else tcp_chunk

@@ -33,12 +33,10 @@ def categories_for_task(task: str) -> list[str]:
 
 
 def default_task_for(category: str) -> str:
-    """The task of a category's first part kind (a drawer -> PullDrawer, a door -> OpenDoor)."""
-    from afford_studio.assets.catalog import CATEGORIES
+    """The task of a category's first part kind (``afford_studio.assets.splits.default_task``)."""
+    from afford_studio.assets.splits import default_task
 
-    if category not in CATEGORIES:
-        raise ValueError(f"unknown category {category!r}; choose one of {sorted(CATEGORIES)}")
-    return "PullDrawer" if CATEGORIES[category].kinds[0] == "drawer" else "OpenDoor"
+    return default_task(category)
 
 
 def capture_scene(task: str | None, category: str, seed: int, out: Path, level: str = "easy",

@@ -42,6 +42,8 @@ from afford_studio.assets.catalog import AssetInstance, PartAnnotation, get_asse
 from afford_studio.assets.splits import TASK_KIND, CatalogEntry, normalize_task, target_part
 from afford_studio.perception.rgbd import RGBDScene
 from afford_studio.robot.panda import ARM_DOF, NQ, READY_Q, Panda
+from afford_studio.robot.state import ACTION_DIM, STATE_DIM, quat_wxyz, state_from_tcp  # noqa: F401 (re-exported)
+from afford_studio.seeds import INITIAL_STATE_SALT, OBSERVATION_SALT
 from afford_studio.sim.scene import SimConfig, SimScene
 
 if TYPE_CHECKING:
@@ -61,9 +63,7 @@ def handle_x(part: PartAnnotation) -> float:
     return HANDLE_X[part.kind]
 OBJECT_NAME = "object"
 FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
-STATE_DIM = 16
 GRASP_MEMORY = 5  # control steps a finger contact counts toward "grasped" (PhysX contacts flicker)
-ACTION_DIM = NQ
 
 
 @dataclass(frozen=True)
@@ -130,14 +130,6 @@ def crop_and_sample(points: np.ndarray, n: int, rng: np.random.Generator | None 
     if len(pts) == 0:
         return np.zeros((n, 3), dtype=np.float32)
     return pts[farthest_point_sample(pts, n, rng)].astype(np.float32)
-
-
-def quat_wxyz(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    q = np.array([w, x, y, z])
-    return q if q[0] >= 0 else -q
 
 
 def yaw_matrix(yaw: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -296,8 +288,8 @@ class TaskEnv:
             self._build_scene()
         s = self.seed + self._episode if seed is None else int(seed)
         self._episode += 1
-        rng = np.random.default_rng([s, 7919])
-        self.rng = np.random.default_rng([s, 104729])
+        rng = np.random.default_rng([s, INITIAL_STATE_SALT])
+        self.rng = np.random.default_rng([s, OBSERVATION_SALT])
         nz = self.noise
         # object
         T0 = nominal_object_pose(self.asset, self.part_ann)
@@ -331,7 +323,7 @@ class TaskEnv:
     def observe(self, with_points: bool = True) -> Observation:
         q = self.sim.qpos
         tcp = self.panda.fk(q)
-        state = np.concatenate([q, tcp[:3, 3], quat_wxyz(tcp[:3, :3])]).astype(np.float32)
+        state = state_from_tcp(q, tcp)
         if with_points and self.sim.render_enabled:
             pc = crop_and_sample(self.world_points(), self.n_points, self.rng)
         else:
@@ -472,17 +464,10 @@ def render_task_scene(task: str, category: str, seed: int, level: str = "easy", 
                       part: str | None = None, sim_config: SimConfig | None = None) -> TaskScene:
     """Build ``(category, seed)`` for ``task`` with ``level`` noise drawn from ``noise_seed``, render one
     RGB-D frame (robot at its initial pose) and return it with the ground-truth contact and trajectory."""
-    from afford_studio.assets.splits import task_splits
+    from afford_studio.assets.splits import find_entry
 
     task = normalize_task(task)
-    entry = None
-    for e in task_splits(task):
-        if e.category == category and e.seed == int(seed) and (part is None or e.part == part):
-            entry = e
-            break
-    if entry is None:
-        entry = CatalogEntry(task=task, category=category, seed=int(seed), split="custom",
-                             part=part or target_part(task, category, int(seed)))
+    entry = find_entry(task, category, int(seed), part)
     env = TaskEnv(task, entry, level=level, seed=noise_seed, sim_config=sim_config)
     env.reset(seed=noise_seed)
     sc = env.capture()
@@ -499,11 +484,10 @@ def build_demo_scene(category: str, seed: int, part: str | None = None, task: st
     Returns ``(sim, env)``: ``sim`` is the ``SimScene`` (object added as ``"object"``, camera on), ``env``
     the ``TaskEnv`` that placed it (``env.asset``, ``env.part_ann``, ``env.gt_contact()``, ...). ``task``
     defaults to the task of the category's first part kind; ``level="none"`` places it without noise."""
-    from afford_studio.assets.catalog import CATEGORIES
+    from afford_studio.assets.splits import default_task
 
     if task is None:
-        kind = get_asset(category, seed).part(part).kind if part else CATEGORIES[category].kinds[0]
-        task = "OpenDoor" if kind == "door" else "PullDrawer"
+        task = default_task(category, seed, part)
     entry = CatalogEntry(task=normalize_task(task), category=category, seed=int(seed), split="custom",
                          part=part or target_part(task, category, int(seed)))
     env = TaskEnv(task, entry, level=level, seed=noise_seed, sim_config=sim_config)
