@@ -29,8 +29,8 @@ class SampleTrace:
     tcp: torch.Tensor  # (S+1, B, T, 3) TCP path of every intermediate sample
     tcp_x0: torch.Tensor  # (S, B, T, 3) TCP path of every a0_hat estimate
     dist: torch.Tensor  # (S, B, T) ||TCP(a0_hat) - c|| (NaN without a contact point)
-    active: torch.Tensor  # (S, B, T) bool, steps inside the gate (theta, horizon range) at a0_hat; all False
-    #                        when guidance is None
+    active: torch.Tensor  # (S, B, T) bool, rows guidance acted on: inside the gate (theta, horizon range) at
+    #                        a0_hat on a guided iteration; all False when guidance is None or disabled
     guided: torch.Tensor  # (S,) bool, iterations on which guidance was allowed to act (see ``active``)
     loss: torch.Tensor  # (S, B) L_g at a0_hat
     grad_norm: torch.Tensor  # (S, B) ||grad L_g|| per batch item (0 where inactive)
@@ -230,7 +230,10 @@ class AffordancePolicy(nn.Module):
                 tr["guided"].append(guide_now)
                 nan = torch.full((B, cfg.horizon), float("nan"))
                 tr["dist"].append(gate.dist.cpu() if gate is not None else nan)
-                tr["active"].append(gate.active.cpu() if gate is not None else torch.zeros(B, cfg.horizon, dtype=torch.bool))
+                # "active" means guidance acted on that row: only on guided iterations. The unguided (enabled=False)
+                # sampler still records distances, but its gate never acts, so it reports no active step.
+                acted = gate is not None and guide_now
+                tr["active"].append(gate.active.cpu() if acted else torch.zeros(B, cfg.horizon, dtype=torch.bool))
                 tr["loss"].append(gate.loss.detach().cpu() if gate is not None else torch.zeros(B))
                 tr["grad_norm"].append(grad.flatten(1).norm(dim=1).cpu() if grad is not None else torch.zeros(B))
 
