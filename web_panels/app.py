@@ -1,6 +1,12 @@
 """afford-studio web app: composes the panels; one independent set of panels and state per browser tab.
 
-Run: ``afford-studio serve`` (binds 127.0.0.1:8080 unless --host/--port say otherwise).
+Run: ``afford-studio serve --workspace W`` (binds 127.0.0.1:8080 unless --host/--port say otherwise); sessions
+live in ``W/sessions`` (drafts in ``W/sessions/.autosave``).
+
+Keyboard: viser 1.1.1 has no Python API for key events, so a small script in an HTML element of the GUI
+listens for keys and presses the matching GUI buttons (r retrieve, s samples, p run rollout, Ctrl+S save,
+Ctrl+Z / Ctrl+Y undo / redo, v reset view, ? help); it also keeps arrow keys on a focused slider or text
+field from reaching the 3D camera controls.
 """
 
 from __future__ import annotations
@@ -8,14 +14,44 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import uuid
 from pathlib import Path
 
 import viser
 
 from web_panels.context import Resources, StudioConfig, TabContext
 from web_panels.scene_panel import ScenePanel
+from web_panels.sessions import SessionStore
+from web_panels.view import SceneView
 
 log = logging.getLogger("afford_studio.studio")
+
+SHORTCUTS = (
+    ("r", "Retrieve + transfer"),
+    ("s", "Draw samples"),
+    ("p", "Run rollout"),
+    ("Ctrl+S", "Save session"),
+    ("Ctrl+Z", "Undo correction"),
+    ("Ctrl+Y", "Redo correction"),
+    ("v", "Reset view"),
+    ("?", "Keyboard shortcuts"),
+)
+
+# Runs in the page: viser renders this HTML with innerHTML, where an <img onerror> handler executes once.
+_KEYS_JS = r"""
+if(!window.__affordKeys){window.__affordKeys=1;
+const map={"r":"Retrieve + transfer","s":"Draw samples","p":"Run rollout","v":"Reset view","?":"Keyboard shortcuts"};
+const ctl={"s":"Save session","z":"Undo correction","y":"Redo correction"};
+const press=(label)=>{const b=[...document.querySelectorAll('button')].find(x=>x.textContent.trim()===label);
+ if(b&&!b.disabled){b.click();return true}return false};
+window.addEventListener('keydown',(e)=>{const t=e.target;const tag=(t&&t.tagName||'').toLowerCase();
+ const typing=tag==='input'||tag==='textarea'||(t&&t.isContentEditable);
+ const slider=t&&t.getAttribute&&t.getAttribute('role')==='slider';
+ if((typing||slider)&&e.key.startsWith('Arrow')){e.stopImmediatePropagation();return}
+ if((e.ctrlKey||e.metaKey)&&ctl[e.key.toLowerCase()]){if(press(ctl[e.key.toLowerCase()])){e.preventDefault();e.stopImmediatePropagation()}return}
+ if(typing||e.ctrlKey||e.metaKey||e.altKey)return;
+ const l=map[e.key];if(l&&press(l)){e.preventDefault();e.stopImmediatePropagation()}},true);}
+"""
 
 
 class Studio:
@@ -26,6 +62,8 @@ class Studio:
         for d in (self.config.scenes_dir, self.config.sessions_dir, self.config.memory_dir):
             d.mkdir(parents=True, exist_ok=True)
         self.resources = Resources(self.config)
+        self.sessions = SessionStore(self.config.sessions_dir)  # removes orphan temp files of killed saves
+        self.instance = uuid.uuid4().hex[:8]  # tab ids of this server run: <instance>-<client id>
         self.default_scene = default_scene
         self.tabs: dict[int, TabContext] = {}
         self.panels: dict[int, dict[str, object]] = {}
@@ -36,12 +74,20 @@ class Studio:
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
 
+    def live_tab_ids(self) -> set[str]:
+        return {c.tab_id for c in list(self.tabs.values())}
+
     def _on_connect(self, client: viser.ClientHandle) -> None:
         ev = self._ready.setdefault(client.client_id, threading.Event())
-        ctx = TabContext(client, self.resources)
+        ctx = TabContext(client, self.resources, tab_id=f"{self.instance}-{client.client_id}")
+        ctx.sessions = self.sessions
+        ctx.live_tabs = self.live_tab_ids
+        ctx.view = SceneView(ctx)
         self.tabs[client.client_id] = ctx
         client.gui.configure_theme(control_width="large", dark_mode=False)
         client.gui.add_markdown("### afford-studio\nAffordDP: transferable affordances + guided diffusion")
+        ctx.status_md = client.gui.add_markdown("<small>ready · press ? for keyboard shortcuts</small>")
+        self._keyboard(client)
         tabs = client.gui.add_tab_group()
         panels: dict[str, object] = {}
         with tabs.add_tab("Scene", icon="photo"):
@@ -59,6 +105,21 @@ class Studio:
             panels["scene"].load(str(self.default_scene))
         ev.set()
 
+    def _keyboard(self, client: viser.ClientHandle) -> None:
+        import html as _html
+
+        help_button = client.gui.add_button("Keyboard shortcuts", icon="keyboard")
+
+        @help_button.on_click
+        def _(_):
+            with client.gui.add_modal("Keyboard shortcuts") as modal:
+                client.gui.add_markdown("| key | action |\n|---|---|\n" + "\n".join(f"| {k} | {a} |" for k, a in SHORTCUTS)
+                                        + "\n\nArrow keys on a focused slider move the slider, not the camera.")
+                client.gui.add_button("Close").on_click(lambda _: modal.close())
+
+        js = _html.escape(_KEYS_JS.replace("\n", " "), quote=True)
+        client.gui.add_html(f'<img src="data:," style="display:none" onerror="{js}">')
+
     def _optional_panels(self):
         """Panels beyond the scene panel, in tab order: (key, title, icon, factory(ctx, panels))."""
         from web_panels import registry
@@ -67,9 +128,12 @@ class Studio:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         ctx = self.tabs.pop(client.client_id, None)
-        self.panels.pop(client.client_id, None)
+        panels = self.panels.pop(client.client_id, None)
         self._ready.pop(client.client_id, None)
         if ctx is not None:
+            sp = (panels or {}).get("session")
+            if sp is not None:
+                sp.autosave_now()  # the draft is what a reload offers back
             ctx.emit("closing")
 
     def wait_for_tab(self, client_id: int, timeout: float = 30.0) -> TabContext:

@@ -1,52 +1,62 @@
-"""Contact panel: click the point cloud (ray -> nearest point) or give an image pixel to set or correct the
-contact point, drag it with transform controls; shows source and target contacts and their correspondence."""
+"""Contact panel: set or correct the contact by a click on the camera image (drawn as a plane in the 3D view),
+a click on the cloud (ray -> nearest point), the drag gizmo, or a typed pixel; undo / redo of corrections;
+export of the corrected affordance (contact + trajectory) as JSON without going through the memory."""
 
 from __future__ import annotations
 
+import json
+import time
+
 import numpy as np
 
+from afford_studio.io import atomic_write_json
 from afford_studio.perception.pointcloud import ray_pick
 from web_panels import resources
 from web_panels.context import TabContext
-from web_panels.draw import SOURCE_COLOR, TARGET_COLOR
-from web_panels.memory_panel import PREVIEW_OFFSET
 
 
 class ContactPanel:
     def __init__(self, ctx: TabContext, panels: dict):
         self.ctx = ctx
+        self.panels = panels
         gui = ctx.client.gui
-        self.click_mode = gui.add_checkbox("Click the cloud sets the contact", True)
-        self.u = gui.add_number("Pixel u", 320, min=0, step=1)
-        self.v = gui.add_number("Pixel v", 240, min=0, step=1)
-        self.pixel_button = gui.add_button("Set contact from pixel", icon="crosshair")
-        self.reset_button = gui.add_button("Back to the transferred contact", icon="arrow-back-up")
+        self.click_mode = gui.add_checkbox("Click the cloud sets the contact", True,
+                                           hint="clicks on the camera image always set it")
+        with gui.add_folder("Pixel", expand_by_default=False):
+            self.u = gui.add_number("Pixel u", 320, min=0, step=1)
+            self.v = gui.add_number("Pixel v", 240, min=0, step=1)
+            self.pixel_button = gui.add_button("Set contact from pixel", icon="crosshair")
+        self.undo_button = gui.add_button("Undo correction", icon="arrow-back-up", disabled=True)
+        self.redo_button = gui.add_button("Redo correction", icon="arrow-forward-up", disabled=True)
+        self.export_button = gui.add_button("Export affordance JSON", icon="download", disabled=True)
         self.info = gui.add_markdown("*no contact yet*")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
-        self.gizmo = None
-        self._auto_result = None  # the un-corrected transfer, for reset
         self.last_click = None  # (ray origin, direction) of the last click on the 3D view
+        self.last_export = None
         self._cloud = None  # (scene, its world points) for ray picking
         self.pixel_button.on_click(lambda _: self.set_pixel(int(self.u.value), int(self.v.value)))
-        self.reset_button.on_click(lambda _: self.reset())
+        self.undo_button.on_click(lambda _: self.undo())
+        self.redo_button.on_click(lambda _: self.redo())
+        self.export_button.on_click(lambda _: self.export())
         ctx.client.scene.on_click()(self._on_click)
-        ctx.on("transfer_changed", self.draw)
-        ctx.on("scene_changed", self._clear)
-
-    def _clear(self) -> None:
-        self._auto_result = None
-        self.ctx.client.scene.remove_by_name("/contact")
-        if self.gizmo is not None:
-            self.gizmo.remove()
-            self.gizmo = None
-        self.info.content = "*no contact yet*"
+        ctx.view.on_image_click = self._on_image_click
+        ctx.view.on_gizmo = lambda p: self.set_contact(p, how="gizmo")
+        ctx.on("transfer_changed", self._update_info)
+        ctx.on("scene_changed", self._update_info)
 
     # ------------------------------------------------------------------ input
     def _on_click(self, event) -> None:
         self.last_click = (event.ray_origin, event.ray_direction)
-        if not self.click_mode.value or self.ctx.state.scene is None or event.ray_origin is None:
+        st = self.ctx.state
+        if not self.click_mode.value or st.scene is None or event.ray_origin is None:
             return
+        if self.ctx.view.image_pixel(event.ray_origin, event.ray_direction) is not None:
+            return  # the image plane's own click handler sets the contact from the pixel
         self.pick(event.ray_origin, event.ray_direction)
+
+    def _on_image_click(self, u: int, v: int) -> None:
+        self.last_click = ("image", (u, v))
+        self.set_pixel(u, v, how="image click")
 
     def pick(self, origin, direction):
         """Ray from the browser camera -> nearest scene point -> corrected contact."""
@@ -58,9 +68,9 @@ class ContactPanel:
         if i is None:
             self.ctx.notify("No point under the cursor", "click on the object's points", color="yellow")
             return None
-        return self.set_contact(pts[i])
+        return self.set_contact(pts[i], how="cloud click")
 
-    def set_pixel(self, u: int, v: int):
+    def set_pixel(self, u: int, v: int, how: str = "pixel"):
         st = self.ctx.state
         if st.scene is None:
             self.ctx.error("No scene", "load a scene first")
@@ -68,59 +78,114 @@ class ContactPanel:
         if not (0 <= u < st.scene.width and 0 <= v < st.scene.height):
             self.ctx.error("Pixel outside the image", f"({u}, {v}) is outside {st.scene.width}x{st.scene.height}")
             return None
-        return self._override(dict(pixel=(u, v)))
+        if st.scene.depth[v, u] <= 0:
+            self.ctx.error("No depth at that pixel", f"pixel ({u}, {v}) has no valid depth; click on the object")
+            return None
+        return self._override(dict(pixel=(u, v)), how)
 
-    def set_contact(self, p):
-        return self._override(dict(contact=np.asarray(p, dtype=np.float64)))
+    def set_contact(self, p, how: str = "contact"):
+        return self._override(dict(contact=np.asarray(p, dtype=np.float64)), how)
 
-    def reset(self):
-        if self._auto_result is not None:
-            self.ctx.state.transfer = self._auto_result
-            self.ctx.state.session.contact_override = None
-            self.ctx.emit("transfer_changed")
-
-    def _override(self, kw: dict):
+    def _override(self, kw: dict, how: str):
         st = self.ctx.state
-        prev = st.transfer
+        if st.session.task is None:
+            self.ctx.error("No task", "choose the scene's task on the Scene tab first")
+            return None
+        prev, task, scene = st.transfer, st.session.task, st.scene
 
         def job(report):
             pipe = resources.pipeline(self.ctx.resources)
-            base = prev if prev is not None else pipe.transfer(st.scene, st.session.task)
+            base = prev if prev is not None else pipe.transfer(scene, task)
             return base, pipe.override(base, **kw)
 
         def done(out):
             base, res = out
-            if self._auto_result is None or not base.overridden:
-                self._auto_result = base
             with self.ctx.lock:
-                st.transfer = res
-                st.session.contact_override = res.c3d.tolist()
-                st.session.last_transfer = res.summary()
-                st.dirty = True
-            self.ctx.emit("transfer_changed")
+                if not st.history:
+                    st.history, st.hist_i = [base], 0
+                del st.history[st.hist_i + 1:]
+                st.history.append(res)
+                st.hist_i = len(st.history) - 1
+                rec = {k: (list(map(float, v)) if k != "source" else v) for k, v in kw.items()}
+                st.session.corrections = st.session.corrections[: st.hist_i - 1] + [dict(rec, how=how)]
+            self.apply(res)
 
         return self.ctx.run_job("Correct contact", job, on_done=done, progress=self.progress)
 
-    # ------------------------------------------------------------------ drawing
-    def draw(self) -> None:
-        res = self.ctx.state.transfer
-        if res is None:
-            return
-        s = self.ctx.client.scene
-        s.add_icosphere("/contact/target", radius=0.012, color=TARGET_COLOR, position=res.c3d)
-        src_c = res.source.contact + PREVIEW_OFFSET
-        s.add_icosphere("/contact/source", radius=0.012, color=SOURCE_COLOR, position=src_c)
-        s.add_line_segments("/contact/correspondence", np.array([[src_c, res.c3d]], dtype=np.float32),
-                            colors=(120, 120, 120), thickness=0.003)
-        if self.gizmo is None:
-            self.gizmo = s.add_transform_controls("/contact/gizmo", scale=0.12, disable_rotations=True, position=res.c3d)
+    # ------------------------------------------------------------------ history
+    def apply(self, res) -> None:
+        """Make ``res`` the tab's transfer (from history) and redraw what depends on it."""
+        with self.ctx.lock:
+            st = self.ctx.state
+            st.transfer = res
+            st.session.contact_override = res.c3d.tolist() if res.overridden else None
+            st.session.source_entry = res.source.id
+            st.session.last_transfer = res.summary()
+            st.dirty = True
+        self.ctx.changed("image", "source", "parts", "contact", "trajectory", "samples")
+        self.ctx.emit("transfer_changed")
 
-            @self.gizmo.on_update
-            def _(_):
-                if self.ctx.jobs.get("Correct contact") is None or self.ctx.jobs["Correct contact"].done():
-                    self.set_contact(np.asarray(self.gizmo.position))
-        else:
-            self.gizmo.position = tuple(res.c3d)
+    def undo(self):
+        st = self.ctx.state
+        if st.hist_i <= 0:
+            self.ctx.notify("Nothing to undo", color="yellow")
+            return None
+        t0 = time.perf_counter()
+        st.hist_i -= 1
+        self.apply(st.history[st.hist_i])
+        self.ctx.record("Undo", time.perf_counter() - t0)
+        return st.transfer
+
+    def redo(self):
+        st = self.ctx.state
+        if st.hist_i >= len(st.history) - 1:
+            self.ctx.notify("Nothing to redo", color="yellow")
+            return None
+        t0 = time.perf_counter()
+        st.hist_i += 1
+        self.apply(st.history[st.hist_i])
+        self.ctx.record("Redo", time.perf_counter() - t0)
+        return st.transfer
+
+    def affordance_json(self) -> dict:
+        st = self.ctx.state
+        res = st.transfer
+        return {"task": res.task, "scene": st.session.scene_path, "source_entry": res.source.id,
+                "contact": res.c3d.tolist(), "contact_pixel": np.asarray(res.c2d).tolist(),
+                "trajectory": np.asarray(res.tau).tolist(), "corrected": bool(res.overridden),
+                "corrections": st.session.corrections, "fitness": float(res.fitness), "exported_at": time.time()}
+
+    def export(self):
+        """Write ``<workspace>/exports/<session>-<time>.affordance.json`` and offer it as a download."""
+        st = self.ctx.state
+        if st.transfer is None:
+            self.ctx.error("Nothing to export", "run a transfer first")
+            return None
+        data = self.affordance_json()
+        name = f"{st.session.name}-{time.strftime('%Y%m%d-%H%M%S')}.affordance.json"
+        try:
+            path = atomic_write_json(self.ctx.config.exports_dir / name, data)
+        except OSError as exc:
+            self.ctx.error("Could not export", exc)
+            return None
+        try:
+            self.ctx.client.send_file_download(name, json.dumps(data, indent=1).encode())
+        except Exception:
+            pass
+        self.last_export = path
+        self.ctx.notify("Exported", f"{path.relative_to(self.ctx.config.workspace)}", color="green")
+        return path
+
+    def _update_info(self) -> None:
+        st = self.ctx.state
+        self.undo_button.disabled = st.hist_i <= 0
+        self.redo_button.disabled = st.hist_i >= len(st.history) - 1
+        self.export_button.disabled = st.transfer is None
+        res = st.transfer
+        if res is None:
+            self.info.content = "*no contact yet: retrieve (Memory tab), or click the camera image*"
+            return
         tag = "corrected" if res.overridden else "transferred"
-        self.info.content = (f"target contact ({tag}): `{np.round(res.c3d, 3).tolist()}` at pixel {res.c2d.tolist()}  \n"
-                             f"source {res.source.id}: `{np.round(res.source.contact, 3).tolist()}`")
+        n = len(st.history) - 1 if st.history else 0
+        self.info.content = (f"target contact ({tag}): `{np.round(res.c3d, 3).tolist()}` at pixel {np.asarray(res.c2d).tolist()}  \n"
+                             f"source {res.source.id} · correction {max(st.hist_i, 0)}/{n}")

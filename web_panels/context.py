@@ -27,10 +27,19 @@ class StudioConfig:
     host: str = "127.0.0.1"
     port: int = 8080
     workspace: Path = PROJECT_ROOT / "workspace"
-    sessions_dir: Path = PROJECT_ROOT / "sessions"
+    sessions_dir: Path | None = None  # default <workspace>/sessions: sessions belong to the workspace served
     extra_roots: tuple[Path, ...] = ()
     autosave_s: float = 15.0
     max_points: int = 60000  # point cloud points sent to the browser
+    live_fps: float = 4.0  # robot redraws per second during a rollout
+
+    def __post_init__(self):
+        self.workspace = Path(self.workspace)
+        self.sessions_dir = Path(self.sessions_dir) if self.sessions_dir is not None else self.workspace / "sessions"
+
+    @property
+    def exports_dir(self) -> Path:
+        return self.workspace / "exports"
 
     @property
     def scenes_dir(self) -> Path:
@@ -77,26 +86,39 @@ class Resources:
 
 @dataclass
 class TabState:
-    """Live state of one browser tab (not shared with other tabs)."""
+    """Live state of one browser tab (not shared with other tabs). Every scene layer is drawn from this
+    (``web_panels.view``); panels change it and call ``ctx.changed(...)``."""
 
     session: StudioSession = field(default_factory=StudioSession)
     scene: Any = None  # RGBDScene
     scene_path: Path | None = None
     retrieved: list[Any] = field(default_factory=list)  # retrieval hits
-    transfer: Any = None  # TransferResult
-    samples: dict[str, Any] = field(default_factory=dict)  # "guided"/"unguided" -> PredictResult
-    rollout: Any = None
+    transfer: Any = None  # TransferResult (the current one, = history[hist_i])
+    history: list[Any] = field(default_factory=list)  # TransferResults: auto transfer then each correction
+    hist_i: int = -1
+    samples: dict[str, Any] = field(default_factory=dict)  # "guided"/"unguided" -> PredictResult (this session only)
+    samples_view: dict[str, Any] | None = None  # what the samples layer draws (JSON-able; saved in the session)
+    rollout: Any = None  # EpisodeResult of the last rollout (this session only)
+    rollout_view: dict[str, Any] | None = None  # what the rollout layer draws (JSON-able; saved in the session)
+    live: dict[str, Any] | None = None  # a running rollout: opening so far, tcp so far
+    robot_q: Any = None  # (9,) joints the robot is drawn at
+    replay_k: int | None = None  # rollout replay step shown
+    preview_entry: str | None = None  # memory entry shown when there is no transfer
     dirty: bool = False
 
 
 class TabContext:
     """What a panel sees: its tab's viser client, state, an event bus and a background job runner."""
 
-    def __init__(self, client: viser.ClientHandle, resources: Resources):
+    def __init__(self, client: viser.ClientHandle, resources: Resources, tab_id: str | None = None):
         self.client = client
         self.resources = resources
         self.config = resources.config
+        self.tab_id = tab_id or f"tab-{client.client_id}"  # names this tab's autosave draft
         self.state = TabState()
+        self.view = None  # web_panels.view.SceneView, set by the app
+        self.status_md = None  # status line (server-side time of each action)
+        self.timings: dict[str, float] = {}  # action -> last server-side seconds (status line, bench)
         self.lock = threading.RLock()  # guards self.state
         self._subs: dict[str, list[Callable[..., None]]] = defaultdict(list)
         self.jobs: dict[str, Future] = {}
@@ -112,6 +134,20 @@ class TabContext:
                 fn(**kw)
             except Exception as exc:  # a broken panel must not take the tab down
                 self.error(f"{event} handler failed", exc)
+
+    def changed(self, *layers: str) -> None:
+        """State changed: redraw these layers (all when none is named) from the state."""
+        if self.view is not None:
+            self.view.redraw(*layers)
+
+    def record(self, action: str, seconds: float) -> None:
+        """Server-side time of an action, shown in the status line."""
+        self.timings[action] = seconds
+        if self.status_md is not None:
+            try:
+                self.status_md.content = f"<small>last: **{action}** {1000 * seconds:.0f} ms (server)</small>"
+            except Exception:
+                pass
 
     # ------------------------------------------------------------------ messages
     def notify(self, title: str, body: str = "", color: str | None = None, loading: bool = False):
@@ -169,15 +205,19 @@ class TabContext:
                         progress.visible = False
                     except Exception:
                         pass
-            if note is not None:
-                note.remove()
             if on_done is not None:
                 try:
                     on_done(out)
                 except Exception as exc:
+                    if note is not None:
+                        note.remove()
                     self.error(f"{name}: showing the result failed", exc)
                     raise
-            self.notify(f"{name} done", f"{time.perf_counter() - t0:.2f} s", color="green")
+            if note is not None:
+                note.remove()
+            dt = time.perf_counter() - t0
+            self.record(name, dt)
+            self.notify(f"{name} done", f"{dt:.2f} s", color="green")
             return out
 
         fut = self.resources.executor.submit(work)

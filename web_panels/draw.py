@@ -9,7 +9,9 @@ TARGET_COLOR = (220, 30, 60)
 TRAJ_COLOR = (255, 200, 0)
 GUIDED_COLOR = (40, 180, 90)
 UNGUIDED_COLOR = (90, 120, 255)
-ACTIVE_COLOR = (255, 40, 200)
+ACTIVE_COLOR = (255, 40, 200)  # magenta: guidance acted
+CONTACT_COLOR = (0, 215, 255)  # cyan: the target contact, used by no other layer
+ROLLOUT_COLOR = (30, 30, 30)
 
 
 def subsample(points: np.ndarray, colors: np.ndarray | None, n: int, seed: int = 0):

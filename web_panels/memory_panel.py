@@ -1,5 +1,7 @@
 """Memory panel: browse entries (task, category, thumbnail, object cloud, contact, trajectory), filter them,
-retrieve the top-k for the current scene with scores, and pick a different source by hand."""
+retrieve the top-k for the current scene (for the task chosen on the Scene tab) with scores, and pick a
+different source by hand. When the transfer result says it is ambiguous (``ambiguous`` + ``candidates``),
+the candidates are listed."""
 
 from __future__ import annotations
 
@@ -7,21 +9,19 @@ import numpy as np
 
 from web_panels import resources
 from web_panels.context import TabContext
-from web_panels.draw import SOURCE_COLOR, TRAJ_COLOR, polyline_segments, subsample
-
-PREVIEW_OFFSET = np.array([0.0, 1.3, 0.0])  # entries are drawn beside the current scene
 
 
 class MemoryPanel:
     def __init__(self, ctx: TabContext, panels: dict):
         self.ctx = ctx
+        self.panels = panels
         gui = ctx.client.gui
-        self.task = gui.add_dropdown("Task", options=("all", "OpenDoor", "PullDrawer"))
+        self.task = gui.add_dropdown("Browse task", options=("all", "OpenDoor", "PullDrawer"),
+                                     hint="filters this list only; retrieval uses the task chosen on the Scene tab")
         self.category = gui.add_dropdown("Category", options=("all",))
         self.entry = gui.add_dropdown("Entry", options=("(none)",))
         self.thumb = gui.add_image(np.full((60, 80, 3), 230, np.uint8), label="entry crop")
         self.details = gui.add_markdown("")
-        self.show_preview = gui.add_checkbox("Show entry beside the scene", True)
         with gui.add_folder("Retrieval for the current scene"):
             self.retrieve_button = gui.add_button("Retrieve + transfer", icon="search")
             self.hits = gui.add_markdown("*load a scene, then retrieve*")
@@ -30,11 +30,11 @@ class MemoryPanel:
         self.task.on_update(lambda _: self.refresh())
         self.category.on_update(lambda _: self.refresh(keep_category=True))
         self.entry.on_update(lambda _: self.show_entry())
-        self.show_preview.on_update(lambda _: self.show_entry())
         self.retrieve_button.on_click(lambda _: self.retrieve())
         self.use_button.on_click(lambda _: self.use_selected())
         ctx.on("memory_changed", lambda: self.refresh(keep_category=True))
         ctx.on("scene_changed", lambda: setattr(self.hits, "content", "*retrieve for this scene*"))
+        ctx.on("task_changed", lambda: setattr(self.hits, "content", f"*retrieve for task {ctx.state.session.task}*"))
         self.refresh()
 
     @property
@@ -56,11 +56,9 @@ class MemoryPanel:
         self.show_entry()
 
     def show_entry(self) -> None:
-        s = self.ctx.client.scene
         eid = self.entry.value
         if eid not in self.memory:
             self.details.content = f"{len(self.memory)} entries in {self.ctx.config.memory_dir.name}/"
-            s.remove_by_name("/memory")
             return
         e = self.memory[eid]
         try:
@@ -74,15 +72,10 @@ class MemoryPanel:
         self.thumb.image = np.ascontiguousarray(crop[::step, ::step])
         self.details.content = (f"**{e.id}**  \ntask {e.task} · category {e.category} · object {e.object_id} · "
                                 f"split {e.split} · part {e.part}  \norigin {e.origin}")
-        if not self.show_preview.value:
-            s.remove_by_name("/memory")
-            return
-        pts, cols, _ = scene.point_cloud(scene.mask > 0, with_color=True)
-        pts, cols = subsample(pts, cols, 20000)
-        s.add_point_cloud("/memory/cloud", points=(pts + PREVIEW_OFFSET).astype(np.float32), colors=cols, point_size=0.004)
-        s.add_icosphere("/memory/contact", radius=0.012, color=SOURCE_COLOR, position=e.contact + PREVIEW_OFFSET)
-        s.add_line_segments("/memory/trajectory", polyline_segments(e.trajectory + PREVIEW_OFFSET), colors=TRAJ_COLOR, thickness=0.006)
-        s.add_label("/memory/label", f"memory: {e.id}", position=e.contact + PREVIEW_OFFSET + [0, 0, 0.15])
+        with self.ctx.lock:
+            self.ctx.state.preview_entry = eid
+        if self.ctx.state.transfer is None:  # with a transfer, the inset shows the source it used
+            self.ctx.changed("source")
 
     # ------------------------------------------------------------------ retrieval and transfer
     def retrieve(self):
@@ -91,10 +84,13 @@ class MemoryPanel:
             self.ctx.error("No scene", "load or capture a scene first")
             return None
         scene, task = st.scene, st.session.task
+        if task is None:
+            self.ctx.error("No task", "choose the scene's task on the Scene tab first")
+            return None
 
         def job(report):
             pipe = resources.pipeline(self.ctx.resources)
-            report(0.2, "retrieving and transferring")
+            report(0.2, f"retrieving {task} entries and transferring")
             return pipe.transfer(scene, task)
 
         return self.ctx.run_job("Transfer", job, on_done=self._set_result, progress=self.progress)
@@ -111,21 +107,29 @@ class MemoryPanel:
         if self.memory[eid].task != st.session.task:
             self.ctx.error("Wrong task", f"{eid} is a {self.memory[eid].task} entry; the scene is {st.session.task}")
             return None
-        prev = st.transfer
-
-        def job(report):
-            return resources.pipeline(self.ctx.resources).override(prev, source=eid)
-
-        return self.ctx.run_job("Transfer from chosen source", job, on_done=self._set_result, progress=self.progress)
+        return self.panels["contact"]._override(dict(source=eid), "source pick")
 
     def _set_result(self, res) -> None:
         with self.ctx.lock:
             st = self.ctx.state
-            st.transfer = res
             st.retrieved = list(res.retrieved)
-            st.session.source_entry = res.source.id
-            st.session.last_transfer = res.summary()
-            st.dirty = True
+            st.history, st.hist_i = [res], 0
+            st.session.corrections = []
         rows = "\n".join(f"| {i + 1} | {r.id} | {r.entry.category} | {r.score:.3f} |" for i, r in enumerate(res.retrieved))
-        self.hits.content = f"| # | entry | category | cosine |\n|---|---|---|---|\n{rows}\n\nsource: **{res.source.id}**"
-        self.ctx.emit("transfer_changed")
+        self.hits.content = (f"retrieved among **{res.task}** entries (the Scene tab's task)\n\n"
+                             f"| # | entry | category | cosine |\n|---|---|---|---|\n{rows}\n\nsource: **{res.source.id}**"
+                             + self._ambiguity(res))
+        self.panels["contact"].apply(res)
+
+    @staticmethod
+    def _ambiguity(res) -> str:
+        """The transfer's ambiguity flag and candidate list, when the transfer result carries them."""
+        if not getattr(res, "ambiguous", False):
+            return ""
+        cands = getattr(res, "candidates", None) or []
+        lines = []
+        for c in cands:
+            d = c if isinstance(c, dict) else getattr(c, "__dict__", {"candidate": c})
+            lines.append("- " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in d.items()
+                                          if not hasattr(v, "shape")))
+        return "\n\n**ambiguous transfer**: several contacts fit about equally; candidates:\n" + "\n".join(lines)

@@ -34,7 +34,7 @@ def _rollout(ctx, panels):
 def _session(ctx, panels):
     from web_panels.session_panel import SessionPanel
 
-    return SessionPanel(ctx, panels)
+    return SessionPanel(ctx, panels, ctx.sessions, ctx.live_tabs)
 
 
 PANELS: list[tuple[str, str, str, object]] = [

@@ -1,20 +1,23 @@
-"""Scene panel: load an RGB-D scene folder (inside the allowed roots) or capture one from the simulator;
-draw its coloured point cloud, the camera frustum with its image, and the Panda at its joints."""
+"""Scene panel: load an RGB-D scene folder (inside the allowed roots) or capture one from the simulator, choose
+the task the scene is for (from its meta.json when present, never inherited from the previous scene), the
+layer list with visibility toggles and a colour legend, and the reset-view button."""
 
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
-
-import numpy as np
 
 from afford_studio.perception.rgbd import RGBDScene, load_scene
 from web_panels.context import TabContext
-from web_panels.draw import rotation_wxyz, subsample
 from web_panels.paths import find_scene_folders, resolve_inside
+from web_panels.sessions import TASKS
+from web_panels.view import LAYERS, legend_html
+
+CHOOSE = "(choose the task)"
 
 
-def _panda_urdf():
+def panda_urdf():
     import yourdfpy
 
     from afford_studio.robot import panda_paths
@@ -31,35 +34,53 @@ def _panda_urdf():
 
 
 class ScenePanel:
-    """Loads scenes and owns the 3D drawing of the scene itself (cloud, camera, robot)."""
+    """Loads scenes; owns the task choice, the layer toggles and the camera reset."""
 
     def __init__(self, ctx: TabContext):
         self.ctx = ctx
         gui = ctx.client.gui
-        self.robot = None
+        self.task = gui.add_dropdown("Task", options=(CHOOSE, *TASKS), hint="what the scene is for; retrieval and rollouts use it")
         with gui.add_folder("Load a scene folder"):
-            self.known = gui.add_dropdown("Known scenes", options=self._known_options(), hint="scene folders under the workspace")
-            self.path = gui.add_text("Folder", "", hint="a path inside the workspace or sessions folders")
+            self.known = gui.add_dropdown("Known scenes", options=self._known_options(), hint="scene folders of the workspace")
+            self.path = gui.add_text("Folder", "", hint="a path inside the workspace (relative or absolute)")
             self.load_button = gui.add_button("Load scene", icon="folder-open")
             self.refresh_button = gui.add_button("Refresh list", icon="refresh")
         with gui.add_folder("Capture from the simulator", expand_by_default=False):
-            self.task = gui.add_dropdown("Task", options=("OpenDoor", "PullDrawer"))
+            self.cap_task = gui.add_dropdown("Capture task", options=TASKS)
             self.category = gui.add_dropdown("Category", options=self._categories("OpenDoor"))
             self.seed = gui.add_number("Seed", 0, min=0, step=1)
             self.level = gui.add_dropdown("Noise level", options=("easy", "median", "hard"))
             self.capture_button = gui.add_button("Capture", icon="camera")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
         self.info = gui.add_markdown("*no scene loaded*")
+        with gui.add_folder("View: layers and legend"):
+            self.reset_view = gui.add_button("Reset view", icon="focus-centered", hint="frame the target object and the contact")
+            self.layer_boxes = {}
+            for layer in LAYERS:
+                cb = gui.add_checkbox(layer.label, True)
+                cb.on_update(lambda _, k=layer.key, cb=cb: ctx.view.set_visible(k, cb.value))
+                self.layer_boxes[layer.key] = cb
+            gui.add_html(legend_html())
         self.known.on_update(lambda _: setattr(self.path, "value", self.known.value) if self.known.value != "(none)" else None)
-        self.load_button.on_click(lambda _: self.load(self.path.value))
+        self.load_button.on_click(lambda _: self.load_async(self.path.value))
         self.refresh_button.on_click(lambda _: self.refresh())
-        self.task.on_update(lambda _: self._set_categories())
+        self.cap_task.on_update(lambda _: self._set_categories())
         self.capture_button.on_click(lambda _: self.capture())
+        self.reset_view.on_click(lambda _: ctx.view.reset_camera())
+        self.task.on_update(lambda _: self._task_chosen())
 
     # ------------------------------------------------------------------ lists
     def _known_options(self) -> tuple[str, ...]:
-        folders = find_scene_folders(self.ctx.config.roots)
-        return tuple(str(f) for f in folders) or ("(none)",)
+        """Scene folders of the workspace, relative to it; memory entries' scenes are not scenes to open."""
+        ws = os.path.realpath(self.ctx.config.workspace)
+        mem = os.path.realpath(self.ctx.config.memory_dir)
+        out = []
+        for f in find_scene_folders(self.ctx.config.roots):
+            real = os.path.realpath(f)
+            if real == mem or real.startswith(mem + os.sep):
+                continue
+            out.append(os.path.relpath(real, ws) if real.startswith(ws + os.sep) else str(f))
+        return tuple(out) or ("(none)",)
 
     def refresh(self) -> None:
         self.known.options = self._known_options()
@@ -73,22 +94,53 @@ class ScenePanel:
             return ("(none)",)
 
     def _set_categories(self) -> None:
-        self.category.options = self._categories(self.task.value)
+        self.category.options = self._categories(self.cap_task.value)
+
+    def _task_chosen(self) -> None:
+        v = self.task.value
+        with self.ctx.lock:
+            st = self.ctx.state
+            new = v if v in TASKS else None
+            if new == st.session.task:
+                return
+            st.session.task = new
+            st.dirty = True
+        if self.ctx.state.transfer is not None:
+            self.ctx.notify("Task changed", "retrieve again: the transfer shown was made for the other task", color="yellow")
+        self.ctx.emit("task_changed")
+
+    def set_task(self, task: str | None) -> None:
+        """Show ``task`` in the dropdown (None: ask the user)."""
+        self.task.value = task if task in TASKS else CHOOSE
 
     # ------------------------------------------------------------------ actions
+    def read(self, text: str) -> tuple[RGBDScene, Path]:
+        """Resolve (confined to the allowed roots) and read a scene folder; raises ValueError with the reason."""
+        folder = resolve_inside(text, self.ctx.config.roots)
+        return load_scene(folder), folder
+
     def load(self, text: str):
-        """Load the scene folder typed or picked in the browser (confined to the allowed roots)."""
+        """Load the scene folder typed or picked in the browser, now (the tests' and the default scene's path)."""
+        t0 = time.perf_counter()
         try:
-            folder = resolve_inside(text, self.ctx.config.roots)
-            scene = load_scene(folder)
+            scene, folder = self.read(text)
         except ValueError as exc:  # PathNotAllowed, SceneFileError
             self.ctx.error("Could not load the scene", exc)
             return None
         self.set_scene(scene, folder)
+        self.ctx.record("Load scene", time.perf_counter() - t0)
         return scene
 
+    def load_async(self, text: str):
+        """The Load button: read the folder off the UI thread with a spinner."""
+        def job(report):
+            report(0.2, f"reading {text}")
+            return self.read(text)
+
+        return self.ctx.run_job("Load scene", job, on_done=lambda out: self.set_scene(*out), progress=self.progress)
+
     def capture(self):
-        task, cat, seed, level = self.task.value, self.category.value, int(self.seed.value), self.level.value
+        task, cat, seed, level = self.cap_task.value, self.category.value, int(self.seed.value), self.level.value
         out = self.ctx.config.scenes_dir / f"{task}_{cat}_{seed}_{level}"
 
         def job(report):
@@ -102,54 +154,51 @@ class ScenePanel:
 
         return self.ctx.run_job("Capture", job, on_done=lambda res: self.set_scene(res.scene, res.folder), progress=self.progress)
 
-    def set_scene(self, scene: RGBDScene, folder: Path | None) -> None:
+    def set_scene(self, scene: RGBDScene, folder: Path | None, task: str | None = "meta") -> None:
+        """Make ``scene`` the tab's scene: everything derived from the previous one is dropped and redrawn."""
+        meta_task = scene.meta.get("task") if scene.meta.get("task") in TASKS else None
+        chosen = meta_task if task == "meta" else task
         with self.ctx.lock:
             st = self.ctx.state
             st.scene, st.scene_path = scene, folder
-            st.transfer, st.samples, st.rollout, st.retrieved = None, {}, None, []
-            st.session.scene_path = str(folder) if folder else None
-            st.session.contact_override = None
-            if scene.meta.get("task") in ("OpenDoor", "PullDrawer"):
-                st.session.task = scene.meta["task"]
+            st.transfer, st.history, st.hist_i = None, [], -1
+            st.samples, st.samples_view, st.rollout, st.rollout_view, st.live, st.replay_k = {}, None, None, None, None, None
+            st.retrieved = []
+            st.session.scene_path = self._rel(folder)
+            st.session.contact_override, st.session.corrections = None, []
+            st.session.source_entry, st.session.last_transfer = None, None
+            st.session.last_samples, st.session.last_rollout = None, None
+            st.session.task = chosen
+            q = scene.meta.get("robot_qpos")
+            st.robot_q = list(map(float, q)) if q is not None else None
             st.dirty = True
-        self.draw(scene)
+        self.set_task(chosen)
+        self.ctx.changed()
+        self.ctx.view.reset_camera()
         n_obj = int((scene.mask > 0).sum()) if scene.mask is not None else 0
         meta = scene.meta
+        task_line = f"task **{chosen}** (from meta.json)" if meta_task else "**no task in meta.json: choose one above**"
         self.info.content = (
-            f"**{folder.name if folder else 'scene'}** — {scene.width}x{scene.height}, "
-            f"object pixels {n_obj}  \ntask {meta.get('task', '?')}, category {meta.get('category', '?')}, seed {meta.get('seed', '?')}"
+            f"**{folder.name if folder else 'scene'}** — {scene.width}x{scene.height}, object pixels {n_obj}  \n"
+            f"{task_line} · category {meta.get('category', '?')} · seed {meta.get('seed', '?')}"
         )
+        if chosen is None:
+            self.ctx.notify("Choose the task", "this scene's meta.json names no task: pick it on the Scene tab", color="yellow")
         self.ctx.emit("scene_changed")
 
-    # ------------------------------------------------------------------ drawing
-    def draw(self, scene: RGBDScene) -> None:
-        s = self.ctx.client.scene
-        pts, cols, _ = scene.point_cloud(with_color=True)
-        near = np.all((pts > [-0.6, -1.2, -0.05]) & (pts < [1.8, 1.2, 2.0]), axis=1)  # drop far-away floor
-        pts, cols = subsample(pts[near], cols[near], self.ctx.config.max_points)
-        s.add_point_cloud("/scene/cloud", points=pts.astype(np.float32), colors=cols, point_size=0.004, point_shape="rounded")
-        T = scene.cam_to_world
-        fy = scene.K[1, 1]
-        fov = 2 * np.arctan2(scene.height / 2, fy)
-        thumb = scene.color[::4, ::4]
-        s.add_camera_frustum("/scene/camera", fov=float(fov), aspect=scene.width / scene.height, scale=0.08, thickness=0.004,
-                             image=thumb, wxyz=rotation_wxyz(T[:3, :3]), position=T[:3, 3])
-        # look at the object from behind and above the RGB-D camera
-        target = scene.point_cloud(scene.mask > 0).mean(0) if scene.mask is not None and (scene.mask > 0).any() else pts.mean(0)
-        back = T[:3, 3] - target
-        self.ctx.client.camera.position = tuple(target + 1.35 * back + np.array([0.0, 0.0, 0.25]))
-        self.ctx.client.camera.look_at = tuple(target)
-        q = scene.meta.get("robot_qpos")
-        self.set_robot(np.asarray(q) if q is not None else None)
+    def _rel(self, folder: Path | None) -> str | None:
+        if folder is None:
+            return None
+        ws = os.path.realpath(self.ctx.config.workspace)
+        real = os.path.realpath(folder)
+        return os.path.relpath(real, ws) if real.startswith(ws + os.sep) else str(folder)
 
-    def set_robot(self, q: np.ndarray | None) -> None:
-        """Show the Panda at joints q (9 values: 7 arm + 2 fingers)."""
-        if q is None:
-            return
-        if self.robot is None:
-            from viser.extras import ViserUrdf
+    # kept for panels that move the robot
+    def set_robot(self, q) -> None:
+        with self.ctx.lock:
+            self.ctx.state.robot_q = None if q is None else [float(x) for x in q]
+        self.ctx.changed("robot")
 
-            urdf = _panda_urdf()  # per tab: yourdfpy keeps the joint configuration inside the URDF
-            self.robot = ViserUrdf(self.ctx.client, urdf, root_node_name="/robot")
-        q = np.asarray(q, dtype=np.float64).reshape(-1)
-        self.robot.update_cfg(q[:8])
+    @property
+    def robot(self):
+        return self.ctx.view.robot

@@ -1,103 +1,243 @@
-"""Session panel: save / load a named authoring session (atomic JSON under sessions/, autosave), and add a
-confirmed correction to the memory as a new entry."""
+"""Session panel: named sessions (save with a confirmation, list, refresh, load, rename, delete), the tab's
+autosave draft (``<sessions>/.autosave/<tab-id>.json``, never a named session), restoring the last draft after
+a page reload, and adding a confirmed correction to the memory as a new entry.
+
+Loading restores everything (scene, task, source, corrections, settings, samples, rollout) or nothing: the
+scene, task and source are checked and the transfer recomputed before the tab's state is touched."""
 
 from __future__ import annotations
 
 import threading
+import time
+from pathlib import Path
 
 from web_panels import resources
 from web_panels.context import TabContext
-from web_panels.sessions import SessionError, StudioSession, check_name, list_sessions, load_session, save_session
+from web_panels.sessions import SessionError, StudioSession, check_name, describe
+
+NONE = "(none)"
 
 
 class SessionPanel:
-    def __init__(self, ctx: TabContext, panels: dict):
+    def __init__(self, ctx: TabContext, panels: dict, store, live_tabs=lambda: set()):
         self.ctx = ctx
         self.panels = panels
+        self.store = store
+        self.live_tabs = live_tabs
         gui = ctx.client.gui
         self.name = gui.add_text("Session name", "untitled")
-        self.save_button = gui.add_button("Save session", icon="device-floppy")
+        self.save_button = gui.add_button("Save session", icon="device-floppy", hint="shortcut: Ctrl+S")
         self.known = gui.add_dropdown("Saved sessions", options=self._options())
+        self.refresh_button = gui.add_button("Refresh list", icon="refresh")
         self.load_button = gui.add_button("Load session", icon="folder-open")
-        self.autosave = gui.add_checkbox("Autosave", True)
+        with gui.add_folder("Rename / delete", expand_by_default=False):
+            self.new_name = gui.add_text("New name", "")
+            self.rename_button = gui.add_button("Rename selected", icon="pencil")
+            self.delete_button = gui.add_button("Delete selected", icon="trash", color="red")
+        self.autosave = gui.add_checkbox("Autosave draft", True, hint=f"to sessions/.autosave/{ctx.tab_id}.json")
+        self.draft_info = gui.add_markdown("")
+        self.restore_button = gui.add_button("Restore last draft", icon="history", visible=False)
         self.confirm = gui.add_checkbox("Correction confirmed", False)
         self.add_button = gui.add_button("Add confirmed transfer to memory", icon="database-plus")
         self.info = gui.add_markdown("")
+        self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
         self.save_button.on_click(lambda _: self.save())
+        self.refresh_button.on_click(lambda _: self.refresh())
         self.load_button.on_click(lambda _: self.load(self.known.value))
+        self.rename_button.on_click(lambda _: self.rename(self.known.value, self.new_name.value.strip()))
+        self.delete_button.on_click(lambda _: self.delete(self.known.value))
+        self.restore_button.on_click(lambda _: self.restore_draft())
         self.add_button.on_click(lambda _: self.add_to_memory())
         self.confirm.on_update(lambda _: setattr(ctx.state.session, "confirmed", bool(self.confirm.value)))
+        self.draft = None
         self._stop = threading.Event()
         ctx.on("closing", self._stop.set)
+        self.offer_draft()
         threading.Thread(target=self._autosave_loop, daemon=True, name="studio-autosave").start()
 
+    # ------------------------------------------------------------------ lists
     def _options(self):
-        return tuple(list_sessions(self.ctx.config.sessions_dir)) or ("(none)",)
+        return tuple(self.store.names()) or (NONE,)
 
+    def refresh(self) -> None:
+        self.known.options = self._options()
+
+    def offer_draft(self) -> None:
+        """Offer the newest draft of a tab that is gone (a reloaded page) for restoring."""
+        drafts = self.store.drafts(exclude={self.ctx.tab_id, *self.live_tabs()})
+        drafts = [d for d in drafts if d.session.scene_path]
+        self.draft = drafts[0] if drafts else None
+        if self.draft is None:
+            self.restore_button.visible = False
+            self.draft_info.content = ""
+            return
+        self.restore_button.visible = True
+        self.draft_info.content = f"unsaved draft: {describe(self.draft.session)}"
+        self.ctx.notify("Restore your last draft?", f"{describe(self.draft.session)} — Session tab, 'Restore last draft'",
+                        color="blue")
+
+    # ------------------------------------------------------------------ saving
     def save(self):
+        """Save the tab's work as the named session (the name field), with a confirmation."""
+        t0 = time.perf_counter()
         st = self.ctx.state
         try:
-            st.session.name = check_name(self.name.value.strip())
+            name = check_name(self.name.value.strip())
             with self.ctx.lock:
-                path = save_session(st.session, self.ctx.config.sessions_dir)
+                path = self.store.save(st.session, name)
+                self.store.save_draft(st.session, self.ctx.tab_id)
                 st.dirty = False
         except (SessionError, OSError) as exc:
             self.ctx.error("Could not save the session", exc)
             return None
-        self.known.options = self._options()
-        self.info.content = f"saved `{path.name}`"
+        self.refresh()
+        self.known.value = name
+        self.info.content = f"saved **{name}** at {time.strftime('%H:%M:%S')} → `sessions/{path.name}`"
+        self.ctx.notify("Session saved", f"{name} → sessions/{path.name}", color="green")
+        self.ctx.record("Save session", time.perf_counter() - t0)
         return path
 
     def _autosave_loop(self) -> None:
         while not self._stop.wait(self.ctx.config.autosave_s):
-            st = self.ctx.state
-            if self.autosave.value and st.dirty and st.session.scene_path:
-                try:
-                    with self.ctx.lock:
-                        save_session(st.session, self.ctx.config.sessions_dir)
-                        st.dirty = False
-                except Exception as exc:  # keep autosaving later; tell the user once
-                    self.ctx.error("Autosave failed", exc)
+            self.autosave_now()
 
+    def autosave_now(self) -> Path | None:
+        st = self.ctx.state
+        if not (self.autosave.value and st.dirty and st.session.scene_path):
+            return None
+        try:
+            with self.ctx.lock:
+                p = self.store.save_draft(st.session, self.ctx.tab_id)
+                st.dirty = False
+            return p
+        except Exception as exc:  # keep autosaving later; tell the user
+            self.ctx.error("Autosave failed", exc)
+            return None
+
+    # ------------------------------------------------------------------ rename / delete
+    def rename(self, old: str, new: str):
+        try:
+            check_name(new)
+            path = self.store.rename(old, new)
+        except (SessionError, OSError) as exc:
+            self.ctx.error("Could not rename the session", exc)
+            return None
+        if self.ctx.state.session.name == old:
+            self.ctx.state.session.name = new
+            self.name.value = new
+        self.refresh()
+        self.known.value = new
+        self.info.content = f"renamed **{old}** → **{new}**"
+        return path
+
+    def delete(self, name: str):
+        try:
+            path = self.store.delete(name)
+        except (SessionError, OSError) as exc:
+            self.ctx.error("Could not delete the session", exc)
+            return None
+        self.refresh()
+        self.info.content = f"deleted **{name}**"
+        self.ctx.notify("Session deleted", name, color="yellow")
+        return path
+
+    # ------------------------------------------------------------------ loading
     def load(self, name: str):
         try:
-            check_name(name)
-            session = load_session(self.ctx.config.sessions_dir / f"{name}.json")
+            session = self.store.load(name)
         except SessionError as exc:
             self.ctx.error("Could not load the session", exc)
             return None
-        scene_panel = self.panels["scene"]
-        if session.scene_path:
-            if scene_panel.load(session.scene_path) is None:
-                return None
-        with self.ctx.lock:
-            self.ctx.state.session = session
-            self.ctx.state.dirty = False
-        self.name.value = session.name
-        self.confirm.value = session.confirmed
-        self.info.content = f"loaded `{name}`" + (" — re-run the transfer to redraw it" if session.last_transfer else "")
-        if session.source_entry or session.contact_override:
-            self._restore_transfer(session)
-        return session
+        return self.restore(session, f"session {name}")
 
-    def _restore_transfer(self, session: StudioSession):
-        st = self.ctx.state
+    def restore_draft(self):
+        d = self.draft
+        if d is None:
+            self.ctx.error("No draft", "there is no draft to restore")
+            return None
+
+        def after():
+            self.store.discard_draft(d.tab_id)  # this tab's own draft holds it from now on
+            self.draft = None
+            self.restore_button.visible = False
+            self.draft_info.content = ""
+
+        return self.restore(d.session, f"draft of {time.strftime('%H:%M:%S', time.localtime(d.mtime))}", after)
+
+    def restore(self, session: StudioSession, what: str, after=None):
+        """Everything or nothing: check scene, task and source, recompute the transfer, then apply it all."""
+        from afford_studio.perception.rgbd import load_scene  # noqa: F401 (the scene panel reads it)
+
+        scene_panel = self.panels["scene"]
+        mem = resources.memory(self.ctx.resources)
 
         def job(report):
-            pipe = resources.pipeline(self.ctx.resources)
-            res = pipe.transfer(st.scene, session.task, source=session.source_entry) if session.source_entry else pipe.transfer(st.scene, session.task)
-            if session.contact_override:
-                res = pipe.override(res, contact=session.contact_override)
-            return res
+            if not session.scene_path:
+                raise SessionError(f"{what}: it names no scene")
+            try:
+                scene, folder = scene_panel.read(session.scene_path)
+            except ValueError as exc:
+                raise SessionError(f"{what}: its scene cannot be loaded ({exc})") from None
+            if session.source_entry and session.source_entry not in mem:
+                raise SessionError(f"{what}: its source entry {session.source_entry!r} is not in the memory "
+                                   f"({self.ctx.config.memory_dir.name}/); nothing was changed")
+            if (session.source_entry or session.contact_override) and session.task is None:
+                raise SessionError(f"{what}: it has a transfer but no task")
+            res = base = None
+            if session.source_entry or session.contact_override:
+                report(0.4, "recomputing the transfer")
+                pipe = resources.pipeline(self.ctx.resources)
+                base = pipe.transfer(scene, session.task, source=session.source_entry) if session.source_entry \
+                    else pipe.transfer(scene, session.task)
+                res = pipe.override(base, contact=session.contact_override) if session.contact_override else base
+            return scene, folder, base, res
 
-        def done(res):
-            with self.ctx.lock:
-                st.transfer = res
-                st.session.contact_override = session.contact_override
-            self.ctx.emit("transfer_changed")
+        def done(out):
+            scene, folder, base, res = out
+            self._apply(session, scene, folder, base, res)
+            self.info.content = f"restored {what}: {describe(session)}"
+            if after is not None:
+                after()
 
-        return self.ctx.run_job("Restore transfer", job, on_done=done)
+        return self.ctx.run_job("Restore session", job, on_done=done, progress=self.progress)
 
+    def _apply(self, session: StudioSession, scene, folder, base, res) -> None:
+        st = self.ctx.state
+        self.panels["scene"].set_scene(scene, folder, task=session.task)
+        with self.ctx.lock:
+            st.session = session
+            st.session.scene_path = self.panels["scene"]._rel(folder)
+            if res is not None:
+                st.history = [base] if res is base else [base, res]
+                st.hist_i = len(st.history) - 1
+                st.retrieved = list(res.retrieved)
+            st.samples_view = session.last_samples
+            st.rollout_view = session.last_rollout
+            if st.rollout_view and st.rollout_view.get("joints"):
+                st.replay_k = len(st.rollout_view["joints"]) - 1
+            st.dirty = True
+        self.name.value = session.name
+        self.confirm.value = session.confirmed
+        sp = self.panels.get("samples")
+        if sp is not None:
+            sets = session.settings or {}
+            for key, h in (("theta", sp.theta), ("rate", sp.rate), ("n_samples", sp.n), ("seed", sp.seed)):
+                if key in sets:
+                    h.value = sets[key]
+        if res is not None:
+            self.panels["contact"].apply(res)
+        if sp is not None and st.samples_view:
+            n = len(st.samples_view["tcp"].get("guided", [])) - 1
+            sp.step.max = max(n, 1)
+            sp.step.value = st.samples_view.get("step_shown", n)
+            sp.step.disabled = False
+            sp.show()
+        rp = self.panels.get("rollout")
+        if rp is not None and st.rollout_view:
+            rp.show(st.rollout_view)
+        self.autosave_now()
+
+    # ------------------------------------------------------------------ memory
     def add_to_memory(self):
         st = self.ctx.state
         if st.transfer is None or st.scene is None:

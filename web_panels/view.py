@@ -1,0 +1,388 @@
+"""One source of truth for a tab's 3D view: every layer is a function of the tab's ``TabState``.
+
+Panels change the state and call ``ctx.changed(layer, ...)``; ``SceneView.redraw`` removes a layer's nodes
+and draws them again from the state (or leaves them off when the layer is hidden). So nothing stale
+survives a scene change, a new transfer, an undo or a new rollout. Layers (all under ``/<key>``):
+
+scene (cloud + camera), image (the camera image with contact / part outline / projected trajectory drawn
+on it; a click on it sets the contact), robot, source (the entry the transfer used, in a half-size inset
+away from the robot), parts, contact (a marker in a colour no other layer uses + a drag gizmo),
+trajectory, samples (guided / unguided TCP paths, magenta rows where guidance acted), rollout.
+"""
+
+from __future__ import annotations
+
+import html
+from dataclasses import dataclass
+
+import numpy as np
+
+from web_panels.draw import (ACTIVE_COLOR, CONTACT_COLOR, GUIDED_COLOR, ROLLOUT_COLOR, SOURCE_COLOR, TARGET_COLOR,
+                             TRAJ_COLOR, UNGUIDED_COLOR, polyline_segments, rotation_wxyz, subsample)
+
+INSET_SCALE = 0.5  # the source entry is drawn at half size
+IMAGE_WIDTH_M = 0.56  # width of the camera-image plane in the 3D view
+
+
+@dataclass(frozen=True)
+class Layer:
+    key: str
+    label: str
+    colors: tuple  # ((name, rgb), ...) for the legend
+
+
+LAYERS = (
+    Layer("scene", "Scene cloud + RGB-D camera", ()),
+    Layer("image", "Camera image (click: set contact)", ()),
+    Layer("robot", "Robot", ()),
+    Layer("source", "Source entry (inset)", (("source object / contact", SOURCE_COLOR),)),
+    Layer("parts", "Part clouds", (("target part", TARGET_COLOR), ("source part, ICP-aligned", SOURCE_COLOR))),
+    Layer("contact", "Contact + drag gizmo", (("target contact", CONTACT_COLOR),)),
+    Layer("trajectory", "Transferred trajectory", (("trajectory", TRAJ_COLOR),)),
+    Layer("samples", "Policy samples", (("guided", GUIDED_COLOR), ("unguided", UNGUIDED_COLOR),
+                                        ("guidance acted", ACTIVE_COLOR))),
+    Layer("rollout", "Rollout TCP path", (("executed TCP", ROLLOUT_COLOR), ("chunk predictions", (120, 120, 120)))),
+)
+
+
+def legend_html() -> str:
+    rows = []
+    for layer in LAYERS:
+        for name, c in layer.colors:
+            rows.append(f'<span style="display:inline-block;width:11px;height:11px;border-radius:6px;margin-right:4px;'
+                        f'background:rgb{tuple(c)}"></span>{html.escape(name)}')
+    return '<div style="font-size:0.8em;line-height:1.5">' + "<br>".join(rows) + "</div>"
+
+
+class SceneView:
+    """Draws a tab's layers from its state; owns the robot model, the gizmo and the image plane pose."""
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.visible = {layer.key: True for layer in LAYERS}
+        self.robot = None
+        self.gizmo = None
+        self.on_gizmo = None  # callback(position) set by the contact panel
+        self.on_image_click = None  # callback(u, v) set by the contact panel
+        self.image_pose = None  # (center (3,), right (3,), up (3,), width_m, height_m, W, H)
+        self.frame = None  # (inset anchor, image center, camera position, look-at) for the current scene
+        self.messages = 0  # scene messages queued by redraws (bench)
+
+    # ------------------------------------------------------------------ public
+    def set_visible(self, key: str, on: bool) -> None:
+        self.visible[key] = bool(on)
+        self.redraw(key)
+
+    def redraw(self, *keys: str) -> None:
+        keys = keys or tuple(layer.key for layer in LAYERS)
+        for k in keys:
+            getattr(self, f"_draw_{k}")()
+
+    def reset_camera(self) -> None:
+        if self.frame is None:
+            return
+        _, _, pos, look = self.frame
+        cam = self.ctx.client.camera
+        cam.position = tuple(map(float, pos))
+        cam.look_at = tuple(map(float, look))
+        cam.up_direction = (0.0, 0.0, 1.0)
+
+    # ------------------------------------------------------------------ geometry of the view
+    def _compute_frame(self) -> None:
+        st = self.ctx.state
+        scene = st.scene
+        if scene is None:
+            self.frame = None
+            return
+        obj = scene.point_cloud(scene.mask > 0) if scene.mask is not None and (scene.mask > 0).any() else scene.point_cloud()
+        center = obj.mean(0)
+        if st.transfer is not None:
+            center = 0.5 * (center + np.asarray(st.transfer.c3d))
+        cam_p = scene.cam_to_world[:3, 3]
+        d = center - cam_p
+        d[2] = 0.0
+        d /= max(np.linalg.norm(d), 1e-9)
+        right = np.cross(d, [0.0, 0.0, 1.0])
+        # the robot base sits at the world origin: put the inset on the side away from it
+        if np.dot(-center, right) > 0:
+            right = -right
+        inset = center + 0.75 * right + np.array([0.0, 0.0, 0.1])
+        image = center - 0.8 * right + np.array([0.0, 0.0, 0.55])
+        back = cam_p - center
+        pos = center + 1.55 * back + np.array([0.0, 0.0, 0.35])
+        self.frame = (inset, image, pos, center)
+
+    # ------------------------------------------------------------------ layers
+    def _draw_scene(self) -> None:
+        s = self.ctx.client.scene
+        scene = self.ctx.state.scene
+        s.remove_by_name("/scene")
+        self._compute_frame()
+        if scene is None or not self.visible["scene"]:
+            return
+        pts, cols, _ = scene.point_cloud(with_color=True)
+        near = np.all((pts > [-0.6, -1.2, -0.05]) & (pts < [1.8, 1.2, 2.0]), axis=1)  # drop far-away floor
+        pts, cols = subsample(pts[near], cols[near], self.ctx.config.max_points)
+        s.add_point_cloud("/scene/cloud", points=pts.astype(np.float32), colors=cols, point_size=0.004, point_shape="rounded")
+        T = scene.cam_to_world
+        fov = 2 * np.arctan2(scene.height / 2, scene.K[1, 1])
+        s.add_camera_frustum("/scene/camera", fov=float(fov), aspect=scene.width / scene.height, scale=0.08, thickness=0.004,
+                             wxyz=rotation_wxyz(T[:3, :3]), position=T[:3, 3], color=(90, 90, 90))
+        self.messages += 2
+
+    def _draw_image(self) -> None:
+        s = self.ctx.client.scene
+        st = self.ctx.state
+        s.remove_by_name("/image")
+        if st.scene is None or not self.visible["image"] or self.frame is None:
+            self.image_pose = None
+            return
+        img = annotated_image(st.scene, st.transfer)
+        H, W = img.shape[:2]
+        step = max(1, W // 480)
+        small = np.ascontiguousarray(img[::step, ::step])
+        w_m = IMAGE_WIDTH_M
+        h_m = w_m * H / W
+        _, center, pos, _ = self.frame
+        n = pos - center
+        n[2] = 0.0
+        n /= max(np.linalg.norm(n), 1e-9)
+        right = np.cross([0.0, 0.0, 1.0], n)
+        up = np.cross(n, right)
+        R = np.stack([right, -up, -n], axis=1)  # local x = image u, local y = image v (down), local z away from viewer
+        # viser draws the image in its local XY plane (+y up, facing +z), so flip to face the viewer
+        R = R @ np.diag([1.0, -1.0, -1.0])
+        h = s.add_image("/image/plane", small, render_width=w_m, render_height=h_m, format="jpeg", jpeg_quality=85,
+                        wxyz=rotation_wxyz(R), position=center)
+        s.add_label("/image/label", "camera image: click to set the contact", position=center + up * (h_m / 2 + 0.03),
+                    font_screen_scale=0.8, anchor="bottom-center")
+        self.image_pose = (center, right, up, w_m, h_m, W, H)
+        self.messages += 2
+
+        @h.on_click
+        def _(event):
+            uv = self.image_pixel(event.ray_origin, event.ray_direction)
+            if uv is not None and self.on_image_click is not None:
+                self.on_image_click(*uv)
+
+    def image_pixel(self, origin, direction):
+        """Pixel (u, v) of the camera image where a click ray meets the image plane, or None."""
+        if self.image_pose is None:
+            return None
+        center, right, up, w_m, h_m, W, H = self.image_pose
+        o, d = np.asarray(origin, float), np.asarray(direction, float)
+        n = np.cross(right, up)
+        den = float(np.dot(d, n))
+        if abs(den) < 1e-9:
+            return None
+        t = float(np.dot(center - o, n)) / den
+        p = o + t * d - center
+        x, y = float(np.dot(p, right)), float(np.dot(p, up))
+        u = int(round((x / w_m + 0.5) * (W - 1)))
+        v = int(round((0.5 - y / h_m) * (H - 1)))
+        if not (0 <= u < W and 0 <= v < H):
+            return None
+        return u, v
+
+    def pixel_point(self, u: float, v: float) -> np.ndarray | None:
+        """World point of image pixel (u, v) on the image plane (tests aim clicks with it)."""
+        if self.image_pose is None:
+            return None
+        center, right, up, w_m, h_m, W, H = self.image_pose
+        return center + right * (u / (W - 1) - 0.5) * w_m + up * (0.5 - v / (H - 1)) * h_m
+
+    def _draw_robot(self) -> None:
+        q = self.ctx.state.robot_q
+        if q is None and self.robot is None:
+            return
+        if self.robot is None:
+            from viser.extras import ViserUrdf
+
+            from web_panels.scene_panel import panda_urdf
+
+            self.robot = ViserUrdf(self.ctx.client, panda_urdf(), root_node_name="/robot")
+        self.robot.show_visual = bool(self.visible["robot"])
+        if q is not None:
+            self.robot.update_cfg(np.asarray(q, dtype=np.float64).reshape(-1)[:8])
+        self.messages += 1
+
+    def _draw_source(self) -> None:
+        s = self.ctx.client.scene
+        st = self.ctx.state
+        s.remove_by_name("/source")
+        if not self.visible["source"] or self.frame is None:
+            return
+        from web_panels import resources
+
+        mem = resources.memory(self.ctx.resources)
+        eid = st.transfer.source.id if st.transfer is not None else st.preview_entry
+        if eid is None or eid not in mem:
+            return
+        e = mem[eid]
+        scene = e.scene
+        pts, cols, _ = scene.point_cloud(scene.mask > 0, with_color=True)
+        pts, cols = subsample(pts, cols, 12000)
+        anchor = self.frame[0]
+        to_inset = lambda p: (np.asarray(p) - e.contact) * INSET_SCALE + anchor  # noqa: E731
+        s.add_point_cloud("/source/cloud", points=to_inset(pts).astype(np.float32), colors=cols, point_size=0.003)
+        s.add_icosphere("/source/contact", radius=0.008, color=SOURCE_COLOR, position=to_inset(e.contact))
+        s.add_line_segments("/source/trajectory", polyline_segments(to_inset(e.trajectory)), colors=SOURCE_COLOR, thickness=0.004)
+        used = "transfer source" if st.transfer is not None else "memory preview"
+        s.add_label("/source/label", f"{used}: {e.id} (half size)", position=to_inset(e.contact) + [0, 0, 0.2],
+                    font_screen_scale=0.8, anchor="bottom-center")
+        self.messages += 4
+
+    def _draw_parts(self) -> None:
+        s = self.ctx.client.scene
+        res = self.ctx.state.transfer
+        s.remove_by_name("/parts")
+        if res is None or not self.visible["parts"]:
+            return
+        if len(res.part_points):
+            p, _ = subsample(np.asarray(res.part_points), None, 8000)
+            s.add_point_cloud("/parts/target", points=p.astype(np.float32), colors=TARGET_COLOR, point_size=0.004)
+        if len(res.source_part_points):
+            q, _ = subsample(np.asarray(res.source_part_points), None, 8000)
+            aligned = (q - res.source.contact) @ np.asarray(res.R).T + res.c3d
+            s.add_point_cloud("/parts/source_aligned", points=aligned.astype(np.float32), colors=SOURCE_COLOR, point_size=0.003)
+        self.messages += 2
+
+    def _draw_contact(self) -> None:
+        s = self.ctx.client.scene
+        res = self.ctx.state.transfer
+        s.remove_by_name("/contact")
+        on = res is not None and self.visible["contact"]
+        if not on:
+            if self.gizmo is not None:
+                self.gizmo.visible = False
+            return
+        c = np.asarray(res.c3d, dtype=float)
+        # drawn on top of the part clouds (no depth test) so it is never hidden by them
+        s.add_icosphere("/contact/marker", radius=0.014, color=CONTACT_COLOR, position=c)
+        s.add_label("/contact/label", "contact" + (" (corrected)" if res.overridden else ""), position=c + [0, 0, 0.04],
+                    font_screen_scale=0.8, anchor="bottom-center")
+        if self.frame is not None:
+            src = (np.asarray(res.source.contact) - res.source.contact) * INSET_SCALE + self.frame[0]
+            s.add_line_segments("/contact/correspondence", np.array([[src, c]], dtype=np.float32),
+                                colors=(150, 150, 150), thickness=0.002)
+        self.messages += 3
+        if self.gizmo is None:
+            self.gizmo = s.add_transform_controls("/gizmo", scale=0.16, line_width=4.0, disable_rotations=True,
+                                                  depth_test=False, position=tuple(c))
+            self.gizmo_drag = False
+
+            @self.gizmo.on_drag_start
+            def _(_):
+                self.gizmo_drag = True
+
+            @self.gizmo.on_drag_end
+            def _(_):
+                self.gizmo_drag = False
+                if self.on_gizmo is not None:
+                    self.on_gizmo(np.asarray(self.gizmo.position, dtype=float))
+        else:
+            self.gizmo.visible = True
+            if not getattr(self, "gizmo_drag", False):
+                self.gizmo.position = tuple(map(float, c))
+        self.messages += 1
+
+    def _draw_trajectory(self) -> None:
+        s = self.ctx.client.scene
+        res = self.ctx.state.transfer
+        s.remove_by_name("/trajectory")
+        if res is None or not self.visible["trajectory"]:
+            return
+        tau = np.asarray(res.tau)
+        s.add_line_segments("/trajectory/line", polyline_segments(tau), colors=TRAJ_COLOR, thickness=0.008)
+        s.add_point_cloud("/trajectory/waypoints", points=tau.astype(np.float32), colors=TRAJ_COLOR, point_size=0.014,
+                          point_shape="circle")
+        self.messages += 2
+
+    def _draw_samples(self) -> None:
+        s = self.ctx.client.scene
+        st = self.ctx.state
+        s.remove_by_name("/samples")
+        sv = st.samples_view
+        if not self.visible["samples"]:
+            return
+        theta = (st.session.settings or {}).get("theta")
+        if st.transfer is not None and theta:
+            s.add_icosphere("/samples/theta", radius=float(theta), color=ACTIVE_COLOR, opacity=0.12, position=st.transfer.c3d)
+            self.messages += 1
+        if not sv:
+            return
+        k = sv.get("step_shown", len(sv["tcp"]["guided"]) - 1 if "guided" in sv["tcp"] else 0)
+        for mode, color in (("unguided", UNGUIDED_COLOR), ("guided", GUIDED_COLOR)):
+            if mode not in sv["tcp"] or not sv.get("show", {}).get(mode, True):
+                continue
+            steps = sv["tcp"][mode]  # (S+1, B, T, 3)
+            tcp = np.asarray(steps[min(k, len(steps) - 1)], dtype=np.float32)
+            segs = np.concatenate([polyline_segments(p) for p in tcp])
+            s.add_line_segments(f"/samples/{mode}/paths", segs, colors=color, thickness=0.005)
+            self.messages += 1
+            if mode == "guided":
+                act = sv["active_rows"]  # (S, B, T) bool: rows guidance acted on, per denoising step
+                upto = np.asarray(act[: max(k, 1)]).any(0) if k else np.zeros(tcp.shape[:2], bool)
+                pts = tcp[upto]
+                if len(pts):
+                    s.add_point_cloud("/samples/guided/active", points=pts.astype(np.float32), colors=ACTIVE_COLOR,
+                                      point_size=0.02, point_shape="circle")
+                    self.messages += 1
+
+    def _draw_rollout(self) -> None:
+        s = self.ctx.client.scene
+        st = self.ctx.state
+        s.remove_by_name("/rollout")
+        if not self.visible["rollout"]:
+            return
+        rv = st.live if st.live is not None else st.rollout_view
+        if not rv or not rv.get("tcp"):
+            return
+        k = len(rv["tcp"]) - 1 if st.live is not None or st.replay_k is None else min(st.replay_k, len(rv["tcp"]) - 1)
+        tcp = np.asarray(rv["tcp"][: k + 1], dtype=np.float32)
+        if len(tcp) > 1:
+            s.add_line_segments("/rollout/tcp", polyline_segments(tcp), colors=ROLLOUT_COLOR, thickness=0.004)
+            self.messages += 1
+        chunks = [c for c in rv.get("chunks", []) if c.get("step", 0) <= k]
+        if chunks and chunks[-1].get("tcp_full"):
+            p = np.asarray(chunks[-1]["tcp_full"], dtype=np.float32)
+            color = ACTIVE_COLOR if chunks[-1].get("guidance_active") else (120, 120, 120)
+            s.add_line_segments("/rollout/chunk", polyline_segments(p), colors=color, thickness=0.003)
+            self.messages += 1
+
+
+def annotated_image(scene, res) -> np.ndarray:
+    """The camera image (H, W, 3) uint8 with the target part's outline, the contact and the projected
+    trajectory drawn on it."""
+    img = np.array(scene.color[..., :3], dtype=np.uint8, copy=True)
+    H, W = img.shape[:2]
+    if res is None:
+        return img
+    pm = np.asarray(res.part_mask, bool)
+    if pm.shape == (H, W) and pm.any():
+        inner = pm.copy()
+        inner[1:] &= pm[:-1]
+        inner[:-1] &= pm[1:]
+        inner[:, 1:] &= pm[:, :-1]
+        inner[:, :-1] &= pm[:, 1:]
+        edge = pm & ~inner
+        edge = edge | np.roll(edge, 1, 0) | np.roll(edge, 1, 1)
+        img[edge] = TARGET_COLOR
+    uv = scene.world_to_pixel(np.asarray(res.tau))  # (N, 2)
+    for a, b in zip(uv[:-1], uv[1:]):
+        for t in np.linspace(0, 1, 40):
+            _dot(img, a + t * (b - a), 2, TRAJ_COLOR)
+    u, v = np.asarray(res.c2d, float)
+    _dot(img, (u, v), 7, (0, 0, 0))
+    _dot(img, (u, v), 5, CONTACT_COLOR)
+    return img
+
+
+def _dot(img, uv, r, color) -> None:
+    H, W = img.shape[:2]
+    u, v = int(round(uv[0])), int(round(uv[1]))
+    if not (-r <= u < W + r and -r <= v < H + r):
+        return
+    ys, xs = np.ogrid[max(v - r, 0): min(v + r + 1, H), max(u - r, 0): min(u + r + 1, W)]
+    m = (ys - v) ** 2 + (xs - u) ** 2 <= r * r
+    img[max(v - r, 0): min(v + r + 1, H), max(u - r, 0): min(u + r + 1, W)][m] = color
