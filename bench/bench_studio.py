@@ -1,5 +1,9 @@
-"""Studio latency, server side: a click on the cloud -> ray pick -> corrected contact -> re-segmented part,
-ICP and transferred trajectory (the same calls the contact panel makes). Goal: <= 300 ms on 2 cores.
+"""Studio latency and traffic, server side, per action, driven over the websocket like a browser tab.
+
+For each action (load scene, retrieve + transfer, correction by a cloud click and by an image click, draw
+samples, rollout start) it reports the server-side time (the tab's job time, ``TabContext.timings``) and the
+number of scene messages the tab received for it. Side by side, the bare pipeline cost of a click (ray pick
++ ``TransferPipeline.override``, no UI) as the lower bound. Goal: click-to-trajectory <= 300 ms server-side.
 
 Run: .venv/bin/python bench/bench_studio.py [--workspace DIR] [--clicks 10] [--json OUT]
 """
@@ -8,11 +12,26 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _settle(b, quiet_s: float = 0.4, timeout: float = 10.0) -> None:
+    """Wait until the tab has received no message for ``quiet_s`` (the action's messages have all arrived)."""
+    t0 = time.time()
+    last, since = b.frames, time.time()
+    while time.time() - t0 < timeout:
+        time.sleep(0.05)
+        if b.frames != last:
+            last, since = b.frames, time.time()
+        elif time.time() - since >= quiet_s:
+            return
 
 
 def main() -> None:
@@ -21,40 +40,115 @@ def main() -> None:
     ap.add_argument("--clicks", type=int, default=10)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    from afford_studio.affordance.memory import AffordanceMemory
-    from afford_studio.affordance.pipeline import TransferPipeline
-    from afford_studio.perception.rgbd import load_scene
-    from afford_studio.workspace import prepare_workspace
+    import torch
+
+    torch.set_num_threads(1)
     from afford_studio.perception.pointcloud import ray_pick
+    from afford_studio.workspace import prepare_workspace
+    from tests.viser_client import FakeBrowser, wait_until
+    from web_panels.app import Studio
+    from web_panels.context import StudioConfig
 
     root = Path(args.workspace) if args.workspace else Path(tempfile.mkdtemp(prefix="afford-bench-"))
-    ws = prepare_workspace(root)
-    scene = load_scene(ws.demo_scene)
-    pipe = TransferPipeline(AffordanceMemory(ws.memory))
-    t = time.perf_counter()
-    base = pipe.transfer(scene, "OpenDoor")
-    first = time.perf_counter() - t
-    t = time.perf_counter()
-    base = pipe.transfer(scene, "OpenDoor")
-    warm = time.perf_counter() - t
-    obj = scene.point_cloud(scene.mask > 0)
-    origin = scene.cam_to_world[:3, 3]
-    rng = np.random.default_rng(0)
-    pts = scene.point_cloud()  # the panel back-projects the scene once
-    lat, stages = [], []
-    for _ in range(args.clicks):
-        target = obj[rng.integers(len(obj))]
-        t = time.perf_counter()
-        i = ray_pick(pts, origin, target - origin)
-        res = pipe.override(base, contact=pts[i])
-        lat.append(time.perf_counter() - t)
-        stages.append(res.timings)
-    out = {"transfer_first_s": first, "transfer_warm_s": warm, "click_to_trajectory_ms_median": 1e3 * float(np.median(lat)),
-           "click_to_trajectory_ms_p90": 1e3 * float(np.percentile(lat, 90)),
-           "stage_ms_median": {k: 1e3 * float(np.median([s.get(k, 0.0) for s in stages])) for k in stages[0]}}
-    print(json.dumps(out, indent=1))
+    ws = prepare_workspace(root, progress=False)
+    st = Studio(StudioConfig(port=0, workspace=root, autosave_s=3600))
+    b = FakeBrowser(st.server.get_port())
+    out: dict = {"workspace": str(root), "clicks": args.clicks, "actions": {}}
+    try:
+        cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
+        ctx = st.wait_for_tab(cid)
+        p = st.panels[cid]
+        _settle(b)
+
+        def action(name, key, start, done, timeout=300):
+            n0 = b.scene_messages()
+            start()
+            wait_until(done, timeout=timeout, what=name)
+            _settle(b)
+            rec = {"server_s": ctx.timings.get(key), "scene_messages": b.scene_messages() - n0}
+            out["actions"].setdefault(name, []).append(rec)
+            return rec
+
+        rel = str(ws.demo_scene.relative_to(root))
+        b.set_value(p["scene"].path, rel)
+        wait_until(lambda: p["scene"].path.value == rel)
+        action("load", "Load scene", lambda: b.click(p["scene"].load_button), lambda: ctx.state.scene is not None)
+        for _ in range(2):  # first (models load) and warm
+            ctx.state.transfer = None
+            action("retrieve", "Transfer", lambda: b.click(p["memory"].retrieve_button), lambda: ctx.state.transfer is not None)
+        scene = ctx.state.scene
+        obj = scene.point_cloud(scene.mask > 0)
+        origin = scene.cam_to_world[:3, 3]
+        rng = np.random.default_rng(0)
+        for i in range(args.clicks):
+            prev = ctx.state.transfer
+            target = obj[rng.integers(len(obj))]
+            action("correction (cloud click)", "Correct contact", lambda: b.click_scene(origin, target - origin),
+                   lambda: ctx.state.transfer is not prev, timeout=60)
+        part = np.argwhere(np.asarray(ctx.state.transfer.part_mask))
+        view = ctx.view
+        cam = np.asarray(ctx.client.camera.position)
+        for i in range(args.clicks):
+            prev = ctx.state.transfer
+            v, u = part[rng.integers(len(part))]
+            aim = view.pixel_point(u, v)
+            action("correction (image click)", "Correct contact",
+                   lambda aim=aim: b.click_node("/image/plane", cid, cam, aim - cam),
+                   lambda: ctx.state.transfer is not prev, timeout=60)
+        for i in range(3):
+            prev = ctx.state.transfer
+            action("correction (gizmo drag)", "Correct contact",
+                   lambda: b.drag_gizmo("/gizmo", cid, np.asarray(prev.c3d) + [0.0, 0.0, 0.02]),
+                   lambda: ctx.state.transfer is not prev, timeout=60)
+        # the bare pipeline: ray pick + override, no UI (lower bound of the click latency)
+        from web_panels import resources
+
+        pipe = resources.pipeline(ctx.resources)
+        pts = scene.point_cloud()
+        base = ctx.state.history[0]
+        lat = []
+        for _ in range(args.clicks):
+            target = obj[rng.integers(len(obj))]
+            t = time.perf_counter()
+            pipe.override(base, contact=pts[ray_pick(pts, origin, target - origin)])
+            lat.append(time.perf_counter() - t)
+        out["pipeline_click_ms"] = {"median": 1e3 * float(np.median(lat)), "p90": 1e3 * float(np.percentile(lat, 90))}
+        if (root / "checkpoints" / "OpenDoor").exists():
+            for _ in range(2):
+                ctx.state.samples_view = None
+                action("samples", "Sampling", lambda: b.click(p["samples"].draw_button),
+                       lambda: ctx.state.samples_view is not None or ctx.errors, timeout=300)
+        rp = p["rollout"]
+        b.set_value(rp.controller, "scripted expert (oracle)")
+        wait_until(lambda: rp.controller.value.startswith("scripted"))
+        n0 = b.scene_messages()
+        t0 = time.perf_counter()
+        b.click(rp.run_button)
+        wait_until(lambda: getattr(rp, "first_frame_s", None) is not None, timeout=300, what="first live frame")
+        first = time.perf_counter() - t0
+        wait_until(lambda: getattr(rp, "live_frames", 0) >= 6, timeout=300, what="live frames")
+        frames_t = time.perf_counter() - t0
+        rp._stop = True
+        wait_until(lambda: ctx.state.rollout is not None, timeout=300, what="rollout end")
+        out["actions"]["rollout start"] = [{"server_s": rp.first_frame_s, "click_to_first_frame_s": first,
+                                            "scene_messages_first_6_frames": b.scene_messages() - n0,
+                                            "live_fps": 6 / max(frames_t - first, 1e-9) if frames_t > first else None}]
+    finally:
+        b.close()
+        st.stop()
+
+    summary = {}
+    for name, recs in out["actions"].items():
+        s = [r["server_s"] for r in recs if r.get("server_s") is not None]
+        summary[name] = {"n": len(recs), "server_ms_median": 1e3 * float(np.median(s)) if s else None,
+                         "server_ms_max": 1e3 * float(np.max(s)) if s else None,
+                         "scene_messages_median": float(np.median([r.get("scene_messages", r.get("scene_messages_first_6_frames", 0))
+                                                                  for r in recs]))}
+    out["summary"] = summary
+    print(json.dumps({"summary": summary, "pipeline_click_ms": out["pipeline_click_ms"],
+                      "rollout_start": out["actions"].get("rollout start")}, indent=1))
     if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
+        Path(args.json).write_text(json.dumps(out, indent=1, default=float))
 
 
 if __name__ == "__main__":

@@ -1,5 +1,8 @@
-"""The studio in headless Debian chromium (Playwright): load the page, click through the main flow, click
-the 3D canvas to set the contact, save screenshots, and check the canvas is not blank."""
+"""The studio in headless Debian chromium (Playwright), the whole flow a researcher walks: load the page
+(default scene), set the task, retrieve (keyboard shortcut r), correct the contact by a click on the camera
+image and by dragging the gizmo, undo (Ctrl+Z), run a rollout and watch the robot move, scrub it and draw
+samples there with guidance active, save (Ctrl+S), reload the page and restore the draft. Screenshots of
+each step go to $AFFORD_STUDIO_SCREENSHOTS (default: the test's temp folder)."""
 
 from __future__ import annotations
 
@@ -18,8 +21,34 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftsh
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
+@pytest.fixture(scope="module")
+def tiny_policy(workspace, tmp_path_factory):
+    """A tiny afforddp policy trained for a few steps on synthetic episodes, installed as the OpenDoor checkpoint."""
+    from afford_studio.policy.config import tiny_config
+    from afford_studio.policy.synthetic import write_synthetic_zarr
+    from afford_studio.policy.train import train_policy
+
+    out = workspace / "checkpoints" / "OpenDoor"
+    if not out.exists():
+        d = tmp_path_factory.mktemp("policy")
+        data = write_synthetic_zarr(d / "syn.zarr", n_episodes=3, n_points=64)
+        train_policy(tiny_config("afforddp", max_steps=20, checkpoint_every=20), data, out, progress=False)
+    return out
+
+
+def _canvas_box(page):
+    boxes = [c.bounding_box() for c in page.locator("canvas").all()]
+    return max((b for b in boxes if b), key=lambda b: b["width"] * b["height"])  # the 3D view
+
+
+def _click_world(page, ctx, p):
+    box = _canvas_box(page)
+    uv = _project(p, ctx.client.camera, box["width"], box["height"])
+    page.mouse.click(box["x"] + uv[0], box["y"] + uv[1])
+
+
 @pytest.mark.browser
-def test_browser_main_flow(workspace, tmp_path):
+def test_browser_full_flow(workspace, tiny_policy, tmp_path):
     if not os.path.exists(CHROMIUM):
         pytest.skip("Debian chromium is not installed (make setup installs it)")
     from playwright.sync_api import sync_playwright
@@ -27,49 +56,136 @@ def test_browser_main_flow(workspace, tmp_path):
     from web_panels.app import Studio
     from web_panels.context import StudioConfig
 
-    st = Studio(StudioConfig(port=0, workspace=workspace, sessions_dir=tmp_path / "sessions"), default_scene=workspace / "scenes" / "demo")
+    st = Studio(StudioConfig(port=0, workspace=workspace, sessions_dir=tmp_path / "sessions", autosave_s=1.0),
+                default_scene=workspace / "scenes" / "demo")
     shots = Path(os.environ.get("AFFORD_STUDIO_SCREENSHOTS", tmp_path / "shots"))
     shots.mkdir(parents=True, exist_ok=True)
     try:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)  # playwright makes a fresh profile
-            page = browser.new_page(viewport={"width": 1400, "height": 850})
+            page = browser.new_page(viewport={"width": 1500, "height": 900})
             page.goto(f"http://127.0.0.1:{st.server.get_port()}")
             cid = wait_until(lambda: sorted(st.tabs), timeout=60, what="browser tab")[0]
             ctx = st.wait_for_tab(cid)
+            panels = st.panels[cid]
             wait_until(lambda: ctx.state.scene is not None, timeout=60, what="default scene")
             page.wait_for_function("Array.from(document.querySelectorAll('canvas')).some(c => c.width > 100)", timeout=60000)
             page.wait_for_timeout(3000)
             page.screenshot(path=str(shots / "1-scene.png"))
-            page.get_by_role("tab", name="Memory").click()
-            page.get_by_role("button", name="Retrieve + transfer").click()
-            wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer after the button click")
-            page.get_by_role("tab", name="Transfer").click()
-            page.wait_for_timeout(1500)
-            page.screenshot(path=str(shots / "2-transfer.png"))
+
+            # set the task on the Scene tab (the demo's meta.json says OpenDoor; pick PullDrawer, then OpenDoor)
+            for task in ("PullDrawer", "OpenDoor"):
+                page.locator("input").filter(has=page.locator("xpath=.")).nth(0)  # noqa: B018 (layout warm-up)
+                page.get_by_role("textbox", name="Task").first.click() if page.get_by_role("textbox", name="Task").count() \
+                    else page.get_by_text(ctx.state.session.task or "(choose the task)", exact=True).first.click()
+                page.get_by_role("option", name=task, exact=True).click()
+                wait_until(lambda: ctx.state.session.task == task, timeout=20, what=f"task {task} from the dropdown")
+
+            # retrieve with the keyboard shortcut
+            page.mouse.click(_canvas_box(page)["x"] + 5, _canvas_box(page)["y"] + 5)  # focus the page, not a field
+            page.keyboard.press("r")
+            wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer from the 'r' shortcut")
             first = ctx.state.transfer
-            # click the 3D canvas where the contact point is drawn: project it with the browser camera
-            boxes = [c.bounding_box() for c in page.locator("canvas").all()]
-            box = max((b for b in boxes if b), key=lambda b: b["width"] * b["height"])  # the 3D view
-            cam = ctx.client.camera
-            scene = ctx.state.scene
-            obj = scene.point_cloud(scene.mask > 0)
-            d = np.linalg.norm(obj - first.c3d, axis=1)  # away from the contact's drag gizmo
-            aim = obj[np.argmin(np.abs(d - 0.18) + 10 * (obj[:, 2] < first.c3d[2]))]
-            uv = _project(aim, cam, box["width"], box["height"])
-            page.mouse.click(box["x"] + uv[0], box["y"] + uv[1])
-            wait_until(lambda: st.panels[cid]["contact"].last_click is not None,
-                       timeout=30, what="scene click reaching the server")
-            wait_until(lambda: ctx.state.transfer is not first, timeout=60, what="contact corrected by the click")
             page.wait_for_timeout(1500)
-            page.screenshot(path=str(shots / "3-corrected.png"))
+
+            # correct by a click on the camera image: a pixel of the target part 15 px from the contact
+            view = ctx.view
+            pm = np.argwhere(np.asarray(first.part_mask))  # (M, 2) rows (v, u)
+            d = np.abs(np.linalg.norm(pm - first.c2d[::-1], axis=1) - 15)
+            v, u = pm[np.argmin(d)]
+            _click_world(page, ctx, view.pixel_point(u, v))
+            wait_until(lambda: ctx.state.transfer is not first, timeout=60, what="contact corrected by the image click")
+            assert panels["contact"].last_click[0] == "image"
+            assert np.abs(np.asarray(ctx.state.transfer.c2d) - [u, v]).max() <= 3
+            page.wait_for_timeout(1500)
+            page.screenshot(path=str(shots / "2-image-click.png"))
+
+            # correct by dragging the gizmo's z arrow
+            by_click = ctx.state.transfer
+            c = np.asarray(by_click.c3d)
+            box = _canvas_box(page)
+            a = _project(c + [0, 0, 0.16 * 0.8], ctx.client.camera, box["width"], box["height"])
+            page.mouse.move(box["x"] + a[0], box["y"] + a[1])
+            page.mouse.down()
+            for k in range(1, 11):
+                page.mouse.move(box["x"] + a[0], box["y"] + a[1] - 3 * k)
+                page.wait_for_timeout(30)
+            page.mouse.up()
+            wait_until(lambda: ctx.state.transfer is not by_click, timeout=60, what="contact corrected by the gizmo")
+            assert ctx.state.session.corrections[-1]["how"] == "gizmo"
+            assert len(ctx.state.history) == 3
+
+            # undo the gizmo correction
+            page.mouse.click(box["x"] + 5, box["y"] + 5)
+            page.keyboard.press("Control+z")
+            wait_until(lambda: ctx.state.transfer is by_click, timeout=20, what="undo with Ctrl+Z")
+
+            # a rollout with the scripted expert: the robot moves while it runs
+            rp = panels["rollout"]
+            assert rp.max_steps.value == 300  # the task's own limit (DEFAULT_MAX_STEPS)
+            page.get_by_role("tab", name="Rollout").click()
+            rp.controller.value = "scripted expert (oracle)"
+            rp.max_steps.value = 120
+            q0 = list(ctx.state.robot_q)
+            page.get_by_role("button", name="Run rollout").click()
+            wait_until(lambda: getattr(rp, "live_frames", 0) >= 3, timeout=300, what="live robot frames")
+            assert ctx.state.robot_q != q0
+            page.wait_for_timeout(500)
+            page.screenshot(path=str(shots / "3-live-rollout.png"))
+            wait_until(lambda: ctx.state.rollout is not None, timeout=400, what="rollout result")
+            rv = ctx.state.rollout_view
+            assert rv["rrd"] and rv["rrd"] in rp.viewer_link.content
+
+            # scrub to the state nearest the contact and draw samples there: guidance acts
+            tcp = np.asarray(rv["tcp"])
+            k = int(np.argmin(np.linalg.norm(tcp - ctx.state.transfer.c3d, axis=1)))
+            rp.replay.value = k
+            wait_until(lambda: ctx.state.replay_k == k, what="replay scrubbed")
+            page.get_by_role("button", name="Samples here").click()
+            wait_until(lambda: (ctx.state.samples_view or {}).get("state") == f"rollout step {k}" or ctx.errors,
+                       timeout=180, what="samples at the rollout state")
+            assert not [e for e in ctx.errors if "failed" in e], ctx.errors
+            sv = ctx.state.samples_view
+            assert sum(sv["per_step"]["guided"]) > 0 and sum(sv["per_step"]["unguided"]) == 0
+            assert not sv["identical"]
+            page.get_by_role("tab", name="Samples").click()
+            page.wait_for_timeout(2000)
+            page.screenshot(path=str(shots / "4-samples-at-rollout-state.png"))
+
+            # save with Ctrl+S under a typed name
+            page.get_by_role("tab", name="Session").click()
+            name_box = page.locator("input[value='untitled']").first
+            name_box.fill("browser-flow")
+            name_box.press("Tab")
+            wait_until(lambda: panels["session"].name.value == "browser-flow", what="session name typed")
+            page.mouse.click(box["x"] + 5, box["y"] + 5)
+            page.keyboard.press("Control+s")
+            saved = st.config.sessions_dir / "browser-flow.json"
+            wait_until(saved.exists, timeout=30, what="session saved by Ctrl+S")
+            want_c = ctx.state.transfer.c3d.copy()
+
+            # reload the page: the new tab offers the draft and restores everything
+            page.reload()
+            cid2 = wait_until(lambda: sorted(set(st.tabs) - {cid}), timeout=60, what="tab after reload")[0]
+            ctx2 = st.wait_for_tab(cid2)
+            p2 = st.panels[cid2]
+            wait_until(lambda: p2["session"].draft is not None, what="draft offered")
+            page.wait_for_function("Array.from(document.querySelectorAll('canvas')).some(c => c.width > 100)", timeout=60000)
+            page.get_by_role("tab", name="Session").click()
+            page.get_by_role("button", name="Restore last draft").click()
+            wait_until(lambda: ctx2.state.transfer is not None and ctx2.state.rollout_view is not None, timeout=180,
+                       what="draft restored")
+            assert np.allclose(ctx2.state.transfer.c3d, want_c, atol=1e-6)
+            assert ctx2.state.samples_view["state"] == f"rollout step {k}"
+            assert ctx2.state.session.name == "browser-flow"
+            page.wait_for_timeout(2500)
+            page.screenshot(path=str(shots / "5-restored.png"))
             browser.close()
     finally:
         st.stop()
-    img = np.asarray(Image.open(shots / "3-corrected.png").convert("RGB"), dtype=np.float32)
+    img = np.asarray(Image.open(shots / "5-restored.png").convert("RGB"), dtype=np.float32)
     view = img[:, : int(img.shape[1] * 0.6)]  # the 3D view (the GUI panel sits on the right)
     assert view.std() > 12, "the 3D canvas looks blank"
-    assert ctx.state.transfer.overridden
 
 
 def _project(p, cam, w, h):

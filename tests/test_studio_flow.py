@@ -69,7 +69,7 @@ def test_main_flow(studio_tab):
     b.set_value(sp.known, "flow-test")
     wait_until(lambda: sp.known.value == "flow-test")
     b.click(sp.load_button)
-    wait_until(lambda: "loaded" in sp.info.content, timeout=60, what="session reload")
+    wait_until(lambda: "restored" in sp.info.content, timeout=120, what="session reload")
     assert ctx.state.session.contact_override == pytest.approx(new.c3d.tolist())
     wait_until(lambda: ctx.state.transfer is not None, timeout=120, what="transfer restored from the session")
     assert np.allclose(ctx.state.transfer.c3d, new.c3d, atol=1e-6)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import Counter
 
 import msgpack
 import viser
@@ -15,6 +16,7 @@ class FakeBrowser:
     def __init__(self, port: int):
         self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
         self.frames = 0
+        self.counts: Counter = Counter()  # message type -> number received
         self._stop = False
         self._reader = threading.Thread(target=self._drain, daemon=True)
         self._reader.start()
@@ -25,10 +27,30 @@ class FakeBrowser:
     def _drain(self):
         try:
             while not self._stop:
-                self.ws.recv()
+                raw = self.ws.recv()
                 self.frames += 1
+                self._count(raw)
         except Exception:
             pass
+
+    def _count(self, raw) -> None:
+        """Count the messages of one websocket frame (8-byte inner length, 8-byte zstd length, zstd msgpack)."""
+        if not isinstance(raw, (bytes, bytearray)) or len(raw) < 16:
+            return
+        try:
+            import zstandard
+
+            n = int.from_bytes(raw[8:16], "little")
+            inner = zstandard.ZstdDecompressor().decompress(bytes(raw[16:16 + n]), max_output_size=1 << 30)
+            for m in msgpack.unpackb(inner, raw=False).get("messages", ()):
+                self.counts[m.get("type", "?")] += 1
+        except Exception:
+            self.counts["<undecoded>"] += 1
+
+    def scene_messages(self) -> int:
+        """Messages received so far that change the 3D scene (not GUI, notifications or theme)."""
+        return sum(v for k, v in self.counts.items() if not (k.startswith("Gui") or "Notification" in k or "Theme" in k
+                                                            or k == "<undecoded>"))
 
     def send(self, type_: str, **fields) -> None:
         self.ws.send(msgpack.packb({"type": type_, **fields}, use_bin_type=True))
@@ -42,6 +64,18 @@ class FakeBrowser:
     def click_scene(self, origin, direction) -> None:
         self.send("ScenePointerMessage", event_type="click", ray_origin=tuple(map(float, origin)),
                   ray_direction=tuple(map(float, direction)), screen_pos=((0.5, 0.5),), modifier=None)
+
+    def click_node(self, name: str, owner: int, origin, direction) -> None:
+        """A click on scene node ``name`` of client ``owner`` (its client id), as the browser reports it."""
+        self.send("SceneNodeClickMessage", name=name, instance_index=None, ray_origin=tuple(map(float, origin)),
+                  ray_direction=tuple(map(float, direction)), screen_pos=(0.5, 0.5), modifier=None, owner=str(owner))
+
+    def drag_gizmo(self, name: str, owner: int, position, wxyz=(1.0, 0.0, 0.0, 0.0)) -> None:
+        """Drag transform controls ``name`` to ``position``: drag start, one update, drag end."""
+        self.send("TransformControlsDragStartMessage", name=name, owner=str(owner))
+        self.send("TransformControlsUpdateMessage", name=name, wxyz=tuple(map(float, wxyz)),
+                  position=tuple(map(float, position)), owner=str(owner))
+        self.send("TransformControlsDragEndMessage", name=name, owner=str(owner))
 
     def close(self) -> None:
         self._stop = True
