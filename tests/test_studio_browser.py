@@ -74,15 +74,15 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             page.screenshot(path=str(shots / "1-scene.png"))
 
             # set the task on the Scene tab (the demo's meta.json says OpenDoor; pick PullDrawer, then OpenDoor)
-            for task in ("PullDrawer", "OpenDoor"):
-                page.locator("input").filter(has=page.locator("xpath=.")).nth(0)  # noqa: B018 (layout warm-up)
-                page.get_by_role("textbox", name="Task").first.click() if page.get_by_role("textbox", name="Task").count() \
-                    else page.get_by_text(ctx.state.session.task or "(choose the task)", exact=True).first.click()
+            for task in ("PullDrawer", "OpenDoor"):  # viser's dropdown: a Mantine combobox labelled "Task"
+                page.get_by_role("combobox", name="Task", exact=True).click()
                 page.get_by_role("option", name=task, exact=True).click()
                 wait_until(lambda: ctx.state.session.task == task, timeout=20, what=f"task {task} from the dropdown")
+            assert panels["rollout"].max_steps.value == 300  # the task's own limit follows the task
 
             # retrieve with the keyboard shortcut
-            page.mouse.click(_canvas_box(page)["x"] + 5, _canvas_box(page)["y"] + 5)  # focus the page, not a field
+            focus = lambda: page.get_by_role("heading", name="afford-studio").first.click()  # noqa: E731 (page, not a field)
+            focus()
             page.keyboard.press("r")
             wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer from the 'r' shortcut")
             first = ctx.state.transfer
@@ -116,7 +116,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             assert len(ctx.state.history) == 3
 
             # undo the gizmo correction
-            page.mouse.click(box["x"] + 5, box["y"] + 5)
+            focus()
             page.keyboard.press("Control+z")
             wait_until(lambda: ctx.state.transfer is by_click, timeout=20, what="undo with Ctrl+Z")
 
@@ -158,7 +158,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             name_box.fill("browser-flow")
             name_box.press("Tab")
             wait_until(lambda: panels["session"].name.value == "browser-flow", what="session name typed")
-            page.mouse.click(box["x"] + 5, box["y"] + 5)
+            focus()
             page.keyboard.press("Control+s")
             saved = st.config.sessions_dir / "browser-flow.json"
             wait_until(saved.exists, timeout=30, what="session saved by Ctrl+S")

@@ -4,9 +4,9 @@ Run: ``afford-studio serve --workspace W`` (binds 127.0.0.1:8080 unless --host/-
 live in ``W/sessions`` (drafts in ``W/sessions/.autosave``).
 
 Keyboard: viser 1.1.1 has no Python API for key events, so a small script in an HTML element of the GUI
-listens for keys and presses the matching GUI buttons (r retrieve, s samples, p run rollout, Ctrl+S save,
-Ctrl+Z / Ctrl+Y undo / redo, v reset view, ? help); it also keeps arrow keys on a focused slider or text
-field from reaching the 3D camera controls.
+listens for keys and presses the matching toolbar button (r retrieve, s draw samples, p run rollout,
+Ctrl+S save, Ctrl+Z / Ctrl+Y undo / redo, v reset view, ? help); it also keeps arrow keys on a focused
+slider or text field from reaching the 3D camera controls.
 """
 
 from __future__ import annotations
@@ -26,23 +26,25 @@ from web_panels.view import SceneView
 
 log = logging.getLogger("afford_studio.studio")
 
+# key, toolbar button, what it does. The toolbar sits above the tabs, so its buttons are always in the page
+# (viser renders only the active tab's panel) and the keys work from any tab.
 SHORTCUTS = (
-    ("r", "Retrieve + transfer"),
-    ("s", "Draw samples"),
-    ("p", "Run rollout"),
-    ("Ctrl+S", "Save session"),
-    ("Ctrl+Z", "Undo correction"),
-    ("Ctrl+Y", "Redo correction"),
-    ("v", "Reset view"),
-    ("?", "Keyboard shortcuts"),
+    ("r", "Retrieve", "retrieve + transfer for the Scene tab's task"),
+    ("s", "Draw", "draw policy samples (guided and unguided)"),
+    ("p", "Run", "run a rollout"),
+    ("Ctrl+S", "Save", "save the session under the Session tab's name"),
+    ("Ctrl+Z", "Undo", "undo the last contact correction"),
+    ("Ctrl+Y", "Redo", "redo it"),
+    ("v", "View", "reset the view: frame the target object and the contact"),
+    ("?", "Help", "this list"),
 )
 
 # Runs in the page: viser renders this HTML with innerHTML, where an <img onerror> handler executes once.
 _KEYS_JS = r"""
 if(!window.__affordKeys){window.__affordKeys=1;
-const map={"r":"Retrieve + transfer","s":"Draw samples","p":"Run rollout","v":"Reset view","?":"Keyboard shortcuts"};
-const ctl={"s":"Save session","z":"Undo correction","y":"Redo correction"};
-const press=(label)=>{const b=[...document.querySelectorAll('button')].find(x=>x.textContent.trim()===label);
+const map={"r":"Retrieve","s":"Draw","p":"Run","v":"View","?":"Help"};
+const ctl={"s":"Save","z":"Undo","y":"Redo"};
+const press=(label)=>{const b=[...document.querySelectorAll('button')].find(x=>x.getAttribute('role')!=='tab'&&x.textContent.trim()===label);
  if(b&&!b.disabled){b.click();return true}return false};
 window.addEventListener('keydown',(e)=>{const t=e.target;const tag=(t&&t.tagName||'').toLowerCase();
  const typing=tag==='input'||tag==='textarea'||(t&&t.isContentEditable);
@@ -106,19 +108,40 @@ class Studio:
         ev.set()
 
     def _keyboard(self, client: viser.ClientHandle) -> None:
+        """The main-flow toolbar (two rows of buttons above the tabs), its keyboard shortcuts and the help overlay."""
         import html as _html
 
-        help_button = client.gui.add_button("Keyboard shortcuts", icon="keyboard")
+        def act(label: str) -> None:
+            panels = self.panels.get(client.client_id, {})
+            ctx = self.tabs.get(client.client_id)
+            fns = {
+                "Retrieve": lambda: panels["memory"].retrieve(),
+                "Draw": lambda: panels["samples"].sample(),
+                "Run": lambda: panels["rollout"].run(),
+                "Save": lambda: panels["session"].save(),
+                "Undo": lambda: panels["contact"].undo(),
+                "Redo": lambda: panels["contact"].redo(),
+                "View": lambda: ctx.view.reset_camera(),
+                "Help": lambda: self._help(client),
+            }
+            try:
+                fns[label]()
+            except KeyError as exc:
+                if ctx is not None:
+                    ctx.error(f"{label} is unavailable", f"its panel failed to build ({exc})")
 
-        @help_button.on_click
-        def _(_):
-            with client.gui.add_modal("Keyboard shortcuts") as modal:
-                client.gui.add_markdown("| key | action |\n|---|---|\n" + "\n".join(f"| {k} | {a} |" for k, a in SHORTCUTS)
-                                        + "\n\nArrow keys on a focused slider move the slider, not the camera.")
-                client.gui.add_button("Close").on_click(lambda _: modal.close())
-
+        for title, row in (("Flow", SHORTCUTS[:4]), ("Edit", SHORTCUTS[4:])):
+            group = client.gui.add_button_group(title, options=tuple(b for _, b, _ in row))
+            group.on_click(lambda ev: act(ev.target.value))
         js = _html.escape(_KEYS_JS.replace("\n", " "), quote=True)
         client.gui.add_html(f'<img src="data:," style="display:none" onerror="{js}">')
+
+    def _help(self, client: viser.ClientHandle) -> None:
+        with client.gui.add_modal("Keyboard shortcuts") as modal:
+            client.gui.add_markdown("| key | button | action |\n|---|---|---|\n"
+                                    + "\n".join(f"| {k} | {b} | {a} |" for k, b, a in SHORTCUTS)
+                                    + "\n\nArrow keys on a focused slider or text field move it, not the camera.")
+            client.gui.add_button("Close").on_click(lambda _: modal.close())
 
     def _optional_panels(self):
         """Panels beyond the scene panel, in tab order: (key, title, icon, factory(ctx, panels))."""

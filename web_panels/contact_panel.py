@@ -46,12 +46,12 @@ class ContactPanel:
 
     # ------------------------------------------------------------------ input
     def _on_click(self, event) -> None:
+        if event.ray_origin is not None and self.ctx.view.image_pixel(event.ray_origin, event.ray_direction) is not None:
+            return  # on the camera image: its own click handler sets the contact from the pixel
         self.last_click = (event.ray_origin, event.ray_direction)
         st = self.ctx.state
         if not self.click_mode.value or st.scene is None or event.ray_origin is None:
             return
-        if self.ctx.view.image_pixel(event.ray_origin, event.ray_direction) is not None:
-            return  # the image plane's own click handler sets the contact from the pixel
         self.pick(event.ray_origin, event.ray_direction)
 
     def _on_image_click(self, u: int, v: int) -> None:

@@ -177,7 +177,7 @@ class ScenePanel:
         self.ctx.view.reset_camera()
         n_obj = int((scene.mask > 0).sum()) if scene.mask is not None else 0
         meta = scene.meta
-        task_line = f"task **{chosen}** (from meta.json)" if meta_task else "**no task in meta.json: choose one above**"
+        task_line = f"meta.json names task **{meta_task}**" if meta_task else "**no task in meta.json: choose one above**"
         self.info.content = (
             f"**{folder.name if folder else 'scene'}** — {scene.width}x{scene.height}, object pixels {n_obj}  \n"
             f"{task_line} · category {meta.get('category', '?')} · seed {meta.get('seed', '?')}"

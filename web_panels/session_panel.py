@@ -98,6 +98,12 @@ class SessionPanel:
         return path
 
     def _autosave_loop(self) -> None:
+        # a reloaded page may connect before the server has seen the old tab go: look for its draft again
+        for delay in (1.0, 3.0):
+            if self._stop.wait(delay):
+                return
+            if self.draft is None and not self.ctx.state.session.corrections:
+                self.offer_draft()
         while not self._stop.wait(self.ctx.config.autosave_s):
             self.autosave_now()
 

@@ -149,9 +149,9 @@ class SceneView:
         n /= max(np.linalg.norm(n), 1e-9)
         right = np.cross([0.0, 0.0, 1.0], n)
         up = np.cross(n, right)
-        R = np.stack([right, -up, -n], axis=1)  # local x = image u, local y = image v (down), local z away from viewer
-        # viser draws the image in its local XY plane (+y up, facing +z), so flip to face the viewer
-        R = R @ np.diag([1.0, -1.0, -1.0])
+        # viser lays the image in its local XY plane with row 0 at -y (seen in the browser: OpenCV-like), so
+        # local x = image u (right), local y = image v (down), local z = x × y, away from the viewer
+        R = np.stack([right, -up, -n], axis=1)
         h = s.add_image("/image/plane", small, render_width=w_m, render_height=h_m, format="jpeg", jpeg_quality=85,
                         wxyz=rotation_wxyz(R), position=center)
         s.add_label("/image/label", "camera image: click to set the contact", position=center + up * (h_m / 2 + 0.03),
