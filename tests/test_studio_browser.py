@@ -154,7 +154,8 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
 
             # save with Ctrl+S under a typed name
             page.get_by_role("tab", name="Session").click()
-            name_box = page.locator("input[value='untitled']").first
+            name_box = page.locator("xpath=//label[normalize-space()='Session name']/ancestor::div"
+                                    "[contains(@class,'mantine-Flex-root')][1]//input").first
             name_box.fill("browser-flow")
             name_box.press("Tab")
             wait_until(lambda: panels["session"].name.value == "browser-flow", what="session name typed")

@@ -40,7 +40,7 @@ class RolloutPanel:
         self.result = gui.add_markdown("*no rollout yet*")
         self.plot = gui.add_uplot((np.zeros(1), np.zeros(1)),
                                   (uplot.Series(label="control step"), uplot.Series(label="opening", stroke="rgb(220,30,60)", width=2)),
-                                  title="opening over time", aspect=2.2)
+                                  title="opening over time", aspect=2.2, scales={"x": {"time": False}})
         self.replay = gui.add_slider("Replay step", 0, 1, 1, 0, disabled=True)
         self.here_button = gui.add_button("Samples here", icon="wand", disabled=True,
                                           hint="policy samples with the robot at this replay step (Samples tab)")

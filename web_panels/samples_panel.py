@@ -53,12 +53,14 @@ class SamplesPanel:
             (np.arange(10, dtype=np.float64), np.zeros(10), np.zeros(10)),
             (uplot.Series(label="denoising step"), uplot.Series(label="guided: rows acted", stroke="rgb(40,180,90)", width=2),
              uplot.Series(label="unguided", stroke="rgb(90,120,255)", width=2, dash=[4, 4])),
-            title="guidance activity per denoising step", aspect=2.0)
+            title="guidance activity per denoising step", aspect=2.0,
+            scales={"x": {"time": False}})
         self.dist_plot = gui.add_uplot(
             (np.arange(16, dtype=np.float64), np.zeros(16), np.zeros(16)),
             (uplot.Series(label="horizon step"), uplot.Series(label="guided |TCP-c| m", stroke="rgb(40,180,90)", width=2),
              uplot.Series(label="unguided", stroke="rgb(90,120,255)", width=2, dash=[4, 4])),
-            title="TCP-to-contact distance per horizon step", aspect=2.0)
+            title="TCP-to-contact distance per horizon step", aspect=2.0,
+            scales={"x": {"time": False}})
         self.draw_button.on_click(lambda _: self.sample())
         self.step.on_update(lambda _: self._show_step())
         self.show_guided.on_update(lambda _: self._show_step())

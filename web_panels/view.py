@@ -21,7 +21,7 @@ from web_panels.draw import (ACTIVE_COLOR, CONTACT_COLOR, GUIDED_COLOR, ROLLOUT_
                              TRAJ_COLOR, UNGUIDED_COLOR, polyline_segments, rotation_wxyz, subsample)
 
 INSET_SCALE = 0.5  # the source entry is drawn at half size
-IMAGE_WIDTH_M = 0.56  # width of the camera-image plane in the 3D view
+IMAGE_WIDTH_M = 0.44  # width of the camera-image plane in the 3D view
 
 
 @dataclass(frozen=True)
@@ -106,10 +106,10 @@ class SceneView:
         # the robot base sits at the world origin: put the inset on the side away from it
         if np.dot(-center, right) > 0:
             right = -right
-        inset = center + 0.75 * right + np.array([0.0, 0.0, 0.1])
-        image = center - 0.8 * right + np.array([0.0, 0.0, 0.55])
+        inset = center + 0.5 * right + np.array([0.0, 0.0, 0.0])
+        image = center - 0.55 * right + np.array([0.0, 0.0, 0.5])
         back = cam_p - center
-        pos = center + 1.55 * back + np.array([0.0, 0.0, 0.35])
+        pos = center + 1.2 * back + np.array([0.0, 0.0, 0.45])
         self.frame = (inset, image, pos, center)
 
     # ------------------------------------------------------------------ layers
@@ -126,7 +126,7 @@ class SceneView:
         s.add_point_cloud("/scene/cloud", points=pts.astype(np.float32), colors=cols, point_size=0.004, point_shape="rounded")
         T = scene.cam_to_world
         fov = 2 * np.arctan2(scene.height / 2, scene.K[1, 1])
-        s.add_camera_frustum("/scene/camera", fov=float(fov), aspect=scene.width / scene.height, scale=0.08, thickness=0.004,
+        s.add_camera_frustum("/scene/camera", fov=float(fov), aspect=scene.width / scene.height, scale=0.04, thickness=0.003,
                              wxyz=rotation_wxyz(T[:3, :3]), position=T[:3, 3], color=(90, 90, 90))
         self.messages += 2
 
