@@ -62,10 +62,16 @@ def main() -> None:
 
         def action(name, key, start, done, timeout=300):
             n0 = b.scene_messages()
+            c0 = dict(b.counts)
+            ctx.view.draw_s.clear()
             start()
             wait_until(done, timeout=timeout, what=name)
             _settle(b)
-            rec = {"server_s": ctx.timings.get(key), "scene_messages": b.scene_messages() - n0}
+            types = {k: v - c0.get(k, 0) for k, v in b.counts.items() if v - c0.get(k, 0)}
+            rec = {"server_s": ctx.timings.get(key), "scene_messages": b.scene_messages() - n0, "message_types": types,
+                   "draw_ms": {k: round(1e3 * v, 2) for k, v in ctx.view.draw_s.items()},
+                   "transfer_stage_ms": {k: round(1e3 * v, 1) for k, v in getattr(ctx.state.transfer, "timings", {}).items()}
+                   if key in ("Correct contact", "Transfer") else {}}
             out["actions"].setdefault(name, []).append(rec)
             return rec
 
@@ -140,12 +146,16 @@ def main() -> None:
     summary = {}
     for name, recs in out["actions"].items():
         s = [r["server_s"] for r in recs if r.get("server_s") is not None]
+        draw = [sum(r.get("draw_ms", {}).values()) for r in recs]
         summary[name] = {"n": len(recs), "server_ms_median": 1e3 * float(np.median(s)) if s else None,
                          "server_ms_max": 1e3 * float(np.max(s)) if s else None,
+                         "redraw_ms_median": float(np.median(draw)) if draw else None,
                          "scene_messages_median": float(np.median([r.get("scene_messages", r.get("scene_messages_first_6_frames", 0))
                                                                   for r in recs]))}
     out["summary"] = summary
+    corr = out["actions"].get("correction (cloud click)", [{}])[-1]
     print(json.dumps({"summary": summary, "pipeline_click_ms": out["pipeline_click_ms"],
+                      "one_correction": {k: corr.get(k) for k in ("message_types", "draw_ms", "transfer_stage_ms")},
                       "rollout_start": out["actions"].get("rollout start")}, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1, default=float))

@@ -135,6 +135,8 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             wait_until(lambda: ctx.state.rollout is not None, timeout=400, what="rollout result")
             rv = ctx.state.rollout_view
             assert rv["rrd"] and rv["rrd"] in rp.viewer_link.content
+            page.wait_for_timeout(1000)
+            page.screenshot(path=str(shots / "3b-rollout-done.png"))
 
             # scrub to the state nearest the contact and draw samples there: guidance acts
             tcp = np.asarray(rv["tcp"])
@@ -151,6 +153,9 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             page.get_by_role("tab", name="Samples").click()
             page.wait_for_timeout(2000)
             page.screenshot(path=str(shots / "4-samples-at-rollout-state.png"))
+            page.get_by_text("TCP-to-contact distance per horizon step").first.scroll_into_view_if_needed()
+            page.wait_for_timeout(800)
+            page.screenshot(path=str(shots / "4b-guidance-plots.png"))
 
             # save with Ctrl+S under a typed name
             page.get_by_role("tab", name="Session").click()

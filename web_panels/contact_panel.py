@@ -33,6 +33,7 @@ class ContactPanel:
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
         self.last_click = None  # (ray origin, direction) of the last click on the 3D view
         self.last_export = None
+        self._log: list[dict] = []  # every correction of the current transfer chain (undone ones too, for redo)
         self._cloud = None  # (scene, its world points) for ray picking
         self.pixel_button.on_click(lambda _: self.set_pixel(int(self.u.value), int(self.v.value)))
         self.undo_button.on_click(lambda _: self.undo())
@@ -107,7 +108,7 @@ class ContactPanel:
                 st.history.append(res)
                 st.hist_i = len(st.history) - 1
                 rec = {k: (list(map(float, v)) if k != "source" else v) for k, v in kw.items()}
-                st.session.corrections = st.session.corrections[: st.hist_i - 1] + [dict(rec, how=how)]
+                self._log = self._log[: st.hist_i - 1] + [dict(rec, how=how)]  # corrections, redo ones included
             self.apply(res)
 
         return self.ctx.run_job("Correct contact", job, on_done=done, progress=self.progress)
@@ -117,7 +118,10 @@ class ContactPanel:
         """Make ``res`` the tab's transfer (from history) and redraw what depends on it."""
         with self.ctx.lock:
             st = self.ctx.state
+            if len(st.history) <= 1:
+                self._log = []
             st.transfer = res
+            st.session.corrections = list(self._log[: max(st.hist_i, 0)])  # the corrections applied now
             st.session.contact_override = res.c3d.tolist() if res.overridden else None
             st.session.source_entry = res.source.id
             st.session.last_transfer = res.summary()

@@ -231,7 +231,12 @@ class SessionPanel:
                 if key in sets:
                     h.value = sets[key]
         if res is not None:
-            self.panels["contact"].apply(res)
+            cp = self.panels["contact"]
+            cp._log = list(session.corrections)
+            st.hist_i = len(st.history) - 1
+            corr = list(session.corrections)
+            cp.apply(res)
+            st.session.corrections = corr
         if sp is not None and st.samples_view:
             n = len(st.samples_view["tcp"].get("guided", [])) - 1
             sp.step.max = max(n, 1)

@@ -13,6 +13,7 @@ trajectory, samples (guided / unguided TCP paths, magenta rows where guidance ac
 from __future__ import annotations
 
 import html
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,6 +68,8 @@ class SceneView:
         self.image_pose = None  # (center (3,), right (3,), up (3,), width_m, height_m, W, H)
         self.frame = None  # (inset anchor, image center, camera position, look-at) for the current scene
         self.messages = 0  # scene messages queued by redraws (bench)
+        self.draw_s: dict[str, float] = {}  # layer -> seconds its last redraw took (bench)
+        self._source_key = None  # (entry id, inset anchor) the source layer was last drawn for
 
     # ------------------------------------------------------------------ public
     def set_visible(self, key: str, on: bool) -> None:
@@ -76,7 +79,9 @@ class SceneView:
     def redraw(self, *keys: str) -> None:
         keys = keys or tuple(layer.key for layer in LAYERS)
         for k in keys:
+            t0 = time.perf_counter()
             getattr(self, f"_draw_{k}")()
+            self.draw_s[k] = time.perf_counter() - t0
 
     def reset_camera(self) -> None:
         if self.frame is None:
@@ -139,7 +144,7 @@ class SceneView:
             return
         img = annotated_image(st.scene, st.transfer)
         H, W = img.shape[:2]
-        step = max(1, W // 480)
+        step = max(1, W // 320)  # about 320 px wide: enough to aim a click, a small message
         small = np.ascontiguousarray(img[::step, ::step])
         w_m = IMAGE_WIDTH_M
         h_m = w_m * H / W
@@ -209,14 +214,17 @@ class SceneView:
     def _draw_source(self) -> None:
         s = self.ctx.client.scene
         st = self.ctx.state
-        s.remove_by_name("/source")
-        if not self.visible["source"] or self.frame is None:
-            return
         from web_panels import resources
 
         mem = resources.memory(self.ctx.resources)
         eid = st.transfer.source.id if st.transfer is not None else st.preview_entry
-        if eid is None or eid not in mem:
+        on = self.visible["source"] and self.frame is not None and eid is not None and eid in mem
+        key = (eid, st.transfer is not None, tuple(np.round(self.frame[0], 6))) if on else None
+        if on and key == self._source_key:
+            return  # the same entry at the same place: nothing to redraw
+        s.remove_by_name("/source")
+        self._source_key = key
+        if not on:
             return
         e = mem[eid]
         scene = e.scene
