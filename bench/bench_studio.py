@@ -64,8 +64,9 @@ def main() -> None:
             n0 = b.scene_messages()
             c0 = dict(b.counts)
             ctx.view.draw_s.clear()
+            ctx.timings.pop(key, None)
             start()
-            wait_until(done, timeout=timeout, what=name)
+            wait_until(lambda: done() and key in ctx.timings, timeout=timeout, what=name)
             _settle(b)
             types = {k: v - c0.get(k, 0) for k, v in b.counts.items() if v - c0.get(k, 0)}
             rec = {"server_s": ctx.timings.get(key), "scene_messages": b.scene_messages() - n0, "message_types": types,

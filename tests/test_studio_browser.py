@@ -153,9 +153,6 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             page.get_by_role("tab", name="Samples").click()
             page.wait_for_timeout(2000)
             page.screenshot(path=str(shots / "4-samples-at-rollout-state.png"))
-            page.get_by_text("TCP-to-contact distance per horizon step").first.scroll_into_view_if_needed()
-            page.wait_for_timeout(800)
-            page.screenshot(path=str(shots / "4b-guidance-plots.png"))
 
             # save with Ctrl+S under a typed name
             page.get_by_role("tab", name="Session").click()
@@ -186,6 +183,10 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             assert ctx2.state.session.name == "browser-flow"
             page.wait_for_timeout(2500)
             page.screenshot(path=str(shots / "5-restored.png"))
+            page.get_by_role("tab", name="Samples").click()  # the restored debugger: its plots, scrolled into view
+            page.get_by_text("TCP-to-contact distance per horizon step").first.scroll_into_view_if_needed()
+            page.wait_for_timeout(1500)
+            page.screenshot(path=str(shots / "6-restored-guidance-plots.png"))
             browser.close()
     finally:
         st.stop()

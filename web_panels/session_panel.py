@@ -172,8 +172,6 @@ class SessionPanel:
 
     def restore(self, session: StudioSession, what: str, after=None):
         """Everything or nothing: check scene, task and source, recompute the transfer, then apply it all."""
-        from afford_studio.perception.rgbd import load_scene  # noqa: F401 (the scene panel reads it)
-
         scene_panel = self.panels["scene"]
         mem = resources.memory(self.ctx.resources)
 

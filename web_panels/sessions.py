@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import time
 from dataclasses import asdict, dataclass, field
@@ -210,6 +209,3 @@ def describe(s: StudioSession) -> str:
     corr = f", {len(s.corrections)} correction(s)" if s.corrections else ""
     return f"{scene} · {s.task or 'no task'} · source {s.source_entry or '-'}{corr} · {when}"
 
-
-def _age(path: Path) -> float:
-    return time.time() - os.stat(path).st_mtime
