@@ -133,9 +133,10 @@ def test_scene_panel_refuses_the_link_and_keeps_the_previous_scene(roots):
     (evil / "color.png").unlink()
     os.symlink(outside / "color.png", evil / "color.png")
     errors, shown = [], []
-    fake = SimpleNamespace(ctx=SimpleNamespace(config=SimpleNamespace(roots=[ws]),
+    fake = SimpleNamespace(ctx=SimpleNamespace(config=SimpleNamespace(roots=[ws]), record=lambda *a, **k: None,
                                                error=lambda title, exc: errors.append((title, str(exc)))),
                            set_scene=lambda scene, folder: shown.append(folder))
+    fake.read = lambda text: ScenePanel.read(fake, text)
     assert ScenePanel.load(fake, "scenes/evil") is None
     assert shown == [] and errors and "outside the allowed folders" in errors[0][1]
     for text in ("../outside/secret", str(outside), "scenes/../../outside/secret", "~/", "x" * 5000, "a\x00"):
