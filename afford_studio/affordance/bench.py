@@ -1,27 +1,46 @@
 """Affordance-transfer benchmark: memory from the training instances, transfer into seen instances (new
 poses), unseen instances and unseen categories, errors against the catalog's ground truth.
 
-Scenes come straight from the task definitions (``afford_studio.sim.tasks``): one ``TaskEnv`` per object,
-``reset(noise_seed)`` per pose, so no demonstration collection is needed. ``seed`` picks the poses and, for
-seed != 0, other instances of the unseen splits' categories (object seeds shifted by 1000 * seed); seed 0 is
-the catalog's own split table. A ``cache`` folder keeps rendered scenes (scene folder + ground truth) so that
-re-runs only re-run the transfer.
+Protocol (``set_name``): two disjoint, documented seed ranges. Tune on ``"dev"``, report on ``"test"``.
 
-Metrics per split: n, contact_err_cm_median / _p90 (|c_T - c_GT|), traj_err_cm_mean (mean over waypoints of
-|tau_T[i] - tau_GT[i]|, then over scenes), retrieval_same_category_rate / _same_instance_rate (of the chosen
-source), timing_s per pipeline stage (mean). ``variants`` re-run the same scenes with other settings (paper
-pipeline, no refinement, release scale, rigid frame transfer) for the with/without comparison.
+==========  ========================  ======================================  =======================
+set         object seeds (new objs)   pose (noise) seeds of the bench scenes  memory pose seeds
+==========  ========================  ======================================  =======================
+dev         10000-10999               1,000,000-1,099,999                     100,000+ (both sets)
+test        20000-20999               2,000,000-2,099,999                     100,000+ (both sets)
+==========  ========================  ======================================  =======================
+
+Per split and task: ``seen_instance`` = the 5 training objects x 6 new poses (30 scenes);
+``unseen_instance`` = 15 new instances of the training categories x 2 poses (30); ``unseen_category`` = 15
+new instances of the task's unseen categories x 2 poses (30), instances from ``splits.benchmark_instances``.
+The memory is always the 5 training objects x ``memory_poses`` poses (seeds 100,000+; no bench scene shares
+one). ``set_name=None`` keeps the older ad-hoc protocol (``seed``: 0 = the split table, else shifted seeds).
+
+Ground truth: the task's designated part (``splits.target_part``: the most reachable handle of the task's
+kind). The task places that part's handle in front of the robot (world y = 0 up to the object noise), so the
+designated part is observable in the scene; the transfer is asked for it (see ``docs``/README: the part that
+corresponds to the source's part by layout rank can be another one, e.g. on a 2-column front the twin
+drawers tie in reachability and the task centres one of them).
+
+Metrics per split (``_metrics``): n; ``wrong_part_rate`` (the contact is nearer another movable part's handle
+box than the target's, or more than 5 cm from the target's handle box) with a 95 % Wilson interval;
+contact error median / p90 / mean (|c_T - c_GT|, cm); trajectory error mean / median (mean over waypoints of
+|tau_T[i] - tau_GT[i]|, cm); retrieval same-category / same-instance rate of the chosen source; ``ambiguous``
+rate; per-stage time (mean, median, s). ``contact_histogram_png`` draws the contact errors per split.
+A ``cache`` folder keeps the rendered first frames per (task, level, object, part, pose) with the ground
+truth of every part, resumably (each scene folder is written atomically).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import shutil
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,17 +56,55 @@ TARGETS_CM = {  # (median contact error, mean trajectory error)
     "unseen_instance": (3.0, 5.0),
     "unseen_category": (5.0, 8.0),
 }
+WRONG_PART_TARGET = 0.05
+WRONG_PART_DIST_M = 0.05  # a contact further than this from the target's handle box is on the wrong part
+# pose (noise) seed bases of the bench scenes per set; object seeds live in splits.BENCH_OBJECT_SEEDS
+NOISE_SEED_BASE = {"dev": 1_000_000, "test": 2_000_000}
+MEMORY_NOISE_BASE = 100_000
+SET_POSES = {"seen_instance": 6, "unseen_instance": 2, "unseen_category": 2}
+SET_INSTANCES = 15
+CACHE_VERSION = 2  # scene folders carry every part's ground truth since version 2
 # variants: name -> TransferPipeline keyword overrides
 VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"refine": False, "rotation": "icp", "scale_mode": "none"},  # argmax match, ICP R, tau = R(.)+c
     "no_refine": {"refine": False},  # our dynamic part, the paper's static match
-    "no_handle_cues": {"handle_cues": {}, "vote_k": 1},  # refinement on feature score only
-    "no_world_prior": {"handle_cues": {"w_layout": 1.0}},
-    "no_layout": {"handle_cues": {"w_world": 1.0}},
+    "feature_only": {"part_choice": "feature"},
+    "legacy": {"part_choice": "legacy"},  # the earlier handle cues (feature + panel layout + spatial prior)  # the handle holding the best feature match (no part reasoning)
+    "no_world": {"part_weights": {"world": 0.0}},  # part choice without the demonstrations' spatial prior
+    "no_description": {"part_weights": {"describe": 0.0}},  # part choice without the part descriptions
     "icp_rotation": {"rotation": "icp", "scale_mode": "none"},  # our static part, the paper's dynamic one
     "release_scale": {"rotation": "icp", "scale_mode": "part"},  # ... with the release's part-size scaling
     "frame_rigid": {"scale_mode": "none"},  # frame rotation without rebuilding the arc
 }
+
+
+@dataclass
+class PartTruth:
+    """Ground truth of one movable part with a handle, world frame at this scene's object pose."""
+
+    name: str
+    kind: str  # "door" | "drawer"
+    handle_center: np.ndarray  # (3,)
+    handle_rotation: np.ndarray  # (3, 3) columns = box axes
+    handle_size: np.ndarray  # (3,) full box extents
+    contact: np.ndarray  # (3,)
+
+    def distance(self, p: np.ndarray) -> float:
+        """Distance from ``p`` (3,) to the handle box (0 inside)."""
+        local = (np.asarray(p, dtype=np.float64) - self.handle_center) @ self.handle_rotation
+        out = np.maximum(np.abs(local) - self.handle_size / 2, 0.0)
+        return float(np.linalg.norm(out))
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "kind": self.kind, "handle_center": self.handle_center.tolist(),
+                "handle_rotation": self.handle_rotation.tolist(), "handle_size": self.handle_size.tolist(),
+                "contact": self.contact.tolist()}
+
+    @staticmethod
+    def from_json(d: dict) -> "PartTruth":
+        return PartTruth(d["name"], d["kind"], np.asarray(d["handle_center"], float),
+                         np.asarray(d["handle_rotation"], float), np.asarray(d["handle_size"], float),
+                         np.asarray(d["contact"], float))
 
 
 @dataclass
@@ -59,18 +116,63 @@ class BenchScene:
     part: str
     noise_seed: int
     scene: RGBDScene
-    contact: np.ndarray
-    trajectory: np.ndarray
+    contact: np.ndarray  # (3,) world
+    trajectory: np.ndarray  # (N, 3) world
+    parts: list[PartTruth] = field(default_factory=list)  # every movable part with a handle
 
     @property
     def object_id(self) -> str:
         return f"{self.category}-{self.seed}"
 
 
-def bench_objects(task: str, seed: int = 0, instances: int = 5) -> dict[str, list[tuple[str, int, str]]]:
-    """(category, object seed, part) per split. Training objects (memory + seen split) never change."""
-    from afford_studio.assets.splits import target_part, task_splits
+def part_truths(asset, object_pose: np.ndarray) -> list[PartTruth]:
+    """World ground truth of every part of ``asset`` at ``object_pose`` (4, 4)."""
+    R, t = np.asarray(object_pose)[:3, :3], np.asarray(object_pose)[:3, 3]
+    out = []
+    for p in asset.parts.values():
+        h = p.handle
+        out.append(PartTruth(p.name, p.kind, R @ np.asarray(h.center) + t, R @ np.asarray(h.rotation),
+                             np.asarray(h.size, float), R @ np.asarray(p.contact) + t))
+    return out
 
+
+def wrong_part(contact: np.ndarray, parts: list[PartTruth], target: str,
+               max_dist: float = WRONG_PART_DIST_M) -> tuple[bool, float, str | None]:
+    """(wrong, distance to the target's handle box, the part whose handle box is nearest ``contact``).
+
+    Wrong when another part's handle box is nearer than the target's, or the target's is further than
+    ``max_dist``."""
+    d = {p.name: p.distance(contact) for p in parts}
+    if target not in d:
+        raise KeyError(f"target part {target!r} not among the parts {sorted(d)}")
+    nearest = min(d, key=d.get) if d else None
+    dt = d[target]
+    others = [v for k, v in d.items() if k != target]
+    return bool(dt > max_dist or (others and min(others) < dt)), dt, nearest
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a rate k / n ((0, 1) for n = 0)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def bench_objects(task: str, seed: int = 0, instances: int = 5,
+                  set_name: str | None = None) -> dict[str, list[tuple[str, int, str]]]:
+    """(category, object seed, part) per split. Training objects (memory + seen split) never change.
+
+    With ``set_name`` ("dev" | "test"): ``instances`` new objects per unseen split from
+    ``splits.benchmark_instances``; otherwise the older protocol (``seed`` 0 = the split table)."""
+    from afford_studio.assets.splits import benchmark_instances, target_part, task_splits
+
+    if set_name is not None:
+        return {s: [(e.category, e.seed, e.part) for e in benchmark_instances(task, s, set_name, instances)]
+                for s in SPLITS}
     table: dict[str, list[tuple[str, int, str]]] = {s: [] for s in SPLITS}
     for e in task_splits(task):
         table[e.split].append((e.category, e.seed, e.part))
@@ -96,6 +198,24 @@ def bench_objects(task: str, seed: int = 0, instances: int = 5) -> dict[str, lis
     return out
 
 
+def bench_jobs(task: str, seed: int = 0, instances: int = 5, poses: int = 2, memory_poses: int = 2,
+               set_name: str | None = None):
+    """(objects per split, memory jobs (cat, seed, part, noise seed), scene jobs (split, cat, seed, part,
+    noise seed)) of one benchmark run. No two scenes share a pose draw."""
+    objs = bench_objects(task, seed, SET_INSTANCES if set_name and instances is None else instances, set_name)
+    mseed = 0 if set_name is not None else seed  # the memory is the same for dev and test
+    jobs_mem = [(c, s, p, MEMORY_NOISE_BASE + 1000 * mseed + 10 * i + j)
+                for i, (c, s, p) in enumerate(objs["seen_instance"]) for j in range(memory_poses)]
+    jobs = []
+    for k, split in enumerate(SPLITS):
+        n_pose = SET_POSES[split] if set_name is not None else poses
+        base = NOISE_SEED_BASE[set_name] if set_name is not None else 1000 * seed
+        for i, (c, s, p) in enumerate(objs[split]):
+            for j in range(n_pose):
+                jobs.append((split, c, s, p, base + (10_000 if set_name else 200) * k + 10 * i + j))
+    return objs, jobs_mem, jobs
+
+
 class SceneSource:
     """Renders task scenes (one TaskEnv per object, kept for its poses), optionally cached on disk."""
 
@@ -117,37 +237,48 @@ class SceneSource:
                 # recompiles pipelines (~10 s on lavapipe)
                 self._keep = SimScene()
                 self._keep.capture()
+            for env in self._envs.values():
+                env.close()
             self._envs.clear()  # one object at a time
             self._envs[k] = TaskEnv(self.task, CatalogEntry(self.task, cat, seed, "bench", part), level=self.level)
         return self._envs[k]
 
+    def key(self, cat: str, seed: int, part: str, noise_seed: int) -> str:
+        return f"v{CACHE_VERSION}-{self.task}-{self.level}-{cat}-{seed}-{part}-{noise_seed}"
+
+    def cached(self, cat: str, seed: int, part: str, noise_seed: int) -> bool:
+        return self.cache is not None and (self.cache / self.key(cat, seed, part, noise_seed) / "gt.json").is_file()
+
     def get(self, split: str, cat: str, seed: int, part: str, noise_seed: int) -> BenchScene:
-        key = f"{self.task}-{self.level}-{cat}-{seed}-{part}-{noise_seed}"
+        from afford_studio.io import atomic_folder, atomic_write_json
+
+        key = self.key(cat, seed, part, noise_seed)
         folder = self.cache / key if self.cache else None
         if folder is not None and (folder / "gt.json").is_file():
             try:
                 gt = json.loads((folder / "gt.json").read_text())
                 sc = load_scene(folder / "scene")
                 return BenchScene(key, split, cat, seed, part, noise_seed, sc, np.asarray(gt["contact"]),
-                                  np.asarray(gt["trajectory"]))
+                                  np.asarray(gt["trajectory"]), [PartTruth.from_json(d) for d in gt["parts"]])
             except Exception as exc:
                 log.warning("re-rendering %s (cache unreadable: %s)", key, exc)
         env = self._env(cat, seed, part)
         env.reset(seed=noise_seed)
         sc = env.capture()
-        bs = BenchScene(key, split, cat, seed, part, noise_seed, sc, env.gt_contact(), env.gt_trajectory())
+        bs = BenchScene(key, split, cat, seed, part, noise_seed, sc, env.gt_contact(), env.gt_trajectory(),
+                        part_truths(env.asset, env.object_pose))
         if folder is not None:
-            tmp = folder.with_name(f".{key}.tmp-{os.getpid()}")
-            shutil.rmtree(tmp, ignore_errors=True)
-            tmp.mkdir(parents=True)
-            save_scene(sc, tmp / "scene")
-            (tmp / "gt.json").write_text(json.dumps({"contact": bs.contact.tolist(), "trajectory": bs.trajectory.tolist()}))
-            shutil.rmtree(folder, ignore_errors=True)
-            os.replace(tmp, folder)
+            gt = {"contact": bs.contact.tolist(), "trajectory": bs.trajectory.tolist(),
+                  "parts": [p.to_json() for p in bs.parts], "object_pose": np.asarray(env.object_pose).tolist()}
+            with atomic_folder(folder) as tmp:
+                save_scene(sc, Path(tmp) / "scene")
+                atomic_write_json(Path(tmp) / "gt.json", gt)
             bs.scene = load_scene(folder / "scene")  # what a cached re-run will see (depth quantised to 1 mm)
         return bs
 
     def close(self):
+        for env in self._envs.values():
+            env.close()
         self._envs.clear()
         self._keep = None
 
@@ -157,11 +288,12 @@ def _metrics(rows: list[dict]) -> dict[str, Any]:
         return {"n": 0}
     ce = np.array([r["contact_err_cm"] for r in rows])
     te = np.array([r["traj_err_cm"] for r in rows])
-    timing: dict[str, float] = {}
+    wrong = [r["wrong_part"] for r in rows if r.get("wrong_part") is not None]
+    timing: dict[str, list[float]] = {}
     for r in rows:
         for k, v in r["timings"].items():
-            timing.setdefault(k, []).append(v)  # type: ignore[arg-type]
-    return {
+            timing.setdefault(k, []).append(v)
+    m: dict[str, Any] = {
         "n": len(rows),
         "contact_err_cm_median": float(np.median(ce)),
         "contact_err_cm_p90": float(np.percentile(ce, 90)),
@@ -170,16 +302,30 @@ def _metrics(rows: list[dict]) -> dict[str, Any]:
         "traj_err_cm_median": float(np.median(te)),
         "retrieval_same_category_rate": float(np.mean([r["same_category"] for r in rows])),
         "retrieval_same_instance_rate": float(np.mean([r["same_instance"] for r in rows])),
+        "ambiguous_rate": float(np.mean([bool(r.get("ambiguous")) for r in rows])),
         "timing_s": {k: float(np.mean(v)) for k, v in timing.items()},
+        "timing_s_median": {k: float(np.median(v)) for k, v in timing.items()},
     }
+    if wrong:
+        k = int(np.sum(wrong))
+        m["wrong_part"] = k
+        m["wrong_part_rate"] = k / len(wrong)
+        m["wrong_part_wilson95"] = list(wilson_interval(k, len(wrong)))
+    return m
+
+
+def meets_targets(split: str, m: dict[str, Any]) -> bool:
+    tc, tt = TARGETS_CM[split]
+    return bool(m.get("n") and m["contact_err_cm_median"] <= tc and m["traj_err_cm_mean"] <= tt
+                and m.get("wrong_part_rate", 0.0) <= WRONG_PART_TARGET)
 
 
 def _row(bs: BenchScene, res) -> dict[str, Any]:
     ce = float(np.linalg.norm(res.c3d - bs.contact)) * 100
     n = min(len(res.tau), len(bs.trajectory))
     te = float(np.mean(np.linalg.norm(res.tau[:n] - bs.trajectory[:n], axis=1))) * 100
-    return {
-        "key": bs.key, "split": bs.split, "object": bs.object_id, "category": bs.category,
+    row = {
+        "key": bs.key, "split": bs.split, "object": bs.object_id, "category": bs.category, "part": bs.part,
         "noise_seed": bs.noise_seed, "source": res.source.id, "source_object": res.source.object_id,
         "source_category": res.source.category, "same_category": res.source.category == bs.category,
         "same_instance": res.source.object_id == bs.object_id,
@@ -187,15 +333,26 @@ def _row(bs: BenchScene, res) -> dict[str, Any]:
         "contact_err_cm": ce, "traj_err_cm": te, "fitness": float(res.fitness), "scale": float(res.scale),
         "rotation_deg": float(np.degrees(np.arccos(np.clip((np.trace(res.R) - 1) / 2, -1, 1)))),
         "refined": bool(res.static.refined) if res.static is not None else False,
+        "ambiguous": bool(getattr(res, "ambiguous", False)),
+        "n_candidates": len(getattr(res, "candidates", []) or []),
         "timings": {k: float(v) for k, v in res.timings.items()},
     }
+    if bs.parts:
+        w, dt, nearest = wrong_part(res.c3d, bs.parts, bs.part)
+        row.update(wrong_part=w, target_handle_dist_cm=dt * 100, nearest_part=nearest)
+    return row
 
 
-def run_transfer_bench(task: str, seed: int = 0, instances: int = 5, poses: int = 2, memory_poses: int = 2,
-                       level: str = "easy", cache: str | os.PathLike | None = None, variants: bool = True,
-                       progress: bool = True, pipeline_kwargs: dict[str, Any] | None = None,
-                       memory_dir: str | os.PathLike | None = None) -> dict[str, Any]:
-    """Run the benchmark (see module doc) and return the result dict (what ``transfer-bench`` writes)."""
+def run_transfer_bench(task: str, seed: int = 0, instances: int | None = 5, poses: int = 2, memory_poses: int = 2,
+                       level: str = "easy", cache: str | os.PathLike | None = None,
+                       variants: bool | list[str] = True, progress: bool = True,
+                       pipeline_kwargs: dict[str, Any] | None = None,
+                       memory_dir: str | os.PathLike | None = None, set_name: str | None = None,
+                       pipeline=None) -> dict[str, Any]:
+    """Run the benchmark (see module doc) and return the result dict (what ``transfer-bench`` writes).
+
+    ``variants``: True = all of ``VARIANTS``, a list = those names, False = none. ``pipeline``: a built
+    ``TransferPipeline`` to reuse (its models); its memory is replaced by this run's."""
     from tqdm import tqdm
 
     from afford_studio.affordance.memory import AffordanceMemory
@@ -203,8 +360,12 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int = 5, poses: int 
     from afford_studio.assets.splits import normalize_task
 
     task = normalize_task(task)
+    if set_name is not None and set_name not in NOISE_SEED_BASE:
+        raise ValueError(f"unknown seed set {set_name!r}; choose one of {sorted(NOISE_SEED_BASE)}")
+    if set_name is not None and instances is None:
+        instances = SET_INSTANCES
     t_start = time.time()
-    objs = bench_objects(task, seed, instances)
+    objs, jobs_mem, jobs = bench_jobs(task, seed, instances or 5, poses, memory_poses, set_name)
     src = SceneSource(task, level, cache)
     # ---------------------------------------------------------------- memory from the training instances
     tmp_mem = None
@@ -216,13 +377,8 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int = 5, poses: int 
     else:
         shutil.rmtree(memory_dir, ignore_errors=True)
     mem = AffordanceMemory(memory_dir)
-    # noise seeds: distinct per (split, object, pose) so that no two scenes share a placement draw
-    jobs_mem = [(c, s, p, 100_000 + 1000 * seed + 10 * i + j) for i, (c, s, p) in enumerate(objs["seen_instance"])
-                for j in range(memory_poses)]
-    jobs = [(split, c, s, p, 1000 * seed + 200 * k + 10 * i + j) for k, split in enumerate(SPLITS)
-            for i, (c, s, p) in enumerate(objs[split]) for j in range(poses)]
-    bar = tqdm(total=len(jobs_mem) + len(jobs), desc=f"transfer-bench {task} seed {seed}", disable=not progress,
-               unit="scene")
+    bar = tqdm(total=len(jobs_mem) + len(jobs), desc=f"transfer-bench {task} {set_name or f'seed {seed}'} {level}",
+               disable=not progress, unit="scene")
     with mem.batch():
         for c, s, p, ns in jobs_mem:
             bar.set_postfix_str(f"memory {c}-{s}")
@@ -233,13 +389,19 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int = 5, poses: int 
             bar.update(1)
     kw = dict(pipeline_kwargs or {})
     enc_spec, dense_spec = kw.pop("encoder", None), kw.pop("featurizer", None)
-    pipe = TransferPipeline(mem, encoder=enc_spec, featurizer=dense_spec, **kw)
+    if pipeline is not None:
+        pipe = pipeline
+        pipe.memory = mem
+    else:
+        pipe = TransferPipeline(mem, encoder=enc_spec, featurizer=dense_spec, **kw)
     pipe.warm_up(mem, task)
     pipes = {"default": pipe}
-    if variants:
-        for name, over in VARIANTS.items():
-            pipes[name] = TransferPipeline(mem, encoder=pipe.encoder, featurizer=pipe.static.featurizer,
-                                           **{**kw, **over})
+    names = list(VARIANTS) if variants is True else list(variants or [])
+    for name in names:
+        if name not in VARIANTS:
+            raise ValueError(f"unknown variant {name!r}; choose from {sorted(VARIANTS)}")
+        pipes[name] = TransferPipeline(mem, encoder=pipe.encoder, featurizer=pipe.static.featurizer,
+                                       **{**kw, **VARIANTS[name]})
     rows: dict[str, list[dict]] = {name: [] for name in pipes}
     for split, c, s, p, ns in jobs:
         bar.set_postfix_str(f"{split} {c}-{s}")
@@ -253,49 +415,96 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int = 5, poses: int 
     bar.close()
     src.close()
     out: dict[str, Any] = {
-        "task": task, "seed": seed, "level": level, "instances": instances, "poses_per_instance": poses,
+        "task": task, "set": set_name, "seed": seed, "level": level, "instances": instances,
+        "poses_per_instance": {s: SET_POSES[s] for s in SPLITS} if set_name else poses,
         "memory": {"entries": len(mem), "poses_per_instance": memory_poses,
                    "objects": [f"{c}-{s}" for c, s, _ in objs["seen_instance"]]},
         "objects": {k: [f"{c}-{s}:{p}" for c, s, p in v] for k, v in objs.items()},
-        "pipeline": {**{k: str(v) for k, v in kw.items()}, "rotation": pipe.rotation, "scale_mode": pipe.scale_mode,
-                     "refine": pipe.static.refiner is not None, "encoder": pipe.encoder.name,
-                     "dense": pipe.static.featurizer.name, "vote_k": pipe.vote_k,
-                     "handle_cues": None if pipe.static.refiner is None else
-                     {k: getattr(pipe.static.refiner, k) for k in ("w_layout", "w_axis", "w_world", "world_sigma")}},
+        "pipeline": pipe.describe(),
         "targets_cm": {k: {"contact_median": v[0], "traj_mean": v[1]} for k, v in TARGETS_CM.items()},
+        "wrong_part_target": WRONG_PART_TARGET,
         "splits": {}, "meets_targets": {}, "variants": {},
     }
     for split in SPLITS:
         m = _metrics([r for r in rows["default"] if r["split"] == split])
         out["splits"][split] = m
         if m["n"]:
-            tc, tt = TARGETS_CM[split]
-            out["meets_targets"][split] = bool(m["contact_err_cm_median"] <= tc and m["traj_err_cm_mean"] <= tt)
+            out["meets_targets"][split] = meets_targets(split, m)
     for name in pipes:
         if name == "default":
             continue
         out["variants"][name] = {"settings": VARIANTS[name],
                                  **{split: _metrics([r for r in rows[name] if r["split"] == split]) for split in SPLITS}}
     out["per_scene"] = rows["default"]
+    out["per_scene_variants"] = {k: v for k, v in rows.items() if k != "default"}
     out["wall_s"] = time.time() - t_start
     if tmp_mem:
         shutil.rmtree(tmp_mem, ignore_errors=True)
     return out
 
 
+def _fmt_row(name: str, m: dict) -> str:
+    wr = m.get("wrong_part_rate")
+    wi = m.get("wrong_part_wilson95", [float("nan")] * 2)
+    wtxt = f"{m.get('wrong_part', 0):3d}/{m['n']:<3d} [{wi[0]*100:4.1f},{wi[1]*100:5.1f}]%" if wr is not None else "-"
+    return (f"{name:24s} {m['n']:3d} {m['contact_err_cm_median']:6.2f} {m['contact_err_cm_p90']:6.2f} "
+            f"{m['traj_err_cm_mean']:6.2f} {m['retrieval_same_category_rate']:7.2f} {wtxt}")
+
+
 def summary_table(res: dict[str, Any]) -> str:
-    lines = [f"{res['task']} seed {res['seed']} ({res['level']}), memory {res['memory']['entries']} entries"]
-    lines.append(f"{'':22s} {'n':>3s} {'c_med':>6s} {'c_p90':>6s} {'tau':>6s} {'samecat':>7s}")
-    def fmt(name, m):
-        return (f"{name:22s} {m['n']:3d} {m['contact_err_cm_median']:6.2f} {m['contact_err_cm_p90']:6.2f} "
-                f"{m['traj_err_cm_mean']:6.2f} {m['retrieval_same_category_rate']:7.2f}")
+    label = f"set {res['set']}" if res.get("set") else f"seed {res['seed']}"
+    lines = [f"{res['task']} {label} ({res['level']}), memory {res['memory']['entries']} entries"]
+    lines.append(f"{'':24s} {'n':>3s} {'c_med':>6s} {'c_p90':>6s} {'tau':>6s} {'samecat':>7s} wrong part [Wilson 95%]")
     for split, m in res["splits"].items():
         if m.get("n"):
-            lines.append(fmt(split, m) + ("  ok" if res["meets_targets"].get(split) else "  MISS"))
+            lines.append(_fmt_row(split, m) + ("  ok" if res["meets_targets"].get(split) else "  MISS"))
     for vname, v in res.get("variants", {}).items():
         for split in SPLITS:
             if v.get(split, {}).get("n"):
-                lines.append(fmt(f"  {vname}:{split[:8]}", v[split]))
+                lines.append(_fmt_row(f"  {vname}:{split[:8]}", v[split]))
     t = res["splits"]["seen_instance"].get("timing_s", {})
     lines.append("timing (s, mean): " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()))
     return "\n".join(lines)
+
+
+def contact_histogram_png(results: list[dict[str, Any]], path: str | os.PathLike, max_cm: float = 20.0) -> Path:
+    """Histogram of contact errors per split (columns) and task (rows), one colour per level, errors above
+    ``max_cm`` in the last bin; the dashed line is the split's median-contact target. Written atomically."""
+    import io as _io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from afford_studio.io import atomic_write_bytes
+
+    tasks = sorted({r["task"] for r in results})
+    fig, axes = plt.subplots(len(tasks), len(SPLITS), figsize=(4.2 * len(SPLITS), 2.8 * len(tasks)), squeeze=False)
+    bins = np.concatenate([np.linspace(0, 6, 25), [8, 12, 16, max_cm + 1e-6]])
+    colors = {"easy": "#4c72b0", "median": "#dd8452", "hard": "#c44e52", "none": "#55a868"}
+    for i, task in enumerate(tasks):
+        for j, split in enumerate(SPLITS):
+            ax = axes[i, j]
+            for r in results:
+                if r["task"] != task:
+                    continue
+                ce = np.array([x["contact_err_cm"] for x in r["per_scene"] if x["split"] == split])
+                if not len(ce):
+                    continue
+                m = r["splits"][split]
+                lab = f"{r['level']} (n={len(ce)}, med {np.median(ce):.2f}, wrong {m.get('wrong_part', 0)})"
+                ax.hist(np.minimum(ce, max_cm), bins=bins, histtype="step", lw=1.5,
+                        color=colors.get(r["level"], None), label=lab)
+            ax.axvline(TARGETS_CM[split][0], ls="--", color="k", lw=0.8)
+            ax.set_xscale("symlog", linthresh=2.0)
+            ax.set_title(f"{task} · {split.replace('_', ' ')}", fontsize=9)
+            ax.set_xlabel("contact error (cm, >20 in the last bin)", fontsize=8)
+            ax.legend(fontsize=6.5)
+    sets = sorted({str(r.get("set")) for r in results})
+    fig.suptitle(f"transfer-bench contact error, set {'/'.join(sets)}", fontsize=10)
+    fig.tight_layout()
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write_bytes(Path(path), buf.getvalue())

@@ -195,45 +195,70 @@ def transfer(
 def transfer_bench(
     task: str,
     json: Path,
+    set: Literal["dev", "test"] | None = None,
     seed: int = 0,
-    instances: int = 5,
+    instances: int | None = None,
     poses: int = 2,
     memory_poses: int = 2,
     level: Literal["none", "easy", "median", "hard"] = "easy",
+    levels: list[Literal["none", "easy", "median", "hard"]] = [],
     cache: Path | None = None,
-    variants: bool = True,
+    variants: list[str] | None = None,
+    figure: Path | None = None,
     rotation: Literal["frame", "icp"] = "frame",
     scale_mode: Literal["arc", "none", "part"] = "arc",
     refine: bool = True,
+    part_choice: Literal["parts", "feature", "legacy"] = "parts",
     encoder: str | None = None,
     dense: str | None = None,
 ) -> None:
-    """Affordance-transfer benchmark on the catalog: memory from the training instances, transfer into seen
-    instances (new poses), unseen instances and unseen categories; writes per-split errors and timings.
+    """Affordance-transfer benchmark: memory from the training instances, transfer into seen instances (new
+    poses), unseen instances and unseen categories; writes per-split errors, wrong-part rates and timings.
 
     Args:
-        task: OpenDoor or PullDrawer.
-        json: output JSON file.
-        seed: changes poses, and for seed != 0 the unseen instances/categories' object seeds.
-        instances: objects per split.
-        poses: poses (noise draws) per object.
+        task: OpenDoor, PullDrawer, or "all" (both).
+        json: output JSON file (one result per task and level under "runs").
+        set: the seed protocol: "dev" (tune here) or "test" (report here, never tune); 15 new instances x 2
+            poses per unseen split, the 5 training objects x 6 poses for seen instances (bench.py documents
+            the seed ranges). Without --set the older protocol (--seed, --instances, --poses).
+        seed: (no --set) changes poses, and for seed != 0 the unseen instances/categories' object seeds.
+        instances: objects per unseen split (default 15 with --set, 5 without).
+        poses: (no --set) poses (noise draws) per object.
         memory_poses: memory entries per training object (different poses).
-        level: object/robot placement noise.
-        cache: folder caching rendered scenes between runs.
-        variants: also run the ablations (paper pipeline, no refinement, ICP rotation, release scale, rigid).
+        level: object/robot placement noise (one level).
+        levels: several levels in one call (overrides --level), e.g. --levels easy median hard.
+        cache: folder caching rendered first frames and ground truth (resumable).
+        variants: ablations to run on the same scenes (bench.VARIANTS names; default: none with --set, all without).
+        figure: PNG histogram of contact errors per split (default: next to --json).
         rotation: default pipeline rotation (frame or icp).
         scale_mode: default pipeline trajectory scale (arc, none, part).
         refine: default pipeline handle refinement.
+        part_choice: parts (part-level choice), feature (best feature match's handle), legacy (earlier cues).
         encoder: appearance encoder spec (default $AFFORD_STUDIO_ENCODER or effnet-lite0).
         dense: dense feature spec (default $AFFORD_STUDIO_DENSE or "xfeat,effnet").
     """
-    from afford_studio.affordance.bench import run_transfer_bench, summary_table
+    from afford_studio.affordance.bench import VARIANTS, contact_histogram_png, run_transfer_bench, summary_table
+    from afford_studio.assets.splits import TASKS, normalize_task
+    from afford_studio.io import atomic_write_json
 
-    res = run_transfer_bench(task, seed=seed, instances=instances, poses=poses, memory_poses=memory_poses,
-                             level=level, cache=cache, variants=variants,
-                             pipeline_kwargs={"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
-                                              "encoder": encoder, "featurizer": dense})
-    json.parent.mkdir(parents=True, exist_ok=True)
-    json.write_text(_json.dumps(res, indent=1))
-    print(summary_table(res))
-    print(f"wrote {json}")
+    tasks = list(TASKS) if task.lower() == "all" else [normalize_task(task)]
+    lv = list(levels) or [level]
+    if variants is None:
+        variants = [] if set else list(VARIANTS)
+    runs = []
+    for t in tasks:
+        for lvl in lv:
+            res = run_transfer_bench(t, seed=seed, instances=instances if instances is not None else (None if set else 5),
+                                     poses=poses, memory_poses=memory_poses, level=lvl, cache=cache,
+                                     variants=list(variants), set_name=set,
+                                     pipeline_kwargs={"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
+                                                      "part_choice": part_choice, "encoder": encoder,
+                                                      "featurizer": dense})
+            print(summary_table(res), flush=True)
+            runs.append(res)
+            json.parent.mkdir(parents=True, exist_ok=True)
+            out = runs[0] if len(runs) == 1 and len(tasks) * len(lv) == 1 else {"runs": runs}
+            atomic_write_json(json, out)  # after every run: a crash keeps the finished ones
+    fig = figure or json.with_suffix(".png")
+    contact_histogram_png(runs, fig)
+    print(f"wrote {json} and {fig}")

@@ -255,3 +255,140 @@ def layout_similarity(d1: np.ndarray, d2: np.ndarray, w_asym: float = 0.5, w_siz
     da = np.abs(d1[:2] - d2[:2]).mean()
     ds = np.minimum(np.abs(d1[2:] - d2[2:]), 1.0).mean()
     return float(1.0 - w_asym * da - w_size * ds)
+
+
+# ----------------------------------------------------------------------------- part-level choice
+UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass
+class PartDescription:
+    """What a candidate movable part looks like, from RGB-D alone (see ``describe_parts``).
+
+    ``pos`` is the handle's place in the object's front box (0..1 left -> right as seen from the camera,
+    0..1 bottom -> top); ``rank`` its row / column in the front's layout, normalised to 0..1 (0.5 when
+    alone in its row or column; rows counted from the top); ``size`` the panel's width and height (m);
+    ``kind`` "door" when the handle sits at an edge of its panel, else "drawer"; ``hinge`` the panel side
+    opposite the handle for doors ("left", "right", "bottom", "top"), "" for drawers."""
+
+    handle: Handle
+    kind: str
+    pos: np.ndarray  # (2,)
+    rank: np.ndarray  # (2,) (row from the top, column from the left), each in 0..1
+    size: np.ndarray  # (2,) panel (width, height), m
+    hinge: str
+    world: np.ndarray  # (3,) handle face centre, world
+    asym: np.ndarray  # (2,) handle offset from the panel centre / half size, horizontal and vertical (0..1)
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "pos": [round(float(x), 3) for x in self.pos],
+                "rank": [round(float(x), 3) for x in self.rank], "size": [round(float(x), 3) for x in self.size],
+                "hinge": self.hinge, "asym": [round(float(x), 3) for x in self.asym],
+                "world": [round(float(x), 4) for x in self.world]}
+
+
+def front_axes(handles: list[Handle], cam_pos: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(horizontal, outward normal) unit axes of the object's front: the handles' planes' mean normal made
+    horizontal (objects stand upright); horizontal = up x normal (left -> right as seen from the camera)."""
+    ns = [h.plane.n for h in handles if h.plane is not None]
+    if ns:
+        n = np.mean(ns, axis=0)
+    else:
+        n = cam_pos - np.mean(points, axis=0)
+    n = n - (n @ UP) * UP
+    if np.linalg.norm(n) < 1e-6:
+        n = np.array([1.0, 0.0, 0.0])
+    n = n / np.linalg.norm(n)
+    e = np.cross(UP, n)
+    return e / np.linalg.norm(e), n
+
+
+def _ranks(x: np.ndarray, tol: float) -> np.ndarray:
+    """Rank of each value among the distinct levels of ``x`` (levels closer than ``tol`` merge), 0..1."""
+    order = np.argsort(x)
+    levels = np.zeros(len(x), dtype=int)
+    lv = 0
+    for a, b in zip(order[:-1], order[1:]):
+        if x[b] - x[a] > tol:
+            lv += 1
+        levels[b] = lv
+    return levels / lv if lv > 0 else np.full(len(x), 0.5)
+
+
+def describe_parts(scene: RGBDScene, mask: np.ndarray, handles: list[Handle], points: np.ndarray,
+                   grad: np.ndarray | None = None, door_asym: float = 0.45) -> list[PartDescription]:
+    """One ``PartDescription`` per detected handle (candidate movable part) of the object.
+
+    ``points``: the object's world points (front box). Panel sizes and the handle's place on its panel
+    come from ``panel_extents`` (edge walks + the boundary between neighbouring handles)."""
+    if not handles:
+        return []
+    cam = scene.cam_to_world[:3, 3]
+    e, n = front_axes(handles, cam, points)
+    pu, pv = points @ e, points[:, 2]
+    u0, u1 = np.percentile(pu, [1, 99])
+    v0, v1 = np.percentile(pv, [1, 99])
+    fc = np.array([h.face_center for h in handles])
+    hu, hv = fc @ e, fc[:, 2]
+    row = 1.0 - _ranks(hv, 0.06)  # from the top
+    col = _ranks(hu, 0.08)
+    if grad is None:
+        grad = image_gradient(scene.color)
+    out = []
+    for i, h in enumerate(handles):
+        ext = None
+        if h.plane is not None:
+            try:
+                ext, _, _ = panel_extents(scene, mask, h, handles, grad=grad)
+            except Exception:  # a walk off the image: no panel description
+                ext = None
+        a, b = h.axis, np.cross(h.plane.n if h.plane is not None else n, h.axis)
+        if ext is not None:
+            # extents along the front's horizontal / vertical, whichever of (a, b) is which
+            if abs(a @ e) >= abs(b @ e):
+                sa = 1.0 if a @ e >= 0 else -1.0
+                right, left = (ext["+a"], ext["-a"]) if sa > 0 else (ext["-a"], ext["+a"])
+                sb = 1.0 if b[2] >= 0 else -1.0
+                top, bottom = (ext["+b"], ext["-b"]) if sb > 0 else (ext["-b"], ext["+b"])
+            else:
+                sb = 1.0 if b @ e >= 0 else -1.0
+                right, left = (ext["+b"], ext["-b"]) if sb > 0 else (ext["-b"], ext["+b"])
+                sa = 1.0 if a[2] >= 0 else -1.0
+                top, bottom = (ext["+a"], ext["-a"]) if sa > 0 else (ext["-a"], ext["+a"])
+            size = np.array([left + right, bottom + top])
+            asym = np.array([(right - left) / max(left + right, 1e-6), (top - bottom) / max(top + bottom, 1e-6)])
+        else:
+            size = np.array([h.length, h.length])
+            asym = np.zeros(2)
+        if np.max(np.abs(asym)) > door_asym:
+            kind = "door"
+            if abs(asym[0]) >= abs(asym[1]):
+                hinge = "left" if asym[0] > 0 else "right"  # the handle at the right edge: hinged on the left
+            else:
+                hinge = "bottom" if asym[1] > 0 else "top"
+        else:
+            kind, hinge = "drawer", ""
+        pos = np.array([(hu[i] - u0) / max(u1 - u0, 1e-6), (hv[i] - v0) / max(v1 - v0, 1e-6)])
+        out.append(PartDescription(handle=h, kind=kind, pos=np.clip(pos, 0, 1), rank=np.array([row[i], col[i]]),
+                                   size=size, hinge=hinge, world=h.face_center.copy(), asym=np.abs(asym)))
+    return out
+
+
+DESCRIPTION_WEIGHTS = {"kind": 1.0, "hinge": 0.5, "pos": 0.25, "rank": 0.25, "size": 2.0}
+
+
+def description_similarity(t: PartDescription, s: PartDescription,
+                           weights: dict[str, float] | None = None) -> tuple[float, dict[str, float]]:
+    """Similarity (<= 1, 1 = the same description) of a target candidate ``t`` to the source part ``s``:
+    1 minus the weighted mean of the per-cue distances (each in 0..1): kind differs, hinge side differs
+    (doors), |pos difference| (mean over the two axes), |rank difference|, |log size ratio| (capped at 1)."""
+    w = {**DESCRIPTION_WEIGHTS, **(weights or {})}
+    d = {
+        "kind": float(t.kind != s.kind),
+        "hinge": float(t.hinge != s.hinge) if (t.kind == "door" and s.kind == "door") else 0.0,
+        "pos": float(np.mean(np.abs(t.pos - s.pos))),
+        "rank": float(np.mean(np.abs(t.rank - s.rank))),
+        "size": float(np.mean(np.minimum(np.abs(np.log(np.maximum(t.size, 1e-3) / np.maximum(s.size, 1e-3))), 1.0))),
+    }
+    tot = sum(w.values())
+    return 1.0 - sum(w[k] * d[k] for k in d) / max(tot, 1e-9), d

@@ -33,6 +33,22 @@ from afford_studio.perception.segmentation import AutoSegmenter, ObjectSegmenter
 
 
 @dataclass
+class PartCandidate:
+    """One candidate part of the target for the transferred contact (the part-level choice's ranking)."""
+
+    part_id: int  # index of the candidate among the target's detected handles (stable within one result)
+    score: float  # the choice's total score (higher = better; the chosen part has the highest)
+    contact: np.ndarray  # (3,) world contact the transfer would use on this part
+    pixel: np.ndarray  # (2,) (u, v) image pixel of ``contact``
+    description: dict = field(default_factory=dict)  # the part's description (kind, pos, rank, size, hinge)
+    terms: dict = field(default_factory=dict)  # score terms (feature, describe, world)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"part_id": self.part_id, "score": round(self.score, 4), "contact": self.contact.tolist(),
+                "pixel": [float(x) for x in self.pixel], "description": self.description, "terms": self.terms}
+
+
+@dataclass
 class TransferResult:
     task: str
     retrieved: list[Retrieved]  # top-k entries of the task, best first, with cosine scores
@@ -54,6 +70,10 @@ class TransferResult:
     timings: dict[str, float] = field(default_factory=dict)
     overridden: bool = False
     info: dict[str, Any] = field(default_factory=dict)
+    # the part-level choice: True when the runner-up part scored within the pipeline's ambiguity margin;
+    # ``candidates`` best first (empty without a part choice, e.g. after an override or without handles)
+    ambiguous: bool = False
+    candidates: list[PartCandidate] = field(default_factory=list)
     # kept for override()
     scene: RGBDScene | None = field(default=None, repr=False)
     _target_view: DenseView | None = field(default=None, repr=False)
@@ -72,6 +92,7 @@ class TransferResult:
             "c2d": self.c2d.tolist(), "c3d": self.c3d.tolist(), "fitness": self.fitness, "scale": self.scale,
             "rotation_deg": self.registration.angle_deg, "icp_init": self.registration.init,
             "tau": self.tau.tolist(), "timings": self.timings, "overridden": self.overridden,
+            "ambiguous": self.ambiguous, "candidates": [c.to_dict() for c in self.candidates],
         }
 
 
@@ -91,9 +112,13 @@ class _LRU(OrderedDict):
         return v
 
 
-# handle choice: feature score + 1.0 x panel-layout similarity + 1.0 x the demonstrations' spatial prior
-# (weights chosen on the transfer-bench seeds 0 and 1, held out: seed 2)
+# legacy handle choice (part_choice="legacy"): feature score + panel-layout similarity + spatial prior
 DEFAULT_HANDLE_CUES: dict[str, float] = {"w_world": 1.0, "w_layout": 1.0}
+# part-level choice (part_choice="parts"): weights of the feature, description and spatial-prior terms
+# (tuned on the transfer-bench dev set only, see bench.py: 1/1/1 left 15 of 80 hard dev scenes -- ovens'
+# storage drawers, twin drawers -- on the wrong part, 0.5/1/2 10 of 80; description cue weights
+# parts.DESCRIPTION_WEIGHTS likewise)
+DEFAULT_PART_WEIGHTS: dict[str, float] = {"feature": 0.5, "describe": 1.0, "world": 2.0}
 
 
 class TransferPipeline:
@@ -126,17 +151,28 @@ class TransferPipeline:
                  part_segmenter: PartSegmenter | None = None, refine: bool = True, rotation: str = "frame",
                  scale_mode: str = "arc", top_k: int = 5, icp_inits: tuple[str, ...] = ("identity", "pca"),
                  source_rule: str = "top1", position_prior: float = 0.0, cache_size: int = 64,
-                 handle_cues: dict[str, float] | None = None, vote_k: int = 3):
+                 handle_cues: dict[str, float] | None = None, vote_k: int = 3, part_choice: str = "parts",
+                 part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
+                 ambiguity_margin: float = 0.05):
         self.memory = memory
         self.encoder = make_global_encoder(encoder) if (encoder is None or isinstance(encoder, str)) else encoder
         from afford_studio.affordance.static import HandleRefiner
 
         if featurizer is None or isinstance(featurizer, str):
             featurizer = make_featurizer(featurizer)
-        self.static = StaticTransfer(featurizer,
-                                     refiner=HandleRefiner(**(DEFAULT_HANDLE_CUES if handle_cues is None else handle_cues))
-                                     if refine else None,
-                                     position_prior=position_prior)
+        if part_choice not in ("parts", "feature", "legacy"):
+            raise ValueError(f"part_choice must be parts, feature or legacy, got {part_choice!r}")
+        self.part_choice = part_choice
+        if part_choice == "parts":
+            pw = {**DEFAULT_PART_WEIGHTS, **(part_weights or {})}
+            refiner = HandleRefiner(select="parts", w_feature=pw["feature"], w_describe=pw["describe"],
+                                    w_world=pw["world"], describe_weights=describe_weights,
+                                    ambiguity_margin=ambiguity_margin)
+        elif part_choice == "feature":  # the handle holding the best feature match, no other cue
+            refiner = HandleRefiner(select="score")
+        else:
+            refiner = HandleRefiner(select="score", **(DEFAULT_HANDLE_CUES if handle_cues is None else handle_cues))
+        self.static = StaticTransfer(featurizer, refiner=refiner if refine else None, position_prior=position_prior)
         self.segmenter = segmenter or AutoSegmenter()
         self.part_segmenter = part_segmenter or GeometricPartSegmenter()
         if scale_mode not in ("none", "part", "arc"):
@@ -151,6 +187,14 @@ class TransferPipeline:
         self.vote_k = vote_k
         self._views = _LRU(cache_size)  # entry id -> DenseView of the source crop
         self._parts = _LRU(cache_size)  # entry id -> PartSegmentation of the source part
+        self._descs = _LRU(cache_size)  # entry id -> PartDescription of the source part (or None)
+
+    def describe(self) -> dict[str, Any]:
+        """The pipeline's settings (what a benchmark records)."""
+        ref = self.static.refiner
+        return {"rotation": self.rotation, "scale_mode": self.scale_mode, "refine": ref is not None,
+                "part_choice": self.part_choice, "encoder": self.encoder.name, "dense": self.static.featurizer.name,
+                "vote_k": self.vote_k, "top_k": self.top_k, "refiner": None if ref is None else ref.settings()}
 
     # ------------------------------------------------------------------ cached source data
     def source_view(self, e: MemoryEntry) -> DenseView:
@@ -163,6 +207,24 @@ class TransferPipeline:
             return self.part_segmenter(sc, e.mask, e.contact, handles=hs)
 
         return self._parts.get_or((e.id, e.created), make)
+
+    def source_description(self, e: MemoryEntry):
+        """``PartDescription`` of the part the entry's contact lies on (None without a handle near it)."""
+        def make():
+            from afford_studio.affordance.parts import describe_parts
+
+            sc = e.scene
+            pts = sc.point_cloud(e.mask)
+            hs = detect_handles(pts, sc.cam_to_world[:3, 3])
+            if not hs:
+                return None
+            d = [float(np.min(np.linalg.norm(h.points - e.contact, axis=1))) for h in hs]
+            k = int(np.argmin(d))
+            if d[k] > 0.06:
+                return None
+            return describe_parts(sc, e.mask, hs, pts)[k]
+
+        return self._descs.get_or((e.id, e.created), make)
 
     def _task_contacts(self, memory: AffordanceMemory, task: str) -> np.ndarray | None:
         """Contacts of the memory's entries of ``task`` (the demonstrations' spatial prior)."""
@@ -219,28 +281,48 @@ class TransferPipeline:
         if src_view is None:
             raise RuntimeError("no retrieved entry has a readable source scene")
         sp = self.source_part(src)
+        parts_mode = self.part_choice == "parts"
         votes, vote_parts = [], [sp]
+        descs = [self.source_description(src)] if parts_mode else []
         if self.vote_k > 1:
             for r in retrieved[: self.vote_k]:
                 if r.entry is src:
                     continue
                 try:
                     votes.append((self.source_view(r.entry), r.entry.scene.world_to_pixel(r.entry.contact)))
-                    vote_parts.append(self.source_part(r.entry))
+                    if parts_mode:
+                        descs.append(self.source_description(r.entry))
+                    else:
+                        vote_parts.append(self.source_part(r.entry))
                 except EntryUnreadable:
                     pass
         st = self.static.transfer(src.scene, src.mask, src.contact, scene, mask, src_view=src_view,
                                   tgt_view=tgt_view, tgt_points=tgt_points, tgt_handles=tgt_handles or [],
                                   src_part=sp, refine=refine, prior_contacts=self._task_contacts(memory, task),
-                                  vote_sources=votes, vote_parts=vote_parts)
+                                  vote_sources=votes, vote_parts=vote_parts, src_descs=descs)
         t4 = time.perf_counter()
         tm["static"] = t4 - t3
         res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix))
         res.static = st
+        self._attach_candidates(res, scene, st)
         res._target_view, res._target_points, res._target_handles = tgt_view, tgt_points, tgt_handles
         res._target_cloud = (tgt_points, tgt_pix)
         res.timings["total"] = time.perf_counter() - t0
         return res
+
+    @staticmethod
+    def _attach_candidates(res: TransferResult, scene: RGBDScene, st: StaticResult | None) -> None:
+        info = st.refine_info if st is not None else {}
+        if "chosen" not in info:
+            return
+        per = {c["index"]: c for c in info["handle_scores"]}
+        res.candidates = [PartCandidate(part_id=i, score=float(per[i]["total"]), contact=np.asarray(per[i]["contact"]),
+                                        pixel=scene.world_to_pixel(np.asarray(per[i]["contact"])),
+                                        description=per[i]["description"],
+                                        terms={k: per[i][k] for k in ("feature", "describe", "world") if k in per[i]})
+                          for i in info["order"]]
+        res.ambiguous = bool(info["ambiguous"])
+        res.info["part_choice"] = {"margin": info["margin"], "ambiguous": res.ambiguous, "chosen": info["chosen"]}
 
     def _choose_source(self, retrieved: list[Retrieved]) -> MemoryEntry:
         if self.source_rule == "vote" and len(retrieved) > 1:
@@ -337,7 +419,8 @@ class TransferPipeline:
                                       src_view=self.source_view(src), tgt_view=result._target_view,
                                       tgt_points=result._target_points, tgt_handles=result._target_handles,
                                       src_part=self.source_part(src),
-                                      prior_contacts=self._task_contacts(memory, result.task))
+                                      prior_contacts=self._task_contacts(memory, result.task),
+                                      src_descs=[self.source_description(src)] if self.part_choice == "parts" else None)
             c3d, c2d = st.c3d, st.c2d
         else:
             raise ValueError("give contact=, pixel= or source=")
@@ -345,6 +428,7 @@ class TransferPipeline:
         res = self._dynamic(scene, result.task, result.retrieved, src, result.object_mask, c3d, c2d, tm,
                             result._target_handles, result._target_cloud)
         res.static = st
+        self._attach_candidates(res, scene, st)
         res.overridden = True
         res._target_view, res._target_points = result._target_view, result._target_points
         res._target_handles, res._target_cloud = result._target_handles, result._target_cloud

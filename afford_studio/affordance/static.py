@@ -7,16 +7,26 @@
    mask; ``restrict_to_mask=False`` reproduces that.) An optional position prior adds a Gaussian bonus for the
    same relative position inside the object's bounding box.
 3. c2D_T is back-projected with the target depth -> c3D_T (nearest valid mask pixel within ``snap_px``).
-4. Geometric refinement (``HandleRefiner``, on by default): the object's handle-like protrusions are detected
-   (``geometry.detect_handles``); the handle is the one holding the best-scoring pixel of the similarity map
-   (``select="score"``) or the one nearest c3D_T (``"nearest"``), and the contact moves onto that handle's
-   outward face, at the source contact's position relative to its own handle (``place="relative"``: the middle
-   stays the middle), or at the projection of the match (``"project"``) or the face centre (``"center"``).
+4. Part-level choice + refinement (``HandleRefiner``, on by default, ``select="parts"``): the object's
+   handle-like protrusions are detected (``geometry.detect_handles``); each is a candidate movable part,
+   described by ``parts.describe_parts`` (kind door/drawer from where the handle sits on its panel, hinge
+   side, row/column rank in the front's layout, normalised position in the object's front box, panel size).
+   Every candidate is scored against each of the top retrieved sources (the vote): best dense-feature
+   similarity over the candidate's handle pixels (that source's map) + similarity of its description to the
+   source part's; the mean over the sources plus the demonstrations' spatial prior (where the memory's
+   contacts of the task lie, in the robot's frame) ranks the candidates. Inside the chosen handle, its
+   best-matching point picks the side and the contact moves onto the handle's outward face at the source
+   contact's position relative to its own handle (``place="relative"``: the middle stays the middle), or at
+   the projection of the match (``"project"``) or the face centre (``"center"``). A runner-up within
+   ``ambiguity_margin`` marks the result ``ambiguous`` (the pipeline lists the candidates with scores).
+   ``select="score"`` is the naive choice (the handle holding the best feature match, optionally with the
+   earlier layout / axis / world cues), ``"nearest"`` the handle nearest the match.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -148,14 +158,74 @@ class HandleRefiner:
     target handle is in front of the robot; the handle height varies with the object). Without memory
     contacts it falls back to the distance to the source contact."""
 
-    def __init__(self, select: str = "score", place: str = "relative", max_snap: float = 0.10,
+    def __init__(self, select: str = "parts", place: str = "relative", max_snap: float = 0.10,
                  w_layout: float = 0.0, w_axis: float = 0.0, w_world: float = 0.0, world_sigma: float = 0.08,
-                 layout_asym: float = 0.0):
-        if select not in ("score", "nearest") or place not in ("relative", "project", "center"):
-            raise ValueError("select in {score, nearest}; place in {relative, project, center}")
+                 layout_asym: float = 0.0, w_feature: float = 1.0, w_describe: float = 1.0,
+                 describe_weights: dict[str, float] | None = None, ambiguity_margin: float = 0.05):
+        if select not in ("score", "nearest", "parts") or place not in ("relative", "project", "center"):
+            raise ValueError("select in {parts, score, nearest}; place in {relative, project, center}")
         self.select, self.place, self.max_snap = select, place, max_snap
         self.w_layout, self.w_axis, self.w_world, self.world_sigma = w_layout, w_axis, w_world, world_sigma
         self.layout_asym = layout_asym
+        self.w_feature, self.w_describe = w_feature, w_describe
+        self.describe_weights = dict(describe_weights or {})
+        self.ambiguity_margin = ambiguity_margin
+
+    def settings(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in ("select", "place", "w_feature", "w_describe", "w_world", "world_sigma",
+                                              "w_layout", "w_axis", "describe_weights", "ambiguity_margin")}
+
+    @staticmethod
+    def handle_feature(h: Handle, scene: RGBDScene, tgt: DenseView, scores: np.ndarray) -> tuple[float, int]:
+        """Best score-map value over the handle's pixels and the index of that handle point."""
+        S = tgt.crop.size
+        xy = tgt.crop.to_crop(scene.world_to_pixel(h.points))
+        x = np.clip(np.round(xy[:, 0]).astype(int), 0, S - 1)
+        y = np.clip(np.round(xy[:, 1]).astype(int), 0, S - 1)
+        v = scores[y, x]
+        k = int(np.argmax(v))
+        return float(v[k]), k
+
+    def choose_part(self, handles: list[Handle], scene: RGBDScene, tgt: DenseView, maps: list[np.ndarray],
+                    mask: np.ndarray, tgt_points: np.ndarray, src_descs: list, prior_contacts: np.ndarray | None,
+                    c_src: np.ndarray | None = None) -> tuple[Handle | None, dict]:
+        """The part-level choice: describe every candidate handle's part (``parts.describe_parts``), score it
+        against each voting source as ``w_feature`` x its best dense-feature match (that source's map) +
+        ``w_describe`` x the similarity of the descriptions, average over the sources (the vote), add
+        ``w_world`` x the demonstrations' spatial prior; ``ambiguous`` when the runner-up is within
+        ``ambiguity_margin`` of the best."""
+        from afford_studio.affordance.parts import describe_parts, description_similarity
+
+        descs = describe_parts(scene, mask, handles, tgt_points)
+        per, totals = [], []
+        for i, (h, d) in enumerate(zip(handles, descs)):
+            feats, sims = [], []
+            best_pt = None
+            for j, m in enumerate(maps):
+                f, k = self.handle_feature(h, scene, tgt, m)
+                feats.append(f)
+                if j == 0:
+                    best_pt = h.points[k]
+                sd = src_descs[j] if j < len(src_descs) else None
+                if sd is not None:
+                    sims.append(description_similarity(d, sd, self.describe_weights)[0])
+            feat = float(np.mean(feats))
+            desc = float(np.mean(sims)) if sims else 0.0
+            total = self.w_feature * feat + self.w_describe * desc
+            terms = {"feature": round(feat, 4), "describe": round(desc, 4)}
+            if self.w_world > 0 and (prior_contacts is not None or c_src is not None):
+                C = prior_contacts if prior_contacts is not None else np.asarray(c_src)[None]
+                pw = self.world_prior(h.face_center, C)
+                total += self.w_world * pw
+                terms["world"] = round(pw, 4)
+            terms["total"] = round(total, 4)
+            per.append({"index": i, **terms, "description": d.to_dict(), "best_point": best_pt})
+            totals.append(total)
+        order = np.argsort(-np.asarray(totals))
+        best = int(order[0])
+        margin = float(totals[best] - totals[order[1]]) if len(order) > 1 else float("inf")
+        return handles[best], {"n_handles": len(handles), "handle_scores": per, "chosen": best, "margin": margin,
+                               "ambiguous": bool(margin < self.ambiguity_margin), "order": [int(x) for x in order]}
 
     def choose(self, handles: list[Handle], c3d_match: np.ndarray, scene: RGBDScene, tgt: DenseView,
                scores: np.ndarray, mask: np.ndarray | None = None, src_part=None,
@@ -244,7 +314,7 @@ class StaticTransfer:
                  refine: bool | None = None, tgt_points: np.ndarray | None = None, src_part=None,
                  prior_contacts: np.ndarray | None = None,
                  vote_sources: list[tuple[DenseView, np.ndarray]] | None = None,
-                 vote_parts: list | None = None) -> StaticResult:
+                 vote_parts: list | None = None, src_descs: list | None = None) -> StaticResult:
         """Transfer ``c_src`` (world, source scene) into the target scene. ``tgt_handles`` (detected on the
         target object; detected here when None) and ``src_handle`` / ``src_part`` (the source contact's handle
         and its ``PartSegmentation``) feed the refinement."""
@@ -269,19 +339,35 @@ class StaticTransfer:
         if tgt_handles is None:
             pts = tgt_points if tgt_points is not None else tgt_scene.point_cloud(tgt_mask)
             tgt_handles = detect_handles(pts, tgt_scene.cam_to_world[:3, 3])
-        if vote_sources:  # handle choice on the mean score map of several retrieved sources
-            maps = [scores] + [score_map(v, uv_s, tgt_view, self.position_prior)[1] for v, uv_s in vote_sources]
-            scores = np.mean(maps, axis=0)
-        masked = np.where(tgt_view.crop_mask, scores, -np.inf) if self.restrict_to_mask else scores
+        maps = [scores] + [score_map(v, uv_s, tgt_view, self.position_prior)[1] for v, uv_s in (vote_sources or [])]
+        if self.restrict_to_mask:
+            maps = [np.where(tgt_view.crop_mask, m, -np.inf) for m in maps]
         if src_handle is None and src_part is not None:
             src_handle = src_part.handle
+        rel = handle_relative(src_handle, c_src) if src_handle is not None else None
+        if self.refiner.select == "parts" and tgt_handles:
+            pts = tgt_points if tgt_points is not None else tgt_scene.point_cloud(tgt_mask)
+            h, info = self.refiner.choose_part(tgt_handles, tgt_scene, tgt_view, maps, tgt_mask, pts,
+                                               list(src_descs or []), prior_contacts, c_src)
+            # refine inside the chosen handle: its best-matching point (the chosen source's map) picks the side
+            # of the relative placement
+            anchor = info["handle_scores"][info["chosen"]]["best_point"]
+            c3d = self.refiner.place_on(h, anchor, rel)
+            res.c3d, res.refined, res.handle = c3d, True, h
+            res.c2d = np.round(tgt_scene.world_to_pixel(c3d)).astype(int)
+            for c in info["handle_scores"]:
+                hc = tgt_handles[c["index"]]
+                c["contact"] = self.refiner.place_on(hc, c.pop("best_point"), rel)
+            res.refine_info = {**info, "snapped": True, "relative": rel,
+                               "moved_m": float(np.linalg.norm(c3d - c3d_match))}
+            return res
+        masked = np.mean(maps, axis=0)  # handle choice on the mean score map of several retrieved sources
         h, info = self.refiner.choose(tgt_handles, res.c3d_match, tgt_scene, tgt_view, masked, mask=tgt_mask,
                                       src_part=src_part, c_src=c_src, prior_contacts=prior_contacts,
                                       src_parts=vote_parts)
         if h is None:
             res.refine_info = {**info, "snapped": False}
             return res
-        rel = handle_relative(src_handle, c_src) if src_handle is not None else None
         c3d = self.refiner.place_on(h, res.c3d_match, rel)
         res.c3d, res.refined, res.handle = c3d, True, h
         res.c2d = np.round(tgt_scene.world_to_pixel(c3d)).astype(int)

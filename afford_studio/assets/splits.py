@@ -99,3 +99,42 @@ def task_splits(task: str, split: str = "all") -> list[CatalogEntry]:
 def train_categories(task: str) -> list[str]:
     task = normalize_task(task)
     return sorted({c for c, _ in _SPLIT_TABLE[task]["seen_instance"]})
+
+
+# ----------------------------------------------------------------------------- held-out benchmark instances
+# Two disjoint seed ranges for benchmarks with tunable choices: tune on "dev", report on "test" (never tuned on).
+# Object seeds of new instances: base + j (j < 1000); they never meet the split table's seeds (0-102).
+BENCH_OBJECT_SEEDS = {"dev": 10_000, "test": 20_000}
+
+
+def _unseen_categories(task: str) -> list[str]:
+    task = normalize_task(task)
+    return sorted({c for c, _ in _SPLIT_TABLE[task]["unseen_category"]})
+
+
+def benchmark_instances(task: str, split: str, set_name: str, n: int) -> list[CatalogEntry]:
+    """``n`` new instances for a benchmark split, drawn from the category generators with the seed range of
+    ``set_name`` ("dev" | "test"). ``unseen_instance``: the training categories in turn; ``unseen_category``:
+    the task's unseen categories in turn; ``seen_instance``: the training objects themselves (their poses are
+    what is new). Instances without a graspable part of the task's kind are skipped (the next seed is used)."""
+    task = normalize_task(task)
+    split = normalize_split(split)
+    if set_name not in BENCH_OBJECT_SEEDS:
+        raise ValueError(f"unknown seed set {set_name!r}; choose one of {sorted(BENCH_OBJECT_SEEDS)}")
+    if split == "seen_instance":
+        return task_splits(task, "seen_instance")
+    cats = train_categories(task) if split == "unseen_instance" else _unseen_categories(task)
+    base = BENCH_OBJECT_SEEDS[set_name]
+    out: list[CatalogEntry] = []
+    j = 0
+    while len(out) < n:
+        if j >= 1000:
+            raise RuntimeError(f"{task} {split}: fewer than {n} usable instances in the {set_name} seed range")
+        cat, seed = cats[j % len(cats)], base + j
+        j += 1
+        try:
+            part = target_part(task, cat, seed)
+        except ValueError:
+            continue
+        out.append(CatalogEntry(task=task, category=cat, seed=seed, split=split, part=part))
+    return out

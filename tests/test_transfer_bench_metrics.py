@@ -1,0 +1,106 @@
+"""transfer-bench metrics on hand-made cases with known answers: the wrong-part rule, the Wilson interval,
+median / p90 / mean errors, the rates, the per-stage times, the targets check, the seed protocol."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from afford_studio.affordance.bench import (PartTruth, _metrics, meets_targets, wilson_interval, wrong_part)
+
+
+def _box(name, center, size=(0.12, 0.02, 0.03), kind="drawer"):
+    return PartTruth(name, kind, np.asarray(center, float), np.eye(3), np.asarray(size, float), np.asarray(center, float))
+
+
+PARTS = [_box("top", [0.6, 0.0, 0.5]), _box("bottom", [0.6, 0.0, 0.3])]
+
+
+def test_box_distance_is_zero_inside_and_euclidean_outside():
+    p = PARTS[0]
+    assert p.distance([0.6, 0.0, 0.5]) == 0.0
+    assert p.distance([0.6 + 0.06, 0.0, 0.5]) == 0.0  # on the box face (half size 0.06)
+    assert p.distance([0.6 + 0.06 + 0.03, 0.0, 0.5 + 0.015 + 0.04]) == pytest.approx(0.05)  # 3-4-5
+
+
+def test_wrong_part_rule():
+    # on the target handle
+    assert wrong_part(np.array([0.6, 0.0, 0.5]), PARTS, "top") == (False, 0.0, "top")
+    # on the other handle: nearer another part's handle than the target's
+    w, d, near = wrong_part(np.array([0.6, 0.0, 0.3]), PARTS, "top")
+    assert w and near == "bottom" and d == pytest.approx(0.2 - 0.015)
+    # between the two but nearer the target, within 5 cm of it: right part
+    w, d, near = wrong_part(np.array([0.6, 0.0, 0.45]), PARTS, "top")
+    assert not w and d == pytest.approx(0.035) and near == "top"
+    # nearer the target but more than 5 cm from its handle: wrong part
+    w, d, _ = wrong_part(np.array([0.6, -0.07, 0.5]), PARTS, "top")
+    assert w and d == pytest.approx(0.06)
+    with pytest.raises(KeyError, match="target part 'side'"):
+        wrong_part(np.zeros(3), PARTS, "side")
+
+
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(0, 30)
+    assert lo == 0.0 and hi == pytest.approx(0.1135, abs=1e-4)
+    lo, hi = wilson_interval(5, 10)  # symmetric around 0.5
+    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
+    lo, hi = wilson_interval(30, 30)
+    assert hi == 1.0 and lo == pytest.approx(1 - 0.1135, abs=1e-4)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def _row(ce, te, wrong, same_cat=True, same_inst=False, amb=False, t=(0.5, 0.1)):
+    return {"contact_err_cm": ce, "traj_err_cm": te, "wrong_part": wrong, "same_category": same_cat,
+            "same_instance": same_inst, "ambiguous": amb, "timings": {"total": t[0], "static": t[1]}}
+
+
+def test_split_metrics_known_answer():
+    # contact errors 1..10 cm: median 5.5, p90 (linear) 9.1, mean 5.5; trajectory 2 cm everywhere but one 12
+    rows = [_row(float(i), 12.0 if i == 10 else 2.0, wrong=(i == 10), same_cat=(i % 2 == 0), same_inst=(i == 1),
+                 amb=(i <= 3), t=(0.1 * i, 0.2)) for i in range(1, 11)]
+    m = _metrics(rows)
+    assert m["n"] == 10
+    assert m["contact_err_cm_median"] == pytest.approx(5.5)
+    assert m["contact_err_cm_p90"] == pytest.approx(9.1)
+    assert m["contact_err_cm_mean"] == pytest.approx(5.5)
+    assert m["traj_err_cm_mean"] == pytest.approx(3.0)
+    assert m["traj_err_cm_median"] == pytest.approx(2.0)
+    assert m["wrong_part"] == 1 and m["wrong_part_rate"] == pytest.approx(0.1)
+    assert m["wrong_part_wilson95"] == pytest.approx(list(wilson_interval(1, 10)))
+    assert m["retrieval_same_category_rate"] == pytest.approx(0.5)
+    assert m["retrieval_same_instance_rate"] == pytest.approx(0.1)
+    assert m["ambiguous_rate"] == pytest.approx(0.3)
+    assert m["timing_s"]["total"] == pytest.approx(0.55) and m["timing_s_median"]["total"] == pytest.approx(0.55)
+    assert m["timing_s"]["static"] == pytest.approx(0.2)
+    assert _metrics([]) == {"n": 0}
+
+
+def test_meets_targets_needs_all_three():
+    ok = {"n": 30, "contact_err_cm_median": 1.0, "traj_err_cm_mean": 2.0, "wrong_part_rate": 0.0}
+    assert meets_targets("seen_instance", ok)
+    assert not meets_targets("seen_instance", {**ok, "contact_err_cm_median": 2.5})
+    assert meets_targets("unseen_instance", {**ok, "contact_err_cm_median": 2.5})
+    assert not meets_targets("unseen_category", {**ok, "traj_err_cm_mean": 8.5})
+    assert not meets_targets("unseen_category", {**ok, "wrong_part_rate": 2 / 30})  # 6.7 % > 5 %
+    assert meets_targets("unseen_category", {**ok, "wrong_part_rate": 1 / 30})
+
+
+def test_dev_and_test_seed_ranges_are_disjoint():
+    from afford_studio.affordance.bench import bench_jobs
+
+    jd = bench_jobs("PullDrawer", set_name="dev", instances=15)
+    jt = bench_jobs("PullDrawer", set_name="test", instances=15)
+    for objs, _, jobs in (jd, jt):
+        assert {s: sum(1 for j in jobs if j[0] == s) for s in ("seen_instance", "unseen_instance", "unseen_category")} \
+            == {"seen_instance": 30, "unseen_instance": 30, "unseen_category": 30}
+        assert len({j[-1] for j in jobs}) == len(jobs)  # no two scenes share a pose draw
+    new = lambda o: {(c, s) for k in ("unseen_instance", "unseen_category") for c, s, _ in o[k]}
+    assert not new(jd[0]) & new(jt[0])
+    assert all(10_000 <= s < 11_000 for _, s in new(jd[0])) and all(20_000 <= s < 21_000 for _, s in new(jt[0]))
+    assert not {j[-1] for j in jd[2]} & {j[-1] for j in jt[2]}
+    assert jd[1] == jt[1]  # the same memory for both sets
+    assert not {j[-1] for j in jd[1]} & ({j[-1] for j in jd[2]} | {j[-1] for j in jt[2]})
+    with pytest.raises(ValueError, match="unknown seed set 'val'"):
+        from afford_studio.assets.splits import benchmark_instances
+
+        benchmark_instances("PullDrawer", "unseen_instance", "val", 3)

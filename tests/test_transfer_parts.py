@@ -1,0 +1,119 @@
+"""The part-level choice on rendered scenes of dev-set instances (never the test set): on a multi-drawer and
+a multi-door object the naive choice (the handle holding the best dense-feature match) lands on the wrong
+part and the part-level choice (part descriptions + the demonstrations' spatial prior + several sources)
+picks the designated one; on a symmetric object (twin drawers, neither in front of the robot's prior) the
+result says ``ambiguous`` and lists both candidates with their scores and contacts."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from afford_studio.affordance.bench import part_truths, wrong_part
+
+pytestmark = [pytest.mark.render, pytest.mark.slow]
+
+
+def _scene(task, cat, seed, noise_seed, part=None, level="easy"):
+    from afford_studio.assets.catalog import get_asset
+    from afford_studio.sim.tasks import render_task_scene
+
+    ts = render_task_scene(task, cat, seed, level=level, noise_seed=noise_seed, part=part)
+    return ts, part_truths(get_asset(cat, seed), ts.object_pose)
+
+
+def _memory(tmp_path, task, objects):
+    from afford_studio.affordance.memory import AffordanceMemory
+
+    mem = AffordanceMemory(tmp_path / f"mem-{task}")
+    for cat, seed, ns in objects:
+        ts, _ = _scene(task, cat, seed, ns)
+        mem.add(task, ts.contact, ts.trajectory, ts.scene, category=cat, object_id=f"{cat}-{seed}",
+                part=ts.entry.part, entry_id=f"{cat}-{seed}-{ns}")
+    return mem
+
+
+@pytest.fixture(scope="module")
+def warm(render_ok):
+    from afford_studio.sim.scene import SimScene
+
+    keep = SimScene()  # keeps the renderer warm for the module's scenes
+    keep.capture()
+    yield keep
+
+
+@pytest.fixture(scope="module")
+def pipes():
+    from afford_studio.affordance.pipeline import TransferPipeline
+
+    parts = TransferPipeline()
+    naive = TransferPipeline(encoder=parts.encoder, featurizer=parts.static.featurizer, part_choice="feature")
+    return parts, naive
+
+
+def _check_naive_wrong_parts_right(pipes, mem, task, ts, truths):
+    parts, naive = pipes
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rp = parts.transfer(ts.scene, task, memory=mem)
+        rn = naive.transfer(ts.scene, task, memory=mem)
+    w_n, _, near_n = wrong_part(rn.c3d, truths, ts.entry.part)
+    w_p, d_p, near_p = wrong_part(rp.c3d, truths, ts.entry.part)
+    assert w_n and near_n != ts.entry.part, (near_n, rn.c3d)
+    assert not w_p and near_p == ts.entry.part and d_p < 0.02, (near_p, d_p)
+    assert np.linalg.norm(rp.c3d - ts.contact) < 0.03
+    # the result lists every candidate, best first, the chosen one first with the highest score
+    assert len(rp.candidates) >= 2
+    assert [c.score for c in rp.candidates] == sorted((c.score for c in rp.candidates), reverse=True)
+    np.testing.assert_allclose(rp.candidates[0].contact, rp.c3d)
+    return rp
+
+
+def test_multi_drawer_part_choice(warm, pipes, tmp_path_factory):
+    # dev instance drawer_cabinet-10001 (rows of drawers); the naive match lands on the drawer above
+    task = "PullDrawer"
+    mem = _memory(tmp_path_factory.mktemp("md"), task, [("drawer_cabinet", 2, 100020), ("drawer_cabinet", 0, 100000),
+                                                          ("base_cabinet", 1, 100040)])
+    ts, truths = _scene(task, "drawer_cabinet", 10001, 1010010)
+    _check_naive_wrong_parts_right(pipes, mem, task, ts, truths)
+
+
+# dev instance refrigerator-10002: a main door under a freezer door; the naive match lands on the freezer's
+MULTI_DOOR_MEMORY = [("cabinet", 0, 100000), ("cabinet", 1, 100010), ("microwave", 0, 100020)]
+MULTI_DOOR_TARGET = ("refrigerator", 10002, 1020020)
+
+
+def test_multi_door_part_choice(warm, pipes, tmp_path_factory):
+    task = "OpenDoor"
+    mem = _memory(tmp_path_factory.mktemp("mdoor"), task, MULTI_DOOR_MEMORY)
+    ts, truths = _scene(task, *MULTI_DOOR_TARGET)
+    assert {t.name for t in truths if t.kind == "door"} >= {"door", "freezer_door"}
+    _check_naive_wrong_parts_right(pipes, mem, task, ts, truths)
+
+
+def test_ambiguous_on_twin_drawers(warm, pipes, tmp_path_factory):
+    """drawer_cabinet-10008: two columns of identical drawers. With the source a one-column dresser and no
+    spatial prior (weight 0: nothing says which twin the task means), the twins describe alike and match
+    alike: ``ambiguous``, both twins among the candidates, each with its own contact on its own handle."""
+    from afford_studio.affordance.pipeline import TransferPipeline
+
+    task = "PullDrawer"
+    parts, _ = pipes
+    mem = _memory(tmp_path_factory.mktemp("amb"), task, [("drawer_cabinet", 1, 100010)])  # one column
+    ts, truths = _scene(task, "drawer_cabinet", 10008, 1010080)
+    blind = TransferPipeline(encoder=parts.encoder, featurizer=parts.static.featurizer, part_weights={"world": 0.0},
+                             ambiguity_margin=0.05)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = blind.transfer(ts.scene, task, memory=mem)
+        r_prior = parts.transfer(ts.scene, task, memory=mem)
+    assert r.ambiguous, [(c.part_id, c.score) for c in r.candidates]
+    near = [wrong_part(c.contact, truths, ts.entry.part)[2] for c in r.candidates[:2]]
+    twin = {"drawer_0_0": "drawer_1_0", "drawer_1_0": "drawer_0_0"}[ts.entry.part]
+    assert set(near) == {ts.entry.part, twin}
+    assert r.candidates[0].score - r.candidates[1].score < 0.05
+    assert r.summary()["ambiguous"] is True and len(r.summary()["candidates"]) == len(r.candidates)
+    # the demonstrations' spatial prior (the task puts the designated drawer in front of the robot) decides
+    assert not wrong_part(r_prior.c3d, truths, ts.entry.part)[0]
