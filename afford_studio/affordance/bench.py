@@ -467,9 +467,11 @@ def summary_table(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def contact_histogram_png(results: list[dict[str, Any]], path: str | os.PathLike, max_cm: float = 20.0) -> Path:
-    """Histogram of contact errors per split (columns) and task (rows), one colour per level, errors above
-    ``max_cm`` in the last bin; the dashed line is the split's median-contact target. Written atomically."""
+def contact_histogram_png(results: list[dict[str, Any]], path: str | os.PathLike, max_cm: float = 50.0,
+                          min_cm: float = 0.05) -> Path:
+    """Histogram of contact errors per split (columns) and task (rows), one colour per level, log-spaced bins
+    from ``min_cm`` to ``max_cm`` (errors outside go to the end bins); the dashed line is the split's
+    median-contact target, the dotted one the 5 cm wrong-part distance. Written atomically."""
     import io as _io
 
     import matplotlib
@@ -481,7 +483,7 @@ def contact_histogram_png(results: list[dict[str, Any]], path: str | os.PathLike
 
     tasks = sorted({r["task"] for r in results})
     fig, axes = plt.subplots(len(tasks), len(SPLITS), figsize=(4.2 * len(SPLITS), 2.8 * len(tasks)), squeeze=False)
-    bins = np.concatenate([np.linspace(0, 6, 25), [8, 12, 16, max_cm + 1e-6]])
+    bins = np.geomspace(min_cm, max_cm, 31)
     colors = {"easy": "#4c72b0", "median": "#dd8452", "hard": "#c44e52", "none": "#55a868"}
     for i, task in enumerate(tasks):
         for j, split in enumerate(SPLITS):
@@ -494,12 +496,14 @@ def contact_histogram_png(results: list[dict[str, Any]], path: str | os.PathLike
                     continue
                 m = r["splits"][split]
                 lab = f"{r['level']} (n={len(ce)}, med {np.median(ce):.2f}, wrong {m.get('wrong_part', 0)})"
-                ax.hist(np.minimum(ce, max_cm), bins=bins, histtype="step", lw=1.5,
+                ax.hist(np.clip(ce, min_cm * 1.001, max_cm * 0.999), bins=bins, histtype="step", lw=1.5,
                         color=colors.get(r["level"], None), label=lab)
             ax.axvline(TARGETS_CM[split][0], ls="--", color="k", lw=0.8)
-            ax.set_xscale("symlog", linthresh=2.0)
+            ax.axvline(WRONG_PART_DIST_M * 100, ls=":", color="gray", lw=0.8)
+            ax.set_xscale("log")
             ax.set_title(f"{task} · {split.replace('_', ' ')}", fontsize=9)
-            ax.set_xlabel("contact error (cm, >20 in the last bin)", fontsize=8)
+            ax.set_xlabel("contact error |c_T - c_GT| (cm)", fontsize=8)
+            ax.set_ylabel("scenes", fontsize=8)
             ax.legend(fontsize=6.5)
     sets = sorted({str(r.get("set")) for r in results})
     fig.suptitle(f"transfer-bench contact error, set {'/'.join(sets)}", fontsize=10)
