@@ -24,6 +24,13 @@ def _scene(task, cat, seed, noise_seed, part=None, level="easy"):
     return ts, part_truths(get_asset(cat, seed), ts.object_pose)
 
 
+def _bench_memory_objects(task):
+    """The benchmark's memory: the 5 training objects x 2 poses (``bench.bench_jobs``)."""
+    from afford_studio.affordance.bench import bench_jobs
+
+    return [(c, s, ns) for c, s, _, ns in bench_jobs(task, set_name="dev", instances=15)[1]]
+
+
 def _memory(tmp_path, task, objects):
     from afford_studio.affordance.memory import AffordanceMemory
 
@@ -74,20 +81,18 @@ def _check_naive_wrong_parts_right(pipes, mem, task, ts, truths):
 def test_multi_drawer_part_choice(warm, pipes, tmp_path_factory):
     # dev instance drawer_cabinet-10001 (rows of drawers); the naive match lands on the drawer above
     task = "PullDrawer"
-    mem = _memory(tmp_path_factory.mktemp("md"), task, [("drawer_cabinet", 2, 100020), ("drawer_cabinet", 0, 100000),
-                                                          ("base_cabinet", 1, 100040)])
+    mem = _memory(tmp_path_factory.mktemp("md"), task, _bench_memory_objects(task))
     ts, truths = _scene(task, "drawer_cabinet", 10001, 1010010)
     _check_naive_wrong_parts_right(pipes, mem, task, ts, truths)
 
 
 # dev instance refrigerator-10002: a main door under a freezer door; the naive match lands on the freezer's
-MULTI_DOOR_MEMORY = [("cabinet", 0, 100000), ("cabinet", 1, 100010), ("microwave", 0, 100020)]
 MULTI_DOOR_TARGET = ("refrigerator", 10002, 1020020)
 
 
 def test_multi_door_part_choice(warm, pipes, tmp_path_factory):
     task = "OpenDoor"
-    mem = _memory(tmp_path_factory.mktemp("mdoor"), task, MULTI_DOOR_MEMORY)
+    mem = _memory(tmp_path_factory.mktemp("mdoor"), task, _bench_memory_objects(task))
     ts, truths = _scene(task, *MULTI_DOOR_TARGET)
     assert {t.name for t in truths if t.kind == "door"} >= {"door", "freezer_door"}
     _check_naive_wrong_parts_right(pipes, mem, task, ts, truths)
@@ -96,7 +101,9 @@ def test_multi_door_part_choice(warm, pipes, tmp_path_factory):
 def test_ambiguous_on_twin_drawers(warm, pipes, tmp_path_factory):
     """drawer_cabinet-10008: two columns of identical drawers. With the source a one-column dresser and no
     spatial prior (weight 0: nothing says which twin the task means), the twins describe alike and match
-    alike: ``ambiguous``, both twins among the candidates, each with its own contact on its own handle."""
+    alike: ``ambiguous``, both twins among the candidates, each with its own contact on its own handle.
+    (With the benchmark's memory the spatial prior decides: the task centres the designated twin in front of
+    the robot; the multi-drawer test and the bench cover that.)"""
     from afford_studio.affordance.pipeline import TransferPipeline
 
     task = "PullDrawer"
@@ -108,12 +115,15 @@ def test_ambiguous_on_twin_drawers(warm, pipes, tmp_path_factory):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         r = blind.transfer(ts.scene, task, memory=mem)
-        r_prior = parts.transfer(ts.scene, task, memory=mem)
     assert r.ambiguous, [(c.part_id, c.score) for c in r.candidates]
     near = [wrong_part(c.contact, truths, ts.entry.part)[2] for c in r.candidates[:2]]
     twin = {"drawer_0_0": "drawer_1_0", "drawer_1_0": "drawer_0_0"}[ts.entry.part]
     assert set(near) == {ts.entry.part, twin}
     assert r.candidates[0].score - r.candidates[1].score < 0.05
     assert r.summary()["ambiguous"] is True and len(r.summary()["candidates"]) == len(r.candidates)
-    # the demonstrations' spatial prior (the task puts the designated drawer in front of the robot) decides
-    assert not wrong_part(r_prior.c3d, truths, ts.entry.part)[0]
+    # picking a candidate = a contact override onto its handle: the dynamic part follows, no new choice
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r2 = blind.override(r, contact=r.candidates[1].contact)
+    np.testing.assert_allclose(r2.c3d, r.candidates[1].contact)
+    np.testing.assert_allclose(r2.tau[0], r2.c3d, atol=1e-9)
