@@ -115,9 +115,9 @@ class _LRU(OrderedDict):
 # legacy handle choice (part_choice="legacy"): feature score + panel-layout similarity + spatial prior
 DEFAULT_HANDLE_CUES: dict[str, float] = {"w_world": 1.0, "w_layout": 1.0}
 # part-level choice (part_choice="parts"): weights of the feature, description and spatial-prior terms
-# (tuned on the transfer-bench dev set only, see bench.py: 1/1/1 left 15 of 80 hard dev scenes -- ovens'
-# storage drawers, twin drawers -- on the wrong part, 0.5/1/2 10 of 80; description cue weights
-# parts.DESCRIPTION_WEIGHTS likewise)
+# (tuned on the transfer-bench dev set only, see bench.py: on 80 dev scenes of the objects where the choice
+# is hard -- ovens, refrigerators, twin-drawer cabinets -- 1/1/1 put 15 on the wrong part, 0.5/1/2 10;
+# the description cue weights parts.DESCRIPTION_WEIGHTS were set on dev likewise)
 DEFAULT_PART_WEIGHTS: dict[str, float] = {"feature": 0.5, "describe": 1.0, "world": 2.0}
 
 
