@@ -9,7 +9,7 @@ Modules
     parts      ``GeometricPartSegmenter``: promptable part (handle + panel) segmentation; ``panel_extents``.
     dynamic    ``register_parts`` (point-to-plane ICP, multi-start), ``transfer_trajectory``,
                ``articulated_transfer`` (frame alignment + hinge side + arc rebuild).
-    pipeline   ``TransferPipeline`` / ``TransferResult`` / ``transfer()``: the one call the policy, evaluator and
+    pipeline   ``TransferPipeline`` / ``TransferResult``: the one call the policy, evaluator and
                studio use; ``override()`` for user corrections.
     bench      ``run_transfer_bench``: the transfer benchmark behind ``afford-studio transfer-bench``.
     commands   CLI: ``memory`` (build/list/add/remove/repair), ``transfer``, ``transfer-bench``.

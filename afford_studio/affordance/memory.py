@@ -301,8 +301,6 @@ class AffordanceMemory:
             warnings.warn(msg, MemoryEntryWarning, stacklevel=3)
             log.warning(msg)
 
-    _warn = skip  # the older private name (pipeline callers)
-
     def _read_index_ids(self) -> list[str] | None:
         """Ids listed by ``index.json`` (None: missing or unreadable)."""
         if not self.index_path.exists():
