@@ -147,3 +147,27 @@ def test_guided_and_unguided_samples(studio_tab, tiny_policy):
     assert bool(guided.trace.active.any())
     assert not np.allclose(guided.action_full.numpy(), unguided.action_full.numpy())
     assert ctx.state.session.settings["theta"] == 0.5
+
+
+def test_ambiguous_transfer_shows_candidates_and_a_click_uses_one(studio_tab):
+    """An ambiguous transfer draws its other candidate parts as markers; clicking one makes it the contact."""
+    from afford_studio.affordance.pipeline import PartCandidate
+
+    st, b, ctx, panels = studio_tab
+    wait_until(lambda: ctx.state.scene is not None, what="default scene")
+    b.click(panels["memory"].retrieve_button)
+    wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer")
+    res = ctx.state.transfer
+    scene = ctx.state.scene
+    obj = scene.point_cloud(scene.mask > 0)
+    other = obj[np.argmin(np.abs(np.linalg.norm(obj - res.c3d, axis=1) - 0.08))]  # a point 8 cm away
+    res.ambiguous = True
+    res.candidates = [PartCandidate(0, 1.0, np.asarray(res.c3d), np.zeros(2), {"kind": "door"}),
+                      PartCandidate(1, 0.98, np.asarray(other), np.zeros(2), {"kind": "door"})]
+    panels["memory"]._set_result(res)
+    assert "ambiguous transfer" in panels["memory"].hits.content and "candidate 2" in panels["memory"].hits.content
+    origin = scene.cam_to_world[:3, 3]
+    b.click_node("/contact/candidate_1", ctx.client.client_id, origin, other - origin)
+    wait_until(lambda: ctx.state.transfer is not res and ctx.state.transfer.overridden, timeout=60,
+               what="transfer moved to the clicked candidate")
+    assert np.linalg.norm(ctx.state.transfer.c3d - other) < 0.01

@@ -42,6 +42,7 @@ class ContactPanel:
         ctx.client.scene.on_click()(self._on_click)
         ctx.view.on_image_click = self._on_image_click
         ctx.view.on_gizmo = lambda p: self.set_contact(p, how="gizmo")
+        ctx.view.on_candidate = lambda p: self.set_contact(p, how="candidate")
         ctx.on("transfer_changed", self._update_info)
         ctx.on("scene_changed", self._update_info)
 

@@ -11,6 +11,7 @@ GUIDED_COLOR = (40, 180, 90)
 UNGUIDED_COLOR = (90, 120, 255)
 ACTIVE_COLOR = (255, 40, 200)  # magenta: guidance acted
 CONTACT_COLOR = (0, 215, 255)  # cyan: the target contact, used by no other layer
+CANDIDATE_COLOR = (150, 255, 60)  # lime: the other candidate parts of an ambiguous transfer (click: use it)
 ROLLOUT_COLOR = (30, 30, 30)
 
 

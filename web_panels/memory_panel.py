@@ -129,8 +129,9 @@ class MemoryPanel:
             return ""
         cands = getattr(res, "candidates", None) or []
         lines = []
-        for c in cands:
-            d = c if isinstance(c, dict) else getattr(c, "__dict__", {"candidate": c})
-            lines.append("- " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in d.items()
-                                          if not hasattr(v, "shape")))
-        return "\n\n**ambiguous transfer**: several contacts fit about equally; candidates:\n" + "\n".join(lines)
+        for i, c in enumerate(cands):
+            d = c.description or {}
+            what = ", ".join(f"{k} {v}" for k, v in d.items() if isinstance(v, (str, int)))
+            lines.append(f"- candidate {i + 1}: score {c.score:.3f}" + (f" ({what})" if what else ""))
+        return ("\n\n**ambiguous transfer**: two or more parts fit about equally; the other candidates are the "
+                "lime markers in the 3D view (click one to use it):\n" + "\n".join(lines))

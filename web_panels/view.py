@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from web_panels.draw import (ACTIVE_COLOR, CONTACT_COLOR, GUIDED_COLOR, ROLLOUT_COLOR, SOURCE_COLOR, TARGET_COLOR,
+from web_panels.draw import (ACTIVE_COLOR, CANDIDATE_COLOR, CONTACT_COLOR, GUIDED_COLOR, ROLLOUT_COLOR, SOURCE_COLOR, TARGET_COLOR,
                              TRAJ_COLOR, UNGUIDED_COLOR, polyline_segments, rotation_wxyz, subsample)
 
 INSET_SCALE = 0.5  # the source entry is drawn at half size
@@ -38,7 +38,8 @@ LAYERS = (
     Layer("robot", "Robot", ()),
     Layer("source", "Source entry (inset)", (("source object / contact", SOURCE_COLOR),)),
     Layer("parts", "Part clouds", (("target part", TARGET_COLOR), ("source part, ICP-aligned", SOURCE_COLOR))),
-    Layer("contact", "Contact + drag gizmo", (("target contact", CONTACT_COLOR),)),
+    Layer("contact", "Contact + drag gizmo", (("target contact", CONTACT_COLOR),
+                                              ("other candidate part (ambiguous; click to use)", CANDIDATE_COLOR))),
     Layer("trajectory", "Transferred trajectory", (("trajectory", TRAJ_COLOR),)),
     Layer("samples", "Policy samples", (("guided", GUIDED_COLOR), ("unguided", UNGUIDED_COLOR),
                                         ("guidance acted", ACTIVE_COLOR))),
@@ -65,6 +66,7 @@ class SceneView:
         self.gizmo = None
         self.on_gizmo = None  # callback(position) set by the contact panel
         self.on_image_click = None  # callback(u, v) set by the contact panel
+        self.on_candidate = None  # callback(contact (3,)) set by the contact panel: a candidate marker clicked
         self.image_pose = None  # (center (3,), right (3,), up (3,), width_m, height_m, W, H)
         self.frame = None  # (inset anchor, image center, camera position, look-at) for the current scene
         self.messages = 0  # scene messages queued by redraws (bench)
@@ -274,6 +276,7 @@ class SceneView:
             s.add_line_segments("/contact/correspondence", np.array([[src, c]], dtype=np.float32),
                                 colors=(150, 150, 150), thickness=0.002)
         self.messages += 3
+        self._draw_candidates(res, c)
         if self.gizmo is None:
             self.gizmo = s.add_transform_controls("/gizmo", scale=0.16, line_width=4.0, disable_rotations=True,
                                                   depth_test=False, position=tuple(c))
@@ -293,6 +296,25 @@ class SceneView:
             if not getattr(self, "gizmo_drag", False):
                 self.gizmo.position = tuple(map(float, c))
         self.messages += 1
+
+    def _draw_candidates(self, res, chosen) -> None:
+        """An ambiguous transfer's other candidate parts as clickable markers (a click makes it the contact)."""
+        if not getattr(res, "ambiguous", False):
+            return
+        s = self.ctx.client.scene
+        for i, cand in enumerate(getattr(res, "candidates", None) or []):
+            p = np.asarray(cand.contact, dtype=float)
+            if np.linalg.norm(p - chosen) < 0.01:  # the chosen one is the contact marker itself
+                continue
+            h = s.add_icosphere(f"/contact/candidate_{i}", radius=0.012, color=CANDIDATE_COLOR, position=p)
+            s.add_label(f"/contact/candidate_{i}/label", f"candidate {i + 1} (score {cand.score:.2f})",
+                        position=(0.0, 0.0, 0.035), font_screen_scale=0.7, anchor="bottom-center")
+            self.messages += 2
+
+            @h.on_click
+            def _(_, p=p):
+                if self.on_candidate is not None:
+                    self.on_candidate(p)
 
     def _draw_trajectory(self) -> None:
         s = self.ctx.client.scene
