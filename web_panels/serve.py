@@ -43,8 +43,6 @@ def serve(host: str = "127.0.0.1", port: int = 8080, workspace: Path | None = No
     if prepare:
         ws = prepare_workspace(root)
         demo = ws.demo_scene
-    # sessions belong to the workspace given (the default workspace keeps the repo's sessions/)
-    cfg = StudioConfig(host=host, port=port, workspace=root,
-                       **({"sessions_dir": root / "sessions"} if workspace else {}))
+    cfg = StudioConfig(host=host, port=port, workspace=root)  # sessions belong to the workspace: <root>/sessions
     studio = Studio(cfg, default_scene=Path(scene) if scene else demo)
     serve_forever(studio)
