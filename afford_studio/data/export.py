@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from afford_studio.errors import DatasetError
+
 from afford_studio.io import atomic_folder
 
 CODEBASE_VERSION = "v3.0"
@@ -46,8 +48,20 @@ ACTION_NAMES = [f"joint_{i}" for i in range(7)] + ["finger_0", "finger_1"]
 DEFAULT_FPS = 25.0  # the collector's control rate, for stores that do not record one
 
 
-class ExportError(ValueError):
+class ExportError(DatasetError):
     """The source or the destination of an export is unusable; the message names it."""
+
+
+def _check_export_target(src: Path, out: Path, overwrite: bool, marker: Path, what: str) -> None:
+    """Refuse (before anything is written) an output inside the source, an existing output without
+    ``overwrite``, and an existing folder that is not an earlier export (it has no ``marker`` file)."""
+    if out == src or src in out.parents:
+        raise ExportError(f"{out}: the export must not go inside the source store {src}")
+    if out.exists():
+        if not overwrite:
+            raise ExportError(f"{out} exists (pass --overwrite to replace an earlier export)")
+        if not (out / marker).is_file():
+            raise ExportError(f"{out} exists and is not {what}; refusing to replace it")
 
 
 @dataclass
@@ -168,13 +182,7 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, task_text: st
     pa, pq = _pa()
     src, out = Path(src).resolve(), Path(out).resolve()
     root = open_replay(src)
-    if out == src or src in out.parents:
-        raise ExportError(f"{out}: the export must not go inside the source store {src}")
-    if out.exists():
-        if not overwrite:
-            raise ExportError(f"{out} exists (pass --overwrite to replace an earlier export)")
-        if not (out / "meta" / "info.json").is_file():
-            raise ExportError(f"{out} exists and is not a LeRobot dataset; refusing to replace it")
+    _check_export_target(src, out, overwrite, Path("meta") / "info.json", "a LeRobot dataset")
     E = committed_count(root)
     if E == 0:
         raise ExportError(f"{src} holds no committed episodes")
@@ -316,13 +324,7 @@ def export_zarr2(src: str | os.PathLike, out: str | os.PathLike, overwrite: bool
 
     src, out = Path(src).resolve(), Path(out).resolve()
     root = open_replay(src)
-    if out == src or src in out.parents:
-        raise ExportError(f"{out}: the export must not go inside the source store {src}")
-    if out.exists():
-        if not overwrite:
-            raise ExportError(f"{out} exists (pass --overwrite to replace an earlier export)")
-        if not (out / ".zgroup").is_file():
-            raise ExportError(f"{out} exists and is not a zarr format 2 store; refusing to replace it")
+    _check_export_target(src, out, overwrite, Path(".zgroup"), "a zarr format 2 store")
     E = committed_count(root)
     ends = np.asarray(root["meta/episode_ends"][:E], dtype=np.int64)
     T = int(ends[-1]) if E else 0

@@ -246,20 +246,7 @@ def replay(
     if summary:
         print("\n".join(l for l in summarize_rrd(file).splitlines() if "_geometries/" not in l))
     viewer = RerunWebViewer(file, bind=bind, web_port=port, grpc_port=grpc_port, analytics_off=analytics_off)
-    try:
-        url = viewer.start()
-        print(f"rerun web viewer: {url}", flush=True)
-        t0 = time.monotonic()
-        while seconds <= 0 or time.monotonic() - t0 < seconds:
-            if viewer.proc is None or viewer.proc.poll() is not None:
-                print("rerun viewer exited", file=sys.stderr)
-                break
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        viewer.stop()
-        print("viewer stopped", flush=True)
+    viewer.serve(seconds)
 
 
 # ---------------------------------------------------------------------------------------------- spatial map

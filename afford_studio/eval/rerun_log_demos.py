@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -194,26 +192,15 @@ def view(
     """
     src = Path(store)
     dst = Path(out) if out else src.with_name(src.name.removesuffix(".zarr") + ".rrd")
-    from afford_studio.data.replay import ReplayFormatError
+    from afford_studio.errors import DatasetError
 
     try:
         rec = record_demos(src, dst, episodes=episodes, robot_model=robot_model, max_points=max_points)
-    except (ReplayFormatError, FileNotFoundError, IndexError, ValueError) as e:
-        raise SystemExit(f"dataset view: {e}") from None
+    except (FileNotFoundError, IndexError) as e:  # a missing store / an episode it does not hold
+        raise DatasetError(src, str(e)) from None
     print(f"{rec.rrd}: episodes {rec.episodes}, {rec.frames} frames"
           f"{' (compacted)' if rec.optimized else ''}", flush=True)
     if not serve:
         return
     viewer = RerunWebViewer(rec.rrd, bind=bind, web_port=port)
-    try:
-        print(f"rerun web viewer: {viewer.start()}", flush=True)
-        t0 = time.monotonic()
-        while seconds <= 0 or time.monotonic() - t0 < seconds:
-            if viewer.proc is None or viewer.proc.poll() is not None:
-                print("rerun viewer exited", file=sys.stderr)
-                break
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        viewer.stop()
+    viewer.serve(seconds)

@@ -103,6 +103,22 @@ class RerunWebViewer:
         self.stop()
         raise TimeoutError(f"rerun web viewer did not listen on {self.host}:{self.web_port} within {timeout_s} s")
 
+    def serve(self, seconds: float = 0.0) -> None:
+        """Start, print the URL, and keep serving until ``seconds`` pass (0: until Ctrl+C or the viewer exits)."""
+        try:
+            print(f"rerun web viewer: {self.start()}", flush=True)
+            t0 = time.monotonic()
+            while seconds <= 0 or time.monotonic() - t0 < seconds:
+                if self.proc is None or self.proc.poll() is not None:
+                    print("rerun viewer exited", file=sys.stderr)
+                    break
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+            print("viewer stopped", flush=True)
+
     def log_text(self) -> str:
         try:
             return Path(self.log_path).read_text(errors="replace") if self.log_path else ""
