@@ -98,3 +98,21 @@ def test_two_tabs_keep_their_own_state(studio):
     finally:
         b1.close()
         b2.close()
+
+
+def test_on_connect_default_never_replaces_a_scene_loaded_first(studio):
+    """The default scene is set only while the tab has none: a user's first load is never overwritten."""
+    save_scene(_synthetic_scene(), studio.config.scenes_dir / "mine")
+    save_scene(_synthetic_scene(offset=0.5), studio.config.scenes_dir / "default")
+    b = FakeBrowser(studio.server.get_port())
+    try:
+        ctx = _tab(studio, b)
+        panel = studio.panels[ctx.client.client_id]["scene"]
+        assert panel.load("scenes/mine") is not None
+        assert panel.load_default(studio.config.scenes_dir / "default") is False
+        assert ctx.state.scene_path.name == "mine"
+        ctx.state.scene = None  # a tab with no scene yet takes the default
+        assert panel.load_default(studio.config.scenes_dir / "default") is True
+        assert ctx.state.scene_path.name == "default"
+    finally:
+        b.close()

@@ -104,7 +104,7 @@ class Studio:
         client.camera.position = (-0.6, -1.6, 1.4)
         client.camera.look_at = (0.6, 0.0, 0.4)
         if self.default_scene is not None and (self.default_scene / "camera.json").exists():
-            panels["scene"].load(str(self.default_scene))
+            panels["scene"].load_default(self.default_scene)  # never over a scene the user loaded first
         ev.set()
 
     def _keyboard(self, client: viser.ClientHandle) -> None:

@@ -155,12 +155,16 @@ class ScenePanel:
 
         return self.ctx.run_job("Capture", job, on_done=lambda res: self.set_scene(res.scene, res.folder), progress=self.progress)
 
-    def set_scene(self, scene: RGBDScene, folder: Path | None, task: str | None = "meta") -> None:
-        """Make ``scene`` the tab's scene: everything derived from the previous one is dropped and redrawn."""
+    def set_scene(self, scene: RGBDScene, folder: Path | None, task: str | None = "meta", if_empty: bool = False) -> bool:
+        """Make ``scene`` the tab's scene: everything derived from the previous one is dropped and redrawn.
+        ``if_empty``: only when the tab has no scene yet (the on-connect default never replaces what the user
+        loaded first). Returns whether the scene was set."""
         meta_task = scene.meta.get("task") if scene.meta.get("task") in TASKS else None
         chosen = meta_task if task == "meta" else task
         with self.ctx.lock:
             st = self.ctx.state
+            if if_empty and st.scene is not None:
+                return False
             st.scene, st.scene_path = scene, folder
             st.transfer, st.history, st.hist_i = None, [], -1
             st.samples, st.samples_view, st.rollout, st.rollout_view, st.live, st.replay_k = {}, None, None, None, None, None
@@ -186,6 +190,16 @@ class ScenePanel:
         if chosen is None:
             self.ctx.notify("Choose the task", "this scene's meta.json names no task: pick it on the Scene tab", color="yellow")
         self.ctx.emit("scene_changed")
+        return True
+
+    def load_default(self, folder: Path) -> bool:
+        """The on-connect default scene, set only if the user has not loaded one meanwhile."""
+        try:
+            scene, real = self.read(str(folder))
+        except ValueError as exc:
+            self.ctx.error("Could not load the default scene", exc)
+            return False
+        return self.set_scene(scene, real, if_empty=True)
 
     def _rel(self, folder: Path | None) -> str | None:
         if folder is None:
