@@ -160,13 +160,14 @@ class RolloutPanel:
         view = rollout_view(res)
         with self.ctx.lock:
             st = self.ctx.state
-            st.rollout = res
             st.live = None
             st.rollout_view = view
             st.session.last_rollout = view
             st.replay_k = len(view["joints"]) - 1 if view["joints"] else None
             st.dirty = True
         self.show(view)
+        with self.ctx.lock:  # last: whoever waits for the result finds the panel already showing it
+            self.ctx.state.rollout = res
 
     def show(self, view: dict | None) -> None:
         """Result text, plot, chunk table and replay slider from a rollout view (None: nothing yet)."""

@@ -13,6 +13,7 @@ trajectory, samples (guided / unguided TCP paths, magenta rows where guidance ac
 from __future__ import annotations
 
 import html
+import threading
 import time
 from dataclasses import dataclass
 
@@ -72,6 +73,7 @@ class SceneView:
         self.messages = 0  # scene messages queued by redraws (bench)
         self.draw_s: dict[str, float] = {}  # layer -> seconds its last redraw took (bench)
         self._source_key = None  # (entry id, inset anchor) the source layer was last drawn for
+        self._draw_lock = threading.RLock()
 
     # ------------------------------------------------------------------ public
     def set_visible(self, key: str, on: bool) -> None:
@@ -79,11 +81,14 @@ class SceneView:
         self.redraw(key)
 
     def redraw(self, *keys: str) -> None:
+        """Redraw layers from the tab's state. Jobs finish on their own threads, so redraws are serialized:
+        two threads removing and re-adding the same scene nodes would touch each other's removed handles."""
         keys = keys or tuple(layer.key for layer in LAYERS)
-        for k in keys:
-            t0 = time.perf_counter()
-            getattr(self, f"_draw_{k}")()
-            self.draw_s[k] = time.perf_counter() - t0
+        with self._draw_lock:
+            for k in keys:
+                t0 = time.perf_counter()
+                getattr(self, f"_draw_{k}")()
+                self.draw_s[k] = time.perf_counter() - t0
 
     def reset_camera(self) -> None:
         if self.frame is None:
