@@ -116,3 +116,18 @@ def test_on_connect_default_never_replaces_a_scene_loaded_first(studio):
         assert ctx.state.scene_path.name == "default"
     finally:
         b.close()
+
+
+def test_dropdown_value_outside_its_options_is_refused(studio):
+    """viser accepts any string a client sends for a dropdown; the studio puts the first option back."""
+    b = FakeBrowser(studio.server.get_port())
+    try:
+        ctx = _tab(studio, b)
+        panel = studio.panels[ctx.client.client_id]["scene"]
+        b.set_value(panel.level, "../../etc/passwd")
+        wait_until(lambda: any("not an option" in e for e in ctx.errors), what="refusal")
+        assert panel.level.value == "easy"
+        b.set_value(panel.level, "hard")  # a real option still goes through
+        wait_until(lambda: panel.level.value == "hard", what="valid choice")
+    finally:
+        b.close()

@@ -165,6 +165,22 @@ class TabContext:
             log.error("%s\n%s", title, "".join(traceback.format_exception(exc)))
         self.notify(title, msg, color="red")
 
+    def dropdown(self, label: str, options, **kwargs):
+        """``client.gui.add_dropdown`` that refuses values outside its options: viser takes whatever string a
+        client sends, so a first update callback puts the first option back (with a notification) before any
+        panel callback reads the value."""
+        h = self.client.gui.add_dropdown(label, options=options, **kwargs)
+
+        @h.on_update
+        def _(_):
+            opts = tuple(h.options)
+            if h.value not in opts and opts:
+                bad = str(h.value)[:80]
+                h.value = opts[0]
+                self.error(f"{label}: not an option", f"{bad!r} is not one of the choices; reset to {opts[0]!r}")
+
+        return h
+
     # ------------------------------------------------------------------ background work
     def run_job(self, name: str, fn: Callable[[Callable[[float, str], None]], Any],
                 on_done: Callable[[Any], None] | None = None, progress: Any = None) -> Future | None:

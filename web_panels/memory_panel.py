@@ -17,10 +17,10 @@ class MemoryPanel:
         self.ctx = ctx
         self.panels = panels
         gui = ctx.client.gui
-        self.task = gui.add_dropdown("Browse task", options=("all", *TASKS),
+        self.task = ctx.dropdown("Browse task", options=("all", *TASKS),
                                      hint="filters this list only; retrieval uses the task chosen on the Scene tab")
-        self.category = gui.add_dropdown("Category", options=("all",))
-        self.entry = gui.add_dropdown("Entry", options=("(none)",))
+        self.category = ctx.dropdown("Category", options=("all",))
+        self.entry = ctx.dropdown("Entry", options=("(none)",))
         self.thumb = gui.add_image(np.full((60, 80, 3), 230, np.uint8), label="entry crop")
         self.details = gui.add_markdown("")
         with gui.add_folder("Retrieval for the current scene"):

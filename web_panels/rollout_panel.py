@@ -32,8 +32,8 @@ class RolloutPanel:
         self.panels = panels
         self.default_steps = DEFAULT_MAX_STEPS
         gui = ctx.client.gui
-        self.controller = gui.add_dropdown("Controller", options=("policy checkpoint", "scripted expert (oracle)"))
-        self.guidance = gui.add_dropdown("Guidance", options=("default", "on", "off"))
+        self.controller = ctx.dropdown("Controller", options=("policy checkpoint", "scripted expert (oracle)"))
+        self.guidance = ctx.dropdown("Guidance", options=("default", "on", "off"))
         self.max_steps = gui.add_number("Max control steps", self._task_steps(), min=10, max=1000, step=10,
                                         hint="defaults to the task's own limit")
         self.run_button = gui.add_button("Run rollout", icon="player-play", hint="shortcut: p")

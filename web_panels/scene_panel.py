@@ -39,17 +39,17 @@ class ScenePanel:
     def __init__(self, ctx: TabContext):
         self.ctx = ctx
         gui = ctx.client.gui
-        self.task = gui.add_dropdown("Task", options=(CHOOSE, *TASKS), hint="what the scene is for; retrieval and rollouts use it")
+        self.task = ctx.dropdown("Task", options=(CHOOSE, *TASKS), hint="what the scene is for; retrieval and rollouts use it")
         with gui.add_folder("Load a scene folder"):
-            self.known = gui.add_dropdown("Known scenes", options=self._known_options(), hint="scene folders of the workspace")
+            self.known = ctx.dropdown("Known scenes", options=self._known_options(), hint="scene folders of the workspace")
             self.path = gui.add_text("Folder", "", hint="a path inside the workspace (relative or absolute)")
             self.load_button = gui.add_button("Load scene", icon="folder-open")
             self.refresh_button = gui.add_button("Refresh list", icon="refresh")
         with gui.add_folder("Capture from the simulator", expand_by_default=False):
-            self.cap_task = gui.add_dropdown("Capture task", options=TASKS)
-            self.category = gui.add_dropdown("Category", options=self._categories("OpenDoor"))
+            self.cap_task = ctx.dropdown("Capture task", options=TASKS)
+            self.category = ctx.dropdown("Category", options=self._categories("OpenDoor"))
             self.seed = gui.add_number("Seed", 0, min=0, step=1)
-            self.level = gui.add_dropdown("Noise level", options=("easy", "median", "hard"))
+            self.level = ctx.dropdown("Noise level", options=("easy", "median", "hard"))
             self.capture_button = gui.add_button("Capture", icon="camera")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
         self.info = gui.add_markdown("*no scene loaded*")

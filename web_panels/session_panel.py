@@ -27,7 +27,7 @@ class SessionPanel:
         gui = ctx.client.gui
         self.name = gui.add_text("Session name", "untitled")
         self.save_button = gui.add_button("Save session", icon="device-floppy", hint="shortcut: Ctrl+S")
-        self.known = gui.add_dropdown("Saved sessions", options=self._options())
+        self.known = ctx.dropdown("Saved sessions", options=self._options())
         self.refresh_button = gui.add_button("Refresh list", icon="refresh")
         self.load_button = gui.add_button("Load session", icon="folder-open")
         with gui.add_folder("Rename / delete", expand_by_default=False):
