@@ -29,6 +29,13 @@ from __future__ import annotations
 EVAL_SEED = 500_000
 """Noise seed of evaluation episode 0 (episode i uses EVAL_SEED + i)."""
 
+EVAL_SET_SEEDS = {"dev": 600_000, "test": 700_000}
+"""Noise seed of episode 0 of the closed-loop seed sets (``eval --set`` / ``eval-suite --set``): tune policies on
+"dev", report on "test". Both lie inside the evaluation window [500_000, 1_000_003) and leave 100_000 episodes
+each (``families_disjoint``); their objects are ``assets.splits.benchmark_instances`` of the same set."""
+EVAL_SET_OBJECTS = 15
+"""New instances per unseen split in a closed-loop seed set (30 episodes = 15 objects x 2 noise draws)."""
+
 DEMO_SEED_STRIDE = 1_000_003
 """Prime stride between the noise-seed ranges of two collection seeds (attempt a of seed s: s * stride + a)."""
 

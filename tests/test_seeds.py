@@ -52,8 +52,32 @@ def test_the_collector_and_eval_use_these_seeds():
     spec = CollectSpec(task="PullDrawer", split="seen_instance", level="easy", seed=3, n_points=64, width=64, height=48)
     assert attempt_plan(spec, ["a", "b", "c"], 7) == ("b", seeds.demo_noise_seed(3, 7))
     assert EVAL_SEED == seeds.EVAL_SEED
-    for fn in (eval_cmd, eval_suite, spatial_map):
-        assert inspect.signature(fn).parameters["seed"].default == seeds.EVAL_SEED
+    assert inspect.signature(spatial_map).parameters["seed"].default == seeds.EVAL_SEED
+    from afford_studio.eval.commands import eval_seed
+
+    for fn in (eval_cmd, eval_suite):  # no seed given: the default base, or the seed set's
+        assert inspect.signature(fn).parameters["seed"].default is None
+    assert eval_seed(None, None) == seeds.EVAL_SEED and eval_seed(7, "dev") == 7
+    assert eval_seed(None, "dev") == seeds.EVAL_SET_SEEDS["dev"] and eval_seed(None, "test") == seeds.EVAL_SET_SEEDS["test"]
+
+
+def test_closed_loop_seed_sets_are_disjoint_from_demos_and_each_other():
+    from afford_studio.eval.runner import make_specs
+
+    n = 100_000
+    for base in seeds.EVAL_SET_SEEDS.values():
+        assert seeds.families_disjoint(10_000, n, base=base)
+    lo = sorted(seeds.EVAL_SET_SEEDS.values())
+    assert lo[0] + n <= lo[1] and seeds.EVAL_SEED + n <= lo[0]
+    dev = make_specs("PullDrawer", "unseen_category", "easy", 30, seed=seeds.EVAL_SET_SEEDS["dev"], seed_set="dev")
+    test = make_specs("PullDrawer", "unseen_category", "easy", 30, seed=seeds.EVAL_SET_SEEDS["test"], seed_set="test")
+    objs = lambda specs: {(s.category, s.instance) for s in specs}  # noqa: E731
+    assert len(objs(dev)) == seeds.EVAL_SET_OBJECTS and len(objs(test)) == seeds.EVAL_SET_OBJECTS
+    assert not objs(dev) & objs(test)  # new instances, never the same object
+    table = make_specs("PullDrawer", "unseen_category", "easy", 30)
+    assert not objs(table) & (objs(dev) | objs(test))
+    seen = make_specs("PullDrawer", "seen_instance", "easy", 10, seed=seeds.EVAL_SET_SEEDS["dev"], seed_set="dev")
+    assert objs(seen) == objs(make_specs("PullDrawer", "seen_instance", "easy", 10))  # the training objects
 
 
 def test_train_step_seed_is_unchanged():

@@ -101,6 +101,17 @@ def parse_object(text: str) -> tuple[str, int]:
     return cat, int(inst)
 
 
+def eval_seed(seed: int | None, seed_set: str | None) -> int:
+    """Noise seed of episode 0: ``seed`` when given, else the seed set's base, else ``EVAL_SEED``."""
+    from afford_studio.seeds import EVAL_SET_SEEDS
+
+    if seed_set is not None and seed_set not in EVAL_SET_SEEDS:
+        raise SystemExit(f"eval: unknown --set {seed_set!r}; choose one of {sorted(EVAL_SET_SEEDS)}")
+    if seed is not None:
+        return int(seed)
+    return EVAL_SET_SEEDS[seed_set] if seed_set else EVAL_SEED
+
+
 def eval_cmd(
     task: str,
     checkpoint: Optional[str] = None,
@@ -109,7 +120,8 @@ def eval_cmd(
     level: Literal["easy", "median", "hard", "none"] = "easy",
     episodes: int = 30,
     json: str = "eval.json",
-    seed: int = EVAL_SEED,
+    seed: Optional[int] = None,
+    set: Optional[Literal["dev", "test"]] = None,
     workers: int = 1,
     backend: Backend = "process",
     address: Optional[str] = None,
@@ -145,7 +157,10 @@ def eval_cmd(
         level: noise level.
         episodes: number of episodes.
         json: where the JSON report goes (per-episode results + summary cell).
-        seed: noise seed of episode 0 (episode i uses seed + i; default disjoint from the collector's seeds).
+        seed: noise seed of episode 0 (episode i uses seed + i; default 500000, or the --set's base; always
+            disjoint from the collector's seeds).
+        set: the closed-loop seed protocol: dev (tune here) or test (report here, never tune): noise seeds from
+            600000 / 700000 and, on the unseen splits, 15 new instances of that set from the generators.
         workers: parallel worker processes (or local Ray CPUs).
         backend: process (spawn pool), ray, or serial (in this process).
         address: Ray cluster address ("auto" = the running local cluster).
@@ -179,9 +194,10 @@ def eval_cmd(
             raise SystemExit("eval: --affordance transfer needs --memory DIR (none given and no workspace/memory; "
                              "run `afford-studio prepare` or `afford-studio memory build`, or use --affordance gt)")
         print(f"eval: using the affordance memory {memory}")
+    seed = eval_seed(seed, set)
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
                        max_steps=max_steps, categories=list(categories) or None,
-                       objects=[parse_object(o) for o in objects] or None)
+                       objects=[parse_object(o) for o in objects] or None, seed_set=set)
     opts = RunOptions(memory=memory, rrd=rrd_dir, keep_trace=trace, render=render)
     t0 = time.perf_counter()
     label = f"{specs[0].task} {variant if controller == 'checkpoint' else controller} {split} {level}"
@@ -195,7 +211,7 @@ def eval_cmd(
     report = {
         "cell": cell,
         "args": dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes, objects=list(objects),
-                     seed=seed, workers=workers, backend=backend, address=address, affordance=affordance, memory=memory,
+                     seed=seed, set=set, workers=workers, backend=backend, address=address, affordance=affordance, memory=memory,
                      guidance=src.guidance, controller=controller, max_steps=max_steps),
         "elapsed_s": elapsed,
         "episodes": [r.to_dict(trace=trace) for r in results],

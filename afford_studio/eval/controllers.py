@@ -64,7 +64,7 @@ class PolicyController:
         self.label = label
         self.n_obs = int(self.cfg.n_obs)
         self.n_action = int(self.cfg.n_action)
-        self.n_points = int(self.cfg.n_points)
+        self.n_points = int(self.cfg.input_points)  # what the runner renders (the policy may crop it)
         self.uses_affordance = bool(self.cfg.use_contact or self.cfg.use_traj or guidance is not None)
         self.needs_points = True
         self.obs_resolution = checkpoint_obs_resolution(self.cfg)

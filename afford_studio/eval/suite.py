@@ -24,25 +24,32 @@ from afford_studio.seeds import EVAL_SEED
 class SuiteCell:
     table: str
     task: str
-    variant: str  # the row: dp3 / afforddp / contact / contact_traj
+    variant: str  # the row: dp3 / afforddp / contact / contact_traj, or a row folder's name (``rows``)
     network: str  # checkpoint folder variant name used in the pattern
     setting: str  # object / unified
     split: str
     level: str
 
 
-def suite_cells(tables: tuple[str, ...], tasks: tuple[str, ...], unified_level: str) -> list[SuiteCell]:
+DEFAULT_ROWS = ("dp3", "afforddp")
+
+
+def suite_cells(tables: tuple[str, ...], tasks: tuple[str, ...], unified_level: str,
+                rows: tuple[str, ...] = DEFAULT_ROWS) -> list[SuiteCell]:
+    """The plan. ``rows``: the checkpoint folders ({variant} in the pattern) of the object-specific and
+    unified tables; a folder other than a variant name (e.g. ``afforddp_centric``) is a row of its own, run
+    as the variant its checkpoint was trained as."""
     from afford_studio.eval.stats import LEVELS
 
     cells = []
     if "object_specific" in tables:
         for t in tasks:
-            for v in ("dp3", "afforddp"):
+            for v in rows:
                 for lv in LEVELS:
                     cells.append(SuiteCell("object_specific", t, v, v, "object", "seen_instance", lv))
     if "unified" in tables:
         for t in tasks:
-            for v in ("dp3", "afforddp"):
+            for v in rows:
                 for s in SPLITS:
                     cells.append(SuiteCell("unified", t, v, v, "unified", s, unified_level))
     if "ablation" in tables:
@@ -51,6 +58,16 @@ def suite_cells(tables: tuple[str, ...], tasks: tuple[str, ...], unified_level: 
             for s in SPLITS:
                 cells.append(SuiteCell("ablation", "OpenDoor", v, net, "unified", s, unified_level))
     return cells
+
+
+def _row_variant(c: SuiteCell, ckpt: str) -> str:
+    """The variant a cell runs: its row's name when that is a variant, else its checkpoint's variant."""
+    from afford_studio.policy.checkpoint import resolve_weights
+    from afford_studio.policy.config import VARIANTS
+
+    if c.variant in VARIANTS:
+        return c.variant
+    return resolve_weights(Path(ckpt))[1].variant
 
 
 def _find_checkpoint(pattern: str, root: str, c: SuiteCell) -> str | None:
@@ -80,7 +97,9 @@ def eval_suite(
     affordance: AffordanceChoice = "transfer",
     unified_level: Literal["easy", "median", "hard", "none"] = "easy",
     object_category: Optional[str] = None,
-    seed: int = EVAL_SEED,
+    seed: Optional[int] = None,
+    set: Optional[Literal["dev", "test"]] = None,
+    rows: tuple[str, ...] = DEFAULT_ROWS,
     workers: int = 1,
     backend: Backend = "process",
     address: Optional[str] = None,
@@ -111,7 +130,12 @@ def eval_suite(
         unified_level: noise level of the unified and ablation tables.
         object_category: object-specific tables evaluate on this category's first seen instance
             (default: the split's first object).
-        seed: seed of episode 0 of every cell (all cells see the same noise draws).
+        seed: seed of episode 0 of every cell (all cells see the same noise draws; default 500000 or the
+            --set's base).
+        set: the closed-loop seed protocol: dev (tune here) or test (report here, never tune): noise seeds from
+            600000 / 700000 and, on the unseen splits, 15 new instances of that set from the generators.
+        rows: checkpoint folders of the object-specific and unified tables, one row each (default dp3
+            afforddp; add e.g. afforddp_centric for a second AffordDP layout trained into that folder).
         workers: parallel workers.
         backend: process, ray or serial.
         address: Ray cluster address.
@@ -123,8 +147,10 @@ def eval_suite(
     """
     from afford_studio.eval.episode import EpisodeResult, RunOptions
     from afford_studio.eval.runner import make_specs, run_episodes
+    from afford_studio.eval.commands import eval_seed
     from afford_studio.eval.tables import make_cell, rate_of, suite_markdown
 
+    seed = eval_seed(seed, set)
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     json_path, md_path = outdir / "suite.json", outdir / "suite.md"
@@ -142,7 +168,7 @@ def eval_suite(
         eps = [EpisodeResult.from_dict(e) for e in d.get("episodes", [])]
         if eps and d.get("checkpoint"):
             cache[(d["checkpoint"], d.get("guidance"), tuple(e.spec for e in eps))] = eps
-    plan = suite_cells(tuple(tables), tuple(tasks), unified_level)
+    plan = suite_cells(tuple(tables), tuple(tasks), unified_level, tuple(rows))
     t_suite = time.perf_counter()
     for c in plan:
         cid = f"{c.table}/{c.task}/{c.variant}/{c.split}/{c.level}"
@@ -153,7 +179,8 @@ def eval_suite(
             cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=f"no checkpoint at {p}", rate={"successes": 0, "n": 0}))
             print(f"[suite] {cid}: no checkpoint at {p}; skipped")
             continue
-        uses_aff = uses_affordance(c.variant)
+        variant = _row_variant(c, ckpt)
+        uses_aff = uses_affordance(variant)
         aff = affordance if uses_aff else "none"
         if aff == "transfer" and (mem is None or not Path(mem).exists()):
             cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=f"no affordance memory at {mem}", rate={"successes": 0, "n": 0}))
@@ -171,8 +198,9 @@ def eval_suite(
             ents = task_splits(c.task, "seen_instance")
             e0 = next((e for e in ents if object_category is None or e.category == object_category), ents[0])
             objects = [(e0.category, int(e0.seed))]
-        specs = make_specs(c.task, c.split, c.level, episodes, seed=seed, affordance=aff, max_steps=max_steps, objects=objects)
-        src = resolve_source("checkpoint", ckpt, c.variant, "default")
+        specs = make_specs(c.task, c.split, c.level, episodes, seed=seed, affordance=aff, max_steps=max_steps, objects=objects,
+                           seed_set=set if c.table != "object_specific" else None)
+        src = resolve_source("checkpoint", ckpt, variant, "default")
         key = (ckpt, src.guidance, tuple(specs))
         t0 = time.perf_counter()
         if key in cache:
@@ -182,8 +210,8 @@ def eval_suite(
                                    workers=workers, backend=backend, address=address, progress=progress, desc=cid)
             cache[key] = results
         rate = rate_of(results)
-        cell = make_cell(c.table, c.task, c.variant, c.split, c.level, rate, checkpoint=ckpt, guidance=src.guidance,
-                         affordance=aff, memory=mem if uses_aff else None)
+        cell = make_cell(c.table, c.task, variant, c.split, c.level, rate, checkpoint=ckpt, guidance=src.guidance,
+                         affordance=aff, memory=mem if uses_aff else None, row=c.variant, seed_set=set, seed=seed)
         cell.update(id=cid, elapsed_s=time.perf_counter() - t0, episodes=[r.to_dict() for r in results])
         cells_out.append(cell)
         print(f"[suite] {cid}: {rate.fmt()}  (paper {cell['paper']})")
@@ -191,10 +219,11 @@ def eval_suite(
     # finished cells of tables outside this call's plan stay in the report (a later --tables unified run
     # must not drop the object-specific table measured before it)
     all_cells = cells_out + _kept(done, cells_out)
-    md = suite_markdown(all_cells)
+    md = suite_markdown(all_cells, rows=tuple(rows))
     report = {"cells": all_cells, "elapsed_s": time.perf_counter() - t_suite,
               "args": dict(checkpoints=checkpoints, episodes=episodes, tables=list(tables), tasks=list(tasks), pattern=pattern,
-                           memory=memory, affordance=affordance, unified_level=unified_level, seed=seed)}
+                           memory=memory, affordance=affordance, unified_level=unified_level, seed=seed, set=set,
+                           rows=list(rows))}
     if not dry_run:
         atomic_write_json(json_path, report)
         atomic_write_text(md_path, md)

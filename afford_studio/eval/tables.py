@@ -61,25 +61,33 @@ def _find(cells: list[dict], **kw) -> dict | None:
     return None
 
 
-def _methods_markdown(cells: list[dict], table: str, field: str, columns: tuple[str, ...], names: dict[str, str]) -> str:
-    """DP3 and AffordDP rows of one task-by-method table (ours above the paper's), one column per value of
-    ``field`` ("level" for the object-specific table, "split" for the unified one)."""
+def _row_of(cell: dict) -> str:
+    """A cell's row: the suite's row folder, else its variant (cells written before rows existed)."""
+    return cell.get("row") or cell.get("variant")
+
+
+def _methods_markdown(cells: list[dict], table: str, field: str, columns: tuple[str, ...], names: dict[str, str],
+                      rows_: tuple[str, ...] = ("dp3", "afforddp")) -> str:
+    """One row per method of one task-by-method table (ours; the paper's below the DP3 and AffordDP rows), one
+    column per value of ``field`` ("level" for the object-specific table, "split" for the unified one)."""
     rows = ["| Task | Method | " + " | ".join(names[c] for c in columns) + " |", "|---" * (len(columns) + 2) + "|"]
     for task in TASKS:
-        for variant in ("dp3", "afforddp"):
-            name = VARIANT_TO_PAPER[variant]
-            ours = [_find(cells, table=table, task=task, variant=variant, **{field: c}) for c in columns]
+        for row in rows_:
+            name = VARIANT_TO_PAPER.get(row, row)
+            ours = [next((x for x in cells if x.get("table") == table and x.get("task") == task and _row_of(x) == row
+                          and x.get(field) == c), None) for c in columns]
             rows.append(f"| {task} | {name} (ours) | " + " | ".join(_fmt_cell(c) for c in ours) + " |")
-            rows.append(f"| {task} | {name} (paper) | " + " | ".join(_fmt_paper(v) for v in PAPER[table][task][name]) + " |")
+            if row in VARIANT_TO_PAPER:
+                rows.append(f"| {task} | {name} (paper) | " + " | ".join(_fmt_paper(v) for v in PAPER[table][task][name]) + " |")
     return "\n".join(rows)
 
 
-def object_specific_markdown(cells: list[dict]) -> str:
-    return _methods_markdown(cells, "object_specific", "level", LEVELS, LEVEL_NAMES)
+def object_specific_markdown(cells: list[dict], rows: tuple[str, ...] = ("dp3", "afforddp")) -> str:
+    return _methods_markdown(cells, "object_specific", "level", LEVELS, LEVEL_NAMES, rows)
 
 
-def unified_markdown(cells: list[dict]) -> str:
-    return _methods_markdown(cells, "unified", "split", SPLITS, SPLIT_NAMES)
+def unified_markdown(cells: list[dict], rows: tuple[str, ...] = ("dp3", "afforddp")) -> str:
+    return _methods_markdown(cells, "unified", "split", SPLITS, SPLIT_NAMES, rows)
 
 
 def ablation_markdown(cells: list[dict], task: str = "OpenDoor") -> str:
@@ -91,16 +99,17 @@ def ablation_markdown(cells: list[dict], task: str = "OpenDoor") -> str:
     return "\n".join(rows)
 
 
-def suite_markdown(cells: list[dict], title: str = "Closed-loop evaluation", notes: list[str] | None = None) -> str:
+def suite_markdown(cells: list[dict], title: str = "Closed-loop evaluation", notes: list[str] | None = None,
+                   rows: tuple[str, ...] = ("dp3", "afforddp")) -> str:
     """All three tables; each of our cells reads ``rate% [95% Wilson CI] (successes/episodes)``."""
     parts = [f"# {title}", "",
              "Success rate in percent with the 95% Wilson score interval and the episode count; "
              "the paper's numbers (AffordDP, CVPR 2025) below ours. Crashed episodes count as failures.", ""]
     have = {c["table"] for c in cells}
     if "object_specific" in have:
-        parts += ["## Object-specific training (noise levels)", "", object_specific_markdown(cells), ""]
+        parts += ["## Object-specific training (noise levels)", "", object_specific_markdown(cells, rows), ""]
     if "unified" in have:
-        parts += ["## Unified training (generalization)", "", unified_markdown(cells), ""]
+        parts += ["## Unified training (generalization)", "", unified_markdown(cells, rows), ""]
     if "ablation" in have:
         parts += ["## Ablation (OpenDoor, unified)", "", ablation_markdown(cells), ""]
     for c in cells:

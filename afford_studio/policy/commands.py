@@ -15,6 +15,8 @@ def train(
     variant: Variant = "afforddp",
     preset: Literal["cpu", "paper"] = "cpu",
     recipe: Literal["default", "dp3"] = "default",
+    layout: Literal["paper", "centric"] = "paper",
+    crop_radius: float | None = None,
     steps: int | None = None,
     epochs: int | None = None,
     batch_size: int | None = None,
@@ -38,6 +40,10 @@ def train(
         preset: cpu (small, minutes on 2 cores) or paper (the paper's sizes; needs a GPU).
         recipe: default, or dp3: DP3's diffusion recipe (100 train timesteps, sample prediction, point clouds
             normalized to [-1, 1]) on the preset's sizes; with --variant dp3 the faithful DP3 baseline.
+        layout: paper (world frame, joint targets: the published policy) or centric (cloud, TCP and
+            trajectory relative to the contact point, the cloud cropped to a ball around it, TCP targets
+            executed through IK; see afford_studio/policy/layout.py).
+        crop_radius: override the centric layout's crop radius (metres).
         steps: total optimizer steps (overrides the preset; takes precedence over epochs).
         epochs: total epochs (used when steps is not given and the preset counts epochs).
         batch_size: override the preset's batch size.
@@ -63,7 +69,7 @@ def train(
         k: v
         for k, v in dict(
             batch_size=batch_size, n_points=n_points, lr=lr, seed=seed, checkpoint_every=checkpoint_every,
-            normalize_affordance=normalize_affordance, prediction_type=prediction_type,
+            normalize_affordance=normalize_affordance, prediction_type=prediction_type, crop_radius=crop_radius,
         ).items()
         if v is not None
     }
@@ -71,7 +77,12 @@ def train(
         overrides["max_steps"] = steps
     elif epochs is not None:
         overrides.update(epochs=epochs, max_steps=None)
-    cfg = make_preset(preset, variant, recipe=recipe, **overrides)
+    try:
+        cfg = make_preset(preset, variant, recipe=recipe, layout=layout, **overrides)
+    except ValueError as e:  # a layout the variant cannot take (e.g. the contact frame for dp3)
+        from afford_studio.errors import AffordStudioError
+
+        raise AffordStudioError("--layout", str(e)) from None
     try:
         result = train_policy(cfg, data, out, device=device, stop_at=stop_at, progress=progress)
     except KeyboardInterrupt as e:

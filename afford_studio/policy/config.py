@@ -135,6 +135,18 @@ class PolicyConfig:
     # (width, height) of the camera that rendered the training clouds (the dataset's obs_resolution attr);
     # None = a config written before it was recorded: 640x480, the only camera then
     obs_resolution: tuple[int, int] | None = None
+    # ---- where the policy looks from and what it commands (``afford_studio.policy.layout``)
+    frame: Literal["world", "contact"] = "world"
+    """"world" (the paper): world coordinates; "contact": cloud, TCP and trajectory relative to the contact
+    point c, and a state without the arm joints (``layout.CONTACT_STATE_DIM``)."""
+    action_space: Literal["joint", "tcp"] = "joint"
+    """"joint" (the paper): absolute joint targets; "tcp": TCP targets (position, 6D rotation, finger width;
+    relative to c in the contact frame), turned into joint targets by IK inside ``predict``."""
+    crop_radius: float | None = None
+    """Metres: the cloud is cut to the ball of this radius around c (contact frame only); None = whole cloud."""
+    scene_points: int | None = None
+    """Points per scene cloud the policy receives before its crop (the training store's clouds); None =
+    ``n_points`` (no crop). The runner renders this many."""
     # ---- encoders
     point_feat: int = 64
     state_feat: int = 64
@@ -196,6 +208,25 @@ class PolicyConfig:
         return network_of(self.variant) == "contact_traj"
 
     @property
+    def net_action_dim(self) -> int:
+        """Width of the actions the network predicts (9 joint targets, or 10 for a TCP action)."""
+        from afford_studio.policy.layout import Layout
+
+        return Layout.of(self).action_dim
+
+    @property
+    def net_state_dim(self) -> int:
+        """Width of the state the network sees (16, or 9 in the contact frame)."""
+        from afford_studio.policy.layout import Layout
+
+        return Layout.of(self).state_dim
+
+    @property
+    def input_points(self) -> int:
+        """Points per observed cloud the policy takes (and the runner renders): ``scene_points`` when it crops."""
+        return int(self.scene_points) if self.crop_radius is not None and self.scene_points else int(self.n_points)
+
+    @property
     def obs_feat_dim(self) -> int:
         """Feature width of one observation step (256 for afforddp with the default widths)."""
         return (
@@ -240,6 +271,18 @@ class PolicyConfig:
             raise ValueError("step_embed_dim must be even")
         if not 1 <= self.inference_steps <= self.train_timesteps:
             raise ValueError("need 1 <= inference_steps <= train_timesteps")
+        from afford_studio.policy.layout import ACTION_SPACES, FRAMES
+
+        if self.frame not in FRAMES:
+            raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
+        if self.action_space not in ACTION_SPACES:
+            raise ValueError(f"action_space must be one of {ACTION_SPACES}, got {self.action_space!r}")
+        if self.frame == "contact" and not self.use_contact:
+            raise ValueError(f"frame='contact' needs a contact point: variant {self.variant!r} has none")
+        if self.crop_radius is not None and (self.frame != "contact" or not self.crop_radius > 0):
+            raise ValueError(f"crop_radius needs frame='contact' and a radius > 0, got {self.crop_radius!r}")
+        if self.scene_points is not None and self.scene_points < self.n_points:
+            raise ValueError(f"scene_points ({self.scene_points}) < n_points ({self.n_points})")
         if self.prediction_type not in ("epsilon", "sample"):
             raise ValueError(f"prediction_type must be 'epsilon' or 'sample', got {self.prediction_type!r}")
 
@@ -275,9 +318,14 @@ class PolicyConfig:
 
 
 def preset(name: Literal["cpu", "paper"], variant: Variant = "afforddp", recipe: Recipe = "default",
-           **overrides: Any) -> PolicyConfig:
+           layout: str = "paper", **overrides: Any) -> PolicyConfig:
     """A named preset (see the module docstring) with ``variant``, the diffusion ``recipe`` ("dp3":
-    :data:`DP3_RECIPE`) and any field overrides applied (overrides win over the recipe)."""
+    :data:`DP3_RECIPE`), the observation / action ``layout`` (``policy.layout.LAYOUTS``: "paper" or
+    "centric") and any field overrides applied (overrides win over the recipe and the layout)."""
+    from afford_studio.policy.layout import LAYOUTS
+
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}; choose one of {tuple(LAYOUTS)}")
     if recipe not in RECIPES:
         raise ValueError(f"unknown recipe {recipe!r}; choose one of {RECIPES}")
     if name == "cpu":
@@ -304,6 +352,8 @@ def preset(name: Literal["cpu", "paper"], variant: Variant = "afforddp", recipe:
         raise ValueError(f"unknown preset {name!r}; choose 'cpu' or 'paper'")
     if recipe == "dp3":
         cfg = cfg.replace(**DP3_RECIPE)
+    if layout != "paper":
+        cfg = dataclasses.replace(cfg, **LAYOUTS[layout])
     return cfg.replace(**overrides)
 
 

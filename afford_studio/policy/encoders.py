@@ -108,7 +108,7 @@ class ObservationEncoder(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.points = DP3PointEncoder(cfg.point_feat)
-        self.state = mlp([cfg.state_dim, 64, cfg.state_feat])
+        self.state = mlp([cfg.net_state_dim, 64, cfg.state_feat])
         self.contact = mlp([3, 64, cfg.contact_feat]) if cfg.use_contact else None
         self.traj = (
             TrajectoryEncoder(
@@ -121,7 +121,7 @@ class ObservationEncoder(nn.Module):
     def forward(
         self,
         point_cloud: torch.Tensor,  # (B, n_obs, N, 3)
-        state: torch.Tensor,  # (B, n_obs, state_dim), normalized
+        state: torch.Tensor,  # (B, n_obs, net_state_dim), normalized (policy layout)
         contact: torch.Tensor | None = None,  # (B, 3)
         trajectory: torch.Tensor | None = None,  # (B, L, 3)
     ) -> torch.Tensor:  # (B, n_obs * obs_feat_dim)

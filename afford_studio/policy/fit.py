@@ -29,7 +29,7 @@ def open_loop_fit(policy, data: str, windows: int = 40, seed: int = 0) -> FitRep
     from afford_studio.robot.panda import Panda
 
     cfg = policy.cfg
-    ds = WindowDataset(data, cfg.horizon, cfg.n_obs, cfg.n_action, n_points=cfg.n_points)
+    ds = WindowDataset(data, cfg.horizon, cfg.n_obs, cfg.n_action, n_points=cfg.input_points)
     idx = np.random.default_rng(seed).choice(len(ds), min(windows, len(ds)), replace=False)
     panda = Panda()
     s, e = cfg.n_obs - 1, cfg.n_obs - 1 + cfg.n_action

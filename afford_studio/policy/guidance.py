@@ -37,8 +37,10 @@ import torch
 
 from afford_studio.policy.config import GuidanceConfig
 from afford_studio.policy.normalizer import LinearNormalizer
-from afford_studio.robot.panda import thread_panda
-from afford_studio.robot.torch_fk import tcp_positions
+from afford_studio.policy.layout import Layout
+
+JOINT_LAYOUT = Layout()
+"""The paper's layout (joint targets, world frame): the default of every function here."""
 
 
 @dataclass
@@ -57,10 +59,12 @@ def gated_contact_loss(
     contact: torch.Tensor,  # (B, 3) world frame
     cfg: GuidanceConfig,
     base_pose: np.ndarray | torch.Tensor | None = None,
+    layout: Layout = JOINT_LAYOUT,
 ) -> GateResult:
-    """L_g of METHOD.md section 6 (differentiable w.r.t. ``a0`` where a0 requires grad)."""
-    q = normalizer.unnormalize("action", a0)  # (B, T, 9) joints
-    tcp = tcp_positions(q, base_pose)  # (B, T, 3)
+    """L_g of METHOD.md section 6 (differentiable w.r.t. ``a0`` where a0 requires grad). ``a0`` is in the
+    policy's action space and frame (``layout``): joint targets (paper) or TCP actions."""
+    q = normalizer.unnormalize("action", a0)  # (B, T, D) policy-frame actions
+    tcp = layout.tcp(q, contact, base_pose)  # (B, T, 3)
     diff = tcp - contact[:, None, :]
     dist = diff.square().sum(-1).clamp_min(1e-18).sqrt()  # (B, T), safe gradient at 0
     T = a0.shape[1]
@@ -69,7 +73,7 @@ def gated_contact_loss(
     in_range[cfg.horizon_start : stop] = True
     active = (dist.detach() < cfg.theta) & in_range
     if cfg.open_gripper_only:
-        active &= (q[..., 7] + q[..., 8]).detach() > cfg.open_width
+        active &= layout.width(q).detach() > cfg.open_width
     loss = torch.where(active, dist, torch.zeros_like(dist)).sum(-1)  # (B,)
     return GateResult(loss=loss, dist=dist.detach(), active=active, tcp=tcp.detach())
 
@@ -102,28 +106,31 @@ def x0_gradient(
     cfg: GuidanceConfig,
     base_pose=None,
     need_grad: bool = True,
+    layout: Layout = JOINT_LAYOUT,
 ) -> tuple[torch.Tensor | None, GateResult]:
     """Gate at a0_hat and, if anything is active and ``need_grad``, d L_g / d a0_hat (B, T, 9).
 
     Closed form of what autograd gives through ``tcp_positions`` (checked in the tests): with
     q = (a0 - offset) / scale and the TCP position Jacobian J(q) (3 x 9),
     dL/da0[h] = J(q[h])^T (p[h] - c) / ||p[h] - c|| / scale for gated steps h, 0 elsewhere.
-    One pinocchio pass gives p and J together; no autograd graph is built (about 4x cheaper).
+    One pinocchio pass gives p and J together; no autograd graph is built (about 4x cheaper). A TCP-space
+    policy (``layout``) predicts p itself (relative to c in the contact frame): J selects the position.
     """
     B, T, D = a0.shape
     mod = getattr(normalizer, "action")
     # numpy on these tiny arrays is several times cheaper than torch's per-op overhead
     q = normalizer.unnormalize("action", a0.detach()).reshape(-1, D).cpu().double().numpy()  # (BT, 9)
     base = None if base_pose is None else np.asarray(torch.as_tensor(base_pose, dtype=torch.float64))
-    P, J = thread_panda(base).fk_pos_jac_batch(q)  # (BT, 3), (BT, 3, 9)
-    diff = P.reshape(B, T, 3) - contact.detach().cpu().double().numpy()[:, None, :]
+    c = contact.detach().cpu().double().numpy()  # (B, 3)
+    P, J = layout.tcp_jacobian(q, np.repeat(c, T, axis=0), base)  # (BT, 3), (BT, 3, D)
+    diff = P.reshape(B, T, 3) - c[:, None, :]
     dist = np.sqrt((diff * diff).sum(-1))  # (B, T)
     active = dist < cfg.theta
     active[:, : cfg.horizon_start] = False
     if cfg.horizon_stop is not None:
         active[:, cfg.horizon_stop :] = False
     if cfg.open_gripper_only:
-        active &= (q[:, 7] + q[:, 8]).reshape(B, T) > cfg.open_width
+        active &= layout.width(q).reshape(B, T) > cfg.open_width
     loss = np.where(active, dist, 0.0).sum(-1)
     dev, dt = a0.device, a0.dtype
     gate = GateResult(
@@ -160,12 +167,13 @@ def network_gradient(
     contact: torch.Tensor,
     cfg: GuidanceConfig,
     base_pose=None,
+    layout: Layout = JOINT_LAYOUT,
 ) -> torch.Tensor:
     """d L_g / d a_k through the denoising network (``denoise`` maps the noisy sample to a0_hat)."""
     with torch.enable_grad():
         leaf = sample.detach().requires_grad_(True)
         a0 = denoise(leaf)
-        gate = gated_contact_loss(a0, normalizer, contact, cfg, base_pose)
+        gate = gated_contact_loss(a0, normalizer, contact, cfg, base_pose, layout=layout)
         if not bool(gate.active.any()):
             return torch.zeros_like(sample)
         (grad,) = torch.autograd.grad(gate.loss.sum(), leaf)

@@ -13,9 +13,9 @@ from afford_studio.policy.config import GuidanceConfig, PolicyConfig
 from afford_studio.policy.diffusion import ddim_mean, ddim_steps, make_scheduler, x0_and_eps
 from afford_studio.policy.encoders import ObservationEncoder
 from afford_studio.policy.guidance import dsg_update, gated_contact_loss, network_gradient, x0_gradient
+from afford_studio.policy.layout import Layout
 from afford_studio.policy.normalizer import LinearNormalizer
 from afford_studio.policy.unet import ConditionalUnet1D
-from afford_studio.robot.torch_fk import tcp_positions
 
 
 @dataclass
@@ -24,8 +24,9 @@ class SampleTrace:
 
     timesteps: torch.Tensor  # (S,) int64 train timesteps, noisiest first
     sigma: torch.Tensor  # (S,) eta = 1 sigma_k of each step (the sampler used eta = 0 when guidance is None)
-    samples: torch.Tensor  # (S+1, B, T, 9) a_K (initial noise) ... a_0, un-normalized
-    x0: torch.Tensor  # (S, B, T, 9) a0_hat estimates (clipped), un-normalized
+    samples: torch.Tensor  # (S+1, B, T, D) a_K (initial noise) ... a_0, un-normalized, in the policy's action
+    #                        space and frame (D = 9 joint targets, or 10 for a TCP action, see policy.layout)
+    x0: torch.Tensor  # (S, B, T, D) a0_hat estimates (clipped), un-normalized
     tcp: torch.Tensor  # (S+1, B, T, 3) TCP path of every intermediate sample
     tcp_x0: torch.Tensor  # (S, B, T, 3) TCP path of every a0_hat estimate
     dist: torch.Tensor  # (S, B, T) ||TCP(a0_hat) - c|| (NaN without a contact point)
@@ -38,11 +39,13 @@ class SampleTrace:
 
 @dataclass
 class PredictResult:
-    """Output of ``AffordancePolicy.predict`` (joint targets, 7 arm + 2 fingers, un-normalized)."""
+    """Output of ``AffordancePolicy.predict`` (joint targets, 7 arm + 2 fingers, un-normalized; a TCP-space
+    policy's targets pass through IK first and its own prediction is kept in ``native``)."""
 
     action: torch.Tensor  # (B, n_action, 9) executable chunk starting at obs step n_obs - 1
     action_full: torch.Tensor  # (B, horizon, 9) the whole predicted sequence
     trace: SampleTrace | None = None
+    native: torch.Tensor | None = None  # (B, horizon, D) world-frame actions of the policy's own space
 
 
 def _as_tensor(x, device) -> torch.Tensor:
@@ -60,6 +63,7 @@ class AffordancePolicy(nn.Module):
         super().__init__()
         cfg.validate()
         self.cfg = cfg
+        self.layout = Layout.of(cfg)
         for name, module in self.networks(cfg).items():
             setattr(self, name, module)
         self.scheduler = make_scheduler(cfg)
@@ -70,12 +74,12 @@ class AffordancePolicy(nn.Module):
     def networks(cfg: PolicyConfig) -> dict[str, nn.Module]:
         """The modules holding the weights (state_dict prefixes); built alone on the ``meta`` device by
         ``checkpoint.check_file_shapes`` to compare a file's tensor shapes before allocating anything."""
-        normalizer = LinearNormalizer({"action": cfg.action_dim, "state": cfg.state_dim, "affordance": 3})
+        normalizer = LinearNormalizer({"action": cfg.net_action_dim, "state": cfg.net_state_dim, "affordance": 3})
         if cfg.normalize_point_cloud:  # DP3's recipe; only then, so older checkpoints keep their state_dict keys
             normalizer.add_key("point_cloud", 3)
         return {
             "encoder": ObservationEncoder(cfg),
-            "unet": ConditionalUnet1D(cfg.action_dim, cfg.global_cond_dim, cfg.down_dims, cfg.step_embed_dim,
+            "unet": ConditionalUnet1D(cfg.net_action_dim, cfg.global_cond_dim, cfg.down_dims, cfg.step_embed_dim,
                                       cfg.kernel_size, cfg.n_groups),
             "normalizer": normalizer,
         }
@@ -86,14 +90,23 @@ class AffordancePolicy(nn.Module):
 
     # ------------------------------------------------------------------ normalizer
     def fit_normalizer(self, arrays: dict[str, torch.Tensor]) -> None:
-        """Fit the normalizer from raw arrays: action (T, 9), state (T, 16), point_cloud (T, N, 3) (DP3's recipe),
-        contact (T, 3), trajectory (T, L, 3) (``normalize_affordance``)."""
-        self.normalizer.fit("action", arrays["action"])
-        self.normalizer.fit("state", arrays["state"])
+        """Fit the normalizer from raw per-frame arrays: action (T, 9), state (T, 16), point_cloud (T, N, 3)
+        (DP3's recipe), contact (T, 3), trajectory (T, L, 3) (``normalize_affordance``), each first put
+        into the policy's layout (frame, crop, action space) with the frame's own contact."""
+        lay = self.layout
+        c = arrays.get("contact")
+        self.normalizer.fit("action", lay.actions_in(arrays["action"][:, None], c)[:, 0])
+        self.normalizer.fit("state", lay.state(arrays["state"], c))
         if self.cfg.normalize_point_cloud:
-            self.normalizer.fit("point_cloud", arrays["point_cloud"].reshape(-1, 3))
+            pc = arrays["point_cloud"]
+            if lay.relative:  # the crop keeps points inside the ball: their range is the range it sees
+                pc = pc - c[:, None, :]
+                if lay.crop_radius is not None:
+                    pc = pc[pc.square().sum(-1) < lay.crop_radius ** 2]
+            self.normalizer.fit("point_cloud", pc.reshape(-1, 3))
         if self.cfg.normalize_affordance:
-            pts = torch.cat([arrays["contact"].reshape(-1, 3), arrays["trajectory"].reshape(-1, 3)])
+            tr = lay.trajectory(arrays["trajectory"], c)
+            pts = torch.cat([lay.contact_input(c).reshape(-1, 3), tr.reshape(-1, 3)])
             self.normalizer.fit("affordance", pts)
 
     def _affordance(self, affordance: dict | None, B: int) -> tuple[torch.Tensor | None, torch.Tensor | None]:
@@ -112,11 +125,14 @@ class AffordancePolicy(nn.Module):
 
     def encode(self, obs: dict, affordance: dict | None) -> torch.Tensor:  # -> (B, global_cond_dim)
         """Global condition from raw observations (B, n_obs, ...) and the raw affordance."""
-        pc = obs["point_cloud"]  # (B, n_obs, N, 3)
+        lay = self.layout
+        c, tr = self._affordance(affordance, obs["point_cloud"].shape[0])
+        cb = None if c is None else c[:, None, :]  # (B, 1, 3) against the n_obs axis
+        pc = lay.points(obs["point_cloud"], cb)  # (B, n_obs, N, 3)
         if self.cfg.normalize_point_cloud:
             pc = self.normalizer.normalize("point_cloud", pc)
-        state = self.normalizer.normalize("state", obs["state"])  # (B, n_obs, 16)
-        c, tr = self._affordance(affordance, pc.shape[0])
+        state = self.normalizer.normalize("state", lay.state(obs["state"], cb))  # (B, n_obs, state_dim)
+        tr, c = lay.trajectory(tr, c), lay.contact_input(c)
         if self.cfg.normalize_affordance:
             c = None if c is None else self.normalizer.normalize("affordance", c)
             tr = None if tr is None else self.normalizer.normalize("affordance", tr)
@@ -129,7 +145,8 @@ class AffordancePolicy(nn.Module):
         dev = self.device
         obs = {k: v.to(dev) for k, v in batch["obs"].items()}
         aff = {k: v.to(dev) for k, v in batch["affordance"].items()}
-        action = self.normalizer.normalize("action", batch["action"].to(dev))  # (B, T, 9)
+        contact = aff.get("contact")
+        action = self.normalizer.normalize("action", self.layout.actions_in(batch["action"].to(dev), contact))  # (B, T, D)
         B = action.shape[0]
         cond = self.encode(obs, aff)
         gen_dev = generator.device if generator is not None else dev
@@ -153,8 +170,10 @@ class AffordancePolicy(nn.Module):
             )
         if st.shape[-1] != self.cfg.state_dim:
             raise ValueError(f"state has {st.shape[-1]} values, policy expects {self.cfg.state_dim}")
-        if pc.shape[2] > self.cfg.n_points:  # prefix of an FPS set (as in training)
-            pc = pc[:, :, : self.cfg.n_points]
+        if pc.shape[2] > self.cfg.input_points:  # prefix of an FPS set (as in training); the layout crops
+            pc = pc[:, :, : self.cfg.input_points]
+        if self.layout.relative and (affordance is None or affordance.get("contact") is None):
+            raise ValueError("a contact-frame policy needs affordance['contact'] (B, 3)")
         return dict(point_cloud=pc, state=st), affordance
 
     def _randn(self, shape, generator: torch.Generator | None) -> torch.Tensor:
@@ -201,7 +220,7 @@ class AffordancePolicy(nn.Module):
             if guidance.enabled and contact is None:
                 raise ValueError("guidance needs affordance['contact'] (B, 3)")
         eta = 0.0 if guidance is None else 1.0
-        shape = (B, cfg.horizon, cfg.action_dim)
+        shape = (B, cfg.horizon, cfg.net_action_dim)
         sample = self._randn(shape, generator)  # (B, T, 9) a_K
 
         S = len(self.steps)
@@ -225,13 +244,16 @@ class AffordancePolicy(nn.Module):
                 d_sample = std * self._randn(shape, generator)  # same draw whether guided or not
                 if guide_now:
                     want = guidance.grad_through == "x0"
-                    grad, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=want)
+                    grad, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=want,
+                                             layout=self.layout)
                     if guidance.grad_through == "network" and bool(gate.active.any()):
                         denoise = lambda a, net=net, step=step: x0_and_eps(  # noqa: E731
                             a, net(a), step, cfg.prediction_type, cfg.clip_sample, straight_through=True)[0]
-                        grad = network_gradient(sample, denoise, self.normalizer, contact, guidance, base_pose)
+                        grad = network_gradient(sample, denoise, self.normalizer, contact, guidance, base_pose,
+                                                layout=self.layout)
                 elif return_trace and contact is not None:
-                    _, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=False)
+                    _, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=False,
+                                          layout=self.layout)
                 if grad is not None:
                     sample = dsg_update(mu, d_sample, std, grad, guidance.rate, guidance.n_mode)
                 else:
@@ -240,7 +262,8 @@ class AffordancePolicy(nn.Module):
                 sample = mu
             if tr is not None:
                 if gate is None and contact is not None:  # eta = 0 sampler: distances only, no gate
-                    gate = gated_contact_loss(x0, self.normalizer, contact, GuidanceConfig(theta=0.0), base_pose)
+                    gate = gated_contact_loss(x0, self.normalizer, contact, GuidanceConfig(theta=0.0), base_pose,
+                                              layout=self.layout)
                 tr["samples"].append(sample)
                 tr["x0"].append(x0)
                 tr["guided"].append(guide_now)
@@ -253,23 +276,28 @@ class AffordancePolicy(nn.Module):
                 tr["loss"].append(gate.loss.detach().cpu() if gate is not None else torch.zeros(B))
                 tr["grad_norm"].append(grad.flatten(1).norm(dim=1).cpu() if grad is not None else torch.zeros(B))
 
-        action_full = self.normalizer.unnormalize("action", sample)  # (B, T, 9)
+        native = self.layout.actions_out(self.normalizer.unnormalize("action", sample), contact)  # (B, T, D) world
+        q_now = obs["state"][:, -1, : self.cfg.action_dim]  # (B, 9) the joints the chunk starts from
+        action_full = self.layout.joints(native, q_now, base_pose)  # (B, T, 9)
         start = cfg.n_obs - 1
-        result = PredictResult(action=action_full[:, start : start + cfg.n_action], action_full=action_full)
+        result = PredictResult(action=action_full[:, start : start + cfg.n_action], action_full=action_full,
+                               native=native)
         if tr is not None:
-            result.trace = self._finish_trace(tr, base_pose)
+            result.trace = self._finish_trace(tr, base_pose, contact)
         return result
 
-    def _finish_trace(self, tr: dict, base_pose) -> SampleTrace:
+    def _finish_trace(self, tr: dict, base_pose, contact: torch.Tensor | None) -> SampleTrace:
         un = lambda x: self.normalizer.unnormalize("action", torch.stack(x)).cpu()  # noqa: E731
         samples, x0 = un(tr["samples"]), un(tr["x0"])
+        c = None if contact is None else contact.cpu()
+        tcp_positions = lambda a: self.layout.tcp(a, c, base_pose)  # noqa: E731  (S, B, T, D) -> (S, B, T, 3)
         return SampleTrace(
             timesteps=torch.tensor([s.t for s in self.steps], dtype=torch.int64),
             sigma=torch.tensor([s.sigma for s in self.steps], dtype=torch.float32),
             samples=samples,
             x0=x0,
-            tcp=tcp_positions(samples, base_pose),
-            tcp_x0=tcp_positions(x0, base_pose),
+            tcp=tcp_positions(samples),
+            tcp_x0=tcp_positions(x0),
             dist=torch.stack(tr["dist"]),
             active=torch.stack(tr["active"]),
             guided=torch.tensor(tr["guided"], dtype=torch.bool),

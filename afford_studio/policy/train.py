@@ -186,8 +186,10 @@ class _Trainer:
 
             res = store_obs_resolution(data)
             cfg = dataclasses.replace(cfg, obs_resolution=res) if res else cfg
+        if cfg.crop_radius is not None and cfg.scene_points is None:  # crop from the store's whole clouds
+            cfg = cfg.replace(scene_points=_store_points(Path(data), cfg.n_points))
         self.cfg, self.data, self.out, self.device, self.progress = cfg, Path(data), Path(out), device, progress
-        self.ds = WindowDataset(self.data, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.n_points,
+        self.ds = WindowDataset(self.data, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.input_points,
                                 affordance=cfg.use_contact or cfg.use_traj or cfg.normalize_affordance)
         self.bs = min(cfg.batch_size, len(self.ds))
         self.bpe = max(1, len(self.ds) // self.bs)  # drop the last incomplete batch
@@ -330,6 +332,17 @@ class _Trainer:
             raise FloatingPointError(f"training loss became {value} at step {self.step}")
         self.losses.append(value)
         return value
+
+
+def _store_points(data: Path, n_points: int) -> int:
+    """Points per cloud in a replay store (its ``data/point_cloud`` shape), at least ``n_points``."""
+    from afford_studio.data.replay import open_replay
+
+    try:
+        n = int(open_replay(data)["data/point_cloud"].shape[1])
+    except Exception:  # the dataset's own checks report a broken store with its typed error
+        return n_points
+    return max(n, n_points)
 
 
 def _default_device() -> str:

@@ -44,3 +44,63 @@ def robot_state(q: Joints, panda: Panda | None = None) -> State:
 
     panda = panda or thread_panda()
     return state_from_tcp(q, panda.fk(q))
+
+
+# ---------------------------------------------------------------------------------------------- TCP actions
+TCP_ACTION_DIM = 3 + 6 + 1
+"""A TCP action: [position (3), rotation as its first two matrix columns (6, Zhou et al.'s 6D form),
+finger width (1: the sum of the two finger joints, each finger gets half)]."""
+
+
+def rot6d(R: np.ndarray) -> np.ndarray:
+    """The 6D form (..., 6) of rotations (..., 3, 3): the first two columns, column after column."""
+    R = np.asarray(R)
+    return np.concatenate([R[..., :, 0], R[..., :, 1]], axis=-1)
+
+
+def rot_from_6d(d: np.ndarray) -> np.ndarray:
+    """Rotations (..., 3, 3) from 6D forms (..., 6) by Gram-Schmidt (any two non-parallel vectors work)."""
+    d = np.asarray(d, dtype=np.float64)
+    a, b = d[..., :3], d[..., 3:6]
+    x = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
+    b = b - (x * b).sum(-1, keepdims=True) * x
+    y = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    z = np.cross(x, y)
+    return np.stack([x, y, z], axis=-1)
+
+
+def tcp_actions(Q: np.ndarray, panda: Panda | None = None) -> np.ndarray:
+    """TCP actions (N, 10) of joint targets ``Q`` (N, 9): the FK pose of each target and its finger width."""
+    from afford_studio.robot.panda import thread_panda
+
+    panda = panda or thread_panda()
+    Q = np.asarray(Q, dtype=np.float64).reshape(-1, NQ)
+    out = np.empty((len(Q), TCP_ACTION_DIM))
+    for i, q in enumerate(Q):
+        T = panda.fk(q)
+        out[i, :3] = T[:3, 3]
+        out[i, 3:9] = rot6d(T[:3, :3])
+        out[i, 9] = q[7] + q[8]
+    return out
+
+
+def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None = None, max_iters: int = 40) -> np.ndarray:
+    """Joint targets (T, 9) that reach the TCP actions ``A`` (T, 10) in order, from joints ``q0`` (9,).
+
+    Each target's damped IK (joint limits clamped, no random restarts, so the arm never jumps to another
+    branch) starts from the previous target's solution: the arm follows the TCP path the way a Cartesian
+    controller stepping through it would. The fingers get half the width each, within [0, 0.04] m."""
+    from afford_studio.robot.panda import thread_panda
+
+    panda = panda or thread_panda()
+    A = np.asarray(A, dtype=np.float64).reshape(-1, TCP_ACTION_DIM)
+    q = np.asarray(q0, dtype=np.float64).reshape(NQ).copy()
+    out = np.empty((len(A), NQ))
+    R = rot_from_6d(A[:, 3:9])
+    for t in range(len(A)):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R[t], A[t, :3]
+        q = panda.ik(T, q, max_iters=max_iters, restarts=0).q.copy()
+        q[7:] = np.clip(A[t, 9] / 2.0, 0.0, 0.04)
+        out[t] = q
+    return out

@@ -1,0 +1,148 @@
+"""The affordance-centric layout (issue 13): contact frame, ball crop, TCP action space through IK."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from afford_studio.data.dataset import WindowDataset
+from afford_studio.policy.config import GuidanceConfig, preset, tiny_config
+from afford_studio.policy.guidance import x0_gradient, x0_gradient_autograd
+from afford_studio.policy.layout import CONTACT_STATE_DIM, Layout, ball_crop
+from afford_studio.policy.policy import AffordancePolicy
+from afford_studio.policy.synthetic import write_synthetic_zarr
+from afford_studio.policy.train import train_policy
+from afford_studio.robot.panda import READY_Q, Panda
+from afford_studio.robot.state import joints_from_tcp_actions, rot6d, rot_from_6d, tcp_actions
+
+CENTRIC = dict(frame="contact", action_space="tcp", crop_radius=0.3)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    return write_synthetic_zarr(tmp_path_factory.mktemp("layout") / "syn.zarr", n_episodes=3, n_points=96, seed=4)
+
+
+@pytest.fixture(scope="module")
+def centric(store):
+    cfg = tiny_config("afforddp", **CENTRIC, scene_points=96)
+    ds = WindowDataset(store, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.input_points)
+    torch.manual_seed(0)
+    pol = AffordancePolicy(cfg)
+    pol.fit_normalizer(ds.arrays)
+    pol.eval()
+    return pol, ds
+
+
+def test_ball_crop_keeps_inside_points_in_order_and_repeats_them():
+    pc = torch.tensor([[[1.0, 0, 0], [0.1, 0, 0], [0, 2, 0], [0, 0.2, 0], [0, 0, 0.05]]])  # (1, 5, 3)
+    out = ball_crop(pc, 0.5, 4)
+    assert out.shape == (1, 4, 3)
+    torch.testing.assert_close(out[0], pc[0, [1, 3, 4, 1]])  # inside ones first, in order, then cycled
+    far = torch.full((1, 5, 3), 9.0)
+    torch.testing.assert_close(ball_crop(far, 0.5, 3), far[:, :3])  # nothing inside: the first points
+
+
+def test_rot6d_round_trip_and_tcp_actions_through_ik():
+    panda = Panda()
+    Q = np.tile(READY_Q, (8, 1))
+    Q[:, 0] += np.linspace(0.0, 0.3, 8)
+    Q[:, 3] += np.linspace(0.0, 0.25, 8)
+    Q[:, 7:] = np.linspace(0.04, 0.01, 8)[:, None]
+    A = tcp_actions(Q, panda)  # (8, 10)
+    R = np.stack([panda.fk(q)[:3, :3] for q in Q])
+    np.testing.assert_allclose(rot_from_6d(rot6d(R)), R, atol=1e-12)
+    np.testing.assert_allclose(A[:, 9], Q[:, 7] + Q[:, 8])
+    J = joints_from_tcp_actions(A, Q[0], panda)  # chained IK
+    B = tcp_actions(J, panda)
+    np.testing.assert_allclose(B[:, :3], A[:, :3], atol=1e-3)  # within a millimetre
+    np.testing.assert_allclose(B[:, 3:9], A[:, 3:9], atol=5e-3)
+    np.testing.assert_allclose(J[:, 7], Q[:, 7], atol=1e-9)
+    assert np.all(J[:, :7] >= panda.lower[:7] - 1e-9) and np.all(J[:, :7] <= panda.upper[:7] + 1e-9)
+
+
+def test_contact_frame_policy_is_translation_invariant(centric):
+    """Shift the whole scene (cloud, TCP, contact, trajectory) by d: the network sees the same inputs, so
+    the predicted TCP path shifts by exactly d and its rotation and width do not change."""
+    pol, ds = centric
+    b = ds.batch(torch.tensor([3]))
+    d = torch.tensor([0.04, -0.07, 0.18])
+    obs = {k: v.clone() for k, v in b["obs"].items()}
+    aff = {k: v.clone() for k, v in b["affordance"].items()}
+    moved_obs = dict(point_cloud=obs["point_cloud"] + d, state=obs["state"].clone())
+    moved_obs["state"][..., 9:12] += d
+    moved_aff = dict(contact=aff["contact"] + d, trajectory=aff["trajectory"] + d)
+    torch.testing.assert_close(pol.encode(obs, aff), pol.encode(moved_obs, moved_aff))
+    a = pol.predict(obs, aff, seed=3)
+    m = pol.predict(moved_obs, moved_aff, seed=3)
+    torch.testing.assert_close(m.native[..., :3], a.native[..., :3] + d, atol=1e-5, rtol=0)
+    torch.testing.assert_close(m.native[..., 3:], a.native[..., 3:], atol=1e-6, rtol=0)
+    assert a.action_full.shape == (1, pol.cfg.horizon, 9)  # joint targets for the runner
+    # the joints reach the native TCP targets
+    got = tcp_actions(a.action_full[0].double().numpy())
+    np.testing.assert_allclose(got[:, :3], a.native[0, :, :3].double().numpy(), atol=2e-3)
+
+
+def test_world_frame_world_state_and_contact_state_layouts():
+    lay = Layout("contact", "tcp", 0.3, 64)
+    assert (lay.state_dim, lay.action_dim) == (CONTACT_STATE_DIM, 10)
+    st = torch.arange(16.0)[None]
+    c = torch.tensor([[1.0, 2.0, 3.0]])
+    out = lay.state(st, c)
+    torch.testing.assert_close(out[0], torch.tensor([8.0, 8.0, 8.0, 12, 13, 14, 15, 7, 8]))
+    assert Layout().state(st, c) is st and Layout().action_dim == 9
+
+
+def test_guidance_in_tcp_space_matches_autograd_and_acts_only_when_active(centric):
+    pol, ds = centric
+    b = ds.batch(torch.arange(0, 40, 10))
+    contact = b["affordance"]["contact"]
+    a0 = pol.normalizer.normalize("action", pol.layout.actions_in(b["action"], contact))
+    g = GuidanceConfig(theta=0.5)
+    grad, gate = x0_gradient(a0, pol.normalizer, contact, g, layout=pol.layout)
+    with torch.enable_grad():
+        leaf = a0.detach().requires_grad_(True)
+        from afford_studio.policy.guidance import gated_contact_loss
+
+        gl = gated_contact_loss(leaf, pol.normalizer, contact, g, layout=pol.layout)
+        (ref,) = torch.autograd.grad(gl.loss.sum(), leaf)
+    assert bool(gate.active.any())
+    torch.testing.assert_close(grad, ref, atol=1e-3, rtol=1e-3)  # float64 closed form vs float32 autograd
+    assert torch.all(grad[..., 3:] == 0)  # only the position is pulled toward c
+    # the gate's TCP is the predicted position plus c
+    torch.testing.assert_close(gate.tcp, pol.normalizer.unnormalize("action", a0)[..., :3] + contact[:, None], atol=1e-5,
+                               rtol=0)
+    obs, aff = b["obs"], b["affordance"]
+    on = pol.predict(obs, aff, guidance=GuidanceConfig(theta=1.0), seed=5, return_trace=True)
+    off = pol.predict(obs, aff, guidance=GuidanceConfig(enabled=False), seed=5, return_trace=True)
+    assert bool(on.trace.active.any()) and not bool(off.trace.active.any())
+    assert not torch.equal(on.native, off.native)
+    none = pol.predict(obs, aff, guidance=GuidanceConfig(theta=0.0), seed=5, return_trace=True)
+    torch.testing.assert_close(none.native, off.native, rtol=0, atol=0)  # nothing in the gate: bit-identical
+    assert x0_gradient_autograd is not None
+
+
+def test_layout_validation():
+    with pytest.raises(ValueError, match="frame='contact' needs a contact point"):
+        preset("cpu", "dp3", layout="centric")
+    with pytest.raises(ValueError, match="crop_radius needs frame='contact'"):
+        tiny_config("afforddp", crop_radius=0.3)
+    with pytest.raises(ValueError, match="unknown layout"):
+        preset("cpu", "afforddp", layout="sideways")
+    cfg = preset("cpu", "afforddp", layout="centric")
+    assert (cfg.frame, cfg.action_space, cfg.crop_radius) == ("contact", "tcp", 0.3)
+
+
+def test_centric_training_run_saves_and_reloads(store, tmp_path):
+    from afford_studio.policy import load_policy
+
+    cfg = tiny_config("afforddp", **CENTRIC, max_steps=3, checkpoint_every=3)
+    res = train_policy(cfg, store, tmp_path / "run", progress=False)
+    pol = load_policy(tmp_path / "run", device="cpu")
+    assert pol.cfg.scene_points == 96 and pol.cfg.input_points == 96  # crops from the store's whole clouds
+    assert (pol.cfg.frame, pol.cfg.action_space) == ("contact", "tcp") and res.step == 3
+    ds = WindowDataset(store, cfg.horizon, cfg.n_obs, cfg.n_action, pol.cfg.input_points)
+    b = ds.batch(torch.tensor([0]))
+    out = pol.predict(b["obs"], b["affordance"], seed=0)
+    assert out.action.shape == (1, cfg.n_action, 9) and torch.isfinite(out.action).all()
