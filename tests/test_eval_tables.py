@@ -137,5 +137,6 @@ def test_one_network_rule():
 
     assert same_network("afforddp", "contact_traj") and not same_network("afforddp", "contact")
     assert sharing_network("afforddp") == ["afforddp", "contact_traj"] and sharing_network("dp3") == ["dp3"]
-    assert default_guidance("afforddp") == "on" and default_guidance("contact_traj") == "none"
+    assert default_guidance("afforddp") == "on" and default_guidance("contact_traj") == "off"
+    assert default_guidance("contact") == "none" and default_guidance("dp3") == "none"
     assert not uses_affordance("dp3") and uses_affordance("contact")

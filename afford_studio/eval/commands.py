@@ -52,7 +52,8 @@ def default_memory() -> str | None:
 def resolve_source(controller: str, checkpoint: str | None, variant: str, guidance: str,
                    guidance_theta: float | None = None, guidance_rate: float | None = None):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
-    afforddp -> on, contact_traj -> off (eta = 0 DDIM, the paper's "+ trajectory" row), others none."""
+    afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
+    "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM)."""
     from afford_studio.eval.episode import PolicySource
 
     if controller != "checkpoint":

@@ -241,8 +241,13 @@ class PolicyConfig:
         return self.obs_feat_dim * self.n_obs
 
     def default_guidance(self) -> GuidanceConfig | None:
-        """The guidance this variant is evaluated with: on for ``afforddp``, None (eta=0 DDIM) otherwise."""
-        return GuidanceConfig() if self.variant == "afforddp" else None
+        """The guidance this variant is evaluated with (``variants.default_guidance``): on for ``afforddp``,
+        disabled on the same eta = 1 sampler for ``contact_traj`` (the paired "+ trajectory" row), None (eta = 0
+        DDIM) otherwise."""
+        from afford_studio.policy.variants import default_guidance
+
+        mode = default_guidance(self.variant)
+        return GuidanceConfig() if mode == "on" else GuidanceConfig(enabled=False) if mode == "off" else None
 
     def total_steps(self, batches_per_epoch: int) -> int:
         if self.max_steps is not None:

@@ -2,8 +2,9 @@
 
 Four variants (``afford_studio.policy.config.VARIANTS``), three networks: ``afforddp`` and
 ``contact_traj`` are one network (contact point + trajectory conditioning) that differs only at inference,
-guided (``afforddp``, the paper's "+ guidance") or not (``contact_traj``, eta = 0 DDIM, the paper's
-"+ trajectory" ablation row). So one trained checkpoint serves both rows, an ``afforddp`` folder can be
+guided (``afforddp``, the paper's "+ guidance") or not (``contact_traj``, the paper's "+ trajectory"
+ablation row: the same eta = 1 sampler with guidance disabled, so with one seed the two rows draw the same
+noise and differ only where guidance acts — a paired comparison). So one trained checkpoint serves both rows, an ``afforddp`` folder can be
 evaluated as ``contact_traj`` and the other way round, and neither needs a training run of its own.
 """
 
@@ -12,8 +13,9 @@ from __future__ import annotations
 NETWORK = {"afforddp": "contact_traj", "contact_traj": "contact_traj", "contact": "contact", "dp3": "dp3"}
 """variant -> the network it runs (the name of the conditioning it was trained with)."""
 
-DEFAULT_GUIDANCE = {"afforddp": "on"}
-"""variant -> its guidance at inference when not overridden ("on" = the DSG sampler; others "none")."""
+DEFAULT_GUIDANCE = {"afforddp": "on", "contact_traj": "off"}
+"""variant -> its guidance at inference when not overridden ("on" = the DSG sampler; "off" = the same eta = 1
+sampler with guidance disabled; others "none" = eta = 0 DDIM)."""
 
 
 def network_of(variant: str) -> str:
@@ -32,7 +34,7 @@ def sharing_network(variant: str) -> list[str]:
 
 
 def default_guidance(variant: str) -> str:
-    """``"on"`` for afforddp, ``"none"`` (eta = 0 DDIM) for every other variant."""
+    """``"on"`` for afforddp, ``"off"`` for contact_traj, ``"none"`` (eta = 0 DDIM) for the others."""
     return DEFAULT_GUIDANCE.get(variant, "none")
 
 
