@@ -46,7 +46,7 @@ def predict_for_scene(policy, scene: RGBDScene, contact: np.ndarray, trajectory:
     from afford_studio.policy.config import GuidanceConfig
 
     cfg = policy.cfg
-    obs1 = observation_from_scene(scene, cfg.n_points, cfg.n_obs, seed=seed)
+    obs1 = observation_from_scene(scene, cfg.input_points, cfg.n_obs, seed=seed)  # the policy crops its own view
     obs = {k: np.repeat(v, n_samples, axis=0) for k, v in obs1.items()}
     aff = {"contact": np.repeat(np.asarray(contact, np.float32)[None], n_samples, 0),
            "trajectory": np.repeat(np.asarray(trajectory, np.float32)[None], n_samples, 0)}

@@ -140,3 +140,17 @@ def test_one_network_rule():
     assert default_guidance("afforddp") == "on" and default_guidance("contact_traj") == "off"
     assert default_guidance("contact") == "none" and default_guidance("dp3") == "none"
     assert not uses_affordance("dp3") and uses_affordance("contact")
+
+
+def test_suite_rows_add_a_named_row_per_checkpoint_folder():
+    from afford_studio.eval.suite import suite_cells
+
+    cells = suite_cells(("unified",), ("PullDrawer",), "easy", rows=("dp3", "afforddp", "afforddp_centric"))
+    assert [c.variant for c in cells[::3]] == ["dp3", "afforddp", "afforddp_centric"]
+    assert {c.network for c in cells if c.variant == "afforddp_centric"} == {"afforddp_centric"}
+    row = make_cell("unified", "PullDrawer", "afforddp", "unseen_category", "easy", Rate(20, 30), row="afforddp_centric")
+    plain = make_cell("unified", "PullDrawer", "afforddp", "unseen_category", "easy", Rate(3, 30))
+    md = suite_markdown([row, plain], rows=("afforddp", "afforddp_centric"))
+    assert "| PullDrawer | afforddp_centric (ours) | - | - | 66.7 [48.8, 80.8] (20/30) |" in md
+    assert "| PullDrawer | AffordDP (ours) | - | - | 10.0 [3.5, 25.6] (3/30) |" in md
+    assert md.count("AffordDP (paper)") == 2  # one per task; a named row has no paper row of its own
