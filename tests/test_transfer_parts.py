@@ -127,3 +127,45 @@ def test_ambiguous_on_twin_drawers(warm, pipes, tmp_path_factory):
         r2 = blind.override(r, contact=r.candidates[1].contact)
     np.testing.assert_allclose(r2.c3d, r.candidates[1].contact)
     np.testing.assert_allclose(r2.tau[0], r2.c3d, atol=1e-9)
+
+
+# dev instance oven-10009 (a range): a drop-down oven door (handle at its top edge, an inset window below it,
+# the control panel above) over the storage drawer the task pulls. Before the edge walks stopped at the
+# thin gap lines between parts, the door's walk ran on into the control panel and its lower boundary landed
+# on the window's edge, so the door read as a drawer-like panel, the part choice took its handle, and the
+# contact landed ~40 cm off (dev easy, this pose).
+OVEN_TARGET = ("oven", 10009, 1020090)
+
+
+def test_oven_door_above_drawer(warm, pipes, tmp_path_factory):
+    from afford_studio.affordance.geometry import detect_handles
+    from afford_studio.affordance.parts import describe_parts
+
+    task = "PullDrawer"
+    parts, _ = pipes
+    ts, truths = _scene(task, *OVEN_TARGET)
+    assert ts.entry.part == "drawer_0_2" and {t.kind for t in truths} == {"door", "drawer"}
+    sc = ts.scene
+    mask = parts.segmenter(sc)
+    pts = sc.point_cloud(mask)
+    handles = detect_handles(pts, sc.cam_to_world[:3, 3])
+    descs = describe_parts(sc, mask, handles, pts)
+    by_part = {}
+    for d in descs:
+        _, _, near = wrong_part(d.world, truths, ts.entry.part)
+        by_part[near] = d
+    assert set(by_part) == {"door_0_1", "drawer_0_2"}, sorted(by_part)
+    door, drawer = by_part["door_0_1"], by_part["drawer_0_2"]
+    # the oven door: handle at its top edge, hinged at the bottom, taller than the drawer front
+    assert door.kind == "door" and door.hinge == "bottom", door.to_dict()
+    assert drawer.kind == "drawer", drawer.to_dict()
+    assert door.size[1] > 1.5 * drawer.size[1], (door.to_dict(), drawer.to_dict())
+    # the oven door spans about 0.3-0.45 m (catalog: oven height x 0.55-0.62 minus the control panel)
+    assert 0.25 < door.size[1] < 0.5, door.to_dict()
+    mem = _memory(tmp_path_factory.mktemp("oven"), task, _bench_memory_objects(task))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = parts.transfer(sc, task, memory=mem)
+    w, d, near = wrong_part(r.c3d, truths, ts.entry.part)
+    assert not w and near == "drawer_0_2" and d < 0.02, (near, d)
+    assert np.linalg.norm(r.c3d - ts.contact) < 0.03

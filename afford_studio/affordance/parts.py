@@ -315,12 +315,23 @@ def _ranks(x: np.ndarray, tol: float) -> np.ndarray:
     return levels / lv if lv > 0 else np.full(len(x), 0.5)
 
 
+# Image-gradient level at which the part-description edge walks stop (``geometry.image_gradient`` units, on
+# the panel's plane, the handle's own outline ignored). The seams between parts (door / control panel, door /
+# drawer) render as thin lines of ~0.2-0.3; without this stop the walks of a range's oven door ran on into the
+# control panel and its lower boundary fell on the window's edge, so the door read as a drawer-like panel
+# (chosen on the dev set: PullDrawer unseen categories 17/90 -> 0/90 wrong parts, the other cells unchanged).
+DESCRIBE_GRAD_THRESH = 0.15
+
+
 def describe_parts(scene: RGBDScene, mask: np.ndarray, handles: list[Handle], points: np.ndarray,
-                   grad: np.ndarray | None = None, door_asym: float = 0.45) -> list[PartDescription]:
+                   grad: np.ndarray | None = None, door_asym: float = 0.45,
+                   grad_thresh: float | None = None) -> list[PartDescription]:
     """One ``PartDescription`` per detected handle (candidate movable part) of the object.
 
     ``points``: the object's world points (front box). Panel sizes and the handle's place on its panel
-    come from ``panel_extents`` (edge walks + the boundary between neighbouring handles)."""
+    come from ``panel_extents`` (edge walks + the boundary between neighbouring handles); the walks stop
+    where the surface leaves the panel's plane or at an image edge on it stronger than ``grad_thresh``
+    (None: ``DESCRIBE_GRAD_THRESH``; ``math.inf``: never, the behaviour before that stop existed)."""
     if not handles:
         return []
     cam = scene.cam_to_world[:3, 3]
@@ -334,12 +345,14 @@ def describe_parts(scene: RGBDScene, mask: np.ndarray, handles: list[Handle], po
     col = _ranks(hu, 0.08)
     if grad is None:
         grad = image_gradient(scene.color)
+    thresh = DESCRIBE_GRAD_THRESH if grad_thresh is None else grad_thresh
+    thresh = None if not np.isfinite(thresh) else float(thresh)
     out = []
     for i, h in enumerate(handles):
         ext = None
         if h.plane is not None:
             try:
-                ext, _, _ = panel_extents(scene, mask, h, handles, grad=grad)
+                ext, _, _ = panel_extents(scene, mask, h, handles, grad=grad, grad_thresh=thresh)
             except Exception:  # a walk off the image: no panel description
                 ext = None
         a, b = h.axis, np.cross(h.plane.n if h.plane is not None else n, h.axis)
@@ -363,9 +376,11 @@ def describe_parts(scene: RGBDScene, mask: np.ndarray, handles: list[Handle], po
         if np.max(np.abs(asym)) > door_asym:
             kind = "door"
             if abs(asym[0]) >= abs(asym[1]):
-                hinge = "left" if asym[0] > 0 else "right"  # the handle at the right edge: hinged on the left
+                # asym > 0: more panel to the right of / above the handle, i.e. the handle sits at the left /
+                # bottom edge and the hinge on the opposite (right / top) side
+                hinge = "right" if asym[0] > 0 else "left"
             else:
-                hinge = "bottom" if asym[1] > 0 else "top"
+                hinge = "top" if asym[1] > 0 else "bottom"
         else:
             kind, hinge = "drawer", ""
         pos = np.array([(hu[i] - u0) / max(u1 - u0, 1e-6), (hv[i] - v0) / max(v1 - v0, 1e-6)])
