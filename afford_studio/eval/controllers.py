@@ -9,6 +9,8 @@ A controller has ``n_obs``, ``n_action``, ``n_points``, ``uses_affordance`` and 
 (``oracle``: the scripted expert's plan, which must succeed; ``wrong``: the expert's plan for a handle
 moved sideways, which must fail; ``hold``: the initial joints forever).
 A worker loads each checkpoint once (``ControllerCache``, held by ``eval.resources.RolloutResources``).
+``act_batch(controllers, histories, affordances)`` acts for several episodes at once, the policy
+controllers that share a network in one batched forward pass (``eval.runner.run_episode_batch``).
 
 ``obs_resolution`` is the (width, height) of the camera whose clouds the controller expects: a checkpoint's
 ``PolicyConfig.obs_resolution`` (checkpoints that record none were trained on 640x480 clouds, the only
@@ -94,6 +96,74 @@ class PolicyController:
         return Chunk(actions=res.action[0].detach().cpu().numpy().astype(np.float64),
                      action_full=res.action_full[0].detach().cpu().numpy().astype(np.float64),
                      guidance_active=active, guided_iterations=iters)
+
+    @staticmethod
+    def act_many(ctrls: list["PolicyController"], histories: list[list], affordances: list[dict | None],
+                 width: int | None = None) -> list[Chunk]:
+        """One ``predict`` call for several episodes' controllers that share a network and guidance
+        (``act_batch`` groups them): batch row b is episode b, sampled with its own controller's generator
+        (its noise is what it would draw alone). The inputs and outputs are ``act``'s, row by row (keep the
+        two in step: tests/test_eval_runner.py compares an episode alone and batched).
+
+        ``width``: run the network at this batch size whatever the number of episodes, padding with copies
+        of row 0 (their noise from a throwaway generator, their outputs dropped). The CPU matrix kernels
+        round differently at different batch sizes (~1e-6), but at one batch size a row's result depends
+        on that row alone; a fixed width therefore makes an episode's actions independent of how many
+        episodes and which ones share its call."""
+        import torch
+
+        head = ctrls[0]
+        n = len(ctrls)
+        pad = max(0, int(width or n) - n)
+        rows = list(range(n)) + [0] * pad
+        pc = np.stack([np.stack([o.point_cloud for o in histories[i]]) for i in rows]).astype(np.float32)  # (B, n_obs, N, 3)
+        st = np.stack([np.stack([o.state for o in histories[i]]) for i in rows]).astype(np.float32)  # (B, n_obs, 16)
+        aff = None
+        if affordances[0] is not None:
+            aff = {"contact": np.stack([np.asarray(affordances[i]["contact"], np.float32) for i in rows]),  # (B, 3)
+                   "trajectory": np.stack([np.asarray(affordances[i]["trajectory"], np.float32) for i in rows])}  # (B, L, 3)
+        gens = [c.generator for c in ctrls] + [torch.Generator().manual_seed(0) for _ in range(pad)]
+        res = head.policy.predict({"point_cloud": pc, "state": st}, aff, guidance=head.guidance,
+                                  generator=gens[0] if len(gens) == 1 else gens, return_trace=head.guidance is not None)
+        tr = getattr(res, "trace", None)
+        out = []
+        for b in range(n):
+            active, iters = False, 0
+            if tr is not None and head.guidance is not None and head.guidance.enabled:
+                guided = tr.guided.bool()  # (S,)
+                act_s = tr.active[:, b].any(dim=-1) & guided  # (S,) some step inside the gate on a guided iteration
+                iters = int(act_s.sum())
+                active = iters > 0
+            out.append(Chunk(actions=res.action[b].detach().cpu().numpy().astype(np.float64),
+                             action_full=res.action_full[b].detach().cpu().numpy().astype(np.float64),
+                             guidance_active=active, guided_iterations=iters))
+        return out
+
+    def batch_key(self, affordance: dict | None):
+        """Controllers with equal keys can act in one batched call (same network, guidance, inputs)."""
+        return (id(self.policy), repr(self.guidance), affordance is None)
+
+
+def act_batch(ctrls: list, histories: list[list], affordances: list[dict | None], width: int = 1) -> list[Chunk]:
+    """``[c.act(h, a) for ...]`` with the policy controllers that share a network and guidance batched into
+    ONE forward pass (``PolicyController.act_many``, at batch size ``width`` or more); any other controller
+    acts on its own. Results in input order. ``width=1`` with one policy controller is its own ``act``."""
+    out: list[Chunk | None] = [None] * len(ctrls)
+    groups: dict[Any, list[int]] = {}
+    for i, (c, a) in enumerate(zip(ctrls, affordances)):
+        if isinstance(c, PolicyController):
+            groups.setdefault(c.batch_key(a), []).append(i)
+        else:
+            out[i] = c.act(histories[i], a)
+    for idx in groups.values():
+        if len(idx) == 1 and width <= 1:  # alone: exactly the controller's own call
+            out[idx[0]] = ctrls[idx[0]].act(histories[idx[0]], affordances[idx[0]])
+            continue
+        chunks = PolicyController.act_many([ctrls[i] for i in idx], [histories[i] for i in idx],
+                                           [affordances[i] for i in idx], width=width)
+        for i, ch in zip(idx, chunks):
+            out[i] = ch
+    return out  # type: ignore[return-value]
 
 
 def checkpoint_obs_resolution(cfg) -> tuple[int, int]:

@@ -79,8 +79,9 @@ def _default_success(result: Any) -> bool:
 class _Tracker:
     """tqdm bar with the running success rate as postfix, plus an optional callback."""
 
-    def __init__(self, total: int, desc: str, show: bool, callback, success_of):
+    def __init__(self, total: int, desc: str, show: bool, callback, success_of, count_of=None):
         self.total, self.done, self.successes = total, 0, 0
+        self.count_of = count_of or (lambda result: 1)
         self.t0 = time.perf_counter()
         self.callback = callback
         self.success_of = success_of
@@ -91,11 +92,11 @@ class _Tracker:
             self.bar = tqdm(total=total, desc=desc, unit="ep", dynamic_ncols=True)
 
     def update(self, result: Any) -> None:
-        self.done += 1
+        self.done += int(self.count_of(result))
         self.successes += int(self.success_of(result))
         if self.bar is not None:
             self.bar.set_postfix_str(f"success {self.successes}/{self.done} = {100.0 * self.successes / self.done:.1f}%")
-            self.bar.update(1)
+            self.bar.update(int(self.count_of(result)))
         if self.callback is not None:
             self.callback(Progress(self.done, self.total, self.successes, time.perf_counter() - self.t0))
 
@@ -118,6 +119,7 @@ def run_many(
     success_of: Callable[[R], bool] = _default_success,
     ray_runtime_env: dict | None = None,
     env: dict[str, str] | None = None,
+    count_of: Callable[[R], int] | None = None,
 ) -> list[R]:
     """``[fn(x) for x in items]`` on the chosen backend, results in input order, with a progress bar.
 
@@ -125,14 +127,16 @@ def run_many(
     ``ProcessPoolExecutor`` with ``workers`` processes (``workers <= 1`` falls back to ``serial``);
     ``ray`` submits one task per item to the cluster at ``address`` (``None``: an already initialised Ray,
     else a new local instance with ``workers`` CPUs; ``"auto"``: the running cluster on this machine),
-    each task asking for ``threads_per_worker`` CPUs. An exception in ``fn`` propagates (wrap ``fn`` to
+    each task asking for ``threads_per_worker`` CPUs. ``count_of``: how many units an item and its result
+    count for in the progress (default 1; ``len`` for groups of episodes). An exception in ``fn`` propagates (wrap ``fn`` to
     turn failures into results instead).
     """
     items = list(items)
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
     env = dict(env or {})
-    tracker = _Tracker(len(items), desc, progress, callback, success_of)
+    total = len(items) if count_of is None else sum(int(count_of(x)) for x in items)
+    tracker = _Tracker(total, desc, progress, callback, success_of, count_of)
     try:
         if backend == "ray":
             return _run_ray(fn, items, workers, address, threads_per_worker, tracker, ray_runtime_env, env)

@@ -383,6 +383,185 @@ def make_env(spec: EpisodeSpec, ctrl, opts: RunOptions, scenes=None):
 
 
 # ---------------------------------------------------------------------------------------------- main
+class EpisodeRun:
+    """One episode as an object that is advanced one chunk at a time, so several can run side by side in
+    one process (``run_episode_batch``) with their policy calls batched into one forward pass.
+
+    ``start()`` sets the episode up (scene, noise, first frame, affordance, controller reset);
+    then, while not ``done``: the controller acts on ``history`` / ``affordance`` and ``execute(chunk,
+    predict_s)`` runs the chunk; ``finish()`` closes the scene and returns the ``EpisodeResult``. Any
+    exception inside turns into a failed result with its traceback (``failed``), as in ``run_episode``.
+    Arguments as ``run_episode``'s."""
+
+    def __init__(self, spec: EpisodeSpec, policy: PolicySource | Any, options: RunOptions | None = None, *,
+                 transfer: Any | None = None, logger: Any | None = None,
+                 progress: Callable[[StepUpdate], None] | None = None,
+                 should_stop: Callable[[], bool] | None = None, resources: Any | None = None):
+        self.spec, self.policy, self.opts = spec, policy, options or RunOptions()
+        self.transfer, self.logger, self.progress, self.should_stop = transfer, logger, progress, should_stop
+        self.resources = resources
+        self.t_start = time.perf_counter()
+        self.timings: dict[str, float] = {"setup": 0.0, "affordance": 0.0, "observe": 0.0, "predict": 0.0,
+                                          "sim": 0.0, "log": 0.0}
+        label = policy.label if isinstance(policy, PolicySource) else getattr(policy, "label", type(policy).__name__)
+        self.result = EpisodeResult(spec=spec, policy=label)
+        self.max_steps = episode_max_steps(spec)
+        self.own_logger = False
+        self.env = self.ctrl = self.chunks = self.trace = None
+        self.affordance = None
+        self.first = None
+        self.needs_points = True
+        self.stopped = False
+        self.failed = False
+        self.finished = False
+
+    def _emit(self, u: StepUpdate) -> None:
+        if self.progress is not None:
+            self.progress(u)
+
+    def _fail(self) -> None:
+        self.result.error = traceback.format_exc()
+        self.result.success = False
+        self.failed = True
+
+    @property
+    def done(self) -> bool:
+        return self.failed or self.stopped or self.chunks is None or self.chunks.done
+
+    @property
+    def history(self) -> list:
+        return self.chunks.history
+
+    def start(self) -> "EpisodeRun":
+        from afford_studio.eval.controllers import load_controller
+        from afford_studio.eval.resources import process_resources
+
+        spec, opts, result, timings = self.spec, self.opts, self.result, self.timings
+        try:
+            res_ = self.resources if self.resources is not None else process_resources()
+            self.resources = res_
+            policy = self.policy
+            ctrl = load_controller(policy, res_.controllers) if isinstance(policy, PolicySource) else policy
+            self.ctrl = ctrl
+            result.policy = getattr(ctrl, "label", result.policy)
+            if self.logger is None and opts.rrd:
+                from afford_studio.eval.rerun_log import RolloutLogger
+
+                result.rrd = rrd_path_for(spec, opts.rrd)
+                self.logger = RolloutLogger(result.rrd, image_every=opts.rrd_images_every,
+                                            recording_id=f"{spec.key()}".replace("/", "_"))
+                self.own_logger = True
+            elif self.logger is not None:
+                result.rrd = getattr(self.logger, "path", None)
+            if opts.threads is not None:
+                import torch
+
+                torch.set_num_threads(int(opts.threads))
+            self._emit(StepUpdate("setup", 0, self.max_steps))
+
+            # ---- scene with this episode's noise
+            t0 = time.perf_counter()
+            self.needs_points = needs_points = bool(getattr(ctrl, "needs_points", True))
+            self.env, entry = env, entry = make_env(spec, ctrl, opts, res_.scenes)
+            # the reference path renders the first cloud whatever the controller needs, as it always did
+            obs = env.reset(seed=spec.seed, with_points=needs_points or not opts.fast)
+            if spec.object_xy is not None:
+                env.set_object_xy(spec.object_xy)
+                obs = env.observe(with_points=needs_points or not opts.fast)
+            gt_c, gt_t = env.gt_contact(), env.gt_trajectory()
+            result.gt_contact, result.gt_trajectory = gt_c.tolist(), gt_t.tolist()
+            timings["setup"] = time.perf_counter() - t0
+
+            # ---- first frame and affordance
+            t0 = time.perf_counter()
+            first = None
+            need_frame = self.logger is not None or (spec.affordance == "transfer" and ctrl.uses_affordance)
+            if need_frame and env.sim.render_enabled:
+                first = env.capture()
+            self.first = first
+            self._emit(StepUpdate("affordance", 0, self.max_steps))
+            transfer = self.transfer
+            aff = resolve_affordance(spec, ctrl, env, first,
+                                     lambda: transfer if transfer is not None else _pipeline(opts, res_))
+            result.affordance_source = aff.source
+            result.transfer = aff.transfer
+            self.affordance = affordance = aff.affordance
+            if affordance is not None:
+                result.contact = affordance["contact"].tolist()
+                result.trajectory = affordance["trajectory"].tolist()
+                result.contact_error = float(np.linalg.norm(affordance["contact"] - gt_c))
+            timings["affordance"] = time.perf_counter() - t0
+
+            # ---- rollout set-up
+            t0 = time.perf_counter()
+            ctrl.reset(env, affordance, spec.seed)  # scripted controllers plan here
+            timings["controller_reset"] = time.perf_counter() - t0
+            self.chunks = ChunkExecutor(env, obs, int(ctrl.n_obs), self.max_steps, needs_points,
+                                        opts.stop_on_success, timings)
+            self.trace = TraceRecorder(result, env, env.panda, self.max_steps, opts.keep_trace, self.logger,
+                                       self.progress, timings)
+            self.trace.start(spec, entry, first, aff, np.asarray(obs.qpos, float), np.asarray(obs.tcp, float)[:3, 3],
+                             self.chunks.opening, self.chunks.success, self.chunks.grasped)
+        except Exception:
+            self._fail()
+        return self
+
+    def execute(self, chunk, predict_s: float = 0.0) -> None:
+        """Record and run one controller chunk (``controllers.Chunk``) that took ``predict_s`` to predict."""
+        if self.done:
+            return
+        try:
+            self.timings["predict"] += predict_s
+            chunks = self.chunks
+            acts = self.trace.chunk(chunks.step, chunk, self.affordance, predict_s, chunks.history, self.first,
+                                    self.needs_points)
+            for st in chunks.execute(acts):
+                self.trace.step(st)
+                if self.should_stop is not None and self.should_stop():
+                    self.stopped = True
+                    break
+        except Exception:
+            self._fail()
+
+    def act(self) -> None:
+        """One chunk by this episode's own controller (what ``run_episode`` loops over)."""
+        t0 = time.perf_counter()
+        try:
+            chunk = self.ctrl.act(self.chunks.history, self.affordance)
+        except Exception:
+            self._fail()
+            return
+        self.execute(chunk, time.perf_counter() - t0)
+
+    def finish(self) -> EpisodeResult:
+        """Close the scene (and an own logger); the result with its totals, timings and wall time."""
+        result = self.result
+        if not self.finished:
+            self.finished = True
+            chunks = self.chunks
+            if chunks is not None and not self.failed:
+                result.steps = chunks.step
+                result.success = bool(result.success_step is not None)
+                result.final_opening = float(chunks.opening)
+                result.max_opening = float(self.trace.max_open)
+                result.grasped = bool(chunks.grasped)
+                if self.stopped:
+                    result.error = "stopped by the caller"
+                    result.success = False
+            if self.env is not None:
+                try:
+                    self.env.close()
+                except Exception:
+                    pass
+            if self.own_logger and self.logger is not None:
+                self.logger.close()
+            result.wall_s = time.perf_counter() - self.t_start
+            result.timings = {k: round(v, 4) for k, v in self.timings.items()}
+            self._emit(StepUpdate("done", result.steps, self.max_steps, result.final_opening, result.success,
+                                  result.grasped, result=result))
+        return result
+
+
 def run_episode(
     spec: EpisodeSpec,
     policy: PolicySource | Any,
@@ -404,114 +583,75 @@ def run_episode(
     episode early (a failure). ``resources``: the ``eval.resources.RolloutResources`` to reuse (default:
     this process's, ``process_resources()``).
     """
-    from afford_studio.eval.controllers import load_controller
+    run = EpisodeRun(spec, policy, options, transfer=transfer, logger=logger, progress=progress,
+                     should_stop=should_stop, resources=resources).start()
+    while not run.done:
+        run.act()
+    return run.finish()
+
+
+def run_episode_batch(specs: list[EpisodeSpec], policy: PolicySource, options: RunOptions | None = None, *,
+                      slots: int = 2, resources: Any | None = None,
+                      on_result: Callable[[int, EpisodeResult], None] | None = None) -> list[EpisodeResult]:
+    """Several episodes at once in this process: ``slots`` sub-scenes (each its own SAPIEN scene and PhysX
+    world, on its own kept render system) advance chunk by chunk in lock step, and every round the
+    controllers of all running episodes act in ONE batched policy call (``controllers.act_batch``). A
+    finished episode's slot takes the next spec. Results in spec order; ``on_result(i, result)`` as each
+    ends.
+
+    Each episode keeps its own noise: its reset draws and its sampling noise come from its own seed and
+    generator (one generator per batch row), so batch mates never share a random stream; and the network
+    always runs at batch size ``slots`` (rows padded when fewer episodes run), so an episode's result is a
+    function of its spec and ``slots`` only: the same with any batch mates, in any slot, or alone
+    (tests/test_eval_runner.py). Against ``run_episode`` (batch size 1) only the rounding of the network's
+    matrix products differs (~1e-6 on the actions); through the clouds' random subsample, which one
+    pixel more or less in the crop redraws, that is a different but equally likely rollout."""
+    from afford_studio.eval.controllers import act_batch
     from afford_studio.eval.resources import process_resources
 
-    opts = options or RunOptions()
-    t_start = time.perf_counter()
-    timings: dict[str, float] = {"setup": 0.0, "affordance": 0.0, "observe": 0.0, "predict": 0.0, "sim": 0.0, "log": 0.0}
-    label = policy.label if isinstance(policy, PolicySource) else getattr(policy, "label", type(policy).__name__)
-    result = EpisodeResult(spec=spec, policy=label)
-    max_steps = episode_max_steps(spec)
-    own_logger = False
+    res_ = resources if resources is not None else process_resources()
+    slots = max(1, int(slots))
+    res_.scenes.max_idle = max(res_.scenes.max_idle, slots)  # one kept render system per slot
+    results: list[EpisodeResult | None] = [None] * len(specs)
+    queue = deque(enumerate(specs))
+    running: list[tuple[int, EpisodeRun]] = []
 
-    def emit(u: StepUpdate) -> None:
-        if progress is not None:
-            progress(u)
+    def done(i: int, run: EpisodeRun) -> None:
+        results[i] = run.finish()
+        if on_result is not None:
+            on_result(i, results[i])
 
-    env = None
-    try:
-        res_ = resources if resources is not None else process_resources()
-        ctrl = load_controller(policy, res_.controllers) if isinstance(policy, PolicySource) else policy
-        result.policy = getattr(ctrl, "label", label)
-        if logger is None and opts.rrd:
-            from afford_studio.eval.rerun_log import RolloutLogger
-
-            result.rrd = rrd_path_for(spec, opts.rrd)
-            logger = RolloutLogger(result.rrd, image_every=opts.rrd_images_every,
-                                   recording_id=f"{spec.key()}".replace("/", "_"))
-            own_logger = True
-        elif logger is not None:
-            result.rrd = getattr(logger, "path", None)
-        if opts.threads is not None:
-            import torch
-
-            torch.set_num_threads(int(opts.threads))
-        emit(StepUpdate("setup", 0, max_steps))
-
-        # ---- scene with this episode's noise
+    while queue or running:
+        while queue and len(running) < slots:
+            i, spec = queue.popleft()
+            run = EpisodeRun(spec, policy, options, resources=res_).start()
+            if run.done:
+                done(i, run)
+            else:
+                running.append((i, run))
+        if not running:
+            continue
+        runs = [r for _, r in running]
         t0 = time.perf_counter()
-        needs_points = bool(getattr(ctrl, "needs_points", True))
-        env, entry = make_env(spec, ctrl, opts, res_.scenes)
-        # the reference path renders the first cloud whatever the controller needs, as it always did
-        obs = env.reset(seed=spec.seed, with_points=needs_points or not opts.fast)
-        if spec.object_xy is not None:
-            env.set_object_xy(spec.object_xy)
-            obs = env.observe(with_points=needs_points or not opts.fast)
-        gt_c, gt_t = env.gt_contact(), env.gt_trajectory()
-        result.gt_contact, result.gt_trajectory = gt_c.tolist(), gt_t.tolist()
-        timings["setup"] = time.perf_counter() - t0
-
-        # ---- first frame and affordance
-        t0 = time.perf_counter()
-        first = None
-        need_frame = logger is not None or (spec.affordance == "transfer" and ctrl.uses_affordance)
-        if need_frame and env.sim.render_enabled:
-            first = env.capture()
-        emit(StepUpdate("affordance", 0, max_steps))
-        aff = resolve_affordance(spec, ctrl, env, first, lambda: transfer if transfer is not None else _pipeline(opts, res_))
-        result.affordance_source = aff.source
-        result.transfer = aff.transfer
-        affordance = aff.affordance
-        if affordance is not None:
-            result.contact = affordance["contact"].tolist()
-            result.trajectory = affordance["trajectory"].tolist()
-            result.contact_error = float(np.linalg.norm(affordance["contact"] - gt_c))
-        timings["affordance"] = time.perf_counter() - t0
-
-        # ---- rollout
-        t0 = time.perf_counter()
-        ctrl.reset(env, affordance, spec.seed)  # scripted controllers plan here
-        timings["controller_reset"] = time.perf_counter() - t0
-        chunks = ChunkExecutor(env, obs, int(ctrl.n_obs), max_steps, needs_points, opts.stop_on_success, timings)
-        trace = TraceRecorder(result, env, env.panda, max_steps, opts.keep_trace, logger, progress, timings)
-        trace.start(spec, entry, first, aff, np.asarray(obs.qpos, float), np.asarray(obs.tcp, float)[:3, 3],
-                    chunks.opening, chunks.success, chunks.grasped)
-        stopped = False
-        while not chunks.done and not stopped:
-            t0 = time.perf_counter()
-            chunk = ctrl.act(chunks.history, affordance)
-            t_pred = time.perf_counter() - t0
-            timings["predict"] += t_pred
-            acts = trace.chunk(chunks.step, chunk, affordance, t_pred, chunks.history, first, needs_points)
-            for st in chunks.execute(acts):
-                trace.step(st)
-                if should_stop is not None and should_stop():
-                    stopped = True
-                    break
-        result.steps = chunks.step
-        result.success = bool(result.success_step is not None)
-        result.final_opening = float(chunks.opening)
-        result.max_opening = float(trace.max_open)
-        result.grasped = bool(chunks.grasped)
-        if stopped:
-            result.error = "stopped by the caller"
-            result.success = False
-    except Exception:
-        result.error = traceback.format_exc()
-        result.success = False
-    finally:
-        if env is not None:
-            try:
-                env.close()
-            except Exception:
-                pass
-        if own_logger and logger is not None:
-            logger.close()
-    result.wall_s = time.perf_counter() - t_start
-    result.timings = {k: round(v, 4) for k, v in timings.items()}
-    emit(StepUpdate("done", result.steps, max_steps, result.final_opening, result.success, result.grasped, result=result))
-    return result
+        try:
+            chunks = act_batch([r.ctrl for r in runs], [r.history for r in runs], [r.affordance for r in runs],
+                               width=slots)
+        except Exception:
+            for r in runs:
+                r._fail()
+            chunks = [None] * len(runs)
+        dt = (time.perf_counter() - t0) / len(runs)  # each episode's share of the batched call
+        for r, ch in zip(runs, chunks):
+            if ch is not None:
+                r.execute(ch, dt)
+        still = []
+        for i, r in running:
+            if r.done:
+                done(i, r)
+            else:
+                still.append((i, r))
+        running = still
+    return results  # type: ignore[return-value]
 
 
 def _pipeline(opts: RunOptions, resources):
@@ -528,6 +668,37 @@ class EpisodeJob:
     spec: EpisodeSpec
     source: PolicySource
     options: RunOptions = RunOptions()
+
+
+@dataclass(frozen=True)
+class EpisodeGroupJob:
+    """Several episodes one worker runs side by side in ``slots`` sub-scenes (``run_episode_batch``)."""
+
+    specs: tuple[EpisodeSpec, ...]
+    source: PolicySource
+    options: RunOptions = RunOptions()
+    slots: int = 2
+
+    def __len__(self) -> int:  # episodes in the group (what progress counts)
+        return len(self.specs)
+
+
+def episode_group_task(job: EpisodeGroupJob) -> list[EpisodeResult]:
+    """``episode_task`` for a group: its episodes batched in one process, failures returned as results."""
+    try:
+        return run_episode_batch(list(job.specs), job.source, job.options, slots=job.slots)
+    except Exception:
+        tb = traceback.format_exc()
+        return [EpisodeResult(spec=s, policy=job.source.label, error=tb) for s in job.specs]
+
+
+def group_specs(specs: list[EpisodeSpec], slots: int, workers: int, per_slot: int = 4) -> list[tuple[EpisodeSpec, ...]]:
+    """Consecutive groups of specs for ``slots``-wide workers: ``per_slot * slots`` episodes a group (a
+    group's last episodes run with fewer batch mates), fewer when that leaves a worker without one. The
+    grouping depends only on the arguments, so every backend batches the same episodes together."""
+    n = len(specs)
+    size = max(int(slots), min(int(per_slot) * int(slots), -(-n // max(1, int(workers)))))
+    return [tuple(specs[i:i + size]) for i in range(0, n, size)]
 
 
 def episode_task(job: EpisodeJob) -> EpisodeResult:
@@ -566,13 +737,24 @@ def make_specs(task: str, split: str, level: str, episodes: int, seed: int = 0, 
 
 def run_episodes(specs: list[EpisodeSpec], source: PolicySource, options: RunOptions | None = None, *,
                  workers: int = 1, backend: str = "process", address: str | None = None, progress: bool = True,
-                 desc: str = "eval", callback=None) -> list[EpisodeResult]:
-    """Many episodes on a backend (see ``parallel.run_many``), results in spec order."""
+                 desc: str = "eval", callback=None, slots: int = 1) -> list[EpisodeResult]:
+    """Many episodes on a backend (see ``parallel.run_many``), results in spec order.
+
+    ``slots > 1``: each worker runs ``slots`` episodes side by side (sub-scenes, ``run_episode_batch``)
+    with their policy calls batched; the specs go to the workers in groups (``group_specs``)."""
     from afford_studio.eval.parallel import run_many
 
     opts = options or RunOptions()
     if opts.threads is None:  # one torch thread per episode: faster for these small nets, and reproducible
         opts = dataclasses.replace(opts, threads=1)
+    if int(slots) > 1:
+        if not opts.fast:
+            raise ValueError("slots > 1 needs the fast path (RunOptions(fast=True)): sub-scenes share a worker's renderers")
+        groups = [EpisodeGroupJob(g, source, opts, int(slots)) for g in group_specs(list(specs), slots, workers)]
+        out = run_many(episode_group_task, groups, workers=workers, backend=backend, address=address,
+                       progress=progress, desc=desc, callback=callback, count_of=len,
+                       success_of=lambda rs: sum(bool(r.success) for r in rs))
+        return [r for rs in out for r in rs]
     jobs = [EpisodeJob(s, source, opts) for s in specs]
     return run_many(episode_task, jobs, workers=workers, backend=backend, address=address, progress=progress,
                     desc=desc, callback=callback)

@@ -157,7 +157,14 @@ class AffordancePolicy(nn.Module):
             pc = pc[:, :, : self.cfg.n_points]
         return dict(point_cloud=pc, state=st), affordance
 
-    def _randn(self, shape, generator: torch.Generator | None) -> torch.Tensor:
+    def _randn(self, shape, generator) -> torch.Tensor:
+        """Standard normal noise of ``shape`` (B, ...). ``generator``: None, one ``torch.Generator``, or a
+        sequence of B generators, one per batch row: row b then gets exactly the draws that generator
+        would give a B = 1 call, so a batched episode samples what it samples alone."""
+        if isinstance(generator, (list, tuple)):
+            if len(generator) != shape[0]:
+                raise ValueError(f"{len(generator)} generators for a batch of {shape[0]}")
+            return torch.cat([self._randn((1, *shape[1:]), g) for g in generator])
         dev = generator.device if generator is not None else self.device
         return torch.randn(shape, generator=generator, device=dev).to(self.device)
 
@@ -179,7 +186,8 @@ class AffordancePolicy(nn.Module):
         affordance variants and by guidance). ``guidance=None``: deterministic eta = 0 DDIM (Diffusion
         Policy / DP3); a ``GuidanceConfig``: eta = 1 DDIM with the DSG update wherever guidance acts
         (``GuidanceConfig(enabled=False)`` is the matching unguided sampler). ``generator``/``seed`` make
-        the sample reproducible. ``base_pose``: the robot base in the world (4x4) for FK, default identity.
+        the sample reproducible; ``generator`` may also be a list of B generators (one per row: each row's
+        noise is then what its generator gives alone). ``base_pose``: the robot base in the world (4x4) for FK, default identity.
         """
         if seed is not None and generator is None:
             generator = torch.Generator().manual_seed(seed)

@@ -3,10 +3,13 @@ a side-mounted RGB-D camera.
 
 Two cameras share one pose: the *capture* camera (``SimConfig.camera``, 640x480, SAPIEN's default deferred
 shader: colour, depth, segmentation) makes the frames the affordance transfer and the studio see; the
-*observation* camera (``SimConfig.obs_resolution``) makes the policy's point clouds with SAPIEN's
-``trivial`` shader (one geometry pass, no lighting: its Position buffer equals the default shader's to
-~1e-5 m at the same resolution, at a third of the cost on lavapipe). ``obs_resolution=None`` observes
-through the capture camera itself (the reference path).
+*observation* camera (``SimConfig.obs_resolution``) makes the policy's point clouds with the project's
+depth-only shader (``shaders/depth``: one geometry pass that stores nothing but its depth buffer; the
+points unprojected from that depth equal the default shader's Position buffer to ~1e-5 m at the same
+resolution, at about a quarter of the default shader's render cost on lavapipe). The workspace crop is
+done on the depth image itself (``observation_points``: each pixel's ray enters and leaves the crop box
+at two depths, computed once per camera pose), so only the kept pixels are unprojected.
+``obs_resolution=None`` observes through the capture camera itself (the reference path).
 
 A ``SimScene`` can be built on the render system of an earlier one (``render_system=``): the renderer and
 its compiled pipelines are made once per worker (``sim.pool.ScenePool``), while every episode still gets a
@@ -66,7 +69,8 @@ class CameraConfig:
         return fy, fy, w / 2.0, h / 2.0
 
 
-OBS_SHADER = "trivial"  # SAPIEN's single-pass geometry shader (Position, Segmentation, base colour)
+OBS_SHADER_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "shaders", "depth")  # depth only
+DEPTH_PICTURE = "GbufferDepth"  # SAPIEN's name of a camera pass's depth attachment ([0, 1], 1 = nothing)
 LEGACY_OBS_RESOLUTION = (640, 480)  # clouds of collections and checkpoints made before the obs camera
 
 
@@ -167,6 +171,7 @@ class SimScene:
         self.robot = self._load_panda()
         self.camera = self._add_camera() if self.render_enabled else None
         self._obs_cameras: dict[tuple[int, int], Any] = {}
+        self._rays: dict[tuple, "_DepthRays"] = {}  # per (resolution, pose, crop box): unprojection tables
         self.obs_camera = None  # None: observations come from ``camera``
         self.use_obs_resolution(self.config.obs_resolution)
         self.objects: dict[str, sapien.physx.PhysxArticulation] = {}
@@ -230,7 +235,7 @@ class SimScene:
             import sapien.render as sr
 
             c = self.config.camera
-            cam = sr.RenderCameraComponent(key[0], key[1], _shader_dir(OBS_SHADER))
+            cam = sr.RenderCameraComponent(key[0], key[1], OBS_SHADER_DIR)
             fx, fy, cx, cy = c.intrinsics(*key)
             cam.set_perspective_parameters(c.near, c.far, fx, fy, cx, cy, 0.0)
             ent = sapien.Entity()
@@ -247,23 +252,63 @@ class SimScene:
             self.camera.set_entity_pose(pose)
             for cam in self._obs_cameras.values():
                 cam.entity.set_pose(pose)
+            self._rays.clear()
 
     def world_points(self) -> np.ndarray:
-        """All valid observation-camera points (M, 3) in the world frame: one render, Position only
-        (float32 from the observation camera, float64 from the capture camera)."""
+        """All valid observation-camera points (M, 3) in the world frame, row-major pixel order: one render
+        (float32 unprojected from the observation camera's depth, float64 from the capture camera's
+        Position buffer, as the reference path always did)."""
         cam = self.obs_camera if self.obs_camera is not None else self.camera
         if cam is None:
             raise CameraUnavailable(self.render_reason)
+        if cam is self.camera:
+            return self._capture_world_points()
+        depth = self._obs_depth()
+        rays = self._depth_rays(None, None)
+        return rays.unproject(depth, depth < 1.0)
+
+    def observation_points(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """The observation's world points inside the box ``lo <= p <= hi`` (M, 3), row-major pixel order:
+        exactly ``world_points()`` cropped to the box (float32 on the observation camera), but the crop is
+        two comparisons per pixel on the depth image (``_DepthRays``), and only the pixels whose depth may
+        lie in the box are unprojected and tested exactly."""
+        lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        if self.obs_camera is None:
+            p = self.world_points()
+            return p[np.all((p >= lo) & (p <= hi), axis=1)]
+        depth = self._obs_depth()
+        rays = self._depth_rays(lo, hi)
+        near_box = (depth >= rays.d_in) & (depth <= rays.d_out)  # a superset; background (1.0) is never in it
+        p = rays.unproject(depth, near_box)
+        return p[np.all((p >= lo) & (p <= hi), axis=1)]  # the exact test, on the few candidates
+
+    def _capture_world_points(self) -> np.ndarray:
+        cam = self.camera
         self.scene.update_render()
         cam.take_picture()
-        pos = cam.get_picture("Position")  # (H, W, 4), OpenGL camera frame
+        pos = cam.get_picture("Position")  # (H, W, 4), OpenGL camera frame; w < 1 where geometry
         M = np.asarray(cam.get_model_matrix(), dtype=np.float64)
-        if cam is self.camera:  # default shader: w < 1 where geometry (background w = 1); float64 as before
-            p = pos[pos[..., 3] < 1.0][:, :3].astype(np.float64)
-            return p @ M[:3, :3].T + M[:3, 3]
-        # trivial shader: w = 0 on background. float32 (the buffer's precision) halves the cost at 640x480
-        p = pos[pos[..., 3] > 0.0][:, :3]
-        return p @ M[:3, :3].T.astype(np.float32) + M[:3, 3].astype(np.float32)
+        p = pos[pos[..., 3] < 1.0][:, :3].astype(np.float64)
+        return p @ M[:3, :3].T + M[:3, 3]
+
+    def _obs_depth(self) -> np.ndarray:
+        """One observation render: the depth buffer (H, W) float32 in [0, 1] (1 where nothing was drawn)."""
+        cam = self.obs_camera
+        self.scene.update_render()
+        cam.take_picture()
+        return cam.get_picture(DEPTH_PICTURE)
+
+    def _depth_rays(self, lo, hi) -> "_DepthRays":
+        cam = self.obs_camera
+        M = np.asarray(cam.get_model_matrix(), dtype=np.float64)
+        key = (cam.get_width(), cam.get_height(), M.tobytes(), None if lo is None else (lo.tobytes(), hi.tobytes()))
+        rays = self._rays.get(key)
+        if rays is None:
+            c = self.config.camera
+            rays = _DepthRays(cam.get_width(), cam.get_height(), c.intrinsics(cam.get_width(), cam.get_height()),
+                              M @ _GL_TO_CV, c.near, c.far, lo, hi)
+            self._rays[key] = rays
+        return rays
 
     # ------------------------------------------------------------------ robot control
     @property
@@ -358,10 +403,63 @@ class SimScene:
         """Drop the SAPIEN scene (objects, robot, cameras); the renderer is freed with the last scene."""
         self.objects.clear()
         self._obs_cameras.clear()
+        self._rays.clear()
         self.obs_camera = self.camera = self.robot = None
         self.scene = None
 
 
-def _shader_dir(name: str) -> str:
-    """Absolute folder of one of SAPIEN's bundled camera shaders (a camera's constructor wants a path)."""
-    return os.path.join(os.path.dirname(sapien.__file__), "vulkan_shader", name)
+class _DepthRays:
+    """Unprojection tables of one camera (resolution, pose, optional crop box), so a depth image becomes
+    world points with a handful of array operations.
+
+    A pixel's world point at linear depth z (metres along the optical axis) is ``origin + z * ray`` with
+    ``ray`` = the pixel centre's direction scaled to unit z. SAPIEN's depth buffer holds
+    ``d = f (z - n) / (z (f - n))`` (Vulkan [0, 1] depth), so ``z = n f / (f - d (f - n))``, which is
+    monotonic in ``d``. Along a ray the box ``lo <= p <= hi`` is one interval of z (slab method), so the
+    crop is ``d_in <= d <= d_out`` in buffer units: two comparisons per pixel, no unprojection of the
+    pixels it drops. ``d_in > d_out`` where a ray misses the box."""
+
+    def __init__(self, width: int, height: int, K: tuple[float, float, float, float], cam_to_world_cv: np.ndarray,
+                 near: float, far: float, lo: np.ndarray | None = None, hi: np.ndarray | None = None):
+        fx, fy, cx, cy = K
+        u = (np.arange(width, dtype=np.float64) + 0.5 - cx) / fx
+        v = (np.arange(height, dtype=np.float64) + 0.5 - cy) / fy
+        d_cam = np.stack(np.broadcast_arrays(u[None, :], v[:, None], np.ones((height, width))), axis=-1)  # (H, W, 3)
+        R, t = cam_to_world_cv[:3, :3], cam_to_world_cv[:3, 3]
+        rays = d_cam @ R.T  # (H, W, 3) world direction per unit z
+        self.ray = rays.reshape(-1, 3).astype(np.float32)  # (H*W, 3)
+        self.origin = t.astype(np.float32)  # (3,)
+        self.near, self.far = float(near), float(far)
+        self.d_in = self.d_out = None
+        if lo is not None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                a = (lo - t) / rays  # (H, W, 3) z where each slab plane is crossed
+                b = (hi - t) / rays
+            par = rays == 0.0  # ray parallel to a slab: inside for every z, or for none
+            inside = (t >= lo) & (t <= hi)
+            a = np.where(par, np.where(inside, -np.inf, np.inf), a)
+            b = np.where(par, np.where(inside, np.inf, -np.inf), b)
+            z_in = np.minimum(a, b).max(axis=-1)  # (H, W)
+            z_out = np.maximum(a, b).min(axis=-1)
+            self.d_in = self._to_buffer(np.maximum(z_in, self.near), lower=True)
+            self.d_out = self._to_buffer(np.minimum(z_out, self.far), lower=False)
+            self.d_out[z_out < z_in] = -1.0  # the ray misses the box: nothing kept
+
+    def _to_buffer(self, z: np.ndarray, lower: bool) -> np.ndarray:
+        """Depth-buffer thresholds (float32) of metric depths ``z``, widened by one float32 step so the test
+        on the buffer keeps every pixel the metric test ``lo <= p <= hi`` keeps (the exact test follows)."""
+        n, f = self.near, self.far
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = (f * (z - n)) / (z * (f - n))
+        d = np.where(np.isfinite(d), d, 2.0 if lower else -1.0).astype(np.float32)
+        return np.nextafter(d, np.float32(-np.inf) if lower else np.float32(np.inf))
+
+    def depth_to_z(self, d: np.ndarray) -> np.ndarray:
+        n, f = self.near, self.far
+        return (n * f) / (f - d * np.float32(f - n))
+
+    def unproject(self, depth: np.ndarray, keep: np.ndarray) -> np.ndarray:
+        """World points (M, 3) float32 of the pixels where ``keep`` (H, W), row-major pixel order."""
+        idx = np.flatnonzero(keep.reshape(-1))
+        z = self.depth_to_z(depth.reshape(-1)[idx])
+        return self.ray[idx] * z[:, None] + self.origin

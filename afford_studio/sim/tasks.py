@@ -126,7 +126,12 @@ def crop_and_sample(points: np.ndarray, n: int, rng: np.random.Generator | None 
                     lo: np.ndarray = WORKSPACE_MIN, hi: np.ndarray = WORKSPACE_MAX) -> np.ndarray:
     """Workspace crop then FPS to ``n`` points, (n, 3) float32."""
     keep = np.all((points >= lo) & (points <= hi), axis=1)
-    pts = points[keep]
+    return sample_cropped(points[keep], n, rng)
+
+
+def sample_cropped(pts: np.ndarray, n: int, rng: np.random.Generator | None = None) -> np.ndarray:
+    """FPS of an already cropped cloud (M, 3) to ``n`` points, (n, 3) float32 (zeros for an empty crop):
+    ``crop_and_sample`` after its crop, for clouds cropped by ``SimScene.observation_points``."""
     if len(pts) == 0:
         return np.zeros((n, 3), dtype=np.float32)
     return pts[farthest_point_sample(pts, n, rng)].astype(np.float32)
@@ -325,7 +330,7 @@ class TaskEnv:
         tcp = self.panda.fk(q)
         state = state_from_tcp(q, tcp)
         if with_points and self.sim.render_enabled:
-            pc = crop_and_sample(self.world_points(), self.n_points, self.rng)
+            pc = sample_cropped(self.sim.observation_points(WORKSPACE_MIN, WORKSPACE_MAX), self.n_points, self.rng)
         else:
             if with_points and not self._warned_no_points and self.sim_config.render != "off":
                 log.warning("no renderer (%s): observations carry all-zero point clouds", self.sim.render_reason)
