@@ -5,12 +5,14 @@ episode of each path (where the time goes) and the cost of an .rrd.
 Old path = ``RunOptions(fast=False)``: every episode builds its SAPIEN scene from nothing (render system
 included: its first frame costs 5-14 s on lavapipe) and observes through the 640x480 default-shader
 capture camera, exactly as the runner did before the fast path. New path = the default: each worker keeps
-its render system (``ScenePool``; a new PhysX world per episode) and renders clouds with a geometry-only
+its render system (``ScenePool``; a new PhysX world per episode) and renders clouds with a depth-only
 camera at the resolution the checkpoint was trained on (640x480 for the shipped checkpoints, which record
-no resolution).
+no resolution), cropped on the depth image. New path with ``--slots K`` (default 2): each worker runs K
+episodes side by side in K sub-scenes and batches their policy calls into one forward pass
+(``run_episodes(slots=K)``).
 
 Run: .venv/bin/python bench/bench_eval.py [--checkpoint checkpoints/PullDrawer] [--workers 2] [--episodes 8]
-     [--task PullDrawer] [--skip-profile] [--rrd] [--ray] [--json OUT]
+     [--task PullDrawer] [--slots 2] [--skip-profile] [--rrd] [--ray] [--json OUT]
      .venv/bin/python bench/bench_eval.py --oracle-check [--per-cell 10] [--workers 2] [--json OUT]
        (the scripted oracle through the runner's new path on 2 tasks x 3 splits x 3 levels, one pool:
        successes per cell and in all, and episodes per minute)
@@ -61,14 +63,24 @@ def profile_table(fn, top: int = 12) -> tuple[float, str]:
     return wall, "\n".join(rows)
 
 
-def throughput(specs, src, opts, workers: int) -> dict:
+def throughput(specs, src, opts, workers: int, slots: int = 1) -> dict:
     from afford_studio.eval.runner import run_episodes
 
+    load = _load()
     t = time.perf_counter()
-    res = run_episodes(specs, src, opts, workers=workers, backend="process", progress=False)
+    res = run_episodes(specs, src, opts, workers=workers, backend="process", progress=False, slots=slots)
     dt = time.perf_counter() - t
     return {"s": dt, "episodes_per_min": 60 * len(res) / dt, "successes": sum(r.success for r in res),
-            "errors": sum(r.error is not None for r in res), "outcomes": [r.outcome() for r in res]}
+            "errors": sum(r.error is not None for r in res), "outcomes": [r.outcome() for r in res],
+            "load_before": load, "load_after": _load(), "slots": slots,
+            "phase_s": _phases(res)}
+
+
+def _phases(results) -> dict:
+    """Mean seconds per episode in each runner phase (setup, observe, predict, sim, ...)."""
+    keys = sorted({k for r in results for k in r.timings})
+    n = max(1, len(results))
+    return {k: round(sum(r.timings.get(k, 0.0) for r in results) / n, 3) for k in keys}
 
 
 def main() -> None:
@@ -78,6 +90,7 @@ def main() -> None:
     ap.add_argument("--task", default="PullDrawer")
     ap.add_argument("--episodes", type=int, default=8, help="episodes per throughput row")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--slots", type=int, default=2, help="sub-scenes per worker for the batched rows (1 = none)")
     ap.add_argument("--max-steps", type=int, default=0)
     ap.add_argument("--skip-profile", action="store_true")
     ap.add_argument("--rrd", action="store_true", help="also time one episode writing an .rrd")
@@ -130,20 +143,25 @@ def main() -> None:
             out["rrd_log_s"] = r2.timings.get("log")
 
     # ---- throughput, old vs new, same specs, same machine, one after the other
-    print("\nthroughput (spawn pool, worker start-up included):", flush=True)
+    print("\nthroughput (spawn pool, worker start-up included; mean seconds per episode by phase):", flush=True)
+    paths = [("old", old, 1), ("new", new, 1)]
+    if args.slots > 1:
+        paths.append((f"new_slots{args.slots}", new, args.slots))
     for name, src in sources.items():
         row = {}
-        for path, opts in (("old", old), ("new", new)):
-            row[path] = throughput(specs, src, opts, args.workers)
-            print(f"  {name:10s} {path} path: {row[path]['episodes_per_min']:6.2f} episodes/min "
-                  f"({row[path]['s']:.1f} s, {row[path]['successes']}/{args.episodes} successes, "
-                  f"{row[path]['errors']} errors)", flush=True)
-        same = [a["success"] for a in row["old"]["outcomes"]] == [b["success"] for b in row["new"]["outcomes"]]
-        ratio = row["new"]["episodes_per_min"] / row["old"]["episodes_per_min"]
-        print(f"  {name:10s} ratio new/old: {ratio:.2f}x  (same success per episode: {same})", flush=True)
+        for path, opts, slots in paths:
+            row[path] = throughput(specs, src, opts, args.workers, slots)
+            r = row[path]
+            print(f"  {name:10s} {path:9s} path: {r['episodes_per_min']:6.2f} episodes/min ({r['s']:.1f} s, "
+                  f"{r['successes']}/{args.episodes} successes, {r['errors']} errors; load {r['load_before']} -> "
+                  f"{r['load_after']})\n{'':14s}per episode: {r['phase_s']}", flush=True)
         out[name] = {p: {k: v for k, v in row[p].items() if k != "outcomes"} for p in row}
-        out[name]["ratio"] = ratio
-        out[name]["same_success_per_episode"] = same
+        for path, _, _ in paths[1:]:
+            same = [a["success"] for a in row["old"]["outcomes"]] == [b["success"] for b in row[path]["outcomes"]]
+            ratio = row[path]["episodes_per_min"] / row["old"]["episodes_per_min"]
+            print(f"  {name:10s} ratio {path}/old: {ratio:.2f}x  (same success per episode: {same})", flush=True)
+            out[name]["ratio" if path == "new" else f"ratio_{path}"] = ratio
+            out[name]["same_success_per_episode" if path == "new" else f"same_success_{path}"] = same
         if name == "checkpoint" and args.also_obs:
             w, h = (int(x) for x in args.also_obs.lower().split("x"))
             r = throughput(specs, src, dataclasses.replace(new, obs_resolution=(w, h)), args.workers)

@@ -48,6 +48,33 @@ def _same(res, ref):
     assert len(res) == len(ref)
 
 
+def test_sub_scenes_match_one_episode_at_a_time(serial_results):
+    """Scripted controllers in sub-scenes (two per worker, lock step): the same outcomes and joints as
+    one episode at a time (their plans use no network, so nothing is batched or rounded differently)."""
+    res = run_episodes(_specs(), PolicySource(kind="oracle"), dataclasses.replace(PHYS, threads=1),
+                       backend="serial", progress=False, slots=2)
+    _same(res, serial_results)
+    with pytest.raises(ValueError, match="fast path"):
+        run_episodes(_specs(), PolicySource(kind="oracle"), RunOptions(fast=False), backend="serial", slots=2)
+
+
+def test_group_specs_is_deterministic_and_covers_every_spec():
+    from afford_studio.eval.runner import group_specs
+
+    specs = make_specs("PullDrawer", "seen_instance", "easy", 19, seed=0, affordance="gt")
+    groups = group_specs(specs, slots=2, workers=2)
+    assert [s for g in groups for s in g] == specs and all(len(g) == 8 for g in groups[:-1])
+    assert group_specs(specs[:5], slots=2, workers=2) == [tuple(specs[:3]), tuple(specs[3:5])]
+    assert group_specs(specs, slots=2, workers=2) == groups
+
+
+@pytest.mark.slow  # ~10 s: spawns a process pool (torch + sapien imports per worker)
+def test_process_pool_with_sub_scenes_matches_serial(serial_results):
+    res = run_episodes(_specs(), PolicySource(kind="oracle"), PHYS, workers=2, backend="process", progress=False,
+                       slots=2)
+    _same(res, serial_results)
+
+
 @pytest.mark.slow  # ~10 s: spawns a process pool (torch + sapien imports per worker)
 def test_process_pool_matches_serial(serial_results):
     res = run_episodes(_specs(), PolicySource(kind="oracle"), PHYS, workers=2, backend="process", progress=False)

@@ -74,3 +74,54 @@ def test_eval_cli_checkpoint(tiny_run, tmp_path):
     with pytest.raises(SystemExit):  # a DP3 label on an AffordDP checkpoint is refused
         main(["eval", "--task", "PullDrawer", "--checkpoint", str(tiny_run), "--variant", "dp3", "--episodes", "1",
               "--json", str(out), "--no-progress"])
+
+
+def test_batched_episode_is_independent_of_its_batch_mates(tiny_run):
+    """Sub-scenes with batched policy calls: an episode's result is a function of its spec and the slot
+    count only (the same with other batch mates, in another slot, or with its slot mates gone), its noise
+    is its own generator's, and one slot is exactly ``run_episode``. Against ``run_episode`` a batch of 2
+    changes only the rounding of the network's products (the first chunk, on identical observations)."""
+    from afford_studio.eval.resources import RolloutResources
+    from afford_studio.eval.runner import run_episode_batch
+
+    src = PolicySource(kind="checkpoint", path=str(tiny_run), guidance="on")
+    specs = make_specs("PullDrawer", "seen_instance", "easy", 3, seed=5, affordance="gt", max_steps=12)
+    a, b, c = specs
+    opts = RunOptions(threads=1)
+    with RolloutResources() as res:
+        ab = run_episode_batch([a, b], src, opts, slots=2, resources=res)
+        ca = run_episode_batch([c, a], src, opts, slots=2, resources=res)
+        a_only = run_episode_batch([a], src, opts, slots=2, resources=res)
+        one_slot = run_episode_batch([a, b], src, opts, slots=1, resources=res)
+        alone = [run_episode(s, src, opts, resources=res) for s in (a, b)]
+        assert res.scenes.built == 2  # two sub-scenes, each on its own kept renderer, reused after
+    for r in ab + ca + a_only + one_slot + alone:
+        assert r.error is None, r.error
+    first = ab[0]
+    assert first.steps == 12 and first.n_chunks == 3
+    for other in (ca[1], a_only[0]):
+        assert other.joints == first.joints and other.targets == first.targets
+        assert [ch.tcp_full for ch in other.chunks] == [ch.tcp_full for ch in first.chunks]
+    assert ab[1].targets != first.targets  # batch mates do not share noise
+    for x, y in zip(one_slot, alone):  # one slot = the unbatched runner, exactly
+        assert x.joints == y.joints and x.targets == y.targets
+    assert np.allclose(ab[0].chunks[0].tcp_full, alone[0].chunks[0].tcp_full, atol=1e-5)
+
+
+def test_per_row_generators_give_each_row_its_own_noise(tiny_run):
+    import torch
+
+    from afford_studio.policy import load_policy
+
+    pol = load_policy(str(tiny_run))
+    rng = np.random.default_rng(0)
+    cfg = pol.cfg
+    obs = {"point_cloud": rng.random((2, cfg.n_obs, cfg.n_points, 3)).astype(np.float32),
+           "state": rng.random((2, cfg.n_obs, cfg.state_dim)).astype(np.float32)}
+    aff = {"contact": rng.random((2, 3)).astype(np.float32), "trajectory": rng.random((2, cfg.traj_len, 3)).astype(np.float32)}
+    both = pol.predict(obs, aff, generator=[torch.Generator().manual_seed(7), torch.Generator().manual_seed(8)])
+    row1 = pol.predict({k: v[1:] for k, v in obs.items()}, {k: v[1:] for k, v in aff.items()},
+                       generator=torch.Generator().manual_seed(8))
+    assert torch.allclose(both.action_full[1], row1.action_full[0], atol=1e-5)
+    with pytest.raises(ValueError, match="1 generators for a batch of 2"):
+        pol.predict(obs, aff, generator=[torch.Generator().manual_seed(7)])

@@ -77,21 +77,31 @@ def test_gravity_compensation_holds_pose():
 
 
 def test_observation_camera_sees_what_the_capture_camera_sees(render_ok):
-    """The trivial-shader observation camera at 640x480 gives the capture camera's points (same pixels, to
-    0.1 mm); at 320x240 it sees the same surfaces at a quarter of the pixels."""
-    sim = SimScene(SimConfig(obs_resolution=None))
-    _box(sim, [0.1, 0.15, 0.2], [0.8, 0.1, 0.2], 0.3)
-    ref = sim.world_points()  # (M, 3) the capture camera's Position buffer (default shader)
-    sim.use_obs_resolution((640, 480))
-    obs = sim.world_points()
-    assert obs.shape == ref.shape
-    assert np.abs(obs - ref).max() < 1e-4
-    sim.use_obs_resolution((320, 240))
-    low = sim.world_points()
-    assert abs(len(low) / len(ref) - 0.25) < 0.01
+    """The depth-only observation camera at 640x480 gives the capture camera's points (same pixels; to
+    0.05 mm inside the workspace crop, the float32 depth buffer's precision falls off with range beyond);
+    its crop on the depth image keeps exactly the points the metric crop keeps; at 320x240 it sees the same
+    surfaces at a quarter of the pixels."""
     from afford_studio.sim.tasks import WORKSPACE_MAX, WORKSPACE_MIN
 
     crop = lambda p: p[np.all((p >= WORKSPACE_MIN) & (p <= WORKSPACE_MAX), axis=1)]  # what the policy keeps
+    sim = SimScene(SimConfig(obs_resolution=None))
+    _box(sim, [0.1, 0.15, 0.2], [0.8, 0.1, 0.2], 0.3)
+    ref = sim.world_points()  # (M, 3) the capture camera's Position buffer (default shader)
+    assert np.array_equal(sim.observation_points(WORKSPACE_MIN, WORKSPACE_MAX), crop(ref))
+    sim.use_obs_resolution((640, 480))
+    obs = sim.world_points()
+    assert sim.obs_camera.get_picture_names() == ["GbufferDepth"]  # no colour, position or ids rendered
+    assert obs.shape == ref.shape
+    err = np.linalg.norm(obs - ref, axis=1)
+    rng = np.linalg.norm(ref - sim.config.camera.position, axis=1)
+    in_crop = np.all((ref >= WORKSPACE_MIN) & (ref <= WORKSPACE_MAX), axis=1)
+    assert err[in_crop].max() < 5e-5 and np.all(err < 1e-5 * rng**2 + 1e-5)
+    cropped = sim.observation_points(WORKSPACE_MIN, WORKSPACE_MAX)
+    assert np.array_equal(cropped, crop(obs)) and abs(len(cropped) - in_crop.sum()) <= 0.001 * in_crop.sum()
+    sim.use_obs_resolution((320, 240))
+    low = sim.world_points()
+    assert abs(len(low) / len(ref) - 0.25) < 0.01
+    assert np.array_equal(sim.observation_points(WORKSPACE_MIN, WORKSPACE_MAX), crop(low))
     lo, hi = crop(low), crop(ref)
     assert np.allclose(lo.min(0), hi.min(0), atol=0.01) and np.allclose(lo.max(0), hi.max(0), atol=0.01)
     sim.use_obs_resolution(None)  # back to the capture camera
