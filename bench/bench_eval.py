@@ -7,12 +7,12 @@ included: its first frame costs 5-14 s on lavapipe) and observes through the 640
 capture camera, exactly as the runner did before the fast path. New path = the default: each worker keeps
 its render system (``ScenePool``; a new PhysX world per episode) and renders clouds with a depth-only
 camera at the resolution the checkpoint was trained on (640x480 for the shipped checkpoints, which record
-no resolution), cropped on the depth image. New path with ``--slots K`` (default 2): each worker runs K
+no resolution), cropped on the depth image. New path with ``--slots K`` (default 2 and 4): each worker runs K
 episodes side by side in K sub-scenes and batches their policy calls into one forward pass
 (``run_episodes(slots=K)``).
 
 Run: .venv/bin/python bench/bench_eval.py [--checkpoint checkpoints/PullDrawer] [--workers 2] [--episodes 8]
-     [--task PullDrawer] [--slots 2] [--skip-profile] [--rrd] [--ray] [--json OUT]
+     [--task PullDrawer] [--slots 2,4] [--skip-profile] [--rrd] [--ray] [--json OUT]
      .venv/bin/python bench/bench_eval.py --oracle-check [--per-cell 10] [--workers 2] [--json OUT]
        (the scripted oracle through the runner's new path on 2 tasks x 3 splits x 3 levels, one pool:
        successes per cell and in all, and episodes per minute)
@@ -90,7 +90,7 @@ def main() -> None:
     ap.add_argument("--task", default="PullDrawer")
     ap.add_argument("--episodes", type=int, default=8, help="episodes per throughput row")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--slots", type=int, default=2, help="sub-scenes per worker for the batched rows (1 = none)")
+    ap.add_argument("--slots", default="2,4", help="sub-scenes per worker of the batched rows, comma separated ('' = none)")
     ap.add_argument("--max-steps", type=int, default=0)
     ap.add_argument("--skip-profile", action="store_true")
     ap.add_argument("--rrd", action="store_true", help="also time one episode writing an .rrd")
@@ -145,8 +145,9 @@ def main() -> None:
     # ---- throughput, old vs new, same specs, same machine, one after the other
     print("\nthroughput (spawn pool, worker start-up included; mean seconds per episode by phase):", flush=True)
     paths = [("old", old, 1), ("new", new, 1)]
-    if args.slots > 1:
-        paths.append((f"new_slots{args.slots}", new, args.slots))
+    for k in [int(x) for x in str(args.slots).split(",") if x.strip()]:
+        if k > 1:
+            paths.append((f"new_slots{k}", new, k))
     for name, src in sources.items():
         row = {}
         for path, opts, slots in paths:
