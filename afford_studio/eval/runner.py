@@ -13,11 +13,14 @@ The loop, in the pieces below::
             trace.step(st)                                        # success test after every step
 
 ``ChunkExecutor`` observes on a fixed schedule (the last ``n_obs`` steps of every chunk, like Diffusion
-Policy's ``MultiStepWrapper``), so observations never depend on timing.
+Policy's ``MultiStepWrapper``), so observations never depend on timing. ``EpisodeRun`` is that loop as an
+object advanced one chunk at a time; ``run_episode_batch`` runs several of them side by side in one
+process (sub-scenes, each its own SAPIEN scene) and batches their policy calls into one forward pass;
+``run_episodes(..., slots=K)`` hands groups of specs to workers that do so.
 
 Fast path (default) and reference path (``RunOptions(fast=False)``): the fast path builds each episode's
 scene on the worker's kept render system (``eval.resources``; a new PhysX world every episode) and renders
-the policy's clouds with a geometry-only camera at the resolution the controller was trained on; the
+the policy's clouds with a depth-only camera at the resolution the controller was trained on; the
 reference path builds every scene from nothing and observes through the 640x480 capture camera, as the
 runner did before. Noise, physics and the oracle's joints are identical on both (tests/test_eval_runner.py).
 
@@ -462,7 +465,8 @@ class EpisodeRun:
             # ---- scene with this episode's noise
             t0 = time.perf_counter()
             self.needs_points = needs_points = bool(getattr(ctrl, "needs_points", True))
-            self.env, entry = env, entry = make_env(spec, ctrl, opts, res_.scenes)
+            env, entry = make_env(spec, ctrl, opts, res_.scenes)
+            self.env = env
             # the reference path renders the first cloud whatever the controller needs, as it always did
             obs = env.reset(seed=spec.seed, with_points=needs_points or not opts.fast)
             if spec.object_xy is not None:
