@@ -10,7 +10,7 @@ Run:
 ``timing`` runs ``collect_demos`` itself into temporary stores (a rendered point cloud every control step).
 Old path = ``fast=False``: each attempt builds its scene from nothing and renders clouds with the 640x480
 capture camera (the collector before this change kept one scene per object and worker, so its real cost
-lay between the two rows); new path = the default: a kept renderer per worker and a 320x240 geometry-only
+lay between the two rows); new path = the default: a kept renderer per worker and a 320x240 depth-only
 observation camera.
 ``success`` runs the expert physics-only (its actions do not depend on rendering) and counts task
 successes per level, which is what decides which demos ``collect`` keeps.

@@ -16,8 +16,10 @@ Run: .venv/bin/python bench/bench_eval.py [--checkpoint checkpoints/PullDrawer] 
      .venv/bin/python bench/bench_eval.py --oracle-check [--per-cell 10] [--workers 2] [--json OUT]
        (the scripted oracle through the runner's new path on 2 tasks x 3 splits x 3 levels, one pool:
        successes per cell and in all, and episodes per minute)
-Worker start-up is included in each throughput (as in a real evaluation). Numbers only; nothing is
-asserted (the machines are shared and noisy: the load average is printed with the numbers).
+Worker start-up is included in each throughput (as in a real evaluation). Each row also reports the CPU
+seconds its workers used per episode (all threads, start-up included), which depends much less than wall
+time on what else shares the cores. Numbers only; nothing is asserted (the machines are shared and noisy:
+the load average is printed with every row).
 """
 
 from __future__ import annotations
@@ -67,13 +69,25 @@ def throughput(specs, src, opts, workers: int, slots: int = 1) -> dict:
     from afford_studio.eval.runner import run_episodes
 
     load = _load()
+    cpu0 = _children_cpu()
     t = time.perf_counter()
     res = run_episodes(specs, src, opts, workers=workers, backend="process", progress=False, slots=slots)
     dt = time.perf_counter() - t
+    cpu = _children_cpu() - cpu0  # the pool's workers have exited and been waited for: all their threads' CPU
     return {"s": dt, "episodes_per_min": 60 * len(res) / dt, "successes": sum(r.success for r in res),
+            "cpu_s_per_episode": cpu / max(1, len(res)),
             "errors": sum(r.error is not None for r in res), "outcomes": [r.outcome() for r in res],
             "load_before": load, "load_after": _load(), "slots": slots,
             "phase_s": _phases(res)}
+
+
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's finished, waited-for children (every thread: torch,
+    PhysX, lavapipe's render threads). Less sensitive than wall time to what else shares the cores."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 def _phases(results) -> dict:
@@ -154,14 +168,18 @@ def main() -> None:
             row[path] = throughput(specs, src, opts, args.workers, slots)
             r = row[path]
             print(f"  {name:10s} {path:9s} path: {r['episodes_per_min']:6.2f} episodes/min ({r['s']:.1f} s, "
+                  f"{r['cpu_s_per_episode']:.1f} CPU s an episode, "
                   f"{r['successes']}/{args.episodes} successes, {r['errors']} errors; load {r['load_before']} -> "
                   f"{r['load_after']})\n{'':14s}per episode: {r['phase_s']}", flush=True)
         out[name] = {p: {k: v for k, v in row[p].items() if k != "outcomes"} for p in row}
         for path, _, _ in paths[1:]:
             same = [a["success"] for a in row["old"]["outcomes"]] == [b["success"] for b in row[path]["outcomes"]]
             ratio = row[path]["episodes_per_min"] / row["old"]["episodes_per_min"]
-            print(f"  {name:10s} ratio {path}/old: {ratio:.2f}x  (same success per episode: {same})", flush=True)
+            cpu_ratio = row["old"]["cpu_s_per_episode"] / max(1e-9, row[path]["cpu_s_per_episode"])
+            print(f"  {name:10s} ratio {path}/old: {ratio:.2f}x episodes/min, {cpu_ratio:.2f}x CPU per episode  "
+                  f"(same success per episode: {same})", flush=True)
             out[name]["ratio" if path == "new" else f"ratio_{path}"] = ratio
+            out[name]["cpu_ratio" if path == "new" else f"cpu_ratio_{path}"] = cpu_ratio
             out[name]["same_success_per_episode" if path == "new" else f"same_success_{path}"] = same
         if name == "checkpoint" and args.also_obs:
             w, h = (int(x) for x in args.also_obs.lower().split("x"))

@@ -222,7 +222,7 @@ class SimScene:
         return cam
 
     def use_obs_resolution(self, resolution: tuple[int, int] | None) -> None:
-        """Observe through a ``trivial``-shader camera of ``resolution`` (w, h) at the capture camera's pose
+        """Observe through a depth-only camera of ``resolution`` (w, h) at the capture camera's pose
         and field of view (built once per resolution), or through the capture camera (None)."""
         self.config = dataclasses.replace(self.config, obs_resolution=None if resolution is None else
                                           (int(resolution[0]), int(resolution[1])))
