@@ -1,6 +1,7 @@
 """Job-level pipeline calls shared by the CLI, the benchmarks and the studio (no UI code here).
 
-``predict_for_scene``: policy samples for a static RGB-D scene + affordance, with and without guidance.
+``predict_for_scene``: policy samples for a static RGB-D scene + affordance, with and without guidance;
+``predict_for_observation``: the same for a rollout's observation at one of its chunks.
 """
 
 from __future__ import annotations
@@ -39,6 +40,21 @@ def predict_for_scene(policy, scene: RGBDScene, contact: np.ndarray, trajectory:
     """Draw ``n_samples`` action sequences per mode with identical seeds, returning every intermediate step.
 
     "unguided" uses the same eta = 1 sampler with guidance disabled, so the two differ only where guidance acted."""
+    obs1 = observation_from_scene(scene, policy.cfg.n_points, policy.cfg.n_obs, seed=seed)
+    return predict_for_observation(policy, obs1, contact, trajectory, n_samples, guidance, seed, modes)
+
+
+def observation_from_history(history: list) -> dict:
+    """The policy's observation from a rollout's observation history (``sim.tasks.Observation``s, oldest
+    first, as a controller receives them): point_cloud (1, n_obs, N, 3), state (1, n_obs, STATE_DIM)."""
+    return {"point_cloud": np.stack([np.asarray(o.point_cloud, np.float32) for o in history])[None],
+            "state": np.stack([np.asarray(o.state, np.float32) for o in history])[None]}
+
+
+def predict_for_observation(policy, obs1: dict, contact: np.ndarray, trajectory: np.ndarray, n_samples: int = 4,
+                            guidance=None, seed: int = 0, modes: tuple[str, ...] = ("unguided", "guided")) -> SceneSamples:
+    """``predict_for_scene`` for a ready observation ``obs1`` (point_cloud (1, n_obs, N, 3), state (1, n_obs, S)):
+    e.g. what a rollout's controller saw at one of its chunks (``observation_from_history``)."""
     import dataclasses
 
     import torch
@@ -46,7 +62,10 @@ def predict_for_scene(policy, scene: RGBDScene, contact: np.ndarray, trajectory:
     from afford_studio.policy.config import GuidanceConfig
 
     cfg = policy.cfg
-    obs1 = observation_from_scene(scene, cfg.n_points, cfg.n_obs, seed=seed)
+    pc, stt = np.asarray(obs1["point_cloud"]), np.asarray(obs1["state"])
+    if pc.ndim != 4 or pc.shape[:2] != (1, cfg.n_obs) or pc.shape[-1] != 3 or stt.shape[:2] != (1, cfg.n_obs):
+        raise ValueError(f"observation of shape point_cloud {pc.shape}, state {stt.shape} does not fit the policy "
+                         f"(n_obs {cfg.n_obs}, N points, 3)")
     obs = {k: np.repeat(v, n_samples, axis=0) for k, v in obs1.items()}
     aff = {"contact": np.repeat(np.asarray(contact, np.float32)[None], n_samples, 0),
            "trajectory": np.repeat(np.asarray(trajectory, np.float32)[None], n_samples, 0)}

@@ -100,7 +100,9 @@ class TabState:
     samples_view: dict[str, Any] | None = None  # what the samples layer draws (JSON-able; saved in the session)
     rollout: Any = None  # EpisodeResult of the last rollout (this session only)
     rollout_view: dict[str, Any] | None = None  # what the rollout layer draws (JSON-able; saved in the session)
-    live: dict[str, Any] | None = None  # a running rollout: opening so far, tcp so far
+    rollout_obs: list | None = None  # its per-chunk observations [(step, point_cloud, state)] (loaded on demand)
+    rollout_obs_for: Any = None  # the rollout_view those observations belong to
+    live: dict[str, Any] | None = None  # a running rollout: opening, tcp, object joints so far
     robot_q: Any = None  # (9,) joints the robot is drawn at
     replay_k: int | None = None  # rollout replay step shown
     preview_entry: str | None = None  # memory entry shown when there is no transfer

@@ -13,6 +13,7 @@ ACTIVE_COLOR = (255, 40, 200)  # magenta: guidance acted
 CONTACT_COLOR = (0, 215, 255)  # cyan: the target contact, used by no other layer
 CANDIDATE_COLOR = (150, 255, 60)  # lime: the other candidate parts of an ambiguous transfer (click: use it)
 ROLLOUT_COLOR = (30, 30, 30)
+OBS_COLOR = (150, 90, 40)  # brown: the policy's observation cloud the samples were conditioned on
 
 
 def subsample(points: np.ndarray, colors: np.ndarray | None, n: int, seed: int = 0):

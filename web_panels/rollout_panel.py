@@ -10,16 +10,81 @@ from pathlib import Path
 
 import numpy as np
 
+from web_panels import resources
 from web_panels.context import TabContext
 from web_panels.paths import PathNotAllowed, confined_child, safe_stem
 
 
-def rollout_view(res) -> dict:
-    """What the rollout layer, plot and table show, from an EpisodeResult (plain lists: saved in sessions)."""
+def rollout_view(res, live: dict | None = None) -> dict:
+    """What the rollout layer, plot and table show, from an EpisodeResult (plain lists: saved in sessions) and
+    what the live updates recorded: the object (catalog key, pose, joint names) and its joints per step
+    (``object_q[k]`` at step k, aligned with ``joints``), and the file of the per-chunk observations."""
     d = {k: v for k, v in res.to_dict().items() if k != "spec"}
     d.update(task=res.spec.task, opening=list(map(float, res.opening)), joints=[list(map(float, q)) for q in res.joints],
              tcp=[list(map(float, p)) for p in res.tcp], chunks=[c.to_dict() for c in res.chunks])
+    live = live or {}
+    if live.get("object") and live.get("object_q"):
+        oq = list(live["object_q"])
+        n = len(d["joints"])
+        oq = ([live.get("object_q0") or oq[0]] + oq)[:n]  # step 0 (before the first update) = the reset state
+        d.update(object=live["object"], object_q=oq)
+    if live.get("obs_file"):
+        d["obs_file"] = live["obs_file"]
+        d["obs_steps"] = [int(o[0]) for o in live.get("obs", [])]
     return d
+
+
+class ObservingPlan:
+    """A scripted controller (the expert) that observes like the task's policy: the policy's ``n_obs``,
+    ``n_points`` and camera resolution, with point clouds. The plan ignores them; the rollout records them,
+    so "Samples here" at a state of an expert rollout conditions the policy on the clouds it would have seen."""
+
+    def __init__(self, inner, policy_cfg):
+        from afford_studio.eval.controllers import checkpoint_obs_resolution
+
+        self.inner = inner
+        self.label = inner.label
+        self.n_action = inner.n_action
+        self.uses_affordance = inner.uses_affordance
+        self.n_obs = int(policy_cfg.n_obs)
+        self.n_points = int(policy_cfg.n_points)
+        self.needs_points = True
+        self.obs_resolution = checkpoint_obs_resolution(policy_cfg)
+
+    def reset(self, env, affordance, seed: int) -> None:
+        self.inner.reset(env, affordance, seed)
+
+    def act(self, history: list, affordance):
+        return self.inner.act(history, affordance)
+
+
+def save_observations(path: Path, obs: list) -> Path:
+    """Per-chunk observations [(step, point_cloud (n_obs, N, 3), state (n_obs, S))] -> ``path`` (.npz, atomic)."""
+    from afford_studio.io import atomic_write_with
+
+    steps = np.asarray([o[0] for o in obs], np.int64)
+    pc = np.stack([o[1] for o in obs]).astype(np.float32)  # (C, n_obs, N, 3)
+    st = np.stack([o[2] for o in obs]).astype(np.float32)  # (C, n_obs, S)
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, steps=steps, point_cloud=pc, state=st)
+
+    return atomic_write_with(path, write)
+
+
+def load_observations(path: Path) -> list:
+    """``save_observations``' file back as [(step, point_cloud, state)]; a typed error for a bad file."""
+    from web_panels.sessions import SessionError
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            steps, pc, st = z["steps"], z["point_cloud"], z["state"]
+    except (OSError, KeyError, ValueError) as exc:
+        raise SessionError(f"{path}: not a rollout observation file ({exc})") from exc
+    if pc.ndim != 4 or pc.shape[-1] != 3 or st.ndim != 3 or not (len(steps) == len(pc) == len(st)):
+        raise SessionError(f"{path}: observation arrays of shapes {pc.shape}, {st.shape}, {steps.shape} do not fit")
+    return [(int(k), pc[i], st[i]) for i, k in enumerate(steps)]
 
 
 class RolloutPanel:
@@ -98,8 +163,8 @@ class RolloutPanel:
         except ValueError as exc:
             self.ctx.error("Cannot start a rollout", exc)
             return None
+        ckpt = self.ctx.config.checkpoints_dir / spec.task
         if self.controller.value.startswith("policy"):
-            ckpt = self.ctx.config.checkpoints_dir / spec.task
             if not ckpt.exists():
                 self.ctx.error("No policy checkpoint", f"{ckpt} is missing; choose the scripted expert or train one")
                 return None
@@ -114,7 +179,12 @@ class RolloutPanel:
         opts = RunOptions(memory=str(self.ctx.config.memory_dir), rrd=str(rrd))
         self._stop = False
         self._close_viewer()
-        live = {"tcp": [], "opening": [], "chunks": [], "steps": []}
+        live = {"tcp": [], "opening": [], "chunks": [], "steps": [], "object_q": [], "obs": []}
+        from afford_studio.eval.runner import find_entry
+
+        entry = find_entry(spec)
+        obj_key = {"category": entry.category, "seed": int(entry.seed)}
+        obs_path = Path(rrd).with_suffix(".obs.npz")
         with self.ctx.lock:
             self.ctx.state.live = live
             self.ctx.state.rollout_view = None
@@ -125,11 +195,26 @@ class RolloutPanel:
         last = [0.0]
 
         def job(report):
+            ctrl = source
+            if source.kind == "oracle" and ckpt.exists():  # record the clouds the policy would see ("Samples here")
+                from afford_studio.eval.controllers import load_controller
+
+                ctrl = ObservingPlan(load_controller(source), resources.policy(self.ctx.resources, spec.task).cfg)
+
             def on_step(u):
                 if u.max_steps:
                     report(u.step / u.max_steps, f"{u.phase} step {u.step}/{u.max_steps} · opening {u.opening:.3f}")
                 if u.phase != "rollout" or u.q is None:
                     return
+                if u.object_qpos is not None:
+                    if "object" not in live:
+                        live["object"] = dict(obj_key, joints=list(u.object_qpos),
+                                              pose=np.asarray(u.object_pose, float).tolist() if u.object_pose is not None else None)
+                    live["object_q"].append([float(u.object_qpos.get(j, 0.0)) for j in live["object"]["joints"]])
+                if u.observation:  # what the controller was given for this chunk (clouds only when it observes them)
+                    pc = np.stack([np.asarray(o.point_cloud, np.float32) for o in u.observation])
+                    if np.any(pc):
+                        live["obs"].append((u.chunk.step, pc, np.stack([np.asarray(o.state, np.float32) for o in u.observation])))
                 live["steps"].append(u.step)
                 live["opening"].append(float(u.opening))
                 if u.tcp is not None:
@@ -144,24 +229,32 @@ class RolloutPanel:
                     self._live_frame(u.q, live)
 
             with self.ctx.resources.sim_lock:
-                return run_episode(spec, source, opts, progress=on_step, should_stop=lambda: self._stop)
+                res = run_episode(spec, ctrl, opts, progress=on_step, should_stop=lambda: self._stop)
+            if live["obs"]:
+                try:
+                    live["obs_file"] = str(save_observations(obs_path, live["obs"]))
+                except OSError as exc:
+                    self.ctx.error("Could not save the rollout's observations", exc)
+            return res
 
         return self.ctx.run_job("Rollout", job, on_done=self._done, progress=self.progress)
 
     def _live_frame(self, q, live) -> None:
         with self.ctx.lock:
             self.ctx.state.robot_q = [float(x) for x in np.asarray(q).reshape(-1)]
-        self.ctx.changed("robot", "rollout")
+        self.ctx.changed("robot", "object", "rollout")
         self.live_frames = getattr(self, "live_frames", 0) + 1
         self.plot.data = (np.asarray(live["steps"], np.float64), np.asarray(live["opening"], np.float64))
         self.result.content = f"*running*: step {live['steps'][-1]} · opening {live['opening'][-1]:.3f}"
 
     def _done(self, res) -> None:
-        view = rollout_view(res)
+        live = self.ctx.state.live
+        view = rollout_view(res, live)
         with self.ctx.lock:
             st = self.ctx.state
             st.live = None
             st.rollout_view = view
+            st.rollout_obs, st.rollout_obs_for = list((live or {}).get("obs", [])), view
             st.session.last_rollout = view
             st.replay_k = len(view["joints"]) - 1 if view["joints"] else None
             st.dirty = True
@@ -218,15 +311,50 @@ class RolloutPanel:
         with self.ctx.lock:
             self.ctx.state.replay_k = k
             self.ctx.state.robot_q = rv["joints"][k]
-        self.ctx.changed("robot", "rollout")
+        self.ctx.changed("robot", "object", "rollout")
+
+    def observations(self) -> list:
+        """The shown rollout's per-chunk observations [(step, point_cloud (n_obs, N, 3), state (n_obs, S))]:
+        kept from the run, or read back from its ``.obs.npz`` (a restored session), confined to the roots."""
+        st = self.ctx.state
+        rv = st.rollout_view or {}
+        if st.rollout_obs is not None and st.rollout_obs_for is rv:
+            return st.rollout_obs
+        obs = []
+        if rv.get("obs_file"):
+            from web_panels.paths import resolve_inside
+
+            obs = load_observations(resolve_inside(str(rv["obs_file"]), self.ctx.config.roots))
+        with self.ctx.lock:
+            st.rollout_obs, st.rollout_obs_for = obs, rv
+        return obs
 
     def samples_here(self):
+        """Policy samples at the replay state: conditioned on the observation the rollout's controller got at
+        the last chunk at or before the replay step (the policy observes at chunk starts); the replay moves
+        to that step so robot, object and samples show the same state."""
         rv = self.ctx.state.rollout_view
         if not rv or not rv.get("joints"):
             self.ctx.error("No rollout", "run a rollout first")
             return None
         k = min(int(self.replay.value), len(rv["joints"]) - 1)
-        return self.panels["samples"].sample(qpos=rv["joints"][k], label=f"rollout step {k}")
+        try:
+            obs = self.observations()
+        except (PathNotAllowed, ValueError, OSError) as exc:
+            self.ctx.error("Cannot read the rollout's observations", exc)
+            return None
+        at = [o for o in obs if o[0] <= k]
+        if not at:
+            self.ctx.error("No observation recorded", "this rollout recorded no policy observations (run one with a "
+                           "policy checkpoint for the task in the workspace)" if not obs else
+                           f"no chunk started at or before step {k}")
+            return None
+        s, pc, state = at[-1]
+        if s != k:
+            self.replay.value = s  # moves the robot and object there (_replay)
+            self._replay()
+        obs1 = {"point_cloud": np.asarray(pc, np.float32)[None], "state": np.asarray(state, np.float32)[None]}
+        return self.panels["samples"].sample(observation=obs1, label=f"rollout step {s}")
 
     def open_viewer(self) -> None:
         from afford_studio.eval.rerun_log import RerunWebViewer

@@ -6,17 +6,18 @@ TCP-to-contact distance per horizon step, guided vs unguided."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 from web_panels import resources
 from web_panels.context import TabContext
 
 
-def samples_view(results: dict, state_label: str, contact) -> dict:
-    """What the samples layer and plots draw, from PredictResults with traces (plain lists: saved in sessions)."""
+def samples_view(results: dict, state_label: str, contact, observation: dict | None = None) -> dict:
+    """What the samples layer and plots draw, from PredictResults with traces (plain lists: saved in sessions);
+    ``observation``: the policy's input, whose latest cloud is drawn with the samples."""
     out = {"tcp": {}, "active_rows": None, "state": state_label, "per_step": {}, "dist_h": {}}
+    if observation is not None:
+        out["obs_cloud"] = np.asarray(observation["point_cloud"])[0, -1].round(4).tolist()  # (N, 3) the latest frame
     for mode, r in results.items():
         tr = r.trace
         out["tcp"][mode] = tr.tcp.numpy().round(4).tolist()  # (S+1, B, T, 3)
@@ -81,7 +82,7 @@ class SamplesPanel:
         with self.ctx.lock:
             self.ctx.state.session.settings.update(theta=float(self.theta.value), rate=float(self.rate.value))
         if self.live.value and self.ctx.state.samples_view:
-            self.sample(qpos=self._last_q[0] if self._last_q else None, label=self._last_q[1] if self._last_q else None)
+            self.sample(observation=self._last_q[0] if self._last_q else None, label=self._last_q[1] if self._last_q else None)
         else:
             self.ctx.changed("samples")
 
@@ -89,8 +90,10 @@ class SamplesPanel:
         self._last_q = None
         self.info.content = "*needs a transfer (Memory tab) and a policy checkpoint*"
 
-    def sample(self, qpos=None, label: str | None = None):
-        """Draw samples; ``qpos`` (9,) puts the robot at a rollout state (the cloud stays the scene's)."""
+    def sample(self, observation: dict | None = None, label: str | None = None):
+        """Draw samples at the scene's first state, or conditioned on ``observation`` (point_cloud (1, n_obs,
+        N, 3), state (1, n_obs, S)): what a rollout's controller saw at one of its chunks (Rollout tab,
+        "Samples here")."""
         st = self.ctx.state
         if st.scene is None or st.transfer is None:
             self.ctx.error("Nothing to condition on", "load a scene and run a transfer first")
@@ -100,19 +103,19 @@ class SamplesPanel:
             return None
         task = st.session.task
         scene, tr = st.scene, st.transfer
-        if qpos is not None:
-            scene = dataclasses.replace(scene, meta={**scene.meta, "robot_qpos": [float(x) for x in qpos]})
         label = label or "scene start"
-        self._last_q = (qpos, label) if qpos is not None else None
+        self._last_q = (observation, label) if observation is not None else None
         n, seed, g = int(self.n.value), int(self.seed.value), self.guidance()
 
         def job(report):
-            from afford_studio.pipelines import predict_for_scene
+            from afford_studio.pipelines import observation_from_scene, predict_for_observation
 
             policy = resources.policy(self.ctx.resources, task)
+            obs1 = observation if observation is not None else observation_from_scene(
+                scene, policy.cfg.n_points, policy.cfg.n_obs, seed=seed)
             report(0.3, f"sampling {n} x 2 at {label}")
-            out = predict_for_scene(policy, scene, tr.c3d, tr.tau, n_samples=n, guidance=g, seed=seed)
-            return out, samples_view(out.results, label, tr.c3d)
+            out = predict_for_observation(policy, obs1, tr.c3d, tr.tau, n_samples=n, guidance=g, seed=seed)
+            return out, samples_view(out.results, label, tr.c3d, out.observation)
 
         def done(out):
             samples, view = out

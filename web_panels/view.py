@@ -4,8 +4,9 @@ Panels change the state and call ``ctx.changed(layer, ...)``; ``SceneView.redraw
 and draws them again from the state (or leaves them off when the layer is hidden). So nothing stale
 survives a scene change, a new transfer, an undo or a new rollout. Layers (all under ``/<key>``):
 
-scene (cloud + camera), image (the camera image with contact / part outline / projected trajectory drawn
-on it; a click on it sets the contact), robot, source (the entry the transfer used, in a half-size inset
+scene (cloud + camera; without the object's points while the object layer shows it), image (the camera image
+with contact / part outline / projected trajectory drawn on it; a click on it sets the contact), robot, object
+(the articulated object's URDF at a live or replayed rollout state, its joints moving), source (the entry the transfer used, in a half-size inset
 away from the robot), parts, contact (a marker in a colour no other layer uses + a drag gizmo),
 trajectory, samples (guided / unguided TCP paths, magenta rows where guidance acted), rollout.
 """
@@ -19,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from web_panels.draw import (ACTIVE_COLOR, CANDIDATE_COLOR, CONTACT_COLOR, GUIDED_COLOR, ROLLOUT_COLOR, SOURCE_COLOR, TARGET_COLOR,
-                             TRAJ_COLOR, UNGUIDED_COLOR, polyline_segments, rotation_wxyz, subsample)
+from web_panels.draw import (ACTIVE_COLOR, CANDIDATE_COLOR, CONTACT_COLOR, GUIDED_COLOR, OBS_COLOR, ROLLOUT_COLOR, SOURCE_COLOR,
+                             TARGET_COLOR, TRAJ_COLOR, UNGUIDED_COLOR, polyline_segments, rotation_wxyz, subsample)
 
 INSET_SCALE = 0.5  # the source entry is drawn at half size
 IMAGE_WIDTH_M = 0.44  # width of the camera-image plane in the 3D view
@@ -37,13 +38,14 @@ LAYERS = (
     Layer("scene", "Scene cloud + RGB-D camera", ()),
     Layer("image", "Camera image (click: set contact)", ()),
     Layer("robot", "Robot", ()),
+    Layer("object", "Object at the rollout state (its joints move)", ()),
     Layer("source", "Source entry (inset)", (("source object / contact", SOURCE_COLOR),)),
     Layer("parts", "Part clouds", (("target part", TARGET_COLOR), ("source part, ICP-aligned", SOURCE_COLOR))),
     Layer("contact", "Contact + drag gizmo", (("target contact", CONTACT_COLOR),
                                               ("other candidate part (ambiguous; click to use)", CANDIDATE_COLOR))),
     Layer("trajectory", "Transferred trajectory", (("trajectory", TRAJ_COLOR),)),
     Layer("samples", "Policy samples", (("guided", GUIDED_COLOR), ("unguided", UNGUIDED_COLOR),
-                                        ("guidance acted", ACTIVE_COLOR))),
+                                        ("guidance acted", ACTIVE_COLOR), ("policy's observation cloud", OBS_COLOR))),
     Layer("rollout", "Rollout TCP path", (("executed TCP", ROLLOUT_COLOR), ("chunk predictions", (120, 120, 120)))),
 )
 
@@ -73,6 +75,10 @@ class SceneView:
         self.messages = 0  # scene messages queued by redraws (bench)
         self.draw_s: dict[str, float] = {}  # layer -> seconds its last redraw took (bench)
         self._source_key = None  # (entry id, inset anchor) the source layer was last drawn for
+        self.object_model = None  # ViserUrdf of the rollout's object
+        self._object_key = None  # (category, seed, pose) it was built for
+        self.object_cfg = None  # (J,) joint values last applied to it, in its actuated-joint order
+        self._scene_drops_object = False  # the scene cloud was last drawn without the object's points
         self._draw_lock = threading.RLock()
 
     # ------------------------------------------------------------------ public
@@ -132,7 +138,9 @@ class SceneView:
         self._compute_frame()
         if scene is None or not self.visible["scene"]:
             return
-        pts, cols, _ = scene.point_cloud(with_color=True)
+        self._scene_drops_object = self._object_rollout() is not None
+        keep = (scene.mask == 0) if self._scene_drops_object and scene.mask is not None else None
+        pts, cols, _ = scene.point_cloud(keep, with_color=True)
         near = np.all((pts > [-0.6, -1.2, -0.05]) & (pts < [1.8, 1.2, 2.0]), axis=1)  # drop far-away floor
         pts, cols = subsample(pts[near], cols[near], self.ctx.config.max_points)
         s.add_point_cloud("/scene/cloud", points=pts.astype(np.float32), colors=cols, point_size=0.004, point_shape="rounded")
@@ -216,6 +224,55 @@ class SceneView:
         self.robot.show_visual = bool(self.visible["robot"])
         if q is not None:
             self.robot.update_cfg(np.asarray(q, dtype=np.float64).reshape(-1)[:8])
+        self.messages += 1
+
+    def _object_rollout(self):
+        """(rollout view or live record, step shown) when the object layer has a state to show, else None."""
+        st = self.ctx.state
+        rv = st.live if st.live is not None else st.rollout_view
+        if not self.visible["object"] or not rv or not rv.get("object") or not rv.get("object_q"):
+            return None
+        n = len(rv["object_q"])
+        k = n - 1 if st.live is not None or st.replay_k is None else min(int(st.replay_k), n - 1)
+        return rv, k
+
+    def _draw_object(self) -> None:
+        """The rollout's articulated object (its URDF) at the shown state: the drawer / door opens live."""
+        s = self.ctx.client.scene
+        cur = self._object_rollout()
+        if (cur is not None) != self._scene_drops_object:
+            self._draw_scene()  # the cloud's own (first-frame) object points go while the model shows the object
+        if cur is None:
+            if self.object_model is not None:
+                self.object_model.remove()
+                self.object_model = None
+            s.remove_by_name("/object")
+            self._object_key, self.object_cfg = None, None
+            return
+        rv, k = cur
+        obj = rv["object"]
+        pose = np.asarray(obj.get("pose") if obj.get("pose") is not None else np.eye(4), dtype=float).reshape(4, 4)
+        key = (str(obj["category"]), int(obj["seed"]), tuple(np.round(pose, 6).ravel()))
+        if key != self._object_key:
+            from pathlib import Path
+
+            from viser.extras import ViserUrdf
+
+            from afford_studio.assets.cache import get_asset
+
+            if self.object_model is not None:
+                self.object_model.remove()
+                self.object_model = None
+            s.remove_by_name("/object")
+            urdf = Path(get_asset(key[0], key[1]).urdf)  # the catalog's own file (category checked there)
+            s.add_frame("/object", show_axes=False, wxyz=rotation_wxyz(pose[:3, :3]), position=pose[:3, 3])
+            self.object_model = ViserUrdf(self.ctx.client, urdf, root_node_name="/object")
+            self._object_key = key
+            self.messages += 2
+        values = dict(zip(obj["joints"], rv["object_q"][k]))
+        cfg = np.array([float(values.get(n, 0.0)) for n in self.object_model.get_actuated_joint_names()])
+        self.object_model.update_cfg(cfg)
+        self.object_cfg = cfg
         self.messages += 1
 
     def _draw_source(self) -> None:
@@ -346,6 +403,10 @@ class SceneView:
             self.messages += 1
         if not sv:
             return
+        if sv.get("obs_cloud"):
+            s.add_point_cloud("/samples/observation", points=np.asarray(sv["obs_cloud"], np.float32), colors=OBS_COLOR,
+                              point_size=0.006, point_shape="circle")
+            self.messages += 1
         k = sv.get("step_shown", len(sv["tcp"]["guided"]) - 1 if "guided" in sv["tcp"] else 0)
         for mode, color in (("unguided", UNGUIDED_COLOR), ("guided", GUIDED_COLOR)):
             if mode not in sv["tcp"] or not sv.get("show", {}).get(mode, True):

@@ -62,6 +62,9 @@ class StepUpdate:
     tcp: np.ndarray | None = None
     chunk: ChunkRecord | None = None  # set on the step a new chunk was predicted
     result: EpisodeResult | None = None  # set when phase == "done"
+    object_qpos: dict[str, float] | None = None  # the object's joint positions by URDF joint name (rollout steps)
+    object_pose: np.ndarray | None = None  # (4, 4) object frame -> world of this episode (rollout steps)
+    observation: list | None = None  # with ``chunk``: the n_obs observations the controller was given for it
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -122,10 +125,19 @@ def _log_object(logger, env) -> None:
     _log_object_joints(logger, env)
 
 
+def object_joints(env) -> dict[str, float] | None:
+    """The env's object joint positions by URDF joint name (None without an articulated object)."""
+    if getattr(env, "obj", None) is None:
+        return None
+    names = [j.get_name() for j in env.obj.get_active_joints()]
+    return dict(zip(names, map(float, np.asarray(env.obj.get_qpos(), dtype=float))))
+
+
 def _log_object_joints(logger, env) -> None:
-    if hasattr(logger, "log_object_joints") and getattr(env, "obj", None) is not None:
-        names = [j.get_name() for j in env.obj.get_active_joints()]
-        logger.log_object_joints(dict(zip(names, np.asarray(env.obj.get_qpos(), dtype=float))))
+    if hasattr(logger, "log_object_joints"):
+        joints = object_joints(env)
+        if joints is not None:
+            logger.log_object_joints(joints)
 
 
 def _frame_cloud(frame, n: int = 6000):
@@ -259,6 +271,7 @@ class TraceRecorder:
         self.dt = env.sim.config.timestep * env.sim.config.control_substeps
         self.max_open = 0.0
         self._new_chunk: ChunkRecord | None = None
+        self._new_obs: list | None = None  # the observations the new chunk was predicted from (progress only)
 
     def _log_time(self, t0: float) -> None:
         self.timings["log"] = self.timings.get("log", 0.0) + time.perf_counter() - t0
@@ -334,6 +347,7 @@ class TraceRecorder:
             lg.log_chunk(tcp_chunk, rec.guidance_active, tcp_full)
             self._log_time(t0)
         self._new_chunk = rec
+        self._new_obs = list(history) if self.progress is not None else None
         return acts
 
     def step(self, st: StepState) -> None:
@@ -354,7 +368,9 @@ class TraceRecorder:
             self._log_time(t0)
         if self.progress is not None:
             self.progress(StepUpdate("rollout", st.step, self.max_steps, st.opening, st.success, st.grasped,
-                                     st.q, st.tcp, self._new_chunk))
+                                     st.q, st.tcp, self._new_chunk, object_qpos=object_joints(self.env),
+                                     object_pose=getattr(self.env, "object_pose", None),
+                                     observation=self._new_obs if self._new_chunk is not None else None))
         self._new_chunk = None
 
 
