@@ -2,8 +2,9 @@
 
 For each action (load scene, retrieve + transfer, correction by a cloud click and by an image click, draw
 samples, rollout start) it reports the server-side time (the tab's job time, ``TabContext.timings``) and the
-number of scene messages the tab received for it. Side by side, the bare pipeline cost of a click (ray pick
-+ ``TransferPipeline.override``, no UI) as the lower bound. Goal: click-to-trajectory <= 300 ms server-side.
+number of scene messages the tab received for it; for a correction also the time to its preview (the contact
+marker at the click and the trajectory moved onto it, drawn before parts + ICP are recomputed). Side by side, the bare pipeline cost of a click (ray pick
++ ``TransferPipeline.override``, no UI) as the lower bound. Goal: click-to-trajectory <= 300 ms server-side (the preview; the recomputed transfer follows).
 
 Run: .venv/bin/python bench/bench_studio.py [--workspace DIR] [--clicks 10] [--json OUT]
 """
@@ -65,14 +66,17 @@ def main() -> None:
             c0 = dict(b.counts)
             ctx.view.draw_s.clear()
             ctx.timings.pop(key, None)
+            ctx.timings.pop("Contact preview", None)
             start()
             wait_until(lambda: done() and key in ctx.timings, timeout=timeout, what=name)
             _settle(b)
             types = {k: v - c0.get(k, 0) for k, v in b.counts.items() if v - c0.get(k, 0)}
-            rec = {"server_s": ctx.timings.get(key), "scene_messages": b.scene_messages() - n0, "message_types": types,
+            rec = {"server_s": ctx.timings.get(key), "preview_s": ctx.timings.get("Contact preview"), "scene_messages": b.scene_messages() - n0, "message_types": types,
                    "draw_ms": {k: round(1e3 * v, 2) for k, v in ctx.view.draw_s.items()},
                    "transfer_stage_ms": {k: round(1e3 * v, 1) for k, v in getattr(ctx.state.transfer, "timings", {}).items()}
                    if key in ("Correct contact", "Transfer") else {}}
+            if rec["preview_s"] is not None and rec["server_s"] is not None:  # click -> recomputed trajectory drawn
+                rec["click_to_final_s"] = rec["preview_s"] + rec["server_s"]
             out["actions"].setdefault(name, []).append(rec)
             return rec
 
@@ -148,7 +152,12 @@ def main() -> None:
     for name, recs in out["actions"].items():
         s = [r["server_s"] for r in recs if r.get("server_s") is not None]
         draw = [sum(r.get("draw_ms", {}).values()) for r in recs]
+        pv = [r["preview_s"] for r in recs if r.get("preview_s") is not None]
         summary[name] = {"n": len(recs), "server_ms_median": 1e3 * float(np.median(s)) if s else None,
+                         "preview_ms_median": 1e3 * float(np.median(pv)) if pv else None,
+                         "preview_ms_max": 1e3 * float(np.max(pv)) if pv else None,
+                         "click_to_final_ms_median": 1e3 * float(np.median([r["click_to_final_s"] for r in recs]))
+                         if all("click_to_final_s" in r for r in recs) else None,
                          "server_ms_max": 1e3 * float(np.max(s)) if s else None,
                          "redraw_ms_median": float(np.median(draw)) if draw else None,
                          "scene_messages_median": float(np.median([r.get("scene_messages", r.get("scene_messages_first_6_frames", 0))

@@ -171,3 +171,52 @@ def test_ambiguous_transfer_shows_candidates_and_a_click_uses_one(studio_tab):
     wait_until(lambda: ctx.state.transfer is not res and ctx.state.transfer.overridden, timeout=60,
                what="transfer moved to the clicked candidate")
     assert np.linalg.norm(ctx.state.transfer.c3d - other) < 0.01
+
+
+def test_click_preview_then_recomputed_and_the_latest_click_wins(studio_tab):
+    """A click draws its contact and the trajectory moved onto it at once (a preview); while a correction is
+    being recomputed, further clicks coalesce: only the latest one runs next, and the preview goes when the
+    recomputed transfer arrives."""
+    import threading
+
+    from web_panels import resources
+
+    st, b, ctx, panels = studio_tab
+    wait_until(lambda: ctx.state.scene is not None, what="default scene")
+    b.click(panels["memory"].retrieve_button)
+    wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer")
+    first = ctx.state.transfer
+    scene = ctx.state.scene
+    obj = scene.point_cloud(scene.mask > 0)
+    d = np.linalg.norm(obj - first.c3d, axis=1)
+    targets = [obj[np.argmin(np.abs(d - r))] for r in (0.03, 0.05, 0.07)]
+
+    pipe = resources.pipeline(ctx.resources)
+    gate, calls, real = threading.Event(), [], pipe.override
+
+    def held(base, **kw):  # the recomputation waits until the test lets it go
+        calls.append(kw)
+        gate.wait(60)
+        return real(base, **kw)
+
+    pipe.override = held
+    try:
+        cp = panels["contact"]
+        for t in targets:
+            cp.set_contact(t, how="test")
+            # the preview is there before any recomputation finished: marker at the click, trajectory moved onto it
+            pv = ctx.state.preview
+            assert pv is not None and np.allclose(pv["c3d"], t)
+            assert np.allclose(pv["tau"] - pv["tau"][0], first.tau - first.tau[0]) and np.allclose(pv["tau"][0], t)
+            assert ctx.state.transfer is first
+        wait_until(lambda: len(calls) == 1, what="first recomputation started")
+        gate.set()
+        wait_until(lambda: len(ctx.state.history) == 3 and ctx.jobs["Correct contact"].done(), timeout=60,
+                   what="the first and the latest click recomputed")
+    finally:
+        pipe.override = real
+    assert len(calls) == 2  # the middle click was superseded
+    assert np.allclose(calls[0]["contact"], targets[0]) and np.allclose(calls[1]["contact"], targets[2])
+    assert np.linalg.norm(ctx.state.transfer.c3d - targets[2]) < 0.01
+    assert ctx.state.preview is None
+    assert "Contact preview" in ctx.timings

@@ -35,6 +35,7 @@ class ContactPanel:
         self.last_export = None
         self._log: list[dict] = []  # every correction of the current transfer chain (undone ones too, for redo)
         self._cloud = None  # (scene, its world points) for ray picking
+        self._pending = None  # (kw, how) of a click that came while a correction was running
         self.pixel_button.on_click(lambda _: self.set_pixel(int(self.u.value), int(self.v.value)))
         self.undo_button.on_click(lambda _: self.undo())
         self.redo_button.on_click(lambda _: self.redo())
@@ -88,11 +89,56 @@ class ContactPanel:
     def set_contact(self, p, how: str = "contact"):
         return self._override(dict(contact=np.asarray(p, dtype=np.float64)), how)
 
+    def _preview(self, kw: dict) -> bool:
+        """Draw the click at once: the contact marker at the clicked point and the current trajectory moved
+        onto it, labelled as a preview, until the recomputed transfer (parts, ICP, trajectory) replaces it."""
+        st = self.ctx.state
+        res = st.transfer
+        if res is None or st.scene is None:
+            return False
+        if "pixel" in kw:
+            u, v = (int(x) for x in kw["pixel"])
+            c = st.scene.pixel_to_world(v, u)
+            if c is None:
+                return False
+        else:
+            c = np.asarray(kw["contact"], dtype=np.float64).reshape(3)
+        tau = np.asarray(res.tau, dtype=np.float64)
+        with self.ctx.lock:
+            st.preview = {"c3d": np.asarray(c, float), "tau": tau - tau[0] + c}
+        self.ctx.changed("contact", "trajectory")
+        return True
+
+    def _clear_preview(self) -> None:
+        if self.ctx.state.preview is not None:
+            with self.ctx.lock:
+                self.ctx.state.preview = None
+            self.ctx.changed("contact", "trajectory")
+
     def _override(self, kw: dict, how: str):
         st = self.ctx.state
         if st.session.task is None:
             self.ctx.error("No task", "choose the scene's task on the Scene tab first")
             return None
+        t0 = time.perf_counter()
+        if self._preview(kw):
+            self.ctx.record("Contact preview", time.perf_counter() - t0)
+        running = self.ctx.jobs.get("Correct contact")
+        if running is not None and not running.done():
+            self._pending = (kw, how)  # the latest click wins; it starts when the running correction ends
+            return running
+        return self._start(kw, how)
+
+    def _next(self, fut) -> None:
+        """A correction ended: start the click that came meanwhile, or drop a failed one's preview."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self._start(*pending)
+        elif fut.exception() is not None:
+            self._clear_preview()
+
+    def _start(self, kw: dict, how: str):
+        st = self.ctx.state
         prev, task, scene = st.transfer, st.session.task, st.scene
 
         def job(report):
@@ -112,7 +158,10 @@ class ContactPanel:
                 self._log = self._log[: st.hist_i - 1] + [dict(rec, how=how)]  # corrections, redo ones included
             self.apply(res)
 
-        return self.ctx.run_job("Correct contact", job, on_done=done, progress=self.progress)
+        fut = self.ctx.run_job("Correct contact", job, on_done=done, progress=self.progress)
+        if fut is not None:
+            fut.add_done_callback(self._next)
+        return fut
 
     # ------------------------------------------------------------------ history
     def apply(self, res) -> None:
@@ -122,6 +171,8 @@ class ContactPanel:
             if len(st.history) <= 1:
                 self._log = []
             st.transfer = res
+            if self._pending is None:
+                st.preview = None
             st.session.corrections = list(self._log[: max(st.hist_i, 0)])  # the corrections applied now
             st.session.contact_override = res.c3d.tolist() if res.overridden else None
             st.session.source_entry = res.source.id

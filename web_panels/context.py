@@ -96,6 +96,7 @@ class TabState:
     transfer: Any = None  # TransferResult (the current one, = history[hist_i])
     history: list[Any] = field(default_factory=list)  # TransferResults: auto transfer then each correction
     hist_i: int = -1
+    preview: dict[str, Any] | None = None  # a click's contact + the trajectory moved onto it, until recomputed
     samples: dict[str, Any] = field(default_factory=dict)  # "guided"/"unguided" -> PredictResult (this session only)
     samples_view: dict[str, Any] | None = None  # what the samples layer draws (JSON-able; saved in the session)
     rollout: Any = None  # EpisodeResult of the last rollout (this session only)

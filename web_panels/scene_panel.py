@@ -168,7 +168,7 @@ class ScenePanel:
             st.scene, st.scene_path = scene, folder
             st.transfer, st.history, st.hist_i = None, [], -1
             st.samples, st.samples_view, st.rollout, st.rollout_view, st.live, st.replay_k = {}, None, None, None, None, None
-            st.rollout_obs, st.rollout_obs_for = None, None
+            st.rollout_obs, st.rollout_obs_for, st.preview = None, None, None
             st.retrieved = []
             st.session.scene_path = self._rel(folder)
             st.session.contact_override, st.session.corrections = None, []

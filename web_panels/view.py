@@ -328,11 +328,12 @@ class SceneView:
             if self.gizmo is not None:
                 self.gizmo.visible = False
             return
-        c = np.asarray(res.c3d, dtype=float)
+        pv = self.ctx.state.preview
+        c = np.asarray(pv["c3d"] if pv is not None else res.c3d, dtype=float)
         # drawn on top of the part clouds (no depth test) so it is never hidden by them
         s.add_icosphere("/contact/marker", radius=0.014, color=CONTACT_COLOR, position=c)
-        s.add_label("/contact/label", "contact" + (" (corrected)" if res.overridden else ""), position=c + [0, 0, 0.04],
-                    font_screen_scale=0.8, anchor="bottom-center")
+        text = "contact (recomputing parts + ICP…)" if pv is not None else "contact" + (" (corrected)" if res.overridden else "")
+        s.add_label("/contact/label", text, position=c + [0, 0, 0.04], font_screen_scale=0.8, anchor="bottom-center")
         if self.frame is not None:
             src = (np.asarray(res.source.contact) - res.source.contact) * INSET_SCALE + self.frame[0]
             s.add_line_segments("/contact/correspondence", np.array([[src, c]], dtype=np.float32),
@@ -384,7 +385,8 @@ class SceneView:
         s.remove_by_name("/trajectory")
         if res is None or not self.visible["trajectory"]:
             return
-        tau = np.asarray(res.tau)
+        pv = self.ctx.state.preview
+        tau = np.asarray(pv["tau"] if pv is not None else res.tau)
         s.add_line_segments("/trajectory/line", polyline_segments(tau), colors=TRAJ_COLOR, thickness=0.008)
         s.add_point_cloud("/trajectory/waypoints", points=tau.astype(np.float32), colors=TRAJ_COLOR, point_size=0.014,
                           point_shape="circle")
