@@ -1,7 +1,7 @@
 """Studio latency and traffic, server side, per action, driven over the websocket like a browser tab.
 
-For each action (load scene, retrieve + transfer, correction by a cloud click and by an image click, draw
-samples, rollout start) it reports the server-side time (the tab's job time, ``TabContext.timings``) and the
+For each action (load scene, retrieve + transfer, correction by a cloud click, an image click and a gizmo drag,
+draw samples, save the session, rollout start: cold and warm) it reports the server-side time (the tab's job time, ``TabContext.timings``) and the
 number of scene messages the tab received for it; for a correction also the time to its preview (the contact
 marker at the click and the trajectory moved onto it, drawn before parts + ICP are recomputed). Side by side, the bare pipeline cost of a click (ray pick
 + ``TransferPipeline.override``, no UI) as the lower bound. Goal: click-to-trajectory <= 300 ms server-side (the preview; the recomputed transfer follows).
@@ -129,21 +129,30 @@ def main() -> None:
                 ctx.state.samples_view = None
                 action("samples", "Sampling", lambda: b.click(p["samples"].draw_button),
                        lambda: ctx.state.samples_view is not None or ctx.errors, timeout=300)
+        sp = p["session"]
+        b.set_value(sp.name, "bench")
+        wait_until(lambda: sp.name.value == "bench")
+        for _ in range(2):
+            action("save", "Save session", lambda: b.click(sp.save_button), lambda: True, timeout=60)
         rp = p["rollout"]
         b.set_value(rp.controller, "scripted expert (oracle)")
         wait_until(lambda: rp.controller.value.startswith("scripted"))
-        n0 = b.scene_messages()
-        t0 = time.perf_counter()
-        b.click(rp.run_button)
-        wait_until(lambda: getattr(rp, "first_frame_s", None) is not None, timeout=300, what="first live frame")
-        first = time.perf_counter() - t0
-        wait_until(lambda: getattr(rp, "live_frames", 0) >= 6, timeout=300, what="live frames")
-        frames_t = time.perf_counter() - t0
-        rp._stop = True
-        wait_until(lambda: ctx.state.rollout is not None, timeout=300, what="rollout end")
-        out["actions"]["rollout start"] = [{"server_s": rp.first_frame_s, "click_to_first_frame_s": first,
-                                            "scene_messages_first_6_frames": b.scene_messages() - n0,
-                                            "live_fps": 6 / max(frames_t - first, 1e-9) if frames_t > first else None}]
+        for run in ("cold", "warm"):  # the first rollout of the process builds the renderer
+            ctx.state.rollout = None
+            rp.first_frame_s, rp.live_frames = None, 0
+            n0 = b.scene_messages()
+            t0 = time.perf_counter()
+            b.click(rp.run_button)
+            wait_until(lambda: getattr(rp, "first_frame_s", None) is not None, timeout=300, what="first live frame")
+            first = time.perf_counter() - t0
+            wait_until(lambda: getattr(rp, "live_frames", 0) >= 6, timeout=300, what="live frames")
+            frames_t = time.perf_counter() - t0
+            rp._stop = True
+            wait_until(lambda: ctx.state.rollout is not None, timeout=300, what="rollout end")
+            out["actions"].setdefault("rollout start", []).append(
+                {"run": run, "server_s": rp.first_frame_s, "click_to_first_frame_s": first,
+                 "scene_messages_first_6_frames": b.scene_messages() - n0,
+                 "live_fps": 5 / max(frames_t - first, 1e-9) if frames_t > first else None})
     finally:
         b.close()
         st.stop()

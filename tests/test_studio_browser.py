@@ -1,6 +1,6 @@
 """The studio in headless Debian chromium (Playwright), the whole flow a researcher walks: load the page
 (default scene), set the task, retrieve (keyboard shortcut r), correct the contact by a click on the camera
-image and by dragging the gizmo, undo (Ctrl+Z), run a rollout and watch the robot move, scrub it and draw
+image and by dragging the gizmo, undo (Ctrl+Z), run a rollout and watch the robot move and the door open, scrub it and draw
 samples there with guidance active, save (Ctrl+S), reload the page and restore the draft. Screenshots of
 each step go to $AFFORD_STUDIO_SCREENSHOTS (default: the test's temp folder)."""
 
@@ -34,6 +34,16 @@ def tiny_policy(workspace, tmp_path_factory):
         data = write_synthetic_zarr(d / "syn.zarr", n_episodes=3, n_points=64)
         train_policy(tiny_config("afforddp", max_steps=20, checkpoint_every=20), data, out, progress=False)
     return out
+
+
+def _dismiss(page, text: str) -> None:
+    """Close viser's notification that contains ``text``, if it is there."""
+    note = page.locator("div[role='alert']", has_text=text)
+    for i in range(note.count()):
+        try:
+            note.nth(i).locator("button").first.click(timeout=2000)
+        except Exception:
+            pass
 
 
 def _canvas_box(page):
@@ -72,6 +82,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             wait_until(lambda: ctx.state.scene is not None, timeout=60, what="default scene")
             page.wait_for_function("Array.from(document.querySelectorAll('canvas')).some(c => c.width > 100)", timeout=60000)
             page.wait_for_timeout(3000)
+            _dismiss(page, "Software WebGL")  # headless chromium renders in software; the note would cover the view
             page.screenshot(path=str(shots / "1-scene.png"))
 
             # set the task on the Scene tab (the demo's meta.json says OpenDoor; pick PullDrawer, then OpenDoor)
@@ -126,12 +137,18 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             assert rp.max_steps.value == 300  # the task's own limit (DEFAULT_MAX_STEPS)
             page.get_by_role("tab", name="Rollout").click()
             rp.controller.value = "scripted expert (oracle)"
-            rp.max_steps.value = 120
+            rp.max_steps.value = 170  # the expert opens this door from about step 125
             q0 = list(ctx.state.robot_q)
             page.get_by_role("button", name="Run rollout").click()
             wait_until(lambda: getattr(rp, "live_frames", 0) >= 3, timeout=300, what="live robot frames")
             assert ctx.state.robot_q != q0
-            page.wait_for_timeout(500)
+            cfg0 = ctx.view.object_cfg.copy()  # the door's joint, drawn live
+            # while it runs: the door visibly opening (or the rollout over, which the assertions below catch)
+            wait_until(lambda: ctx.state.rollout is not None or (ctx.state.live and max(ctx.state.live["opening"]) > 0.25),
+                       timeout=400, what="the door opening live")
+            if ctx.state.live is not None:
+                assert np.abs(ctx.view.object_cfg - cfg0).max() > 0.2
+            page.wait_for_timeout(300)
             page.screenshot(path=str(shots / "3-live-rollout.png"))
             wait_until(lambda: ctx.state.rollout is not None, timeout=400, what="rollout result")
             rv = ctx.state.rollout_view
@@ -144,6 +161,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             k = int(np.argmin(np.linalg.norm(tcp - ctx.state.transfer.c3d, axis=1)))
             rp.replay.value = k
             wait_until(lambda: ctx.state.replay_k == k, what="replay scrubbed")
+            k = max(o[0] for o in rp.observations() if o[0] <= k)  # the policy observes at chunk starts
             page.get_by_role("button", name="Samples here").click()
             wait_until(lambda: (ctx.state.samples_view or {}).get("state") == f"rollout step {k}" or ctx.errors,
                        timeout=180, what="samples at the rollout state")
@@ -175,12 +193,15 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             p2 = st.panels[cid2]
             wait_until(lambda: p2["session"].draft is not None, what="draft offered")
             page.wait_for_function("Array.from(document.querySelectorAll('canvas')).some(c => c.width > 100)", timeout=60000)
+            page.wait_for_timeout(1000)
+            _dismiss(page, "Software WebGL")
             page.get_by_role("tab", name="Session").click()
             page.get_by_role("button", name="Restore last draft").click()
             wait_until(lambda: ctx2.state.transfer is not None and ctx2.state.rollout_view is not None, timeout=180,
                        what="draft restored")
             assert np.allclose(ctx2.state.transfer.c3d, want_c, atol=1e-6)
             assert ctx2.state.samples_view["state"] == f"rollout step {k}"
+            assert ctx2.state.replay_k == k  # robot and door where the samples were drawn
             assert ctx2.state.session.name == "browser-flow"
             page.wait_for_timeout(2500)
             page.screenshot(path=str(shots / "5-restored.png"))

@@ -112,3 +112,38 @@ def test_live_object_joints_and_samples_at_the_replay_state(studio_tab):
         ctx.state.rollout_obs = None
     again = rp.observations()
     assert len(again) == len(obs) and np.array_equal(again[-1][1], obs[-1][1])
+
+    # saved and loaded back: the object at the replay state and "Samples here" from the file; a session whose
+    # observation file is gone is refused whole
+    sp = panels["session"]
+    b.set_value(sp.name, "rollout-test")
+    wait_until(lambda: sp.name.value == "rollout-test")
+    b.click(sp.save_button)
+    saved = ctx.config.sessions_dir / "rollout-test.json"
+    wait_until(lambda: saved.exists() and sp.known.value == "rollout-test", what="session saved")
+    b.click(sp.load_button)
+    wait_until(lambda: "restored" in sp.info.content, timeout=180, what="session loaded")
+    assert ctx.state.rollout_view["obs_file"] == rv["obs_file"] and ctx.state.rollout_obs is None
+    assert ctx.view.object_model is not None and ctx.view.object_cfg is not None
+    assert ctx.state.replay_k == late[0]  # the replay step it was saved at
+    b.set_value(rp.replay, late[0])
+    wait_until(lambda: ctx.state.replay_k == late[0], what="replay after the load")
+    ctx.state.samples_view = None
+    b.click(rp.here_button)
+    wait_until(lambda: ctx.state.samples_view is not None or ctx.errors, timeout=180, what="samples after the load")
+    assert not ctx.errors, ctx.errors
+    assert np.allclose(ctx.state.samples_view["obs_cloud"], late[1][-1], atol=1e-3)
+    import json
+
+    d = json.loads(saved.read_text())
+    d["name"] = "gone"
+    d["last_rollout"]["obs_file"] = str(ctx.config.runs_dir / "missing.obs.npz")
+    (ctx.config.sessions_dir / "gone.json").write_text(json.dumps(d))
+    before = ctx.state.rollout_view
+    sp.known.options = sp._options()
+    b.set_value(sp.known, "gone")
+    wait_until(lambda: sp.known.value == "gone")
+    b.click(sp.load_button)
+    wait_until(lambda: ctx.errors, timeout=60, what="refusal")
+    assert "missing.obs.npz" in ctx.errors[-1] and "is missing" in ctx.errors[-1]
+    assert ctx.state.rollout_view is before

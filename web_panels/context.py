@@ -148,7 +148,10 @@ class TabContext:
         self.timings[action] = seconds
         if self.status_md is not None:
             try:
-                self.status_md.content = f"<small>last: **{action}** {1000 * seconds:.0f} ms (server)</small>"
+                extra = ""
+                if action == "Correct contact" and "Contact preview" in self.timings:  # click -> preview -> recomputed
+                    extra = f" · its preview {1000 * self.timings['Contact preview']:.0f} ms"
+                self.status_md.content = f"<small>last: **{action}** {1000 * seconds:.0f} ms (server){extra}</small>"
             except Exception:
                 pass
 

@@ -61,29 +61,37 @@ class DemosPanel:
         self._draw_lock = threading.RLock()  # slider callbacks run on viser's worker threads
 
     # ------------------------------------------------------------------ dataset and episode
-    def open(self, text: str) -> bool:
-        from afford_studio.data.replay import episode_infos, store_settings, open_replay
+    def open(self, text: str):
+        """Open a dataset store under the roots (a background job with a spinner: zarr metadata + the first
+        episode's frame)."""
+        from afford_studio.data.replay import episode_infos, open_replay, store_settings
 
         try:
             path = resolve_inside(text, self.ctx.config.roots)
-            infos = episode_infos(path)
-            settings = store_settings(open_replay(path))
         except Exception as exc:
             self.ctx.error("Cannot open the dataset", exc)
-            return False
-        if not infos:
-            self.ctx.error("Empty dataset", f"{path} holds no committed episodes")
-            return False
-        self.store, self.infos = path, infos
-        self.summary.content = (f"**{path.name}**: {len(infos)} episodes, {infos[-1]['end']} frames, "
-                                f"{settings['n_points']} points, fps {settings['fps'] or '?'}")
-        self.episode.max = max(1, len(infos) - 1)  # viser sliders need max > min
-        self.episode.disabled = len(infos) == 1
-        self.episode.value = 0
-        for b in (self.add_button, self.rrd_button):
-            b.disabled = False
-        self.show_episode(force=True)
-        return True
+            return None
+
+        def job(report):
+            infos = episode_infos(path)  # errors: "Open dataset failed: <the store's problem>"
+            settings = store_settings(open_replay(path))
+            if not infos:
+                raise ValueError(f"{path} holds no committed episodes")
+            return infos, settings
+
+        def done(out) -> None:
+            infos, settings = out
+            self.store, self.infos = path, infos
+            self.summary.content = (f"**{path.name}**: {len(infos)} episodes, {infos[-1]['end']} frames, "
+                                    f"{settings['n_points']} points, fps {settings['fps'] or '?'}")
+            self.episode.max = max(1, len(infos) - 1)  # viser sliders need max > min
+            self.episode.disabled = len(infos) == 1
+            self.episode.value = 0
+            for b in (self.add_button, self.rrd_button):
+                b.disabled = False
+            self.show_episode(force=True)
+
+        return self.ctx.run_job("Open dataset", job, on_done=done, progress=self.progress)
 
     def show_episode(self, force: bool = False) -> None:
         with self._draw_lock:

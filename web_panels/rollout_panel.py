@@ -311,6 +311,9 @@ class RolloutPanel:
         with self.ctx.lock:
             self.ctx.state.replay_k = k
             self.ctx.state.robot_q = rv["joints"][k]
+            if rv.get("replay_k") != k:
+                rv["replay_k"] = k  # saved with the session: a restore shows the same state
+                self.ctx.state.dirty = True
         self.ctx.changed("robot", "object", "rollout")
 
     def observations(self) -> list:
@@ -356,20 +359,28 @@ class RolloutPanel:
         obs1 = {"point_cloud": np.asarray(pc, np.float32)[None], "state": np.asarray(state, np.float32)[None]}
         return self.panels["samples"].sample(observation=obs1, label=f"rollout step {s}")
 
-    def open_viewer(self) -> None:
+    def open_viewer(self):
+        """Serve this rollout's .rrd in rerun's web viewer on 127.0.0.1 (a background job: it starts a server)."""
         from afford_studio.eval.rerun_log import RerunWebViewer
 
         rv = self.ctx.state.rollout_view
         if not rv or not rv.get("rrd"):
-            return
+            return None
         self._close_viewer()
-        try:
-            self._viewer = RerunWebViewer(rv["rrd"], bind="127.0.0.1")
-            url = self._viewer.start()
-        except Exception as exc:
-            self.ctx.error("rerun viewer failed", exc)
-            return
-        self.viewer_link.content = f"[open this rollout's recording in rerun]({url})  \n`{rv['rrd']}`"
+
+        def job(report):
+            viewer = RerunWebViewer(rv["rrd"], bind="127.0.0.1")
+            try:
+                return viewer, viewer.start()
+            except Exception:
+                viewer.stop()
+                raise
+
+        def done(out) -> None:
+            self._viewer, url = out
+            self.viewer_link.content = f"[open this rollout's recording in rerun]({url})  \n`{rv['rrd']}`"
+
+        return self.ctx.run_job("Open recording", job, on_done=done)
 
     def _close_viewer(self) -> None:
         if self._viewer is not None:

@@ -78,24 +78,29 @@ class SessionPanel:
 
     # ------------------------------------------------------------------ saving
     def save(self):
-        """Save the tab's work as the named session (the name field), with a confirmation."""
-        t0 = time.perf_counter()
+        """Save the tab's work as the named session (the name field), off the UI thread with a spinner, then a
+        confirmation. Returns the job's future (its result: the saved path) or None when refused at once."""
         st = self.ctx.state
         try:
             name = check_name(self.name.value.strip())
+        except SessionError as exc:
+            self.ctx.error("Could not save the session", exc)
+            return None
+
+        def job(report):
             with self.ctx.lock:
                 path = self.store.save(st.session, name)
                 self.store.save_draft(st.session, self.ctx.tab_id)
                 st.dirty = False
-        except (SessionError, OSError) as exc:
-            self.ctx.error("Could not save the session", exc)
-            return None
-        self.refresh()
-        self.known.value = name
-        self.info.content = f"saved **{name}** at {time.strftime('%H:%M:%S')} → `sessions/{path.name}`"
-        self.ctx.notify("Session saved", f"{name} → sessions/{path.name}", color="green")
-        self.ctx.record("Save session", time.perf_counter() - t0)
-        return path
+            return path
+
+        def done(path) -> None:
+            self.refresh()
+            self.known.value = name
+            self.info.content = f"saved **{name}** at {time.strftime('%H:%M:%S')} → `sessions/{path.name}`"
+            self.ctx.notify("Session saved", f"{name} → sessions/{path.name}", color="green")
+
+        return self.ctx.run_job("Save session", job, on_done=done, progress=self.progress)
 
     def _autosave_loop(self) -> None:
         # a reloaded page may connect before the server has seen the old tab go: look for its draft again
@@ -185,6 +190,16 @@ class SessionPanel:
             if session.source_entry and session.source_entry not in mem:
                 raise SessionError(f"{what}: its source entry {session.source_entry!r} is not in the memory "
                                    f"({self.ctx.config.memory_dir.name}/); nothing was changed")
+            obs_file = (session.last_rollout or {}).get("obs_file") if isinstance(session.last_rollout, dict) else None
+            if obs_file:  # the rollout's recorded observations ("Samples here"), confined like every path
+                from web_panels.paths import PathNotAllowed, resolve_inside
+
+                try:
+                    obs_path = resolve_inside(str(obs_file), self.ctx.config.roots)
+                except PathNotAllowed as exc:
+                    raise SessionError(f"{what}: its rollout's observation file is refused ({exc})") from None
+                if not obs_path.is_file():
+                    raise SessionError(f"{what}: its rollout's observation file {obs_path} is missing; nothing was changed")
             if (session.source_entry or session.contact_override) and session.task is None:
                 raise SessionError(f"{what}: it has a transfer but no task")
             res = base = None
@@ -218,7 +233,9 @@ class SessionPanel:
             st.samples_view = session.last_samples
             st.rollout_view = session.last_rollout
             if st.rollout_view and st.rollout_view.get("joints"):
-                st.replay_k = len(st.rollout_view["joints"]) - 1
+                n = len(st.rollout_view["joints"]) - 1
+                k = st.rollout_view.get("replay_k")
+                st.replay_k = min(max(int(k), 0), n) if isinstance(k, int) else n  # the replay step it was saved at
             st.dirty = True
         self.name.value = session.name
         self.confirm.value = session.confirmed
@@ -248,6 +265,7 @@ class SessionPanel:
 
     # ------------------------------------------------------------------ memory
     def add_to_memory(self):
+        """The confirmed correction as a new memory entry (features are computed: a background job)."""
         st = self.ctx.state
         if st.transfer is None or st.scene is None:
             self.ctx.error("Nothing to add", "run (and correct) a transfer first")
@@ -256,14 +274,15 @@ class SessionPanel:
             self.ctx.error("Not confirmed", "tick 'Correction confirmed' first")
             return None
         mem = resources.memory(self.ctx.resources)
-        m = st.scene.meta
-        try:
-            e = mem.add(st.session.task, st.transfer.c3d, st.transfer.tau, st.scene, mask=st.transfer.object_mask,
-                        category=str(m.get("category", "studio")), object_id=f"{m.get('category', 'studio')}-{m.get('seed', '')}",
-                        split="studio", part=str(m.get("part", "")), origin=f"studio:{st.session.name}")
-        except (ValueError, OSError) as exc:
-            self.ctx.error("Could not add the entry", exc)
-            return None
-        self.info.content = f"added memory entry `{e.id}`"
-        self.ctx.emit("memory_changed")
-        return e
+        m, task, tr, scene, name = st.scene.meta, st.session.task, st.transfer, st.scene, st.session.name
+
+        def job(report):
+            return mem.add(task, tr.c3d, tr.tau, scene, mask=tr.object_mask,
+                           category=str(m.get("category", "studio")), object_id=f"{m.get('category', 'studio')}-{m.get('seed', '')}",
+                           split="studio", part=str(m.get("part", "")), origin=f"studio:{name}")
+
+        def done(e) -> None:
+            self.info.content = f"added memory entry `{e.id}`"
+            self.ctx.emit("memory_changed")
+
+        return self.ctx.run_job("Add to memory", job, on_done=done, progress=self.progress)

@@ -243,37 +243,48 @@ class SceneView:
         if (cur is not None) != self._scene_drops_object:
             self._draw_scene()  # the cloud's own (first-frame) object points go while the model shows the object
         if cur is None:
-            if self.object_model is not None:
-                self.object_model.remove()
-                self.object_model = None
-            s.remove_by_name("/object")
+            self.object_model = None
+            s.remove_by_name("/object")  # the model's frames and meshes with it
             self._object_key, self.object_cfg = None, None
             return
         rv, k = cur
         obj = rv["object"]
-        pose = np.asarray(obj.get("pose") if obj.get("pose") is not None else np.eye(4), dtype=float).reshape(4, 4)
-        key = (str(obj["category"]), int(obj["seed"]), tuple(np.round(pose, 6).ravel()))
-        if key != self._object_key:
-            from pathlib import Path
-
-            from viser.extras import ViserUrdf
-
-            from afford_studio.assets.cache import get_asset
-
-            if self.object_model is not None:
-                self.object_model.remove()
-                self.object_model = None
-            s.remove_by_name("/object")
-            urdf = Path(get_asset(key[0], key[1]).urdf)  # the catalog's own file (category checked there)
-            s.add_frame("/object", show_axes=False, wxyz=rotation_wxyz(pose[:3, :3]), position=pose[:3, 3])
-            self.object_model = ViserUrdf(self.ctx.client, urdf, root_node_name="/object")
-            self._object_key = key
-            self.messages += 2
-        values = dict(zip(obj["joints"], rv["object_q"][k]))
+        try:  # a session file's values: checked here, a bad one leaves the layer empty with a message
+            pose = np.asarray(obj.get("pose") if obj.get("pose") is not None else np.eye(4), dtype=float).reshape(4, 4)
+            key = (str(obj["category"]), int(obj["seed"]), tuple(np.round(pose, 6).ravel()))
+            q = [float(x) for x in rv["object_q"][k]]
+            names = [str(n) for n in obj["joints"]]
+            if not np.isfinite(pose).all() or len(q) != len(names):
+                raise ValueError("pose or joint values do not fit")
+            if key != self._object_key:
+                self._build_object(key, pose)
+        except (KeyError, TypeError, ValueError, IndexError, OSError) as exc:
+            if self._object_key != "bad":
+                self.ctx.error("Cannot show the rollout's object", f"{type(exc).__name__}: {exc}")
+            self._object_key = "bad"
+            return
+        values = dict(zip(names, q))
         cfg = np.array([float(values.get(n, 0.0)) for n in self.object_model.get_actuated_joint_names()])
         self.object_model.update_cfg(cfg)
         self.object_cfg = cfg
         self.messages += 1
+
+    def _build_object(self, key, pose) -> None:
+        """The object's URDF model under ``/object``, placed at ``pose`` (4, 4) object -> world."""
+        s = self.ctx.client.scene
+        from pathlib import Path
+
+        from viser.extras import ViserUrdf
+
+        from afford_studio.assets.cache import get_asset
+
+        self.object_model = None
+        s.remove_by_name("/object")  # a previous model's frames and meshes with it
+        urdf = Path(get_asset(key[0], key[1]).urdf)  # the catalog's own file (category checked there)
+        s.add_frame("/object", show_axes=False, wxyz=rotation_wxyz(pose[:3, :3]), position=pose[:3, 3])
+        self.object_model = ViserUrdf(self.ctx.client, urdf, root_node_name="/object")
+        self._object_key = key
+        self.messages += 2
 
     def _draw_source(self) -> None:
         s = self.ctx.client.scene
