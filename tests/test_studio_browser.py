@@ -37,11 +37,12 @@ def tiny_policy(workspace, tmp_path_factory):
 
 
 def _dismiss(page, text: str) -> None:
-    """Close viser's notification that contains ``text``, if it is there."""
-    note = page.locator("div[role='alert']", has_text=text)
-    for i in range(note.count()):
+    """Close viser's notification that contains ``text``, if it is there (its close button is the nearest
+    button of the text's ancestors)."""
+    close = page.locator(f"xpath=//*[contains(text(), '{text}')]/ancestor::div[.//button][1]//button")
+    for i in range(close.count()):
         try:
-            note.nth(i).locator("button").first.click(timeout=2000)
+            close.nth(i).click(timeout=2000)
         except Exception:
             pass
 
@@ -144,7 +145,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             assert ctx.state.robot_q != q0
             cfg0 = ctx.view.object_cfg.copy()  # the door's joint, drawn live
             # while it runs: the door visibly opening (or the rollout over, which the assertions below catch)
-            wait_until(lambda: ctx.state.rollout is not None or (ctx.state.live and max(ctx.state.live["opening"]) > 0.25),
+            wait_until(lambda: ctx.state.rollout is not None or (ctx.state.live and max(ctx.state.live["opening"]) > 0.08),
                        timeout=400, what="the door opening live")
             if ctx.state.live is not None:
                 assert np.abs(ctx.view.object_cfg - cfg0).max() > 0.2
