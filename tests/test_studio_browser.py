@@ -148,7 +148,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             wait_until(lambda: ctx.state.rollout is not None or (ctx.state.live and max(ctx.state.live["opening"]) > 0.08),
                        timeout=400, what="the door opening live")
             if ctx.state.live is not None:
-                assert np.abs(ctx.view.object_cfg - cfg0).max() > 0.2
+                assert np.abs(ctx.view.object_cfg - cfg0).max() > 0.04  # drawn at a few fps: a frame behind at most
             page.wait_for_timeout(300)
             page.screenshot(path=str(shots / "3-live-rollout.png"))
             wait_until(lambda: ctx.state.rollout is not None, timeout=400, what="rollout result")

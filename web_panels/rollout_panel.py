@@ -194,6 +194,8 @@ class RolloutPanel:
         period = 1.0 / max(self.ctx.config.live_fps, 0.1)
         last = [0.0]
 
+        from afford_studio.pipelines import observation_from_history
+
         def job(report):
             ctrl = source
             if source.kind == "oracle" and ckpt.exists():  # record the clouds the policy would see ("Samples here")
@@ -212,9 +214,9 @@ class RolloutPanel:
                                               pose=np.asarray(u.object_pose, float).tolist() if u.object_pose is not None else None)
                     live["object_q"].append([float(u.object_qpos.get(j, 0.0)) for j in live["object"]["joints"]])
                 if u.observation:  # what the controller was given for this chunk (clouds only when it observes them)
-                    pc = np.stack([np.asarray(o.point_cloud, np.float32) for o in u.observation])
-                    if np.any(pc):
-                        live["obs"].append((u.chunk.step, pc, np.stack([np.asarray(o.state, np.float32) for o in u.observation])))
+                    o1 = observation_from_history(u.observation)
+                    if np.any(o1["point_cloud"]):
+                        live["obs"].append((u.chunk.step, o1["point_cloud"][0], o1["state"][0]))
                 live["steps"].append(u.step)
                 live["opening"].append(float(u.opening))
                 if u.tcp is not None:
