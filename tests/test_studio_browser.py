@@ -39,12 +39,21 @@ def tiny_policy(workspace, tmp_path_factory):
 def _dismiss(page, text: str) -> None:
     """Close viser's notification that contains ``text``, if it is there (its close button is the nearest
     button of the text's ancestors)."""
-    close = page.locator(f"xpath=//*[contains(text(), '{text}')]/ancestor::div[.//button][1]//button")
-    for i in range(close.count()):
+    for _ in range(3):
+        close = page.locator(f"xpath=//body//*[not(self::script) and contains(text(), '{text}')]/ancestor::div[.//button][1]//button")
+        if not close.count():
+            return
         try:
-            close.nth(i).click(timeout=2000)
+            close.first.click(timeout=2000)
         except Exception:
             pass
+        page.wait_for_timeout(300)
+
+
+def _shot(page, path) -> None:
+    """A screenshot without the software-WebGL note of headless chromium over the view."""
+    _dismiss(page, "Software WebGL")
+    page.screenshot(path=str(path))
 
 
 def _canvas_box(page):
@@ -84,7 +93,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             page.wait_for_function("Array.from(document.querySelectorAll('canvas')).some(c => c.width > 100)", timeout=60000)
             page.wait_for_timeout(3000)
             _dismiss(page, "Software WebGL")  # headless chromium renders in software; the note would cover the view
-            page.screenshot(path=str(shots / "1-scene.png"))
+            _shot(page, shots / "1-scene.png")
 
             # set the task on the Scene tab (the demo's meta.json says OpenDoor; pick PullDrawer, then OpenDoor)
             for task in ("PullDrawer", "OpenDoor"):  # viser's dropdown: a Mantine combobox labelled "Task"
@@ -111,7 +120,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             assert panels["contact"].last_click[0] == "image"
             assert np.abs(np.asarray(ctx.state.transfer.c2d) - [u, v]).max() <= 3
             page.wait_for_timeout(1500)
-            page.screenshot(path=str(shots / "2-image-click.png"))
+            _shot(page, shots / "2-image-click.png")
 
             # correct by dragging the gizmo's z arrow
             by_click = ctx.state.transfer
@@ -150,12 +159,12 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             if ctx.state.live is not None:
                 assert np.abs(ctx.view.object_cfg - cfg0).max() > 0.04  # drawn at a few fps: a frame behind at most
             page.wait_for_timeout(300)
-            page.screenshot(path=str(shots / "3-live-rollout.png"))
+            _shot(page, shots / "3-live-rollout.png")
             wait_until(lambda: ctx.state.rollout is not None, timeout=400, what="rollout result")
             rv = ctx.state.rollout_view
             assert rv["rrd"] and rv["rrd"] in rp.viewer_link.content
             page.wait_for_timeout(1000)
-            page.screenshot(path=str(shots / "3b-rollout-done.png"))
+            _shot(page, shots / "3b-rollout-done.png")
 
             # scrub to the state nearest the contact and draw samples there: guidance acts
             tcp = np.asarray(rv["tcp"])
@@ -172,7 +181,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             assert not sv["identical"]
             page.get_by_role("tab", name="Samples").click()
             page.wait_for_timeout(2000)
-            page.screenshot(path=str(shots / "4-samples-at-rollout-state.png"))
+            _shot(page, shots / "4-samples-at-rollout-state.png")
 
             # save with Ctrl+S under a typed name
             page.get_by_role("tab", name="Session").click()
@@ -205,11 +214,11 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             assert ctx2.state.replay_k == k  # robot and door where the samples were drawn
             assert ctx2.state.session.name == "browser-flow"
             page.wait_for_timeout(2500)
-            page.screenshot(path=str(shots / "5-restored.png"))
+            _shot(page, shots / "5-restored.png")
             page.get_by_role("tab", name="Samples").click()  # the restored debugger: its plots, scrolled into view
             page.get_by_text("TCP-to-contact distance per horizon step").first.scroll_into_view_if_needed()
             page.wait_for_timeout(1500)
-            page.screenshot(path=str(shots / "6-restored-guidance-plots.png"))
+            _shot(page, shots / "6-restored-guidance-plots.png")
             browser.close()
     finally:
         st.stop()
