@@ -78,11 +78,16 @@ def test_live_object_joints_and_samples_at_the_replay_state(studio_tab):
     # the replay moves the object too: step 0 closed, the last step open (the result's opening curve)
     oq = np.asarray(rv["object_q"])
     assert oq.shape[0] == len(rv["joints"])
+    def shows(k):  # the view applied step k's recorded joints to the model (the redraw follows the state)
+        cfg = ctx.view.object_cfg
+        return ctx.state.replay_k == k and cfg is not None and np.allclose(np.sort(cfg), np.sort(oq[k]), atol=1e-9)
+
     b.set_value(rp.replay, 0)
-    wait_until(lambda: ctx.state.replay_k == 0, what="replay at 0")
+    wait_until(lambda: shows(0), what="object at replay step 0")
     at0 = ctx.view.object_cfg.copy()
-    b.set_value(rp.replay, len(rv["joints"]) - 1)
-    wait_until(lambda: ctx.state.replay_k == len(rv["joints"]) - 1, what="replay at the end")
+    last = len(rv["joints"]) - 1
+    b.set_value(rp.replay, last)
+    wait_until(lambda: shows(last), what="object at the last replay step")
     assert np.abs(ctx.view.object_cfg - at0).max() > 0.5 * res.max_opening
 
     # samples at a late replay state use the observation recorded there, whose cloud shows the open door
