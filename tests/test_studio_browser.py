@@ -1,6 +1,6 @@
 """The studio in headless Debian chromium (Playwright), the whole flow a researcher walks: load the page
 (default scene), set the task, retrieve (keyboard shortcut r), correct the contact by a click on the camera
-image and by dragging the gizmo, undo (Ctrl+Z), run a rollout and watch the robot move, scrub it and draw
+image and by dragging the gizmo, undo (Ctrl+Z), run a rollout and watch the robot move and the door open, scrub it and draw
 samples there with guidance active, save (Ctrl+S), reload the page and restore the draft. Screenshots of
 each step go to $AFFORD_STUDIO_SCREENSHOTS (default: the test's temp folder)."""
 
@@ -34,6 +34,26 @@ def tiny_policy(workspace, tmp_path_factory):
         data = write_synthetic_zarr(d / "syn.zarr", n_episodes=3, n_points=64)
         train_policy(tiny_config("afforddp", max_steps=20, checkpoint_every=20), data, out, progress=False)
     return out
+
+
+def _dismiss(page, text: str) -> None:
+    """Close viser's notification that contains ``text``, if it is there (its close button is the nearest
+    button of the text's ancestors)."""
+    for _ in range(3):
+        close = page.locator(f"xpath=//body//*[not(self::script) and contains(text(), '{text}')]/ancestor::div[.//button][1]//button")
+        if not close.count():
+            return
+        try:
+            close.first.click(timeout=2000)
+        except Exception:
+            pass
+        page.wait_for_timeout(300)
+
+
+def _shot(page, path) -> None:
+    """A screenshot without the software-WebGL note of headless chromium over the view."""
+    _dismiss(page, "Software WebGL")
+    page.screenshot(path=str(path))
 
 
 def _canvas_box(page):
@@ -72,7 +92,8 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             wait_until(lambda: ctx.state.scene is not None, timeout=60, what="default scene")
             page.wait_for_function("Array.from(document.querySelectorAll('canvas')).some(c => c.width > 100)", timeout=60000)
             page.wait_for_timeout(3000)
-            page.screenshot(path=str(shots / "1-scene.png"))
+            _dismiss(page, "Software WebGL")  # headless chromium renders in software; the note would cover the view
+            _shot(page, shots / "1-scene.png")
 
             # set the task on the Scene tab (the demo's meta.json says OpenDoor; pick PullDrawer, then OpenDoor)
             for task in ("PullDrawer", "OpenDoor"):  # viser's dropdown: a Mantine combobox labelled "Task"
@@ -99,7 +120,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             assert panels["contact"].last_click[0] == "image"
             assert np.abs(np.asarray(ctx.state.transfer.c2d) - [u, v]).max() <= 3
             page.wait_for_timeout(1500)
-            page.screenshot(path=str(shots / "2-image-click.png"))
+            _shot(page, shots / "2-image-click.png")
 
             # correct by dragging the gizmo's z arrow
             by_click = ctx.state.transfer
@@ -126,24 +147,31 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             assert rp.max_steps.value == 300  # the task's own limit (DEFAULT_MAX_STEPS)
             page.get_by_role("tab", name="Rollout").click()
             rp.controller.value = "scripted expert (oracle)"
-            rp.max_steps.value = 120
+            rp.max_steps.value = 170  # the expert opens this door from about step 125
             q0 = list(ctx.state.robot_q)
             page.get_by_role("button", name="Run rollout").click()
             wait_until(lambda: getattr(rp, "live_frames", 0) >= 3, timeout=300, what="live robot frames")
             assert ctx.state.robot_q != q0
-            page.wait_for_timeout(500)
-            page.screenshot(path=str(shots / "3-live-rollout.png"))
+            cfg0 = ctx.view.object_cfg.copy()  # the door's joint, drawn live
+            # while it runs: the door visibly opening (or the rollout over, which the assertions below catch)
+            wait_until(lambda: ctx.state.rollout is not None or (ctx.state.live and max(ctx.state.live["opening"]) > 0.08),
+                       timeout=400, what="the door opening live")
+            if ctx.state.live is not None:
+                assert np.abs(ctx.view.object_cfg - cfg0).max() > 0.04  # drawn at a few fps: a frame behind at most
+            page.wait_for_timeout(300)
+            _shot(page, shots / "3-live-rollout.png")
             wait_until(lambda: ctx.state.rollout is not None, timeout=400, what="rollout result")
             rv = ctx.state.rollout_view
             assert rv["rrd"] and rv["rrd"] in rp.viewer_link.content
             page.wait_for_timeout(1000)
-            page.screenshot(path=str(shots / "3b-rollout-done.png"))
+            _shot(page, shots / "3b-rollout-done.png")
 
             # scrub to the state nearest the contact and draw samples there: guidance acts
             tcp = np.asarray(rv["tcp"])
             k = int(np.argmin(np.linalg.norm(tcp - ctx.state.transfer.c3d, axis=1)))
             rp.replay.value = k
             wait_until(lambda: ctx.state.replay_k == k, what="replay scrubbed")
+            k = max(o[0] for o in rp.observations() if o[0] <= k)  # the policy observes at chunk starts
             page.get_by_role("button", name="Samples here").click()
             wait_until(lambda: (ctx.state.samples_view or {}).get("state") == f"rollout step {k}" or ctx.errors,
                        timeout=180, what="samples at the rollout state")
@@ -153,7 +181,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             assert not sv["identical"]
             page.get_by_role("tab", name="Samples").click()
             page.wait_for_timeout(2000)
-            page.screenshot(path=str(shots / "4-samples-at-rollout-state.png"))
+            _shot(page, shots / "4-samples-at-rollout-state.png")
 
             # save with Ctrl+S under a typed name
             page.get_by_role("tab", name="Session").click()
@@ -175,19 +203,22 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             p2 = st.panels[cid2]
             wait_until(lambda: p2["session"].draft is not None, what="draft offered")
             page.wait_for_function("Array.from(document.querySelectorAll('canvas')).some(c => c.width > 100)", timeout=60000)
+            page.wait_for_timeout(1000)
+            _dismiss(page, "Software WebGL")
             page.get_by_role("tab", name="Session").click()
             page.get_by_role("button", name="Restore last draft").click()
             wait_until(lambda: ctx2.state.transfer is not None and ctx2.state.rollout_view is not None, timeout=180,
                        what="draft restored")
             assert np.allclose(ctx2.state.transfer.c3d, want_c, atol=1e-6)
             assert ctx2.state.samples_view["state"] == f"rollout step {k}"
+            assert ctx2.state.replay_k == k  # robot and door where the samples were drawn
             assert ctx2.state.session.name == "browser-flow"
             page.wait_for_timeout(2500)
-            page.screenshot(path=str(shots / "5-restored.png"))
+            _shot(page, shots / "5-restored.png")
             page.get_by_role("tab", name="Samples").click()  # the restored debugger: its plots, scrolled into view
             page.get_by_text("TCP-to-contact distance per horizon step").first.scroll_into_view_if_needed()
             page.wait_for_timeout(1500)
-            page.screenshot(path=str(shots / "6-restored-guidance-plots.png"))
+            _shot(page, shots / "6-restored-guidance-plots.png")
             browser.close()
     finally:
         st.stop()

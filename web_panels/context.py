@@ -96,11 +96,14 @@ class TabState:
     transfer: Any = None  # TransferResult (the current one, = history[hist_i])
     history: list[Any] = field(default_factory=list)  # TransferResults: auto transfer then each correction
     hist_i: int = -1
+    preview: dict[str, Any] | None = None  # a click's contact + the trajectory moved onto it, until recomputed
     samples: dict[str, Any] = field(default_factory=dict)  # "guided"/"unguided" -> PredictResult (this session only)
     samples_view: dict[str, Any] | None = None  # what the samples layer draws (JSON-able; saved in the session)
     rollout: Any = None  # EpisodeResult of the last rollout (this session only)
     rollout_view: dict[str, Any] | None = None  # what the rollout layer draws (JSON-able; saved in the session)
-    live: dict[str, Any] | None = None  # a running rollout: opening so far, tcp so far
+    rollout_obs: list | None = None  # its per-chunk observations [(step, point_cloud, state)] (loaded on demand)
+    rollout_obs_for: Any = None  # the rollout_view those observations belong to
+    live: dict[str, Any] | None = None  # a running rollout: opening, tcp, object joints so far
     robot_q: Any = None  # (9,) joints the robot is drawn at
     replay_k: int | None = None  # rollout replay step shown
     preview_entry: str | None = None  # memory entry shown when there is no transfer
@@ -145,7 +148,10 @@ class TabContext:
         self.timings[action] = seconds
         if self.status_md is not None:
             try:
-                self.status_md.content = f"<small>last: **{action}** {1000 * seconds:.0f} ms (server)</small>"
+                extra = ""
+                if action == "Correct contact" and "Contact preview" in self.timings:  # click -> preview -> recomputed
+                    extra = f" · its preview {1000 * self.timings['Contact preview']:.0f} ms"
+                self.status_md.content = f"<small>last: **{action}** {1000 * seconds:.0f} ms (server){extra}</small>"
             except Exception:
                 pass
 
