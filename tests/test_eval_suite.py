@@ -47,7 +47,7 @@ def test_suite_runs_found_cells_and_writes_tables(ckpt_root, tmp_path, capsys):
         aff = cells[f"unified/OpenDoor/afforddp/{s}/easy"]
         guided = cells[f"ablation/OpenDoor/afforddp/{s}/easy"]
         plain = cells[f"ablation/OpenDoor/contact_traj/{s}/easy"]
-        assert aff["guidance"] == "on" and plain["guidance"] == "none"
+        assert aff["guidance"] == "on" and plain["guidance"] == "off"  # paired: same eta = 1 sampler, guidance disabled
         assert guided["episodes"] == aff["episodes"]  # the "+ guidance" row is the AffordDP run itself
         assert [e["spec"]["seed"] for e in aff["episodes"]] == [500_000, 500_001]  # disjoint from demo seeds
         assert aff["paper"] is not None
