@@ -124,6 +124,7 @@ def eval_cmd(
     seed: Optional[int] = None,
     set: Optional[Literal["dev", "test"]] = None,
     workers: int = 1,
+    slots: int = 1,
     backend: Backend = "process",
     address: Optional[str] = None,
     affordance: AffordanceChoice = "transfer",
@@ -163,6 +164,8 @@ def eval_cmd(
         set: the closed-loop seed protocol: dev (tune here) or test (report here, never tune): noise seeds from
             600000 / 700000 and, on the unseen splits, 15 new instances of that set from the generators.
         workers: parallel worker processes (or local Ray CPUs).
+        slots: episodes each worker runs side by side (sub-scenes, their policy calls batched into one forward
+            pass); an episode's result depends on its spec and the slot count only.
         backend: process (spawn pool), ray, or serial (in this process).
         address: Ray cluster address ("auto" = the running local cluster).
         affordance: where the policy's affordance comes from.
@@ -202,7 +205,12 @@ def eval_cmd(
     opts = RunOptions(memory=memory, rrd=rrd_dir, keep_trace=trace, render=render)
     t0 = time.perf_counter()
     label = f"{specs[0].task} {variant if controller == 'checkpoint' else controller} {split} {level}"
-    results = run_episodes(specs, src, opts, workers=workers, backend=backend, address=address, progress=progress, desc=label)
+    if slots < 1:
+        from afford_studio.errors import UsageError
+
+        raise UsageError("--slots", f"needs at least 1 episode per worker, got {slots}")
+    results = run_episodes(specs, src, opts, workers=workers, backend=backend, address=address, progress=progress, desc=label,
+                           slots=slots)
     elapsed = time.perf_counter() - t0
     rate = rate_of(results)
     evaluated = [(sp.category, sp.instance) for sp in specs] if objects else None
@@ -212,7 +220,7 @@ def eval_cmd(
     report = {
         "cell": cell,
         "args": dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes, objects=list(objects),
-                     seed=seed, set=set, workers=workers, backend=backend, address=address, affordance=affordance, memory=memory,
+                     seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address, affordance=affordance, memory=memory,
                      guidance=src.guidance, controller=controller, max_steps=max_steps),
         "elapsed_s": elapsed,
         "episodes": [r.to_dict(trace=trace) for r in results],
