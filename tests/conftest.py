@@ -55,3 +55,18 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def tiny_policy(workspace, tmp_path_factory):
+    """A tiny afforddp policy trained for a few steps on synthetic episodes, installed once as the shared
+    workspace's OpenDoor checkpoint (the studio tests sample and roll it out)."""
+    from afford_studio.policy.config import tiny_config
+    from afford_studio.policy.synthetic import write_synthetic_zarr
+    from afford_studio.policy.train import train_policy
+
+    out = workspace / "checkpoints" / "OpenDoor"
+    d = tmp_path_factory.mktemp("policy")
+    data = write_synthetic_zarr(d / "syn.zarr", n_episodes=3, n_points=64)
+    train_policy(tiny_config("afforddp", max_steps=20, checkpoint_every=20), data, out, progress=False)
+    return out

@@ -21,20 +21,6 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftsh
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
-@pytest.fixture(scope="module")
-def tiny_policy(workspace, tmp_path_factory):
-    """A tiny afforddp policy trained for a few steps on synthetic episodes, installed as the OpenDoor checkpoint."""
-    from afford_studio.policy.config import tiny_config
-    from afford_studio.policy.synthetic import write_synthetic_zarr
-    from afford_studio.policy.train import train_policy
-
-    out = workspace / "checkpoints" / "OpenDoor"
-    if not out.exists():
-        d = tmp_path_factory.mktemp("policy")
-        data = write_synthetic_zarr(d / "syn.zarr", n_episodes=3, n_points=64)
-        train_policy(tiny_config("afforddp", max_steps=20, checkpoint_every=20), data, out, progress=False)
-    return out
-
 
 def _dismiss(page, text: str) -> None:
     """Close viser's notification that contains ``text``, if it is there (its close button is the nearest

@@ -111,19 +111,6 @@ def test_short_rollout_with_the_expert(studio_tab):
     assert "steps" in rp.result.content
 
 
-@pytest.fixture(scope="module")
-def tiny_policy(workspace, tmp_path_factory):
-    """A tiny afforddp policy trained for a few steps on synthetic episodes, installed as the OpenDoor checkpoint."""
-    from afford_studio.policy.config import tiny_config
-    from afford_studio.policy.synthetic import write_synthetic_zarr
-    from afford_studio.policy.train import train_policy
-
-    d = tmp_path_factory.mktemp("policy")
-    data = write_synthetic_zarr(d / "syn.zarr", n_episodes=3, n_points=64)
-    out = workspace / "checkpoints" / "OpenDoor"
-    train_policy(tiny_config("afforddp", max_steps=20, checkpoint_every=20), data, out, progress=False)
-    return out
-
 
 @pytest.mark.slow  # ~11 s: trains a tiny policy, then samples it through the studio
 def test_guided_and_unguided_samples(studio_tab, tiny_policy):

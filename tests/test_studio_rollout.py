@@ -10,20 +10,6 @@ import pytest
 from tests.viser_client import FakeBrowser, wait_until
 
 
-@pytest.fixture(scope="module")
-def tiny_policy(workspace, tmp_path_factory):
-    """A tiny afforddp policy trained for a few steps on synthetic episodes, installed as the OpenDoor checkpoint."""
-    from afford_studio.policy.config import tiny_config
-    from afford_studio.policy.synthetic import write_synthetic_zarr
-    from afford_studio.policy.train import train_policy
-
-    out = workspace / "checkpoints" / "OpenDoor"
-    if not out.exists():
-        d = tmp_path_factory.mktemp("policy")
-        data = write_synthetic_zarr(d / "syn.zarr", n_episodes=3, n_points=64)
-        train_policy(tiny_config("afforddp", max_steps=20, checkpoint_every=20), data, out, progress=False)
-    return out
-
 
 @pytest.fixture()
 def studio_tab(workspace, tiny_policy, tmp_path):
