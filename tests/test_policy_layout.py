@@ -8,7 +8,7 @@ import torch
 
 from afford_studio.data.dataset import WindowDataset
 from afford_studio.policy.config import GuidanceConfig, preset, tiny_config
-from afford_studio.policy.guidance import x0_gradient, x0_gradient_autograd
+from afford_studio.policy.guidance import x0_gradient
 from afford_studio.policy.layout import CONTACT_STATE_DIM, Layout, ball_crop
 from afford_studio.policy.policy import AffordancePolicy
 from afford_studio.policy.synthetic import write_synthetic_zarr
@@ -120,7 +120,6 @@ def test_guidance_in_tcp_space_matches_autograd_and_acts_only_when_active(centri
     assert not torch.equal(on.native, off.native)
     none = pol.predict(obs, aff, guidance=GuidanceConfig(theta=0.0), seed=5, return_trace=True)
     torch.testing.assert_close(none.native, off.native, rtol=0, atol=0)  # nothing in the gate: bit-identical
-    assert x0_gradient_autograd is not None
 
 
 def test_layout_validation():

@@ -8,22 +8,13 @@ import json
 import numpy as np
 import pytest
 
-from tests.viser_client import FakeBrowser, wait_until
+from tests.viser_client import studio_tab_for, wait_until
 
 
 @pytest.fixture()
 def studio_tab(workspace, tmp_path):
-    from web_panels.app import Studio
-    from web_panels.context import StudioConfig
-
-    st = Studio(StudioConfig(port=0, workspace=workspace, sessions_dir=tmp_path / "sessions", autosave_s=0.5),
-                default_scene=workspace / "scenes" / "demo")
-    b = FakeBrowser(st.server.get_port())
-    cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
-    ctx = st.wait_for_tab(cid)
-    yield st, b, ctx, st.panels[cid]
-    b.close()
-    st.stop()
+    with studio_tab_for(workspace, tmp_path / "sessions", autosave_s=0.5) as tab:
+        yield tab
 
 
 def test_main_flow(studio_tab):

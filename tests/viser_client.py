@@ -3,6 +3,7 @@ button clicks and scene clicks as the browser would (msgpack messages, ``viser-v
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections import Counter
@@ -90,3 +91,21 @@ def wait_until(cond, timeout: float = 60.0, what: str = "condition"):
             return v
         time.sleep(0.05)
     raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+@contextlib.contextmanager
+def studio_tab_for(workspace, sessions_dir, **config):
+    """A studio on a free port with one connected fake browser tab: yields (studio, browser, tab context,
+    tab panels); ``config``: further ``StudioConfig`` fields (autosave_s, live_fps, ...)."""
+    from web_panels.app import Studio
+    from web_panels.context import StudioConfig
+
+    st = Studio(StudioConfig(port=0, workspace=workspace, sessions_dir=sessions_dir, **config),
+                default_scene=workspace / "scenes" / "demo")
+    b = FakeBrowser(st.server.get_port())
+    try:
+        cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
+        yield st, b, st.wait_for_tab(cid), st.panels[cid]
+    finally:
+        b.close()
+        st.stop()
