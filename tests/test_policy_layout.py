@@ -9,7 +9,7 @@ import torch
 from afford_studio.data.dataset import WindowDataset
 from afford_studio.policy.config import GuidanceConfig, preset, tiny_config
 from afford_studio.policy.guidance import x0_gradient
-from afford_studio.policy.layout import CONTACT_STATE_DIM, Layout, ball_crop
+from afford_studio.policy.layout import ALIGNED_STATE_DIM, CONTACT_STATE_DIM, Layout, aligned_rotation, ball_crop
 from afford_studio.policy.policy import AffordancePolicy
 from afford_studio.policy.synthetic import write_synthetic_zarr
 from afford_studio.policy.train import train_policy
@@ -17,6 +17,7 @@ from afford_studio.robot.panda import READY_Q, Panda
 from afford_studio.robot.state import joints_from_tcp_actions, rot6d, rot_from_6d, tcp_actions
 
 CENTRIC = dict(frame="contact", action_space="tcp", crop_radius=0.3)
+ALIGNED = dict(CENTRIC, frame="aligned")
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +126,9 @@ def test_guidance_in_tcp_space_matches_autograd_and_acts_only_when_active(centri
 def test_layout_validation():
     with pytest.raises(ValueError, match="frame='contact' needs a contact point"):
         preset("cpu", "dp3", layout="centric")
-    with pytest.raises(ValueError, match="crop_radius needs frame='contact'"):
+    with pytest.raises(ValueError, match="frame='aligned' needs a trajectory"):
+        preset("cpu", "contact", layout="aligned")
+    with pytest.raises(ValueError, match="crop_radius needs a contact-centred frame"):
         tiny_config("afforddp", crop_radius=0.3)
     with pytest.raises(ValueError, match="unknown layout"):
         preset("cpu", "afforddp", layout="sideways")
@@ -145,3 +148,118 @@ def test_centric_training_run_saves_and_reloads(store, tmp_path):
     b = ds.batch(torch.tensor([0]))
     out = pol.predict(b["obs"], b["affordance"], seed=0)
     assert out.action.shape == (1, cfg.n_action, 9) and torch.isfinite(out.action).all()
+
+
+# ---------------------------------------------------------------------------------------------- aligned frame
+def _door_arc(c: np.ndarray, hinge: np.ndarray, axis: np.ndarray, n: int = 8) -> np.ndarray:
+    """(n, 3) path of the point ``c`` turning 50 degrees about the line through ``hinge`` along ``axis``."""
+    from scipy.spatial.transform import Rotation
+
+    angles = np.linspace(0.0, np.deg2rad(50.0), n)
+    return np.stack([hinge + Rotation.from_rotvec(axis * a).apply(c - hinge) for a in angles])
+
+
+def test_aligned_frame_makes_doors_hinged_on_any_side_alike():
+    """A door facing the robot (-x) hinged at its left, right, top or bottom edge: in the aligned frame its
+    opening arc is one and the same path, the hinge axis is the frame's z in every case, and a drawer's
+    straight pull gets a frame whose y is the world's up axis."""
+    c = np.array([0.7, 0.0, 0.5])
+    arcs = {  # hinge 0.3 m from the handle; sign of the axis so that the door swings out (-x)
+        "left": _door_arc(c, c + [0, 0.3, 0], np.array([0, 0, -1.0])),
+        "right": _door_arc(c, c + [0, -0.3, 0], np.array([0, 0, 1.0])),
+        "top": _door_arc(c, c + [0, 0, 0.3], np.array([0, 1.0, 0])),
+        "bottom": _door_arc(c, c + [0, 0, -0.3], np.array([0, -1.0, 0])),
+    }
+    ct = torch.tensor(c)[None]
+    local = {}
+    for side, arc in arcs.items():
+        tr = torch.tensor(arc)[None]
+        R = aligned_rotation(ct, tr)[0]
+        torch.testing.assert_close(R.T @ R, torch.eye(3, dtype=R.dtype), atol=1e-12, rtol=0)
+        assert torch.det(R) > 0.999
+        assert R[0, 0] < -0.9  # x: out of the door, toward the robot
+        local[side] = ((tr - ct[:, None]) @ R)[0]
+        hinge_axis = {"left": [0, 0, -1.0], "right": [0, 0, 1.0], "top": [0, 1.0, 0], "bottom": [0, -1.0, 0]}[side]
+        assert abs(float(R[:, 2] @ torch.tensor(hinge_axis, dtype=R.dtype))) > 0.99  # z along the hinge
+    for side in ("right", "top", "bottom"):
+        torch.testing.assert_close(local[side], local["left"], atol=1e-9, rtol=0)
+    drawer = torch.tensor(c + np.linspace(0, 1, 8)[:, None] * [-0.2, 0, 0])[None]
+    R = aligned_rotation(ct, drawer)[0]
+    torch.testing.assert_close(R[:, 1], torch.tensor([0, 0, 1.0], dtype=R.dtype), atol=1e-12, rtol=0)
+
+
+@pytest.fixture(scope="module")
+def aligned(store):
+    cfg = tiny_config("afforddp", **ALIGNED, scene_points=96)
+    ds = WindowDataset(store, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.input_points)
+    torch.manual_seed(0)
+    pol = AffordancePolicy(cfg)
+    pol.fit_normalizer(ds.arrays)
+    pol.eval()
+    return pol, ds
+
+
+def _quat_wxyz(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    q = np.array([w, x, y, z])
+    return q if q[0] >= 0 else -q
+
+
+def test_aligned_policy_is_invariant_to_moving_and_turning_the_scene(aligned):
+    """Turn the whole scene (cloud, TCP pose, contact, trajectory) by a rotation Q about any point and move
+    it: the network sees the same inputs, so the predicted TCP path turns and moves with it (positions by
+    Q and the shift, the 6D rotation columns by Q) and the finger width stays."""
+    from afford_studio.policy.layout import quat_to_matrix
+
+    pol, ds = aligned
+    assert pol.layout.state_dim == ALIGNED_STATE_DIM == pol.cfg.net_state_dim
+    b = ds.batch(torch.tensor([5]))
+    from scipy.spatial.transform import Rotation
+
+    Q = torch.tensor(Rotation.from_rotvec([0.3, -0.5, 1.1]).as_matrix(), dtype=torch.float32)
+    d = torch.tensor([0.04, -0.07, 0.18])
+    move = lambda v: v @ Q.T + d  # noqa: E731  world points (..., 3)
+    obs = {k: v.clone() for k, v in b["obs"].items()}
+    aff = {k: v.clone() for k, v in b["affordance"].items()}
+    st = obs["state"].clone()
+    st[..., 9:12] = move(st[..., 9:12])
+    Rt = quat_to_matrix(obs["state"][..., 12:16]).double().numpy()  # (1, n_obs, 3, 3)
+    turned = np.einsum("ij,bnjk->bnik", Q.double().numpy(), Rt)
+    st[..., 12:16] = torch.tensor(np.stack([[_quat_wxyz(r) for r in row] for row in turned]), dtype=st.dtype)
+    moved_obs = dict(point_cloud=move(obs["point_cloud"]), state=st)
+    # a door's arc: the synthetic pulls are straight, and a straight pull's frame takes the world's up as y
+    c = aff["contact"][0].double().numpy()
+    aff["trajectory"] = torch.tensor(_door_arc(c, c + [0, 0.3, 0], np.array([0, 0, -1.0])), dtype=torch.float32)[None]
+    moved_aff = dict(contact=move(aff["contact"]), trajectory=move(aff["trajectory"]))
+    torch.testing.assert_close(pol.encode(obs, aff), pol.encode(moved_obs, moved_aff), atol=1e-4, rtol=1e-4)
+    a = pol.predict(obs, aff, seed=3).native
+    m = pol.predict(moved_obs, moved_aff, seed=3).native
+    torch.testing.assert_close(m[..., :3], move(a[..., :3]), atol=1e-4, rtol=0)
+    torch.testing.assert_close(m[..., 3:6], a[..., 3:6] @ Q.T, atol=1e-4, rtol=0)
+    torch.testing.assert_close(m[..., 6:9], a[..., 6:9] @ Q.T, atol=1e-4, rtol=0)
+    torch.testing.assert_close(m[..., 9], a[..., 9], atol=1e-5, rtol=0)
+
+
+def test_aligned_actions_round_trip_and_guidance_matches_autograd(aligned):
+    """Joint targets -> aligned-frame TCP actions -> world actions gives the FK poses back, and the
+    closed-form guidance gradient in the turned frame equals autograd's."""
+    pol, ds = aligned
+    lay = pol.layout
+    b = ds.batch(torch.arange(0, 40, 10))
+    c, tr = b["affordance"]["contact"], b["affordance"]["trajectory"]
+    rot = lay.rotation(c, tr)
+    inside = lay.actions_in(b["action"], c, rot)
+    world = tcp_actions(b["action"].reshape(-1, 9).double().numpy()).reshape(*inside.shape)
+    torch.testing.assert_close(lay.actions_out(inside, c, rot).double(), torch.tensor(world), atol=1e-5, rtol=0)
+    a0 = pol.normalizer.normalize("action", inside)
+    g = GuidanceConfig(theta=0.5)
+    grad, gate = x0_gradient(a0, pol.normalizer, c, g, layout=lay, rot=rot)
+    from afford_studio.policy.guidance import x0_gradient_autograd
+
+    ref, gate2 = x0_gradient_autograd(a0, pol.normalizer, c, g, layout=lay, rot=rot)
+    assert bool(gate.active.any())
+    torch.testing.assert_close(gate.tcp, gate2.tcp, atol=1e-5, rtol=0)
+    torch.testing.assert_close(grad, ref, atol=1e-3, rtol=1e-3)
+    assert torch.all(grad[..., 3:] == 0)

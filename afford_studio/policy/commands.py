@@ -15,7 +15,7 @@ def train(
     variant: Variant = "afforddp",
     preset: Literal["cpu", "paper"] = "cpu",
     recipe: Literal["default", "dp3"] = "default",
-    layout: Literal["paper", "centric"] = "paper",
+    layout: Literal["paper", "centric", "aligned"] = "paper",
     crop_radius: float | None = None,
     steps: int | None = None,
     epochs: int | None = None,
@@ -42,8 +42,9 @@ def train(
             normalized to [-1, 1]) on the preset's sizes; with --variant dp3 the faithful DP3 baseline.
         layout: paper (world frame, joint targets: the published policy) or centric (cloud, TCP and
             trajectory relative to the contact point, the cloud cropped to a ball around it, TCP targets
-            executed through IK; see afford_studio/policy/layout.py).
-        crop_radius: override the centric layout's crop radius (metres).
+            executed through IK; see afford_studio/policy/layout.py), or aligned (centric, with the frame
+            turned onto the trajectory: a door hinged on any side looks the same to the policy).
+        crop_radius: override the centric / aligned layout's crop radius (metres).
         steps: total optimizer steps (overrides the preset; takes precedence over epochs).
         epochs: total epochs (used when steps is not given and the preset counts epochs).
         batch_size: override the preset's batch size.

@@ -136,9 +136,10 @@ class PolicyConfig:
     # None = a config written before it was recorded: 640x480, the only camera then
     obs_resolution: tuple[int, int] | None = None
     # ---- where the policy looks from and what it commands (``afford_studio.policy.layout``)
-    frame: Literal["world", "contact"] = "world"
+    frame: Literal["world", "contact", "aligned"] = "world"
     """"world" (the paper): world coordinates; "contact": cloud, TCP and trajectory relative to the contact
-    point c, and a state without the arm joints (``layout.CONTACT_STATE_DIM``)."""
+    point c, and a state without the arm joints (``layout.CONTACT_STATE_DIM``); "aligned": the contact frame
+    turned onto the trajectory (x its first direction, y where it bends: ``layout.aligned_rotation``)."""
     action_space: Literal["joint", "tcp"] = "joint"
     """"joint" (the paper): absolute joint targets; "tcp": TCP targets (position, 6D rotation, finger width;
     relative to c in the contact frame), turned into joint targets by IK inside ``predict``."""
@@ -216,7 +217,7 @@ class PolicyConfig:
 
     @property
     def net_state_dim(self) -> int:
-        """Width of the state the network sees (16, or 9 in the contact frame)."""
+        """Width of the state the network sees (16; 9 in the contact frame, 11 in the aligned frame)."""
         from afford_studio.policy.layout import Layout
 
         return Layout.of(self).state_dim
@@ -282,10 +283,12 @@ class PolicyConfig:
             raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if self.action_space not in ACTION_SPACES:
             raise ValueError(f"action_space must be one of {ACTION_SPACES}, got {self.action_space!r}")
-        if self.frame == "contact" and not self.use_contact:
-            raise ValueError(f"frame='contact' needs a contact point: variant {self.variant!r} has none")
-        if self.crop_radius is not None and (self.frame != "contact" or not self.crop_radius > 0):
-            raise ValueError(f"crop_radius needs frame='contact' and a radius > 0, got {self.crop_radius!r}")
+        if self.frame != "world" and not self.use_contact:
+            raise ValueError(f"frame={self.frame!r} needs a contact point: variant {self.variant!r} has none")
+        if self.frame == "aligned" and not self.use_traj:
+            raise ValueError(f"frame='aligned' needs a trajectory: variant {self.variant!r} has none")
+        if self.crop_radius is not None and (self.frame == "world" or not self.crop_radius > 0):
+            raise ValueError(f"crop_radius needs a contact-centred frame and a radius > 0, got {self.crop_radius!r}")
         if self.scene_points is not None and self.scene_points < self.n_points:
             raise ValueError(f"scene_points ({self.scene_points}) < n_points ({self.n_points})")
         if self.prediction_type not in ("epsilon", "sample"):

@@ -60,11 +60,12 @@ def gated_contact_loss(
     cfg: GuidanceConfig,
     base_pose: np.ndarray | torch.Tensor | None = None,
     layout: Layout = JOINT_LAYOUT,
+    rot: torch.Tensor | None = None,  # (B, 3, 3) the aligned frame's rotation (``Layout.rotation``)
 ) -> GateResult:
     """L_g of METHOD.md section 6 (differentiable w.r.t. ``a0`` where a0 requires grad). ``a0`` is in the
     policy's action space and frame (``layout``): joint targets (paper) or TCP actions."""
     q = normalizer.unnormalize("action", a0)  # (B, T, D) policy-frame actions
-    tcp = layout.tcp(q, contact, base_pose)  # (B, T, 3)
+    tcp = layout.tcp(q, contact, base_pose, rot)  # (B, T, 3)
     diff = tcp - contact[:, None, :]
     dist = diff.square().sum(-1).clamp_min(1e-18).sqrt()  # (B, T), safe gradient at 0
     T = a0.shape[1]
@@ -107,6 +108,7 @@ def x0_gradient(
     base_pose=None,
     need_grad: bool = True,
     layout: Layout = JOINT_LAYOUT,
+    rot: torch.Tensor | None = None,  # (B, 3, 3) the aligned frame's rotation
 ) -> tuple[torch.Tensor | None, GateResult]:
     """Gate at a0_hat and, if anything is active and ``need_grad``, d L_g / d a0_hat (B, T, 9).
 
@@ -114,7 +116,8 @@ def x0_gradient(
     q = (a0 - offset) / scale and the TCP position Jacobian J(q) (3 x 9),
     dL/da0[h] = J(q[h])^T (p[h] - c) / ||p[h] - c|| / scale for gated steps h, 0 elsewhere.
     One pinocchio pass gives p and J together; no autograd graph is built (about 4x cheaper). A TCP-space
-    policy (``layout``) predicts p itself (relative to c in the contact frame): J selects the position.
+    policy (``layout``) predicts p itself (relative to c in the contact frame): J selects the position
+    (turned by the frame's rotation in the aligned frame).
     """
     B, T, D = a0.shape
     mod = getattr(normalizer, "action")
@@ -122,7 +125,8 @@ def x0_gradient(
     q = normalizer.unnormalize("action", a0.detach()).reshape(-1, D).cpu().double().numpy()  # (BT, 9)
     base = None if base_pose is None else np.asarray(torch.as_tensor(base_pose, dtype=torch.float64))
     c = contact.detach().cpu().double().numpy()  # (B, 3)
-    P, J = layout.tcp_jacobian(q, np.repeat(c, T, axis=0), base)  # (BT, 3), (BT, 3, D)
+    R = None if rot is None else np.repeat(rot.detach().cpu().double().numpy(), T, axis=0)  # (BT, 3, 3)
+    P, J = layout.tcp_jacobian(q, np.repeat(c, T, axis=0), base, R)  # (BT, 3), (BT, 3, D)
     diff = P.reshape(B, T, 3) - c[:, None, :]
     dist = np.sqrt((diff * diff).sum(-1))  # (B, T)
     active = dist < cfg.theta
@@ -148,12 +152,13 @@ def x0_gradient(
 
 
 def x0_gradient_autograd(
-    a0: torch.Tensor, normalizer: LinearNormalizer, contact: torch.Tensor, cfg: GuidanceConfig, base_pose=None
+    a0: torch.Tensor, normalizer: LinearNormalizer, contact: torch.Tensor, cfg: GuidanceConfig, base_pose=None,
+    layout: Layout = JOINT_LAYOUT, rot: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor | None, GateResult]:
-    """Reference for :func:`x0_gradient`: the same gradient through ``tcp_positions`` with autograd."""
+    """Reference for :func:`x0_gradient`: the same gradient through ``layout.tcp`` with autograd."""
     with torch.enable_grad():
         leaf = a0.detach().requires_grad_(True)
-        gate = gated_contact_loss(leaf, normalizer, contact, cfg, base_pose)
+        gate = gated_contact_loss(leaf, normalizer, contact, cfg, base_pose, layout=layout, rot=rot)
         if not bool(gate.active.any()):
             return None, gate
         (grad,) = torch.autograd.grad(gate.loss.sum(), leaf)
@@ -168,12 +173,13 @@ def network_gradient(
     cfg: GuidanceConfig,
     base_pose=None,
     layout: Layout = JOINT_LAYOUT,
+    rot: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """d L_g / d a_k through the denoising network (``denoise`` maps the noisy sample to a0_hat)."""
     with torch.enable_grad():
         leaf = sample.detach().requires_grad_(True)
         a0 = denoise(leaf)
-        gate = gated_contact_loss(a0, normalizer, contact, cfg, base_pose, layout=layout)
+        gate = gated_contact_loss(a0, normalizer, contact, cfg, base_pose, layout=layout, rot=rot)
         if not bool(gate.active.any()):
             return torch.zeros_like(sample)
         (grad,) = torch.autograd.grad(gate.loss.sum(), leaf)

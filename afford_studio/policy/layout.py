@@ -10,6 +10,13 @@ what the policy sees and does (issue 13, levers 1-3):
                          sees zeros), and the state keeps only what does not depend on where the object
                          stands: [TCP - c (3), TCP quaternion (4), finger joints (2)] (9 values; the 7 arm
                          joints are dropped);
+``frame="aligned"``      the contact frame turned onto the transferred trajectory (``aligned_rotation``):
+                         x = its first direction (out of the part), y = where it bends away from x (the
+                         side a door swings to, up for a lid, down for a drop-down door), z = x cross y.
+                         A door hinged on the left, the right, the top or the bottom then looks the same:
+                         its handle along z, its opening arc in the x-y plane. Points, TCP position,
+                         trajectory and the TCP-space actions are rotated into it; the state keeps the TCP
+                         orientation as the 6D form of its rotation in the frame (``ALIGNED_STATE_DIM``);
 ``crop_radius=r``        the cloud is cut to the ball of radius ``r`` around ``c`` (the handle's
                          neighbourhood and the gripper once it comes near), from the scene cloud's
                          ``scene_points`` farthest-point samples, keeping the first ``n_points`` inside
@@ -34,16 +41,22 @@ import torch
 from afford_studio.robot.panda import NQ, thread_panda
 from afford_studio.robot.state import STATE_DIM, TCP_ACTION_DIM, joints_from_tcp_actions, tcp_actions
 
-FRAMES = ("world", "contact")
+FRAMES = ("world", "contact", "aligned")
 ACTION_SPACES = ("joint", "tcp")
 CONTACT_STATE_DIM = 3 + 4 + 2
 """State of the contact frame: TCP position - c, TCP quaternion (w x y z), the two finger joints."""
+ALIGNED_STATE_DIM = 3 + 6 + 2
+"""State of the aligned frame: TCP position in it, the TCP rotation in it (6D form), the two finger joints."""
+MIN_BEND = 0.02
+"""Metres: a trajectory whose end strays less than this from its first direction (a drawer's straight pull)
+does not define a bend; the aligned frame's y then comes from the world's up axis."""
 
 LAYOUTS: dict[str, dict] = {
     "paper": dict(frame="world", action_space="joint", crop_radius=None),
     "centric": dict(frame="contact", action_space="tcp", crop_radius=0.30),
+    "aligned": dict(frame="aligned", action_space="tcp", crop_radius=0.30),
 }
-"""Named layouts (``train --layout``): the paper's, and the affordance-centric one of issue 13."""
+"""Named layouts (``train --layout``): the paper's, and the affordance-centric ones of issue 13."""
 
 
 @dataclass(frozen=True)
@@ -66,33 +79,48 @@ class Layout:
 
     @property
     def state_dim(self) -> int:
-        return CONTACT_STATE_DIM if self.frame == "contact" else STATE_DIM
+        return {"contact": CONTACT_STATE_DIM, "aligned": ALIGNED_STATE_DIM}.get(self.frame, STATE_DIM)
 
     @property
     def relative(self) -> bool:
-        return self.frame == "contact"
+        """The frame's origin is the contact point (``contact`` and ``aligned``)."""
+        return self.frame in ("contact", "aligned")
+
+    def rotation(self, contact: torch.Tensor | None, traj: torch.Tensor | None) -> torch.Tensor | None:
+        """The frame's rotation (..., 3, 3) (columns: its axes in world coordinates), or None (no rotation)."""
+        if self.frame != "aligned":
+            return None
+        if contact is None or traj is None:
+            raise ValueError("the aligned frame needs affordance['contact'] and affordance['trajectory']")
+        return aligned_rotation(contact, traj)
 
     # ------------------------------------------------------------------ observations (torch)
-    def points(self, pc: torch.Tensor, contact: torch.Tensor | None) -> torch.Tensor:
-        """Cloud (..., M, 3) world -> (..., N, 3) in the policy's frame (cropped to the ball when asked)."""
+    def points(self, pc: torch.Tensor, contact: torch.Tensor | None, rot: torch.Tensor | None = None) -> torch.Tensor:
+        """Cloud (..., M, 3) world -> (..., N, 3) in the policy's frame (cropped to the ball when asked).
+        ``rot`` (..., 3, 3): the frame's rotation (``rotation``), None for an unrotated frame."""
         if not self.relative:
             return pc[..., : self.n_points, :]
         pc = pc - contact[..., None, :]
-        if self.crop_radius is None:
-            return pc[..., : self.n_points, :]
-        return ball_crop(pc, self.crop_radius, self.n_points)
+        pc = pc[..., : self.n_points, :] if self.crop_radius is None else ball_crop(pc, self.crop_radius, self.n_points)
+        return pc if rot is None else pc @ rot  # row vectors: v @ R = (R^T v)^T
 
-    def state(self, state: torch.Tensor, contact: torch.Tensor | None) -> torch.Tensor:
+    def state(self, state: torch.Tensor, contact: torch.Tensor | None, rot: torch.Tensor | None = None) -> torch.Tensor:
         """Raw state (..., 16) -> the policy's state (..., state_dim)."""
         if not self.relative:
             return state
-        return torch.cat([state[..., 9:12] - contact, state[..., 12:16], state[..., 7:9]], dim=-1)
+        if self.frame == "contact":
+            return torch.cat([state[..., 9:12] - contact, state[..., 12:16], state[..., 7:9]], dim=-1)
+        pos = ((state[..., 9:12] - contact)[..., None, :] @ rot)[..., 0, :]
+        R = rot.transpose(-1, -2) @ quat_to_matrix(state[..., 12:16])  # (..., 3, 3) TCP rotation in the frame
+        return torch.cat([pos, R[..., :, 0], R[..., :, 1], state[..., 7:9]], dim=-1)
 
-    def trajectory(self, traj: torch.Tensor | None, contact: torch.Tensor | None) -> torch.Tensor | None:
+    def trajectory(self, traj: torch.Tensor | None, contact: torch.Tensor | None,
+                   rot: torch.Tensor | None = None) -> torch.Tensor | None:
         """Trajectory (..., L, 3) world -> the policy's frame."""
         if traj is None or not self.relative:
             return traj
-        return traj - contact[..., None, :]
+        traj = traj - contact[..., None, :]
+        return traj if rot is None else traj @ rot
 
     def contact_input(self, contact: torch.Tensor | None) -> torch.Tensor | None:
         """What the contact encoder sees: c itself, or the origin of the contact frame."""
@@ -101,40 +129,48 @@ class Layout:
         return torch.zeros_like(contact)
 
     # ------------------------------------------------------------------ actions
-    def actions_in(self, joints: torch.Tensor, contact: torch.Tensor | None) -> torch.Tensor:
+    def actions_in(self, joints: torch.Tensor, contact: torch.Tensor | None,
+                   rot: torch.Tensor | None = None) -> torch.Tensor:
         """Training targets: joint targets (B, T, 9) -> actions in the policy's space and frame (B, T, D)."""
         if self.action_space == "joint":
             return joints
         B, T, _ = joints.shape
         a = torch.from_numpy(tcp_actions(joints.detach().cpu().double().numpy().reshape(-1, NQ)))
         a = a.to(joints.dtype).reshape(B, T, TCP_ACTION_DIM).to(joints.device)
-        return self._shift(a, contact, -1.0)
+        if not self.relative:
+            return a
+        a = torch.cat([a[..., :3] - contact[..., None, :], a[..., 3:]], dim=-1)
+        return a if rot is None else _turn(a, rot, inverse=True)
 
-    def actions_out(self, a: torch.Tensor, contact: torch.Tensor | None) -> torch.Tensor:
+    def actions_out(self, a: torch.Tensor, contact: torch.Tensor | None, rot: torch.Tensor | None = None) -> torch.Tensor:
         """Policy-frame actions (..., T, D) -> world-frame actions of the same space."""
-        return self._shift(a, contact, 1.0)
-
-    def _shift(self, a: torch.Tensor, contact: torch.Tensor | None, sign: float) -> torch.Tensor:
         if self.action_space != "tcp" or not self.relative:
             return a
-        return torch.cat([a[..., :3] + sign * contact[..., None, :], a[..., 3:]], dim=-1)
+        a = a if rot is None else _turn(a, rot, inverse=False)
+        return torch.cat([a[..., :3] + contact[..., None, :], a[..., 3:]], dim=-1)
 
-    def tcp(self, a: torch.Tensor, contact: torch.Tensor | None, base_pose=None) -> torch.Tensor:
+    def tcp(self, a: torch.Tensor, contact: torch.Tensor | None, base_pose=None,
+            rot: torch.Tensor | None = None) -> torch.Tensor:
         """TCP positions (..., T, 3) of policy-frame actions (..., T, D), differentiable."""
         if self.action_space == "joint":
             from afford_studio.robot.torch_fk import tcp_positions
 
             return tcp_positions(a, base_pose)
-        return self.actions_out(a, contact)[..., :3]
+        return self.actions_out(a, contact, rot)[..., :3]
 
-    def tcp_jacobian(self, a: np.ndarray, contact: np.ndarray, base_pose=None) -> tuple[np.ndarray, np.ndarray]:
+    def tcp_jacobian(self, a: np.ndarray, contact: np.ndarray, base_pose=None,
+                     rot: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """TCP positions (N, 3) and d position / d action (N, 3, D) of policy-frame actions ``a`` (N, D)
-        whose contacts are ``contact`` (N, 3)."""
+        whose contacts are ``contact`` (N, 3) and frame rotations ``rot`` (N, 3, 3) (None: unrotated)."""
         if self.action_space == "joint":
             return thread_panda(base_pose).fk_pos_jac_batch(a)
-        P = a[:, :3] + (contact if self.relative else 0.0)
         J = np.zeros((len(a), 3, TCP_ACTION_DIM))
-        J[:, [0, 1, 2], [0, 1, 2]] = 1.0
+        if rot is None:
+            P = a[:, :3] + (contact if self.relative else 0.0)
+            J[:, [0, 1, 2], [0, 1, 2]] = 1.0
+        else:  # P = c + R p: the Jacobian of the position block is R
+            P = contact + np.einsum("nij,nj->ni", rot, a[:, :3])
+            J[:, :, :3] = rot
         return P, J
 
     def width(self, a):
@@ -150,6 +186,47 @@ class Layout:
         Q0 = q0.detach().cpu().double().numpy()
         out = np.stack([joints_from_tcp_actions(A[b], Q0[b], panda) for b in range(A.shape[0])])
         return torch.from_numpy(out).to(a.dtype).to(a.device)
+
+
+def aligned_rotation(contact: torch.Tensor, traj: torch.Tensor) -> torch.Tensor:
+    """Rotations (..., 3, 3) of the aligned frame of contacts (..., 3) and trajectories (..., L, 3).
+
+    x: the trajectory's first direction (traj[1] - traj[0]); y: the part of traj[-1] - c across x (where the
+    path bends), or the world's up axis across x when it bends less than ``MIN_BEND`` (a straight pull);
+    z = x cross y. Columns are the axes in world coordinates, so a world vector v reads ``v @ R`` in the frame.
+    """
+    t = traj.to(torch.float64)
+    x = t[..., 1, :] - t[..., 0, :]
+    x = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    end = t[..., -1, :] - contact.to(torch.float64)
+    bend = end - (end * x).sum(-1, keepdim=True) * x
+    up = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand_as(x)
+    up = up - (up * x).sum(-1, keepdim=True) * x
+    y = torch.where(bend.norm(dim=-1, keepdim=True) >= MIN_BEND, bend, up)
+    y = y / y.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    z = torch.cross(x, y, dim=-1)
+    return torch.stack([x, y, z], dim=-1).to(traj.dtype)
+
+
+def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) in (w, x, y, z) order (the state's)."""
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    w, x, y, z = q.unbind(-1)
+    rows = [
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ]
+    return torch.stack(rows, dim=-1).reshape(*q.shape[:-1], 3, 3)
+
+
+def _turn(a: torch.Tensor, rot: torch.Tensor, inverse: bool) -> torch.Tensor:
+    """TCP actions (B, T, 10) with their position and both 6D columns turned by ``rot`` (B, 3, 3):
+    into the frame (``inverse``: v -> R^T v) or back to the world (v -> R v); the width is left alone."""
+    R = rot[:, None]  # (B, 1, 3, 3) against the horizon axis
+    M = R if inverse else R.transpose(-1, -2)  # row vectors: v @ R = R^T v, v @ R^T = R v
+    parts = [a[..., k : k + 3][..., None, :] @ M for k in (0, 3, 6)]
+    return torch.cat([p[..., 0, :] for p in parts] + [a[..., 9:]], dim=-1)
 
 
 def ball_crop(pc: torch.Tensor, radius: float, n: int) -> torch.Tensor:

@@ -95,17 +95,20 @@ class AffordancePolicy(nn.Module):
         into the policy's layout (frame, crop, action space) with the frame's own contact."""
         lay = self.layout
         c = arrays.get("contact")
-        self.normalizer.fit("action", lay.actions_in(arrays["action"][:, None], c)[:, 0])
-        self.normalizer.fit("state", lay.state(arrays["state"], c))
+        rot = lay.rotation(c, arrays.get("trajectory"))  # (T, 3, 3) or None
+        self.normalizer.fit("action", lay.actions_in(arrays["action"][:, None], c, rot)[:, 0])
+        self.normalizer.fit("state", lay.state(arrays["state"], c, rot))
         if self.cfg.normalize_point_cloud:
             pc = arrays["point_cloud"]
             if lay.relative:  # the crop keeps points inside the ball: their range is the range it sees
                 pc = pc - c[:, None, :]
+                if rot is not None:
+                    pc = pc @ rot
                 if lay.crop_radius is not None:
                     pc = pc[pc.square().sum(-1) < lay.crop_radius ** 2]
             self.normalizer.fit("point_cloud", pc.reshape(-1, 3))
         if self.cfg.normalize_affordance:
-            tr = lay.trajectory(arrays["trajectory"], c)
+            tr = lay.trajectory(arrays["trajectory"], c, rot)
             pts = torch.cat([lay.contact_input(c).reshape(-1, 3), tr.reshape(-1, 3)])
             self.normalizer.fit("affordance", pts)
 
@@ -127,12 +130,14 @@ class AffordancePolicy(nn.Module):
         """Global condition from raw observations (B, n_obs, ...) and the raw affordance."""
         lay = self.layout
         c, tr = self._affordance(affordance, obs["point_cloud"].shape[0])
+        rot = lay.rotation(c, tr)  # (B, 3, 3) or None
         cb = None if c is None else c[:, None, :]  # (B, 1, 3) against the n_obs axis
-        pc = lay.points(obs["point_cloud"], cb)  # (B, n_obs, N, 3)
+        rb = None if rot is None else rot[:, None]  # (B, 1, 3, 3)
+        pc = lay.points(obs["point_cloud"], cb, rb)  # (B, n_obs, N, 3)
         if self.cfg.normalize_point_cloud:
             pc = self.normalizer.normalize("point_cloud", pc)
-        state = self.normalizer.normalize("state", lay.state(obs["state"], cb))  # (B, n_obs, state_dim)
-        tr, c = lay.trajectory(tr, c), lay.contact_input(c)
+        state = self.normalizer.normalize("state", lay.state(obs["state"], cb, rb))  # (B, n_obs, state_dim)
+        tr, c = lay.trajectory(tr, c, rot), lay.contact_input(c)
         if self.cfg.normalize_affordance:
             c = None if c is None else self.normalizer.normalize("affordance", c)
             tr = None if tr is None else self.normalizer.normalize("affordance", tr)
@@ -146,7 +151,8 @@ class AffordancePolicy(nn.Module):
         obs = {k: v.to(dev) for k, v in batch["obs"].items()}
         aff = {k: v.to(dev) for k, v in batch["affordance"].items()}
         contact = aff.get("contact")
-        action = self.normalizer.normalize("action", self.layout.actions_in(batch["action"].to(dev), contact))  # (B, T, D)
+        rot = self.layout.rotation(contact, aff.get("trajectory"))
+        action = self.normalizer.normalize("action", self.layout.actions_in(batch["action"].to(dev), contact, rot))  # (B, T, D)
         B = action.shape[0]
         cond = self.encode(obs, aff)
         gen_dev = generator.device if generator is not None else dev
@@ -222,7 +228,8 @@ class AffordancePolicy(nn.Module):
         obs, affordance = self._prepare_obs(obs, affordance)
         B = obs["point_cloud"].shape[0]
         cond = self.encode(obs, affordance)  # (B, global_cond_dim)
-        contact, _ = self._affordance(affordance, B)
+        contact, traj = self._affordance(affordance, B)
+        rot = self.layout.rotation(contact, traj)  # (B, 3, 3): the aligned frame's turn, else None
         if guidance is not None:
             guidance.validate(cfg.horizon, cfg.inference_steps)
             if guidance.enabled and contact is None:
@@ -253,15 +260,15 @@ class AffordancePolicy(nn.Module):
                 if guide_now:
                     want = guidance.grad_through == "x0"
                     grad, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=want,
-                                             layout=self.layout)
+                                             layout=self.layout, rot=rot)
                     if guidance.grad_through == "network" and bool(gate.active.any()):
                         denoise = lambda a, net=net, step=step: x0_and_eps(  # noqa: E731
                             a, net(a), step, cfg.prediction_type, cfg.clip_sample, straight_through=True)[0]
                         grad = network_gradient(sample, denoise, self.normalizer, contact, guidance, base_pose,
-                                                layout=self.layout)
+                                                layout=self.layout, rot=rot)
                 elif return_trace and contact is not None:
                     _, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=False,
-                                          layout=self.layout)
+                                          layout=self.layout, rot=rot)
                 if grad is not None:
                     sample = dsg_update(mu, d_sample, std, grad, guidance.rate, guidance.n_mode)
                 else:
@@ -271,7 +278,7 @@ class AffordancePolicy(nn.Module):
             if tr is not None:
                 if gate is None and contact is not None:  # eta = 0 sampler: distances only, no gate
                     gate = gated_contact_loss(x0, self.normalizer, contact, GuidanceConfig(theta=0.0), base_pose,
-                                              layout=self.layout)
+                                              layout=self.layout, rot=rot)
                 tr["samples"].append(sample)
                 tr["x0"].append(x0)
                 tr["guided"].append(guide_now)
@@ -284,21 +291,22 @@ class AffordancePolicy(nn.Module):
                 tr["loss"].append(gate.loss.detach().cpu() if gate is not None else torch.zeros(B))
                 tr["grad_norm"].append(grad.flatten(1).norm(dim=1).cpu() if grad is not None else torch.zeros(B))
 
-        native = self.layout.actions_out(self.normalizer.unnormalize("action", sample), contact)  # (B, T, D) world
+        native = self.layout.actions_out(self.normalizer.unnormalize("action", sample), contact, rot)  # (B, T, D) world
         q_now = obs["state"][:, -1, : self.cfg.action_dim]  # (B, 9) the joints the chunk starts from
         action_full = self.layout.joints(native, q_now, base_pose)  # (B, T, 9)
         start = cfg.n_obs - 1
         result = PredictResult(action=action_full[:, start : start + cfg.n_action], action_full=action_full,
                                native=native)
         if tr is not None:
-            result.trace = self._finish_trace(tr, base_pose, contact)
+            result.trace = self._finish_trace(tr, base_pose, contact, rot)
         return result
 
-    def _finish_trace(self, tr: dict, base_pose, contact: torch.Tensor | None) -> SampleTrace:
+    def _finish_trace(self, tr: dict, base_pose, contact: torch.Tensor | None, rot: torch.Tensor | None) -> SampleTrace:
         un = lambda x: self.normalizer.unnormalize("action", torch.stack(x)).cpu()  # noqa: E731
         samples, x0 = un(tr["samples"]), un(tr["x0"])
         c = None if contact is None else contact.cpu()
-        tcp_positions = lambda a: self.layout.tcp(a, c, base_pose)  # noqa: E731  (S, B, T, D) -> (S, B, T, 3)
+        rc = None if rot is None else rot.cpu()
+        tcp_positions = lambda a: self.layout.tcp(a, c, base_pose, rc)  # noqa: E731  (S, B, T, D) -> (S, B, T, 3)
         return SampleTrace(
             timesteps=torch.tensor([s.t for s in self.steps], dtype=torch.int64),
             sigma=torch.tensor([s.sigma for s in self.steps], dtype=torch.float32),
