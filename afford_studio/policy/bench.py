@@ -41,20 +41,36 @@ def _cpu_name() -> str:
 
 
 def bench_setup(cfg: PolicyConfig, device: str = "cpu") -> tuple[AffordancePolicy, dict, dict]:
-    """An untrained policy with a realistic normalizer, and one observation + affordance (batch 1)."""
+    """An untrained policy with a realistic normalizer, and one observation + affordance (batch 1).
+
+    The paper layout's action normalizer spans the Panda's joint limits; the affordance-centric layouts
+    (TCP actions through IK) fit theirs through ``fit_normalizer`` on joint configurations around the
+    ready pose, so the IK inside ``predict`` solves for realistic targets. The cloud has the points the
+    policy takes (``input_points``: the scene points a cropping layout cuts its ball from), around c."""
     pol = AffordancePolicy(cfg)
     panda = Panda()
-    lim = torch.tensor(np.stack([panda.lower, panda.upper]), dtype=torch.float32)  # (2, 9)
-    pol.normalizer.fit("action", lim)
-    st = torch.cat([lim, torch.tensor([[0.2, -0.4, 0.0, 0, 0, 0, 0], [0.8, 0.4, 0.8, 1, 1, 1, 1]])], dim=1)
-    pol.normalizer.fit("state", st)
-    pol.to(device).eval()
     g = torch.Generator().manual_seed(0)
-    pc = torch.rand(1, cfg.n_obs, cfg.n_points, 3, generator=g) * torch.tensor([0.6, 0.8, 0.6]) + torch.tensor([0.3, -0.4, 0.0])
     tcp = panda.fk_pos(READY_Q)
-    state = torch.tensor(np.concatenate([READY_Q, tcp, [1, 0, 0, 0]]), dtype=torch.float32).expand(1, cfg.n_obs, -1)
-    c = torch.tensor(tcp, dtype=torch.float32)[None]
+    c = torch.tensor(tcp, dtype=torch.float32)[None] + torch.tensor([[0.25, 0.0, 0.0]])
     traj = c[:, None] + torch.linspace(0, 1, cfg.traj_len)[None, :, None] * torch.tensor([-0.15, 0.0, 0.0])
+    if pol.layout.action_space == "joint":
+        lim = torch.tensor(np.stack([panda.lower, panda.upper]), dtype=torch.float32)  # (2, 9)
+        pol.normalizer.fit("action", lim)
+        st = torch.cat([lim, torch.tensor([[0.2, -0.4, 0.0, 0, 0, 0, 0], [0.8, 0.4, 0.8, 1, 1, 1, 1]])], dim=1)
+        pol.normalizer.fit("state", st)
+    else:
+        from afford_studio.robot.state import robot_state
+
+        rng = np.random.default_rng(0)
+        Q = READY_Q + rng.uniform(-0.3, 0.3, (64, len(READY_Q))) * np.r_[np.ones(7), 0.0, 0.0]  # (64, 9)
+        arrays = dict(action=torch.tensor(Q, dtype=torch.float32),
+                      state=torch.tensor(np.stack([robot_state(q, panda) for q in Q])),
+                      contact=c.expand(len(Q), 3), trajectory=traj.expand(len(Q), -1, -1))
+        pol.fit_normalizer(arrays)
+    pol.to(device).eval()
+    n = cfg.input_points
+    pc = c[:, None, None] + (torch.rand(1, cfg.n_obs, n, 3, generator=g) - 0.5) * torch.tensor([0.6, 0.8, 0.6])
+    state = torch.tensor(np.concatenate([READY_Q, tcp, [1, 0, 0, 0]]), dtype=torch.float32).expand(1, cfg.n_obs, -1)
     return pol, dict(point_cloud=pc, state=state.clone()), dict(contact=c, trajectory=traj)
 
 
@@ -65,10 +81,14 @@ def run_bench(
     device: str = "cpu",
     cfg: PolicyConfig | None = None,
     warmup: int = 3,
+    layout: str = "paper",
 ) -> dict:
-    """Time the modes of the module docstring; returns a JSON-able dict (times in milliseconds)."""
+    """Time the modes of the module docstring for one ``layout`` (``policy.layout.LAYOUTS``; ignored when
+    ``cfg`` is given); returns a JSON-able dict (times in milliseconds)."""
     torch.set_num_threads(threads)
-    cfg = cfg or make_preset(preset)
+    named = cfg is None
+    if named:  # a cropping layout cuts its ball from the training store's 512-point clouds, as shipped
+        cfg = make_preset(preset, layout=layout, **({"scene_points": 512} if layout != "paper" else {}))
     pol, obs, aff = bench_setup(cfg, device)
     modes = {
         "unguided": None,
@@ -121,6 +141,9 @@ def run_bench(
         "cpu_ms": {k: round(statistics.median(v), 2) for k, v in cpu.items()},
         "inference_steps": cfg.inference_steps,
         "preset": preset,
+        "layout": layout if named else None,
+        "frame": cfg.frame,
+        "action_space": cfg.action_space,
         "down_dims": list(cfg.down_dims),
         "n_points": cfg.n_points,
         "params_M": round(sum(p.numel() for p in pol.parameters()) / 1e6, 3),

@@ -103,8 +103,10 @@ def bench_policy(
     repeats: int = 20,
     device: str = "cpu",
     warmup: int = 3,
+    layouts: tuple[Literal["paper", "centric", "aligned"], ...] = ("paper", "centric", "aligned"),
 ) -> dict:
-    """Batch-1 latency of point encoding + DDIM sampling, unguided vs guided (targets: ratio <= 1.3, unguided <= 50 ms).
+    """Batch-1 latency of point encoding + DDIM sampling (+ IK for TCP layouts), unguided vs guided, per
+    layout in one run (targets: ratio <= 1.3, unguided <= 50 ms).
 
     Args:
         json: write the numbers to this JSON file too.
@@ -113,12 +115,17 @@ def bench_policy(
         repeats: timed repetitions per mode (median reported).
         device: cpu or cuda.
         warmup: untimed runs per mode first.
+        layouts: the observation / action layouts to time, one after the other (``train --layout``).
     """
     from afford_studio.policy.bench import run_bench
 
-    res = run_bench(preset=preset, threads=threads, repeats=repeats, device=device, warmup=warmup)
-    text = _json.dumps(res, indent=2)
-    print(text)
+    runs = {name: run_bench(preset=preset, threads=threads, repeats=repeats, device=device, warmup=warmup,
+                            layout=name) for name in layouts}
+    res = dict(runs[layouts[0]], layouts=runs) if layouts else {"layouts": {}}
+    print(_json.dumps(runs, indent=2))
+    for name, r in runs.items():
+        print(f"{name:8s} unguided {r['unguided_ms']:6.1f} ms  guided {r['guided_ms']:6.1f} ms  "
+              f"(cpu {r['cpu_ms']['unguided']:.1f} / {r['cpu_ms']['guided']:.1f} ms; load {r['loadavg_1min']})")
     if json is not None:
         from afford_studio.policy.checkpoint import atomic_write_json
 
