@@ -106,6 +106,29 @@ def test_fps_and_crop():
     assert farthest_point_sample(pts[:10], 32).shape == (32,)  # padded when too few points
 
 
+def test_fps_picks_the_farthest_point_every_time():
+    """Every pick is (within rounding) the point farthest from those picked before it, on a random cloud
+    and on a depth-image-like grid full of exact distance ties; on the random cloud the picks equal the
+    direct squared-difference formula's."""
+    rng = np.random.default_rng(5)
+    grid = np.stack(np.meshgrid(np.arange(40), np.arange(30), [0.0]), -1).reshape(-1, 3) * 0.01
+    for cloud in (rng.uniform(-1, 1, (3000, 3)), grid):
+        idx = farthest_point_sample(cloud, 48, np.random.default_rng(2), pre=100)  # no subsampling
+        d = np.linalg.norm(cloud[:, None] - cloud[idx][None], axis=-1)  # (M, 48)
+        for i in range(1, len(idx)):
+            nearest = d[:, :i].min(1)
+            assert nearest[idx[i]] >= nearest.max() - 1e-9
+    cloud = rng.uniform(-1, 1, (3000, 3))
+    r = np.random.default_rng(9)
+    j = int(r.integers(len(cloud)))
+    ref, dist = [j], ((cloud - cloud[j]) ** 2).sum(1)
+    for _ in range(47):
+        j = int(dist.argmax())
+        ref.append(j)
+        dist = np.minimum(dist, ((cloud - cloud[j]) ** 2).sum(1))
+    assert farthest_point_sample(cloud, 48, np.random.default_rng(9), pre=100).tolist() == ref
+
+
 @pytest.mark.render
 def test_render_task_scene_and_observe(render_ok):
     cfg = SimConfig(camera=CameraConfig(width=320, height=240))

@@ -216,12 +216,13 @@ class AffordancePolicy(nn.Module):
         """
         if seed is not None and generator is None:
             generator = torch.Generator().manual_seed(seed)
-        was_training = self.training
+        if not self.training:  # the usual case: no walk over every module (36 walks cost 0.1 s an episode)
+            return self._predict(obs, affordance, guidance, generator, return_trace, base_pose)
         self.eval()
         try:
             return self._predict(obs, affordance, guidance, generator, return_trace, base_pose)
         finally:
-            self.train(was_training)
+            self.train(True)
 
     def _predict(self, obs, affordance, guidance, generator, return_trace, base_pose) -> PredictResult:
         cfg = self.cfg

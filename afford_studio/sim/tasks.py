@@ -95,10 +95,14 @@ WORKSPACE_MAX = np.array([1.6, 0.8, 1.4])
 
 
 def farthest_point_sample(points: np.ndarray, n: int, rng: np.random.Generator | None = None, pre: int = 16) -> np.ndarray:
-    """Indices of ``n`` farthest-point samples of ``points`` (M, 3), numpy.
+    """Indices of ``n`` farthest-point samples of ``points`` (M, 3), numpy, in the order they were picked
+    (a prefix is itself a farthest-point sample).
 
     Clouds larger than ``pre * n`` are first uniformly subsampled to ``pre * n`` points (seeded by
-    ``rng``); fewer points than ``n`` are padded by repeating indices."""
+    ``rng``); fewer points than ``n`` are padded by repeating indices. Each pick updates the squared
+    distances as |p|^2 - 2 p.q + |q|^2 (one matrix-vector product instead of three squared differences,
+    about 1.5x cheaper per cloud): every pick is the farthest point up to rounding, so only exact ties
+    may break differently from the direct formula (tests check both)."""
     m = len(points)
     if m == 0:
         raise ValueError("empty point cloud")
@@ -106,16 +110,21 @@ def farthest_point_sample(points: np.ndarray, n: int, rng: np.random.Generator |
     base = np.arange(m)
     if m > pre * n:
         base = rng.choice(m, pre * n, replace=False)
-    x, y, z = np.ascontiguousarray(np.asarray(points[base], dtype=np.float64).T)
+    P = np.ascontiguousarray(np.asarray(points[base], dtype=np.float64))  # (m', 3)
+    sq = np.einsum("ij,ij->i", P, P)  # (m',) |p|^2
     k = min(n, len(base))
     idx = np.empty(k, dtype=np.int64)
     j = int(rng.integers(len(base)))
     idx[0] = j
-    d = (x - x[j]) ** 2 + (y - y[j]) ** 2 + (z - z[j]) ** 2
+    d = ((P - P[j]) ** 2).sum(1)  # (m',) squared distance to the picked set
+    tmp = np.empty_like(d)
     for i in range(1, k):
         j = int(d.argmax())
         idx[i] = j
-        np.minimum(d, (x - x[j]) ** 2 + (y - y[j]) ** 2 + (z - z[j]) ** 2, out=d)
+        np.dot(P, -2.0 * P[j], out=tmp)
+        tmp += sq
+        tmp += sq[j]
+        np.minimum(d, tmp, out=d)
     out = base[idx]
     if k < n:
         out = np.concatenate([out, rng.choice(out, n - k)])
