@@ -25,15 +25,20 @@ def store(tmp_path_factory):
     return write_synthetic_zarr(tmp_path_factory.mktemp("layout") / "syn.zarr", n_episodes=3, n_points=96, seed=4)
 
 
-@pytest.fixture(scope="module")
-def centric(store):
-    cfg = tiny_config("afforddp", **CENTRIC, scene_points=96)
+def _fitted(store, layout: dict):
+    """An untrained tiny policy of ``layout`` with its normalizer fitted on ``store``, and the dataset."""
+    cfg = tiny_config("afforddp", **layout, scene_points=96)
     ds = WindowDataset(store, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.input_points)
     torch.manual_seed(0)
     pol = AffordancePolicy(cfg)
     pol.fit_normalizer(ds.arrays)
     pol.eval()
     return pol, ds
+
+
+@pytest.fixture(scope="module")
+def centric(store):
+    return _fitted(store, CENTRIC)
 
 
 def test_ball_crop_keeps_inside_points_in_order_and_repeats_them():
@@ -190,13 +195,7 @@ def test_aligned_frame_makes_doors_hinged_on_any_side_alike():
 
 @pytest.fixture(scope="module")
 def aligned(store):
-    cfg = tiny_config("afforddp", **ALIGNED, scene_points=96)
-    ds = WindowDataset(store, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.input_points)
-    torch.manual_seed(0)
-    pol = AffordancePolicy(cfg)
-    pol.fit_normalizer(ds.arrays)
-    pol.eval()
-    return pol, ds
+    return _fitted(store, ALIGNED)
 
 
 def _quat_wxyz(R: np.ndarray) -> np.ndarray:
