@@ -4,15 +4,24 @@ For each action (load scene, retrieve + transfer, correction by a cloud click, a
 draw samples, save the session, rollout start: cold and warm) it reports the server-side time (the tab's job time, ``TabContext.timings``) and the
 number of scene messages the tab received for it; for a correction also the time to its preview (the contact
 marker at the click and the trajectory moved onto it, drawn before parts + ICP are recomputed). Side by side, the bare pipeline cost of a click (ray pick
-+ ``TransferPipeline.override``, no UI) as the lower bound. Goal: click-to-trajectory <= 300 ms server-side (the preview; the recomputed transfer follows).
++ ``TransferPipeline.override``, no UI) as the lower bound. Goal: click-to-trajectory <= 300 ms server-side, the
+preview and the recomputed transfer (``click_to_final``: preview + the correction job, which ends with the
+recomputed transfer drawn).
 
-Run: .venv/bin/python bench/bench_studio.py [--workspace DIR] [--clicks 10] [--json OUT]
+``--modes fast full`` (the default) runs every correction click in each correction mode of the pipeline
+(``CorrectionSettings``: "fast", the default, and "full", the first transfer's registration, i.e. the old
+override), interleaved click by click on the same targets so both see the same load; each mode follows its own
+chain of corrections (``TransferResult.branch``), so neither reuses the other's registrations. The machine's
+load average is recorded before and after.
+
+Run: .venv/bin/python bench/bench_studio.py [--workspace DIR] [--clicks 10] [--modes fast full] [--json OUT]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -21,6 +30,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+class _SkipRollout(Exception):
+    pass
 
 
 def _settle(b, quiet_s: float = 0.4, timeout: float = 10.0) -> None:
@@ -40,6 +53,9 @@ def main() -> None:
     ap.add_argument("--workspace", default=None, help="a prepared workspace (default: a fresh temporary one)")
     ap.add_argument("--clicks", type=int, default=10)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--modes", nargs="+", default=["fast", "full"], choices=["fast", "full"],
+                    help="correction modes to time side by side (interleaved per click)")
+    ap.add_argument("--skip-rollout", action="store_true", help="stop after the corrections, samples and save")
     args = ap.parse_args()
     import torch
 
@@ -54,7 +70,8 @@ def main() -> None:
     ws = prepare_workspace(root, progress=False)
     st = Studio(StudioConfig(port=0, workspace=root, autosave_s=3600))
     b = FakeBrowser(st.server.get_port())
-    out: dict = {"workspace": str(root), "clicks": args.clicks, "actions": {}}
+    out: dict = {"workspace": str(root), "clicks": args.clicks, "modes": args.modes, "actions": {},
+                 "loadavg_start": list(os.getloadavg()), "cpus": os.cpu_count()}
     try:
         cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
         ctx = st.wait_for_tab(cid)
@@ -91,39 +108,53 @@ def main() -> None:
         obj = scene.point_cloud(scene.mask > 0)
         origin = scene.cam_to_world[:3, 3]
         rng = np.random.default_rng(0)
-        for i in range(args.clicks):
-            prev = ctx.state.transfer
-            target = obj[rng.integers(len(obj))]
-            action("correction (cloud click)", "Correct contact", lambda: b.click_scene(origin, target - origin),
-                   lambda: ctx.state.transfer is not prev, timeout=60)
-        part = np.argwhere(np.asarray(ctx.state.transfer.part_mask))
-        view = ctx.view
-        cam = np.asarray(ctx.client.camera.position)
-        for i in range(args.clicks):
-            prev = ctx.state.transfer
-            v, u = part[rng.integers(len(part))]
-            aim = view.pixel_point(u, v)
-            action("correction (image click)", "Correct contact",
-                   lambda aim=aim: b.click_node("/image/plane", cid, cam, aim - cam),
-                   lambda: ctx.state.transfer is not prev, timeout=60)
-        for i in range(3):
-            prev = ctx.state.transfer
-            action("correction (gizmo drag)", "Correct contact",
-                   lambda: b.drag_gizmo("/gizmo", cid, np.asarray(prev.c3d) + [0.0, 0.0, 0.02]),
-                   lambda: ctx.state.transfer is not prev, timeout=60)
-        # the bare pipeline: ray pick + override, no UI (lower bound of the click latency)
+        from afford_studio.affordance.pipeline import CorrectionSettings
         from web_panels import resources
 
         pipe = resources.pipeline(ctx.resources)
+        default_corr = pipe.correction
+        first = ctx.state.transfer
+        chains = {m: first.branch() for m in args.modes}  # one chain of corrections per mode
+
+        def correct(name, start_for):
+            """One click in every mode, interleaved; ``start_for(prev)`` sends the click."""
+            for m in args.modes:
+                ctx.state.transfer = prev = chains[m]
+                pipe.correction = CorrectionSettings.of(m, default_corr)
+                action(f"{name} [{m}]", "Correct contact", lambda: start_for(prev),
+                       lambda: ctx.state.transfer is not prev, timeout=60)
+                chains[m] = ctx.state.transfer
+                out["actions"][f"{name} [{m}]"][-1]["registration"] = ctx.state.transfer.info.get("registration")
+
+        for i in range(args.clicks):
+            target = obj[rng.integers(len(obj))]
+            correct("correction (cloud click)", lambda prev: b.click_scene(origin, target - origin))
+        part = np.argwhere(np.asarray(first.part_mask))
+        view = ctx.view
+        cam = np.asarray(ctx.client.camera.position)
+        for i in range(args.clicks):
+            v, u = part[rng.integers(len(part))]
+            aim = view.pixel_point(u, v)
+            correct("correction (image click)", lambda prev, aim=aim: b.click_node("/image/plane", cid, cam, aim - cam))
+        for i in range(3):
+            correct("correction (gizmo drag)",
+                    lambda prev: b.drag_gizmo("/gizmo", cid, np.asarray(prev.c3d) + [0.0, 0.0, 0.02]))
+        pipe.correction = default_corr
+        # the bare pipeline: ray pick + override, no UI (lower bound of the click latency), each mode on its own
+        # chain from the first transfer, interleaved
         pts = scene.point_cloud()
-        base = ctx.state.history[0]
-        lat = []
+        lat: dict[str, list[float]] = {m: [] for m in args.modes}
+        bare = {m: first.branch() for m in args.modes}
         for _ in range(args.clicks):
             target = obj[rng.integers(len(obj))]
-            t = time.perf_counter()
-            pipe.override(base, contact=pts[ray_pick(pts, origin, target - origin)])
-            lat.append(time.perf_counter() - t)
-        out["pipeline_click_ms"] = {"median": 1e3 * float(np.median(lat)), "p90": 1e3 * float(np.percentile(lat, 90))}
+            c = pts[ray_pick(pts, origin, target - origin)]
+            for m in args.modes:
+                t = time.perf_counter()
+                bare[m] = pipe.override(bare[m], contact=c, correction=m)
+                lat[m].append(time.perf_counter() - t)
+        out["pipeline_click_ms"] = {m: {"median": 1e3 * float(np.median(v)), "p90": 1e3 * float(np.percentile(v, 90))}
+                                    for m, v in lat.items()}
+        ctx.state.transfer = chains[args.modes[0]]
         if (root / "checkpoints" / "OpenDoor").exists():
             for _ in range(2):
                 ctx.state.samples_view = None
@@ -134,6 +165,9 @@ def main() -> None:
         wait_until(lambda: sp.name.value == "bench")
         for _ in range(2):
             action("save", "Save session", lambda: b.click(sp.save_button), lambda: True, timeout=60)
+        out["loadavg_after_corrections"] = list(os.getloadavg())
+        if args.skip_rollout:
+            raise _SkipRollout
         rp = p["rollout"]
         b.set_value(rp.controller, "scripted expert (oracle)")
         wait_until(lambda: rp.controller.value.startswith("scripted"))
@@ -153,9 +187,12 @@ def main() -> None:
                 {"run": run, "server_s": rp.first_frame_s, "click_to_first_frame_s": first,
                  "scene_messages_first_6_frames": b.scene_messages() - n0,
                  "live_fps": 5 / max(frames_t - first, 1e-9) if frames_t > first else None})
+    except _SkipRollout:
+        pass
     finally:
         b.close()
         st.stop()
+    out["loadavg_end"] = list(os.getloadavg())
 
     summary = {}
     for name, recs in out["actions"].items():
@@ -172,8 +209,14 @@ def main() -> None:
                          "scene_messages_median": float(np.median([r.get("scene_messages", r.get("scene_messages_first_6_frames", 0))
                                                                   for r in recs]))}
     out["summary"] = summary
-    corr = out["actions"].get("correction (cloud click)", [{}])[-1]
+    corr = out["actions"].get(f"correction (cloud click) [{args.modes[0]}]", [{}])[-1]
+    for name in list(summary):  # fast / full side by side
+        if name.endswith("[fast]") and name.replace("[fast]", "[full]") in summary:
+            f, o = summary[name], summary[name.replace("[fast]", "[full]")]
+            if f["click_to_final_ms_median"] and o["click_to_final_ms_median"]:
+                f["click_to_final_ratio_fast_vs_full"] = f["click_to_final_ms_median"] / o["click_to_final_ms_median"]
     print(json.dumps({"summary": summary, "pipeline_click_ms": out["pipeline_click_ms"],
+                      "loadavg": [out["loadavg_start"], out.get("loadavg_after_corrections"), out["loadavg_end"]],
                       "one_correction": {k: corr.get(k) for k in ("message_types", "draw_ms", "transfer_stage_ms")},
                       "rollout_start": out["actions"].get("rollout start")}, indent=1))
     if args.json:

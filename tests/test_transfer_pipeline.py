@@ -111,3 +111,83 @@ def test_geometric_segmentation_without_mask(scenes, pipeline):
         warnings.simplefilter("ignore")
         res = pipeline.transfer(bare, TASK)  # the default segmenter falls back to geometry
     assert np.linalg.norm(res.c3d - ts.contact) < 0.03
+
+
+# ---------------------------------------------------------------------------------- the fast correction path
+def _tau_dev(a, b) -> float:
+    n = min(len(a.tau), len(b.tau))
+    return float(np.mean(np.linalg.norm(a.tau[:n] - b.tau[:n], axis=1)))
+
+
+def test_fast_correction_lands_within_tolerance_of_the_full_override(scenes, pipeline, result):
+    """The fast path (registry reuse / warm start / fewer points) gives the full override's contact and,
+    within 5 mm, its trajectory -- on the ground-truth contact and on an off-handle click of the panel."""
+    from afford_studio.perception.pointcloud import rotation_angle_deg
+
+    ts = scenes[("cabinet", 1, 7)]
+    u, v = np.round(ts.scene.world_to_pixel(ts.contact)).astype(int)
+    obj = ts.scene.point_cloud(result.object_mask)
+    off = obj[int(np.argmin(np.abs(np.linalg.norm(obj - ts.contact, axis=1) - 0.15)))]  # 15 cm from the handle
+    fast_chain = result.branch()
+    for kw in ({"pixel": (u, v)}, {"contact": off}, {"pixel": (u + 2, v + 3)}):
+        full = pipeline.override(result.branch(), correction="full", **kw)
+        fast = pipeline.override(fast_chain, correction="fast", **kw)
+        fast_chain = fast
+        np.testing.assert_allclose(fast.c3d, full.c3d, atol=1e-9)
+        np.testing.assert_allclose(fast.tau[0], fast.c3d, atol=1e-9)
+        assert _tau_dev(fast, full) < 0.005, (kw, _tau_dev(fast, full), fast.info["registration"])
+        assert full.info["registration"]["path"] == "full"
+        assert fast.info["registration"]["path"] in ("reused", "warm", "new part")
+        if fast.info.get("rotation") == "icp":  # R sets tau: the two registrations agree
+            assert rotation_angle_deg(fast.R @ full.R.T) < 5.0
+    # the ground truth's pixel again: the part registered two clicks ago is reused or warm-started, and the
+    # trajectory is still the ground truth's within the transfer's tolerance
+    again = pipeline.override(fast_chain, pixel=(u, v))
+    assert again.info["registration"]["path"] in ("reused", "warm")
+    assert np.linalg.norm(again.c3d - ts.contact) < 0.01
+    assert np.mean(np.linalg.norm(again.tau - ts.trajectory, axis=1)) < 0.03
+
+
+def test_correction_registry_is_per_transfer_and_per_source(scenes, pipeline, result):
+    """A transfer starts its own registry (tied to its scene); overrides share it along the chain; a
+    different source never reuses another source's registration; a result moved to another scene gets a
+    fresh registry; a branch does not leak into its parent."""
+    from dataclasses import replace
+
+    ts = scenes[("cabinet", 1, 7)]
+    chain = result.branch()
+    n0 = len(chain._registry)
+    o = pipeline.override(chain, contact=ts.contact)
+    assert o._registry is chain._registry and len(o._registry) >= n0
+    assert result._registry is not chain._registry and len(result._registry) == n0  # the branch kept its own
+    same = pipeline.override(o, contact=ts.contact)  # the identical part mask: reused, not re-registered
+    assert same.info["registration"]["path"] == "reused"
+    np.testing.assert_allclose(same.tau, o.tau, atol=1e-12)
+    other = pipeline.override(o, contact=ts.contact, source="wall_cabinet-0")
+    assert other.source.id == "wall_cabinet-0" and other.info["registration"]["path"] == "new part"
+    # another scene's transfer has its own registry, holding only its own first part
+    ts0 = scenes[("cabinet", 1, 0)]
+    r0 = pipeline.transfer(ts0.scene, TASK)
+    assert r0._registry is not result._registry and r0._registry.scene is ts0.scene and len(r0._registry) == 1
+    assert r0.info["registration"]["path"] == "full"
+    # a result without a registry (made elsewhere) starts an empty one: nothing to reuse
+    bare = replace(o, _registry=None)
+    m = pipeline.override(bare, contact=ts.contact)
+    assert m.info["registration"]["path"] == "new part" and len(m._registry) == 1
+    np.testing.assert_allclose(m.c3d, ts.contact, atol=1e-12)
+
+
+def test_correction_setting_errors(pipeline, result):
+    from afford_studio.affordance.pipeline import CorrectionSettings, TransferPipeline
+
+    with pytest.raises(ValueError, match="correction must be 'fast', 'full' or a CorrectionSettings, got 'quick'"):
+        pipeline.override(result, contact=result.c3d, correction="quick")
+    with pytest.raises(ValueError, match="correction mode must be fast or full"):
+        CorrectionSettings(mode="medium")
+    with pytest.raises(ValueError, match="same_part_iou"):
+        CorrectionSettings(same_part_iou=0.0)
+    with pytest.raises(ValueError, match="max_points"):
+        CorrectionSettings(max_points=10)
+    with pytest.raises(ValueError, match="correction must be"):
+        TransferPipeline(pipeline.memory, encoder=pipeline.encoder, featurizer=pipeline.static.featurizer,
+                         correction=3)

@@ -29,6 +29,17 @@ contact error median / p90 / mean (|c_T - c_GT|, cm); trajectory error mean / me
 rate; per-stage time (mean, median, s). ``contact_histogram_png`` draws the contact errors per split.
 A ``cache`` folder keeps the rendered first frames per (task, level, object, part, pose) with the ground
 truth of every part, resumably (each scene folder is written atomically).
+
+Corrections (``overrides=True``, ``transfer-bench --overrides``): after each scene's transfer, a chain of three
+clicks like a studio user's -- the ground-truth contact's pixel (``gt``), a seeded random point of the object
+(``random``), a pixel 0-6 px from the ground truth's (``near_gt``) -- each corrected by ``override()`` with the
+full registration (``full``, the first transfer's) and with each given ``CorrectionSettings`` (``fast`` = the
+pipeline's), every mode along its own chain (``TransferResult.branch``) so no mode sees another's cached
+registrations. ``override_metrics``: per split and mode, contact and trajectory error against the ground
+truth on the ``gt`` / ``near_gt`` clicks, the paired difference to ``full`` (mean, 95 % bootstrap interval),
+the trajectory and rotation deviation from ``full`` on every click, the override time, and which
+registration path ran; on ``random`` clicks a second ``full`` run gives the deviation's noise floor (open3d's
+random subsampling).
 """
 
 from __future__ import annotations
@@ -342,16 +353,138 @@ def _row(bs: BenchScene, res) -> dict[str, Any]:
     return row
 
 
+OVERRIDE_CLICK_SALT = 16  # salt of the per-scene click stream of the correction benchmark
+
+
+def override_clicks(bs: BenchScene, res) -> list[tuple[str, dict[str, Any]]]:
+    """The correction benchmark's click chain on one scene (see module doc): (kind, ``override`` keywords)."""
+    sc = bs.scene
+    rng = np.random.default_rng([int(bs.noise_seed), OVERRIDE_CLICK_SALT])
+    obj = sc.point_cloud(np.asarray(res.object_mask, bool))
+    gt = np.round(sc.world_to_pixel(bs.contact)).astype(int)
+    near = np.clip(gt + rng.integers(-6, 7, 2), 0, [sc.width - 1, sc.height - 1])
+    return [("gt", {"pixel": (int(gt[0]), int(gt[1]))}),
+            ("random", {"contact": obj[rng.integers(len(obj))]}),
+            ("near_gt", {"pixel": (int(near[0]), int(near[1]))})]
+
+
+def override_rows(pipe, bs: BenchScene, res, corrections: dict[str, Any] | None = None,
+                  repeat_full: bool = True) -> list[dict[str, Any]]:
+    """One row per click of ``override_clicks``: per mode ("full" and each of ``corrections``, name ->
+    ``CorrectionSettings``; default {"fast": the pipeline's}) its errors, time, registration path and
+    deviation from "full"."""
+    import time as _time
+
+    from afford_studio.perception.pointcloud import rotation_angle_deg
+
+    corrections = corrections if corrections is not None else {"fast": pipe.correction}
+    modes: dict[str, Any] = {"full": "full", **corrections}
+    chains = {m: res.branch() for m in modes}
+    rows = []
+    n_gt = len(bs.trajectory)
+    for i, (kind, kw) in enumerate(override_clicks(bs, res)):
+        out, row = {}, {"key": bs.key, "split": bs.split, "click": kind, "index": i, "modes": {}}
+        prev_full = chains["full"]
+        for m, corr in modes.items():  # interleaved: every mode sees the same load
+            t = _time.perf_counter()
+            o = pipe.override(chains[m], correction=corr, **kw)
+            dt = _time.perf_counter() - t
+            chains[m] = out[m] = o
+            n = min(len(o.tau), n_gt)
+            row["modes"][m] = {
+                "contact_err_cm": float(np.linalg.norm(o.c3d - bs.contact)) * 100,
+                "traj_err_cm": float(np.mean(np.linalg.norm(o.tau[:n] - bs.trajectory[:n], axis=1))) * 100,
+                "time_s": dt, "icp_s": float(o.timings.get("icp", np.nan)), "fitness": float(o.fitness),
+                "path": o.info.get("registration", {}).get("path", "full"), "rotation": o.info.get("rotation"),
+            }
+        f = out["full"]
+        for m in corrections:
+            o = out[m]
+            n = min(len(o.tau), len(f.tau))
+            row["modes"][m]["tau_dev_cm"] = float(np.mean(np.linalg.norm(o.tau[:n] - f.tau[:n], axis=1))) * 100
+            row["modes"][m]["rot_dev_deg"] = rotation_angle_deg(np.asarray(o.R) @ np.asarray(f.R).T)
+        if repeat_full and kind == "random":
+            o = pipe.override(prev_full.branch(), correction="full", **kw)
+            n = min(len(o.tau), len(f.tau))
+            row["full_repeat"] = {"tau_dev_cm": float(np.mean(np.linalg.norm(o.tau[:n] - f.tau[:n], axis=1))) * 100,
+                                  "rot_dev_deg": rotation_angle_deg(np.asarray(o.R) @ np.asarray(f.R).T)}
+        rows.append(row)
+    return rows
+
+
+def _boot_mean_ci(x: np.ndarray, n_boot: int = 2000, seed: int = 0) -> list[float]:
+    """95 % bootstrap interval of the mean of ``x`` (percentile method, seeded)."""
+    x = np.asarray(x, dtype=np.float64)
+    if len(x) < 2:
+        return [float("nan"), float("nan")]
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, len(x), (n_boot, len(x)))].mean(axis=1)
+    return [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
+
+
+def override_metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per mode: errors on the ground-truth clicks, deviation from "full", times, paths (see module doc)."""
+    if not rows:
+        return {"n_clicks": 0}
+    modes = list(rows[0]["modes"])
+    gt_rows = [r for r in rows if r["click"] in ("gt", "near_gt")]
+    out: dict[str, Any] = {"n_clicks": len(rows), "n_gt_clicks": len(gt_rows), "modes": {}}
+    full_t = np.array([r["modes"]["full"]["time_s"] for r in rows])
+    for m in modes:
+        ce = np.array([r["modes"][m]["contact_err_cm"] for r in gt_rows])
+        te = np.array([r["modes"][m]["traj_err_cm"] for r in gt_rows])
+        tt = np.array([r["modes"][m]["time_s"] for r in rows])
+        paths: dict[str, int] = {}
+        for r in rows:
+            paths[r["modes"][m]["path"]] = paths.get(r["modes"][m]["path"], 0) + 1
+        d: dict[str, Any] = {
+            "contact_err_cm_median": float(np.median(ce)) if len(ce) else None,
+            "contact_err_cm_mean": float(np.mean(ce)) if len(ce) else None,
+            "traj_err_cm_mean": float(np.mean(te)) if len(te) else None,
+            "traj_err_cm_mean_ci95": _boot_mean_ci(te),
+            "traj_err_cm_median": float(np.median(te)) if len(te) else None,
+            "time_s_median": float(np.median(tt)), "time_s_p90": float(np.percentile(tt, 90)),
+            "time_ratio_vs_full_median": float(np.median(tt / full_t)),
+            "icp_s_median": float(np.nanmedian([r["modes"][m]["icp_s"] for r in rows])),
+            "paths": paths,
+        }
+        if m != "full":
+            te_f = np.array([r["modes"]["full"]["traj_err_cm"] for r in gt_rows])
+            diff = te - te_f
+            dev = np.array([r["modes"][m]["tau_dev_cm"] for r in rows])
+            rot = np.array([r["modes"][m]["rot_dev_deg"] for r in rows])
+            d.update({
+                "traj_err_diff_vs_full_cm_mean": float(np.mean(diff)) if len(diff) else None,
+                "traj_err_diff_vs_full_cm_ci95": _boot_mean_ci(diff),
+                "tau_dev_vs_full_cm_median": float(np.median(dev)), "tau_dev_vs_full_cm_p90": float(np.percentile(dev, 90)),
+                "tau_dev_vs_full_cm_max": float(np.max(dev)),
+                "rot_dev_vs_full_deg_median": float(np.median(rot)), "rot_dev_vs_full_deg_p90": float(np.percentile(rot, 90)),
+                "tau_dev_vs_full_cm_random_median": float(np.median([r["modes"][m]["tau_dev_cm"] for r in rows
+                                                                      if r["click"] == "random"] or [np.nan])),
+            })
+        out["modes"][m] = d
+    rep = [r["full_repeat"] for r in rows if "full_repeat" in r]
+    if rep:
+        dv = np.array([x["tau_dev_cm"] for x in rep])
+        out["full_repeat"] = {"n": len(rep), "tau_dev_cm_median": float(np.median(dv)),
+                              "tau_dev_cm_p90": float(np.percentile(dv, 90)), "tau_dev_cm_max": float(np.max(dv)),
+                              "rot_dev_deg_median": float(np.median([x["rot_dev_deg"] for x in rep]))}
+    return out
+
+
 def run_transfer_bench(task: str, seed: int = 0, instances: int | None = 5, poses: int = 2, memory_poses: int = 2,
                        level: str = "easy", cache: str | os.PathLike | None = None,
                        variants: bool | list[str] = True, progress: bool = True,
                        pipeline_kwargs: dict[str, Any] | None = None,
                        memory_dir: str | os.PathLike | None = None, set_name: str | None = None,
-                       pipeline=None) -> dict[str, Any]:
+                       pipeline=None, overrides: bool = False,
+                       corrections: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run the benchmark (see module doc) and return the result dict (what ``transfer-bench`` writes).
 
     ``variants``: True = all of ``VARIANTS``, a list = those names, False = none. ``pipeline``: a built
-    ``TransferPipeline`` to reuse (its models); its memory is replaced by this run's."""
+    ``TransferPipeline`` to reuse (its models); its memory is replaced by this run's. ``overrides``: also the
+    correction benchmark (module doc) for the default pipeline and each variant, the modes "full" and
+    ``corrections`` (name -> ``CorrectionSettings``; default {"fast": each pipeline's own})."""
     from tqdm import tqdm
 
     from afford_studio.affordance.memory import AffordanceMemory
@@ -405,6 +538,7 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int | None = 5, pose
         pipes[name] = TransferPipeline(mem, encoder=pipe.encoder, featurizer=pipe.static.featurizer,
                                        **{**kw, **VARIANTS[name]})
     rows: dict[str, list[dict]] = {name: [] for name in pipes}
+    orows: dict[str, list[dict]] = {name: [] for name in pipes}
     for split, c, s, p, ns in jobs:
         bar.set_postfix_str(f"{split} {c}-{s}")
         bs = src.get(split, c, s, p, ns)
@@ -412,6 +546,8 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int | None = 5, pose
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 res = pp.transfer(bs.scene, task)
+                if overrides:
+                    orows[name] += override_rows(pp, bs, res, corrections)
             rows[name].append(_row(bs, res))
         bar.update(1)
     bar.close()
@@ -437,6 +573,12 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int | None = 5, pose
             continue
         out["variants"][name] = {"settings": VARIANTS[name],
                                  **{split: _metrics([r for r in rows[name] if r["split"] == split]) for split in SPLITS}}
+    if overrides:
+        out["overrides"] = {name: {split: override_metrics([r for r in orows[name] if r["split"] == split])
+                                   for split in SPLITS} for name in pipes}
+        out["overrides_all_splits"] = {name: override_metrics(orows[name]) for name in pipes}
+        out["per_click"] = orows
+        out["loadavg_end"] = list(os.getloadavg())
     out["per_scene"] = rows["default"]
     out["per_scene_variants"] = {k: v for k, v in rows.items() if k != "default"}
     out["wall_s"] = time.time() - t_start
@@ -466,6 +608,28 @@ def summary_table(res: dict[str, Any]) -> str:
                 lines.append(_fmt_row(f"  {vname}:{split[:8]}", v[split]))
     t = res["splits"]["seen_instance"].get("timing_s", {})
     lines.append("timing (s, mean): " + ", ".join(f"{k} {v:.3f}" for k, v in t.items()))
+    return "\n".join(lines)
+
+
+def override_table(res: dict[str, Any]) -> str:
+    """The correction benchmark's summary (``overrides`` of a result), one line per pipeline, split and mode."""
+    if "overrides" not in res:
+        return ""
+    lines = [f"corrections ({res['task']}, set {res.get('set')}, {res['level']}): gt/near_gt clicks: contact median, "
+             f"traj mean [95% CI] (cm); every click: tau dev vs full median/p90 (cm), time median (ms), paths"]
+    for name, per in res["overrides"].items():
+        for split in [*SPLITS, "all"]:
+            o = res["overrides_all_splits"][name] if split == "all" else per[split]
+            if not o.get("n_clicks"):
+                continue
+            for m, d in o["modes"].items():
+                dev = (f"dev {d['tau_dev_vs_full_cm_median']:.2f}/{d['tau_dev_vs_full_cm_p90']:.2f}" if m != "full"
+                       else f"rep {o.get('full_repeat', {}).get('tau_dev_cm_median', float('nan')):.2f}/"
+                            f"{o.get('full_repeat', {}).get('tau_dev_cm_p90', float('nan')):.2f}")
+                ci = d["traj_err_cm_mean_ci95"]
+                lines.append(f"  {name[:10]:10s} {split[:15]:15s} {m:8s} n {o['n_gt_clicks']:3d}/{o['n_clicks']:3d} "
+                             f"c {d['contact_err_cm_median']:5.2f} tau {d['traj_err_cm_mean']:5.2f} [{ci[0]:5.2f},{ci[1]:5.2f}] "
+                             f"{dev} t {1e3 * d['time_s_median']:5.0f} {d['paths']}")
     return "\n".join(lines)
 
 

@@ -269,6 +269,7 @@ def transfer_bench(
     part_choice: Literal["parts", "feature", "legacy"] = "parts",
     encoder: str | None = None,
     dense: str | None = None,
+    overrides: bool = False,
 ) -> None:
     """Affordance-transfer benchmark: memory from the training instances, transfer into seen instances (new
     poses), unseen instances and unseen categories; writes per-split errors, wrong-part rates and timings.
@@ -294,8 +295,12 @@ def transfer_bench(
         part_choice: parts (part-level choice), feature (best feature match's handle), legacy (earlier cues).
         encoder: appearance encoder spec (default $AFFORD_STUDIO_ENCODER or effnet-lite0).
         dense: dense feature spec (default $AFFORD_STUDIO_DENSE or "xfeat,effnet").
+        overrides: also benchmark corrections: per scene three clicks (the ground truth's pixel, a random object
+            point, a pixel near the ground truth) corrected by ``override`` with the full registration and the
+            fast correction path, errors and deviation side by side (bench.py's module doc).
     """
-    from afford_studio.affordance.bench import VARIANTS, contact_histogram_png, run_transfer_bench, summary_table
+    from afford_studio.affordance.bench import (VARIANTS, contact_histogram_png, override_table, run_transfer_bench,
+                                                summary_table)
     from afford_studio.assets.splits import TASKS, normalize_task
     from afford_studio.io import atomic_write_json
 
@@ -311,8 +316,10 @@ def transfer_bench(
                                      variants=list(variants), set_name=set,
                                      pipeline_kwargs={"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
                                                       "part_choice": part_choice, "encoder": encoder,
-                                                      "featurizer": dense})
+                                                      "featurizer": dense}, overrides=overrides)
             print(summary_table(res), flush=True)
+            if overrides:
+                print(override_table(res), flush=True)
             runs.append(res)
             json.parent.mkdir(parents=True, exist_ok=True)
             out = runs[0] if len(runs) == 1 and len(tasks) * len(lv) == 1 else {"runs": runs}

@@ -63,18 +63,29 @@ def _pca_starts(src: np.ndarray, tgt: np.ndarray) -> list[tuple[str, np.ndarray]
 def register_parts(src_points: np.ndarray, tgt_points: np.ndarray, voxel: float = 0.03,
                    thresholds: tuple[float, ...] = (0.12, 0.05, 0.02), inits: tuple[str, ...] = ("identity", "pca"),
                    max_iter: int = 30, tie_eps: float = 0.02, max_points: int = 1500,
-                   extra_starts: list[tuple[str, np.ndarray]] | None = None) -> RegistrationResult:
+                   extra_starts: list[tuple[str, np.ndarray]] | None = None, lean: bool = False) -> RegistrationResult:
     """Point-to-plane ICP between unit-sphere-normalised part clouds (see module doc). ``voxel`` and
-    ``thresholds`` are in normalised units (1 = the part radius)."""
+    ``thresholds`` are in normalised units (1 = the part radius).
+
+    ``lean`` (a correction's registration): normals only where point-to-plane ICP reads them, on the
+    downsampled target -- not on the full clouds before downsampling nor on the source. The normals' signs may
+    differ from the default preparation's; point-to-plane residuals and their normal equations do not depend
+    on the sign, so the same starts give the same registration."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
     S, _, ss = normalize_unit_sphere(np.asarray(src_points, dtype=np.float64))
     T, _, st = normalize_unit_sphere(np.asarray(tgt_points, dtype=np.float64))
-    ps = _pcd(S, 2.5 * voxel).voxel_down_sample(voxel)
-    pt = _pcd(T, 2.5 * voxel).voxel_down_sample(voxel)
-    for p in (ps, pt):
-        p.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * voxel, max_nn=30))
+    normals = o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * voxel, max_nn=30)
+    if lean and "fpfh" not in inits:  # FPFH features need the source's normals
+        ps = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(S)).voxel_down_sample(voxel)
+        pt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(T)).voxel_down_sample(voxel)
+        pt.estimate_normals(normals)
+    else:
+        ps = _pcd(S, 2.5 * voxel).voxel_down_sample(voxel)
+        pt = _pcd(T, 2.5 * voxel).voxel_down_sample(voxel)
+        for p in (ps, pt):
+            p.estimate_normals(normals)
     if len(ps.points) > max_points:
         ps = ps.random_down_sample(max_points / len(ps.points))
     starts: list[tuple[str, np.ndarray]] = []

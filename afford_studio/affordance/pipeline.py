@@ -4,6 +4,12 @@
     res = pipe.transfer(scene, "OpenDoor")         # TransferResult
     res2 = pipe.override(res, contact=p3d)         # user-corrected contact: re-runs parts + ICP + tau only
     res3 = pipe.override(res, pixel=(u, v), source="entry-id")
+    res4 = pipe.override(res2, contact=p3d, correction="full")  # the first transfer's full ICP for a correction
+
+A correction's ICP (``override``) takes the fast path by default (``CorrectionSettings``): a transfer and the
+overrides made from it share a ``PartRegistry`` of the part registrations computed so far, so a click on a
+part already registered with the same source reuses or warm-starts from that registration, and a click on a
+new part runs the full set of starts on fewer points. ``transfer()`` always runs the full registration.
 
 Stages (``TransferResult.timings`` keys): ``segment`` (object mask), ``embed`` (global feature), ``retrieve``,
 ``static`` (dense features + matching + refinement), ``parts`` (part segmentation, source and target),
@@ -48,6 +54,101 @@ class PartCandidate:
                 "pixel": [float(x) for x in self.pixel], "description": self.description, "terms": self.terms}
 
 
+@dataclass(frozen=True)
+class CorrectionSettings:
+    """How ``override()`` re-registers the parts after a user correction (``mode="fast"``, the default), or
+    not (``mode="full"``: exactly the first transfer's registration, ``register_parts`` defaults).
+
+    The fast path looks the clicked target part up in the transfer chain's ``PartRegistry`` (same source
+    entry only): an identical part mask reuses that registration (no ICP); a part overlapping a registered one
+    by at least ``same_part_iou`` (mask IoU) is registered from that one's R alone (one start, the
+    ``warm_thresholds`` schedule); any other part runs the full set of starts (identity + PCA, or the frame
+    start) with ``max_points`` source points and ``max_iter`` iterations per threshold. The numbers were
+    chosen on the transfer-bench dev seeds (``transfer-bench --overrides``), never on test."""
+
+    mode: str = "fast"  # "fast" | "full"
+    same_part_iou: float = 0.5  # a part overlapping a registered one this much (mask IoU) is "the same part"
+    warm_thresholds: tuple[float, ...] = (0.05, 0.02)  # ICP distance schedule of a warm start (normalised units)
+    max_points: int = 1500  # source points of a correction's ICP (the full path: 1500)
+    max_iter: int = 30  # ICP iterations per threshold of a correction (the full path: 30)
+
+    def __post_init__(self):
+        if self.mode not in ("fast", "full"):
+            raise ValueError(f"correction mode must be fast or full, got {self.mode!r}")
+        if not 0.0 < self.same_part_iou <= 1.0:
+            raise ValueError(f"same_part_iou must be in (0, 1], got {self.same_part_iou!r}")
+        if self.max_points < 50 or self.max_iter < 1 or not self.warm_thresholds:
+            raise ValueError(f"need max_points >= 50, max_iter >= 1 and a warm threshold, got {self}")
+
+    @staticmethod
+    def of(spec: "CorrectionSettings | str | None", default: "CorrectionSettings") -> "CorrectionSettings":
+        """``spec`` as settings: None = ``default``, "fast" / "full" = the default settings in that mode."""
+        if spec is None:
+            return default
+        if isinstance(spec, CorrectionSettings):
+            return spec
+        if isinstance(spec, str) and spec in ("fast", "full"):
+            return default if default.mode == spec else CorrectionSettings(**{**default.__dict__, "mode": spec})
+        raise ValueError(f"correction must be 'fast', 'full' or a CorrectionSettings, got {spec!r}")
+
+
+class PartRegistry:
+    """The part registrations of one transfer chain: the ``transfer()`` that made a result and every override
+    made from it share one registry (it is tied to that result's scene and target cloud, so a new scene or a
+    new transfer starts an empty one). Keyed by the source entry (id, created) and the target part's pixel
+    mask; ``lookup`` returns the registered part of the same source that overlaps the given mask most."""
+
+    def __init__(self, scene: RGBDScene, max_parts: int = 32):
+        self.scene = scene
+        self.max_parts = max_parts
+        self._parts: list[tuple[tuple, np.ndarray, tuple, RegistrationResult]] = []  # key, mask, bbox, reg
+
+    def __len__(self) -> int:
+        return len(self._parts)
+
+    def copy(self) -> "PartRegistry":
+        out = PartRegistry(self.scene, self.max_parts)
+        out._parts = list(self._parts)
+        return out
+
+    @staticmethod
+    def _bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+        rows, cols = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+        if not len(rows):
+            return None
+        return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+    def lookup(self, source_key: tuple, mask: np.ndarray) -> tuple[RegistrationResult | None, float]:
+        """(registration, IoU) of the registered part of ``source_key`` overlapping ``mask`` (H, W) most, or
+        (None, 0) when none overlaps."""
+        bb = self._bbox(mask)
+        best, best_iou = None, 0.0
+        if bb is None:
+            return None, 0.0
+        n = int(mask.sum())
+        for key, m, b, reg in self._parts:
+            if key != source_key or m.shape != mask.shape:
+                continue
+            r0, r1, c0, c1 = max(bb[0], b[0]), min(bb[1], b[1]), max(bb[2], b[2]), min(bb[3], b[3])
+            if r0 >= r1 or c0 >= c1:
+                continue
+            inter = int(np.count_nonzero(mask[r0:r1, c0:c1] & m[r0:r1, c0:c1]))
+            iou = inter / float(n + int(m.sum()) - inter)
+            if iou > best_iou:
+                best, best_iou = reg, iou
+        return best, best_iou
+
+    def add(self, source_key: tuple, mask: np.ndarray, reg: RegistrationResult) -> None:
+        """Remember ``reg`` for the part ``mask`` of ``source_key`` (an identical mask replaces its entry)."""
+        bb = self._bbox(mask)
+        if bb is None:
+            return
+        self._parts = [p for p in self._parts if not (p[0] == source_key and p[2] == bb and np.array_equal(p[1], mask))]
+        self._parts.append((source_key, mask.copy(), bb, reg))
+        if len(self._parts) > self.max_parts:
+            self._parts.pop(0)
+
+
 @dataclass
 class TransferResult:
     task: str
@@ -80,10 +181,18 @@ class TransferResult:
     _target_points: np.ndarray | None = field(default=None, repr=False)
     _target_handles: list | None = field(default=None, repr=False)
     _target_cloud: tuple | None = field(default=None, repr=False)
+    _registry: PartRegistry | None = field(default=None, repr=False)  # shared along the override chain
 
     @property
     def source_id(self) -> str:
         return self.source.id
+
+    def branch(self) -> "TransferResult":
+        """This result with its own copy of the part registry: overrides made from the copy neither see nor
+        fill the registrations made from the original afterwards (what-if corrections, benchmarks)."""
+        from dataclasses import replace
+
+        return replace(self, _registry=None if self._registry is None else self._registry.copy())
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -144,6 +253,8 @@ class TransferPipeline:
         ``{}`` = feature score only).
     vote_k: the handle is chosen on the mean score map of the top ``vote_k`` retrieved sources (1 = the chosen
         source only).
+    correction: how ``override()`` registers the parts after a correction: a ``CorrectionSettings``, "fast"
+        (default) or "full" (the first transfer's registration); a call's ``correction=`` overrides it.
     """
 
     def __init__(self, memory: AffordanceMemory | None = None, encoder: GlobalEncoder | str | None = None,
@@ -153,7 +264,8 @@ class TransferPipeline:
                  source_rule: str = "top1", position_prior: float = 0.0, cache_size: int = 64,
                  handle_cues: dict[str, float] | None = None, vote_k: int = 3, part_choice: str = "parts",
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
-                 ambiguity_margin: float = 0.05):
+                 ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None):
+        self.correction = CorrectionSettings.of(correction, CorrectionSettings())
         self.memory = memory
         self.encoder = make_global_encoder(encoder) if (encoder is None or isinstance(encoder, str)) else encoder
         from afford_studio.affordance.static import HandleRefiner
@@ -193,6 +305,7 @@ class TransferPipeline:
         """The pipeline's settings (what a benchmark records)."""
         ref = self.static.refiner
         return {"rotation": self.rotation, "scale_mode": self.scale_mode, "refine": ref is not None,
+                "correction": dict(self.correction.__dict__),
                 "part_choice": self.part_choice, "encoder": self.encoder.name, "dense": self.static.featurizer.name,
                 "vote_k": self.vote_k, "top_k": self.top_k, "refiner": None if ref is None else ref.settings()}
 
@@ -302,7 +415,8 @@ class TransferPipeline:
                                   vote_sources=votes, vote_parts=vote_parts, src_descs=descs)
         t4 = time.perf_counter()
         tm["static"] = t4 - t3
-        res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix))
+        res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix),
+                            registry=PartRegistry(scene))
         res.static = st
         self._attach_candidates(res, scene, st)
         res._target_view, res._target_points, res._target_handles = tgt_view, tgt_points, tgt_handles
@@ -335,7 +449,11 @@ class TransferPipeline:
 
     def _dynamic(self, scene: RGBDScene, task: str, retrieved, src: MemoryEntry, mask: np.ndarray,
                  c3d: np.ndarray, c2d: np.ndarray, tm: dict[str, float],
-                 tgt_handles: list[Handle] | None = None, cloud=None) -> TransferResult:
+                 tgt_handles: list[Handle] | None = None, cloud=None, registry: PartRegistry | None = None,
+                 correction: CorrectionSettings | None = None) -> TransferResult:
+        """Part segmentation, registration and trajectory for the contact ``c3d``. ``correction`` None: the
+        full registration (a first transfer); else the correction's (see ``CorrectionSettings``).
+        ``registry`` receives the registration (and, for a fast correction, is looked up first)."""
         t0 = time.perf_counter()
         sp = self.source_part(src)
         if cloud is None:
@@ -355,7 +473,7 @@ class TransferPipeline:
             info["articulation"] = ainfo
             extra = [("frame", R_f)]
         inits = ("identity",) if use_frame else self.icp_inits
-        reg = register_parts(sp.points, tp.points, inits=inits, extra_starts=extra)
+        reg, info["registration"] = self._register(sp, tp, src, inits, extra, registry, correction)
         t2 = time.perf_counter()
         tm["icp"] = t2 - t1
         if use_frame:
@@ -380,19 +498,49 @@ class TransferPipeline:
                               c2d_source=src.scene.world_to_pixel(src.contact), static=None,
                               part_mask=tp.mask, part_points=tp.points, source_part_mask=sp.mask,
                               source_part_points=sp.points, R=R, fitness=reg.fitness, registration=reg,
-                              scale=float(s), tau=tau, timings=tm, info=info, scene=scene)
+                              scale=float(s), tau=tau, timings=tm, info=info, scene=scene, _registry=registry)
+
+    @staticmethod
+    def _register(sp: PartSegmentation, tp: PartSegmentation, src: MemoryEntry, inits: tuple[str, ...], extra: list,
+                  registry: PartRegistry | None, corr: CorrectionSettings | None) -> tuple[RegistrationResult, dict]:
+        """The source -> target part registration and how it was found ("full", "reused", "warm", "new part")."""
+        key = (src.id, src.created)
+        how: dict[str, Any] = {"path": "full"}
+        reg = None
+        if corr is not None and corr.mode == "fast" and registry is not None:
+            hit, iou = registry.lookup(key, tp.mask)
+            how["iou"] = round(iou, 4)
+            if hit is not None and iou >= 1.0:  # the same part as before: the same registration
+                reg, how["path"] = hit, "reused"
+            elif hit is not None and iou >= corr.same_part_iou:  # nearly the same part: start from its R
+                reg = register_parts(sp.points, tp.points, inits=(), extra_starts=[(f"warm:{hit.init.removeprefix('warm:')}", hit.R)],
+                                     thresholds=corr.warm_thresholds, max_iter=corr.max_iter,
+                                     max_points=corr.max_points, lean=True)
+                how["path"] = "warm"
+            else:
+                reg = register_parts(sp.points, tp.points, inits=inits, extra_starts=extra, max_iter=corr.max_iter,
+                                     max_points=corr.max_points, lean=True)
+                how["path"] = "new part"
+        if reg is None:
+            reg = register_parts(sp.points, tp.points, inits=inits, extra_starts=extra)
+        if registry is not None:
+            registry.add(key, tp.mask, reg)
+        return reg, how
 
     # ------------------------------------------------------------------ manual override
     def override(self, result: TransferResult, contact: np.ndarray | None = None,
                  pixel: tuple[float, float] | None = None, source: str | MemoryEntry | None = None,
-                 memory: AffordanceMemory | None = None) -> TransferResult:
+                 memory: AffordanceMemory | None = None,
+                 correction: CorrectionSettings | str | None = None) -> TransferResult:
         """Recompute what depends on a user correction: a 3D ``contact`` or a target ``pixel`` (u, v), and/or a
         different ``source`` entry. With a new source and no new contact, the static match is redone against the
-        cached target features."""
+        cached target features. ``correction``: how the parts are registered (``CorrectionSettings``, "fast"
+        or "full"; default the pipeline's); the result's ``info["registration"]["path"]`` says which way."""
+        corr = CorrectionSettings.of(correction, self.correction)
         with torch_threads():
-            return self._override(result, contact, pixel, source, memory)
+            return self._override(result, contact, pixel, source, memory, corr)
 
-    def _override(self, result, contact, pixel, source, memory) -> TransferResult:
+    def _override(self, result, contact, pixel, source, memory, corr: CorrectionSettings) -> TransferResult:
         memory = memory or self.memory
         scene = result.scene
         if scene is None:
@@ -425,8 +573,11 @@ class TransferPipeline:
         else:
             raise ValueError("give contact=, pixel= or source=")
         tm["static"] = time.perf_counter() - t0
+        registry = result._registry
+        if registry is None or registry.scene is not scene:  # a result made without one (or moved to another scene)
+            registry = result._registry = PartRegistry(scene)
         res = self._dynamic(scene, result.task, result.retrieved, src, result.object_mask, c3d, c2d, tm,
-                            result._target_handles, result._target_cloud)
+                            result._target_handles, result._target_cloud, registry=registry, correction=corr)
         res.static = st
         self._attach_candidates(res, scene, st)
         res.overridden = True
