@@ -104,3 +104,39 @@ def test_dev_and_test_seed_ranges_are_disjoint():
         from afford_studio.assets.splits import benchmark_instances
 
         benchmark_instances("PullDrawer", "unseen_instance", "val", 3)
+
+
+def _click(kind, full_err, fast_err, dev, t_full=0.2, t_fast=0.05, path="warm", split="seen_instance"):
+    return {"key": "k", "split": split, "click": kind, "index": 0, "modes": {
+        "full": {"contact_err_cm": 0.5, "traj_err_cm": full_err, "time_s": t_full, "icp_s": 0.15, "fitness": 0.9,
+                 "path": "full", "rotation": "frame"},
+        "fast": {"contact_err_cm": 0.5, "traj_err_cm": fast_err, "time_s": t_fast, "icp_s": 0.03, "fitness": 0.9,
+                 "path": path, "rotation": "frame", "tau_dev_cm": dev, "rot_dev_deg": 10 * dev}}}
+
+
+def test_override_metrics_known_answer():
+    from afford_studio.affordance.bench import override_metrics
+
+    rows = [_click("gt", 2.0, 2.0, 0.0), _click("near_gt", 3.0, 4.0, 1.0, path="reused"),
+            _click("random", 9.0, 1.0, 5.0, t_fast=0.1, path="new part")]
+    rows[2]["full_repeat"] = {"tau_dev_cm": 4.0, "rot_dev_deg": 2.0, "traj_err_cm": 9.0}
+    m = override_metrics(rows)
+    assert m["n_clicks"] == 3 and m["n_gt_clicks"] == 2
+    full, fast = m["modes"]["full"], m["modes"]["fast"]
+    # errors against the ground truth come from the gt / near_gt clicks only (the random click has none)
+    assert full["traj_err_cm_mean"] == pytest.approx(2.5) and fast["traj_err_cm_mean"] == pytest.approx(3.0)
+    assert fast["traj_err_diff_vs_full_cm_mean"] == pytest.approx(0.5)
+    lo, hi = fast["traj_err_diff_vs_full_cm_ci95"]
+    assert 0.0 <= lo <= 0.5 <= hi <= 1.0  # bootstrap over the paired differences {0, 1}
+    # deviation from full and times over every click
+    assert fast["tau_dev_vs_full_cm_median"] == pytest.approx(1.0) and fast["tau_dev_vs_full_cm_max"] == pytest.approx(5.0)
+    assert fast["tau_dev_vs_full_cm_random_median"] == pytest.approx(5.0)
+    assert fast["time_s_median"] == pytest.approx(0.05) and fast["time_ratio_vs_full_median"] == pytest.approx(0.25)
+    assert fast["paths"] == {"warm": 1, "reused": 1, "new part": 1} and full["paths"] == {"full": 3}
+    assert m["full_repeat"] == {"n": 1, "tau_dev_cm_median": 4.0, "tau_dev_cm_p90": 4.0, "tau_dev_cm_max": 4.0,
+                                "rot_dev_deg_median": 2.0}
+    # a repeat on a ground-truth click also gives the paired noise floor of the trajectory error
+    rows[0]["full_repeat"] = {"tau_dev_cm": 0.0, "rot_dev_deg": 0.0, "traj_err_cm": 2.75}
+    m = override_metrics(rows)
+    assert m["full_repeat"]["n"] == 2 and m["full_repeat"]["traj_err_diff_vs_full_cm_mean"] == pytest.approx(0.75)
+    assert override_metrics([]) == {"n_clicks": 0}

@@ -104,3 +104,13 @@ def test_lean_preparation_gives_the_same_registration():
     assert a.init == b.init
     np.testing.assert_allclose(b.R, a.R, atol=1e-6)
     assert b.fitness == pytest.approx(a.fitness, abs=1e-6)
+
+
+def test_lean_registration_is_repeatable_when_subsampled():
+    """Above ``max_points`` the lean path's source subsample is seeded: the same call, the same R."""
+    src = door_part(n=6000)
+    tgt = door_part(seed=4, n=6000) @ rotation_about([0, 0, 1.0], np.deg2rad(10)).T
+    a = register_parts(src, tgt, max_points=300, max_iter=10, lean=True)
+    b = register_parts(src, tgt, max_points=300, max_iter=10, lean=True)
+    np.testing.assert_array_equal(a.R, b.R)
+    assert a.fitness == b.fitness and rotation_angle_deg(a.R @ rotation_about([0, 0, 1.0], np.deg2rad(10)).T) < 3.0

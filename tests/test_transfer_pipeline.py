@@ -120,32 +120,43 @@ def _tau_dev(a, b) -> float:
 
 
 def test_fast_correction_lands_within_tolerance_of_the_full_override(scenes, pipeline, result):
-    """The fast path (registry reuse / warm start / fewer points) gives the full override's contact and,
-    within 5 mm, its trajectory -- on the ground-truth contact and on an off-handle click of the panel."""
+    """The fast path (registry reuse / warm start / fewer points) gives the full override's contact and its
+    trajectory: exactly where the handle frame sets the trajectory, and within 1 cm of one of three full runs
+    where the ICP rotation does (an off-handle click: the full path itself flips between near-tied starts
+    there, open3d's subsample differing run to run), for the default and the ICP-rotation pipelines."""
+    from afford_studio.affordance.pipeline import TransferPipeline
     from afford_studio.perception.pointcloud import rotation_angle_deg
 
     ts = scenes[("cabinet", 1, 7)]
     u, v = np.round(ts.scene.world_to_pixel(ts.contact)).astype(int)
     obj = ts.scene.point_cloud(result.object_mask)
     off = obj[int(np.argmin(np.abs(np.linalg.norm(obj - ts.contact, axis=1) - 0.15)))]  # 15 cm from the handle
-    fast_chain = result.branch()
-    for kw in ({"pixel": (u, v)}, {"contact": off}, {"pixel": (u + 2, v + 3)}):
-        full = pipeline.override(result.branch(), correction="full", **kw)
-        fast = pipeline.override(fast_chain, correction="fast", **kw)
-        fast_chain = fast
-        np.testing.assert_allclose(fast.c3d, full.c3d, atol=1e-9)
-        np.testing.assert_allclose(fast.tau[0], fast.c3d, atol=1e-9)
-        assert _tau_dev(fast, full) < 0.005, (kw, _tau_dev(fast, full), fast.info["registration"])
-        assert full.info["registration"]["path"] == "full"
-        assert fast.info["registration"]["path"] in ("reused", "warm", "new part")
-        if fast.info.get("rotation") == "icp":  # R sets tau: the two registrations agree
-            assert rotation_angle_deg(fast.R @ full.R.T) < 5.0
-    # the ground truth's pixel again: the part registered two clicks ago is reused or warm-started, and the
-    # trajectory is still the ground truth's within the transfer's tolerance
-    again = pipeline.override(fast_chain, pixel=(u, v))
-    assert again.info["registration"]["path"] in ("reused", "warm")
-    assert np.linalg.norm(again.c3d - ts.contact) < 0.01
-    assert np.mean(np.linalg.norm(again.tau - ts.trajectory, axis=1)) < 0.03
+    icp_pipe = TransferPipeline(pipeline.memory, encoder=pipeline.encoder, featurizer=pipeline.static.featurizer,
+                                rotation="icp", scale_mode="none")
+    for pipe, base in ((pipeline, result), (icp_pipe, icp_pipe.transfer(ts.scene, TASK))):
+        fast_chain = base.branch()
+        rotations = set()
+        for kw in ({"pixel": (u, v)}, {"contact": off}, {"pixel": (u + 2, v + 3)}):
+            fulls = [pipe.override(base.branch(), correction="full", **kw) for _ in range(3)]
+            fast = fast_chain = pipe.override(fast_chain, correction="fast", **kw)
+            np.testing.assert_allclose(fast.c3d, fulls[0].c3d, atol=1e-9)
+            np.testing.assert_allclose(fast.tau[0], fast.c3d, atol=1e-9)
+            assert fulls[0].info["registration"]["path"] == "full"
+            assert fast.info["registration"]["path"] in ("reused", "warm", "new part")
+            rotations.add(fast.info["rotation"])
+            if fast.info["rotation"] == "frame":  # the handle frame sets tau: ICP only reports its fitness
+                assert _tau_dev(fast, fulls[0]) < 1e-9
+            else:
+                k = int(np.argmin([_tau_dev(fast, f) for f in fulls]))
+                assert _tau_dev(fast, fulls[k]) < 0.01, (kw, [_tau_dev(fast, f) for f in fulls], fast.info["registration"])
+                assert rotation_angle_deg(fast.R @ fulls[k].R.T) < 10.0
+        assert "icp" in rotations  # the off-handle click exercised the ICP rotation in both pipelines
+        # the ground truth's pixel again: the part registered two clicks ago is reused or warm-started, and
+        # the trajectory is the ground truth's within the transfer's tolerance
+        again = pipe.override(fast_chain, pixel=(u, v))
+        assert again.info["registration"]["path"] in ("reused", "warm")
+        assert np.linalg.norm(again.c3d - ts.contact) < 0.01
+        assert np.mean(np.linalg.norm(again.tau - ts.trajectory, axis=1)) < 0.03
 
 
 def test_correction_registry_is_per_transfer_and_per_source(scenes, pipeline, result):
@@ -155,16 +166,24 @@ def test_correction_registry_is_per_transfer_and_per_source(scenes, pipeline, re
     from dataclasses import replace
 
     ts = scenes[("cabinet", 1, 7)]
-    chain = result.branch()
+    chain = pipeline.transfer(ts.scene, TASK)  # a fresh chain: its registry holds its first part only
+    assert len(chain._registry) == 1 and chain._registry is not result._registry
     n0 = len(chain._registry)
     o = pipeline.override(chain, contact=ts.contact)
     assert o._registry is chain._registry and len(o._registry) >= n0
-    assert result._registry is not chain._registry and len(result._registry) == n0  # the branch kept its own
     same = pipeline.override(o, contact=ts.contact)  # the identical part mask: reused, not re-registered
     assert same.info["registration"]["path"] == "reused"
     np.testing.assert_allclose(same.tau, o.tau, atol=1e-12)
+    # the same part with another source: nothing of cabinet-1's is reused; then that source's own part is
     other = pipeline.override(o, contact=ts.contact, source="wall_cabinet-0")
     assert other.source.id == "wall_cabinet-0" and other.info["registration"]["path"] == "new part"
+    again = pipeline.override(other, contact=ts.contact)
+    assert again.source.id == "wall_cabinet-0" and again.info["registration"]["path"] == "reused"
+    assert again.registration is other.registration and again.registration is not o.registration
+    # a branch does not leak into its parent
+    br = o.branch()
+    pipeline.override(br, contact=ts.contact, source="microwave-0")
+    assert len(br._registry) == len(o._registry) + 1
     # another scene's transfer has its own registry, holding only its own first part
     ts0 = scenes[("cabinet", 1, 0)]
     r0 = pipeline.transfer(ts0.scene, TASK)

@@ -38,8 +38,8 @@ pipeline's), every mode along its own chain (``TransferResult.branch``) so no mo
 registrations. ``override_metrics``: per split and mode, contact and trajectory error against the ground
 truth on the ``gt`` / ``near_gt`` clicks, the paired difference to ``full`` (mean, 95 % bootstrap interval),
 the trajectory and rotation deviation from ``full`` on every click, the override time, and which
-registration path ran; on ``random`` clicks a second ``full`` run gives the deviation's noise floor (open3d's
-random subsampling).
+registration path ran; a second ``full`` run of every click gives the noise floor of both (open3d's random
+subsampling of the source part and near-tied ICP starts make ``full`` differ from itself).
 """
 
 from __future__ import annotations
@@ -403,11 +403,13 @@ def override_rows(pipe, bs: BenchScene, res, corrections: dict[str, Any] | None 
             n = min(len(o.tau), len(f.tau))
             row["modes"][m]["tau_dev_cm"] = float(np.mean(np.linalg.norm(o.tau[:n] - f.tau[:n], axis=1))) * 100
             row["modes"][m]["rot_dev_deg"] = rotation_angle_deg(np.asarray(o.R) @ np.asarray(f.R).T)
-        if repeat_full and kind == "random":
+        if repeat_full:  # the same full correction again: how far "full" is from itself (its random subsampling)
             o = pipe.override(prev_full.branch(), correction="full", **kw)
             n = min(len(o.tau), len(f.tau))
+            m = min(len(o.tau), n_gt)
             row["full_repeat"] = {"tau_dev_cm": float(np.mean(np.linalg.norm(o.tau[:n] - f.tau[:n], axis=1))) * 100,
-                                  "rot_dev_deg": rotation_angle_deg(np.asarray(o.R) @ np.asarray(f.R).T)}
+                                  "rot_dev_deg": rotation_angle_deg(np.asarray(o.R) @ np.asarray(f.R).T),
+                                  "traj_err_cm": float(np.mean(np.linalg.norm(o.tau[:m] - bs.trajectory[:m], axis=1))) * 100}
         rows.append(row)
     return rows
 
@@ -469,6 +471,11 @@ def override_metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
         out["full_repeat"] = {"n": len(rep), "tau_dev_cm_median": float(np.median(dv)),
                               "tau_dev_cm_p90": float(np.percentile(dv, 90)), "tau_dev_cm_max": float(np.max(dv)),
                               "rot_dev_deg_median": float(np.median([x["rot_dev_deg"] for x in rep]))}
+        rg = [r for r in gt_rows if "traj_err_cm" in r.get("full_repeat", {})]
+        if rg:  # the paired difference of "full" to itself: the noise floor of the modes' differences
+            diff = np.array([r["full_repeat"]["traj_err_cm"] - r["modes"]["full"]["traj_err_cm"] for r in rg])
+            out["full_repeat"]["traj_err_diff_vs_full_cm_mean"] = float(np.mean(diff))
+            out["full_repeat"]["traj_err_diff_vs_full_cm_ci95"] = _boot_mean_ci(diff)
     return out
 
 
@@ -611,21 +618,30 @@ def summary_table(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _repeat_text(r: dict[str, Any]) -> str:
+    nan = float("nan")
+    ci = r.get("traj_err_diff_vs_full_cm_ci95", [nan, nan])
+    return (f"rep  {r.get('traj_err_diff_vs_full_cm_mean', nan):+.2f} [{ci[0]:+.2f},{ci[1]:+.2f}] "
+            f"dev {r.get('tau_dev_cm_median', nan):.2f}/{r.get('tau_dev_cm_p90', nan):.2f}")
+
+
 def override_table(res: dict[str, Any]) -> str:
     """The correction benchmark's summary (``overrides`` of a result), one line per pipeline, split and mode."""
     if "overrides" not in res:
         return ""
-    lines = [f"corrections ({res['task']}, set {res.get('set')}, {res['level']}): gt/near_gt clicks: contact median, "
-             f"traj mean [95% CI] (cm); every click: tau dev vs full median/p90 (cm), time median (ms), paths"]
+    lines = [f"corrections ({res['task']}, set {res.get('set')}, {res['level']}): n gt+near_gt / all clicks; on the gt "
+             f"clicks contact median, traj mean [95% CI], traj diff vs full, paired mean [95% CI] (cm); every click: tau "
+             f"dev vs full median/p90 (cm; full: a second full run, the noise floor), time median (ms), paths"]
     for name, per in res["overrides"].items():
         for split in [*SPLITS, "all"]:
             o = res["overrides_all_splits"][name] if split == "all" else per[split]
             if not o.get("n_clicks"):
                 continue
             for m, d in o["modes"].items():
-                dev = (f"dev {d['tau_dev_vs_full_cm_median']:.2f}/{d['tau_dev_vs_full_cm_p90']:.2f}" if m != "full"
-                       else f"rep {o.get('full_repeat', {}).get('tau_dev_cm_median', float('nan')):.2f}/"
-                            f"{o.get('full_repeat', {}).get('tau_dev_cm_p90', float('nan')):.2f}")
+                dev = (f"diff {d['traj_err_diff_vs_full_cm_mean']:+.2f} [{d['traj_err_diff_vs_full_cm_ci95'][0]:+.2f},"
+                       f"{d['traj_err_diff_vs_full_cm_ci95'][1]:+.2f}] "
+                       f"dev {d['tau_dev_vs_full_cm_median']:.2f}/{d['tau_dev_vs_full_cm_p90']:.2f}" if m != "full"
+                       else _repeat_text(o.get("full_repeat", {})))
                 ci = d["traj_err_cm_mean_ci95"]
                 lines.append(f"  {name[:10]:10s} {split[:15]:15s} {m:8s} n {o['n_gt_clicks']:3d}/{o['n_clicks']:3d} "
                              f"c {d['contact_err_cm_median']:5.2f} tau {d['traj_err_cm_mean']:5.2f} [{ci[0]:5.2f},{ci[1]:5.2f}] "

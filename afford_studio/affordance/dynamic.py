@@ -70,7 +70,8 @@ def register_parts(src_points: np.ndarray, tgt_points: np.ndarray, voxel: float 
     ``lean`` (a correction's registration): normals only where point-to-plane ICP reads them, on the
     downsampled target -- not on the full clouds before downsampling nor on the source. The normals' signs may
     differ from the default preparation's; point-to-plane residuals and their normal equations do not depend
-    on the sign, so the same starts give the same registration."""
+    on the sign, so the same starts give the same registration. The source subsample (above ``max_points``) is
+    seeded, so a lean registration is repeatable; the default one draws open3d's random subsample."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -87,7 +88,11 @@ def register_parts(src_points: np.ndarray, tgt_points: np.ndarray, voxel: float 
         for p in (ps, pt):
             p.estimate_normals(normals)
     if len(ps.points) > max_points:
-        ps = ps.random_down_sample(max_points / len(ps.points))
+        if lean:  # a seeded subsample: the same correction gives the same registration
+            keep = np.sort(np.random.default_rng(0).choice(len(ps.points), max_points, replace=False))
+            ps = ps.select_by_index(keep.tolist())
+        else:
+            ps = ps.random_down_sample(max_points / len(ps.points))
     starts: list[tuple[str, np.ndarray]] = []
     if "identity" in inits:
         starts.append(("identity", np.eye(3)))

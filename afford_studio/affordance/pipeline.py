@@ -63,14 +63,22 @@ class CorrectionSettings:
     entry only): an identical part mask reuses that registration (no ICP); a part overlapping a registered one
     by at least ``same_part_iou`` (mask IoU) is registered from that one's R alone (one start, the
     ``warm_thresholds`` schedule); any other part runs the full set of starts (identity + PCA, or the frame
-    start) with ``max_points`` source points and ``max_iter`` iterations per threshold. The numbers were
-    chosen on the transfer-bench dev seeds (``transfer-bench --overrides``), never on test."""
+    start) with ``max_points`` source points and ``max_iter`` iterations per threshold. Both fast paths use
+    ``register_parts(lean=True)`` (normals only on the downsampled target, a seeded subsample).
+
+    The numbers were chosen on the transfer-bench dev seeds only (``runs``: dev set, easy, OpenDoor and
+    PullDrawer, 90 scenes x 3 clicks each, the default and the ``icp_rotation`` pipelines): of 1500 / 600 / 400
+    / 250 source points with 30 / 20 / 15 / 10 iterations, no setting's trajectory error on the ground-truth
+    clicks differed from the full override's beyond its 95 % interval of zero (nor beyond "full" against a
+    second run of itself); 250 x 10 is the cheapest (new-part corrections 41 ms median against 174 ms with
+    1500 x 30 at load ~6). A "same part" IoU of 0.8 instead of 0.5 sent more clicks down the new-part path
+    and was no more accurate."""
 
     mode: str = "fast"  # "fast" | "full"
     same_part_iou: float = 0.5  # a part overlapping a registered one this much (mask IoU) is "the same part"
     warm_thresholds: tuple[float, ...] = (0.05, 0.02)  # ICP distance schedule of a warm start (normalised units)
-    max_points: int = 1500  # source points of a correction's ICP (the full path: 1500)
-    max_iter: int = 30  # ICP iterations per threshold of a correction (the full path: 30)
+    max_points: int = 250  # source points of a correction's ICP (the full path: 1500)
+    max_iter: int = 10  # ICP iterations per threshold of a correction (the full path: 30)
 
     def __post_init__(self):
         if self.mode not in ("fast", "full"):
