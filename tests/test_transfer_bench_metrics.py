@@ -129,7 +129,8 @@ def test_override_metrics_known_answer():
     lo, hi = fast["traj_err_diff_vs_full_cm_ci95"]
     assert 0.0 <= lo <= 0.5 <= hi <= 1.0  # bootstrap over the paired differences {0, 1}
     # deviation from full and times over every click
-    assert fast["tau_dev_vs_full_cm_median"] == pytest.approx(1.0) and fast["tau_dev_vs_full_cm_max"] == pytest.approx(5.0)
+    assert fast["tau_dev_vs_full_cm_median"] == pytest.approx(1.0)
+    assert fast["tau_dev_vs_full_cm_max"] == pytest.approx(5.0)
     assert fast["tau_dev_vs_full_cm_random_median"] == pytest.approx(5.0)
     assert fast["time_s_median"] == pytest.approx(0.05) and fast["time_ratio_vs_full_median"] == pytest.approx(0.25)
     assert fast["paths"] == {"warm": 1, "reused": 1, "new part": 1} and full["paths"] == {"full": 3}

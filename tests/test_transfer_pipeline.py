@@ -148,7 +148,8 @@ def test_fast_correction_lands_within_tolerance_of_the_full_override(scenes, pip
                 assert _tau_dev(fast, fulls[0]) < 1e-9
             else:
                 k = int(np.argmin([_tau_dev(fast, f) for f in fulls]))
-                assert _tau_dev(fast, fulls[k]) < 0.01, (kw, [_tau_dev(fast, f) for f in fulls], fast.info["registration"])
+                devs = [_tau_dev(fast, f) for f in fulls]
+                assert devs[k] < 0.01, (kw, devs, fast.info["registration"])
                 assert rotation_angle_deg(fast.R @ fulls[k].R.T) < 10.0
         assert "icp" in rotations  # the off-handle click exercised the ICP rotation in both pipelines
         # the ground truth's pixel again: the part registered two clicks ago is reused or warm-started, and

@@ -409,7 +409,8 @@ def override_rows(pipe, bs: BenchScene, res, corrections: dict[str, Any] | None 
             m = min(len(o.tau), n_gt)
             row["full_repeat"] = {"tau_dev_cm": float(np.mean(np.linalg.norm(o.tau[:n] - f.tau[:n], axis=1))) * 100,
                                   "rot_dev_deg": rotation_angle_deg(np.asarray(o.R) @ np.asarray(f.R).T),
-                                  "traj_err_cm": float(np.mean(np.linalg.norm(o.tau[:m] - bs.trajectory[:m], axis=1))) * 100}
+                                  "traj_err_cm": float(np.mean(np.linalg.norm(o.tau[:m] - bs.trajectory[:m],
+                                                                              axis=1))) * 100}
         rows.append(row)
     return rows
 
@@ -458,9 +459,11 @@ def override_metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
             d.update({
                 "traj_err_diff_vs_full_cm_mean": float(np.mean(diff)) if len(diff) else None,
                 "traj_err_diff_vs_full_cm_ci95": _boot_mean_ci(diff),
-                "tau_dev_vs_full_cm_median": float(np.median(dev)), "tau_dev_vs_full_cm_p90": float(np.percentile(dev, 90)),
+                "tau_dev_vs_full_cm_median": float(np.median(dev)),
+                "tau_dev_vs_full_cm_p90": float(np.percentile(dev, 90)),
                 "tau_dev_vs_full_cm_max": float(np.max(dev)),
-                "rot_dev_vs_full_deg_median": float(np.median(rot)), "rot_dev_vs_full_deg_p90": float(np.percentile(rot, 90)),
+                "rot_dev_vs_full_deg_median": float(np.median(rot)),
+                "rot_dev_vs_full_deg_p90": float(np.percentile(rot, 90)),
                 "tau_dev_vs_full_cm_random_median": float(np.median([r["modes"][m]["tau_dev_cm"] for r in rows
                                                                       if r["click"] == "random"] or [np.nan])),
             })

@@ -66,13 +66,13 @@ class CorrectionSettings:
     start) with ``max_points`` source points and ``max_iter`` iterations per threshold. Both fast paths use
     ``register_parts(lean=True)`` (normals only on the downsampled target, a seeded subsample).
 
-    The numbers were chosen on the transfer-bench dev seeds only (``runs``: dev set, easy, OpenDoor and
-    PullDrawer, 90 scenes x 3 clicks each, the default and the ``icp_rotation`` pipelines): of 1500 / 600 / 400
-    / 250 source points with 30 / 20 / 15 / 10 iterations, no setting's trajectory error on the ground-truth
-    clicks differed from the full override's beyond its 95 % interval of zero (nor beyond "full" against a
-    second run of itself); 250 x 10 is the cheapest (new-part corrections 41 ms median against 174 ms with
-    1500 x 30 at load ~6). A "same part" IoU of 0.8 instead of 0.5 sent more clicks down the new-part path
-    and was no more accurate."""
+    The numbers were chosen on the transfer-bench dev seeds only (``transfer-bench --overrides``: dev set, easy
+    level, OpenDoor and PullDrawer, 90 scenes x 3 clicks each, the default and the ``icp_rotation`` pipelines):
+    with 1500 / 600 / 400 / 250 source points and 30 / 20 / 15 / 10 iterations, every setting's paired
+    difference to the full override's trajectory error on the ground-truth clicks had a 95 % interval
+    containing 0; 250 x 10 is the cheapest (new-part corrections 41 ms median against 174 ms with 1500 x 30
+    at load ~6). A "same part" IoU of 0.8 instead of 0.5 sent more clicks down the new-part path and was no
+    more accurate."""
 
     mode: str = "fast"  # "fast" | "full"
     same_part_iou: float = 0.5  # a part overlapping a registered one this much (mask IoU) is "the same part"
@@ -521,7 +521,8 @@ class TransferPipeline:
             if hit is not None and iou >= 1.0:  # the same part as before: the same registration
                 reg, how["path"] = hit, "reused"
             elif hit is not None and iou >= corr.same_part_iou:  # nearly the same part: start from its R
-                reg = register_parts(sp.points, tp.points, inits=(), extra_starts=[(f"warm:{hit.init.removeprefix('warm:')}", hit.R)],
+                warm = [(f"warm:{hit.init.removeprefix('warm:')}", hit.R)]
+                reg = register_parts(sp.points, tp.points, inits=(), extra_starts=warm,
                                      thresholds=corr.warm_thresholds, max_iter=corr.max_iter,
                                      max_points=corr.max_points, lean=True)
                 how["path"] = "warm"
