@@ -183,8 +183,10 @@ def main() -> None:
             frames_t = time.perf_counter() - t0
             rp._stop = True
             wait_until(lambda: ctx.state.rollout is not None, timeout=300, what="rollout end")
+            ep = getattr(ctx.state.rollout, "timings", None) or {}
             out["actions"].setdefault("rollout start", []).append(
                 {"run": run, "server_s": rp.first_frame_s, "click_to_first_frame_s": first,
+                 "episode_timings_s": {k: round(float(v), 3) for k, v in ep.items()},  # where a start's time goes
                  "scene_messages_first_6_frames": b.scene_messages() - n0,
                  "live_fps": 5 / max(frames_t - first, 1e-9) if frames_t > first else None})
     except _SkipRollout:
