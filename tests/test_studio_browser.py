@@ -22,6 +22,15 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftsh
 
 
 
+# viser warns of software WebGL when WEBGL_debug_renderer_info names a software renderer (SwiftShader here); with
+# the extension hidden it skips that check, so the note never covers the screenshots (runs before viser's code)
+NO_RENDERER_INFO = """(() => { for (const C of [self.WebGLRenderingContext, self.WebGL2RenderingContext]) {
+  if (!C) continue;
+  const get = C.prototype.getExtension;
+  C.prototype.getExtension = function (name) { return name === 'WEBGL_debug_renderer_info' ? null : get.call(this, name); };
+} })();"""
+
+
 def _dismiss(page, text: str) -> None:
     """Close viser's notification that contains ``text``, if it is there (its close button is the nearest
     button of the text's ancestors)."""
@@ -71,6 +80,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)  # playwright makes a fresh profile
             page = browser.new_page(viewport={"width": 1500, "height": 900})
+            page.add_init_script(NO_RENDERER_INFO)  # no software-WebGL note (see NO_RENDERER_INFO)
             page.goto(f"http://127.0.0.1:{st.server.get_port()}")
             cid = wait_until(lambda: sorted(st.tabs), timeout=60, what="browser tab")[0]
             ctx = st.wait_for_tab(cid)
