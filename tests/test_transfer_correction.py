@@ -112,5 +112,5 @@ def test_lean_registration_is_repeatable_when_subsampled():
     tgt = door_part(seed=4, n=6000) @ rotation_about([0, 0, 1.0], np.deg2rad(10)).T
     a = register_parts(src, tgt, max_points=300, max_iter=10, lean=True)
     b = register_parts(src, tgt, max_points=300, max_iter=10, lean=True)
-    np.testing.assert_array_equal(a.R, b.R)
-    assert a.fitness == b.fitness and rotation_angle_deg(a.R @ rotation_about([0, 0, 1.0], np.deg2rad(10)).T) < 3.0
+    np.testing.assert_allclose(a.R, b.R, atol=1e-9)  # (open3d's sums may differ in the last bit)
+    assert a.fitness == pytest.approx(b.fitness, abs=1e-9) and rotation_angle_deg(a.R @ rotation_about([0, 0, 1.0], np.deg2rad(10)).T) < 3.0
