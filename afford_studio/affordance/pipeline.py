@@ -71,8 +71,12 @@ class CorrectionSettings:
     with 1500 / 600 / 400 / 250 source points and 30 / 20 / 15 / 10 iterations, every setting's paired
     difference to the full override's trajectory error on the ground-truth clicks had a 95 % interval
     containing 0; 250 x 10 is the cheapest (new-part corrections 41 ms median against 174 ms with 1500 x 30
-    at load ~6). A "same part" IoU of 0.8 instead of 0.5 sent more clicks down the new-part path and was no
-    more accurate."""
+    at load ~6). A "same part" IoU of 0.8 instead of 0.5 (with 400 x 15) sent more clicks down the new-part
+    path; its paired differences also had intervals containing 0 (means +0.14 / -0.16 cm against +0.08 /
+    -0.25 with IoU 0.5 for the default pipeline, -0.59 / -0.53 against -0.21 / +0.11 for ``icp_rotation``),
+    and the default pipeline decided: 0.5. On the test set the fast path matches the full one for the default
+    pipeline but is worse for ``icp_rotation`` on PullDrawer (README): such a pipeline should pass
+    ``correction="full"``."""
 
     mode: str = "fast"  # "fast" | "full"
     same_part_iou: float = 0.5  # a part overlapping a registered one this much (mask IoU) is "the same part"
