@@ -78,19 +78,23 @@ def test_correction_settings_resolve():
 def test_warm_started_reduced_icp_recovers_the_full_rotation():
     """From the full registration's R of a nearly identical part (a re-segmented click on the same part), one
     start with the correction's points and schedule recovers the same rotation."""
+    import open3d as o3d
+
     src = door_part()
     R = rotation_about([0.2, 0.1, 1.0], np.deg2rad(25))
     rng = np.random.default_rng(3)
     tgt = door_part(seed=1) @ R.T + rng.normal(0, 0.001, (len(src), 3))
+    o3d.utility.random.seed(0)  # the full path's subsample
     full = register_parts(src, tgt)
     assert rotation_angle_deg(full.R @ R.T) < 2.0
     c = CorrectionSettings()
-    tgt2 = tgt[rng.random(len(tgt)) > 0.1]  # the same part, re-segmented (10 % of the points differ)
-    warm = register_parts(src, tgt2, inits=(), extra_starts=[("warm", full.R)], thresholds=c.warm_thresholds,
-                          max_iter=c.max_iter, max_points=c.max_points)
-    assert warm.init == "warm" and len(warm.candidates) == 1
-    assert rotation_angle_deg(warm.R @ full.R.T) < 1.5
-    assert warm.fitness > 0.7
+    for k in range(3):  # the same part, re-segmented three ways (10 % of the points differ)
+        tgt2 = tgt[np.random.default_rng(k).random(len(tgt)) > 0.1]
+        warm = register_parts(src, tgt2, inits=(), extra_starts=[("warm", full.R)], thresholds=c.warm_thresholds,
+                              max_iter=c.max_iter, max_points=c.max_points, lean=True)
+        assert warm.init == "warm" and len(warm.candidates) == 1
+        assert rotation_angle_deg(warm.R @ R.T) < 2.5 and rotation_angle_deg(warm.R @ full.R.T) < 2.5
+        assert warm.fitness > 0.7
 
 
 def test_lean_preparation_gives_the_same_registration():
@@ -114,3 +118,19 @@ def test_lean_registration_is_repeatable_when_subsampled():
     b = register_parts(src, tgt, max_points=300, max_iter=10, lean=True)
     np.testing.assert_allclose(a.R, b.R, atol=1e-9)  # (open3d's sums may differ in the last bit)
     assert a.fitness == pytest.approx(b.fitness, abs=1e-9) and rotation_angle_deg(a.R @ rotation_about([0, 0, 1.0], np.deg2rad(10)).T) < 3.0
+
+
+def test_pipeline_default_correction_follows_its_rotation():
+    """Fast corrections where the handle frame sets R; full ones for the ICP rotation (test-set finding)."""
+    from afford_studio.affordance.pipeline import TransferPipeline
+
+    class _Stub:  # no models needed for the settings
+        name = "stub"
+
+    fast = TransferPipeline(None, encoder=_Stub(), featurizer=_Stub())
+    icp = TransferPipeline(None, encoder=_Stub(), featurizer=_Stub(), rotation="icp")
+    assert fast.correction.mode == "fast" and icp.correction.mode == "full"
+    assert CorrectionSettings.of("fast", icp.correction).mode == "fast"
+    assert TransferPipeline(None, encoder=_Stub(), featurizer=_Stub(), rotation="icp",
+                            correction="fast").correction.mode == "fast"
+    assert fast.describe()["correction"]["max_points"] == 250

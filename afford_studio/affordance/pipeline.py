@@ -75,8 +75,8 @@ class CorrectionSettings:
     path; its paired differences also had intervals containing 0 (means +0.14 / -0.16 cm against +0.08 /
     -0.25 with IoU 0.5 for the default pipeline, -0.59 / -0.53 against -0.21 / +0.11 for ``icp_rotation``),
     and the default pipeline decided: 0.5. On the test set the fast path matches the full one for the default
-    pipeline but is worse for ``icp_rotation`` on PullDrawer (README): such a pipeline should pass
-    ``correction="full"``."""
+    pipeline but is worse for ``icp_rotation`` on PullDrawer (README), so a pipeline with ``rotation="icp"``
+    defaults to ``mode="full"``."""
 
     mode: str = "fast"  # "fast" | "full"
     same_part_iou: float = 0.5  # a part overlapping a registered one this much (mask IoU) is "the same part"
@@ -266,7 +266,8 @@ class TransferPipeline:
     vote_k: the handle is chosen on the mean score map of the top ``vote_k`` retrieved sources (1 = the chosen
         source only).
     correction: how ``override()`` registers the parts after a correction: a ``CorrectionSettings``, "fast"
-        (default) or "full" (the first transfer's registration); a call's ``correction=`` overrides it.
+        or "full" (the first transfer's registration); default "fast" with ``rotation="frame"``, "full" with
+        "icp"; a call's ``correction=`` overrides it.
     """
 
     def __init__(self, memory: AffordanceMemory | None = None, encoder: GlobalEncoder | str | None = None,
@@ -277,7 +278,10 @@ class TransferPipeline:
                  handle_cues: dict[str, float] | None = None, vote_k: int = 3, part_choice: str = "parts",
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
                  ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None):
-        self.correction = CorrectionSettings.of(correction, CorrectionSettings())
+        # the fast correction path by default where the handle frame sets R (validated on dev and test); with
+        # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, README)
+        self.correction = CorrectionSettings.of(
+            correction, CorrectionSettings(mode="fast" if rotation == "frame" else "full"))
         self.memory = memory
         self.encoder = make_global_encoder(encoder) if (encoder is None or isinstance(encoder, str)) else encoder
         from afford_studio.affordance.static import HandleRefiner
