@@ -161,7 +161,7 @@ def test_fast_correction_lands_within_tolerance_of_the_full_override(scenes, pip
         assert "icp" in rotations  # the off-handle click exercised the ICP rotation in both pipelines
         # the ground truth's pixel again: the part registered two clicks ago is reused or warm-started, and
         # the trajectory is the ground truth's within the transfer's tolerance
-        again = pipe.override(fast_chain, pixel=(u, v))
+        again = pipe.override(fast_chain, pixel=(u, v), correction="fast")
         assert again.info["registration"]["path"] in ("reused", "warm")
         assert np.linalg.norm(again.c3d - ts.contact) < 0.01
         assert np.mean(np.linalg.norm(again.tau - ts.trajectory, axis=1)) < 0.03
