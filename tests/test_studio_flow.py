@@ -17,6 +17,17 @@ def studio_tab(workspace, tmp_path):
         yield tab
 
 
+def _transferred(tab):
+    """Wait for the default scene, press Retrieve and wait for its transfer; the transfer and the scene's
+    object cloud (M, 3)."""
+    st, b, ctx, panels = tab
+    wait_until(lambda: ctx.state.scene is not None, what="default scene")
+    b.click(panels["memory"].retrieve_button)
+    wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer")
+    scene = ctx.state.scene
+    return ctx.state.transfer, scene.point_cloud(scene.mask > 0)
+
+
 def test_main_flow(studio_tab):
     st, b, ctx, panels = studio_tab
     assert not ctx.errors, ctx.errors  # every panel built
@@ -132,12 +143,8 @@ def test_ambiguous_transfer_shows_candidates_and_a_click_uses_one(studio_tab):
     from afford_studio.affordance.pipeline import PartCandidate
 
     st, b, ctx, panels = studio_tab
-    wait_until(lambda: ctx.state.scene is not None, what="default scene")
-    b.click(panels["memory"].retrieve_button)
-    wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer")
-    res = ctx.state.transfer
+    res, obj = _transferred(studio_tab)
     scene = ctx.state.scene
-    obj = scene.point_cloud(scene.mask > 0)
     other = obj[np.argmin(np.abs(np.linalg.norm(obj - res.c3d, axis=1) - 0.08))]  # a point 8 cm away
     res.ambiguous = True
     res.candidates = [PartCandidate(0, 1.0, np.asarray(res.c3d), np.zeros(2), {"kind": "door"}),
@@ -160,12 +167,7 @@ def test_click_preview_then_recomputed_and_the_latest_click_wins(studio_tab):
     from web_panels import resources
 
     st, b, ctx, panels = studio_tab
-    wait_until(lambda: ctx.state.scene is not None, what="default scene")
-    b.click(panels["memory"].retrieve_button)
-    wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer")
-    first = ctx.state.transfer
-    scene = ctx.state.scene
-    obj = scene.point_cloud(scene.mask > 0)
+    first, obj = _transferred(studio_tab)
     d = np.linalg.norm(obj - first.c3d, axis=1)
     targets = [obj[np.argmin(np.abs(d - r))] for r in (0.03, 0.05, 0.07)]
 

@@ -88,7 +88,6 @@ def front_plane(points: np.ndarray, cam_pos: np.ndarray, voxel: float = 0.008, t
             n, d = -n, -d
         if n @ (cam_pos - c) <= 0.05 * np.linalg.norm(cam_pos - c):
             continue  # seen edge-on or from behind
-        h = pts @ n + d
         # protrusions must lie over the plane's footprint (not points of other faces beside it)
         q = pts[inl]
         e1 = np.cross(n, [0.0, 0.0, 1.0])

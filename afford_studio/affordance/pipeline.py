@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from afford_studio.affordance.dynamic import (RegistrationResult, arc_scale, articulated_transfer, frame_rotation,
+from afford_studio.affordance.dynamic import (RegistrationResult, arc_scale, articulated_transfer,
                                               register_parts, transfer_trajectory)
 from afford_studio.affordance.geometry import Handle, detect_handles
 from afford_studio.affordance.memory import AffordanceMemory, EntryUnreadable, MemoryEntry

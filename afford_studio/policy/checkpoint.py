@@ -37,7 +37,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
 from afford_studio.errors import AffordStudioError, load_json_file
-from afford_studio.io import atomic_write_bytes, atomic_write_with
+from afford_studio.io import atomic_write_bytes, atomic_write_with  # noqa: F401 (atomic_write_bytes re-exported)
 from afford_studio.io import atomic_write_json as _io_write_json
 from afford_studio.policy.config import PolicyConfig
 from afford_studio.policy.variants import same_network

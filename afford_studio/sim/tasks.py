@@ -33,7 +33,7 @@ the finger gap at most the bar's thickness + 2 cm, and a finger still touches it
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
