@@ -152,8 +152,10 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             # while it runs: the door visibly opening (or the rollout over, which the assertions below catch)
             wait_until(lambda: ctx.state.rollout is not None or (ctx.state.live and max(ctx.state.live["opening"]) > 0.08),
                        timeout=400, what="the door opening live")
-            if ctx.state.live is not None:
-                assert np.abs(ctx.view.object_cfg - cfg0).max() > 0.04  # drawn at a few fps: a frame behind at most
+            # the view draws live frames at a few fps, behind the state by a frame or more under load: wait for
+            # the drawn door itself to open (live, or in the finished rollout's last frame)
+            wait_until(lambda: ctx.view.object_cfg is not None and np.abs(ctx.view.object_cfg - cfg0).max() > 0.04,
+                       timeout=120, what="the drawn door opening")
             page.wait_for_timeout(300)
             _shot(page, shots / "3-live-rollout.png")
             wait_until(lambda: ctx.state.rollout is not None, timeout=400, what="rollout result")
