@@ -8,7 +8,6 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tqdm import tqdm
 
 from afford_studio._vulkan import PROJECT_ROOT
 from afford_studio.assets.splits import TASKS
@@ -39,22 +38,6 @@ class Workspace:
         return self.root / "checkpoints"
 
 
-def build_render_memory(memory_dir: Path, tasks=TASKS, split: str = "seen_instance", progress: bool = True) -> int:
-    """Memory entries from first frames of the training objects (ground-truth affordances of the catalog)."""
-    from afford_studio.affordance.memory import AffordanceMemory
-    from afford_studio.assets.splits import task_splits
-    from afford_studio.sim.tasks import render_task_scene
-
-    mem = AffordanceMemory(memory_dir)
-    have = {e.object_id + "/" + e.task for e in mem}
-    todo = [e for t in tasks for e in task_splits(t, split) if f"{e.object_id}/{e.task}" not in have]
-    for entry in tqdm(todo, desc="demo memory", disable=not progress or not todo):
-        ts = render_task_scene(entry.task, entry.category, entry.seed, level="easy", noise_seed=0, part=entry.part)
-        mem.add(entry.task, ts.contact, ts.trajectory, ts.scene, category=entry.category, object_id=entry.object_id,
-                split=entry.split, part=entry.part, origin="render")
-    return len(mem)
-
-
 def _stale_copy(src: Path, dst: Path) -> bool:
     """Whether ``dst`` looks like a copy an older ``prepare`` made of a previous shipped checkpoint: its
     policy.json or weights differ from the shipped ones and it holds only the shipped file names (a training
@@ -82,6 +65,8 @@ def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True) -> 
     ws = Workspace(root=Path(root))
     for d in (ws.scenes, ws.memory, ws.checkpoints_dir):
         d.mkdir(parents=True, exist_ok=True)
+    from afford_studio.affordance.commands import build_render_memory
+
     ws.memory_entries = build_render_memory(ws.memory, progress=progress)
     entry = task_splits("OpenDoor", "unseen_instance")[0]
     demo = ws.scenes / f"demo_OpenDoor_{entry.category}_{entry.seed}"

@@ -159,6 +159,27 @@ def test_splits():
     assert len({c for t in TASKS for e in task_splits(t) for c in [e.category]}) >= 6
 
 
+
+def test_extended_protocol_adds_drop_down_training_doors_and_is_never_an_eval_split():
+    from afford_studio.assets.splits import BENCH_OBJECT_SEEDS, EXTRA_TRAIN, normalize_split
+
+    extra = task_splits("OpenDoor", EXTRA_TRAIN)
+    assert len(extra) == 5 and all(e.is_train and e.split == EXTRA_TRAIN for e in extra)
+    assert {e.category for e in extra} == {"flap_cabinet"}
+    unseen = {e.category for e in task_splits("OpenDoor", "unseen_category")}
+    assert not ({e.category for e in extra} & unseen | {e.category for e in extra} & set(train_categories("OpenDoor")))
+    assert all(e.seed < min(BENCH_OBJECT_SEEDS.values()) for e in extra)  # apart from the dev / test objects
+    for e in extra:  # a drop-down door: horizontal hinge below the handle, opening toward the robot (-y, then down)
+        part = get_asset(e.category, e.seed).part(e.part)
+        assert part.kind == "door" and abs(part.axis[2]) < 1e-6 and abs(part.axis[1]) < 1e-6
+        assert part.contact[2] - part.origin[2] > 0.15
+        tau = part.trajectory()
+        assert tau[-1][1] < tau[0][1] - 0.05 and tau[-1][2] < tau[0][2] - 0.02
+    assert EXTRA_TRAIN not in {e.split for t in TASKS for e in task_splits(t)}  # never in "all" (the eval tables)
+    assert task_splits("PullDrawer", EXTRA_TRAIN) == []
+    with pytest.raises(ValueError, match="unknown split 'extra_train'"):
+        normalize_split(EXTRA_TRAIN)  # where an eval split is taken
+
 def test_objects_list_cli_json():
     out = subprocess.run([sys.executable, "-m", "afford_studio.cli", "objects", "list", "--task", "PullDrawer", "--json"],
                          capture_output=True, text=True, timeout=120)

@@ -236,3 +236,39 @@ def test_memory_build_from_demo_dataset_and_cli(tmp_path, capsys):
     assert "3 entries" in out and "cabinet-1" in out
     memory("remove", out=tmp_path / "mem", entry=e.id)
     assert len(AffordanceMemory(tmp_path / "mem")) == 2
+
+
+def test_memory_build_from_a_split_renders_its_objects_once(tmp_path, monkeypatch, capsys):
+    """``memory build --split extra_train --task OpenDoor`` adds one render entry per added training object
+    (the extended protocol's flap cabinets) and skips them on a rerun; bad input is one UsageError."""
+    from types import SimpleNamespace
+
+    import afford_studio.sim.tasks as tasks
+    from afford_studio.affordance.commands import memory
+    from afford_studio.errors import UsageError
+
+    calls = []
+
+    def fake_render(task, category, seed, level, noise_seed, part):  # the render itself is tested in test_workspace
+        calls.append((task, category, seed, part))
+        c = np.array([0.5, 0.0, 0.4]) + 0.01 * seed
+        return SimpleNamespace(contact=c, trajectory=traj(c), scene=small_scene(seed))
+
+    monkeypatch.setattr(tasks, "render_task_scene", fake_render)
+    out = tmp_path / "mem"
+    memory("build", out=out, split="extra_train", task="open_door")
+    assert [c[1:3] for c in calls] == [("flap_cabinet", s) for s in range(5)]
+    mem = AffordanceMemory(out, create=False)
+    assert {e.object_id for e in mem} == {f"flap_cabinet-{s}" for s in range(5)}
+    assert {e.split for e in mem} == {"extra_train"} and {e.task for e in mem} == {"OpenDoor"}
+    memory("build", out=out, split="extra_train", task="OpenDoor")
+    assert len(calls) == 5 and "5 entries" in capsys.readouterr().out.splitlines()[-1]
+    with pytest.raises(UsageError, match="unknown split 'nope'"):
+        memory("build", out=out, split="nope")
+    with pytest.raises(UsageError, match="not both"):
+        memory("build", out=out, split="extra_train", data=[tmp_path / "demos.zarr"])
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(UsageError, match="not an afford-studio memory"):
+        memory("build", out=tmp_path / "other", split="extra_train")
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine" and len(calls) == 5

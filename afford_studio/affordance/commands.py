@@ -74,6 +74,26 @@ def build_memory_from_demos(data: list[Path], out: Path, append: bool = False, p
     return _build_into(AffordanceMemory(out), all_infos, per_object, enc, progress)
 
 
+def build_render_memory(memory_dir: Path, tasks=None, split: str = "seen_instance", progress: bool = True) -> int:
+    """Memory entries from first frames of a split's objects (the training objects by default; ``extra_train``:
+    the extended protocol's), with the catalog's ground-truth affordances; objects already in the memory
+    for the task are skipped. Returns the memory's size."""
+    from tqdm import tqdm
+
+    from afford_studio.affordance.memory import AffordanceMemory
+    from afford_studio.assets.splits import TASKS, task_splits
+    from afford_studio.sim.tasks import render_task_scene
+
+    mem = AffordanceMemory(memory_dir)
+    have = {e.object_id + "/" + e.task for e in mem}
+    todo = [e for t in (tasks or TASKS) for e in task_splits(t, split) if f"{e.object_id}/{e.task}" not in have]
+    for entry in tqdm(todo, desc="demo memory", disable=not progress or not todo):
+        ts = render_task_scene(entry.task, entry.category, entry.seed, level="easy", noise_seed=0, part=entry.part)
+        mem.add(entry.task, ts.contact, ts.trajectory, ts.scene, category=entry.category, object_id=entry.object_id,
+                split=entry.split, part=entry.part, origin="render")
+    return len(mem)
+
+
 def _build_into(mem, all_infos, per_object: int, enc, progress: bool) -> tuple[int, list[str]]:
     from tqdm import tqdm
 
@@ -115,6 +135,7 @@ def memory(
     entry: str | None = None,
     encoder: str = "effnet-lite0",
     json: bool = False,
+    split: str | None = None,
 ) -> None:
     """The affordance memory: build it from demonstrations, list, add or remove entries, repair after a crash.
 
@@ -135,10 +156,27 @@ def memory(
         entry: entry id (remove; add: the id to write).
         encoder: appearance encoder for the features ("effnet-lite0" or "clip:<weights>[@model]").
         json: list prints JSON.
+        split: build from renders of this split's objects instead of --data (as ``prepare`` builds the
+            studio's memory): train, or extra_train (the extended protocol's added training objects); with
+            --task, that task only. Adds to --out (objects already in it are skipped).
     """
     from afford_studio.affordance.memory import AffordanceMemory, check_entry_id, check_memory_output, is_memory_folder
     from afford_studio.errors import UsageError
 
+    if action == "build" and split is not None:
+        from afford_studio.assets.splits import normalize_split, normalize_task
+
+        try:
+            tasks = [normalize_task(task)] if task else None
+            split = normalize_split(split, extra=True)
+        except ValueError as exc:
+            raise UsageError("--split/--task", str(exc)) from None
+        if data:
+            raise UsageError("--data", "give --data or --split, not both")
+        check_memory_output(out, append=True)
+        n = build_render_memory(out, tasks, split)
+        print(f"{out}: {n} entries")
+        return
     if action == "build":
         if not data:
             raise UsageError("--data", "memory build needs --data FILE.zarr [FILE.zarr ...]")

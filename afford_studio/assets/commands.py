@@ -56,7 +56,6 @@ def catalog_screenshots(out: str = "docs/images/catalog", seed: int = 0, width: 
     """One PNG per category: the object (seed ``seed``, default part marked) placed in front of the Panda."""
     from pathlib import Path
 
-    import numpy as np
     from PIL import Image, ImageDraw
 
     from afford_studio.assets.catalog import CATEGORIES

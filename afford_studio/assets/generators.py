@@ -68,6 +68,29 @@ def _make_cabinet(rng, mesh_dir):
     return asset, {**params, "handle_type": htype, "layout": layout}
 
 
+def _make_flap_cabinet(rng, mesh_dir):
+    """A cabinet whose door is a bottom-hinged flap (a drop-front sideboard or hutch): alone, under an open
+    shelf, or above a drawer. The one training category with drop-down doors (the extended protocol)."""
+    from scene_synthesizer import procedural_assets as pa
+
+    layout = int(rng.integers(0, 3))
+    if layout == 0:  # a flap alone
+        mask, types, h, heights = [[0]], ["door_top"], _u(rng, 0.32, 0.45), None
+    elif layout == 1:  # open shelf above a flap
+        mask, types, h, heights = [[0], [1]], ["open", "door_top"], _u(rng, 0.5, 0.65), [0.4, 0.6]
+    else:  # flap above a drawer
+        mask, types, h, heights = [[0], [1]], ["door_top", "drawer"], _u(rng, 0.5, 0.65), [0.65, 0.35]
+    shape, htype = _handle_shape(rng, mesh_dir)
+    params = dict(
+        width=_u(rng, 0.4, 0.58), depth=_u(rng, 0.3, 0.4), height=h, compartment_mask=mask,
+        compartment_types=types, compartment_heights=heights,
+        handle_width=_u(rng, 0.12, 0.2), handle_height=_u(rng, 0.045, 0.06), handle_depth=_u(rng, 0.016, 0.022),
+        handle_offset=None, handle_shape_args=shape, frontboard_thickness=_u(rng, 0.015, 0.025),
+    )
+    asset = pa.CabinetAsset(**params)  # "door_top": the door opens at its top edge (hinge along the bottom)
+    return asset, {**params, "handle_type": htype, "layout": layout}
+
+
 def _make_drawer_cabinet(rng, mesh_dir):
     from scene_synthesizer import procedural_assets as pa
 
@@ -223,6 +246,9 @@ CATEGORIES: dict[str, Category] = {
                  colors=((0.76, 0.6, 0.42, 1.0), (0.85, 0.85, 0.82, 1.0), (0.45, 0.55, 0.6, 1.0))),
         Category("wall_cabinet", ("door",), "wall-mounted cabinet on a stand, one or two doors", _make_wall_cabinet,
                  stand=(0.25, 0.32), colors=((0.9, 0.9, 0.88, 1.0), (0.6, 0.45, 0.3, 1.0))),
+        Category("flap_cabinet", ("door",), "sideboard with a drop-down flap door (hinged at the bottom)",
+                 _make_flap_cabinet, stand=(0.1, 0.3),
+                 colors=((0.55, 0.4, 0.28, 1.0), (0.88, 0.87, 0.84, 1.0), (0.4, 0.5, 0.45, 1.0))),
         Category("drawer_cabinet", ("drawer",), "dresser: 2-4 rows x 1-2 columns of drawers", _make_drawer_cabinet,
                  colors=((0.62, 0.45, 0.3, 1.0), (0.9, 0.88, 0.82, 1.0), (0.35, 0.45, 0.4, 1.0))),
         Category("base_cabinet", ("drawer", "door"), "kitchen base cabinet: drawers over doors", _make_base_cabinet,

@@ -9,6 +9,12 @@ OpenDoor   train categories: cabinet, microwave, wall_cabinet (side-hinged doors
            unseen categories: refrigerator (side-hinged, tall), oven and dishwasher (drop-down doors)
 PullDrawer train categories: drawer_cabinet, base_cabinet
            unseen categories: kitchen_island, oven (the range's storage drawer)
+
+The *extended protocol* adds training objects on top of these (split ``"extra_train"``, never an eval
+split): for OpenDoor 5 flap cabinets (``flap_cabinet``, bottom-hinged drop-front doors), so the drop-down
+motion of ovens and dishwashers is in the training data while those categories stay unseen. The paper's
+5-object protocol has no drop-down door in training (its claim is generalization "to objects with similar
+affordance trajectories, regardless of their category").
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from dataclasses import asdict, dataclass
 TASKS = ("OpenDoor", "PullDrawer")
 SPLITS = ("seen_instance", "unseen_instance", "unseen_category")
 SPLIT_ALIASES = {"train": "seen_instance", "seen": "seen_instance", "all": "all"}
+EXTRA_TRAIN = "extra_train"  # the extended protocol's added training objects (collect / memory only, never evaluated)
 TASK_KIND = {"OpenDoor": "door", "PullDrawer": "drawer"}
 KIND_TASK = {kind: task for task, kind in TASK_KIND.items()}
 
@@ -30,12 +37,12 @@ class CatalogEntry:
     task: str
     category: str
     seed: int
-    split: str  # "seen_instance" (= training objects) | "unseen_instance" | "unseen_category"
+    split: str  # "seen_instance" (= training objects) | "unseen_instance" | "unseen_category" | "extra_train"
     part: str
 
     @property
     def is_train(self) -> bool:
-        return self.split == "seen_instance"
+        return self.split in ("seen_instance", EXTRA_TRAIN)
 
     @property
     def object_id(self) -> str:
@@ -60,10 +67,21 @@ _SPLIT_TABLE: dict[str, dict[str, list[tuple[str, int]]]] = {
 }
 
 
-def normalize_split(split: str) -> str:
+# The extended protocol's added training objects, per task (split EXTRA_TRAIN; seeds apart from every eval seed).
+_EXTRA_TRAIN_TABLE: dict[str, list[tuple[str, int]]] = {
+    "OpenDoor": [("flap_cabinet", s) for s in range(5)],
+    "PullDrawer": [],
+}
+
+
+def normalize_split(split: str, extra: bool = False) -> str:
+    """The canonical split name; ``extra`` also accepts ``EXTRA_TRAIN`` (where training objects are chosen)."""
     s = SPLIT_ALIASES.get(split, split)
+    if s == EXTRA_TRAIN and extra:
+        return s
     if s != "all" and s not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; choose one of {SPLITS} (or 'train', 'all')")
+        more = f", '{EXTRA_TRAIN}'" if extra else ""
+        raise ValueError(f"unknown split {split!r}; choose one of {SPLITS} (or 'train', 'all'{more})")
     return s
 
 
@@ -116,9 +134,13 @@ def default_task(category: str, seed: int | None = None, part: str | None = None
 
 
 def task_splits(task: str, split: str = "all") -> list[CatalogEntry]:
-    """The catalog entries of ``task`` ("OpenDoor" | "PullDrawer"), all splits or one of them."""
+    """The catalog entries of ``task`` ("OpenDoor" | "PullDrawer"), all splits or one of them; ``EXTRA_TRAIN``
+    gives the extended protocol's added training objects (never part of ``"all"``)."""
     task = normalize_task(task)
-    split = normalize_split(split)
+    split = normalize_split(split, extra=True)
+    if split == EXTRA_TRAIN:
+        return [CatalogEntry(task=task, category=cat, seed=seed, split=EXTRA_TRAIN, part=target_part(task, cat, seed))
+                for cat, seed in _EXTRA_TRAIN_TABLE[task]]
     out = []
     for s, items in _SPLIT_TABLE[task].items():
         if split != "all" and s != split:

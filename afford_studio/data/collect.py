@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -217,7 +216,7 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
     from afford_studio.sim.tasks import LEVEL_ALIASES, LEVELS
 
     task = normalize_task(task)
-    split = normalize_split(split)
+    split = normalize_split(split, extra=True)
     level = LEVEL_ALIASES.get(level, level)
     if level not in LEVELS:
         raise ValueError(f"unknown level {level!r}")
@@ -313,7 +312,8 @@ def collect(task: str, split: str = "train", episodes: int = 10, level: str = "e
 
     Args:
         task: OpenDoor or PullDrawer.
-        split: train (= seen_instance), unseen_instance or unseen_category.
+        split: train (= seen_instance), unseen_instance, unseen_category, or extra_train (the extended
+            protocol's added training objects: OpenDoor's 5 flap cabinets).
         episodes: successful demos wanted in --out for this (task, split, level, seed).
         level: noise level: easy, median or hard.
         out: the zarr store (created or appended to).
