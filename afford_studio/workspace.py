@@ -58,8 +58,12 @@ def _same_bytes(a: Path, b: Path) -> bool:
 
 
 def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True) -> Workspace:
-    """Create (idempotently) the demo memory, a demo scene of an unseen object, and the checkpoints."""
-    from afford_studio.assets.splits import task_splits
+    """Create (idempotently) the demo memory, a demo scene of an unseen object, and the checkpoints.
+
+    The memory holds render entries of every object the shipped policies were trained on: each task's 5
+    training objects and the extended protocol's added ones (``extra_train``: OpenDoor's flap cabinets), so a
+    drop-down door can retrieve a drop-down source; an older workspace gains the entries it lacks."""
+    from afford_studio.assets.splits import EXTRA_TRAIN, task_splits
     from afford_studio.sim.capture import capture_scene
 
     ws = Workspace(root=Path(root))
@@ -67,7 +71,8 @@ def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True) -> 
         d.mkdir(parents=True, exist_ok=True)
     from afford_studio.affordance.commands import build_render_memory
 
-    ws.memory_entries = build_render_memory(ws.memory, progress=progress)
+    build_render_memory(ws.memory, progress=progress)
+    ws.memory_entries = build_render_memory(ws.memory, split=EXTRA_TRAIN, progress=progress)
     entry = task_splits("OpenDoor", "unseen_instance")[0]
     demo = ws.scenes / f"demo_OpenDoor_{entry.category}_{entry.seed}"
     if not (demo / "camera.json").exists():
