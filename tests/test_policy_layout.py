@@ -262,3 +262,31 @@ def test_aligned_actions_round_trip_and_guidance_matches_autograd(aligned):
     torch.testing.assert_close(gate.tcp, gate2.tcp, atol=1e-5, rtol=0)
     torch.testing.assert_close(grad, ref, atol=1e-3, rtol=1e-3)
     assert torch.all(grad[..., 3:] == 0)
+
+
+def test_aligned_world_state_adds_up_axis_and_base_offset_in_the_frame(store):
+    """``--layout aligned_world``: the aligned state plus the world's up axis and the base's offset from c,
+    both read in the frame; the first 11 values are the aligned layout's; the policy runs end to end."""
+    from afford_studio.policy.layout import WORLD_CUES_DIM
+
+    cfg = preset("cpu", "afforddp", layout="aligned_world")
+    assert (cfg.frame, cfg.world_cues, cfg.net_state_dim) == ("aligned", True, ALIGNED_STATE_DIM + WORLD_CUES_DIM)
+    with pytest.raises(ValueError, match="world_cues needs frame='aligned'"):
+        tiny_config("afforddp", **CENTRIC, world_cues=True)
+    pol, ds = _fitted(store, dict(ALIGNED, world_cues=True))
+    b = ds.batch(torch.tensor([5]))
+    c = b["affordance"]["contact"]  # (1, 3)
+    c0 = c[0].double().numpy()
+    traj = torch.tensor(_door_arc(c0, c0 + [0, 0.3, 0], np.array([0, 0, -1.0])), dtype=torch.float32)[None]
+    rot = aligned_rotation(c, traj)  # (1, 3, 3)
+    st = b["obs"]["state"]  # (1, n_obs, 16)
+    plain = Layout.of(tiny_config("afforddp", **ALIGNED)).state(st, c[:, None], rot[:, None])
+    cues = pol.layout.state(st, c[:, None], rot[:, None])
+    assert cues.shape[-1] == ALIGNED_STATE_DIM + WORLD_CUES_DIM
+    torch.testing.assert_close(cues[..., :ALIGNED_STATE_DIM], plain)
+    R = rot[0].double().numpy()
+    for k in range(st.shape[1]):
+        np.testing.assert_allclose(cues[0, k, 11:14].double().numpy(), R.T @ [0, 0, 1.0], atol=1e-6)
+        np.testing.assert_allclose(cues[0, k, 14:17].double().numpy(), R.T @ -c0, atol=1e-6)
+    out = pol.predict(b["obs"], dict(b["affordance"], trajectory=traj), seed=1)
+    assert out.native.shape[-1] == 10 and torch.isfinite(out.native).all()

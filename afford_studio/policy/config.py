@@ -145,6 +145,9 @@ class PolicyConfig:
     relative to c in the contact frame), turned into joint targets by IK inside ``predict``."""
     crop_radius: float | None = None
     """Metres: the cloud is cut to the ball of this radius around c (contact frame only); None = whole cloud."""
+    world_cues: bool = False
+    """Aligned frame only: append the world's up axis and the robot base's offset from c, both in the frame,
+    to the state (``layout.WORLD_CUES_DIM``; ``train --layout aligned_world``)."""
     scene_points: int | None = None
     """Points per scene cloud the policy receives before its crop (the training store's clouds); None =
     ``n_points`` (no crop). The runner renders this many."""
@@ -287,6 +290,8 @@ class PolicyConfig:
             raise ValueError(f"frame={self.frame!r} needs a contact point: variant {self.variant!r} has none")
         if self.frame == "aligned" and not self.use_traj:
             raise ValueError(f"frame='aligned' needs a trajectory: variant {self.variant!r} has none")
+        if self.world_cues and self.frame != "aligned":
+            raise ValueError(f"world_cues needs frame='aligned', got {self.frame!r}")
         if self.crop_radius is not None and (self.frame == "world" or not self.crop_radius > 0):
             raise ValueError(f"crop_radius needs a contact-centred frame and a radius > 0, got {self.crop_radius!r}")
         if self.scene_points is not None and self.scene_points < self.n_points:

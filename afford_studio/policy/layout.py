@@ -47,6 +47,10 @@ CONTACT_STATE_DIM = 3 + 4 + 2
 """State of the contact frame: TCP position - c, TCP quaternion (w x y z), the two finger joints."""
 ALIGNED_STATE_DIM = 3 + 6 + 2
 """State of the aligned frame: TCP position in it, the TCP rotation in it (6D form), the two finger joints."""
+WORLD_CUES_DIM = 3 + 3
+"""``world_cues``: the world's up axis and the robot base's offset from c (the world origin minus c), both in
+the aligned frame, appended to its state: the frame makes every door alike, these say which way gravity
+pulls and on which side the arm stands (what the arm's reach depends on)."""
 MIN_BEND = 0.02
 """Metres: a trajectory whose end strays less than this from its first direction (a drawer's straight pull)
 does not define a bend; the aligned frame's y then comes from the world's up axis."""
@@ -55,6 +59,7 @@ LAYOUTS: dict[str, dict] = {
     "paper": dict(frame="world", action_space="joint", crop_radius=None),
     "centric": dict(frame="contact", action_space="tcp", crop_radius=0.30),
     "aligned": dict(frame="aligned", action_space="tcp", crop_radius=0.30),
+    "aligned_world": dict(frame="aligned", action_space="tcp", crop_radius=0.30, world_cues=True),
 }
 """Named layouts (``train --layout``): the paper's, and the affordance-centric ones of issue 13."""
 
@@ -67,11 +72,12 @@ class Layout:
     action_space: str = "joint"
     crop_radius: float | None = None
     n_points: int = 256
+    world_cues: bool = False  # aligned frame only: WORLD_CUES_DIM more state values
 
     @classmethod
     def of(cls, cfg) -> "Layout":
         return cls(getattr(cfg, "frame", "world"), getattr(cfg, "action_space", "joint"),
-                   getattr(cfg, "crop_radius", None), int(cfg.n_points))
+                   getattr(cfg, "crop_radius", None), int(cfg.n_points), bool(getattr(cfg, "world_cues", False)))
 
     @property
     def action_dim(self) -> int:
@@ -79,7 +85,8 @@ class Layout:
 
     @property
     def state_dim(self) -> int:
-        return {"contact": CONTACT_STATE_DIM, "aligned": ALIGNED_STATE_DIM}.get(self.frame, STATE_DIM)
+        cues = WORLD_CUES_DIM if self.world_cues and self.frame == "aligned" else 0
+        return {"contact": CONTACT_STATE_DIM, "aligned": ALIGNED_STATE_DIM + cues}.get(self.frame, STATE_DIM)
 
     @property
     def relative(self) -> bool:
@@ -112,7 +119,10 @@ class Layout:
             return torch.cat([state[..., 9:12] - contact, state[..., 12:16], state[..., 7:9]], dim=-1)
         pos = ((state[..., 9:12] - contact)[..., None, :] @ rot)[..., 0, :]
         R = rot.transpose(-1, -2) @ quat_to_matrix(state[..., 12:16])  # (..., 3, 3) TCP rotation in the frame
-        return torch.cat([pos, R[..., :, 0], R[..., :, 1], state[..., 7:9]], dim=-1)
+        parts = [pos, R[..., :, 0], R[..., :, 1], state[..., 7:9]]
+        if self.world_cues:  # the world's up axis (e_z @ rot = rot's row 2) and base - c = -c, in the frame
+            parts += [rot[..., 2, :].expand_as(pos), ((-contact)[..., None, :] @ rot)[..., 0, :].expand_as(pos)]
+        return torch.cat(parts, dim=-1)
 
     def trajectory(self, traj: torch.Tensor | None, contact: torch.Tensor | None,
                    rot: torch.Tensor | None = None) -> torch.Tensor | None:
