@@ -264,16 +264,19 @@ def test_aligned_actions_round_trip_and_guidance_matches_autograd(aligned):
     assert torch.all(grad[..., 3:] == 0)
 
 
-def test_aligned_world_state_adds_up_axis_and_base_offset_in_the_frame(store):
-    """``--layout aligned_world``: the aligned state plus the world's up axis and the base's offset from c,
-    both read in the frame; the first 11 values are the aligned layout's; the policy runs end to end."""
+@pytest.mark.parametrize("layout,cues", [("aligned_up", "up"), ("aligned_world", "up+base")])
+def test_aligned_state_with_world_cues_adds_up_axis_and_base_offset_in_the_frame(store, layout, cues):
+    """``--layout aligned_up / aligned_world``: the aligned state plus the world's up axis (and the base's
+    offset from c), read in the frame; the first 11 values are the aligned layout's; predict runs."""
     from afford_studio.policy.layout import WORLD_CUES_DIM
 
-    cfg = preset("cpu", "afforddp", layout="aligned_world")
-    assert (cfg.frame, cfg.world_cues, cfg.net_state_dim) == ("aligned", True, ALIGNED_STATE_DIM + WORLD_CUES_DIM)
+    cfg = preset("cpu", "afforddp", layout=layout)
+    assert (cfg.frame, cfg.world_cues, cfg.net_state_dim) == ("aligned", cues, ALIGNED_STATE_DIM + WORLD_CUES_DIM[cues])
     with pytest.raises(ValueError, match="world_cues needs frame='aligned'"):
-        tiny_config("afforddp", **CENTRIC, world_cues=True)
-    pol, ds = _fitted(store, dict(ALIGNED, world_cues=True))
+        tiny_config("afforddp", **CENTRIC, world_cues=cues)
+    with pytest.raises(ValueError, match="world_cues must be"):
+        tiny_config("afforddp", **ALIGNED, world_cues="gravity")
+    pol, ds = _fitted(store, dict(ALIGNED, world_cues=cues))
     b = ds.batch(torch.tensor([5]))
     c = b["affordance"]["contact"]  # (1, 3)
     c0 = c[0].double().numpy()
@@ -281,12 +284,13 @@ def test_aligned_world_state_adds_up_axis_and_base_offset_in_the_frame(store):
     rot = aligned_rotation(c, traj)  # (1, 3, 3)
     st = b["obs"]["state"]  # (1, n_obs, 16)
     plain = Layout.of(tiny_config("afforddp", **ALIGNED)).state(st, c[:, None], rot[:, None])
-    cues = pol.layout.state(st, c[:, None], rot[:, None])
-    assert cues.shape[-1] == ALIGNED_STATE_DIM + WORLD_CUES_DIM
-    torch.testing.assert_close(cues[..., :ALIGNED_STATE_DIM], plain)
+    got = pol.layout.state(st, c[:, None], rot[:, None])
+    assert got.shape[-1] == ALIGNED_STATE_DIM + WORLD_CUES_DIM[cues]
+    torch.testing.assert_close(got[..., :ALIGNED_STATE_DIM], plain)
     R = rot[0].double().numpy()
     for k in range(st.shape[1]):
-        np.testing.assert_allclose(cues[0, k, 11:14].double().numpy(), R.T @ [0, 0, 1.0], atol=1e-6)
-        np.testing.assert_allclose(cues[0, k, 14:17].double().numpy(), R.T @ -c0, atol=1e-6)
+        np.testing.assert_allclose(got[0, k, 11:14].double().numpy(), R.T @ [0, 0, 1.0], atol=1e-6)
+        if cues == "up+base":
+            np.testing.assert_allclose(got[0, k, 14:17].double().numpy(), R.T @ -c0, atol=1e-6)
     out = pol.predict(b["obs"], dict(b["affordance"], trajectory=traj), seed=1)
     assert out.native.shape[-1] == 10 and torch.isfinite(out.native).all()

@@ -15,7 +15,7 @@ def train(
     variant: Variant = "afforddp",
     preset: Literal["cpu", "paper"] = "cpu",
     recipe: Literal["default", "dp3"] = "default",
-    layout: Literal["paper", "centric", "aligned", "aligned_world"] = "paper",
+    layout: Literal["paper", "centric", "aligned", "aligned_up", "aligned_world"] = "paper",
     crop_radius: float | None = None,
     steps: int | None = None,
     epochs: int | None = None,
@@ -44,8 +44,8 @@ def train(
             trajectory relative to the contact point, the cloud cropped to a ball around it, TCP targets
             executed through IK; see afford_studio/policy/layout.py), or aligned (centric, with the frame
             turned onto the trajectory: a door hinged on any side looks the same to the policy), or
-            aligned_world (aligned, its state also holding the world's up axis and the robot base's
-            offset from the contact in that frame).
+            aligned_up (aligned, its state also holding the world's up axis in that frame), or
+            aligned_world (aligned_up, plus the robot base's offset from the contact in the frame).
         crop_radius: override the centric / aligned layout's crop radius (metres).
         steps: total optimizer steps (overrides the preset; takes precedence over epochs).
         epochs: total epochs (used when steps is not given and the preset counts epochs).
@@ -105,7 +105,8 @@ def bench_policy(
     repeats: int = 20,
     device: str = "cpu",
     warmup: int = 3,
-    layouts: tuple[Literal["paper", "centric", "aligned", "aligned_world"], ...] = ("paper", "centric", "aligned", "aligned_world"),
+    layouts: tuple[Literal["paper", "centric", "aligned", "aligned_up", "aligned_world"], ...] = (
+        "paper", "centric", "aligned", "aligned_up", "aligned_world"),
 ) -> dict:
     """Batch-1 latency of point encoding + DDIM sampling (+ IK for TCP layouts), unguided vs guided, per
     layout in one run (targets: ratio <= 1.3, unguided <= 50 ms).

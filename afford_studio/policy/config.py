@@ -145,9 +145,9 @@ class PolicyConfig:
     relative to c in the contact frame), turned into joint targets by IK inside ``predict``."""
     crop_radius: float | None = None
     """Metres: the cloud is cut to the ball of this radius around c (contact frame only); None = whole cloud."""
-    world_cues: bool = False
-    """Aligned frame only: append the world's up axis and the robot base's offset from c, both in the frame,
-    to the state (``layout.WORLD_CUES_DIM``; ``train --layout aligned_world``)."""
+    world_cues: str = ""
+    """Aligned frame only: "up" appends the world's up axis in the frame to the state, "up+base" also the
+    robot base's offset from c in it (``layout.WORLD_CUES_DIM``; ``train --layout aligned_up / aligned_world``)."""
     scene_points: int | None = None
     """Points per scene cloud the policy receives before its crop (the training store's clouds); None =
     ``n_points`` (no crop). The runner renders this many."""
@@ -290,6 +290,8 @@ class PolicyConfig:
             raise ValueError(f"frame={self.frame!r} needs a contact point: variant {self.variant!r} has none")
         if self.frame == "aligned" and not self.use_traj:
             raise ValueError(f"frame='aligned' needs a trajectory: variant {self.variant!r} has none")
+        if self.world_cues not in ("", "up", "up+base"):
+            raise ValueError(f"world_cues must be '', 'up' or 'up+base', got {self.world_cues!r}")
         if self.world_cues and self.frame != "aligned":
             raise ValueError(f"world_cues needs frame='aligned', got {self.frame!r}")
         if self.crop_radius is not None and (self.frame == "world" or not self.crop_radius > 0):

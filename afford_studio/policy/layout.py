@@ -17,6 +17,10 @@ what the policy sees and does (issue 13, levers 1-3):
                          its handle along z, its opening arc in the x-y plane. Points, TCP position,
                          trajectory and the TCP-space actions are rotated into it; the state keeps the TCP
                          orientation as the 6D form of its rotation in the frame (``ALIGNED_STATE_DIM``);
+``world_cues="up"``      (aligned frame, layout ``aligned_up``) the state also holds the world's up axis in
+                         the frame; ``"up+base"`` (layout ``aligned_world``) also the robot base's offset
+                         from ``c`` in it (``WORLD_CUES_DIM``): the frame hides which way gravity pulls and
+                         where the arm stands, and the arm's reach depends on both;
 ``crop_radius=r``        the cloud is cut to the ball of radius ``r`` around ``c`` (the handle's
                          neighbourhood and the gripper once it comes near), from the scene cloud's
                          ``scene_points`` farthest-point samples, keeping the first ``n_points`` inside
@@ -47,10 +51,10 @@ CONTACT_STATE_DIM = 3 + 4 + 2
 """State of the contact frame: TCP position - c, TCP quaternion (w x y z), the two finger joints."""
 ALIGNED_STATE_DIM = 3 + 6 + 2
 """State of the aligned frame: TCP position in it, the TCP rotation in it (6D form), the two finger joints."""
-WORLD_CUES_DIM = 3 + 3
-"""``world_cues``: the world's up axis and the robot base's offset from c (the world origin minus c), both in
-the aligned frame, appended to its state: the frame makes every door alike, these say which way gravity
-pulls and on which side the arm stands (what the arm's reach depends on)."""
+WORLD_CUES_DIM = {"": 0, "up": 3, "up+base": 6}
+"""State values ``world_cues`` appends to the aligned frame's state: "up", the world's up axis in the frame;
+"up+base", also the robot base's offset from c (the world origin minus c) in it. The frame makes every
+door alike; these say which way gravity pulls and on which side the arm stands (what its reach depends on)."""
 MIN_BEND = 0.02
 """Metres: a trajectory whose end strays less than this from its first direction (a drawer's straight pull)
 does not define a bend; the aligned frame's y then comes from the world's up axis."""
@@ -59,7 +63,8 @@ LAYOUTS: dict[str, dict] = {
     "paper": dict(frame="world", action_space="joint", crop_radius=None),
     "centric": dict(frame="contact", action_space="tcp", crop_radius=0.30),
     "aligned": dict(frame="aligned", action_space="tcp", crop_radius=0.30),
-    "aligned_world": dict(frame="aligned", action_space="tcp", crop_radius=0.30, world_cues=True),
+    "aligned_up": dict(frame="aligned", action_space="tcp", crop_radius=0.30, world_cues="up"),
+    "aligned_world": dict(frame="aligned", action_space="tcp", crop_radius=0.30, world_cues="up+base"),
 }
 """Named layouts (``train --layout``): the paper's, and the affordance-centric ones of issue 13."""
 
@@ -72,12 +77,12 @@ class Layout:
     action_space: str = "joint"
     crop_radius: float | None = None
     n_points: int = 256
-    world_cues: bool = False  # aligned frame only: WORLD_CUES_DIM more state values
+    world_cues: str = ""  # aligned frame only: "", "up" or "up+base" (WORLD_CUES_DIM more state values)
 
     @classmethod
     def of(cls, cfg) -> "Layout":
         return cls(getattr(cfg, "frame", "world"), getattr(cfg, "action_space", "joint"),
-                   getattr(cfg, "crop_radius", None), int(cfg.n_points), bool(getattr(cfg, "world_cues", False)))
+                   getattr(cfg, "crop_radius", None), int(cfg.n_points), str(getattr(cfg, "world_cues", "") or ""))
 
     @property
     def action_dim(self) -> int:
@@ -85,7 +90,7 @@ class Layout:
 
     @property
     def state_dim(self) -> int:
-        cues = WORLD_CUES_DIM if self.world_cues and self.frame == "aligned" else 0
+        cues = WORLD_CUES_DIM[self.world_cues] if self.frame == "aligned" else 0
         return {"contact": CONTACT_STATE_DIM, "aligned": ALIGNED_STATE_DIM + cues}.get(self.frame, STATE_DIM)
 
     @property
@@ -120,8 +125,10 @@ class Layout:
         pos = ((state[..., 9:12] - contact)[..., None, :] @ rot)[..., 0, :]
         R = rot.transpose(-1, -2) @ quat_to_matrix(state[..., 12:16])  # (..., 3, 3) TCP rotation in the frame
         parts = [pos, R[..., :, 0], R[..., :, 1], state[..., 7:9]]
-        if self.world_cues:  # the world's up axis (e_z @ rot = rot's row 2) and base - c = -c, in the frame
-            parts += [rot[..., 2, :].expand_as(pos), ((-contact)[..., None, :] @ rot)[..., 0, :].expand_as(pos)]
+        if self.world_cues:  # the world's up axis in the frame: e_z @ rot = rot's row 2
+            parts.append(rot[..., 2, :].expand_as(pos))
+        if self.world_cues == "up+base":  # the base's offset from c (base at the world origin), in the frame
+            parts.append(((-contact)[..., None, :] @ rot)[..., 0, :].expand_as(pos))
         return torch.cat(parts, dim=-1)
 
     def trajectory(self, traj: torch.Tensor | None, contact: torch.Tensor | None,
