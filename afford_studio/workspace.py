@@ -8,7 +8,6 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
-
 from afford_studio._vulkan import PROJECT_ROOT
 from afford_studio.assets.splits import TASKS
 
