@@ -137,6 +137,17 @@ def test_collect_that_records_nothing_exits_1(monkeypatch, capsys):
     main(["collect", "--task", "OpenDoor", "--episodes", "3"])
 
 
+
+@pytest.mark.parametrize("split,message", [("extra_train", "split extra_train has no PullDrawer objects"),
+                                           ("nope", "unknown split 'nope'")])
+def test_collect_refuses_a_split_in_one_line_before_writing(tmp_path, capsys, split, message):
+    out = tmp_path / "demos.zarr"
+    with pytest.raises(SystemExit) as ex:
+        main(["collect", "--task", "PullDrawer", "--split", split, "--episodes", "1", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert ex.value.code == 2 and message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
 def test_replay_takes_the_file_positionally(capsys):
     with pytest.raises(SystemExit) as ex:
         main(["replay", "--help"])

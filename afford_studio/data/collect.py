@@ -97,6 +97,8 @@ def spec_entries(spec: CollectSpec):
                and (spec.instance is None or int(e.seed) == int(spec.instance))]
     if not entries:
         names = sorted({f"{e.category}-{e.seed}" for e in task_splits(spec.task, spec.split)})
+        if not names:
+            raise ValueError(f"split {spec.split} has no {spec.task} objects")
         raise ValueError(f"no {spec.task} object {spec.category}-{spec.instance} in split {spec.split} "
                          f"(it has {', '.join(names)})")
     return entries
@@ -330,9 +332,16 @@ def collect(task: str, split: str = "train", episodes: int = 10, level: str = "e
         store_images: also store per-step RGB (img, T x h x w x 3 uint8) and depth frames (a new store only).
         image_height: rows of the stored frames (width follows the camera's aspect; 84 -> 84 x 112).
     """
-    s = collect_demos(task, split, episodes, level, out, seed, workers, n_points, width, height, max_attempts,
-                      category=category, instance=instance, obs_width=obs_width, obs_height=obs_height,
-                      store_images=store_images, image_height=image_height)
+    from afford_studio.errors import AffordStudioError, UsageError
+
+    try:
+        s = collect_demos(task, split, episodes, level, out, seed, workers, n_points, width, height, max_attempts,
+                          category=category, instance=instance, obs_width=obs_width, obs_height=obs_height,
+                          store_images=store_images, image_height=image_height)
+    except ValueError as exc:  # a refused input (task, split, level, object, a store of another camera): one line
+        if isinstance(exc, AffordStudioError):
+            raise
+        raise UsageError(str(exc)) from None
     print(f"{s['out']}: {s['collection_episodes']} demos of this collection ({s['stored']} in the store); "
           f"this run: {s['new']} new, {s['failures']} failed, success rate {s['success_rate']:.1%}, {s['seconds']:.0f} s")
     if s["new"] == 0 and s["collection_episodes"] < episodes:  # asked for demos, recorded none: a failed run

@@ -280,7 +280,7 @@ class PolicyConfig:
             raise ValueError("step_embed_dim must be even")
         if not 1 <= self.inference_steps <= self.train_timesteps:
             raise ValueError("need 1 <= inference_steps <= train_timesteps")
-        from afford_studio.policy.layout import ACTION_SPACES, FRAMES
+        from afford_studio.policy.layout import ACTION_SPACES, FRAMES, WORLD_CUES_DIM
 
         if self.frame not in FRAMES:
             raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
@@ -290,8 +290,8 @@ class PolicyConfig:
             raise ValueError(f"frame={self.frame!r} needs a contact point: variant {self.variant!r} has none")
         if self.frame == "aligned" and not self.use_traj:
             raise ValueError(f"frame='aligned' needs a trajectory: variant {self.variant!r} has none")
-        if self.world_cues not in ("", "up", "up+base"):
-            raise ValueError(f"world_cues must be '', 'up' or 'up+base', got {self.world_cues!r}")
+        if self.world_cues not in WORLD_CUES_DIM:
+            raise ValueError(f"world_cues must be one of {tuple(WORLD_CUES_DIM)}, got {self.world_cues!r}")
         if self.world_cues and self.frame != "aligned":
             raise ValueError(f"world_cues needs frame='aligned', got {self.frame!r}")
         if self.crop_radius is not None and (self.frame == "world" or not self.crop_radius > 0):
