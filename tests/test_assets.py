@@ -180,6 +180,31 @@ def test_extended_protocol_adds_drop_down_training_doors_and_is_never_an_eval_sp
     with pytest.raises(ValueError, match="unknown split 'extra_train'"):
         normalize_split(EXTRA_TRAIN)  # where an eval split is taken
 
+
+def test_scaled_protocol_gives_each_training_category_about_twenty_instances_apart_from_every_eval_object():
+    from collections import Counter
+
+    from afford_studio.assets.splits import BENCH_OBJECT_SEEDS, EXTRA_TRAIN, SCALED_TRAIN, normalize_split
+
+    scaled = task_splits("OpenDoor", SCALED_TRAIN)
+    assert all(e.is_train and e.split == SCALED_TRAIN for e in scaled)
+    train = task_splits("OpenDoor", "seen_instance") + task_splits("OpenDoor", EXTRA_TRAIN) + scaled
+    per_cat = Counter(e.category for e in train)
+    assert set(per_cat) == set(train_categories("OpenDoor")) | {"flap_cabinet"}
+    assert all(n == 20 for c, n in per_cat.items() if c != "wall_cabinet") and per_cat["wall_cabinet"] == 19
+    ids = [e.object_id for e in train]
+    assert len(set(ids)) == len(ids)  # no object twice
+    evaluated = {e.object_id for e in task_splits("OpenDoor")} - {e.object_id for e in task_splits("OpenDoor", "train")}
+    assert not set(ids) & evaluated and all(e.seed < min(BENCH_OBJECT_SEEDS.values()) for e in scaled)
+    assert not {e.category for e in scaled} & {e.category for e in task_splits("OpenDoor", "unseen_category")}
+    for e in scaled[::9]:  # every entry has a graspable door of its own
+        assert get_asset(e.category, e.seed).part(e.part).kind == "door"
+    assert SCALED_TRAIN not in {e.split for t in TASKS for e in task_splits(t)}  # never in "all" (the eval tables)
+    assert task_splits("PullDrawer", SCALED_TRAIN) == []
+    assert normalize_split(SCALED_TRAIN, extra=True) == SCALED_TRAIN
+    with pytest.raises(ValueError, match="unknown split 'scaled_train'"):
+        normalize_split(SCALED_TRAIN)  # where an eval split is taken
+
 def test_objects_list_cli_json():
     out = subprocess.run([sys.executable, "-m", "afford_studio.cli", "objects", "list", "--task", "PullDrawer", "--json"],
                          capture_output=True, text=True, timeout=120)

@@ -22,8 +22,8 @@ def objects(
     Args:
         action: list (task split entries), categories, or screenshots.
         task: OpenDoor or PullDrawer (default: both).
-        split: all, train (= seen_instance), unseen_instance, unseen_category, or extra_train (the extended
-            protocol's added training objects; not part of all).
+        split: all, train (= seen_instance), unseen_instance, unseen_category, extra_train (the extended
+            protocol's added training objects) or scaled_train (the scaled protocol's; neither is part of all).
         json: print JSON instead of a table.
         out: folder for the screenshots (one PNG per category).
         seed: object seed of the screenshots.

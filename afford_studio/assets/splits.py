@@ -15,6 +15,11 @@ split): for OpenDoor 5 flap cabinets (``flap_cabinet``, bottom-hinged drop-front
 motion of ovens and dishwashers is in the training data while those categories stay unseen. The paper's
 5-object protocol has no drop-down door in training (its claim is generalization "to objects with similar
 affordance trajectories, regardless of their category").
+
+The *scaled protocol* (the issue's "more training diversity") adds, on top of the extended one, new instances of
+every training category (split ``"scaled_train"``, never an eval split) so that each category has about 20
+training instances instead of 1-5: for OpenDoor 18 more cabinets, microwaves and wall cabinets (seeds from 200)
+and 15 more flap cabinets. PullDrawer has no scaled table yet (its 5-object numbers meet the paper's).
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ TASKS = ("OpenDoor", "PullDrawer")
 SPLITS = ("seen_instance", "unseen_instance", "unseen_category")
 SPLIT_ALIASES = {"train": "seen_instance", "seen": "seen_instance", "all": "all"}
 EXTRA_TRAIN = "extra_train"  # the extended protocol's added training objects (collect / memory only, never evaluated)
+SCALED_TRAIN = "scaled_train"  # the scaled protocol's further training instances (collect / memory only, never evaluated)
+TRAIN_ONLY_SPLITS = (EXTRA_TRAIN, SCALED_TRAIN)  # splits that name training objects and are never evaluated
 TASK_KIND = {"OpenDoor": "door", "PullDrawer": "drawer"}
 KIND_TASK = {kind: task for task, kind in TASK_KIND.items()}
 
@@ -37,12 +44,12 @@ class CatalogEntry:
     task: str
     category: str
     seed: int
-    split: str  # "seen_instance" (= training objects) | "unseen_instance" | "unseen_category" | "extra_train"
+    split: str  # "seen_instance" (= training objects) | "unseen_instance" | "unseen_category" | "extra_train" | "scaled_train"
     part: str
 
     @property
     def is_train(self) -> bool:
-        return self.split in ("seen_instance", EXTRA_TRAIN)
+        return self.split == "seen_instance" or self.split in TRAIN_ONLY_SPLITS
 
     @property
     def object_id(self) -> str:
@@ -74,13 +81,22 @@ _EXTRA_TRAIN_TABLE: dict[str, list[tuple[str, int]]] = {
 }
 
 
+# The scaled protocol's further instances: per task, (category, first seed, how many); instances without a
+# graspable part of the task's kind are skipped (the next seed is used). Seeds stay below the dev / test ranges.
+_SCALED_TRAIN_TABLE: dict[str, list[tuple[str, int, int]]] = {
+    "OpenDoor": [("cabinet", 200, 18), ("microwave", 200, 18), ("wall_cabinet", 200, 18), ("flap_cabinet", 5, 15)],
+    "PullDrawer": [],
+}
+
+
 def normalize_split(split: str, extra: bool = False) -> str:
-    """The canonical split name; ``extra`` also accepts ``EXTRA_TRAIN`` (where training objects are chosen)."""
+    """The canonical split name; ``extra`` also accepts the training-only splits ``TRAIN_ONLY_SPLITS`` (where
+    training objects are chosen: collect, memory build)."""
     s = SPLIT_ALIASES.get(split, split)
-    if s == EXTRA_TRAIN and extra:
+    if s in TRAIN_ONLY_SPLITS and extra:
         return s
     if s != "all" and s not in SPLITS:
-        more = f", '{EXTRA_TRAIN}'" if extra else ""
+        more = "".join(f", '{t}'" for t in TRAIN_ONLY_SPLITS) if extra else ""
         raise ValueError(f"unknown split {split!r}; choose one of {SPLITS} (or 'train', 'all'{more})")
     return s
 
@@ -135,12 +151,16 @@ def default_task(category: str, seed: int | None = None, part: str | None = None
 
 def task_splits(task: str, split: str = "all") -> list[CatalogEntry]:
     """The catalog entries of ``task`` ("OpenDoor" | "PullDrawer"), all splits or one of them; ``EXTRA_TRAIN``
-    gives the extended protocol's added training objects (never part of ``"all"``)."""
+    gives the extended protocol's added training objects, ``SCALED_TRAIN`` the scaled protocol's further ones
+    (neither is part of ``"all"``)."""
     task = normalize_task(task)
     split = normalize_split(split, extra=True)
     if split == EXTRA_TRAIN:
         return [CatalogEntry(task=task, category=cat, seed=seed, split=EXTRA_TRAIN, part=target_part(task, cat, seed))
                 for cat, seed in _EXTRA_TRAIN_TABLE[task]]
+    if split == SCALED_TRAIN:
+        return [e for cat, first, n in _SCALED_TRAIN_TABLE[task]
+                for e in _usable_instances(task, [cat], first, n, SCALED_TRAIN, limit=first + 1000)]
     out = []
     for s, items in _SPLIT_TABLE[task].items():
         if split != "all" and s != split:
@@ -179,16 +199,23 @@ def benchmark_instances(task: str, split: str, set_name: str, n: int) -> list[Ca
         return task_splits(task, "seen_instance")
     cats = train_categories(task) if split == "unseen_instance" else _unseen_categories(task)
     base = BENCH_OBJECT_SEEDS[set_name]
+    return _usable_instances(task, cats, base, n, split, limit=base + 1000, what=f"the {set_name} seed range")
+
+
+def _usable_instances(task: str, cats: list[str], first: int, n: int, split: str, limit: int,
+                      what: str = "its seed range") -> list[CatalogEntry]:
+    """``n`` entries of ``cats`` in turn with seeds ``first, first + 1, ...`` (below ``limit``), skipping
+    instances without a graspable part of the task's kind."""
     out: list[CatalogEntry] = []
-    j = 0
+    seed = first
     while len(out) < n:
-        if j >= 1000:
-            raise RuntimeError(f"{task} {split}: fewer than {n} usable instances in the {set_name} seed range")
-        cat, seed = cats[j % len(cats)], base + j
-        j += 1
+        if seed >= limit:
+            raise RuntimeError(f"{task} {split}: fewer than {n} usable instances in {what}")
+        cat = cats[(seed - first) % len(cats)]
+        seed += 1
         try:
-            part = target_part(task, cat, seed)
+            part = target_part(task, cat, seed - 1)
         except ValueError:
             continue
-        out.append(CatalogEntry(task=task, category=cat, seed=seed, split=split, part=part))
+        out.append(CatalogEntry(task=task, category=cat, seed=seed - 1, split=split, part=part))
     return out
