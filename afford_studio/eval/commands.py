@@ -11,6 +11,7 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 from afford_studio.assets.splits import SPLITS
+from afford_studio.eval.episode import POSTURES, PostureMode
 from afford_studio.io import atomic_write_json, atomic_write_text
 from afford_studio.policy.variants import default_guidance, same_network, uses_affordance
 from afford_studio.seeds import EVAL_SEED
@@ -50,10 +51,11 @@ def default_memory() -> str | None:
 
 
 def resolve_source(controller: str, checkpoint: str | None, variant: str, guidance: str,
-                   guidance_theta: float | None = None, guidance_rate: float | None = None):
+                   guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off"):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
-    "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM)."""
+    "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
+    off | arc (``PolicySource.posture``)."""
     from afford_studio.eval.episode import PolicySource
 
     if controller != "checkpoint":
@@ -67,10 +69,12 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
     stored = _checkpoint_variant(checkpoint)
     if stored is not None and not same_network(stored, variant):
         raise UsageError(checkpoint, f"--variant {variant} does not match the checkpoint's network ({stored})")
+    if posture not in POSTURES:
+        raise UsageError("--posture", f"unknown posture {posture!r}; choose one of {POSTURES}")
     if guidance == "default":
         guidance = default_guidance(variant)
     return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance,
-                        guidance_theta=guidance_theta, guidance_rate=guidance_rate)
+                        guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture)
 
 
 def auto_table(table: str, split: str, objects) -> str:
@@ -132,6 +136,7 @@ def eval_cmd(
     guidance: Guidance = "default",
     guidance_theta: Optional[float] = None,
     guidance_rate: Optional[float] = None,
+    posture: PostureMode = "off",
     controller: Controller = "checkpoint",
     categories: tuple[str, ...] = (),
     objects: tuple[str, ...] = (),
@@ -173,6 +178,8 @@ def eval_cmd(
         guidance: default (from --variant), on, off (eta=1 sampler, guidance disabled), none (eta=0 DDIM).
         guidance_theta: override the guidance gate radius (m).
         guidance_rate: override the guidance mix rate g.
+        posture: arc = a TCP-space policy grasps with the arm posture (elbow swivel) chosen from the
+            transferred affordance so the predicted opening stays inside the joint limits; off = plain IK.
         controller: checkpoint, or a scripted reference (oracle / wrong / hold).
         categories: only these object categories of the split.
         objects: only these objects of the split, as CATEGORY-INSTANCE (e.g. drawer_cabinet-0: the
@@ -190,7 +197,7 @@ def eval_cmd(
     from afford_studio.eval.runner import make_specs, run_episodes
     from afford_studio.eval.tables import make_cell, rate_of, single_markdown
 
-    src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate)
+    src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture)
     uses_aff = controller == "checkpoint" and uses_affordance(variant)
     if affordance == "transfer" and uses_aff and not memory:
         memory = default_memory()
@@ -217,11 +224,13 @@ def eval_cmd(
     cell = make_cell(auto_table(table, specs[0].split, evaluated), specs[0].task, variant if controller == "checkpoint" else controller,
                      specs[0].split, level, rate, checkpoint=checkpoint, guidance=src.guidance, affordance=affordance,
                      controller=controller)
+    if posture != "off":
+        cell["posture"] = posture
     report = {
         "cell": cell,
         "args": dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes, objects=list(objects),
                      seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address, affordance=affordance, memory=memory,
-                     guidance=src.guidance, controller=controller, max_steps=max_steps),
+                     guidance=src.guidance, posture=posture, controller=controller, max_steps=max_steps),
         "elapsed_s": elapsed,
         "episodes": [r.to_dict(trace=trace) for r in results],
         "markdown": single_markdown(cell),

@@ -59,11 +59,12 @@ class Controller(Protocol):
 class PolicyController:
     """A trained ``AffordancePolicy`` (any variant). ``guidance``: a GuidanceConfig, or None for eta=0 DDIM."""
 
-    def __init__(self, policy, guidance=None, label: str = "policy", device: str = "cpu"):
+    def __init__(self, policy, guidance=None, label: str = "policy", device: str = "cpu", posture: str = "off"):
         self.policy = policy
         self.cfg = policy.cfg
         self.guidance = guidance
         self.label = label
+        self.posture = ArcPosture() if posture == "arc" and self.cfg.action_space == "tcp" else None
         self.n_obs = int(self.cfg.n_obs)
         self.n_action = int(self.cfg.n_action)
         self.n_points = int(self.cfg.input_points)  # what the runner renders (the policy may crop it)
@@ -76,6 +77,20 @@ class PolicyController:
         import torch
 
         self.generator = torch.Generator().manual_seed(int(seed))
+        if self.posture is not None:
+            self.posture.reset()
+
+    def _chunk(self, res, b: int, history: list, affordance: dict | None, active: bool, iters: int) -> Chunk:
+        """Row ``b`` of a ``PredictResult`` as a Chunk; with a posture the TCP actions are executed again
+        (``ArcPosture.joints``) from the same joints, so only the arm's null-space motion differs."""
+        full = res.action_full[b].detach().cpu().numpy().astype(np.float64)  # (horizon, 9)
+        info: dict[str, Any] = {}
+        if self.posture is not None and affordance is not None and res.native is not None:
+            native = res.native[b].detach().cpu().numpy().astype(np.float64)  # (horizon, 10) world TCP actions
+            full, info = self.posture.joints(native, np.asarray(history[-1].state, np.float64), affordance, full)
+        start = self.n_obs - 1
+        return Chunk(actions=full[start : start + self.n_action], action_full=full, guidance_active=active,
+                     guided_iterations=iters, info=info)
 
     def act(self, history: list, affordance: dict | None) -> Chunk:
         pc = np.stack([o.point_cloud for o in history])[None].astype(np.float32)  # (1, n_obs, N, 3)
@@ -93,9 +108,7 @@ class PolicyController:
             act_s = tr.active[:, 0].any(dim=-1) & guided  # (S,) some step inside the gate on a guided iteration
             iters = int(act_s.sum())
             active = iters > 0
-        return Chunk(actions=res.action[0].detach().cpu().numpy().astype(np.float64),
-                     action_full=res.action_full[0].detach().cpu().numpy().astype(np.float64),
-                     guidance_active=active, guided_iterations=iters)
+        return self._chunk(res, 0, history, affordance, active, iters)
 
     @staticmethod
     def act_many(ctrls: list["PolicyController"], histories: list[list], affordances: list[dict | None],
@@ -134,14 +147,72 @@ class PolicyController:
                 act_s = tr.active[:, b].any(dim=-1) & guided  # (S,) some step inside the gate on a guided iteration
                 iters = int(act_s.sum())
                 active = iters > 0
-            out.append(Chunk(actions=res.action[b].detach().cpu().numpy().astype(np.float64),
-                             action_full=res.action_full[b].detach().cpu().numpy().astype(np.float64),
-                             guidance_active=active, guided_iterations=iters))
+            out.append(ctrls[b]._chunk(res, b, histories[b], affordances[b], active, iters))
         return out
 
     def batch_key(self, affordance: dict | None):
         """Controllers with equal keys can act in one batched call (same network, guidance, inputs)."""
         return (id(self.policy), repr(self.guidance), affordance is None)
+
+
+POSTURE_RADII = (0.3, 0.1)  # m: the posture is chosen when the TCP first comes this close to the contact,
+# and chosen again (from where the arm has swung to, with the grasp orientation the policy now predicts) at the next
+POSTURE_OPEN_WIDTH = 0.04  # m: the null-space pull acts while the commanded finger width is at least this
+
+
+class ArcPosture:
+    """The TCP executor's choice of arm posture from the transferred affordance (``robot.posture``).
+
+    When the TCP first comes within each of ``POSTURE_RADII`` of the contact ``c``, the grasp pose is taken as
+    the policy's predicted orientation nearest ``c`` placed at ``c``, and ``choose_posture`` picks the member
+    of its self-motion family nearest the arm that follows the motion predicted from ``(c, tau)`` within the
+    joint limits (the second choice refines the first with the nearer orientation). From then on, while
+    the commanded gripper is open (width >= ``POSTURE_OPEN_WIDTH``), each TCP target is executed with a
+    null-space step toward that posture; once the gripper closes the arm follows the TCP targets by plain
+    chained IK again (the motion ``choose_posture`` evaluated). Per-episode state: ``reset()`` clears it."""
+
+    def __init__(self):
+        self.choice = None
+        self.stage = 0  # how many of POSTURE_RADII were passed
+
+    def reset(self) -> None:
+        self.choice = None
+        self.stage = 0
+
+    def joints(self, native: np.ndarray, state: np.ndarray, affordance: dict,
+               full: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Joint targets (horizon, 9) for world TCP actions ``native`` (horizon, 10) from the state (16,)
+        of the last observation; ``full`` (the plain execution) is returned while no posture is chosen."""
+        from afford_studio.robot.panda import thread_panda
+        from afford_studio.robot.posture import arc_motions, choose_posture
+        from afford_studio.robot.state import joints_from_tcp_actions, rot_from_6d
+
+        c = np.asarray(affordance["contact"], np.float64).reshape(3)
+        q_now, tcp_now = state[:9], state[9:12]
+        panda = thread_panda()
+        info: dict[str, Any] = {}
+        passed = sum(np.linalg.norm(tcp_now - c) <= r for r in POSTURE_RADII)
+        if passed > self.stage:  # a radius crossed since the last choice (one choice for several at once)
+            self.stage = passed
+            near = int(np.argmin(np.linalg.norm(native[:, :3] - c, axis=1)))
+            T_grasp = np.eye(4)
+            T_grasp[:3, :3], T_grasp[:3, 3] = rot_from_6d(native[near, 3:9]), c
+            motions = arc_motions(c, np.asarray(affordance["trajectory"], np.float64))
+            self.choice = choose_posture(panda, q_now, T_grasp, motions)
+            info["posture"] = {"reach": self.choice.reach, "margin": self.choice.margin,
+                               "baseline_reach": self.choice.baseline_reach,
+                               "baseline_margin": self.choice.baseline_margin, "stage": self.stage}
+        if self.choice is None:
+            return full, info
+        open_ = native[:, 9] >= POSTURE_OPEN_WIDTH
+        n_open = int(np.argmin(open_)) if not open_.all() else len(native)  # the open prefix is pulled
+        if n_open == 0:
+            return full, info
+        pulled = joints_from_tcp_actions(native[:n_open], q_now, panda, q_pref=self.choice.q)
+        if n_open == len(native):
+            return pulled, info
+        rest = joints_from_tcp_actions(native[n_open:], pulled[-1], panda)
+        return np.vstack([pulled, rest]), info
 
 
 def act_batch(ctrls: list, histories: list[list], affordances: list[dict | None], width: int = 1) -> list[Chunk]:
@@ -269,7 +340,7 @@ class ControllerCache:
         self._lock = threading.Lock()
 
     def policy(self, source: PolicySource):
-        key = dataclasses.replace(source, guidance="default", guidance_theta=None, guidance_rate=None)
+        key = dataclasses.replace(source, guidance="default", guidance_theta=None, guidance_rate=None, posture="off")
         with self._lock:
             policy = self._policies.get(key)
             if policy is None:
@@ -296,4 +367,5 @@ def load_controller(source: PolicySource, cache: ControllerCache | None = None) 
     if not source.path:
         raise ValueError("PolicySource(kind='checkpoint') needs path=<checkpoint folder>")
     policy = cache.policy(source) if cache is not None else load_checkpoint(source.path, source.device)
-    return PolicyController(policy, guidance_for(policy.cfg, source), label=source.label, device=source.device)
+    return PolicyController(policy, guidance_for(policy.cfg, source), label=source.label, device=source.device,
+                            posture=source.posture)

@@ -17,13 +17,15 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 
 AffordanceSource = Literal["transfer", "gt", "given", "none"]
 GuidanceMode = Literal["default", "on", "off", "none"]
 ControllerKind = Literal["checkpoint", "oracle", "wrong", "hold"]
+PostureMode = Literal["off", "arc"]
+POSTURES: tuple[str, ...] = get_args(PostureMode)
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,8 @@ class PolicySource:
     ``oracle``: the scripted expert's joint plan replayed chunk by chunk (privileged; proves the runner).
     ``wrong``: the expert's plan for the part moved ``wrong_offset`` metres sideways (misses the handle).
     ``hold``: keeps the initial joints (never moves).
+    ``posture``: ``arc`` lets a TCP-space checkpoint grasp with the arm posture chosen from the transferred
+    affordance (``eval.controllers.ArcPosture``); ``off`` = plain chained IK. Joint-space checkpoints ignore it.
     """
 
     kind: ControllerKind = "checkpoint"
@@ -87,11 +91,13 @@ class PolicySource:
     n_action: int = 8  # chunk length of the scripted controllers (checkpoints use their config)
     wrong_offset: float = 0.25
     device: str = "cpu"
+    posture: PostureMode = "off"  # "arc": a TCP policy grasps with the arm posture chosen from the affordance
 
     @property
     def label(self) -> str:
         if self.kind == "checkpoint":
-            return f"{self.path} (guidance {self.guidance})"
+            extra = ", posture arc" if self.posture == "arc" else ""
+            return f"{self.path} (guidance {self.guidance}{extra})"
         return self.kind
 
 
@@ -153,6 +159,7 @@ class EpisodeResult:
     transfer: dict[str, Any] = field(default_factory=dict)  # scores / source entry of the transfer
     guidance_chunks: int = 0  # chunks on which guidance acted
     n_chunks: int = 0
+    posture: dict[str, Any] = field(default_factory=dict)  # the arm posture choice (posture "arc"), if made
     wall_s: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)
     error: str | None = None  # traceback text if the episode crashed (then success is False)
@@ -169,7 +176,7 @@ class EpisodeResult:
     SUMMARY_FIELDS = (
         "policy", "success", "steps", "success_step", "final_opening", "max_opening", "grasped", "ever_grasped",
         "affordance_source", "contact", "trajectory", "gt_contact", "contact_error", "transfer",
-        "guidance_chunks", "n_chunks", "wall_s", "timings", "error", "rrd",
+        "guidance_chunks", "n_chunks", "posture", "wall_s", "timings", "error", "rrd",
     )
 
     def to_dict(self, trace: bool = False) -> dict[str, Any]:

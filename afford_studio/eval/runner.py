@@ -333,6 +333,8 @@ class TraceRecorder:
                           min_contact_dist=dmin, predict_s=predict_s)
         res.n_chunks += 1
         res.guidance_chunks += int(rec.guidance_active)
+        if "posture" in chunk.info:
+            res.posture = {"step": step, **chunk.info["posture"]}
         if self.keep_trace:
             res.chunks.append(rec)
         lg = self.logger

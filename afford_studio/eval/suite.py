@@ -16,6 +16,7 @@ from typing import Literal, Optional
 
 from afford_studio.assets.splits import SPLITS, TASKS, task_splits
 from afford_studio.eval.commands import AffordanceChoice, Backend, resolve_source
+from afford_studio.eval.episode import PostureMode
 from afford_studio.io import atomic_write_json, atomic_write_text
 from afford_studio.policy.variants import sharing_network, uses_affordance
 from afford_studio.seeds import EVAL_SEED
@@ -100,6 +101,7 @@ def eval_suite(
     seed: Optional[int] = None,
     set: Optional[Literal["dev", "test"]] = None,
     rows: tuple[str, ...] = DEFAULT_ROWS,
+    posture: PostureMode = "off",
     workers: int = 1,
     backend: Backend = "process",
     address: Optional[str] = None,
@@ -136,6 +138,8 @@ def eval_suite(
             600000 / 700000 and, on the unseen splits, 15 new instances of that set from the generators.
         rows: checkpoint folders of the object-specific and unified tables, one row each (default dp3
             afforddp; add e.g. afforddp_centric for a second AffordDP layout trained into that folder).
+        posture: arc = TCP-space rows grasp with the arm posture chosen from the transferred affordance
+            (``eval --posture``); recorded in each cell. Cells are identified without it: use another --out.
         workers: parallel workers.
         backend: process, ray or serial.
         address: Ray cluster address.
@@ -200,7 +204,7 @@ def eval_suite(
             objects = [(e0.category, int(e0.seed))]
         specs = make_specs(c.task, c.split, c.level, episodes, seed=seed, affordance=aff, max_steps=max_steps, objects=objects,
                            seed_set=set if c.table != "object_specific" else None)
-        src = resolve_source("checkpoint", ckpt, variant, "default")
+        src = resolve_source("checkpoint", ckpt, variant, "default", posture=posture)
         key = (ckpt, src.guidance, tuple(specs))
         t0 = time.perf_counter()
         if key in cache:
@@ -213,6 +217,8 @@ def eval_suite(
         cell = make_cell(c.table, c.task, variant, c.split, c.level, rate, checkpoint=ckpt, guidance=src.guidance,
                          affordance=aff, memory=mem if uses_aff else None, row=c.variant, seed_set=set, seed=seed)
         cell.update(id=cid, elapsed_s=time.perf_counter() - t0, episodes=[r.to_dict() for r in results])
+        if posture != "off":
+            cell["posture"] = posture
         cells_out.append(cell)
         print(f"[suite] {cid}: {rate.fmt()}  (paper {cell['paper']})")
         atomic_write_json(json_path, {"cells": cells_out + _kept(done, cells_out)})
@@ -223,7 +229,7 @@ def eval_suite(
     report = {"cells": all_cells, "elapsed_s": time.perf_counter() - t_suite,
               "args": dict(checkpoints=checkpoints, episodes=episodes, tables=list(tables), tasks=list(tasks), pattern=pattern,
                            memory=memory, affordance=affordance, unified_level=unified_level, seed=seed, set=set,
-                           rows=list(rows))}
+                           rows=list(rows), posture=posture)}
     if not dry_run:
         atomic_write_json(json_path, report)
         atomic_write_text(md_path, md)

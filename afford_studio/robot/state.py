@@ -84,13 +84,17 @@ def tcp_actions(Q: np.ndarray, panda: Panda | None = None) -> np.ndarray:
     return out
 
 
-def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None = None, max_iters: int = 40) -> np.ndarray:
+def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None = None, max_iters: int = 40,
+                            q_pref: np.ndarray | None = None) -> np.ndarray:
     """Joint targets (T, 9) that reach the TCP actions ``A`` (T, 10) in order, from joints ``q0`` (9,).
 
     Each target's damped IK (joint limits clamped, no random restarts, so the arm never jumps to another
     branch) starts from the previous target's solution: the arm follows the TCP path the way a Cartesian
-    controller stepping through it would. The fingers get half the width each, within [0, 0.04] m."""
+    controller stepping through it would. The fingers get half the width each, within [0, 0.04] m.
+    ``q_pref`` (9,): after each target is reached, one null-space step (``robot.posture.self_motion``, at
+    most ``SELF_MOTION_STEP`` a joint) moves the arm toward this posture with the TCP held on the target."""
     from afford_studio.robot.panda import thread_panda
+    from afford_studio.robot.posture import self_motion
 
     panda = panda or thread_panda()
     A = np.asarray(A, dtype=np.float64).reshape(-1, TCP_ACTION_DIM)
@@ -101,6 +105,8 @@ def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None =
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R[t], A[t, :3]
         q = panda.ik(T, q, max_iters=max_iters, restarts=0).q.copy()
+        if q_pref is not None:
+            q = self_motion(panda, q, T, q_pref)
         q[7:] = np.clip(A[t, 9] / 2.0, 0.0, 0.04)
         out[t] = q
     return out
