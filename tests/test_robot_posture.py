@@ -76,7 +76,7 @@ def test_choose_posture_finds_an_elbow_that_keeps_the_dishwasher_arc_inside_the_
     reach, margin = follow(panda, panda.ik(T, Q_GRASP, restarts=0).q, T, motions)
     assert reach < 1.0 and margin == pytest.approx(0.0, abs=1e-3)  # the arm's own posture runs joint 6 into its limit
     ch = choose_posture(panda, Q_GRASP, T, motions)
-    assert ch.baseline_reach == reach and ch.changed
+    assert ch.baseline_reach == reach and ch.reach > ch.baseline_reach
     assert ch.reach == 1.0 and ch.margin >= MIN_MARGIN
     assert np.linalg.norm(panda.fk(ch.q)[:3, 3] - CONTACT) < 2e-3  # a member of the grasp pose's family
     assert follow(panda, ch.q, T, motions)[0] == 1.0
@@ -134,3 +134,13 @@ def test_arc_posture_chooses_near_the_handle_and_stops_pulling_once_the_gripper_
     assert np.abs(out[6:, :7] - out[5, :7]).max() < 0.02
     post.reset()
     assert post.choice is None and post.stage == 0
+
+
+def test_an_unknown_posture_is_refused_in_one_line(tmp_path):
+    from afford_studio.errors import UsageError
+    from afford_studio.eval.commands import resolve_source
+
+    (tmp_path / "ckpt").mkdir()
+    with pytest.raises(UsageError, match="unknown posture 'elbow'"):
+        resolve_source("checkpoint", str(tmp_path / "ckpt"), "afforddp", "default", posture="elbow")
+    assert resolve_source("checkpoint", str(tmp_path / "ckpt"), "afforddp", "default", posture="arc").posture == "arc"

@@ -155,8 +155,9 @@ class PolicyController:
         return (id(self.policy), repr(self.guidance), affordance is None)
 
 
-POSTURE_RADII = (0.3, 0.1)  # m: the posture is chosen when the TCP first comes this close to the contact,
-# and chosen again (from where the arm has swung to, with the grasp orientation the policy now predicts) at the next
+# m: the posture is chosen when the TCP first comes within the first radius of the contact, and chosen again at
+# the second (from where the arm has swung to, with the grasp orientation the policy predicts there)
+POSTURE_RADII = (0.3, 0.1)
 POSTURE_OPEN_WIDTH = 0.04  # m: the null-space pull acts while the commanded finger width is at least this
 
 

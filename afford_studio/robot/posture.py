@@ -165,10 +165,6 @@ class PostureChoice:
     baseline_margin: float
     candidates: int
 
-    @property
-    def changed(self) -> bool:
-        return (self.reach, self.margin) != (self.baseline_reach, self.baseline_margin)
-
 
 MIN_MARGIN = 0.05  # rad: a posture this far from every joint limit along the motion is good enough
 
