@@ -7,7 +7,8 @@ Exit codes: 0 success; 1 a run that produced nothing (a ``collect`` that recorde
 ``eval`` whose every episode crashed) or an operating-system error; 2 a refused input: every
 :class:`afford_studio.errors.AffordStudioError` (a bad scene, memory, checkpoint, dataset or argument)
 is printed as one line ``afford-studio <cmd>: <file>: <problem>`` on stderr, with no traceback (set
-``AFFORD_STUDIO_DEBUG=1`` for one); 130 interrupted.
+``AFFORD_STUDIO_DEBUG=1`` for one); 130 interrupted. Every subcommand, the ``dataset`` group's included,
+runs through :func:`run_command`, the one place that maps errors to exit codes.
 """
 
 from __future__ import annotations
@@ -77,6 +78,12 @@ def run_command(name: str, call) -> None:
         print(f"afford-studio {name}: {where}{exc.strerror or exc}", file=sys.stderr)
         # a path the system cannot even look up is a refused input; other OS errors are the machine's
         raise SystemExit(2 if exc.errno in (errno.ENAMETOOLONG, errno.EINVAL) else 1) from None
+    except SystemExit as exc:
+        # a command that refuses with ``SystemExit("message")`` (tyro's own usage errors exit with an int)
+        if isinstance(exc.code, str):
+            print(f"afford-studio {name}: {_one_line(exc.code)}", file=sys.stderr)
+            raise SystemExit(2) from None
+        raise
     except KeyboardInterrupt:
         print(f"afford-studio {name}: interrupted", file=sys.stderr)
         raise SystemExit(130) from None
@@ -96,7 +103,9 @@ def main(argv: list[str] | None = None) -> None:
     if argv and argv[0] in GROUPS:
         subs = GROUPS[argv[0]]
         if len(argv) > 1 and argv[1] in subs:
-            tyro.cli(_load(subs[argv[1]]), args=argv[2:], prog=f"afford-studio {argv[0]} {argv[1]}")
+            fn = _load(subs[argv[1]])
+            name = f"{argv[0]} {argv[1]}"
+            run_command(name, lambda: tyro.cli(fn, args=argv[2:], prog=f"afford-studio {name}"))
             return
         print(f"usage: afford-studio {argv[0]} {{{','.join(subs)}}} [--help]", file=sys.stderr)
         raise SystemExit(0 if len(argv) > 1 and argv[1] in ("-h", "--help") else 2)

@@ -34,6 +34,14 @@ class UsageError(AffordStudioError, ValueError):
     """Command-line arguments that cannot work together (a missing option, a refused output folder)."""
 
 
+class UnknownName(UsageError, KeyError):
+    """A name that is not one of the known choices (a task, a category, an encoder). A ``KeyError`` too,
+    for callers that look names up, but printed as plain text (``KeyError`` quotes its message)."""
+
+    def __str__(self) -> str:
+        return Exception.__str__(self)
+
+
 class DatasetError(AffordStudioError, ValueError):
     """A demonstration dataset (zarr store) that is missing, not a replay store, or holds no episodes."""
 

@@ -72,7 +72,9 @@ def _stable_hash(s: str) -> int:
 def get_asset(category: str, seed: int) -> AssetInstance:
     """Build (or load from the cache) the instance ``(category, seed)``; any integer seed works."""
     if category not in CATEGORIES:
-        raise KeyError(f"unknown category {category!r}; choose one of {sorted(CATEGORIES)}")
+        from afford_studio.errors import UnknownName
+
+        raise UnknownName("--category", f"unknown category {str(category)[:80]!r}; choose one of {sorted(CATEGORIES)}")
     seed = int(seed)
     final = _instance_dir(category, seed)
     meta = final / "instance.json"

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from afford_studio.errors import UnknownName
+
 # The one definition of the tasks and splits (their order is the order of every table and listing).
 TASKS = ("OpenDoor", "PullDrawer")
 SPLITS = ("seen_instance", "unseen_instance", "unseen_category")
@@ -97,7 +99,7 @@ def normalize_split(split: str, extra: bool = False) -> str:
         return s
     if s != "all" and s not in SPLITS:
         more = "".join(f", '{t}'" for t in TRAIN_ONLY_SPLITS) if extra else ""
-        raise ValueError(f"unknown split {split!r}; choose one of {SPLITS} (or 'train', 'all'{more})")
+        raise UnknownName("--split", f"unknown split {split!r}; choose one of {SPLITS} (or 'train', 'all'{more})")
     return s
 
 
@@ -111,7 +113,7 @@ def normalize_task(task: str) -> str:
     for t in TASKS:
         if t.lower() == task_key(task):
             return t
-    raise ValueError(f"unknown task {task!r}; choose one of {TASKS}")
+    raise UnknownName("--task", f"unknown task {str(task)[:80]!r}; choose one of {TASKS}")
 
 
 def target_part(task: str, category: str, seed: int) -> str:
@@ -144,7 +146,7 @@ def default_task(category: str, seed: int | None = None, part: str | None = None
     from afford_studio.assets.catalog import CATEGORIES, get_asset
 
     if category not in CATEGORIES:
-        raise ValueError(f"unknown category {category!r}; choose one of {sorted(CATEGORIES)}")
+        raise UnknownName("--category", f"unknown category {str(category)[:80]!r}; choose one of {sorted(CATEGORIES)}")
     kind = get_asset(category, int(seed)).part(part).kind if part and seed is not None else CATEGORIES[category].kinds[0]
     return KIND_TASK[kind]
 

@@ -199,6 +199,25 @@ def check_store_attrs(out, writer, spec: CollectSpec) -> dict:
     return want
 
 
+#: accepted ranges of collect's counts and sizes (a camera of 0 or 100k pixels a side renders nothing useful)
+COLLECT_LIMITS = {"episodes": (1, 1_000_000), "workers": (1, 256), "n_points": (1, 1 << 20),
+                  "width": (8, 8192), "height": (8, 8192), "obs_width": (8, 8192), "obs_height": (8, 8192),
+                  "image_height": (8, 8192), "max_attempts": (1, 10_000_000)}
+
+
+def check_collect_counts(**values) -> None:
+    """Refuse a count or size outside :data:`COLLECT_LIMITS` (``UsageError`` naming the option) before a
+    store, a scene or a worker exists. ``None`` (an option left to its default) passes."""
+    from afford_studio.errors import UsageError
+
+    for name, v in values.items():
+        if v is None:
+            continue
+        lo, hi = COLLECT_LIMITS[name]
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise UsageError(f"--{name.replace('_', '-')}", f"must be an integer in [{lo}, {hi}], got {v!r}")
+
+
 def collect_demos(task: str, split: str, episodes: int, level: str, out: str, seed: int = 0, workers: int = 1,
                   n_points: int = 1024, width: int = 640, height: int = 480, max_attempts: int | None = None,
                   progress: bool = True, stop_after: int | None = None, category: str | None = None,
@@ -217,11 +236,16 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
     from afford_studio.data.replay import ReplayWriter
     from afford_studio.sim.tasks import LEVEL_ALIASES, LEVELS
 
+    check_collect_counts(episodes=episodes, workers=workers, n_points=n_points, width=width, height=height,
+                         obs_width=obs_width, obs_height=obs_height, image_height=image_height if store_images else None,
+                         max_attempts=max_attempts)
     task = normalize_task(task)
     split = normalize_split(split, extra=True)
     level = LEVEL_ALIASES.get(level, level)
     if level not in LEVELS:
-        raise ValueError(f"unknown level {level!r}")
+        from afford_studio.errors import UnknownName
+
+        raise UnknownName("--level", f"unknown level {level!r}; choose one of {tuple(LEVELS)}")
     from afford_studio.data.recorder import image_size
 
     spec = CollectSpec(task, split, level, int(seed), int(n_points), int(width), int(height), category,

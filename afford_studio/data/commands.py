@@ -29,16 +29,19 @@ def export(
         fps: frames per second to record (default: the store's, else 25, the collector's control rate).
         overwrite: replace an earlier export of the same format at OUT.
     """
-    from afford_studio.data.export import CODEBASE_VERSION, ExportError, export_lerobot, export_zarr2
+    from afford_studio.data.export import CODEBASE_VERSION, export_lerobot, export_zarr2
 
-    try:
-        if format == "lerobot":
-            s = export_lerobot(src, out, task_text=task_text, fps=fps, overwrite=overwrite)
-            print(f"{s.out}: LeRobot {CODEBASE_VERSION} dataset, {s.episodes} episodes, {s.frames} frames at "
-                  f"{s.fps:g} fps, {s.data_files} data file(s); features {', '.join(s.features)}")
-        else:
-            s = export_zarr2(src, out, overwrite=overwrite)
-            print(f"{s.out}: zarr format 2 replay buffer, {s.episodes} episodes, {s.frames} frames; "
-                  f"data/{', data/'.join(s.features)}")
-    except (ExportError, FileNotFoundError, ValueError) as e:
-        raise SystemExit(f"dataset export: {e}") from None
+    # refused inputs are typed errors (ExportError / DatasetError naming the file): the CLI prints one line
+    # and exits 2; the checks all run before anything is written
+    if format == "lerobot":
+        s = export_lerobot(src, out, task_text=task_text, fps=fps, overwrite=overwrite)
+        print(f"{s.out}: LeRobot {CODEBASE_VERSION} dataset, {s.episodes} episodes, {s.frames} frames at "
+              f"{s.fps:g} fps, {s.data_files} data file(s); features {', '.join(s.features)}")
+    else:
+        if fps is not None:
+            from afford_studio.errors import UsageError
+
+            raise UsageError("--fps", "applies to --format lerobot only (a zarr store keeps the source's fps)")
+        s = export_zarr2(src, out, overwrite=overwrite)
+        print(f"{s.out}: zarr format 2 replay buffer, {s.episodes} episodes, {s.frames} frames; "
+              f"data/{', data/'.join(s.features)}")

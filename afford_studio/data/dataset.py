@@ -142,7 +142,14 @@ class WindowDataset(Dataset):
         self.horizon, self.n_obs, self.n_action = horizon, n_obs, n_action
         self.episode_ends = ends
         self.arrays = {k: torch.from_numpy(a) for k, a in arrays.items()}
-        self.index = torch.from_numpy(window_indices(ends, horizon, n_obs - 1, n_action - 1))  # (W, horizon)
+        try:
+            index = window_indices(ends, horizon, n_obs - 1, n_action - 1)  # (W, horizon)
+        except ValueError:
+            lengths = np.diff(np.concatenate([[0], ends]))
+            raise DatasetError(path, f"no training window: its episodes have {int(lengths.max())} frames at most, "
+                                     f"a window of horizon {horizon} (n_obs {n_obs}, n_action {n_action}) needs an "
+                                     f"episode of at least {horizon - n_obs - n_action + 2}") from None
+        self.index = torch.from_numpy(index)
 
     @property
     def n_episodes(self) -> int:

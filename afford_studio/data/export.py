@@ -52,16 +52,92 @@ class ExportError(DatasetError):
     """The source or the destination of an export is unusable; the message names it."""
 
 
-def _check_export_target(src: Path, out: Path, overwrite: bool, marker: Path, what: str) -> None:
-    """Refuse (before anything is written) an output inside the source, an existing output without
-    ``overwrite``, and an existing folder that is not an earlier export (it has no ``marker`` file)."""
+#: the exporter's record of the files it wrote into an export folder (relative path -> size in bytes);
+#: ``--overwrite`` replaces a folder only when everything in it is listed here, unchanged in size
+MANIFEST = ".afford-studio-export.json"
+
+
+def _check_export_target(src: Path, out: Path, overwrite: bool, kind: str) -> None:
+    """Refuse, before anything is written: source and output that overlap in either direction (the same
+    folder, the output inside the source, the source inside the output), an existing output without
+    ``overwrite``, and an existing output that this exporter did not write in full: no manifest
+    (:data:`MANIFEST`) of ``kind``, or a file or folder the manifest does not list (a user's notes, the
+    source itself), which replacing it would delete. ``src`` and ``out`` are resolved paths."""
     if out == src or src in out.parents:
-        raise ExportError(f"{out}: the export must not go inside the source store {src}")
-    if out.exists():
-        if not overwrite:
-            raise ExportError(f"{out} exists (pass --overwrite to replace an earlier export)")
-        if not (out / marker).is_file():
-            raise ExportError(f"{out} exists and is not {what}; refusing to replace it")
+        raise ExportError(out, f"the export must not go inside the source store {src}")
+    if out in src.parents:
+        raise ExportError(out, f"the source store {src} lies inside this folder; replacing it would delete "
+                               "the source (choose another OUT)")
+    if not out.exists() and not out.is_symlink():
+        return
+    if not overwrite:
+        raise ExportError(out, "exists (pass --overwrite to replace an earlier export)")
+    if out.is_symlink() or not out.is_dir():
+        raise ExportError(out, "exists and is not a folder; refusing to replace it")
+    from afford_studio.errors import load_json_file
+
+    man_path = out / MANIFEST
+    if not man_path.is_file() or man_path.is_symlink():
+        raise ExportError(out, f"exists and holds no {MANIFEST} of an afford-studio {kind} export; refusing "
+                               "to replace a folder this exporter did not write (delete it yourself or choose "
+                               "another OUT)")
+    man = load_json_file(man_path, ExportError)
+    files = man.get("files") if isinstance(man, dict) else None
+    if not isinstance(man, dict) or man.get("kind") != kind or not isinstance(files, dict):
+        raise ExportError(man_path, f"is not the manifest of an afford-studio {kind} export; refusing to "
+                                    "replace the folder")
+    dirs = {str(Path(f).parent) for f in files} | {"."}
+    dirs |= {str(q) for f in files for q in Path(f).parents}
+    for dirpath, dirnames, filenames in os.walk(out):
+        here = Path(dirpath)
+        for name in dirnames + filenames:
+            p = here / name
+            rel = str(p.relative_to(out))
+            if rel == MANIFEST:
+                continue
+            if p.is_symlink():
+                raise ExportError(p, "is a symlink the export did not write; refusing to replace the folder")
+            if p.is_dir():
+                if rel not in dirs:
+                    raise ExportError(p, "was not written by the export; refusing to replace the folder "
+                                         "(move it away or choose another OUT)")
+            elif rel not in files:
+                raise ExportError(p, "was not written by the export; refusing to replace the folder "
+                                     "(move it away or choose another OUT)")
+            elif p.stat().st_size != files[rel]:
+                raise ExportError(p, "changed since the export wrote it; refusing to replace the folder")
+
+
+def _write_manifest(folder: Path, kind: str, src: Path) -> None:
+    """Record every file just written into ``folder`` (the temp folder of an export) with its size."""
+    files = {}
+    for dirpath, _dirs, filenames in os.walk(folder):
+        for name in filenames:
+            p = Path(dirpath) / name
+            files[str(p.relative_to(folder))] = p.stat().st_size
+    (folder / MANIFEST).write_text(json.dumps({"format": "afford-studio-export", "version": 1, "kind": kind,
+                                               "source": str(src), "files": files}, indent=1) + "\n")
+
+
+def _check_source(root, src: Path, E: int) -> tuple[np.ndarray, int]:
+    """The committed episode ends of a replay store, after the checks an export needs: integer, 1-D,
+    increasing strictly from > 0, within every ``data/`` array. Returns (ends (E,), frames T)."""
+    from afford_studio.data.replay import checked_episode_ends
+
+    ends = checked_episode_ends(root, src, E)
+    T = int(ends[-1]) if E else 0
+    for name, arr in root["data"].arrays():
+        if arr.ndim == 0 or arr.shape[0] < T:
+            raise ExportError(src, f"data/{name} holds {arr.shape[0] if arr.ndim else 0} frames but "
+                                   f"episode_ends says {T}")
+    return ends, T
+
+
+def _check_finite(src: Path, name: str, v: np.ndarray) -> None:
+    """Refuse a float array holding NaN or inf (naming the first bad frame): LeRobot and DP would train on it."""
+    if v.dtype.kind == "f" and v.size and not np.all(np.isfinite(v)):
+        bad = ~np.isfinite(v.reshape(len(v), -1)).all(axis=1) if v.ndim else np.array([True])
+        raise ExportError(src, f"{name} holds NaN or inf (frame {int(np.flatnonzero(bad)[0])}); refusing to export it")
 
 
 @dataclass
@@ -81,7 +157,7 @@ def _pa():
     return pa, pq
 
 
-def _feature_arrays(root, T: int) -> dict[str, np.ndarray]:
+def _feature_arrays(root, T: int, src: Path | str = "") -> dict[str, np.ndarray]:
     """Our step arrays under LeRobot feature names, the committed rows only."""
     names = {"state": "observation.state", "action": "action", "point_cloud": "observation.point_cloud",
              "contact": "observation.contact", "trajectory": "observation.trajectory", "img": "observation.image"}
@@ -92,7 +168,7 @@ def _feature_arrays(root, T: int) -> dict[str, np.ndarray]:
             out[name] = a if k == "img" else a.astype(np.float32)
     for need in ("observation.state", "action"):
         if need not in out:
-            raise ExportError(f"store lacks data/{need.split('.')[-1]}")
+            raise ExportError(src, f"store lacks data/{need.split('.')[-1]}")
     return out
 
 
@@ -182,17 +258,24 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, task_text: st
     pa, pq = _pa()
     src, out = Path(src).resolve(), Path(out).resolve()
     root = open_replay(src)
-    _check_export_target(src, out, overwrite, Path("meta") / "info.json", "a LeRobot dataset")
+    _check_export_target(src, out, overwrite, "lerobot")
     E = committed_count(root)
     if E == 0:
-        raise ExportError(f"{src} holds no committed episodes")
+        raise ExportError(src, "holds no committed episodes")
+    _ends, T = _check_source(root, src, E)
     infos = episode_infos(src)
-    T = infos[-1]["end"]
     settings = store_settings(root)
-    fps = float(fps if fps is not None else settings["fps"] or DEFAULT_FPS)
-    if not fps > 0:
-        raise ExportError(f"fps must be > 0, got {fps}")
-    arrays = _feature_arrays(root, T)
+    if fps is not None and not (np.isfinite(fps) and 0 < fps <= 1e4):
+        raise ExportError("--fps", f"must be a finite rate in (0, 10000] frames per second, got {fps}")
+    try:
+        fps = float(fps if fps is not None else settings["fps"] or DEFAULT_FPS)
+    except (TypeError, ValueError):
+        raise ExportError(src, f"the store's fps attribute {settings['fps']!r} is not a number") from None
+    if not (np.isfinite(fps) and 0 < fps <= 1e4):
+        raise ExportError(src, f"the store's fps {fps} is not a finite rate in (0, 10000]; pass --fps")
+    arrays = _feature_arrays(root, T, src)
+    for name, a in arrays.items():
+        _check_finite(src, f"data/{name.split('.')[-1]}", a)
     features = _features(arrays, fps)
 
     texts = [task_text or TASK_TEXT.get(str(i.get("task")), str(i.get("task") or "demonstration")) for i in infos]
@@ -277,6 +360,7 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, task_text: st
                               "camera_resolution": settings["camera_resolution"]},
         }
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=2))
+        _write_manifest(tmp, "lerobot", src)
     return ExportSummary(out, E, T, fps, list(features), n_files)
 
 
@@ -324,13 +408,15 @@ def export_zarr2(src: str | os.PathLike, out: str | os.PathLike, overwrite: bool
 
     src, out = Path(src).resolve(), Path(out).resolve()
     root = open_replay(src)
-    _check_export_target(src, out, overwrite, Path(".zgroup"), "a zarr format 2 store")
+    _check_export_target(src, out, overwrite, "dp-zarr2")
     E = committed_count(root)
-    ends = np.asarray(root["meta/episode_ends"][:E], dtype=np.int64)
-    T = int(ends[-1]) if E else 0
+    if E == 0:
+        raise ExportError(src, "holds no committed episodes")
+    ends, T = _check_source(root, src, E)
 
     def copy(dst_group, name, a, rows):
         v = np.asarray(a[:rows] if rows is not None else a[...])
+        _check_finite(src, f"{dst_group.path}/{name}".lstrip("/"), v)  # inside the temp folder: nothing at OUT yet
         chunks = (a.chunks[0],) + tuple(v.shape[1:]) if v.ndim else ()
         d = dst_group.create_array(name, shape=v.shape, chunks=chunks or None, dtype=v.dtype, compressors=compressor(2))
         d[...] = v
@@ -356,4 +442,5 @@ def export_zarr2(src: str | os.PathLike, out: str | os.PathLike, overwrite: bool
             attrs["committed_episodes"] = E
             attrs["episodes"] = list(attrs.get("episodes", []))[:E]
         dst.attrs.update(attrs)
+        _write_manifest(tmp, "dp-zarr2", src)
     return ExportSummary(out, E, T, float(root.attrs.get("fps") or DEFAULT_FPS), sorted(root["data"].array_keys()), 1)

@@ -62,6 +62,16 @@ class ReplayFormatError(DatasetError):
     """A store that is not (or not compatibly) a replay buffer; the message names the path and the problem."""
 
 
+class DatasetMissing(DatasetError, FileNotFoundError):
+    """The store path does not exist (a ``FileNotFoundError`` too, for callers that catch that)."""
+
+    def __init__(self, path, problem):
+        DatasetError.__init__(self, path, problem)
+
+    def __str__(self) -> str:
+        return Exception.__str__(self)
+
+
 def _zarr():
     import zarr
 
@@ -329,7 +339,7 @@ def open_replay(path: str | os.PathLike):
     buffer (no group, or no ``data`` / ``meta/episode_ends``)."""
     p = Path(path)
     if not p.exists():
-        raise FileNotFoundError(f"dataset {p} does not exist")
+        raise DatasetMissing(p, "dataset does not exist")
     if not is_store(p):
         raise ReplayFormatError(f"{p}: not a zarr group (no .zgroup or zarr.json)")
     root = _zarr().open_group(str(p), mode="r")
@@ -348,12 +358,24 @@ def store_settings(root) -> dict[str, Any]:
             "format": a.get("format")}
 
 
+def checked_episode_ends(root, path: str | os.PathLike, E: int) -> np.ndarray:
+    """The first ``E`` entries of ``meta/episode_ends`` (int64) after checking what every reader relies on:
+    a 1-D integer array, increasing strictly from > 0. ``ReplayFormatError`` naming the store otherwise."""
+    a = root["meta/episode_ends"]
+    if a.ndim != 1 or np.dtype(a.dtype).kind not in "iu":
+        raise ReplayFormatError(path, f"meta/episode_ends must be a 1-D integer array, got {a.dtype} {a.shape}")
+    ends = np.asarray(a[:E], dtype=np.int64)
+    if len(ends) and (ends[0] <= 0 or np.any(np.diff(ends) <= 0)):
+        raise ReplayFormatError(path, f"meta/episode_ends must increase strictly from > 0, got {ends[:8].tolist()}")
+    return ends
+
+
 def episode_infos(zarr_path: str | os.PathLike) -> list[dict]:
     """One dict per committed episode: task, category, seed, split, part, level, object_id, noise_seed,
     attempt, steps, opening, episode, start, end (only the last four for a store without our attributes)."""
     root = open_replay(zarr_path)
     E = committed_count(root)
-    ends = np.asarray(root["meta/episode_ends"][:E])
+    ends = checked_episode_ends(root, zarr_path, E)
     infos = list(root.attrs.get("episodes", []))[:E]
     out = []
     for i in range(E):

@@ -196,6 +196,8 @@ def view(
 
     try:
         rec = record_demos(src, dst, episodes=episodes, robot_model=robot_model, max_points=max_points)
+    except DatasetError:  # already names the store
+        raise
     except (FileNotFoundError, IndexError) as e:  # a missing store / an episode it does not hold
         raise DatasetError(src, str(e)) from None
     print(f"{rec.rrd}: episodes {rec.episodes}, {rec.frames} frames"

@@ -66,7 +66,11 @@ def train(
     from afford_studio.policy.config import preset as make_preset
     from afford_studio.policy.train import train_policy
 
+    from afford_studio.errors import UsageError
+
     if threads is not None:
+        if threads < 1:
+            raise UsageError("--threads", f"needs at least 1 thread, got {threads}")
         torch.set_num_threads(threads)
     overrides = {
         k: v
@@ -82,10 +86,11 @@ def train(
         overrides.update(epochs=epochs, max_steps=None)
     try:
         cfg = make_preset(preset, variant, recipe=recipe, layout=layout, **overrides)
-    except ValueError as e:  # a layout the variant cannot take (e.g. the contact frame for dp3)
-        from afford_studio.errors import AffordStudioError
-
-        raise AffordStudioError("--layout", str(e)) from None
+    except ValueError as e:  # a refused value (a zero batch, a NaN rate) or a layout the variant cannot take
+        field = str(e).split(" ", 1)[0]
+        option = {"max_steps": "--steps"}.get(field, f"--{field.replace('_', '-')}")
+        raise UsageError(option if field in overrides or field in ("max_steps", "epochs") else "--layout",
+                         str(e)) from None
     try:
         result = train_policy(cfg, data, out, device=device, stop_at=stop_at, progress=progress)
     except KeyboardInterrupt as e:

@@ -261,6 +261,35 @@ class PolicyConfig:
         return int(self.epochs) * max(1, batches_per_epoch)
 
     def validate(self) -> None:
+        import math
+
+        def whole(name: str, lo: int, hi: int, optional: bool = False) -> None:
+            v = getattr(self, name)
+            if optional and v is None:
+                return
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+
+        def real(name: str, lo: float, hi: float, lo_open: bool = False) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or \
+                    not (lo < v if lo_open else lo <= v) or v > hi:
+                raise ValueError(f"{name} must be a finite number in {'(' if lo_open else '['}{lo:g}, {hi:g}], "
+                                 f"got {v!r}")
+
+        # counts and rates first: a zero batch, NaN learning rate or a billion points is refused here, before a
+        # network, a dataset or a run folder is touched
+        whole("batch_size", 1, 1 << 20)
+        whole("n_points", 1, 1 << 20)
+        whole("scene_points", 1, 1 << 22, optional=True)
+        whole("max_steps", 1, 1 << 40, optional=True)
+        whole("epochs", 1, 1 << 30, optional=True)
+        whole("checkpoint_every", 1, 1 << 40)
+        whole("warmup_steps", 0, 1 << 40)
+        real("lr", 0.0, 10.0, lo_open=True)
+        real("weight_decay", 0.0, 10.0)
+        if self.grad_clip is not None:
+            real("grad_clip", 0.0, 1e6, lo_open=True)
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown policy variant {self.variant!r}; choose one of {VARIANTS}")
         if self.n_obs < 1 or self.n_action < 1 or self.n_obs - 1 + self.n_action > self.horizon:

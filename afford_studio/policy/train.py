@@ -40,6 +40,7 @@ from afford_studio.policy.checkpoint import (
 )
 from afford_studio.policy.config import PolicyConfig
 from afford_studio.data.dataset import WindowDataset
+from afford_studio.errors import DatasetError
 from afford_studio.policy.policy import AffordancePolicy
 from afford_studio.seeds import EPOCH_SEED_OFFSET, train_step_seed
 
@@ -191,6 +192,10 @@ class _Trainer:
         self.cfg, self.data, self.out, self.device, self.progress = cfg, Path(data), Path(out), device, progress
         self.ds = WindowDataset(self.data, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.input_points,
                                 affordance=cfg.use_contact or cfg.use_traj or cfg.normalize_affordance)
+        for key, want in (("state", cfg.state_dim), ("action", cfg.action_dim)):  # before a network sees them
+            got = tuple(self.ds.arrays[key].shape[1:])
+            if got != (want,):
+                raise DatasetError(self.data, f"data/{key} rows have shape {got}; the policy needs ({want},)")
         self.bs = min(cfg.batch_size, len(self.ds))
         self.bpe = max(1, len(self.ds) // self.bs)  # drop the last incomplete batch
         self.total = cfg.total_steps(self.bpe)
@@ -369,9 +374,11 @@ def train_policy(
     cfg.validate()
     t0 = time.time()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise CheckpointError(f"{out}: the run folder exists and is not a folder")
     device = device or _default_device()
-    tr = _Trainer(cfg, Path(data), out, device, progress)
+    tr = _Trainer(cfg, Path(data), out, device, progress)  # the dataset is checked before the run folder is made
+    out.mkdir(parents=True, exist_ok=True)
     if not resume and (out / "latest.json").exists():
         raise CheckpointError(f"{out} already holds a run (latest.json); pass resume=True or another directory")
     resumed = tr.try_resume()
