@@ -10,6 +10,7 @@ import sys
 
 import pytest
 
+from afford_studio.errors import UsageError
 from afford_studio.eval.episode import PolicySource, RunOptions
 from afford_studio.eval.parallel import Progress, run_many
 from afford_studio.eval.runner import make_specs, run_episodes
@@ -105,7 +106,7 @@ def test_object_filter_keeps_one_object_and_distinct_seeds():
     specs = make_specs("PullDrawer", "seen_instance", "easy", 4, seed=100, objects=[parse_object("drawer_cabinet-1")])
     assert {(s.category, s.instance) for s in specs} == {("drawer_cabinet", 1)}
     assert [s.seed for s in specs] == [100, 101, 102, 103]
-    with pytest.raises(SystemExit, match="CATEGORY-INSTANCE"):
+    with pytest.raises(UsageError, match="CATEGORY-INSTANCE"):
         parse_object("drawer_cabinet")
     with pytest.raises(ValueError, match="no objects"):
         make_specs("PullDrawer", "seen_instance", "easy", 1, objects=[("oven", 0)])

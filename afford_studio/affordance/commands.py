@@ -243,6 +243,25 @@ def memory(
         print(f"{r['id']:44s} {r['task']:11s} {r['category']:16s} {r['object_id']:20s} ({c})")
 
 
+#: a manual contact pixel must have depth within this many pixels (the static stage's snap radius)
+CONTACT_PIXEL_SNAP_PX = 50.0
+
+
+def check_contact_pixel(sc, pixel: tuple[int, int], where) -> None:
+    """Refuse a contact pixel (u, v) outside the image, or one with no depth reading within
+    ``CONTACT_PIXEL_SNAP_PX`` (a hole or the sky: the contact would land on whatever lies metres away)."""
+    from afford_studio.affordance.static import nearest_mask_pixel
+    from afford_studio.errors import UsageError
+
+    u, v = pixel
+    H, W = sc.depth.shape
+    if not (0 <= u < W and 0 <= v < H):
+        raise UsageError("--contact-pixel", f"({u}, {v}) lies outside the {W} x {H} image of {where}")
+    if nearest_mask_pixel(sc.depth > 0, v, u, CONTACT_PIXEL_SNAP_PX) is None:
+        raise UsageError("--contact-pixel", f"({u}, {v}) of {where} has no depth reading within "
+                                            f"{CONTACT_PIXEL_SNAP_PX:g} pixels")
+
+
 def transfer(
     scene: Path,
     task: str,
@@ -269,11 +288,23 @@ def transfer(
     """
     from afford_studio.affordance.memory import AffordanceMemory
     from afford_studio.affordance.pipeline import TransferPipeline
+    from afford_studio.errors import UsageError
+    from afford_studio.perception.features import make_global_encoder
     from afford_studio.perception.rgbd import load_scene
 
+    # every argument is checked before the pipeline loads its networks or touches the memory's caches
+    if not 1 <= top_k <= 1000:
+        raise UsageError("--top-k", f"must be in [1, 1000] retrieved entries, got {top_k}")
     mem = AffordanceMemory(memory, create=False)
-    pipe = TransferPipeline(mem, top_k=top_k, encoder=encoder, featurizer=dense)
-    res = pipe.transfer(load_scene(scene), task)
+    if task not in mem.tasks():
+        raise UsageError("--task", f"the memory {memory} has no entry of task {task[:80]!r} "
+                                   f"(tasks: {', '.join(mem.tasks()) or 'none'})")
+    sc = load_scene(scene)
+    if contact_pixel is not None:
+        check_contact_pixel(sc, contact_pixel, scene)
+    enc = make_global_encoder(encoder)
+    pipe = TransferPipeline(mem, top_k=top_k, encoder=enc, featurizer=dense)
+    res = pipe.transfer(sc, task)
     if contact_pixel is not None:
         res = pipe.override(res, pixel=contact_pixel)
     s = res.summary()

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from afford_studio.affordance.memory import AffordanceMemory, MemoryEntry
+from afford_studio.errors import AffordStudioError
 from afford_studio.perception.features import make_crop
 
 
@@ -20,7 +21,7 @@ class Retrieved:
         return self.entry.id
 
 
-class NoMemoryForTask(LookupError):
+class NoMemoryForTask(AffordStudioError, LookupError):
     """The memory holds no usable entry of the requested task."""
 
 

@@ -29,15 +29,28 @@ SplitChoice = Literal[SPLITS + ("train",)]  # the splits of afford_studio.assets
 
 def _checkpoint_variant(checkpoint: str) -> str | None:
     """The variant stored with a checkpoint (policy.json / run.json / state.json), without loading torch."""
+    from afford_studio.errors import AffordStudioError, load_json_file
+
     p = Path(checkpoint)
     for f in (p / "policy.json", p / "run.json", p / "state.json", p.parent / "state.json"):
         if f.is_file():
             try:
-                d = json.loads(f.read_text())
+                d = load_json_file(f)  # bounded: a huge or endless file is refused, not read
                 return (d.get("config") or d).get("variant")
-            except Exception:
+            except (AffordStudioError, AttributeError):
                 return None
     return None
+
+
+def check_source_checkpoint(src) -> None:
+    """Open and check the checkpoint of a ``PolicySource`` (files, config, tensor shapes, finite weights)
+    before the first episode runs: a bad checkpoint is one ``CheckpointError`` naming the file, exit 2,
+    instead of a crash inside every episode."""
+    if src.kind != "checkpoint":
+        return
+    from afford_studio.policy.checkpoint import check_checkpoint
+
+    check_checkpoint(src.path)
 
 
 def default_memory() -> str | None:
@@ -102,7 +115,9 @@ def parse_object(text: str) -> tuple[str, int]:
     """``"drawer_cabinet-0"`` -> ``("drawer_cabinet", 0)`` (the catalog's object id)."""
     cat, sep, inst = str(text).rpartition("-")
     if not sep or not cat or not inst.lstrip("-").isdigit():
-        raise SystemExit(f"eval: --objects wants CATEGORY-INSTANCE such as drawer_cabinet-0, got {text!r}")
+        from afford_studio.errors import UsageError
+
+        raise UsageError("--objects", f"wants CATEGORY-INSTANCE such as drawer_cabinet-0, got {text!r}")
     return cat, int(inst)
 
 
@@ -111,7 +126,9 @@ def eval_seed(seed: int | None, seed_set: str | None) -> int:
     from afford_studio.seeds import EVAL_SET_SEEDS
 
     if seed_set is not None and seed_set not in EVAL_SET_SEEDS:
-        raise SystemExit(f"eval: unknown --set {seed_set!r}; choose one of {sorted(EVAL_SET_SEEDS)}")
+        from afford_studio.errors import UsageError
+
+        raise UsageError("--set", f"unknown seed set {seed_set!r}; choose one of {sorted(EVAL_SET_SEEDS)}")
     if seed is not None:
         return int(seed)
     return EVAL_SET_SEEDS[seed_set] if seed_set else EVAL_SEED
@@ -198,12 +215,23 @@ def eval_cmd(
     from afford_studio.eval.tables import make_cell, rate_of, single_markdown
 
     src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture)
+    if episodes < 1:
+        from afford_studio.errors import UsageError
+
+        raise UsageError("--episodes", f"needs at least 1 episode, got {episodes}")
+    if workers < 1:
+        from afford_studio.errors import UsageError
+
+        raise UsageError("--workers", f"needs at least 1 worker, got {workers}")
+    check_source_checkpoint(src)
     uses_aff = controller == "checkpoint" and uses_affordance(variant)
     if affordance == "transfer" and uses_aff and not memory:
         memory = default_memory()
         if memory is None:
-            raise SystemExit("eval: --affordance transfer needs --memory DIR (none given and no workspace/memory; "
-                             "run `afford-studio prepare` or `afford-studio memory build`, or use --affordance gt)")
+            from afford_studio.errors import UsageError
+
+            raise UsageError("--memory", "--affordance transfer needs --memory DIR (none given and no workspace/memory; "
+                                         "run `afford-studio prepare` or `afford-studio memory build`, or use --affordance gt)")
         print(f"eval: using the affordance memory {memory}")
     seed = eval_seed(seed, set)
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
@@ -248,6 +276,29 @@ def eval_cmd(
 
 
 # ---------------------------------------------------------------------------------------------- replay
+def check_rrd_file(file: str) -> None:
+    """Refuse (``UsageError``) anything but a regular file that starts with rerun's ``RRF`` magic: a JSON or
+    PNG given by mistake, a folder, a FIFO (which would block the reader) or a link to a device."""
+    import os
+    import stat
+
+    from afford_studio.errors import UsageError
+
+    try:
+        st = os.stat(file)
+    except FileNotFoundError:
+        raise UsageError(file, "no such file") from None
+    except OSError as exc:
+        raise UsageError(file, f"cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise UsageError(file, "not a regular file (a rerun recording .rrd is expected)")
+    with open(file, "rb") as f:
+        magic = f.read(4)
+    if not magic.startswith(b"RRF"):
+        raise UsageError(file, "not a rerun recording (an .rrd file starts with 'RRF'; "
+                               f"this one starts with {magic!r})")
+
+
 def replay(
     file: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="FILE.rrd")],
     port: int = 9090,
@@ -273,10 +324,7 @@ def replay(
     """
     from afford_studio.eval.rerun_log import RerunWebViewer, summarize_rrd
 
-    if not Path(file).is_file():
-        from afford_studio.errors import UsageError
-
-        raise UsageError(file, "no such file")
+    check_rrd_file(file)
     if summary:
         print("\n".join(l for l in summarize_rrd(file).splitlines() if "_geometries/" not in l))
     viewer = RerunWebViewer(file, bind=bind, web_port=port, grpc_port=grpc_port, analytics_off=analytics_off)
@@ -361,16 +409,21 @@ def spatial_map(
     ents = task_splits(task, "seen_instance")
     e0 = next((e for e in ents if (category is None or e.category == category) and (instance is None or e.seed == instance)), None)
     if e0 is None:
-        raise SystemExit(f"spatial-map: no training object {category}-{instance} for {task}")
+        from afford_studio.errors import UsageError
+
+        raise UsageError("--category/--instance", f"no training object {category}-{instance} for {task}")
     nominal = _nominal_object_xy(e0)
     c = np.asarray(center if center is not None else nominal, dtype=float)
     xy = sample_positions(positions, c, half_extent, seed=seed)
     src = resolve_source(controller, checkpoint, variant, guidance)
+    check_source_checkpoint(src)
     uses_aff = controller == "checkpoint" and uses_affordance(variant)
     if affordance == "transfer" and uses_aff and not memory:
         memory = default_memory()
         if memory is None:
-            raise SystemExit("spatial-map: --affordance transfer needs --memory DIR (or --affordance gt)")
+            from afford_studio.errors import UsageError
+
+            raise UsageError("--memory", "--affordance transfer needs --memory DIR (or --affordance gt)")
     specs = [EpisodeSpec(task=task, category=e0.category, instance=int(e0.seed), split="seen_instance", level=level,
                          seed=seed + i, part=e0.part, affordance=affordance if uses_aff else "none",
                          object_xy=(float(p[0]), float(p[1])), max_steps=max_steps, episode=i) for i, p in enumerate(xy)]

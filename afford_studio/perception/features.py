@@ -255,7 +255,10 @@ def make_global_encoder(spec: str | None = None) -> GlobalEncoder:
     if spec.startswith("clip:"):
         path, _, model = spec[5:].partition("@")
         return ClipEncoder(path, model or "ViT-B-32")
-    raise ValueError(f"unknown global encoder {spec!r} (use 'effnet-lite0' or 'clip:<weights>[@model]')")
+    from afford_studio.errors import UnknownName
+
+    raise UnknownName("--encoder", f"unknown global encoder {str(spec)[:200]!r} (use 'effnet-lite0' or "
+                                   "'clip:<weights>[@model]')")
 
 
 # ---------------------------------------------------------------------------------------------------- dense backbones
@@ -393,7 +396,9 @@ def make_featurizer(spec: str | None = None, crop_size: int = 320, grid: int = 4
             path, _, arch = rest.partition("@")
             backbones.append(Dinov2Dense(path, arch or "dinov2_vits14", hub or None))
         else:
-            raise ValueError(f"unknown dense backbone {name!r} (xfeat, effnet, dinov2:<weights>)")
+            from afford_studio.errors import UnknownName
+
+            raise UnknownName("--dense", f"unknown dense backbone {str(name)[:200]!r} (xfeat, effnet, dinov2:<weights>)")
     return DenseFeaturizer(backbones, weights, crop_size=crop_size, grid=grid)
 
 

@@ -68,11 +68,82 @@ def atomic_torch_save(path: Path, obj: Any) -> None:
 
 
 # ---------------------------------------------------------------------- reading
+#: a safetensors header (JSON) larger than this is refused before it is parsed
+MAX_SAFETENSORS_HEADER = 16 * 1024 * 1024
+_DTYPE_BYTES = {"BOOL": 1, "U8": 1, "I8": 1, "F8_E4M3": 1, "F8_E5M2": 1, "I16": 2, "U16": 2, "F16": 2, "BF16": 2,
+                "I32": 4, "U32": 4, "F32": 4, "I64": 8, "U64": 8, "F64": 8}
+
+
+def _regular_file(path: Path) -> None:
+    """``CheckpointError`` unless ``path`` is a regular file (after symlinks): missing, a folder, a FIFO (its
+    reader would block) or a device (``/dev/zero`` never ends) are refused before anything is read."""
+    import os
+    import stat
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise CheckpointError(f"missing file {path}") from None
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise CheckpointError(f"{path}: not a regular file")
+
+
+def check_safetensors_file(path: Path) -> None:
+    """Check a safetensors file's layout from its header alone: a bounded JSON header, known dtypes, and
+    tensors whose byte ranges match their shapes and tile the data exactly up to the end of the file. A
+    header-only file, one claiming 2^46 elements or one cut short is refused before any tensor is read."""
+    import math
+    import os
+    import struct
+
+    path = Path(path)
+    _regular_file(path)
+    size = os.stat(path).st_size
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+            if len(head) < 8:
+                raise CheckpointError(f"corrupt safetensors file {path}: {size} bytes, shorter than its header")
+            (n,) = struct.unpack("<Q", head)
+            if n > MAX_SAFETENSORS_HEADER or 8 + n > size:
+                raise CheckpointError(f"corrupt safetensors file {path}: header of {n} bytes in a file of {size}")
+            header = json.loads(f.read(n).decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise CheckpointError(f"corrupt safetensors file {path}: unreadable header ({exc})") from None
+    if not isinstance(header, dict):
+        raise CheckpointError(f"corrupt safetensors file {path}: the header is not a JSON object")
+    spans = []
+    for name, t in header.items():
+        if name == "__metadata__":
+            continue
+        ok = isinstance(t, dict) and t.get("dtype") in _DTYPE_BYTES and isinstance(t.get("shape"), list) and \
+            isinstance(t.get("data_offsets"), list) and len(t["data_offsets"]) == 2
+        ok = ok and all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in t["shape"] + t["data_offsets"])
+        if not ok:
+            raise CheckpointError(f"corrupt safetensors file {path}: tensor {str(name)[:80]!r} has a malformed entry")
+        begin, end = t["data_offsets"]
+        want = math.prod(t["shape"]) * _DTYPE_BYTES[t["dtype"]]
+        if end - begin != want:
+            raise CheckpointError(f"corrupt safetensors file {path}: tensor {str(name)[:80]!r} of shape {t['shape']} "
+                                  f"needs {want} bytes, its data range holds {end - begin}")
+        spans.append((begin, end))
+    spans.sort()
+    at = 0
+    for begin, end in spans:
+        if begin != at:
+            raise CheckpointError(f"corrupt safetensors file {path}: tensor data ranges overlap or leave gaps")
+        at = end
+    if 8 + n + at != size:
+        raise CheckpointError(f"corrupt safetensors file {path}: the header describes {at} bytes of tensor data, "
+                              f"the file holds {size - 8 - n}")
+
+
 def read_json(path: Path, keys: tuple[str, ...] = ()) -> dict:
     """A JSON object file holding ``keys`` (``CheckpointError`` naming the file otherwise)."""
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"missing file {path}")
+    _regular_file(path)
     try:
         d = load_json_file(path, AffordStudioError)
     except AffordStudioError as e:
@@ -88,8 +159,7 @@ def read_json(path: Path, keys: tuple[str, ...] = ()) -> dict:
 def read_safetensors(path: Path, device: str | torch.device = "cpu", finite: bool = True) -> dict[str, torch.Tensor]:
     """All tensors of a safetensors file; with ``finite`` every floating tensor must be free of NaN/inf."""
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"missing file {path}")
+    check_safetensors_file(path)
     try:
         state = load_file(str(path), device=str(device))
     except (SafetensorError, OSError, ValueError, RuntimeError) as e:
@@ -104,8 +174,7 @@ def read_safetensors(path: Path, device: str | torch.device = "cpu", finite: boo
 def file_shapes(path: Path) -> dict[str, tuple[int, ...]]:
     """Tensor name -> shape from a safetensors header (no tensor data is read)."""
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"missing file {path}")
+    check_safetensors_file(path)
     try:
         with safe_open(str(path), framework="pt") as f:
             return {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
@@ -127,8 +196,7 @@ def check_file_shapes(cfg: PolicyConfig, weights: Path) -> None:
 
 def safetensors_metadata(path: Path) -> dict[str, str]:
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"missing file {path}")
+    check_safetensors_file(path)
     try:
         with safe_open(str(path), framework="pt") as f:
             return dict(f.metadata() or {})
@@ -138,8 +206,7 @@ def safetensors_metadata(path: Path) -> dict[str, str]:
 
 def read_torch(path: Path, device: str | torch.device = "cpu") -> Any:
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"missing file {path}")
+    _regular_file(path)
     try:
         return torch.load(str(path), map_location=device, weights_only=True)
     except Exception as e:  # unpickling errors come in many types
@@ -187,9 +254,25 @@ def load_state_checked(model: torch.nn.Module, state: dict[str, torch.Tensor], s
 
 
 # ---------------------------------------------------------------------- loading a policy
-def resolve_weights(path: Path, ema: bool = True) -> tuple[Path, PolicyConfig]:
-    """Find the weights file and config for ``path`` (a run dir, a checkpoint dir or a .safetensors file)."""
+def _confined(path: Path, run: Path, what: str) -> Path:
+    """``path`` after resolving every symlink, refused unless it stays inside the run folder ``run``."""
+    real, root = path.resolve(), run.resolve()
+    if real != root and root not in real.parents:
+        raise CheckpointError(f"{path}: {what} resolves to {real}, outside the run folder {root}")
+    return real
+
+
+def resolve_weights(path: Path, ema: bool = True, _run: Path | None = None) -> tuple[Path, PolicyConfig]:
+    """Find the weights file and config for ``path`` (a run dir, a checkpoint dir or a .safetensors file).
+
+    The folder ``latest.json`` names must be inside the run after resolving symlinks (a step folder that
+    links elsewhere is refused), and so must every file read from it."""
     path = Path(path)
+    if _run is not None:
+        _confined(path, _run, "the checkpoint named by latest.json")
+        for name in ("state.json", "ema.safetensors", "model.safetensors"):
+            if (path / name).exists() or (path / name).is_symlink():
+                _confined(path / name, _run, name)
     if not path.exists():
         raise CheckpointError(f"no checkpoint at {path} (the path does not exist)")
     if path.is_file():
@@ -219,12 +302,12 @@ def resolve_weights(path: Path, ema: bool = True) -> tuple[Path, PolicyConfig]:
                 raise CheckpointError(f"{path / 'policy.json'} disagrees with the config stored in {weights} "
                                       f"(fields {', '.join(diff[:6])})")
         return weights, cfg
-    if (path / "latest.json").is_file():
-        latest = read_json(path / "latest.json", ("checkpoint",))
+    if (path / "latest.json").exists() or (path / "latest.json").is_symlink():
+        latest = read_json(path / "latest.json", ("checkpoint",))  # a regular file of bounded size
         rel = latest["checkpoint"]
         if not isinstance(rel, str) or Path(rel).is_absolute() or ".." in Path(rel).parts:
             raise CheckpointError(f"{path / 'latest.json'}: checkpoint must be a relative path inside the run, got {rel!r}")
-        return resolve_weights(path / rel, ema=ema)
+        return resolve_weights(path / rel, ema=ema, _run=path)
     raise CheckpointError(
         f"{path} holds no policy: expected policy.safetensors, latest.json (a run directory) or state.json "
         "(a checkpoint directory)"
@@ -265,6 +348,12 @@ def load_policy(
     policy = AffordancePolicy(cfg)
     load_state_checked(policy, state, weights)
     return policy.to(device).eval()
+
+
+def check_checkpoint(path: str | Path, variant: str | None = None) -> PolicyConfig:
+    """Every check :func:`load_policy` makes (files, config, shapes, finite weights), on the CPU, so a
+    command refuses a bad checkpoint before its first episode; returns the checkpoint's config."""
+    return load_policy(path, variant=variant, device="cpu").cfg
 
 
 def policy_metadata(cfg: PolicyConfig, step: int) -> dict[str, str]:
