@@ -71,6 +71,32 @@ def json_depth_ok(obj: Any, limit: int = MAX_JSON_DEPTH) -> bool:
     return True
 
 
+def check_regular_file(path: str | os.PathLike, error: type[AffordStudioError] = AffordStudioError,
+                       root: str | os.PathLike | None = None) -> None:
+    """Refuse, before anything is opened, a path that is not a regular file after symlinks (a folder, a
+    FIFO whose reader would block, ``/dev/zero`` that never ends) and, with ``root``, one whose resolved
+    location lies outside the resolved ``root``. ``error(path, problem)``; a missing file passes."""
+    import stat
+
+    p = os.fspath(path)
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        if os.path.islink(p):
+            raise error(p, "is a dangling symlink") from None
+        return
+    except OSError as exc:
+        raise error(p, f"cannot be read ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a folder" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode) else \
+            "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "a special file"
+        raise error(p, f"is {kind}, not a file")
+    if root is not None:
+        real, top = os.path.realpath(p), os.path.realpath(os.fspath(root))
+        if os.path.commonpath([real, top]) != top:
+            raise error(p, f"resolves to {real}, outside {top}")
+
+
 def load_json_file(path: str | os.PathLike, error: type[AffordStudioError] = AffordStudioError,
                    max_bytes: int = MAX_JSON_BYTES, max_depth: int = MAX_JSON_DEPTH) -> Any:
     """Read and parse a JSON file within the size/depth limits; every failure is ``error(path, problem)``.
@@ -90,6 +116,7 @@ def load_json_file(path: str | os.PathLike, error: type[AffordStudioError] = Aff
     except OSError as exc:
         raise error(p, f"cannot be read ({exc.strerror or exc})") from None
     if not os.path.isfile(p):
+        check_regular_file(p, error)  # names what it is instead (a folder, a FIFO, a device)
         raise error(p, "not a file")
     if size > max_bytes:
         raise error(p, f"is {size} bytes, larger than the {max_bytes} byte limit for JSON files")

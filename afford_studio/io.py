@@ -181,7 +181,22 @@ class FileLock:
             self._depth += 1
             return self
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(str(self.path), os.O_RDWR | os.O_CREAT, 0o644)
+        try:  # never through a symlink: a dangling one would create its target wherever it points
+            fd = os.open(str(self.path), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
+        except OSError as e:
+            if e.errno == errno.ELOOP:
+                from afford_studio.errors import AffordStudioError
+
+                raise AffordStudioError(self.path, "the lock file is a symlink; refusing to lock through it "
+                                                   "(remove it)") from None
+            raise
+        import stat
+
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            from afford_studio.errors import AffordStudioError
+
+            raise AffordStudioError(self.path, "the lock file is not a regular file; refusing to lock (remove it)")
         start = time.monotonic()
         while True:
             try:

@@ -132,7 +132,8 @@ def test_cli_dataset_export_and_view(store, tmp_path, capsys):
     src, _ = store
     main(["dataset", "export", str(src), str(tmp_path / "lr"), "--format", "lerobot"])
     assert "3 episodes, 16 frames" in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="exists"):
+    with pytest.raises(SystemExit) as ex:  # a refused input: one line naming the folder, exit code 2
         main(["dataset", "export", str(src), str(tmp_path / "lr")])
+    assert ex.value.code == 2 and f"{tmp_path / 'lr'}: exists" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["dataset", "nope"])

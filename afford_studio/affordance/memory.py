@@ -51,7 +51,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from afford_studio.errors import AffordStudioError, load_json_file
+from afford_studio.errors import AffordStudioError, check_regular_file, load_json_file
 from afford_studio.io import FileLock, atomic_write_bytes, atomic_write_json
 from afford_studio.perception.pointcloud import voxel_downsample
 from afford_studio.perception.rgbd import RGBDScene, SceneFileError, load_scene, save_scene
@@ -111,16 +111,38 @@ def is_memory_folder(path: Path) -> bool:
     path = Path(path)
     if not path.is_dir():
         return False
-    try:
-        idx = json.loads((path / "index.json").read_text())
+    try:  # bounded, regular files only: an index.json linked to /dev/zero or a FIFO is never read
+        idx = load_json_file(path / "index.json", MemoryFolderError)
         if isinstance(idx, dict) and idx.get("format") == FORMAT:
             return True
-    except Exception:
+    except AffordStudioError:
         pass
-    ours = {"entries", "index.json", ".lock"}
     names = {p.name for p in path.iterdir()}
-    return "entries" in names and all(n in ours or n.startswith("features-") or n.startswith(".index.json.")
-                                      for n in names)
+    return "entries" in names and all(_is_memory_file(n) for n in names)
+
+
+def _is_memory_file(name: str) -> bool:
+    """A name the memory itself writes at its top level (its index, entries, lock, feature caches, the temp
+    files of their atomic writes)."""
+    return name in ("entries", "index.json", ".lock") or name.startswith("features-") or \
+        name.startswith(".index.json.") or (name.startswith(".features-") and name.endswith(".tmp"))
+
+
+def foreign_files(out: Path) -> list[str]:
+    """What a memory folder holds that the memory did not write (relative names, sorted): anything at the
+    top level but its own files, and anything in ``entries/`` but entry folders and writers' temp / old
+    folders. A build that replaces the memory whole would delete these, so it refuses instead."""
+    out = Path(out)
+    extra = sorted(n for n in (p.name for p in out.iterdir()) if not _is_memory_file(n))
+    ent = out / "entries"
+    if ent.is_symlink():
+        extra.append("entries (a symlink)")
+    elif ent.is_dir():
+        for p in sorted(ent.iterdir()):
+            n = p.name
+            if p.is_symlink() or not p.is_dir() or not (_ID.match(n) or n.startswith((".tmp-", ".old-"))):
+                extra.append(f"entries/{n}")
+    return extra
 
 
 def check_memory_output(out: Path, append: bool) -> None:
@@ -134,6 +156,13 @@ def check_memory_output(out: Path, append: bool) -> None:
     if out.is_dir() and any(out.iterdir()) and not is_memory_folder(out):
         raise UsageError(out, "--out is a non-empty folder that is not an afford-studio memory; refusing to "
                               + ("add to" if append else "replace") + " it (choose another --out)")
+    if out.is_dir() and not append and any(out.iterdir()):
+        extra = foreign_files(out)
+        if extra:
+            raise UsageError(out, f"--out holds {len(extra)} file(s) the memory did not write ("
+                                  + ", ".join(extra[:5]) + ("..." if len(extra) > 5 else "")
+                                  + "); a build without --append replaces the memory whole and would delete "
+                                    "them: move them away, or use --append")
 
 
 def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
@@ -292,6 +321,13 @@ class AffordanceMemory:
             self._load()
 
     # ------------------------------------------------------------------ loading
+    def check_confined(self) -> None:
+        """Refuse (``MemoryFolderError``) a memory whose ``entries/`` is a symlink or resolves outside it:
+        writing, removing or repairing through it would change another folder."""
+        if self.entries_dir.is_symlink() or self.entries_dir.resolve().parent != self.root.resolve():
+            raise MemoryFolderError(self.entries_dir, "is a symlink (or resolves outside the memory); refusing to "
+                                                      "write, remove or repair through it")
+
     def skip(self, entry_id: str, where: Path | str, problem: str) -> None:
         """Record an unreadable entry (``skipped``) and warn once with a ``MemoryEntryWarning``."""
         msg = f"skipping memory entry {entry_id!r} ({where}): {problem}"
@@ -303,8 +339,11 @@ class AffordanceMemory:
 
     def _read_index_ids(self) -> list[str] | None:
         """Ids listed by ``index.json`` (None: missing or unreadable)."""
-        if not self.index_path.exists():
+        if not self.index_path.exists() and not self.index_path.is_symlink():
             return None
+        # not a regular file inside the memory (a folder, a FIFO, a link to /dev/zero or out of the memory):
+        # refused, never read and never "rebuilt" over
+        check_regular_file(self.index_path, MemoryFolderError, root=self.root)
         try:
             idx = load_json_file(self.index_path, MemoryFolderError)
             if not isinstance(idx, dict) or idx.get("format") != FORMAT or not isinstance(idx.get("entries"), list):
@@ -486,6 +525,7 @@ class AffordanceMemory:
             raise ValueError(f"trajectory reaches more than {TRAJECTORY_REACH_M} m from the contact")
         src = RGBDScene(color=scene.color, depth=scene.depth, K=scene.K, cam_to_world=scene.cam_to_world,
                         mask=mask.astype(np.uint8) * 255, meta=dict(scene.meta))
+        self.check_confined()
         final = self.entries_dir / entry_id
         tmp = self.entries_dir / f".tmp-{entry_id}-{os.getpid()}-{secrets.token_hex(2)}"
         tmp.mkdir(parents=True)
@@ -526,6 +566,7 @@ class AffordanceMemory:
         ``entry_id`` must be a valid id naming an entry of this memory (``MemoryFolderError`` otherwise);
         only a real folder directly inside ``entries/`` is ever deleted (never a symlink's target)."""
         check_entry_id(entry_id)
+        self.check_confined()
         with self.lock:
             self._merge_disk()
             d = self.entries_dir / entry_id
@@ -567,12 +608,13 @@ class AffordanceMemory:
         * index entries whose folder is gone are dropped from the index.
         """
         done: list[str] = []
+        self.check_confined()  # never follow entries/ out of the memory
         with self.lock:
             self._merge_disk()
             for p in sorted(self.entries_dir.iterdir()):
                 name = p.name
                 if p.is_symlink():
-                    p.unlink()
+                    p.unlink()  # the link itself, never its target
                     done.append(f"deleted symlink {name}")
                     continue
                 if name.startswith(".tmp-"):
@@ -585,9 +627,16 @@ class AffordanceMemory:
                     shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
                     done.append(f"deleted {name}")
                     continue
-                if name.startswith("."):
-                    shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+                if name.startswith(".old-") and p.is_dir():  # an entry replaced by a writer that died
+                    shutil.rmtree(p, ignore_errors=True)
                     done.append(f"deleted {name}")
+                    continue
+                if name.startswith(".") and name.endswith(".tmp") and p.is_file():  # a killed atomic write
+                    p.unlink(missing_ok=True)
+                    done.append(f"deleted {name}")
+                    continue
+                if name.startswith("."):
+                    done.append(f"kept {name} (not a memory leftover)")
                     continue
                 if not p.is_dir() or not _ID.match(name) or name in self._entries:
                     continue
@@ -607,9 +656,10 @@ class AffordanceMemory:
                     self._removed.add(eid)
                     self.skipped.pop(eid)
                     done.append(f"dropped missing {eid} from the index")
-            for p in self.root.glob(".*.tmp"):
-                p.unlink(missing_ok=True)
-                done.append(f"deleted {p.name}")
+            for p in self.root.glob(".*.tmp"):  # temp files of the index / feature cache writes only
+                if _is_memory_file(p.name) and (p.is_symlink() or p.is_file()):
+                    p.unlink(missing_ok=True)
+                    done.append(f"deleted {p.name}")
             self._write_index()
         return done
 

@@ -78,9 +78,9 @@ def _check_export_target(src: Path, out: Path, overwrite: bool, kind: str) -> No
 
     man_path = out / MANIFEST
     if not man_path.is_file() or man_path.is_symlink():
-        raise ExportError(out, f"exists and holds no {MANIFEST} of an afford-studio {kind} export; refusing "
-                               "to replace a folder this exporter did not write (delete it yourself or choose "
-                               "another OUT)")
+        what = {"lerobot": "a LeRobot dataset", "dp-zarr2": "a zarr format 2 store"}[kind]
+        raise ExportError(out, f"exists and is not {what} this exporter wrote (no {MANIFEST}); refusing to "
+                               "replace it (delete it yourself or choose another OUT)")
     man = load_json_file(man_path, ExportError)
     files = man.get("files") if isinstance(man, dict) else None
     if not isinstance(man, dict) or man.get("kind") != kind or not isinstance(files, dict):
