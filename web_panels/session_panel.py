@@ -200,6 +200,17 @@ class SessionPanel:
                     raise SessionError(f"{what}: its rollout's observation file is refused ({exc})") from None
                 if not obs_path.is_file():
                     raise SessionError(f"{what}: its rollout's observation file {obs_path} is missing; nothing was changed")
+            if session.contact_override:  # the same bounds a memory entry's contact must respect
+                import numpy as np
+
+                from afford_studio.affordance.memory import CONTACT_MARGIN_M, scene_bounds
+
+                lo, hi = scene_bounds(scene)
+                c = np.asarray(session.contact_override, dtype=np.float64)
+                if np.any(c < lo) or np.any(c > hi):
+                    raise SessionError(f"{what}: its contact {np.round(c, 3).tolist()} lies outside the scene's bounds "
+                                       f"{np.round(lo, 2).tolist()}..{np.round(hi, 2).tolist()} (margin "
+                                       f"{CONTACT_MARGIN_M:g} m); nothing was changed")
             if (session.source_entry or session.contact_override) and session.task is None:
                 raise SessionError(f"{what}: it has a transfer but no task")
             res = base = None

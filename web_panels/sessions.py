@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from afford_studio.assets.splits import TASKS
-from afford_studio.errors import AffordStudioError, load_json_file
+from afford_studio.errors import AffordStudioError, check_regular_file, load_json_file
 from afford_studio.io import atomic_write_json
 
 SESSION_VERSION = 2
@@ -85,9 +85,12 @@ def parse_session(raw: Any, where: str) -> StudioSession:
     return s
 
 
-def load_session(path: Path) -> StudioSession:
+def load_session(path: Path, root: Path | None = None) -> StudioSession:
+    """Read one session file; with ``root``, a file that resolves (through symlinks) outside ``root`` is
+    refused, as is anything but a regular file."""
     if not path.is_file():
         raise SessionError(f"{path}: session file is missing")
+    check_regular_file(path, SessionError, root=root)
     raw = load_json_file(path, SessionError)  # size / nesting limits, typed errors
     return parse_session(raw, str(path))
 
@@ -151,7 +154,7 @@ class SessionStore:
         return save_session(session, self.folder, name)
 
     def load(self, name: str) -> StudioSession:
-        return load_session(self.path(name))
+        return load_session(self.path(name), root=self.folder)
 
     def rename(self, old: str, new: str) -> Path:
         src, dst = self.path(old), self.path(new)
@@ -159,7 +162,7 @@ class SessionStore:
             raise SessionError(f"{src}: session file is missing")
         if dst.exists():
             raise SessionError(f"{dst}: a session named {new!r} exists already")
-        s = load_session(src)
+        s = load_session(src, root=self.folder)
         s.name = new
         out = save_session(s, self.folder, new)
         src.unlink()
@@ -169,7 +172,7 @@ class SessionStore:
         p = self.path(name)
         if not p.is_file() or p.is_symlink():
             raise SessionError(f"{p}: session file is missing")
-        load_session(p)  # only delete what parses as a session of ours
+        load_session(p, root=self.folder)  # only delete what parses as a session of ours
         p.unlink()
         return p
 
@@ -190,7 +193,7 @@ class SessionStore:
             if p.stem in exclude:
                 continue
             try:
-                out.append(Draft(p.stem, p, p.stat().st_mtime, load_session(p)))
+                out.append(Draft(p.stem, p, p.stat().st_mtime, load_session(p, root=self.folder)))
             except (SessionError, OSError):
                 continue
         return sorted(out, key=lambda d: d.mtime, reverse=True)

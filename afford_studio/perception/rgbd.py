@@ -294,8 +294,10 @@ def read_camera(folder: str | os.PathLike) -> Camera:
         T = _identity_pose(path, "RealSense intrinsics")
         m_per_unit = _number(cam.get("depth_scale", 0.001), "depth_scale", path)
         if m_per_unit <= 0:
-            raise SceneFileError(path, f"depth_scale must be a positive number of metres per unit, got {m_per_unit}")
-        ds = 1.0 / m_per_unit
+            raise SceneFileError(path, f"depth_scale must be a positive number (metres per unit, or depth units "
+                                       f"per metre), got {m_per_unit}")
+        # RealSense writes metres per unit (0.001); a value >= 1 can only mean depth units per metre (1000)
+        ds = m_per_unit if m_per_unit >= 1.0 else 1.0 / m_per_unit
         kind = "realsense"
     else:
         raise SceneFileError(path, "missing key 'K' (nor Open3D 'intrinsic_matrix' nor RealSense 'fx')")
