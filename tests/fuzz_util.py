@@ -25,6 +25,8 @@ def snapshot(root: Path, ignore: tuple[str, ...] = ()) -> dict[str, str]:
                 out[rel] = "-> " + os.readlink(p)
             elif p.is_dir():
                 out[rel] = "<dir>"
+            elif not p.is_file():  # a FIFO or a device: never read (it would block or never end)
+                out[rel] = "<special>"
             else:
                 out[rel] = hashlib.sha1(p.read_bytes()).hexdigest()
     return out

@@ -88,7 +88,7 @@ class WindowDataset(Dataset):
         episodes: list[int] | None = None,
         affordance: bool = True,
     ):
-        from afford_studio.data.replay import committed_count, open_replay
+        from afford_studio.data.replay import checked_episode_ends, committed_count, open_replay
 
         from afford_studio.errors import DatasetError
 
@@ -106,11 +106,9 @@ class WindowDataset(Dataset):
         if missing:
             why = "" if affordance else " (the dp3 variant needs no contact / trajectory)"
             raise DatasetError(path, f"lacks {missing} (needs {list(needed) + ['meta/episode_ends']}){why}")
-        ends = np.asarray(root["meta/episode_ends"][: committed_count(root)], dtype=np.int64)
+        ends = checked_episode_ends(root, path, committed_count(root))  # 1-D integers, increasing from > 0
         if len(ends) == 0:
             raise DatasetError(path, "holds no (committed) episodes")
-        if np.any(np.diff(ends) <= 0) or ends[0] <= 0:
-            raise DatasetError(path, f"meta/episode_ends must increase strictly from > 0, got {ends[:8].tolist()}")
         total = int(ends[-1])
         arrays = {k.split("/")[1]: np.asarray(root[k][:total], dtype=np.float32) for k in needed}
         for k, a in arrays.items():

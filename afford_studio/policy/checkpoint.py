@@ -36,7 +36,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
-from afford_studio.errors import AffordStudioError, load_json_file
+from afford_studio.errors import AffordStudioError, check_regular_file, load_json_file
 from afford_studio.io import atomic_write_bytes, atomic_write_with  # noqa: F401 (atomic_write_bytes re-exported)
 from afford_studio.io import atomic_write_json as _io_write_json
 from afford_studio.policy.config import PolicyConfig
@@ -78,16 +78,10 @@ def _regular_file(path: Path) -> None:
     """``CheckpointError`` unless ``path`` is a regular file (after symlinks): missing, a folder, a FIFO (its
     reader would block) or a device (``/dev/zero`` never ends) are refused before anything is read."""
     import os
-    import stat
 
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise CheckpointError(f"missing file {path}") from None
-    except OSError as exc:
-        raise CheckpointError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise CheckpointError(f"{path}: not a regular file")
+    if not os.path.lexists(path):
+        raise CheckpointError(f"missing file {path}")
+    check_regular_file(path, CheckpointError)
 
 
 def check_safetensors_file(path: Path) -> None:
