@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import struct
 import warnings
@@ -27,7 +28,8 @@ from hypothesis import strategies as st  # noqa: E402
 from afford_studio.errors import AffordStudioError  # noqa: E402
 from tests.fuzz_util import snapshot  # noqa: E402
 
-FUZZ = settings(max_examples=40, deadline=None, derandomize=True,
+#: examples per property: 40 in the fast tier; ``AFFORD_STUDIO_FUZZ_EXAMPLES=2000`` for a long sweep
+FUZZ = settings(max_examples=int(os.environ.get("AFFORD_STUDIO_FUZZ_EXAMPLES", "40")), deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 #: any JSON value (bounded size): numbers of every kind incl. huge ones, strings, lists, objects
@@ -177,7 +179,7 @@ def store(tmp_path_factory):
 
 ENDS = st.one_of(
     st.lists(st.integers(-20, 30), min_size=0, max_size=5).map(lambda v: np.asarray(v, dtype=np.int64)),
-    st.lists(st.floats(-5, 30, allow_nan=True), min_size=1, max_size=4).map(lambda v: np.asarray(v, np.float64)),
+    st.lists(st.floats(-5, 30) | st.just(float("nan")), min_size=1, max_size=4).map(lambda v: np.asarray(v, np.float64)),
     st.lists(st.integers(0, 12), min_size=1, max_size=4).map(lambda v: np.asarray([v], dtype=np.int32)),  # 2-D
 )
 
@@ -207,7 +209,8 @@ def test_episode_ends_are_checked_by_every_reader(store, tmp_path_factory, ends)
     for n, call in enumerate((lambda: episode_infos(p), lambda: export_lerobot(p, top / "lr"),
                               lambda: export_zarr2(p, top / "v2.zarr"),
                               lambda: WindowDataset(p, horizon=2, n_obs=1, n_action=1))):
-        ok = _ends_valid(ends, 1 << 62) if n == 0 else valid  # episode_infos alone reads no data lengths
+        # episode_infos alone reads no data lengths, and an empty store is a list of no episodes to it
+        ok = (_ends_valid(ends, 1 << 62) or ends.shape == (0,) and ends.dtype.kind in "iu") if n == 0 else valid
         try:
             call()
             accepted = True

@@ -440,3 +440,14 @@ def test_realsense_depth_scale_in_units_per_metre_reads(tmp_path):
         (d / "intrinsics.json").write_text(json.dumps(base | {"depth_scale": scale}))
         got = load_scene(d)
         np.testing.assert_allclose(got.depth, sc.depth, atol=1e-3)
+
+
+@pytest.mark.parametrize("kind", ["fifo", "folder"])
+def test_a_fifo_or_folder_where_color_png_should_be_is_named(tmp_path, kind):
+    from afford_studio.perception.rgbd import SceneFileError, load_scene
+
+    d = save_scene(small_scene(1), tmp_path / "s")
+    (d / "color.png").unlink()
+    os.mkfifo(d / "color.png") if kind == "fifo" else (d / "color.png").mkdir()
+    with pytest.raises(SceneFileError, match=f"color.png: is a {'FIFO' if kind == 'fifo' else 'folder'}, not a file"):
+        load_scene(d)

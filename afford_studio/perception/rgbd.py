@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from afford_studio.errors import MAX_IMAGE_PIXELS, AffordStudioError, load_json_file
+from afford_studio.errors import MAX_IMAGE_PIXELS, AffordStudioError, check_regular_file, load_json_file
 from afford_studio.io import atomic_folder, atomic_write_json, json_default
 
 #: plausible depth units per metre: from 1 unit = 1 m to 1 unit = 10 micrometres
@@ -312,6 +312,7 @@ def read_camera(folder: str | os.PathLike) -> Camera:
 def _open_image(path: Path) -> Image.Image:
     """Open (header only) and check the pixel count before anything is decoded."""
     if not path.is_file():
+        check_regular_file(path, SceneFileError)  # a folder / FIFO / device there is named as such
         raise SceneFileError(path, "file is missing")
     try:
         im = Image.open(path)

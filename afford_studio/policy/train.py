@@ -266,7 +266,9 @@ class _Trainer:
         return final
 
     def _prune(self, keep: Path) -> None:
-        dirs = sorted(p for p in (self.out / "checkpoints").glob("step_*") if p.is_dir() and ".tmp" not in p.name)
+        # only the folders this trainer names (step_ and 7 digits), never a symlink or a user's step_mine/
+        dirs = sorted(p for p in (self.out / "checkpoints").glob("step_*")
+                      if p.is_dir() and not p.is_symlink() and len(p.name) == 12 and p.name[5:].isdigit())
         old = [p for p in dirs if p != keep][: max(0, len(dirs) - max(1, self.cfg.keep_checkpoints))]
         for p in old:
             shutil.rmtree(p, ignore_errors=True)
