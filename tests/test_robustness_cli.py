@@ -451,3 +451,19 @@ def test_a_fifo_or_folder_where_color_png_should_be_is_named(tmp_path, kind):
     os.mkfifo(d / "color.png") if kind == "fifo" else (d / "color.png").mkdir()
     with pytest.raises(SceneFileError, match=f"color.png: is a {'FIFO' if kind == 'fifo' else 'folder'}, not a file"):
         load_scene(d)
+
+
+def test_transfer_onto_a_one_pixel_mask_or_a_flat_scene_is_one_line(tmp_path, capsys):
+    mem = AffordanceMemory(tmp_path / "M")
+    add(mem, 0, encoder=FakeEncoder())
+    sc = small_scene(4, h=120, w=160)
+    one = np.zeros(sc.depth.shape, np.uint8)
+    one[60, 80] = 255
+    save_scene(RGBDScene(color=sc.color, depth=sc.depth, K=sc.K, cam_to_world=sc.cam_to_world, mask=one, meta={}),
+               tmp_path / "onepx")
+    save_scene(RGBDScene(color=sc.color, depth=np.full(sc.depth.shape, 1.0, np.float32), K=sc.K,
+                         cam_to_world=sc.cam_to_world, meta={}), tmp_path / "flat")
+    base = ["transfer", "--task", "OpenDoor", "--memory", tmp_path / "M", "--scene"]
+    line = _refused(base + [tmp_path / "onepx"], capsys, "the object mask covers fewer than 20 pixels", root=tmp_path)
+    assert str(tmp_path / "onepx" / "mask.png") in line
+    _refused(base + [tmp_path / "flat"], capsys, "no object found to transfer onto", root=tmp_path)

@@ -243,6 +243,8 @@ def memory(
         print(f"{r['id']:44s} {r['task']:11s} {r['category']:16s} {r['object_id']:20s} ({c})")
 
 
+#: an object mask must cover at least this many pixels with depth (the part segmentation needs 20 points)
+MIN_OBJECT_PIXELS = 20
 #: a manual contact pixel must have depth within this many pixels (the static stage's snap radius)
 CONTACT_PIXEL_SNAP_PX = 50.0
 
@@ -291,6 +293,9 @@ def transfer(
     from afford_studio.errors import UsageError
     from afford_studio.perception.features import make_global_encoder
     from afford_studio.perception.rgbd import load_scene
+    from afford_studio.perception.segmentation import SegmentationError
+
+    import numpy as np
 
     # every argument is checked before the pipeline loads its networks or touches the memory's caches
     if not 1 <= top_k <= 1000:
@@ -300,11 +305,17 @@ def transfer(
         raise UsageError("--task", f"the memory {memory} has no entry of task {task[:80]!r} "
                                    f"(tasks: {', '.join(mem.tasks()) or 'none'})")
     sc = load_scene(scene)
+    if sc.mask is not None and np.count_nonzero((sc.mask > 0) & (sc.depth > 0)) < MIN_OBJECT_PIXELS:
+        raise UsageError(Path(scene) / "mask.png", f"the object mask covers fewer than {MIN_OBJECT_PIXELS} pixels "
+                                                   "with depth; nothing to transfer onto")
     if contact_pixel is not None:
         check_contact_pixel(sc, contact_pixel, scene)
     enc = make_global_encoder(encoder)
     pipe = TransferPipeline(mem, top_k=top_k, encoder=enc, featurizer=dense)
-    res = pipe.transfer(sc, task)
+    try:
+        res = pipe.transfer(sc, task)
+    except SegmentationError as exc:  # no mask and nothing stands out of the scene (a flat wall, an empty table)
+        raise SegmentationError(scene, f"no object found to transfer onto ({exc.problem})") from None
     if contact_pixel is not None:
         res = pipe.override(res, pixel=contact_pixel)
     s = res.summary()

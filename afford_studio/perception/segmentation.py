@@ -22,6 +22,7 @@ import numpy as np
 
 from afford_studio.perception.pointcloud import fit_plane_ransac, voxel_components, voxel_groups
 from afford_studio.perception.rgbd import RGBDScene
+from afford_studio.errors import AffordStudioError
 
 log = logging.getLogger(__name__)
 
@@ -30,8 +31,8 @@ class ObjectSegmenter(Protocol):
     def __call__(self, scene: RGBDScene) -> np.ndarray: ...
 
 
-class SegmentationError(RuntimeError):
-    """No object could be segmented in the scene."""
+class SegmentationError(AffordStudioError, RuntimeError):
+    """No object could be segmented in the scene (a refused input: the scene shows no object)."""
 
 
 class MaskSegmenter:
