@@ -348,7 +348,7 @@ def _cli(argv, capsys):
 
 
 COUNT = st.integers(-(1 << 33), 1 << 33) | st.sampled_from([0, 1, -1])
-RATE = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from([0.0, -0.0, 1e-3, 1e300])
+RATE = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from([0.0, -0.0, 1e-3, 1e-300, 5e-324, 1e300])
 
 
 @FUZZ
@@ -404,7 +404,7 @@ def test_transfer_arguments_are_refused_before_any_work(tmp_path_factory, capsys
 def test_export_fps_is_a_finite_rate(store, tmp_path_factory, capsys, fps):
     top = tmp_path_factory.mktemp("fps")
     code, err = _cli(["dataset", "export", store, top / "lr", "--fps", repr(fps)], capsys)
-    if math.isfinite(fps) and 0 < fps <= 1e4:
+    if math.isfinite(fps) and 1e-3 <= fps <= 1e4:
         assert code == 0 and json.loads((top / "lr" / "meta" / "info.json").read_text())["fps"] == fps
     else:
         assert code == 2 and "--fps" in err and len(err.strip().splitlines()) == 1

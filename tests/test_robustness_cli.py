@@ -308,6 +308,7 @@ def tws(tmp_path):
     sc = small_scene(3, h=h, w=w)
     depth = sc.depth.copy()
     depth[:, : w // 2] = 0
+    depth[sc.mask > 0] = sc.depth[sc.mask > 0]  # the object (rows 10-29, columns 20-39) keeps its depth
     save_scene(RGBDScene(color=sc.color, depth=depth, K=sc.K, cam_to_world=sc.cam_to_world, mask=sc.mask,
                          meta={}), tmp_path / "scene")
     return tmp_path
@@ -319,14 +320,14 @@ def tws(tmp_path):
     (["--encoder", "nosuch"], "--encoder: unknown global encoder 'nosuch'"),
     (["--dense", "nosuch"], "--dense: unknown dense backbone 'nosuch'"),
     (["--contact-pixel", "5000", "-3"], "--contact-pixel: (5000, -3) lies outside the 200 x 150 image"),
-    (["--contact-pixel", "5", "70"], "--contact-pixel: (5, 70) of"),
+    (["--contact-pixel", "5", "140"], "--contact-pixel: (5, 140) of"),
 ])
 def test_transfer_refuses_bad_arguments_before_transferring(tws, capsys, args, message):
     argv = ["transfer", "--scene", tws / "scene", "--memory", tws / "M", "--task", "OpenDoor", *args]
     if "--task" in args:
         argv = argv[:5] + argv[7:]
     line = _refused(argv, capsys, message, root=tws)
-    if "--contact-pixel" in args and "70" in args:
+    if "--contact-pixel" in args and "140" in args:
         assert "has no depth reading within 50 pixels" in line
 
 

@@ -46,6 +46,7 @@ STATE_NAMES = [f"joint_{i}" for i in range(7)] + ["finger_0", "finger_1", "tcp_x
                                                   "tcp_qw", "tcp_qx", "tcp_qy", "tcp_qz"]
 ACTION_NAMES = [f"joint_{i}" for i in range(7)] + ["finger_0", "finger_1"]
 DEFAULT_FPS = 25.0  # the collector's control rate, for stores that do not record one
+FPS_RANGE = (1e-3, 1e4)  # frames per second an export accepts (timestamps stay finite float32)
 
 
 class ExportError(DatasetError):
@@ -265,14 +266,16 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, task_text: st
     _ends, T = _check_source(root, src, E)
     infos = episode_infos(src)
     settings = store_settings(root)
-    if fps is not None and not (np.isfinite(fps) and 0 < fps <= 1e4):
-        raise ExportError("--fps", f"must be a finite rate in (0, 10000] frames per second, got {fps}")
+    if fps is not None and not (np.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
+        raise ExportError("--fps", f"must be a finite rate in [{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}] frames per second, "
+                                   f"got {fps}")
     try:
         fps = float(fps if fps is not None else settings["fps"] or DEFAULT_FPS)
     except (TypeError, ValueError):
         raise ExportError(src, f"the store's fps attribute {settings['fps']!r} is not a number") from None
-    if not (np.isfinite(fps) and 0 < fps <= 1e4):
-        raise ExportError(src, f"the store's fps {fps} is not a finite rate in (0, 10000]; pass --fps")
+    if not (np.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
+        raise ExportError(src, f"the store's fps {fps} is not a finite rate in [{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}]; "
+                               "pass --fps")
     arrays = _feature_arrays(root, T, src)
     for name, a in arrays.items():
         _check_finite(src, f"data/{name.split('.')[-1]}", a)
