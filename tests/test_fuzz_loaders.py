@@ -29,8 +29,12 @@ from afford_studio.errors import AffordStudioError  # noqa: E402
 from tests.fuzz_util import snapshot  # noqa: E402
 
 #: examples per property: 40 in the fast tier; ``AFFORD_STUDIO_FUZZ_EXAMPLES=2000`` for a long sweep
-FUZZ = settings(max_examples=int(os.environ.get("AFFORD_STUDIO_FUZZ_EXAMPLES", "40")), deadline=None, derandomize=True,
+EXAMPLES = int(os.environ.get("AFFORD_STUDIO_FUZZ_EXAMPLES", "40"))
+# derandomized (the same examples every run) and no example database (nothing written into the repository)
+FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+#: properties whose every example writes two exports
+FUZZ_EXPORTS = settings(FUZZ, max_examples=max(1, EXAMPLES // 3))
 
 #: any JSON value (bounded size): numbers of every kind incl. huge ones, strings, lists, objects
 JSON = st.recursive(
@@ -220,7 +224,7 @@ def test_episode_ends_are_checked_by_every_reader(store, tmp_path_factory, ends)
     assert snapshot(p) == before
 
 
-@FUZZ
+@FUZZ_EXPORTS
 @given(key=st.sampled_from(["action", "state", "contact", "trajectory", "point_cloud"]),
        row=st.integers(0, 11), value=st.sampled_from([np.nan, np.inf, -np.inf]))
 def test_non_finite_rows_are_never_exported(store, tmp_path_factory, key, row, value):
