@@ -33,6 +33,10 @@ EVAL_SET_SEEDS = {"dev": 600_000, "test": 700_000}
 """Noise seed of episode 0 of the closed-loop seed sets (``eval --set`` / ``eval-suite --set``): tune policies on
 "dev", report on "test". Both lie inside the evaluation window [500_000, 1_000_003) and leave 100_000 episodes
 each (``families_disjoint``); their objects are ``assets.splits.benchmark_instances`` of the same set."""
+ROBUST_SET_SEEDS = {"dev": 1_700_000, "test": 2_700_000}
+"""Noise seed of scene 0 of the part-choice robustness benchmark (``transfer-bench --robustness``): placement k,
+object i, pose j uses base + 10_000 k + 10 i + j. Apart from the main transfer benchmark's ranges
+(1_000_000 / 2_000_000 + under 100_000) and from the evaluation window."""
 EVAL_SET_OBJECTS = 15
 """New instances per unseen split in a closed-loop seed set (30 episodes = 15 objects x 2 noise draws)."""
 

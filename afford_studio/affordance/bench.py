@@ -82,8 +82,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "no_refine": {"refine": False},  # our dynamic part, the paper's static match
     "feature_only": {"part_choice": "feature"},
     "legacy": {"part_choice": "legacy"},  # the earlier handle cues (feature + panel layout + spatial prior)  # the handle holding the best feature match (no part reasoning)
-    "no_world": {"part_weights": {"world": 0.0}},  # part choice without the demonstrations' spatial prior
-    "no_description": {"part_weights": {"describe": 0.0}},  # part choice without the part descriptions
+    "parts_vote": {"part_choice": "parts"},  # descriptions voted over the top 3 sources + the spatial prior
+    "no_world": {"part_choice": "parts", "part_weights": {"world": 0.0}},  # ... without the spatial prior
+    "no_description": {"part_choice": "parts", "part_weights": {"describe": 0.0}},  # ... without the descriptions
+    "structure_no_feature": {"structure_feature": 0.0},  # structural choice without the dense-feature term
     "icp_rotation": {"rotation": "icp", "scale_mode": "none"},  # our static part, the paper's dynamic one
     "release_scale": {"rotation": "icp", "scale_mode": "part"},  # ... with the release's part-size scaling
     "frame_rigid": {"scale_mode": "none"},  # frame rotation without rebuilding the arc

@@ -304,7 +304,7 @@ def transfer_bench(
     rotation: Literal["frame", "icp"] = "frame",
     scale_mode: Literal["arc", "none", "part"] = "arc",
     refine: bool = True,
-    part_choice: Literal["parts", "feature", "legacy"] = "parts",
+    part_choice: Literal["structure", "parts", "feature", "legacy"] = "structure",
     encoder: str | None = None,
     dense: str | None = None,
     overrides: bool = False,
@@ -330,7 +330,9 @@ def transfer_bench(
         rotation: default pipeline rotation (frame or icp).
         scale_mode: default pipeline trajectory scale (arc, none, part).
         refine: default pipeline handle refinement.
-        part_choice: parts (part-level choice), feature (best feature match's handle), legacy (earlier cues).
+        part_choice: structure (the part in the same place of the object's structure as the source's, the
+            default), parts (part descriptions voted over the top sources + the demonstrations' spatial prior),
+            feature (best feature match's handle), legacy (earlier cues).
         encoder: appearance encoder spec (default $AFFORD_STUDIO_ENCODER or effnet-lite0).
         dense: dense feature spec (default $AFFORD_STUDIO_DENSE or "xfeat,effnet").
         overrides: also benchmark corrections: per scene three clicks (the ground truth's pixel, a random object

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from afford_studio.affordance.geometry import Handle, Plane, detect_handles, edge_distance, image_gradient
+from afford_studio.affordance.structure import FrontSlot, front_slots
 from afford_studio.perception.pointcloud import connected_components, fit_plane_ransac, voxel_groups
 from afford_studio.perception.rgbd import RGBDScene
 
@@ -279,12 +280,21 @@ class PartDescription:
     hinge: str
     world: np.ndarray  # (3,) handle face centre, world
     asym: np.ndarray  # (2,) handle offset from the panel centre / half size, horizontal and vertical (0..1)
+    # the part's slot in the front's structure (``structure.front_slots``): row from the top / bottom, its
+    # column within that row from the left / right, and the counts; None when described without them
+    slot: "FrontSlot | None" = None
+    orientation: str = ""  # the handle bar along the front's "horizontal" or "vertical"
+    height: float = 0.0  # handle face centre above the floor (world z), m
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "pos": [round(float(x), 3) for x in self.pos],
-                "rank": [round(float(x), 3) for x in self.rank], "size": [round(float(x), 3) for x in self.size],
-                "hinge": self.hinge, "asym": [round(float(x), 3) for x in self.asym],
-                "world": [round(float(x), 4) for x in self.world]}
+        d = {"kind": self.kind, "pos": [round(float(x), 3) for x in self.pos],
+             "rank": [round(float(x), 3) for x in self.rank], "size": [round(float(x), 3) for x in self.size],
+             "hinge": self.hinge, "asym": [round(float(x), 3) for x in self.asym],
+             "world": [round(float(x), 4) for x in self.world], "orientation": self.orientation,
+             "height": round(float(self.height), 4)}
+        if self.slot is not None:
+            d["slot"] = self.slot.to_dict()
+        return d
 
 
 def front_axes(handles: list[Handle], cam_pos: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -343,6 +353,7 @@ def describe_parts(scene: RGBDScene, mask: np.ndarray, handles: list[Handle], po
     hu, hv = fc @ e, fc[:, 2]
     row = 1.0 - _ranks(hv, 0.06)  # from the top
     col = _ranks(hu, 0.08)
+    slots = front_slots(hu, hv)
     if grad is None:
         grad = image_gradient(scene.color)
     thresh = DESCRIBE_GRAD_THRESH if grad_thresh is None else grad_thresh
@@ -384,8 +395,10 @@ def describe_parts(scene: RGBDScene, mask: np.ndarray, handles: list[Handle], po
         else:
             kind, hinge = "drawer", ""
         pos = np.array([(hu[i] - u0) / max(u1 - u0, 1e-6), (hv[i] - v0) / max(v1 - v0, 1e-6)])
+        orient = "horizontal" if abs(h.axis @ e) >= abs(h.axis[2]) else "vertical"
         out.append(PartDescription(handle=h, kind=kind, pos=np.clip(pos, 0, 1), rank=np.array([row[i], col[i]]),
-                                   size=size, hinge=hinge, world=h.face_center.copy(), asym=np.abs(asym)))
+                                   size=size, hinge=hinge, world=h.face_center.copy(), asym=np.abs(asym),
+                                   slot=slots[i], orientation=orient, height=float(h.face_center[2])))
     return out
 
 

@@ -32,6 +32,7 @@ from afford_studio.affordance.memory import AffordanceMemory, EntryUnreadable, M
 from afford_studio.affordance.parts import GeometricPartSegmenter, PartSegmentation, PartSegmenter
 from afford_studio.affordance.retrieval import Retrieved, embed_scene, retrieve
 from afford_studio.affordance.static import DenseView, StaticResult, StaticTransfer, nearest_mask_pixel
+from afford_studio.affordance.structure import PartDesignation, parse_designation
 from afford_studio.perception.features import (DenseFeaturizer, GlobalEncoder, make_featurizer, make_global_encoder,
                                                torch_threads)
 from afford_studio.perception.rgbd import RGBDScene
@@ -240,6 +241,11 @@ DEFAULT_HANDLE_CUES: dict[str, float] = {"w_world": 1.0, "w_layout": 1.0}
 # is hard -- ovens, refrigerators, twin-drawer cabinets -- 1/1/1 put 15 on the wrong part, 0.5/1/2 10;
 # the description cue weights parts.DESCRIPTION_WEIGHTS were set on dev likewise)
 DEFAULT_PART_WEIGHTS: dict[str, float] = {"feature": 0.5, "describe": 1.0, "world": 2.0}
+# structural choice (part_choice="structure", the default): weight of the dense-feature term beside the
+# structural similarity to the chosen source's part (``structure.STRUCTURE_WEIGHTS`` for the cues); chosen on
+# the transfer-bench dev seeds only (bench.py, docs/results)
+STRUCTURE_FEATURE_WEIGHT = 0.25
+PART_CHOICES = ("structure", "parts", "feature", "legacy")
 
 
 class TransferPipeline:
@@ -275,9 +281,10 @@ class TransferPipeline:
                  part_segmenter: PartSegmenter | None = None, refine: bool = True, rotation: str = "frame",
                  scale_mode: str = "arc", top_k: int = 5, icp_inits: tuple[str, ...] = ("identity", "pca"),
                  source_rule: str = "top1", position_prior: float = 0.0, cache_size: int = 64,
-                 handle_cues: dict[str, float] | None = None, vote_k: int = 3, part_choice: str = "parts",
+                 handle_cues: dict[str, float] | None = None, vote_k: int = 3, part_choice: str = "structure",
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
-                 ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None):
+                 ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None,
+                 structure_weights: dict[str, float] | None = None, structure_feature: float | None = None):
         # the fast correction path by default where the handle frame sets R (validated on dev and test); with
         # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, README)
         self.correction = CorrectionSettings.of(
@@ -288,10 +295,14 @@ class TransferPipeline:
 
         if featurizer is None or isinstance(featurizer, str):
             featurizer = make_featurizer(featurizer)
-        if part_choice not in ("parts", "feature", "legacy"):
-            raise ValueError(f"part_choice must be parts, feature or legacy, got {part_choice!r}")
+        if part_choice not in PART_CHOICES:
+            raise ValueError(f"part_choice must be one of {', '.join(PART_CHOICES)}, got {part_choice!r}")
         self.part_choice = part_choice
-        if part_choice == "parts":
+        if part_choice == "structure":
+            wf = STRUCTURE_FEATURE_WEIGHT if structure_feature is None else float(structure_feature)
+            refiner = HandleRefiner(select="structure", w_feature=wf, structure_weights=structure_weights,
+                                    ambiguity_margin=ambiguity_margin)
+        elif part_choice == "parts":
             pw = {**DEFAULT_PART_WEIGHTS, **(part_weights or {})}
             refiner = HandleRefiner(select="parts", w_feature=pw["feature"], w_describe=pw["describe"],
                                     w_world=pw["world"], describe_weights=describe_weights,
@@ -369,15 +380,26 @@ class TransferPipeline:
     # ------------------------------------------------------------------ main entry
     def transfer(self, scene: RGBDScene, task: str, memory: AffordanceMemory | None = None, k: int | None = None,
                  source: str | MemoryEntry | None = None, object_mask: np.ndarray | None = None,
-                 exclude: set[str] | None = None, refine: bool | None = None) -> TransferResult:
+                 exclude: set[str] | None = None, refine: bool | None = None,
+                 part: "str | PartDesignation | None" = None) -> TransferResult:
         """Retrieve, transfer the contact point (static) and the trajectory (dynamic) into ``scene``.
 
         ``source`` forces the source entry (id or entry); ``exclude`` drops entry ids from retrieval;
-        ``object_mask`` overrides the segmenter; ``refine`` overrides the handle refinement."""
+        ``object_mask`` overrides the segmenter; ``refine`` overrides the handle refinement; ``part``
+        designates the target part by its structure ("top drawer", "left door", "row 2 column 1": see
+        ``structure.parse_designation``; needs the structural choice)."""
+        designation = self._designation(part)
         with torch_threads():
-            return self._transfer(scene, task, memory, k, source, object_mask, exclude, refine)
+            return self._transfer(scene, task, memory, k, source, object_mask, exclude, refine, designation)
 
-    def _transfer(self, scene, task, memory, k, source, object_mask, exclude, refine) -> TransferResult:
+    def _designation(self, part):
+        if part is None:
+            return None
+        if self.part_choice != "structure" or self.static.refiner is None:
+            raise ValueError("a part designation needs the structural part choice (part_choice='structure', refine on)")
+        return part if isinstance(part, PartDesignation) else parse_designation(part)
+
+    def _transfer(self, scene, task, memory, k, source, object_mask, exclude, refine, designation=None) -> TransferResult:
         memory = memory or self.memory
         if memory is None:
             raise ValueError("no memory: pass memory= to the pipeline or the call")
@@ -410,10 +432,10 @@ class TransferPipeline:
         if src_view is None:
             raise RuntimeError("no retrieved entry has a readable source scene")
         sp = self.source_part(src)
-        parts_mode = self.part_choice == "parts"
+        parts_mode = self.part_choice in ("parts", "structure")
         votes, vote_parts = [], [sp]
         descs = [self.source_description(src)] if parts_mode else []
-        if self.vote_k > 1:
+        if self.vote_k > 1 and self.part_choice != "structure":  # the structural choice uses the chosen source alone
             for r in retrieved[: self.vote_k]:
                 if r.entry is src:
                     continue
@@ -428,7 +450,8 @@ class TransferPipeline:
         st = self.static.transfer(src.scene, src.mask, src.contact, scene, mask, src_view=src_view,
                                   tgt_view=tgt_view, tgt_points=tgt_points, tgt_handles=tgt_handles or [],
                                   src_part=sp, refine=refine, prior_contacts=self._task_contacts(memory, task),
-                                  vote_sources=votes, vote_parts=vote_parts, src_descs=descs)
+                                  vote_sources=votes, vote_parts=vote_parts, src_descs=descs,
+                                  designation=designation)
         t4 = time.perf_counter()
         tm["static"] = t4 - t3
         res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix),
@@ -445,14 +468,20 @@ class TransferPipeline:
         info = st.refine_info if st is not None else {}
         if "chosen" not in info:
             return
-        per = {c["index"]: c for c in info["handle_scores"]}
-        res.candidates = [PartCandidate(part_id=i, score=float(per[i]["total"]), contact=np.asarray(per[i]["contact"]),
+        per = info["handle_scores"]  # "order" and "chosen" index this list; "index" is the handle's
+        res.candidates = [PartCandidate(part_id=int(per[i]["index"]), score=float(per[i]["total"]),
+                                        contact=np.asarray(per[i]["contact"]),
                                         pixel=scene.world_to_pixel(np.asarray(per[i]["contact"])),
                                         description=per[i]["description"],
-                                        terms={k: per[i][k] for k in ("feature", "describe", "world") if k in per[i]})
+                                        terms={k: per[i][k] for k in ("feature", "describe", "world", "structure",
+                                                                      "distances") if k in per[i]})
                           for i in info["order"]]
         res.ambiguous = bool(info["ambiguous"])
-        res.info["part_choice"] = {"margin": info["margin"], "ambiguous": res.ambiguous, "chosen": info["chosen"]}
+        res.info["part_choice"] = {"margin": info["margin"], "ambiguous": res.ambiguous,
+                                   "chosen": int(per[info["chosen"]]["index"])}
+        for key in ("source_description", "designation"):
+            if info.get(key) is not None:
+                res.info["part_choice"][key] = info[key]
 
     def _choose_source(self, retrieved: list[Retrieved]) -> MemoryEntry:
         if self.source_rule == "vote" and len(retrieved) > 1:
@@ -585,7 +614,8 @@ class TransferPipeline:
                                       tgt_points=result._target_points, tgt_handles=result._target_handles,
                                       src_part=self.source_part(src),
                                       prior_contacts=self._task_contacts(memory, result.task),
-                                      src_descs=[self.source_description(src)] if self.part_choice == "parts" else None)
+                                      src_descs=[self.source_description(src)]
+                                      if self.part_choice in ("parts", "structure") else None)
             c3d, c2d = st.c3d, st.c2d
         else:
             raise ValueError("give contact=, pixel= or source=")

@@ -161,19 +161,22 @@ class HandleRefiner:
     def __init__(self, select: str = "parts", place: str = "relative", max_snap: float = 0.10,
                  w_layout: float = 0.0, w_axis: float = 0.0, w_world: float = 0.0, world_sigma: float = 0.08,
                  layout_asym: float = 0.0, w_feature: float = 1.0, w_describe: float = 1.0,
-                 describe_weights: dict[str, float] | None = None, ambiguity_margin: float = 0.05):
-        if select not in ("score", "nearest", "parts") or place not in ("relative", "project", "center"):
-            raise ValueError("select in {parts, score, nearest}; place in {relative, project, center}")
+                 describe_weights: dict[str, float] | None = None, ambiguity_margin: float = 0.05,
+                 structure_weights: dict[str, float] | None = None):
+        if select not in ("score", "nearest", "parts", "structure") or place not in ("relative", "project", "center"):
+            raise ValueError("select in {structure, parts, score, nearest}; place in {relative, project, center}")
         self.select, self.place, self.max_snap = select, place, max_snap
         self.w_layout, self.w_axis, self.w_world, self.world_sigma = w_layout, w_axis, w_world, world_sigma
         self.layout_asym = layout_asym
         self.w_feature, self.w_describe = w_feature, w_describe
         self.describe_weights = dict(describe_weights or {})
         self.ambiguity_margin = ambiguity_margin
+        self.structure_weights = dict(structure_weights or {})
 
     def settings(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("select", "place", "w_feature", "w_describe", "w_world", "world_sigma",
-                                              "w_layout", "w_axis", "describe_weights", "ambiguity_margin")}
+                                              "w_layout", "w_axis", "describe_weights", "ambiguity_margin",
+                                              "structure_weights")}
 
     @staticmethod
     def handle_feature(h: Handle, scene: RGBDScene, tgt: DenseView, scores: np.ndarray) -> tuple[float, int]:
@@ -226,6 +229,53 @@ class HandleRefiner:
         margin = float(totals[best] - totals[order[1]]) if len(order) > 1 else float("inf")
         return handles[best], {"n_handles": len(handles), "handle_scores": per, "chosen": best, "margin": margin,
                                "ambiguous": bool(margin < self.ambiguity_margin), "order": [int(x) for x in order]}
+
+    def choose_structure(self, handles: list[Handle], scene: RGBDScene, tgt: DenseView, scores: np.ndarray,
+                         mask: np.ndarray, tgt_points: np.ndarray, src_desc, designation=None) -> tuple[Handle | None, dict]:
+        """The structural part choice (``structure`` module): every candidate handle's part is described in
+        its object's front and scored against the chosen source's part alone as ``structure_similarity`` +
+        ``w_feature`` x its best dense-feature match (the chosen source's map), so neither the memory's other
+        entries nor the object's place in the world move the choice. With a ``designation``
+        (``structure.PartDesignation``) only the candidates that satisfy it compete; none satisfying it is a
+        ``StaticTransferError``. ``ambiguous`` when the runner-up is within ``ambiguity_margin``."""
+        from afford_studio.affordance.parts import describe_parts
+        from afford_studio.affordance.structure import structure_similarity
+
+        descs = describe_parts(scene, mask, handles, tgt_points)
+        allowed = list(range(len(handles)))
+        if designation is not None:
+            allowed = [i for i, d in enumerate(descs) if designation.matches(d)]
+            if not allowed:
+                seen = ", ".join(sorted({f"{d.kind} row {d.slot.row_top + 1} col {d.slot.col_left + 1}"
+                                         for d in descs if d.slot is not None}))
+                raise StaticTransferError(f"no part of the target matches the designation {designation.text!r} "
+                                          f"(detected: {seen or 'no part with a slot'})")
+        per, totals = [], []
+        for i in allowed:
+            h, d = handles[i], descs[i]
+            f, k = self.handle_feature(h, scene, tgt, scores)
+            terms: dict[str, Any] = {"feature": round(f, 4)}
+            total = self.w_feature * f
+            if src_desc is not None:
+                sim, dist = structure_similarity(d, src_desc, self.structure_weights)
+                total += sim
+                terms["structure"] = round(sim, 4)
+                terms["distances"] = {key: round(v, 3) for key, v in dist.items()}
+            terms["total"] = round(total, 4)
+            per.append({"index": i, **terms, "description": d.to_dict(), "best_point": h.points[k]})
+            totals.append(total)
+        order = np.argsort(-np.asarray(totals), kind="stable")
+        best = int(order[0])
+        # the margin to the best candidate in another slot: pieces of one handle bar (a bar on two standoffs
+        # can be detected as two clusters) share a slot and do not make the choice ambiguous
+        slot = descs[allowed[best]].slot
+        rivals = [int(j) for j in order[1:] if descs[allowed[int(j)]].slot != slot or slot is None]
+        margin = float(totals[best] - totals[rivals[0]]) if rivals else float("inf")
+        return handles[allowed[best]], {"n_handles": len(handles), "handle_scores": per, "chosen": best,
+                                        "margin": margin, "ambiguous": bool(margin < self.ambiguity_margin),
+                                        "order": [int(x) for x in order],
+                                        "source_description": None if src_desc is None else src_desc.to_dict(),
+                                        "designation": None if designation is None else designation.to_dict()}
 
     def choose(self, handles: list[Handle], c3d_match: np.ndarray, scene: RGBDScene, tgt: DenseView,
                scores: np.ndarray, mask: np.ndarray | None = None, src_part=None,
@@ -314,7 +364,7 @@ class StaticTransfer:
                  refine: bool | None = None, tgt_points: np.ndarray | None = None, src_part=None,
                  prior_contacts: np.ndarray | None = None,
                  vote_sources: list[tuple[DenseView, np.ndarray]] | None = None,
-                 vote_parts: list | None = None, src_descs: list | None = None) -> StaticResult:
+                 vote_parts: list | None = None, src_descs: list | None = None, designation=None) -> StaticResult:
         """Transfer ``c_src`` (world, source scene) into the target scene. ``tgt_handles`` (detected on the
         target object; detected here when None) and ``src_handle`` / ``src_part`` (the source contact's handle
         and its ``PartSegmentation``) feed the refinement."""
@@ -345,10 +395,14 @@ class StaticTransfer:
         if src_handle is None and src_part is not None:
             src_handle = src_part.handle
         rel = handle_relative(src_handle, c_src) if src_handle is not None else None
-        if self.refiner.select == "parts" and tgt_handles:
+        if self.refiner.select in ("parts", "structure") and tgt_handles:
             pts = tgt_points if tgt_points is not None else tgt_scene.point_cloud(tgt_mask)
-            h, info = self.refiner.choose_part(tgt_handles, tgt_scene, tgt_view, maps, tgt_mask, pts,
-                                               list(src_descs or []), prior_contacts, c_src)
+            if self.refiner.select == "structure":
+                h, info = self.refiner.choose_structure(tgt_handles, tgt_scene, tgt_view, maps[0], tgt_mask, pts,
+                                                        (src_descs or [None])[0], designation)
+            else:
+                h, info = self.refiner.choose_part(tgt_handles, tgt_scene, tgt_view, maps, tgt_mask, pts,
+                                                   list(src_descs or []), prior_contacts, c_src)
             # refine inside the chosen handle: its best-matching point (the chosen source's map) picks the side
             # of the relative placement
             anchor = info["handle_scores"][info["chosen"]]["best_point"]

@@ -279,17 +279,23 @@ class TaskEnv:
 
     _place_stand = place_stand  # the name callers used before it was public
 
-    def set_object_xy(self, xy) -> None:
-        """Move the (already reset) object so its frame origin is at world ``xy``, keeping yaw and height;
-        the stand follows. The next ``observe()`` sees it there."""
+    def set_object_xy(self, xy, yaw_delta: float = 0.0) -> None:
+        """Move the (already reset) object so its frame origin is at world ``xy`` and, with ``yaw_delta``
+        (rad), turn it that much further about the vertical through its origin, keeping its height; the stand
+        follows. The next ``observe()`` sees it there."""
         import sapien
 
         T = self.object_pose.copy()
+        if yaw_delta:
+            T[:3, :3] = yaw_matrix(float(yaw_delta))[:3, :3] @ T[:3, :3]
         T[0, 3], T[1, 3] = float(xy[0]), float(xy[1])
         self.object_pose = T
         self.obj.set_root_pose(sapien.Pose(T))
         self.place_stand()
-        self.noise_sample = dict(getattr(self, "noise_sample", {}), object_xy=[float(xy[0]), float(xy[1])])
+        ns = dict(getattr(self, "noise_sample", {}), object_xy=[float(xy[0]), float(xy[1])])
+        if yaw_delta:
+            ns["object_yaw"] = float(ns.get("object_yaw", 0.0)) + float(yaw_delta)
+        self.noise_sample = ns
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, with_points: bool = True) -> Observation:

@@ -1,0 +1,222 @@
+"""A part's place in its object's structure, and the structural part choice built on it.
+
+The transfer has to pick one of the target object's movable parts (its detected handles) as the one that
+plays the role of the source entry's part. Appearance (dense features) and the demonstrations' positions in
+the robot's frame both change with what else is in the memory and where the object stands; the object's own
+structure does not. A part is placed in its front by:
+
+- its **slot** (``FrontSlot``): the row of handles it sits in, counted from the top and from the bottom, and
+  its column inside that row, counted from the left and from the right (as seen from the camera), with the
+  row and column counts. Rows are handle heights closer than ``ROW_TOL``; columns, horizontal positions closer
+  than ``COL_TOL`` within one row;
+- its kind (door / drawer), hinge side (doors), handle orientation (along the front's horizontal or
+  vertical), panel size, normalised position in the object's front box, and the handle's height above the
+  floor (the world's z: unchanged by where the object stands on the floor or how it is turned about the
+  vertical).
+
+``structure_similarity`` compares a target candidate with the source part cue by cue; every cue is 0 for
+the same part of the same instance, so an exact match always wins over the instance's other parts, whatever
+else the memory holds and at any pose (the pipeline scores against the chosen source alone).
+
+A task or a user can also *designate* the part (``PartDesignation``: "top drawer", "left door", "row 2",
+"column 1 of row 1", a kind alone); the choice is then made among the candidates that satisfy it.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from afford_studio.affordance.parts import PartDescription
+
+ROW_TOL = 0.06  # m: handles at heights closer than this share a row
+COL_TOL = 0.08  # m: handles of one row at horizontal positions closer than this share a column
+HEIGHT_SCALE = 0.15  # m: a height difference of this much (or more) counts as a full mismatch
+
+# weights of the cues in ``structure_similarity`` (chosen on the transfer-bench dev seeds only: bench.py)
+STRUCTURE_WEIGHTS: dict[str, float] = {"kind": 3.0, "hinge": 1.5, "orientation": 1.0, "row": 1.0, "col": 1.0,
+                                       "pos": 1.0, "size": 1.0, "height": 1.0}
+
+
+@dataclass(frozen=True)
+class FrontSlot:
+    """Where a handle sits among the object's handles (0-based indices)."""
+
+    row_top: int  # row counted from the top
+    row_bottom: int  # row counted from the bottom
+    n_rows: int
+    col_left: int  # column inside its row, counted from the left (as seen from the camera)
+    col_right: int
+    n_cols: int  # columns in its row
+
+    def to_dict(self) -> dict:
+        return {"row_top": self.row_top, "row_bottom": self.row_bottom, "n_rows": self.n_rows,
+                "col_left": self.col_left, "col_right": self.col_right, "n_cols": self.n_cols}
+
+
+def _levels(x: np.ndarray, tol: float) -> tuple[np.ndarray, int]:
+    """Level index of each value (values closer than ``tol`` to their sorted neighbour share a level) and the
+    number of levels."""
+    x = np.asarray(x, dtype=np.float64)
+    if len(x) == 0:
+        return np.zeros(0, dtype=int), 0
+    order = np.argsort(x, kind="stable")
+    lv = np.zeros(len(x), dtype=int)
+    k = 0
+    for a, b in zip(order[:-1], order[1:]):
+        if x[b] - x[a] > tol:
+            k += 1
+        lv[b] = k
+    return lv, k + 1
+
+
+def front_slots(u: np.ndarray, v: np.ndarray, row_tol: float = ROW_TOL, col_tol: float = COL_TOL) -> list[FrontSlot]:
+    """Slots of handles at front coordinates ``u`` (N,) (horizontal, left -> right) and ``v`` (N,) (height)."""
+    u, v = np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    row, n_rows = _levels(v, row_tol)  # 0 = lowest
+    out: list[FrontSlot | None] = [None] * len(u)
+    for r in range(n_rows):
+        idx = np.nonzero(row == r)[0]
+        col, n_cols = _levels(u[idx], col_tol)
+        for i, c in zip(idx, col):
+            out[int(i)] = FrontSlot(row_top=n_rows - 1 - r, row_bottom=r, n_rows=n_rows,
+                                    col_left=int(c), col_right=n_cols - 1 - int(c), n_cols=n_cols)
+    return out  # type: ignore[return-value]
+
+
+def _slot_distance(a_first: int, a_last: int, b_first: int, b_last: int, n_a: int, n_b: int) -> float:
+    """0 for the same slot; with equal counts the index difference (capped at 1); with different counts the
+    smaller of the differences counted from either end (a top drawer stays the top drawer)."""
+    if n_a == n_b:
+        return float(min(abs(a_first - b_first), 1))
+    return float(min(abs(a_first - b_first), abs(a_last - b_last), 1))
+
+
+def structure_terms(t: "PartDescription", s: "PartDescription") -> dict[str, float]:
+    """Per-cue distances (each 0..1, 0 = the same) of target candidate ``t`` to source part ``s``."""
+    d = {
+        "kind": float(t.kind != s.kind),
+        "hinge": float(t.hinge != s.hinge) if (t.kind == "door" and s.kind == "door") else 0.0,
+        "orientation": float(bool(t.orientation and s.orientation and t.orientation != s.orientation)),
+        "pos": float(np.mean(np.abs(np.asarray(t.pos) - np.asarray(s.pos)))),
+        "size": float(np.mean(np.minimum(np.abs(np.log(np.maximum(t.size, 1e-3) / np.maximum(s.size, 1e-3))), 1.0))),
+        "height": float(min(abs(t.height - s.height) / HEIGHT_SCALE, 1.0)),
+    }
+    if t.slot is not None and s.slot is not None:
+        a, b = t.slot, s.slot
+        d["row"] = _slot_distance(a.row_top, a.row_bottom, b.row_top, b.row_bottom, a.n_rows, b.n_rows)
+        d["col"] = _slot_distance(a.col_left, a.col_right, b.col_left, b.col_right, a.n_cols, b.n_cols)
+    else:
+        d["row"] = d["col"] = 0.0
+    return d
+
+
+def structure_similarity(t: "PartDescription", s: "PartDescription",
+                         weights: dict[str, float] | None = None) -> tuple[float, dict[str, float]]:
+    """1 minus the weighted mean of ``structure_terms`` (1 = the same place in the same structure)."""
+    w = {**STRUCTURE_WEIGHTS, **(weights or {})}
+    d = structure_terms(t, s)
+    tot = sum(w.get(k, 0.0) for k in d)
+    return 1.0 - sum(w.get(k, 0.0) * d[k] for k in d) / max(tot, 1e-9), d
+
+
+# ----------------------------------------------------------------------------- designation
+_ORDINALS = {"first": 1, "second": 2, "third": 3, "fourth": 4, "fifth": 5}
+_WORDS = {"top", "bottom", "upper", "lower", "middle", "left", "right", "drawer", "door", "the", "of", "row",
+          "column", "col", "in"}
+
+
+@dataclass(frozen=True)
+class PartDesignation:
+    """A part named by its structure: kind, row (1-based from the top, or "top" / "bottom" / "middle"),
+    column in its row (1-based from the left, or "left" / "right"), hinge side. Unset fields match any part."""
+
+    kind: str | None = None  # "door" | "drawer"
+    row: int | str | None = None  # 1-based from the top, or "top" | "bottom" | "middle"
+    col: int | str | None = None  # 1-based from the left, or "left" | "right"
+    text: str = ""
+
+    def matches(self, d: "PartDescription") -> bool:
+        if self.kind is not None and d.kind != self.kind:
+            return False
+        s = d.slot
+        if s is None:
+            return self.row is None and self.col is None
+        if self.row is not None and not _row_ok(self.row, s):
+            return False
+        if self.col is not None and not _col_ok(self.col, s, d):
+            return False
+        return True
+
+    def to_dict(self) -> dict:
+        return {"text": self.text, "kind": self.kind, "row": self.row, "col": self.col}
+
+
+def _row_ok(row: int | str, s: FrontSlot) -> bool:
+    if row == "top":
+        return s.row_top == 0
+    if row == "bottom":
+        return s.row_bottom == 0
+    if row == "middle":
+        return s.n_rows >= 3 and s.row_top > 0 and s.row_bottom > 0
+    return s.row_top == int(row) - 1
+
+
+def _col_ok(col: int | str, s: FrontSlot, d: "PartDescription") -> bool:
+    if col in ("left", "right"):
+        if s.n_cols > 1:
+            return (s.col_left if col == "left" else s.col_right) == 0
+        # alone in its row: a door named by side means its handle side ("left door" = the door on the left,
+        # hinged on the left, as a person standing in front names it)
+        return d.kind == "door" and d.hinge == col
+    return s.col_left == int(col) - 1
+
+
+def parse_designation(text: str) -> PartDesignation:
+    """Parse "top drawer", "left door", "bottom", "row 2", "row 1 column 2", "second drawer", "door".
+
+    Raises ValueError naming the words it does not understand."""
+    raw = str(text).strip()
+    words = re.findall(r"[a-z]+|\d+", raw.lower())
+    if not words:
+        raise ValueError(f"part designation {text!r} is empty")
+    kind = row = col = None
+    i = 0
+    unknown = []
+    while i < len(words):
+        w = words[i]
+        nxt = words[i + 1] if i + 1 < len(words) else None
+        if w in ("drawer", "drawers"):
+            kind = "drawer"
+        elif w in ("door", "doors"):
+            kind = "door"
+        elif w in ("top", "upper"):
+            row = "top"
+        elif w in ("bottom", "lower"):
+            row = "bottom"
+        elif w == "middle":
+            row = "middle"
+        elif w in ("left", "right"):
+            col = w
+        elif w == "row" and nxt is not None and nxt.isdigit():
+            row, i = int(nxt), i + 1
+        elif w in ("column", "col") and nxt is not None and nxt.isdigit():
+            col, i = int(nxt), i + 1
+        elif w in _ORDINALS:
+            row = _ORDINALS[w]
+        elif w in ("the", "of", "in", "one"):
+            pass
+        else:
+            unknown.append(w)
+        i += 1
+    if unknown:
+        raise ValueError(f"part designation {text!r}: unknown word(s) {', '.join(unknown)}; use e.g. 'top drawer', "
+                         "'left door', 'row 2', 'row 1 column 2'")
+    for name, val in (("row", row), ("column", col)):
+        if isinstance(val, int) and val < 1:
+            raise ValueError(f"part designation {text!r}: {name} numbers start at 1")
+    return PartDesignation(kind=kind, row=row, col=col, text=raw)
