@@ -10,7 +10,7 @@ from afford_studio.robot.posture import (MIN_MARGIN, SELF_MOTION_STEP, arc_motio
                                          joint_margin, self_motion)
 from afford_studio.robot.state import joints_from_tcp_actions, rot6d
 
-# A dev-seed dishwasher episode (session 7, docs/results/session7/dev_aligned_dishwasher_traces.json, episode 0):
+# A dev-seed dishwasher episode (docs/results/extended-protocol/dev_aligned_dishwasher_traces.json, episode 0):
 # the policy's arm at its first grasp, the transferred contact and post-contact path (a 42-degree drop-down arc).
 Q_GRASP = np.array([0.1487, 0.2222, -0.1757, -1.5612, 0.0769, 2.4788, -0.8509, 0.006, 0.0059])
 CONTACT = np.array([0.7477, -0.0081, 0.5094])
