@@ -1,4 +1,4 @@
-"""Affordance memory, retrieval and transfer (AffordDP sections 3.1-3.2; ``shared/METHOD.md`` sections 1-4).
+"""Affordance memory, retrieval and transfer (AffordDP sections 3.1-3.2; docs/method.md, sections 1-4).
 
 Modules
     memory     ``AffordanceMemory`` / ``MemoryEntry``: the on-disk memory (atomic writes, lazy loading, corrupt
@@ -29,7 +29,7 @@ Where this differs from the paper (all switchable, all measured by ``transfer-be
       from the handle (found by walking the panel to its edges; twin handles bound the walk). Part-level ICP
       (the paper) still runs and its fitness is reported; ``rotation="icp"`` uses its R (identity + 4 PCA
       starts, best fitness, ties to the smallest rotation).
-    * Scale (METHOD.md section 4): the release's unit-sphere ICP rescales tau by the part-size ratio
+    * Scale (docs/method.md, section 4): the release's unit-sphere ICP rescales tau by the part-size ratio
       (``scale_mode="part"``); the paper's formula does not scale (``"none"``). Default ``"arc"``: door arcs are
       rebuilt about the *target* hinge (radius = distance from the handle to the panel's far edge, the source's
       opening angles and out-of-plane hinge offset), because the hinge-to-handle radius is what differs between

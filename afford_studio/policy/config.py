@@ -2,7 +2,7 @@
 
 Two presets of :class:`PolicyConfig` exist (:func:`preset`):
 
-``paper``  the AffordDP paper table (METHOD.md section 5): 4096 points, horizon 16, 2 observation steps,
+``paper``  the AffordDP paper table (docs/method.md, section 5): 4096 points, horizon 16, 2 observation steps,
            8 action steps, U-Net 512/1024/2048, step embedding 128, kernel 5, 8 groups, batch 128,
            4000 epochs, epsilon prediction, 500 train timesteps (squaredcos_cap_v2), 10 DDIM steps, AdamW lr 1e-4 wd 1e-6
            betas (0.95, 0.999), cosine schedule with 500 warm-up steps, EMA power 0.75 max 0.9999, no
@@ -56,7 +56,7 @@ DP3_RECIPE: dict[str, Any] = {"train_timesteps": 100, "prediction_type": "sample
 
 @dataclass
 class GuidanceConfig:
-    """Adaptive affordance guidance (METHOD.md section 6) applied inside eta=1 DDIM sampling.
+    """Adaptive affordance guidance (docs/method.md, section 6) applied inside eta=1 DDIM sampling.
 
     Passing any ``GuidanceConfig`` to ``AffordancePolicy.predict`` switches the sampler to the stochastic
     (eta = 1) DDIM / DSG form; with ``enabled=False`` (or when no horizon step lies within ``theta``) the

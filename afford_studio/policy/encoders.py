@@ -1,4 +1,4 @@
-"""Observation and affordance encoders (METHOD.md section 5) and the global-condition builder.
+"""Observation and affordance encoders (docs/method.md, section 5) and the global-condition builder.
 
 Per observation step: DP3 point feature (64) + state feature (64) + contact feature (64) + trajectory
 feature (64) = 256 for ``afforddp``; ablations drop the affordance parts. The affordance features are the

@@ -1,4 +1,4 @@
-"""Adaptive affordance guidance (METHOD.md section 6): a gated contact loss and the DSG update.
+"""Adaptive affordance guidance (docs/method.md, section 6): a gated contact loss and the DSG update.
 
 At DDIM iteration k with noisy sample a_k and predicted noise eps:
 
@@ -62,7 +62,7 @@ def gated_contact_loss(
     layout: Layout = JOINT_LAYOUT,
     rot: torch.Tensor | None = None,  # (B, 3, 3) the aligned frame's rotation (``Layout.rotation``)
 ) -> GateResult:
-    """L_g of METHOD.md section 6 (differentiable w.r.t. ``a0`` where a0 requires grad). ``a0`` is in the
+    """L_g of docs/method.md, section 6 (differentiable w.r.t. ``a0`` where a0 requires grad). ``a0`` is in the
     policy's action space and frame (``layout``): joint targets (paper) or TCP actions."""
     q = normalizer.unnormalize("action", a0)  # (B, T, D) policy-frame actions
     tcp = layout.tcp(q, contact, base_pose, rot)  # (B, T, 3)
