@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import shutil
 import time
@@ -60,6 +59,7 @@ import numpy as np
 from afford_studio.assets.splits import SPLITS
 from afford_studio.io import atomic_folder, atomic_write_json
 from afford_studio.perception.rgbd import RGBDScene, load_scene, save_scene
+from afford_studio.stats import wilson_interval
 
 log = logging.getLogger(__name__)
 
@@ -161,17 +161,6 @@ def wrong_part(contact: np.ndarray, parts: list[PartTruth], target: str,
     dt = d[target]
     others = [v for k, v in d.items() if k != target]
     return bool(dt > max_dist or (others and min(others) < dt)), dt, nearest
-
-
-def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95 % Wilson score interval of a rate k / n ((0, 1) for n = 0)."""
-    if n <= 0:
-        return 0.0, 1.0
-    p = k / n
-    den = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / den
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, c - h), min(1.0, c + h)
 
 
 def bench_objects(task: str, seed: int = 0, instances: int = 5,

@@ -1,4 +1,4 @@
-"""Success-rate statistics and the paper's numbers (METHOD.md section 7) for side-by-side tables.
+"""Success-rate statistics and the paper's numbers (docs/method.md, section 7) for side-by-side tables.
 
 Every rate we report carries its episode count and a 95% Wilson score interval: with 30 episodes a cell
 is only good to about +-15 points, which is the same order as most differences in the paper's tables.
@@ -6,30 +6,11 @@ is only good to about +-15 points, which is the same order as most differences i
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Iterable
 
-from afford_studio.assets.splits import SPLITS, TASKS, task_key  # noqa: F401  (SPLITS, TASKS re-exported)
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """95% (by default) Wilson score interval of a binomial proportion, as fractions in [0, 1].
-
-    ``n == 0`` gives the uninformative interval (0, 1)."""
-    if n < 0 or successes < 0 or successes > n:
-        raise ValueError(f"need 0 <= successes <= n, got successes={successes} n={n}")
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    z2 = z * z
-    denom = 1.0 + z2 / n
-    centre = (p + z2 / (2 * n)) / denom
-    half = z * math.sqrt(p * (1.0 - p) / n + z2 / (4 * n * n)) / denom
-    # exact at the ends (floating point would give 1e-17 instead of 0)
-    lo = 0.0 if successes == 0 else max(0.0, centre - half)
-    hi = 1.0 if successes == n else min(1.0, centre + half)
-    return lo, hi
+from afford_studio.assets.splits import SPLITS, TASKS, normalize_task  # noqa: F401  (SPLITS, TASKS re-exported)
+from afford_studio.stats import wilson_interval  # noqa: F401  (re-exported: its home is afford_studio.stats)
 
 
 @dataclass
@@ -75,7 +56,7 @@ class Rate:
 LEVELS = ("easy", "median", "hard")
 # SPLITS and TASKS: afford_studio.assets.splits (re-exported here for the tables)
 
-# Success rates in percent, from the AffordDP paper (CVPR 2025) as summarised in METHOD.md section 7.
+# Success rates in percent, from the AffordDP paper (CVPR 2025): its object-specific, unified and ablation tables.
 PAPER = {
     "object_specific": {  # 30 demos of one object, noise levels easy / median / hard
         "PullDrawer": {"DP": (80.0, 16.7, 13.3), "DP3": (80.0, 13.3, 16.7), "AffordDP": (80.0, 33.3, 26.7)},
@@ -99,12 +80,12 @@ ABLATION_ROWS = (("contact", "contact only"), ("contact_traj", "+ trajectory"), 
 
 
 def canonical_task(name: str) -> str:
-    """'pull_drawer', 'pulldrawer', 'PullDrawer' -> 'PullDrawer' (the paper's spelling); others unchanged."""
-    key = task_key(name)
-    for t in TASKS:
-        if t.lower() == key:
-            return t
-    return name
+    """'pull_drawer', 'pulldrawer', 'PullDrawer' -> 'PullDrawer' (``assets.splits.normalize_task``); a name that
+    is no task comes back unchanged, so a table can still carry it (it has no paper numbers)."""
+    try:
+        return normalize_task(name)
+    except ValueError:
+        return name
 
 
 def paper_value(table: str, task: str, row: str, column: int) -> float | None:
