@@ -1,4 +1,4 @@
-"""The affordance-centric layout (issue 13): contact frame, ball crop, TCP action space through IK."""
+"""The affordance-centric layout: contact frame, ball crop, TCP action space through IK."""
 
 from __future__ import annotations
 

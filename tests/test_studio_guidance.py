@@ -1,4 +1,4 @@
-"""The guidance debugger's numbers: the active-step count of guided vs unguided sampling (issue 16).
+"""The guidance debugger's numbers: the active-step count of guided vs unguided sampling.
 
 Unguided sampling (``GuidanceConfig(enabled=False)``, the studio's blue paths) must report 0 active rows, and
 with the same draws guided and unguided samples must be bit-identical up to the first denoising iteration on

@@ -5,7 +5,7 @@ for the plane walk; the window is a 6 mm recess whose edge is a line too. The de
 door as a door hinged at the bottom, taller than the drawer, and the drawer as a drawer, so a drawer source
 matches the drawer. Before the walks stopped at image edges (``grad_thresh=inf`` below, the old behaviour)
 the door's walk ran into the control panel and its lower boundary fell between the handles, and the door
-read as a drawer (the range ovens of the transfer bench, issue #12)."""
+read as a drawer (the range ovens of the transfer bench)."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 AffordDP as published (``PolicyConfig`` defaults, the ``paper`` layout) sees the world frame and commands
 absolute joint targets, so a handle 20 cm higher than every demonstrated handle asks the network for
 joint configurations it never saw. The ``centric`` layout makes the transferred affordance the origin of
-what the policy sees and does (issue 13, levers 1-3):
+what the policy sees and does:
 
 ``frame="contact"``      the point cloud, the TCP position and the trajectory are expressed relative to the
                          contact point ``c`` (the contact itself becomes the origin, so the contact encoder
@@ -66,7 +66,7 @@ LAYOUTS: dict[str, dict] = {
     "aligned_up": dict(frame="aligned", action_space="tcp", crop_radius=0.30, world_cues="up"),
     "aligned_world": dict(frame="aligned", action_space="tcp", crop_radius=0.30, world_cues="up+base"),
 }
-"""Named layouts (``train --layout``): the paper's, and the affordance-centric ones of issue 13."""
+"""Named layouts (``train --layout``): the paper's, and the affordance-centric ones."""
 
 
 @dataclass(frozen=True)
