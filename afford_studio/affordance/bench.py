@@ -18,7 +18,7 @@ one). ``set_name=None`` keeps the older ad-hoc protocol (``seed``: 0 = the split
 
 Ground truth: the task's designated part (``splits.target_part``: the most reachable handle of the task's
 kind). The task places that part's handle in front of the robot (world y = 0 up to the object noise), so the
-designated part is observable in the scene; the transfer is asked for it (see ``docs``/README: the part that
+designated part is observable in the scene; the transfer is asked for it (see docs/experiments.md, "Affordance transfer": the part that
 corresponds to the source's part by layout rank can be another one, e.g. on a 2-column front the twin
 drawers tie in reachability and the task centres one of them).
 

@@ -75,7 +75,7 @@ class CorrectionSettings:
     path; its paired differences also had intervals containing 0 (means +0.14 / -0.16 cm against +0.08 /
     -0.25 with IoU 0.5 for the default pipeline, -0.59 / -0.53 against -0.21 / +0.11 for ``icp_rotation``),
     and the default pipeline decided: 0.5. On the test set the fast path matches the full one for the default
-    pipeline but is worse for ``icp_rotation`` on PullDrawer (README), so a pipeline with ``rotation="icp"``
+    pipeline but is worse for ``icp_rotation`` on PullDrawer (docs/experiments.md, "Corrections"), so a pipeline with ``rotation="icp"``
     defaults to ``mode="full"``."""
 
     mode: str = "fast"  # "fast" | "full"
@@ -279,7 +279,7 @@ class TransferPipeline:
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
                  ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None):
         # the fast correction path by default where the handle frame sets R (validated on dev and test); with
-        # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, README)
+        # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, docs/experiments.md)
         self.correction = CorrectionSettings.of(
             correction, CorrectionSettings(mode="fast" if rotation == "frame" else "full"))
         self.memory = memory
