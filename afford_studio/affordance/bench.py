@@ -321,6 +321,19 @@ def meets_targets(split: str, m: dict[str, Any]) -> bool:
                 and m.get("wrong_part_rate", 0.0) <= WRONG_PART_TARGET)
 
 
+def candidate_rows(res, bs: BenchScene) -> list[dict[str, Any]]:
+    """The part choice's candidates of one transfer, best first, each with its score terms and whether it is
+    the scene's target part."""
+    out = []
+    for c in getattr(res, "candidates", []) or []:
+        w, dt, nearest = wrong_part(c.contact, bs.parts, bs.part)
+        out.append({"part_id": c.part_id, "score": round(float(c.score), 4), "terms": c.terms,
+                    "description": c.description, "right_part": not w, "nearest_part": nearest,
+                    "target_dist_cm": round(dt * 100, 2)})
+    return out
+
+
+
 def _row(bs: BenchScene, res) -> dict[str, Any]:
     ce = float(np.linalg.norm(res.c3d - bs.contact)) * 100
     n = min(len(res.tau), len(bs.trajectory))
@@ -340,7 +353,8 @@ def _row(bs: BenchScene, res) -> dict[str, Any]:
     }
     if bs.parts:
         w, dt, nearest = wrong_part(res.c3d, bs.parts, bs.part)
-        row.update(wrong_part=w, target_handle_dist_cm=dt * 100, nearest_part=nearest)
+        row.update(wrong_part=w, target_handle_dist_cm=dt * 100, nearest_part=nearest,
+                   part_choice=res.info.get("part_choice", {}), candidates=candidate_rows(res, bs))
     return row
 
 

@@ -308,9 +308,18 @@ def transfer_bench(
     encoder: str | None = None,
     dense: str | None = None,
     overrides: bool = False,
+    robustness: bool = False,
+    placements: list[Literal["easy", "median", "hard", "workspace"]] = ["easy", "median", "hard", "workspace"],
+    memories: list[Literal["full", "one_per_object", "own_only", "own_plus_one", "with_others", "without_own"]] = [
+        "full", "one_per_object", "own_only", "own_plus_one", "with_others", "without_own"],
+    robust_poses: int = 3,
+    unseen: int = 0,
 ) -> None:
     """Affordance-transfer benchmark: memory from the training instances, transfer into seen instances (new
     poses), unseen instances and unseen categories; writes per-split errors, wrong-part rates and timings.
+    With --robustness, the part choice's robustness benchmark instead (robustness.py): the training objects
+    (and --unseen new instances) over --placements, each with every memory of --memories, wrong-part rates
+    with intervals per memory and placement, every candidate's scores logged per scene; needs --set.
 
     Args:
         task: OpenDoor, PullDrawer, or "all" (both).
@@ -338,7 +347,16 @@ def transfer_bench(
         overrides: also benchmark corrections: per scene three clicks (the ground truth's pixel, a random object
             point, a pixel near the ground truth) corrected by ``override`` with the full registration and the
             fast correction path, errors and deviation side by side (bench.py's module doc).
+        robustness: run the part-choice robustness benchmark (module doc of robustness.py) instead.
+        placements: (--robustness) noise levels, and "workspace" (the object moved over the reachable workspace).
+        memories: (--robustness) memory compositions.
+        robust_poses: (--robustness) poses per object and placement.
+        unseen: (--robustness) new instances of the training categories added to the training objects.
     """
+    if robustness:
+        return _robustness_bench(task, json, set, placements, memories, robust_poses, unseen, cache, variants,
+                                 {"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
+                                  "part_choice": part_choice, "encoder": encoder, "featurizer": dense})
     from afford_studio.affordance.bench import (VARIANTS, contact_histogram_png, override_table, run_transfer_bench,
                                                 summary_table)
     from afford_studio.assets.splits import TASKS, normalize_task
@@ -367,3 +385,31 @@ def transfer_bench(
     fig = figure or json.with_suffix(".png")
     contact_histogram_png(runs, fig)
     print(f"wrote {json} and {fig}")
+
+
+def _robustness_bench(task, json, set, placements, memories, poses, unseen, cache, variants, kw) -> None:
+    from afford_studio.affordance.bench import VARIANTS
+    from afford_studio.affordance.robustness import robustness_table, run_robustness_bench
+    from afford_studio.assets.splits import TASKS, normalize_task
+    from afford_studio.errors import UsageError
+    from afford_studio.io import atomic_write_json
+
+    if set is None:
+        raise UsageError("transfer-bench --robustness needs --set dev or --set test")
+    if poses < 1 or unseen < 0:
+        raise UsageError(f"--robust-poses must be >= 1 and --unseen >= 0, got {poses} and {unseen}")
+    bad = [v for v in (variants or []) if v not in VARIANTS]
+    if bad:
+        raise UsageError(f"unknown variant(s) {', '.join(bad)}; choose from {', '.join(sorted(VARIANTS))}")
+    pipes = {"default": {k: v for k, v in kw.items() if v is not None}}
+    pipes.update({v: {**pipes["default"], **VARIANTS[v]} for v in (variants or [])})
+    tasks = list(TASKS) if task.lower() == "all" else [normalize_task(task)]
+    runs = []
+    for t in tasks:
+        res = run_robustness_bench(t, set, placements=list(placements), memories=list(memories), poses=poses,
+                                   unseen=unseen, cache=cache, pipelines=pipes)
+        print(robustness_table(res), flush=True)
+        runs.append(res)
+        json.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(json, runs[0] if len(tasks) == 1 else {"runs": runs})
+    print(f"wrote {json}")

@@ -42,11 +42,12 @@ from typing import Any
 
 import numpy as np
 
-from afford_studio.affordance.bench import (MEMORY_NOISE_BASE, BenchScene, PartTruth, SceneSource, part_truths,
-                                            wilson_interval, wrong_part)
+from afford_studio.affordance.bench import (MEMORY_NOISE_BASE, BenchScene, PartTruth, SceneSource, candidate_rows,
+                                            part_truths, wrong_part)
 from afford_studio.io import atomic_folder, atomic_write_json
 from afford_studio.perception.rgbd import load_scene, save_scene
 from afford_studio.seeds import ROBUST_SET_SEEDS
+from afford_studio.stats import wilson_interval
 
 log = logging.getLogger(__name__)
 
@@ -187,18 +188,6 @@ def memory_ids(name: str, obj: str, train: list, others: list, rng: np.random.Ge
         rest = [o for o in objs if o != obj]
         return own[:1] + [first[rest[int(rng.integers(len(rest)))]]]
     raise ValueError(f"unknown memory {name!r}; choose from {', '.join(MEMORIES)}")
-
-
-def candidate_rows(res, bs: BenchScene) -> list[dict[str, Any]]:
-    """The part choice's candidates of one transfer, best first, each with its score terms and whether it is
-    the scene's target part."""
-    out = []
-    for c in getattr(res, "candidates", []) or []:
-        w, dt, nearest = wrong_part(c.contact, bs.parts, bs.part)
-        out.append({"part_id": c.part_id, "score": round(float(c.score), 4), "terms": c.terms,
-                    "description": c.description, "right_part": not w, "nearest_part": nearest,
-                    "target_dist_cm": round(dt * 100, 2)})
-    return out
 
 
 def _rate(rows: list[dict]) -> dict[str, Any]:
