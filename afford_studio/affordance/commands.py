@@ -252,6 +252,7 @@ def transfer(
     contact_pixel: tuple[int, int] | None = None,
     encoder: str | None = None,
     dense: str | None = None,
+    part: str | None = None,
 ) -> None:
     """Transfer an affordance from the memory into one RGB-D scene folder and print (or write) the result.
 
@@ -266,14 +267,28 @@ def transfer(
             $AFFORD_STUDIO_ENCODER or effnet-lite0. Must match the one the memory's features were made with
             (features are cached per encoder, computed on first use).
         dense: dense feature spec ("xfeat,effnet", "dinov2:<local weights>,xfeat"); default $AFFORD_STUDIO_DENSE.
+        part: designate the target part by its place in the object ("top drawer", "left door", "row 2",
+            "row 1 column 2"); the choice is made among the parts that match.
     """
     from afford_studio.affordance.memory import AffordanceMemory
     from afford_studio.affordance.pipeline import TransferPipeline
+    from afford_studio.affordance.static import StaticTransferError
+    from afford_studio.affordance.structure import parse_designation
+    from afford_studio.errors import UsageError
     from afford_studio.perception.rgbd import load_scene
 
+    try:
+        designation = parse_designation(part) if part is not None else None
+    except ValueError as exc:
+        raise UsageError("--part", str(exc)) from None
     mem = AffordanceMemory(memory, create=False)
     pipe = TransferPipeline(mem, top_k=top_k, encoder=encoder, featurizer=dense)
-    res = pipe.transfer(load_scene(scene), task)
+    try:
+        res = pipe.transfer(load_scene(scene), task, part=designation)
+    except StaticTransferError as exc:
+        if designation is None:
+            raise
+        raise UsageError(str(scene), str(exc)) from None
     if contact_pixel is not None:
         res = pipe.override(res, pixel=contact_pixel)
     s = res.summary()

@@ -215,6 +215,8 @@ class TransferResult:
             "rotation_deg": self.registration.angle_deg, "icp_init": self.registration.init,
             "tau": self.tau.tolist(), "timings": self.timings, "overridden": self.overridden,
             "ambiguous": self.ambiguous, "candidates": [c.to_dict() for c in self.candidates],
+            "part_choice": {k: (v if k != "margin" or np.isfinite(v) else None)
+                            for k, v in self.info.get("part_choice", {}).items()},
         }
 
 
@@ -284,7 +286,8 @@ class TransferPipeline:
                  handle_cues: dict[str, float] | None = None, vote_k: int = 3, part_choice: str = "structure",
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
                  ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None,
-                 structure_weights: dict[str, float] | None = None, structure_feature: float | None = None):
+                 structure_weights: dict[str, float] | None = None, structure_feature: float | None = None,
+                 tie_break: str = "front"):
         # the fast correction path by default where the handle frame sets R (validated on dev and test); with
         # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, docs/experiments.md)
         self.correction = CorrectionSettings.of(
@@ -301,7 +304,7 @@ class TransferPipeline:
         if part_choice == "structure":
             wf = STRUCTURE_FEATURE_WEIGHT if structure_feature is None else float(structure_feature)
             refiner = HandleRefiner(select="structure", w_feature=wf, structure_weights=structure_weights,
-                                    ambiguity_margin=ambiguity_margin)
+                                    ambiguity_margin=ambiguity_margin, tie_break=tie_break)
         elif part_choice == "parts":
             pw = {**DEFAULT_PART_WEIGHTS, **(part_weights or {})}
             refiner = HandleRefiner(select="parts", w_feature=pw["feature"], w_describe=pw["describe"],
@@ -348,8 +351,9 @@ class TransferPipeline:
 
         return self._parts.get_or((e.id, e.created), make)
 
-    def source_description(self, e: MemoryEntry):
-        """``PartDescription`` of the part the entry's contact lies on (None without a handle near it)."""
+    def source_front(self, e: MemoryEntry):
+        """(``PartDescription`` of every detected part of the entry's object, index of the part its contact lies
+        on), or None without a handle within 6 cm of the contact."""
         def make():
             from afford_studio.affordance.parts import describe_parts
 
@@ -362,9 +366,18 @@ class TransferPipeline:
             k = int(np.argmin(d))
             if d[k] > 0.06:
                 return None
-            return describe_parts(sc, e.mask, hs, pts)[k]
+            return describe_parts(sc, e.mask, hs, pts), k
 
         return self._descs.get_or((e.id, e.created), make)
+
+    def source_description(self, e: MemoryEntry):
+        """``PartDescription`` of the part the entry's contact lies on (None without a handle near it)."""
+        f = self.source_front(e)
+        return None if f is None else f[0][f[1]]
+
+    def _front_of(self, e: MemoryEntry):
+        f = self.source_front(e) if self.part_choice == "structure" else None
+        return None if f is None else f[0]
 
     def _task_contacts(self, memory: AffordanceMemory, task: str) -> np.ndarray | None:
         """Contacts of the memory's entries of ``task`` (the demonstrations' spatial prior)."""
@@ -451,7 +464,7 @@ class TransferPipeline:
                                   tgt_view=tgt_view, tgt_points=tgt_points, tgt_handles=tgt_handles or [],
                                   src_part=sp, refine=refine, prior_contacts=self._task_contacts(memory, task),
                                   vote_sources=votes, vote_parts=vote_parts, src_descs=descs,
-                                  designation=designation)
+                                  designation=designation, src_front=self._front_of(src))
         t4 = time.perf_counter()
         tm["static"] = t4 - t3
         res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix),
@@ -479,7 +492,7 @@ class TransferPipeline:
         res.ambiguous = bool(info["ambiguous"])
         res.info["part_choice"] = {"margin": info["margin"], "ambiguous": res.ambiguous,
                                    "chosen": int(per[info["chosen"]]["index"])}
-        for key in ("source_description", "designation"):
+        for key in ("source_description", "source_front", "designation", "exact_front", "mirror", "tie"):
             if info.get(key) is not None:
                 res.info["part_choice"][key] = info[key]
 
@@ -615,7 +628,8 @@ class TransferPipeline:
                                       src_part=self.source_part(src),
                                       prior_contacts=self._task_contacts(memory, result.task),
                                       src_descs=[self.source_description(src)]
-                                      if self.part_choice in ("parts", "structure") else None)
+                                      if self.part_choice in ("parts", "structure") else None,
+                                      src_front=self._front_of(src))
             c3d, c2d = st.c3d, st.c2d
         else:
             raise ValueError("give contact=, pixel= or source=")

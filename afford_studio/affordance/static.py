@@ -162,7 +162,7 @@ class HandleRefiner:
                  w_layout: float = 0.0, w_axis: float = 0.0, w_world: float = 0.0, world_sigma: float = 0.08,
                  layout_asym: float = 0.0, w_feature: float = 1.0, w_describe: float = 1.0,
                  describe_weights: dict[str, float] | None = None, ambiguity_margin: float = 0.05,
-                 structure_weights: dict[str, float] | None = None):
+                 structure_weights: dict[str, float] | None = None, tie_break: str = "front"):
         if select not in ("score", "nearest", "parts", "structure") or place not in ("relative", "project", "center"):
             raise ValueError("select in {structure, parts, score, nearest}; place in {relative, project, center}")
         self.select, self.place, self.max_snap = select, place, max_snap
@@ -172,11 +172,14 @@ class HandleRefiner:
         self.describe_weights = dict(describe_weights or {})
         self.ambiguity_margin = ambiguity_margin
         self.structure_weights = dict(structure_weights or {})
+        if tie_break not in ("front", "score"):
+            raise ValueError(f"tie_break must be front or score, got {tie_break!r}")
+        self.tie_break = tie_break
 
     def settings(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("select", "place", "w_feature", "w_describe", "w_world", "world_sigma",
                                               "w_layout", "w_axis", "describe_weights", "ambiguity_margin",
-                                              "structure_weights")}
+                                              "structure_weights", "tie_break")}
 
     @staticmethod
     def handle_feature(h: Handle, scene: RGBDScene, tgt: DenseView, scores: np.ndarray) -> tuple[float, int]:
@@ -231,50 +234,78 @@ class HandleRefiner:
                                "ambiguous": bool(margin < self.ambiguity_margin), "order": [int(x) for x in order]}
 
     def choose_structure(self, handles: list[Handle], scene: RGBDScene, tgt: DenseView, scores: np.ndarray,
-                         mask: np.ndarray, tgt_points: np.ndarray, src_desc, designation=None) -> tuple[Handle | None, dict]:
+                         mask: np.ndarray, tgt_points: np.ndarray, src_desc, designation=None,
+                         src_front: list | None = None) -> tuple[Handle | None, dict]:
         """The structural part choice (``structure`` module): every candidate handle's part is described in
         its object's front and scored against the chosen source's part alone as ``structure_similarity`` +
         ``w_feature`` x its best dense-feature match (the chosen source's map), so neither the memory's other
-        entries nor the object's place in the world move the choice. With a ``designation``
-        (``structure.PartDesignation``) only the candidates that satisfy it compete; none satisfying it is a
-        ``StaticTransferError``. ``ambiguous`` when the runner-up is within ``ambiguity_margin``."""
+        entries nor the object's place in the world move the choice.
+
+        - Candidates that cannot be parts (``structure.is_part``: lips, edges) compete only if nothing else does.
+        - When the target's front is the source's (``fronts_match``: the same structure, part by part) the
+          cues are compared as they are: an exact match gets its own part. Otherwise, when the target's front
+          has mirror twins (``has_mirror_twins``), left and right are not told apart (``mirror``) and the
+          candidates whose structural score lies within ``ambiguity_margin`` of the best are one role: the
+          result is ``ambiguous`` and ``tie_break`` picks among them ("front": nearest the robot's forward
+          axis, where the task puts the part to manipulate).
+        - With a ``designation`` (``structure.PartDesignation``) only the candidates that satisfy it compete;
+          none satisfying it is a ``StaticTransferError``."""
         from afford_studio.affordance.parts import describe_parts
-        from afford_studio.affordance.structure import structure_similarity
+        from afford_studio.affordance.structure import fronts_match, has_mirror_twins, is_part, structure_similarity
 
         descs = describe_parts(scene, mask, handles, tgt_points)
-        allowed = list(range(len(handles)))
+        allowed = [i for i, d in enumerate(descs) if is_part(d)] or list(range(len(handles)))
         if designation is not None:
-            allowed = [i for i, d in enumerate(descs) if designation.matches(d)]
+            allowed = [i for i in allowed if designation.matches(descs[i])]
             if not allowed:
                 seen = ", ".join(sorted({f"{d.kind} row {d.slot.row_top + 1} col {d.slot.col_left + 1}"
                                          for d in descs if d.slot is not None}))
                 raise StaticTransferError(f"no part of the target matches the designation {designation.text!r} "
                                           f"(detected: {seen or 'no part with a slot'})")
-        per, totals = [], []
+        exact = bool(src_front) and fronts_match(src_front, descs)
+        mirror = (not exact) and has_mirror_twins([descs[i] for i in allowed])
+        per, totals, structs = [], [], []
         for i in allowed:
             h, d = handles[i], descs[i]
             f, k = self.handle_feature(h, scene, tgt, scores)
             terms: dict[str, Any] = {"feature": round(f, 4)}
             total = self.w_feature * f
+            sim = 0.0
             if src_desc is not None:
-                sim, dist = structure_similarity(d, src_desc, self.structure_weights)
+                sim, dist = structure_similarity(d, src_desc, self.structure_weights, mirror=mirror)
                 total += sim
                 terms["structure"] = round(sim, 4)
                 terms["distances"] = {key: round(v, 3) for key, v in dist.items()}
             terms["total"] = round(total, 4)
             per.append({"index": i, **terms, "description": d.to_dict(), "best_point": h.points[k]})
             totals.append(total)
-        order = np.argsort(-np.asarray(totals), kind="stable")
-        best = int(order[0])
-        # the margin to the best candidate in another slot: pieces of one handle bar (a bar on two standoffs
-        # can be detected as two clusters) share a slot and do not make the choice ambiguous
+            structs.append(sim)
+        order = [int(j) for j in np.argsort(-np.asarray(totals), kind="stable")]
+        best = order[0]
+        # rivals: candidates in another slot (pieces of one handle bar -- a bar on two standoffs can be detected
+        # as two clusters -- share a slot and never make the choice ambiguous)
         slot = descs[allowed[best]].slot
-        rivals = [int(j) for j in order[1:] if descs[allowed[int(j)]].slot != slot or slot is None]
+
+        def rival(j: int) -> bool:
+            return slot is None or descs[allowed[j]].slot != slot
+
+        tie = []
+        if mirror and src_desc is not None:
+            top = max(structs)
+            tie = [j for j in range(len(allowed)) if structs[j] >= top - self.ambiguity_margin]
+            if len({descs[allowed[j]].slot for j in tie}) > 1 and self.tie_break == "front":
+                best = min(tie, key=lambda j: abs(float(handles[allowed[j]].face_center[1])))
+                order = [best] + [j for j in order if j != best]
+                slot = descs[allowed[best]].slot
+        rivals = [j for j in order[1:] if rival(j)]
         margin = float(totals[best] - totals[rivals[0]]) if rivals else float("inf")
+        ambiguous = bool(margin < self.ambiguity_margin) or len({descs[allowed[j]].slot for j in tie}) > 1
         return handles[allowed[best]], {"n_handles": len(handles), "handle_scores": per, "chosen": best,
-                                        "margin": margin, "ambiguous": bool(margin < self.ambiguity_margin),
-                                        "order": [int(x) for x in order],
+                                        "margin": margin, "ambiguous": ambiguous, "order": order,
+                                        "exact_front": exact, "mirror": mirror,
+                                        "tie": [int(per[j]["index"]) for j in tie],
                                         "source_description": None if src_desc is None else src_desc.to_dict(),
+                                        "source_front": [x.to_dict() for x in (src_front or [])],
                                         "designation": None if designation is None else designation.to_dict()}
 
     def choose(self, handles: list[Handle], c3d_match: np.ndarray, scene: RGBDScene, tgt: DenseView,
@@ -364,7 +395,8 @@ class StaticTransfer:
                  refine: bool | None = None, tgt_points: np.ndarray | None = None, src_part=None,
                  prior_contacts: np.ndarray | None = None,
                  vote_sources: list[tuple[DenseView, np.ndarray]] | None = None,
-                 vote_parts: list | None = None, src_descs: list | None = None, designation=None) -> StaticResult:
+                 vote_parts: list | None = None, src_descs: list | None = None, designation=None,
+                 src_front: list | None = None) -> StaticResult:
         """Transfer ``c_src`` (world, source scene) into the target scene. ``tgt_handles`` (detected on the
         target object; detected here when None) and ``src_handle`` / ``src_part`` (the source contact's handle
         and its ``PartSegmentation``) feed the refinement."""
@@ -399,7 +431,7 @@ class StaticTransfer:
             pts = tgt_points if tgt_points is not None else tgt_scene.point_cloud(tgt_mask)
             if self.refiner.select == "structure":
                 h, info = self.refiner.choose_structure(tgt_handles, tgt_scene, tgt_view, maps[0], tgt_mask, pts,
-                                                        (src_descs or [None])[0], designation)
+                                                        (src_descs or [None])[0], designation, src_front)
             else:
                 h, info = self.refiner.choose_part(tgt_handles, tgt_scene, tgt_view, maps, tgt_mask, pts,
                                                    list(src_descs or []), prior_contacts, c_src)

@@ -40,6 +40,11 @@ HEIGHT_SCALE = 0.15  # m: a height difference of this much (or more) counts as a
 # weights of the cues in ``structure_similarity`` (chosen on the transfer-bench dev seeds only: bench.py)
 STRUCTURE_WEIGHTS: dict[str, float] = {"kind": 3.0, "hinge": 1.5, "orientation": 1.0, "row": 1.0, "col": 1.0,
                                        "pos": 1.0, "size": 1.0, "height": 1.0}
+# How a tie between structurally equal candidates (mirror twins: the two doors of a double door, twin drawers
+# of one row) is broken: "front" = the one nearest the robot's forward axis (the world's x axis through the
+# robot base, |y| smallest), which is where our tasks, like the paper's, place the part to manipulate;
+# "score" = the higher total score (dense features)
+TIE_BREAKS = ("front", "score")
 
 
 @dataclass(frozen=True)
@@ -96,32 +101,111 @@ def _slot_distance(a_first: int, a_last: int, b_first: int, b_last: int, n_a: in
     return float(min(abs(a_first - b_first), abs(a_last - b_last), 1))
 
 
-def structure_terms(t: "PartDescription", s: "PartDescription") -> dict[str, float]:
-    """Per-cue distances (each 0..1, 0 = the same) of target candidate ``t`` to source part ``s``."""
+MIRROR_HINGE = {"left": "right", "right": "left"}
+
+
+def doorness(d: "PartDescription") -> float:
+    """0 (a drawer: handle centred on its panel) .. 1 (a door: handle at an edge), from the handle's offset
+    on its panel; a continuous version of ``kind`` (off-centre drawer handles read half-way)."""
+    a = float(np.max(np.asarray(d.asym))) if d.asym is not None and len(d.asym) else (1.0 if d.kind == "door" else 0.0)
+    return float(np.clip((a - DOOR_ASYM_LO) / (DOOR_ASYM_HI - DOOR_ASYM_LO), 0.0, 1.0))
+
+
+DOOR_ASYM_LO, DOOR_ASYM_HI = 0.25, 0.65  # handle offset / half panel size: below = drawer-like, above = door-like
+
+
+def structure_terms(t: "PartDescription", s: "PartDescription", mirror: bool = False) -> dict[str, float]:
+    """Per-cue distances (each 0..1, 0 = the same) of target candidate ``t`` to source part ``s``.
+
+    ``mirror``: left and right are not told apart (the column counted from either side, the horizontal
+    position or its mirror image, a left hinge = a right hinge): for a target whose front has mirror twins."""
+    kd = abs(doorness(t) - doorness(s))
+    if t.kind == "door" and s.kind == "door":
+        same = t.hinge == s.hinge or (mirror and MIRROR_HINGE.get(t.hinge) == s.hinge)
+        hinge = 0.0 if same else 1.0
+    else:
+        hinge = 0.0
+    dx = abs(float(t.pos[0]) - float(s.pos[0]))
+    if mirror:
+        dx = min(dx, abs(1.0 - float(t.pos[0]) - float(s.pos[0])))
     d = {
-        "kind": float(t.kind != s.kind),
-        "hinge": float(t.hinge != s.hinge) if (t.kind == "door" and s.kind == "door") else 0.0,
+        "kind": float(kd),
+        "hinge": hinge,
         "orientation": float(bool(t.orientation and s.orientation and t.orientation != s.orientation)),
-        "pos": float(np.mean(np.abs(np.asarray(t.pos) - np.asarray(s.pos)))),
+        "pos": 0.5 * (dx + abs(float(t.pos[1]) - float(s.pos[1]))),
         "size": float(np.mean(np.minimum(np.abs(np.log(np.maximum(t.size, 1e-3) / np.maximum(s.size, 1e-3))), 1.0))),
         "height": float(min(abs(t.height - s.height) / HEIGHT_SCALE, 1.0)),
     }
     if t.slot is not None and s.slot is not None:
         a, b = t.slot, s.slot
         d["row"] = _slot_distance(a.row_top, a.row_bottom, b.row_top, b.row_bottom, a.n_rows, b.n_rows)
-        d["col"] = _slot_distance(a.col_left, a.col_right, b.col_left, b.col_right, a.n_cols, b.n_cols)
+        col = _slot_distance(a.col_left, a.col_right, b.col_left, b.col_right, a.n_cols, b.n_cols)
+        if mirror:
+            col = min(col, _slot_distance(a.col_right, a.col_left, b.col_left, b.col_right, a.n_cols, b.n_cols))
+        d["col"] = col
     else:
         d["row"] = d["col"] = 0.0
     return d
 
 
-def structure_similarity(t: "PartDescription", s: "PartDescription",
-                         weights: dict[str, float] | None = None) -> tuple[float, dict[str, float]]:
+def structure_similarity(t: "PartDescription", s: "PartDescription", weights: dict[str, float] | None = None,
+                         mirror: bool = False) -> tuple[float, dict[str, float]]:
     """1 minus the weighted mean of ``structure_terms`` (1 = the same place in the same structure)."""
     w = {**STRUCTURE_WEIGHTS, **(weights or {})}
-    d = structure_terms(t, s)
+    d = structure_terms(t, s, mirror)
     tot = sum(w.get(k, 0.0) for k in d)
     return 1.0 - sum(w.get(k, 0.0) * d[k] for k in d) / max(tot, 1e-9), d
+
+
+MIN_PANEL = 0.04  # m: a "part" whose panel is thinner than this either way is an edge or lip, not a door or drawer
+SAME_FRONT_SIZE_TOL = 0.12  # relative panel-size difference within which two parts count as the same
+
+
+def is_part(d: "PartDescription") -> bool:
+    """Whether a candidate can be a movable part: its panel is at least ``MIN_PANEL`` both ways (countertop
+    lips and plinth edges detected as bars are not)."""
+    return bool(np.min(d.size) >= MIN_PANEL)
+
+
+def _same_part(a: "PartDescription", b: "PartDescription", tol: float = SAME_FRONT_SIZE_TOL) -> bool:
+    if a.slot is None or b.slot is None or a.kind != b.kind:
+        return False
+    if (a.slot.row_top, a.slot.col_left, a.slot.n_rows, a.slot.n_cols) != (b.slot.row_top, b.slot.col_left,
+                                                                           b.slot.n_rows, b.slot.n_cols):
+        return False
+    return bool(np.all(np.abs(np.log(np.maximum(a.size, 1e-3) / np.maximum(b.size, 1e-3))) < tol))
+
+
+def fronts_match(src: list["PartDescription"], tgt: list["PartDescription"]) -> bool:
+    """Whether two fronts have the same structure: the same number of parts and a part of the same kind, slot
+    and size (within ``SAME_FRONT_SIZE_TOL``) for each (the same object, or a copy of it)."""
+    src, tgt = [d for d in src if is_part(d)], [d for d in tgt if is_part(d)]
+    if not src or len(src) != len(tgt):
+        return False
+    left = list(tgt)
+    for a in src:
+        k = next((i for i, b in enumerate(left) if _same_part(a, b)), None)
+        if k is None:
+            return False
+        left.pop(k)
+    return True
+
+
+def has_mirror_twins(descs: list["PartDescription"]) -> bool:
+    """Whether the front has two parts that are each other's mirror image (same row, mirrored columns, the
+    same size, mirrored hinges for doors): then "which of the two" is not a question of structure."""
+    ps = [d for d in descs if is_part(d) and d.slot is not None]
+    for i, a in enumerate(ps):
+        for b in ps[i + 1:]:
+            if a.slot.row_top != b.slot.row_top or a.slot.n_cols != b.slot.n_cols or a.slot.n_cols < 2:
+                continue
+            if a.slot.col_left != b.slot.col_right or a.kind != b.kind:
+                continue
+            if a.kind == "door" and MIRROR_HINGE.get(a.hinge) != b.hinge:
+                continue
+            if np.all(np.abs(np.log(np.maximum(a.size, 1e-3) / np.maximum(b.size, 1e-3))) < 2 * SAME_FRONT_SIZE_TOL):
+                return True
+    return False
 
 
 # ----------------------------------------------------------------------------- designation
