@@ -101,7 +101,7 @@ def _slot_distance(a_first: int, a_last: int, b_first: int, b_last: int, n_a: in
     return float(min(abs(a_first - b_first), abs(a_last - b_last), 1))
 
 
-MIRROR_HINGE = {"left": "right", "right": "left"}
+MIRROR_HINGE = {"left": "right", "right": "left", "top": "top", "bottom": "bottom"}  # hinge side seen in a mirror
 
 
 def doorness(d: "PartDescription") -> float:
