@@ -176,8 +176,7 @@ def edge_distance(scene: RGBDScene, mask: np.ndarray, plane: Plane, start: np.nd
     ok = mask[v, u] & (scene.depth[v, u] > 0)
     # heights of the observed surface at the walked pixels
     z = scene.depth[v, u].astype(np.float64)
-    K = scene.K
-    pc = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    pc = scene.camera_points(v, u, z)  # pinhole or through the camera's distortion
     q = pc @ scene.cam_to_world[:3, :3].T + scene.cam_to_world[:3, 3]
     hq = np.where(ok, plane.height(q), -np.inf)
     on = np.abs(hq) <= tol

@@ -253,8 +253,8 @@ def object_points(scene: RGBDScene, mask: np.ndarray, voxel: float = 0.004, max_
 def scene_bounds(scene: RGBDScene, margin: float = CONTACT_MARGIN_M) -> tuple[np.ndarray, np.ndarray]:
     """Axis-aligned world bounds (lo (3,), hi (3,)) of the scene's cloud and camera, grown by ``margin``."""
     sub = RGBDScene(color=scene.color[::4, ::4], depth=scene.depth[::4, ::4], K=scene.K.copy(),
-                    cam_to_world=scene.cam_to_world)
-    sub.K[:2] /= 4.0  # (pixel u at 4u' + 0: same rays, a quarter of the pixels)
+                    cam_to_world=scene.cam_to_world, dist=scene.dist)
+    sub.K[:2] /= 4.0  # (pixel u at 4u' + 0: same rays, a quarter of the pixels; distortion acts on normalized rays)
     pts = np.concatenate([sub.point_cloud(), np.asarray(scene.cam_to_world, np.float64)[None, :3, 3]])
     return pts.min(0) - margin, pts.max(0) + margin
 
@@ -485,7 +485,7 @@ class AffordanceMemory:
         if np.linalg.norm(trajectory - contact, axis=1).max() > TRAJECTORY_REACH_M:
             raise ValueError(f"trajectory reaches more than {TRAJECTORY_REACH_M} m from the contact")
         src = RGBDScene(color=scene.color, depth=scene.depth, K=scene.K, cam_to_world=scene.cam_to_world,
-                        mask=mask.astype(np.uint8) * 255, meta=dict(scene.meta))
+                        mask=mask.astype(np.uint8) * 255, meta=dict(scene.meta), dist=scene.dist)
         final = self.entries_dir / entry_id
         tmp = self.entries_dir / f".tmp-{entry_id}-{os.getpid()}-{secrets.token_hex(2)}"
         tmp.mkdir(parents=True)

@@ -10,7 +10,24 @@ category, seed, robot joints ...). The camera is read from the first of:
   (``write_pinhole_camera_intrinsic``: ``intrinsic_matrix`` 9 numbers **column-major**, ``width``,
   ``height``; or ``PinholeCameraParameters`` with ``intrinsic`` and a world-to-camera ``extrinsic``);
 * ``intrinsics.json`` as RealSense tools dump it (``fx, fy, ppx, ppy, width, height``, ``depth_scale`` in
-  **metres per unit**, RealSense's convention, default 0.001).
+  **metres per unit**, RealSense's convention, default 0.001; ``model`` / ``coeffs``: the stream's
+  distortion, see below);
+* any of these names holding an OpenCV ``cv2.FileStorage`` JSON: ``camera_matrix`` and
+  ``distortion_coefficients`` (``{"rows", "cols", "data"}`` matrices), ``image_width``, ``image_height``,
+  optionally ``distortion_model`` (``"fisheye"`` for ``cv2.fisheye``) and ``depth_scale``.
+
+``depth_scale`` is read from every format: depth units per metre (default 1000) everywhere but in
+RealSense files, where it is metres per unit (default 0.001).
+
+Lens distortion (:class:`Distortion`) is read from the native ``camera.json`` (``dist_coeffs`` in OpenCV's
+order k1 k2 p1 p2 [k3 [k4 k5 k6 ...]], ``distortion_model`` ``"brown_conrady"`` (default) or
+``"kannala_brandt4"``), the OpenCV files and RealSense's ``model`` / ``coeffs``. Handled: Brown-Conrady
+(OpenCV's radial-tangential model, undistorted with ``cv2.undistortPoints``), RealSense's Inverse
+Brown-Conrady (undistorted by librealsense's own fixed-point iteration) and Kannala-Brandt4 (OpenCV's
+fisheye model, ``cv2.fisheye.undistortPoints``). Modified Brown-Conrady and F-theta are refused with one
+line (librealsense cannot deproject them either); all-zero coefficients mean no distortion, whatever the
+model. The image stays as recorded: back-projection undistorts each pixel's ray, projection
+(:meth:`RGBDScene.world_to_pixel`) distorts.
 
 Without a pose (Open3D intrinsics, RealSense) ``cam_to_world`` is the identity, with a ``SceneWarning``.
 :func:`save_scene` writes the native ``camera.json`` and an Open3D-readable ``intrinsic.json``.
@@ -19,7 +36,8 @@ Validation (every problem is a ``SceneFileError`` naming the file and what is wr
 pixel is decoded where possible): numbers are JSON numbers (not strings or booleans), finite; width and
 height positive integers matching the images; K is upper triangular with last row [0, 0, 1], positive
 focal lengths within a sane field of view for the image size (see :data:`FX_RANGE`), negligible skew and
-the principal point inside the image; ``cam_to_world`` is rigid; ``depth_scale`` within
+the principal point inside the image; distortion coefficients invert over the whole image (each
+pixel's undistorted ray projects back onto it within :data:`DISTORTION_TOLERANCE_PX`); ``cam_to_world`` is rigid; ``depth_scale`` within
 :data:`DEPTH_SCALE_RANGE`; images are at most :data:`afford_studio.errors.MAX_IMAGE_PIXELS` pixels
 (read from the PNG header before decoding); JSON files within the size and nesting limits of
 :mod:`afford_studio.errors`.
@@ -46,6 +64,8 @@ from afford_studio.io import atomic_folder, atomic_write_json, json_default
 DEPTH_SCALE_RANGE = (1.0, 1e5)
 #: focal length in pixels as a multiple of the image width: field of view from ~170 deg down to ~0.6 deg
 FX_RANGE = (0.04, 100.0)
+#: how far (pixels) an image corner may land from itself after undistortion and re-distortion
+DISTORTION_TOLERANCE_PX = 0.05
 #: the camera files load_scene looks for, in order
 CAMERA_FILES = ("camera.json", "intrinsic.json", "camera_intrinsic.json", "intrinsics.json")
 #: every file a scene folder written by the project may hold (save_scene + capture's preview)
@@ -72,6 +92,172 @@ class SceneFileError(AffordStudioError, ValueError):
 class SceneWarning(UserWarning):
     """A scene folder loaded with an assumption (no camera pose: identity)."""
 
+#: distortion models handled, by the names RealSense (``rs2_distortion``), OpenCV and ROS give them
+DISTORTION_ALIASES = {
+    "none": None, "brown_conrady": "brown_conrady", "plumb_bob": "brown_conrady", "radtan": "brown_conrady",
+    "opencv": "brown_conrady", "rational_polynomial": "brown_conrady",
+    "inverse_brown_conrady": "inverse_brown_conrady",
+    "kannala_brandt4": "kannala_brandt4", "kannala_brandt": "kannala_brandt4", "fisheye": "kannala_brandt4",
+    "equidistant": "kannala_brandt4",
+}
+#: models that are named but cannot be back-projected (librealsense's rs2_deproject_pixel_to_point refuses them)
+REFUSED_DISTORTIONS = {
+    "modified_brown_conrady": "RealSense's Modified Brown-Conrady is a forward distortion that librealsense itself "
+                              "cannot deproject",
+    "ftheta": "the F-theta fisheye model is not handled",
+}
+#: rs2_distortion enum values (librealsense) -> names
+RS2_DISTORTION_ENUM = {0: "none", 1: "modified_brown_conrady", 2: "inverse_brown_conrady", 3: "ftheta",
+                       4: "brown_conrady", 5: "kannala_brandt4"}
+#: OpenCV's accepted lengths of a radial-tangential coefficient vector
+OPENCV_COEFF_COUNTS = (4, 5, 8, 12, 14)
+#: fixed-point iterations for the Inverse Brown-Conrady deprojection (librealsense runs 10; more cost nothing)
+INVERSE_BC_ITERATIONS = 20
+
+
+def _cv2():
+    import cv2
+
+    return cv2
+
+
+@dataclass(frozen=True)
+class Distortion:
+    """A lens distortion in normalized image coordinates (independent of K).
+
+    ``model``: ``"brown_conrady"`` (OpenCV's radial-tangential model: ``coeffs`` k1 k2 p1 p2 [k3 [k4 k5 k6
+    [s1..s4 [tx ty]]]]; RealSense's Brown-Conrady is this model with 5 coefficients), ``"kannala_brandt4"``
+    (OpenCV's fisheye model, k1..k4) or ``"inverse_brown_conrady"`` (RealSense's: the image point is the ray
+    radially scaled by 1 + k1 r^2 + k2 r^4 + k3 r^6, then shifted tangentially using the *scaled* point and
+    the ray's r^2; coefficients k1 k2 p1 p2 k3).
+    """
+
+    model: str
+    coeffs: tuple[float, ...]
+
+    def undistort(self, uv: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """Pixels (M, 2) as (u, v) -> the normalized ray coordinates (M, 2) (x/z, y/z) they image."""
+        cv2 = _cv2()
+        uv = np.ascontiguousarray(np.asarray(uv, dtype=np.float64).reshape(-1, 1, 2))
+        K = np.asarray(K, dtype=np.float64)
+        D = np.asarray(self.coeffs, dtype=np.float64)
+        if len(uv) == 0:
+            return np.zeros((0, 2))
+        if self.model == "brown_conrady":
+            crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+            return cv2.undistortPoints(uv, K, D, criteria=crit).reshape(-1, 2)
+        if self.model == "kannala_brandt4":
+            crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+            return cv2.fisheye.undistortPoints(uv, K, D[:4], criteria=crit).reshape(-1, 2)
+        # inverse Brown-Conrady: librealsense's fixed point (rs2_deproject_pixel_to_point), in float64
+        k1, k2, p1, p2, k3 = D[:5]
+        xo = (uv[:, 0, 0] - K[0, 2]) / K[0, 0]
+        yo = (uv[:, 0, 1] - K[1, 2]) / K[1, 1]
+        x, y = xo.copy(), yo.copy()
+        for _ in range(INVERSE_BC_ITERATIONS):
+            r2 = x * x + y * y
+            icdist = 1.0 / (1.0 + ((k3 * r2 + k2) * r2 + k1) * r2)
+            xq, yq = x / icdist, y / icdist
+            x = (xo - (2 * p1 * xq * yq + p2 * (r2 + 2 * xq * xq))) * icdist
+            y = (yo - (2 * p2 * xq * yq + p1 * (r2 + 2 * yq * yq))) * icdist
+        return np.stack([x, y], axis=1)
+
+    def distort(self, xy: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """Normalized ray coordinates (M, 2) -> pixels (M, 2) as (u, v) (the inverse of :meth:`undistort`)."""
+        cv2 = _cv2()
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        K = np.asarray(K, dtype=np.float64)
+        D = np.asarray(self.coeffs, dtype=np.float64)
+        if len(xy) == 0:
+            return np.zeros((0, 2))
+        if self.model == "inverse_brown_conrady":  # librealsense's rs2_project_point_to_pixel
+            k1, k2, p1, p2, k3 = D[:5]
+            x, y = xy[:, 0], xy[:, 1]
+            r2 = x * x + y * y
+            f = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+            x, y = x * f, y * f
+            xd = x + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+            yd = y + 2 * p2 * x * y + p1 * (r2 + 2 * y * y)
+            return np.stack([xd * K[0, 0] + K[0, 2], yd * K[1, 1] + K[1, 2]], axis=1)
+        pts = np.ascontiguousarray(np.concatenate([xy, np.ones((len(xy), 1))], axis=1).reshape(-1, 1, 3))
+        zero = np.zeros(3)
+        if self.model == "kannala_brandt4":
+            uv, _ = cv2.fisheye.projectPoints(pts, zero, zero, K, D[:4])
+        else:
+            uv, _ = cv2.projectPoints(pts, zero, zero, K, D)
+        return uv.reshape(-1, 2)
+
+    def to_json(self) -> dict[str, Any]:
+        """The native ``camera.json`` keys that store it."""
+        return {"distortion_model": self.model, "dist_coeffs": [float(c) for c in self.coeffs]}
+
+
+def parse_distortion(model: Any, coeffs: Any, where: str | os.PathLike, model_key: str = "model",
+                     coeffs_key: str = "coeffs") -> Distortion | None:
+    """A distortion from a file's model name (or rs2 enum value) and coefficient list; ``None`` for no
+    distortion (model "none" or all coefficients zero). Unknown or refused models are a ``SceneFileError``."""
+    where = Path(where)
+    if isinstance(model, bool):
+        raise SceneFileError(where, f"{model_key} must be a name, got {model!r}")
+    if isinstance(model, int):
+        if model not in RS2_DISTORTION_ENUM:
+            raise SceneFileError(where, f"{model_key} {model} is not an rs2_distortion value (0..5)")
+        name = RS2_DISTORTION_ENUM[model]
+    elif isinstance(model, str):
+        name = model.strip().lower().replace(" ", "_").replace("-", "_")
+        for prefix in ("rs2_distortion_", "distortion."):
+            name = name.removeprefix(prefix)
+    else:
+        raise SceneFileError(where, f"{model_key} must be a name, got {type(model).__name__} {_short(model)}")
+    if coeffs is None:
+        coeffs = []
+    if not isinstance(coeffs, list):
+        raise SceneFileError(where, f"{coeffs_key} must list numbers, got {type(coeffs).__name__} {_short(coeffs)}")
+    vals = tuple(_number(c, coeffs_key, where) for c in coeffs)
+    known = sorted({k for k in DISTORTION_ALIASES} | set(REFUSED_DISTORTIONS))
+    if name not in DISTORTION_ALIASES and name not in REFUSED_DISTORTIONS:
+        raise SceneFileError(where, f"distortion {model_key} {model!r} is not handled (known: {', '.join(known)})")
+    if not any(vals) or DISTORTION_ALIASES.get(name, "") is None:
+        if any(vals):
+            raise SceneFileError(where, f"{model_key} {model!r} says no distortion but {coeffs_key} are non-zero "
+                                        f"{_short(list(vals))}")
+        return None
+    if name in REFUSED_DISTORTIONS:
+        raise SceneFileError(where, f"distortion {model_key} {model!r} with non-zero {coeffs_key}: "
+                                    f"{REFUSED_DISTORTIONS[name]}; undistort or align the images first")
+    kind = DISTORTION_ALIASES[name]
+    n = len(vals)
+    if kind == "brown_conrady" and n not in OPENCV_COEFF_COUNTS:
+        raise SceneFileError(where, f"{coeffs_key} of a Brown-Conrady model must hold 4, 5, 8, 12 or 14 numbers "
+                                    f"(OpenCV's order k1 k2 p1 p2 k3 ...), got {n}")
+    if kind == "inverse_brown_conrady" and n != 5:
+        raise SceneFileError(where, f"{coeffs_key} of an Inverse Brown-Conrady model must hold 5 numbers "
+                                    f"(k1 k2 p1 p2 k3), got {n}")
+    if kind == "kannala_brandt4":
+        if n not in (4, 5) or (n == 5 and vals[4] != 0):
+            raise SceneFileError(where, f"{coeffs_key} of a Kannala-Brandt4 model must hold 4 numbers k1..k4 "
+                                        f"(RealSense adds a fifth, 0), got {_short(list(vals))}")
+        vals = vals[:4]
+    return Distortion(kind, vals)
+
+
+def check_distortion(dist: Distortion, K: np.ndarray, width: int, height: int, where: str | os.PathLike) -> None:
+    """Refuse coefficients that do not invert over the image: the border pixels' undistorted rays must
+    project back onto them within :data:`DISTORTION_TOLERANCE_PX` (a diverging iteration or a lens model
+    that folds over inside the image fails)."""
+    us = np.linspace(0.0, width - 1.0, 9)
+    vs = np.linspace(0.0, height - 1.0, 9)
+    uv = np.array([(u, v) for u in us for v in vs if u in (us[0], us[-1]) or v in (vs[0], vs[-1])])
+    with np.errstate(all="ignore"):
+        xy = dist.undistort(uv, K)
+        back = dist.distort(xy, K) if np.all(np.isfinite(xy)) else np.full_like(uv, np.nan)
+    err = np.linalg.norm(back - uv, axis=1)
+    if not np.all(np.isfinite(err)) or err.max() > DISTORTION_TOLERANCE_PX:
+        worst = int(np.nanargmax(np.where(np.isfinite(err), err, np.inf)))
+        raise SceneFileError(Path(where), f"{dist.model} coefficients {_short(list(dist.coeffs))} do not invert "
+                                          f"over the {width}x{height} image (pixel {uv[worst].round(1).tolist()} "
+                                          f"comes back {err[worst]:.3g} px off)")
+
 
 @dataclass
 class RGBDScene:
@@ -84,6 +270,7 @@ class RGBDScene:
     mask: np.ndarray | None = None  # (H, W) uint8 object mask (0 = background) or label image
     meta: dict[str, Any] = field(default_factory=dict)
     segmentation: np.ndarray | None = None  # (H, W) int32 per-pixel ids (simulator only; not saved)
+    dist: Distortion | None = None  # lens distortion of the recorded images (None: pinhole)
 
     @property
     def height(self) -> int:
@@ -93,14 +280,26 @@ class RGBDScene:
     def width(self) -> int:
         return int(self.depth.shape[1])
 
+    def rays(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Normalized ray coordinates (M, 2) (x/z, y/z in the camera frame) of pixels at rows ``v``, columns
+        ``u`` (M,): pinhole, or undistorted through :attr:`dist`."""
+        v = np.asarray(v, dtype=np.float64).reshape(-1)
+        u = np.asarray(u, dtype=np.float64).reshape(-1)
+        if self.dist is None:
+            K = self.K
+            return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]], axis=1)
+        return self.dist.undistort(np.stack([u, v], axis=1), self.K)
+
+    def camera_points(self, v: np.ndarray, u: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Camera-frame points (M, 3) of pixels (v, u) (M,) at depths ``z`` (M,) metres along the optical axis."""
+        z = np.asarray(z, dtype=np.float64).reshape(-1)
+        xy = self.rays(v, u)
+        return np.stack([xy[:, 0] * z, xy[:, 1] * z, z], axis=1)
+
     def points_camera(self) -> tuple[np.ndarray, np.ndarray]:
         """Valid pixels back-projected in the camera frame: points (M, 3) and pixel indices (M, 2) as (v, u)."""
         v, u = np.nonzero(self.depth > 0)
-        z = self.depth[v, u].astype(np.float64)
-        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-        x = (u - cx) * z / fx
-        y = (v - cy) * z / fy
-        return np.stack([x, y, z], axis=1), np.stack([v, u], axis=1)
+        return self.camera_points(v, u, self.depth[v, u]), np.stack([v, u], axis=1)
 
     def point_cloud(self, mask: np.ndarray | None = None, with_color: bool = False):
         """World-frame points (M, 3) of valid depth pixels (optionally only where ``mask`` is true).
@@ -108,9 +307,7 @@ class RGBDScene:
         With ``with_color`` also returns colours (M, 3) uint8 and pixel indices (M, 2)."""
         if mask is not None:  # back-project only the masked pixels (same result, much cheaper for objects)
             v, u = np.nonzero((self.depth > 0) & mask.astype(bool))
-            z = self.depth[v, u].astype(np.float64)
-            fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-            pts = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
+            pts = self.camera_points(v, u, self.depth[v, u])
             pix = np.stack([v, u], axis=1)
         else:
             pts, pix = self.points_camera()
@@ -124,15 +321,19 @@ class RGBDScene:
         z = float(self.depth[v, u])
         if z <= 0:
             return None
-        p = np.array([(u - self.K[0, 2]) * z / self.K[0, 0], (v - self.K[1, 2]) * z / self.K[1, 1], z])
+        p = self.camera_points(np.array([v]), np.array([u]), np.array([z]))[0]
         return self.cam_to_world[:3, :3] @ p + self.cam_to_world[:3, 3]
 
     def world_to_pixel(self, p: np.ndarray) -> np.ndarray:
-        """Project world points (..., 3) to pixel coordinates (..., 2) as (u, v) floats."""
+        """Project world points (..., 3) to pixel coordinates (..., 2) as (u, v) floats (distorted through
+        :attr:`dist` when the camera has one)."""
         w2c = np.linalg.inv(self.cam_to_world)
         pc = np.asarray(p) @ w2c[:3, :3].T + w2c[:3, 3]
-        uv = pc @ self.K.T
-        return uv[..., :2] / np.maximum(uv[..., 2:3], 1e-9)
+        if self.dist is None:
+            uv = pc @ self.K.T
+            return uv[..., :2] / np.maximum(uv[..., 2:3], 1e-9)
+        xy = pc[..., :2] / np.maximum(pc[..., 2:3], 1e-9)
+        return self.dist.distort(xy.reshape(-1, 2), self.K).reshape(xy.shape)
 
 
 def _check_rigid(T: np.ndarray, where: Path) -> None:
@@ -224,7 +425,8 @@ class Camera:
     height: int | None
     depth_scale: float
     path: Path
-    kind: str  # "native", "open3d", "realsense"
+    kind: str  # "native", "open3d", "realsense", "opencv"
+    dist: Distortion | None = None
 
 
 def _identity_pose(path: Path, kind: str) -> np.ndarray:
@@ -247,6 +449,21 @@ def _o3d_intrinsic(d: Any, path: Path, name: str = "intrinsic_matrix") -> tuple[
     return K, _int(d["width"], "width", path), _int(d["height"], "height", path)
 
 
+def _cv_matrix(d: Any, name: str, path: Path) -> np.ndarray:
+    """An OpenCV ``FileStorage`` matrix (``{"type_id": "opencv-matrix", "rows", "cols", "data"}``)."""
+    if not isinstance(d, dict) or not {"rows", "cols", "data"} <= set(d):
+        raise SceneFileError(path, f"{name} must be an OpenCV matrix object with rows, cols and data")
+    rows, cols = _int(d["rows"], f"{name}.rows", path, 1, 64), _int(d["cols"], f"{name}.cols", path, 1, 64)
+    data = d["data"]
+    if not isinstance(data, list) or len(data) != rows * cols:
+        raise SceneFileError(path, f"{name}.data must list rows x cols = {rows * cols} numbers, got {_short(data)}")
+    return np.array([_number(x, name, path) for x in data], dtype=np.float64).reshape(rows, cols)
+
+
+def _units_per_metre(cam: dict, path: Path) -> float:
+    return _number(cam.get("depth_scale", 1000.0), "depth_scale", path)
+
+
 def read_camera(folder: str | os.PathLike) -> Camera:
     """The camera of a scene folder from the first file of :data:`CAMERA_FILES` present (see module doc)."""
     folder = Path(folder)
@@ -259,18 +476,40 @@ def read_camera(folder: str | os.PathLike) -> Camera:
         raise SceneFileError(path, "must hold a JSON object")
     width = _int(cam["width"], "width", path) if "width" in cam else None
     height = _int(cam["height"], "height", path) if "height" in cam else None
-    if "K" in cam or not {"intrinsic_matrix", "intrinsic", "fx"} & set(cam):
+    dist = None
+    if "camera_matrix" in cam:  # OpenCV cv2.FileStorage JSON (a calibration's output)
+        for key in ("image_width", "image_height"):
+            if key not in cam:
+                raise SceneFileError(path, f"missing key {key!r} (OpenCV calibration format)")
+        K = _cv_matrix(cam["camera_matrix"], "camera_matrix", path)
+        if K.shape != (3, 3):
+            raise SceneFileError(path, f"camera_matrix must be 3x3, got {K.shape[0]}x{K.shape[1]}")
+        width = _int(cam["image_width"], "image_width", path)
+        height = _int(cam["image_height"], "image_height", path)
+        if "distortion_coefficients" in cam:
+            D = _cv_matrix(cam["distortion_coefficients"], "distortion_coefficients", path).reshape(-1)
+            dist = parse_distortion(cam.get("distortion_model", "brown_conrady"), D.tolist(), path,
+                                    "distortion_model", "distortion_coefficients")
+        T = _identity_pose(path, "OpenCV calibration")
+        ds = _units_per_metre(cam, path)
+        kind = "opencv"
+    elif "K" in cam or not {"intrinsic_matrix", "intrinsic", "fx"} & set(cam):
         for key in ("K", "cam_to_world"):
             if key not in cam:
                 raise SceneFileError(path, f"missing key {key!r}")
         K = _matrix(cam["K"], 3, 3, "K", path)
         T = _matrix(cam["cam_to_world"], 4, 4, "cam_to_world", path)
-        ds = _number(cam.get("depth_scale", 1000.0), "depth_scale", path)
+        ds = _units_per_metre(cam, path)
+        if "dist_coeffs" in cam:
+            dist = parse_distortion(cam.get("distortion_model", "brown_conrady"), cam["dist_coeffs"], path,
+                                    "distortion_model", "dist_coeffs")
+        elif "distortion_model" in cam:
+            raise SceneFileError(path, "distortion_model without dist_coeffs")
         kind = "native"
     elif "intrinsic_matrix" in cam:  # Open3D PinholeCameraIntrinsic
         K, width, height = _o3d_intrinsic(cam, path)
         T = _identity_pose(path, "Open3D intrinsic")
-        ds = _number(cam.get("depth_scale", 1000.0), "depth_scale", path)
+        ds = _units_per_metre(cam, path)
         kind = "open3d"
     elif "intrinsic" in cam:  # Open3D PinholeCameraParameters (intrinsic + world-to-camera extrinsic)
         K, width, height = _o3d_intrinsic(cam["intrinsic"], path)
@@ -283,7 +522,7 @@ def read_camera(folder: str | os.PathLike) -> Camera:
             T = np.linalg.inv(W2C)
         else:
             T = _identity_pose(path, "Open3D camera parameters")
-        ds = 1000.0
+        ds = _units_per_metre(cam, path)
         kind = "open3d"
     elif "fx" in cam:  # RealSense rs2_intrinsics as JSON
         for key in ("fx", "fy", "ppx", "ppy", "width", "height"):
@@ -296,15 +535,20 @@ def read_camera(folder: str | os.PathLike) -> Camera:
         if m_per_unit <= 0:
             raise SceneFileError(path, f"depth_scale must be a positive number of metres per unit, got {m_per_unit}")
         ds = 1.0 / m_per_unit
+        if "coeffs" in cam or "model" in cam:
+            if "model" not in cam:
+                raise SceneFileError(path, "coeffs without model (RealSense's rs2_distortion)")
+            dist = parse_distortion(cam["model"], cam.get("coeffs"), path)
         kind = "realsense"
     else:
-        raise SceneFileError(path, "missing key 'K' (nor Open3D 'intrinsic_matrix' nor RealSense 'fx')")
+        raise SceneFileError(path, "missing key 'K' (nor Open3D 'intrinsic_matrix' nor RealSense 'fx' nor "
+                                   "OpenCV 'camera_matrix')")
     _check_rigid(T, path)
     lo, hi = DEPTH_SCALE_RANGE
     if not lo <= ds <= hi:
         raise SceneFileError(path, f"depth_scale must be a positive number of depth units per metre in "
                                    f"[{lo:g}, {hi:g}], got {cam.get('depth_scale')!r}")
-    return Camera(K=K, cam_to_world=T, width=width, height=height, depth_scale=ds, path=path, kind=kind)
+    return Camera(K=K, cam_to_world=T, width=width, height=height, depth_scale=ds, path=path, kind=kind, dist=dist)
 
 
 def _open_image(path: Path) -> Image.Image:
@@ -365,6 +609,8 @@ def load_scene(folder: str | os.PathLike) -> RGBDScene:
     if (cam.width is not None and cam.width != w) or (cam.height is not None and cam.height != h):
         raise SceneFileError(cam_path, f"width x height {cam.width}x{cam.height} does not match the images ({w}x{h})")
     check_intrinsics(cam.K, w, h, cam_path)
+    if cam.dist is not None:
+        check_distortion(cam.dist, cam.K, w, h, cam_path)
     meta: dict[str, Any] = {}
     if meta_path.exists():
         meta = load_json_file(meta_path, SceneFileError)
@@ -393,7 +639,8 @@ def load_scene(folder: str | os.PathLike) -> RGBDScene:
         if mask.dtype not in (np.uint8, np.bool_) and (mask.max(initial=0) > 255 or mask.min(initial=0) < 0):
             raise SceneFileError(mask_path, f"must be an 8-bit mask, got values up to {mask.max()}")
         mask = mask.astype(np.uint8)
-    return RGBDScene(color=color, depth=depth, K=cam.K.copy(), cam_to_world=cam.cam_to_world, mask=mask, meta=meta)
+    return RGBDScene(color=color, depth=depth, K=cam.K.copy(), cam_to_world=cam.cam_to_world, mask=mask, meta=meta,
+                     dist=cam.dist)
 
 
 def open3d_intrinsic(K: np.ndarray, width: int, height: int) -> dict[str, Any]:
@@ -404,8 +651,9 @@ def open3d_intrinsic(K: np.ndarray, width: int, height: int) -> dict[str, Any]:
 
 def save_scene(scene: RGBDScene, folder: str | os.PathLike, depth_scale: float = 1000.0) -> Path:
     """Write a scene folder atomically (built under a temp name, swapped in whole): color/depth/mask PNGs,
-    ``camera.json`` and Open3D's ``intrinsic.json``. The scene is validated first: nothing is written for a
-    scene that :func:`load_scene` would refuse."""
+    ``camera.json`` (with the distortion, if any) and Open3D's ``intrinsic.json`` (only for an undistorted
+    camera: Open3D's format cannot hold a distortion, and a reader would silently get a wrong cloud). The
+    scene is validated first: nothing is written for a scene that :func:`load_scene` would refuse."""
     folder = Path(folder)
     h, w = scene.depth.shape[:2]
     K = np.asarray(scene.K, dtype=np.float64)
@@ -419,6 +667,8 @@ def save_scene(scene: RGBDScene, folder: str | os.PathLike, depth_scale: float =
     if not DEPTH_SCALE_RANGE[0] <= depth_scale <= DEPTH_SCALE_RANGE[1]:
         raise SceneFileError(folder, f"depth_scale {depth_scale} outside {DEPTH_SCALE_RANGE}")
     check_intrinsics(K, w, h, folder / "camera.json")
+    if scene.dist is not None:
+        check_distortion(scene.dist, K, w, h, folder / "camera.json")
     _check_rigid(T, folder / "camera.json")
     with atomic_folder(folder) as tmp:
         Image.fromarray(np.ascontiguousarray(scene.color[..., :3]).astype(np.uint8)).save(tmp / "color.png")
@@ -427,8 +677,11 @@ def save_scene(scene: RGBDScene, folder: str | os.PathLike, depth_scale: float =
         if scene.mask is not None:
             Image.fromarray(scene.mask.astype(np.uint8)).save(tmp / "mask.png")
         cam = {"K": K.tolist(), "cam_to_world": T.tolist(), "width": w, "height": h, "depth_scale": depth_scale}
+        if scene.dist is not None:
+            cam.update(scene.dist.to_json())
         atomic_write_json(tmp / "camera.json", cam)
-        atomic_write_json(tmp / "intrinsic.json", open3d_intrinsic(K, w, h))
+        if scene.dist is None:
+            atomic_write_json(tmp / "intrinsic.json", open3d_intrinsic(K, w, h))
         if scene.meta:
             (tmp / "meta.json").write_text(json.dumps(scene.meta, indent=1, default=json_default))
     return folder
