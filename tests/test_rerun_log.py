@@ -202,7 +202,9 @@ def test_dataset_view_recording(tmp_path, capsys):
     state = zarr.open_group(str(store), mode="r")["data/state"][:]
     assert list(s) == list(range(6)) + list(range(15, 20))  # global frame index of episodes 0 and 2
     np.testing.assert_allclose(g, state[s, 7] + state[s, 8], atol=1e-6)
-    with pytest.raises(IndexError, match="not among"):
+    from afford_studio.errors import DatasetError
+
+    with pytest.raises(DatasetError, match="not among"):
         record_demos(store, tmp_path / "x.rrd", episodes=[7])
     main(["dataset", "view", str(store), "--episodes", "1", "--no-robot-model"])
     assert "episodes [1], 9 frames" in capsys.readouterr().out and (tmp_path / "d.rrd").is_file()

@@ -1,18 +1,23 @@
 """A rerun recording of a demonstration dataset (``afford-studio dataset view X.zarr``), in the spirit of
 LeRobot's dataset visualizer: scrub through episodes and see what the policy is trained on.
 
-One ``.rrd`` holds the chosen episodes one after another on the ``step`` timeline (the global frame index
-of the store) and the ``episode_step`` timeline (the step within its episode). Entities, beside the
-rollout layout of :mod:`afford_studio.eval.rerun_log` (robot animated from the stored joint positions,
-``world/observation/point_cloud`` the stored cloud of each frame, ``world/tcp`` / ``world/tcp_path`` the
-TCP and its path in the current episode, ``world/affordance/contact`` / ``trajectory`` the episode's
-demonstrated affordance, ``world/camera/...`` its first-frame RGB-D image)::
+Every store the readers accept is shown (checked first by :func:`afford_studio.data.layout.inspect_store`):
+ours (state 16, action 9: the Panda's joints) and other tools' (Diffusion Policy's, DP3's: e.g. state 9,
+action 4, xyz+rgb clouds, no robot model). One ``.rrd`` holds the chosen episodes one after another on the
+``step`` timeline (the global frame index of the store) and the ``episode_step`` timeline (the step within
+its episode). Entities, beside the rollout layout of :mod:`afford_studio.eval.rerun_log`
+(``world/observation/point_cloud`` the stored cloud of each frame, coloured from its rgb channels when it
+has them; for our stores also the robot animated from the stored joint positions, ``world/tcp`` /
+``world/tcp_path`` the TCP and its path in the current episode, ``world/affordance/contact`` /
+``trajectory`` the episode's demonstrated affordance, ``world/camera/...`` its first-frame RGB-D image)::
 
+    metrics/state/<i>          every state dimension, Scalars (all stores)
+    metrics/action/<i>         every action dimension, Scalars (all stores)
     world/demo/action_path     the TCP path the episode's actions command (forward kinematics of the
-                               9 joint targets), LineStrips3D, logged at the episode's first frame
-    world/demo/action_tcp      the TCP position the current action commands, Points3D
+                               9 joint targets; our stores), LineStrips3D, logged at the episode's first frame
+    world/demo/action_tcp      the TCP position the current action commands, Points3D (our stores)
     demo/img, demo/depth       the per-step small frames, in stores collected with --store-images
-    metrics/gripper            finger opening (sum of the two finger joints, metres), Scalars
+    metrics/gripper            finger opening (sum of the two finger joints, metres), Scalars (our stores)
     metrics/episode            the episode index, Scalars
     episode/info               the episode's info dict (object, split, level, seed, ...), TextDocument
 """
@@ -40,6 +45,8 @@ DEMO_ENTITY = {
     "depth": "demo/depth",
     "gripper": "metrics/gripper",
     "episode": "metrics/episode",
+    "state": "metrics/state",
+    "action": "metrics/action",
 }
 ACTION_COLOR = (180, 80, 255)
 DEFAULT_EPISODES = 10
@@ -72,9 +79,10 @@ def demos_blueprint():
                 ),
                 rrb.TimeSeriesView(origin="/metrics", name="gripper, episode",
                                    contents=["+ /metrics/gripper", "+ /metrics/episode"]),
-                rrb.TimeSeriesView(origin="/metrics/joints", name="joint positions"),
+                rrb.TimeSeriesView(origin="/metrics/state", name="state"),
+                rrb.TimeSeriesView(origin="/metrics/action", name="action"),
                 rrb.TextDocumentView(origin="/episode/info", name="episode"),
-                row_shares=[3, 2, 2, 1],
+                row_shares=[3, 2, 2, 2, 1],
             ),
             column_shares=[3, 2],
         ),
@@ -82,46 +90,66 @@ def demos_blueprint():
     )
 
 
-def _choose(n_committed: int, episodes) -> list[int]:
-    if episodes is None or len(episodes) == 0:
-        return list(range(min(DEFAULT_EPISODES, n_committed)))
-    eps = [int(e) for e in episodes]
-    bad = [e for e in eps if not 0 <= e < n_committed]
-    if bad:
-        raise IndexError(f"episodes {bad} not among the store's {n_committed} committed episodes")
-    return eps
+def _cloud_colors(pc: np.ndarray) -> np.ndarray | None:
+    """uint8 colours (N, 3) from a cloud's channels 3:6 (DP3's rgb, in [0, 1] or [0, 255]), else None."""
+    if pc.shape[-1] < 6:
+        return None
+    rgb = np.asarray(pc[:, 3:6], dtype=np.float64)
+    if not np.all(np.isfinite(rgb)):
+        return None
+    scale = 255.0 if rgb.max(initial=0.0) <= 1.0 else 1.0
+    return np.clip(np.round(rgb * scale), 0, 255).astype(np.uint8)
 
 
 def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=None, robot_model: bool = True,
                  max_points: int | None = None, optimize: bool = True) -> DemoRecording:
     """Write episodes ``episodes`` (default: the first ten) of the replay store ``zarr_path`` to ``out``
-    (an ``.rrd``; written whole, then compacted). ``max_points``: log only that many points per cloud."""
-    from afford_studio.data.replay import committed_count, episode_infos, load_episode_scene, open_replay
-    from afford_studio.robot.panda import Panda
+    (an ``.rrd``; written whole, then compacted). ``max_points``: log only that many points per cloud.
+
+    A store without our widths gets no robot, TCP or action path (nothing says what its numbers are),
+    but its clouds, state and action plots. Bad stores and episodes raise ``DatasetError`` before anything
+    is written."""
+    from afford_studio.data.layout import choose_episodes, inspect_store
+    from afford_studio.data.replay import episode_infos, load_episode_scene
 
     src = Path(zarr_path)
-    root = open_replay(src)
-    chosen = _choose(committed_count(root), episodes)
+    layout = inspect_store(src)
+    chosen = choose_episodes(layout, episodes, default=DEFAULT_EPISODES)
     out = Path(out)
     if out.suffix != ".rrd":
         raise ValueError(f"{out}: the recording must be an .rrd file")
     if out.exists() and not out.is_file():
         raise ValueError(f"{out} exists and is not a file")
-    infos = episode_infos(src)
+    ours = layout.ours
+    try:
+        infos = episode_infos(src) if ours else []
+    except Exception:  # attributes of ours that do not parse: fall back to the bare episode bounds
+        infos = []
+    if len(infos) != layout.n_episodes:
+        infos = [{"episode": i, "start": int(s), "end": int(t), "steps": int(t - s)}
+                 for i, (s, t) in enumerate(zip(layout.starts(), layout.ends))]
     rr = quiet_rerun()
-    panda = Panda()
-    has = {k: f"data/{k}" in root for k in ("point_cloud", "contact", "trajectory", "img", "depth")}
+    panda = None
+    if ours:
+        from afford_studio.robot.panda import Panda
+
+        panda = Panda()
+    root = layout.root
+    has = {k: k in layout.shapes for k in ("point_cloud", "contact", "trajectory", "img", "depth")}
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.rrd")
     frames = 0
-    logger = RolloutLogger(tmp, application_id="afford_studio_demos", robot_model=robot_model, optimize=False)
+    logger = RolloutLogger(tmp, application_id="afford_studio_demos", robot_model=robot_model and ours,
+                           optimize=False)
     try:
         logger.rec.send_blueprint(demos_blueprint())
         for e in chosen:
             s, t = infos[e]["start"], infos[e]["end"]
-            state = np.asarray(root["data/state"][s:t], dtype=np.float64)  # (L, 16)
-            action = np.asarray(root["data/action"][s:t], dtype=np.float64)  # (L, 9)
-            pc = np.asarray(root["data/point_cloud"][s:t]) if has["point_cloud"] else None  # (L, N, 3+)
-            act_tcp = np.stack([panda.fk_pos(a) for a in action])  # (L, 3)
+            state = layout.read("state", s, t).astype(np.float64)  # (L, S)
+            action = layout.read("action", s, t).astype(np.float64)  # (L, A)
+            pc = layout.read("point_cloud", s, t) if has["point_cloud"] else None  # (L, N, 3+)
+            img = layout.read("img", s, t) if has["img"] else None
+            depth = layout.read("depth", s, t) if has["depth"] else None
+            act_tcp = np.stack([panda.fk_pos(a) for a in action]) if ours else None  # (L, 3)
             logger._tcp_path = []  # the TCP path restarts with each episode
             for i in range(t - s):
                 logger.set_step(s + i, sim_time=None)
@@ -129,25 +157,32 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
                 if i == 0:
                     logger.log_info(infos[e], static=False)  # changes with the episode
                     logger.rec.log(DEMO_ENTITY["episode"], rr.Scalars([float(e)]))
-                    logger.rec.log(DEMO_ENTITY["action_path"],
-                                   rr.LineStrips3D([act_tcp], colors=[ACTION_COLOR], radii=0.003))
-                    c = np.asarray(root["data/contact"][s]) if has["contact"] else None
-                    tr = np.asarray(root["data/trajectory"][s]) if has["trajectory"] else None
-                    logger.log_affordance(c, tr)
-                    try:
-                        logger.log_camera(load_episode_scene(src, e), force=True)
-                    except Exception as exc:  # a store from another tool has no first-frame scenes
-                        log.debug("episode %d: no scene (%s)", e, exc)
-                logger.log_robot(state[i, :9], tcp=state[i, 9:12])
-                logger.rec.log(DEMO_ENTITY["gripper"], rr.Scalars([float(state[i, 7] + state[i, 8])]))
-                logger.rec.log(DEMO_ENTITY["action_tcp"], rr.Points3D([act_tcp[i]], colors=[ACTION_COLOR], radii=0.008))
+                    if ours:
+                        logger.rec.log(DEMO_ENTITY["action_path"],
+                                       rr.LineStrips3D([act_tcp], colors=[ACTION_COLOR], radii=0.003))
+                        c = np.asarray(root["data/contact"][s]) if has["contact"] else None
+                        tr = np.asarray(root["data/trajectory"][s]) if has["trajectory"] else None
+                        logger.log_affordance(c, tr)
+                        try:
+                            logger.log_camera(load_episode_scene(src, e), force=True)
+                        except Exception as exc:  # a store from another tool has no first-frame scenes
+                            log.debug("episode %d: no scene (%s)", e, exc)
+                for j, v in enumerate(state[i]):
+                    logger.rec.log(f"{DEMO_ENTITY['state']}/{j}", rr.Scalars([float(v)]))
+                for j, v in enumerate(action[i]):
+                    logger.rec.log(f"{DEMO_ENTITY['action']}/{j}", rr.Scalars([float(v)]))
+                if ours:
+                    logger.log_robot(state[i, :9], tcp=state[i, 9:12])
+                    logger.rec.log(DEMO_ENTITY["gripper"], rr.Scalars([float(state[i, 7] + state[i, 8])]))
+                    logger.rec.log(DEMO_ENTITY["action_tcp"],
+                                   rr.Points3D([act_tcp[i]], colors=[ACTION_COLOR], radii=0.008))
                 if pc is not None:
-                    pts = pc[i, :, :3]
-                    logger.log_point_cloud(pts[:max_points] if max_points else pts)
-                if has["img"]:
-                    logger.rec.log(DEMO_ENTITY["img"], rr.Image(np.asarray(root["data/img"][s + i])))
-                if has["depth"]:
-                    d = np.asarray(root["data/depth"][s + i], dtype=np.float64)
+                    pts = pc[i][:max_points] if max_points else pc[i]
+                    logger.log_point_cloud(pts[:, :3], colors=_cloud_colors(pts))
+                if img is not None:
+                    logger.rec.log(DEMO_ENTITY["img"], rr.Image(np.asarray(img[i])))
+                if depth is not None:
+                    d = np.asarray(depth[i], dtype=np.float64)
                     logger.rec.log(DEMO_ENTITY["depth"],
                                    rr.DepthImage(np.clip(np.round(d * 1000), 0, 65535).astype(np.uint16), meter=1000.0))
                 frames += 1
@@ -165,6 +200,15 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
     return DemoRecording(out, chosen, frames, optimized)
 
 
+def is_rrd(path: Path) -> bool:
+    """Whether ``path`` starts like a rerun recording (the ``RRF`` magic of every .rrd version)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(3) == b"RRF"
+    except OSError:
+        return False
+
+
 def view(
     store: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="STORE.zarr")],
     out: str | None = None,
@@ -180,7 +224,7 @@ def view(
     trajectory, gripper over time) and optionally serve it in rerun's web viewer.
 
     Args:
-        store: the zarr replay store (ours, or a Diffusion Policy / DP3 store).
+        store: the zarr replay store (ours, or a Diffusion Policy / DP3 store of any state / action width).
         out: the .rrd to write (default: next to the store, <store name>.rrd).
         episodes: which episodes (default: the first ten).
         max_points: log at most this many points of each cloud.
@@ -190,14 +234,24 @@ def view(
         bind: address the viewer listens on; keep 127.0.0.1 unless you mean to expose it.
         seconds: with --serve, stop after this many seconds (0 = until Ctrl-C).
     """
-    src = Path(store)
-    dst = Path(out) if out else src.with_name(src.name.removesuffix(".zarr") + ".rrd")
-    from afford_studio.errors import DatasetError
+    from afford_studio.cli import run_command
 
-    try:
-        rec = record_demos(src, dst, episodes=episodes, robot_model=robot_model, max_points=max_points)
-    except (FileNotFoundError, IndexError) as e:  # a missing store / an episode it does not hold
-        raise DatasetError(src, str(e)) from None
+    run_command("dataset view", lambda: _view(store, out, episodes, max_points, robot_model, serve, port, bind,
+                                              seconds))
+
+
+def _view(store, out, episodes, max_points, robot_model, serve, port, bind, seconds) -> None:
+    from afford_studio.data.layout import check_output, choose_episodes, inspect_store
+    from afford_studio.errors import UsageError
+
+    src = Path(store)
+    layout = inspect_store(src)  # every store problem before anything else
+    chosen = choose_episodes(layout, episodes, default=DEFAULT_EPISODES)
+    if max_points is not None and max_points <= 0:
+        raise UsageError("--max-points", f"must be a positive count, got {max_points}")
+    dst = Path(out) if out else src.with_name(src.name.removesuffix(".zarr") + ".rrd")
+    check_output(dst, src, suffix=".rrd", replaceable=is_rrd, parent_must_exist=False)
+    rec = record_demos(src, dst, episodes=chosen, robot_model=robot_model, max_points=max_points)
     print(f"{rec.rrd}: episodes {rec.episodes}, {rec.frames} frames"
           f"{' (compacted)' if rec.optimized else ''}", flush=True)
     if not serve:
