@@ -132,7 +132,9 @@ def test_cli_dataset_export_and_view(store, tmp_path, capsys):
     src, _ = store
     main(["dataset", "export", str(src), str(tmp_path / "lr"), "--format", "lerobot"])
     assert "3 episodes, 16 frames" in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="exists"):
+    with pytest.raises(SystemExit) as e:
         main(["dataset", "export", str(src), str(tmp_path / "lr")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1 and "exists (pass --overwrite" in err
     with pytest.raises(SystemExit):
         main(["dataset", "nope"])

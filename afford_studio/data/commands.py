@@ -10,35 +10,72 @@ import tyro
 
 def export(
     src: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="SRC.zarr")],
-    out: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="OUT")],
-    format: Literal["lerobot", "dp-zarr2"] = "lerobot",
+    out: Annotated[str | None, tyro.conf.Positional, tyro.conf.arg(metavar="OUT")] = None,
+    format: Literal["lerobot", "dp-zarr2", "dp3"] = "lerobot",
+    print_config: bool = False,
+    name: str | None = None,
     task_text: str | None = None,
     fps: float | None = None,
     overwrite: bool = False,
 ) -> None:
-    """Export a demonstration store for other tools: LeRobot v3.0 or a zarr format 2 Diffusion Policy / DP3 store.
+    """Export a demonstration store for other tools: LeRobot v3.0, or a zarr format 2 Diffusion Policy / DP3
+    store (with DP3's task config).
 
     ``--format dp-zarr2`` copies a store of either zarr format (older stores are format 3) into format 2;
-    stores the collector writes now are format 2 already and open in DP / DP3 as they are.
+    stores the collector writes now are format 2 already and open in DP / DP3 as they are. ``--format dp3``
+    does the same and writes, next to OUT, the DP3 task YAML (OUT without .zarr, plus .yaml) whose
+    shape_meta and dataset fields are read from the store. ``--print-config`` prints that YAML for SRC
+    itself and writes nothing (SRC must be zarr format 2).
 
     Args:
         src: the zarr replay store.
-        out: the folder to write (a LeRobot dataset root, or a .zarr store).
-        format: lerobot or dp-zarr2.
+        out: the folder to write (a LeRobot dataset root, or a .zarr store); not with --print-config.
+        format: lerobot, dp-zarr2 or dp3.
+        print_config: print DP3's task config for SRC (shape_meta, dataset) instead of exporting.
+        name: the DP3 task name (default: the store's file name without .zarr).
         task_text: the task description for every episode (default: from each episode's task).
         fps: frames per second to record (default: the store's, else 25, the collector's control rate).
         overwrite: replace an earlier export of the same format at OUT.
     """
-    from afford_studio.data.export import CODEBASE_VERSION, ExportError, export_lerobot, export_zarr2
+    from afford_studio.cli import run_command
 
-    try:
-        if format == "lerobot":
-            s = export_lerobot(src, out, task_text=task_text, fps=fps, overwrite=overwrite)
-            print(f"{s.out}: LeRobot {CODEBASE_VERSION} dataset, {s.episodes} episodes, {s.frames} frames at "
-                  f"{s.fps:g} fps, {s.data_files} data file(s); features {', '.join(s.features)}")
-        else:
-            s = export_zarr2(src, out, overwrite=overwrite)
-            print(f"{s.out}: zarr format 2 replay buffer, {s.episodes} episodes, {s.frames} frames; "
-                  f"data/{', data/'.join(s.features)}")
-    except (ExportError, FileNotFoundError, ValueError) as e:
-        raise SystemExit(f"dataset export: {e}") from None
+    run_command("dataset export", lambda: _export(src, out, format, print_config, name, task_text, fps, overwrite))
+
+
+def _export(src, out, format, print_config, name, task_text, fps, overwrite) -> None:
+    from pathlib import Path
+
+    from afford_studio.data import dp3_config
+    from afford_studio.data.export import CODEBASE_VERSION, export_lerobot, export_zarr2
+    from afford_studio.errors import UsageError
+
+    if print_config:
+        if out is not None:
+            raise UsageError("--print-config", "prints the config of SRC and writes nothing; leave out OUT "
+                                               "(or use --format dp3 OUT to export and write the config)")
+        print(dp3_config.config_yaml(dp3_config.dp3_task_config(src, name=name)), end="")
+        return
+    if out is None:
+        raise UsageError("OUT", "missing: the folder to export to (or --print-config to print DP3's config)")
+    if format == "lerobot":
+        s = export_lerobot(src, out, task_text=task_text, fps=fps, overwrite=overwrite)
+        print(f"{s.out}: LeRobot {CODEBASE_VERSION} dataset, {s.episodes} episodes, {s.frames} frames at "
+              f"{s.fps:g} fps, {s.data_files} data file(s); features {', '.join(s.features)}")
+        return
+    yaml_path = None
+    if format == "dp3":
+        from afford_studio.data.layout import inspect_store
+
+        inspect_store(src, need=("state", "action", "point_cloud"))  # refuse before anything is written
+        o = Path(out)
+        yaml_path = o.with_name(o.name.removesuffix(".zarr") + ".yaml")
+        dp3_config.check_config_target(yaml_path, overwrite)
+    s = export_zarr2(src, out, overwrite=overwrite)
+    print(f"{s.out}: zarr format 2 replay buffer, {s.episodes} episodes, {s.frames} frames; "
+          f"data/{', data/'.join(s.features)}")
+    if yaml_path is not None:
+        cfg = dp3_config.dp3_task_config(s.out, name=name)
+        dp3_config.write_config(cfg, yaml_path, overwrite=overwrite)
+        meta = cfg["shape_meta"]
+        print(f"{yaml_path}: DP3 task config {cfg['name']!r}: point_cloud {meta['obs']['point_cloud']['shape']}, "
+              f"agent_pos {meta['obs']['agent_pos']['shape']}, action {meta['action']['shape']}")
