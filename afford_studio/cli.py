@@ -36,6 +36,7 @@ COMMANDS: dict[str, str] = {
 GROUPS: dict[str, dict[str, str]] = {
     "dataset": {
         "export": "afford_studio.data.commands:export",
+        "import": "afford_studio.data.commands:import_",
         "view": "afford_studio.eval.rerun_log_demos:view",
     },
 }

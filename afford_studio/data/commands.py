@@ -1,5 +1,7 @@
-"""CLI entry points of the data layer: ``afford-studio dataset export`` (``dataset view`` is the eval layer's,
-:func:`afford_studio.eval.rerun_log_demos.view`). ``collect`` lives with the collector (``data/collect.py``)."""
+"""CLI entry points of the data layer: ``afford-studio dataset export`` and ``dataset import``
+(``dataset view`` is the eval layer's, :func:`afford_studio.eval.rerun_log_demos.view`). ``collect`` lives
+with the collector (``data/collect.py``). Refused inputs are one line and exit code 2 (through
+:func:`afford_studio.cli.run_command`)."""
 
 from __future__ import annotations
 
@@ -79,3 +81,36 @@ def _export(src, out, format, print_config, name, task_text, fps, overwrite) -> 
         meta = cfg["shape_meta"]
         print(f"{yaml_path}: DP3 task config {cfg['name']!r}: point_cloud {meta['obs']['point_cloud']['shape']}, "
               f"agent_pos {meta['obs']['agent_pos']['shape']}, action {meta['action']['shape']}")
+
+
+def import_(
+    src: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="SRC")],
+    out: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="OUT.zarr")],
+    map: Annotated[tuple[str, ...], tyro.conf.UseAppendAction] = (),
+    overwrite: bool = False,
+) -> None:
+    """Import a LeRobot v3.0 dataset or a Diffusion Policy / DP3 zarr store into our store layout.
+
+    The result trains (``train --data OUT.zarr``), views and exports like a collected store. Keys are
+    mapped ``TARGET=SOURCE``: ``--map state=observation.state --map action=action --map
+    point_cloud=observation.point_cloud`` (defaults: LeRobot's names for our export, the same key for
+    zarr); targets state and action are required, point_cloud, contact and trajectory optional. A shape
+    that does not fit its target is refused with one line.
+
+    Args:
+        src: a LeRobot v3.0 dataset folder (meta/info.json + parquet) or a zarr replay store.
+        out: the zarr store to write (format 2).
+        map: TARGET=SOURCE, repeatable: state, action, point_cloud, contact, trajectory.
+        overwrite: replace an earlier import at OUT.
+    """
+    from afford_studio.cli import run_command
+
+    def run():
+        from afford_studio.data.importer import import_dataset
+
+        s = import_dataset(src, out, maps=list(map), overwrite=overwrite)
+        shapes = ", ".join(f"{t} {list(v)} <- {s.mapping[t]}" for t, v in s.shapes.items())
+        print(f"{s.out}: {s.episodes} episodes, {s.frames} frames from {s.source_kind} {src} "
+              f"({'an afford-studio store' if s.ours else 'a replay buffer'}); {shapes}")
+
+    run_command("dataset import", run)

@@ -263,6 +263,16 @@ class PolicyConfig:
     def validate(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown policy variant {self.variant!r}; choose one of {VARIANTS}")
+        if (self.state_dim, self.action_dim) != (STATE_DIM, ACTION_DIM):
+            # another robot's store (e.g. DP3's state 9 / action 4): nothing here knows its joints, so only
+            # the plain dp3 variant in the world frame with its own actions can learn from it
+            if self.variant != "dp3" or self.frame != "world" or self.action_space != "joint":
+                raise ValueError(f"state {self.state_dim} / action {self.action_dim} wide data (not the Panda's "
+                                 f"{STATE_DIM} / {ACTION_DIM}) trains only the dp3 variant in the world frame with "
+                                 f"joint actions (got variant {self.variant!r}, frame {self.frame!r}, action space "
+                                 f"{self.action_space!r})")
+            if self.state_dim < 1 or self.action_dim < 1:
+                raise ValueError(f"state_dim and action_dim must be >= 1, got {self.state_dim}, {self.action_dim}")
         if self.n_obs < 1 or self.n_action < 1 or self.n_obs - 1 + self.n_action > self.horizon:
             raise ValueError(
                 f"need n_obs - 1 + n_action <= horizon, got n_obs={self.n_obs} n_action={self.n_action} "

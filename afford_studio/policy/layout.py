@@ -78,20 +78,25 @@ class Layout:
     crop_radius: float | None = None
     n_points: int = 256
     world_cues: str = ""  # aligned frame only: "", "up" or "up+base" (WORLD_CUES_DIM more state values)
+    raw_state: int = STATE_DIM  # the stored state's width (16; another robot's store: its own)
+    raw_action: int = NQ  # the stored action's width (9 joint targets; another robot's store: its own)
 
     @classmethod
     def of(cls, cfg) -> "Layout":
         return cls(getattr(cfg, "frame", "world"), getattr(cfg, "action_space", "joint"),
-                   getattr(cfg, "crop_radius", None), int(cfg.n_points), str(getattr(cfg, "world_cues", "") or ""))
+                   getattr(cfg, "crop_radius", None), int(cfg.n_points), str(getattr(cfg, "world_cues", "") or ""),
+                   int(getattr(cfg, "state_dim", STATE_DIM)), int(getattr(cfg, "action_dim", NQ)))
 
     @property
     def action_dim(self) -> int:
-        return TCP_ACTION_DIM if self.action_space == "tcp" else NQ
+        """Width of what the network predicts: the TCP action, or the stored joint targets as they are."""
+        return TCP_ACTION_DIM if self.action_space == "tcp" else self.raw_action
 
     @property
     def state_dim(self) -> int:
+        """Width of the state the network sees: the frame's, or (world frame) the stored state as it is."""
         cues = WORLD_CUES_DIM[self.world_cues] if self.frame == "aligned" else 0
-        return {"contact": CONTACT_STATE_DIM, "aligned": ALIGNED_STATE_DIM + cues}.get(self.frame, STATE_DIM)
+        return {"contact": CONTACT_STATE_DIM, "aligned": ALIGNED_STATE_DIM + cues}.get(self.frame, self.raw_state)
 
     @property
     def relative(self) -> bool:

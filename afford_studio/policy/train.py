@@ -191,6 +191,22 @@ class _Trainer:
         self.cfg, self.data, self.out, self.device, self.progress = cfg, Path(data), Path(out), device, progress
         self.ds = WindowDataset(self.data, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.input_points,
                                 affordance=cfg.use_contact or cfg.use_traj or cfg.normalize_affordance)
+        widths = (int(self.ds.arrays["state"].shape[1]), int(self.ds.arrays["action"].shape[1]))
+        if widths != (cfg.state_dim, cfg.action_dim):
+            from afford_studio.errors import DatasetError
+            from afford_studio.robot.state import ACTION_DIM, STATE_DIM
+
+            if (cfg.state_dim, cfg.action_dim) != (STATE_DIM, ACTION_DIM) or cfg.variant != "dp3":
+                raise DatasetError(self.data, f"holds state {widths[0]} / action {widths[1]} wide data; the "
+                                              f"{cfg.variant} policy needs {cfg.state_dim} / {cfg.action_dim}"
+                                              + ("" if cfg.variant == "dp3" else
+                                                 " (other robots' data trains the dp3 variant only)"))
+            cfg = cfg.replace(state_dim=widths[0], action_dim=widths[1])  # another robot's store: its widths
+            try:
+                cfg.validate()
+            except ValueError as exc:
+                raise DatasetError(self.data, str(exc)) from None
+            self.cfg = cfg
         self.bs = min(cfg.batch_size, len(self.ds))
         self.bpe = max(1, len(self.ds) // self.bs)  # drop the last incomplete batch
         self.total = cfg.total_steps(self.bpe)
@@ -375,6 +391,7 @@ def train_policy(
     if not resume and (out / "latest.json").exists():
         raise CheckpointError(f"{out} already holds a run (latest.json); pass resume=True or another directory")
     resumed = tr.try_resume()
+    cfg = tr.cfg  # the trainer may have taken the store's state / action widths (another robot's data)
     atomic_write_json(out / "run.json", {"format": FORMAT, "config": cfg.to_dict(), "data": str(data)})
     end = tr.total if stop_at is None else min(tr.total, stop_at)
 
