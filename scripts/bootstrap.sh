@@ -76,13 +76,18 @@ if [ ! -x .venv/bin/python ]; then
   log "creating .venv"
   "$PY" -m venv .venv
 fi
+# constraints.txt pins the tested environment exactly (pyproject.toml states ranges): every install below
+# goes through it, so a fresh .venv is the one the tests passed in. torch comes first and alone, at the
+# version constraints.txt names (the CPU wheel on this machine's disk).
 stamp=".venv/.afford-studio-installed"
-want="$(cat pyproject.toml scripts/bootstrap.sh | sha256sum | cut -d' ' -f1)"
+want="$(cat pyproject.toml scripts/bootstrap.sh constraints.txt | sha256sum | cut -d' ' -f1)"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
-  log "installing Python packages into .venv (torch first, alone)"
+  torch_pin="$(grep -E '^torch==' constraints.txt || true)"
+  [ -n "$torch_pin" ] || { log "constraints.txt names no torch==VERSION"; exit 1; }
+  log "installing Python packages into .venv ($torch_pin first, alone; then the project with -c constraints.txt)"
   .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q "torch==2.13.0"
-  .venv/bin/python -m pip install -q -e ".[dev]"
+  .venv/bin/python -m pip install -q -c constraints.txt "$torch_pin"
+  .venv/bin/python -m pip install -q -c constraints.txt -e ".[dev]"
   echo "$want" > "$stamp"
 fi
 log "ready"

@@ -1,7 +1,8 @@
 """The demonstration dataset: a zarr **format 2** group in Diffusion Policy's replay-buffer layout.
 
 Diffusion Policy's ``ReplayBuffer`` (``create_from_path`` / ``copy_from_path``) and DP3's datasets open a
-store written here unchanged, with zarr 2.x or zarr 3: a ``.zgroup`` root, ``data/<key>`` arrays chunked
+store written here unchanged (their code needs zarr 2.x: it calls zarr 2's API, e.g. ``zarr.DirectoryStore``;
+the store itself reads in zarr 2.x and 3 alike): a ``.zgroup`` root, ``data/<key>`` arrays chunked
 along time and compressed with numcodecs Blosc (zstd), and ``meta/episode_ends``. Keys (exact; other
 modules depend on them)::
 

@@ -143,12 +143,14 @@ class Distortion:
         D = np.asarray(self.coeffs, dtype=np.float64)
         if len(uv) == 0:
             return np.zeros((0, 2))
-        if self.model == "brown_conrady":
+        if self.model == "brown_conrady":  # iterate to convergence (OpenCV's default stops after 5 rounds)
             crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+            if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x spells the criteria variant so
+                return cv2.undistortPointsIter(uv, K, D, None, None, crit).reshape(-1, 2)
             return cv2.undistortPoints(uv, K, D, criteria=crit).reshape(-1, 2)
         if self.model == "kannala_brandt4":
             crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-14)
-            return cv2.fisheye.undistortPoints(uv, K, D[:4], criteria=crit).reshape(-1, 2)
+            return cv2.fisheye.undistortPoints(uv, K, D[:4], None, None, None, crit).reshape(-1, 2)
         # inverse Brown-Conrady: librealsense's fixed point (rs2_deproject_pixel_to_point), in float64
         k1, k2, p1, p2, k3 = D[:5]
         xo = (uv[:, 0, 0] - K[0, 2]) / K[0, 0]
