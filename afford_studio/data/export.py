@@ -1,9 +1,9 @@
 """Export a replay store for other tools: LeRobot's v3.0 dataset format, written with pyarrow alone.
 
-The ``lerobot`` package cannot be installed next to this project's pins (lerobot 0.4.4 asks for
-torch < 2.11, rerun-sdk < 0.27, diffusers < 0.36 and huggingface-hub < 0.36; we pin torch 2.13.0,
-rerun-sdk 0.41.0, diffusers 0.43.0), so the files are written directly in the layout its
-``LeRobotDataset`` / ``LeRobotDatasetMetadata`` read (codebase version ``v3.0``)::
+The ``lerobot`` package cannot be installed next to this project (lerobot 0.4.4 asks for rerun-sdk < 0.27
+and torch < 2.11; our code needs rerun-sdk 0.41 and was tested with torch 2.13; docs/interop.md), so the
+files are written directly in the layout its ``LeRobotDataset`` / ``LeRobotDatasetMetadata`` read
+(codebase version ``v3.0``); :mod:`afford_studio.data.importer` reads such folders back into a store::
 
     OUT/meta/info.json                                 codebase_version, fps, features, totals, paths
     OUT/meta/stats.json                                per feature: min, max, mean, std, count
