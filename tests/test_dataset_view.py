@@ -141,3 +141,73 @@ def test_foreign_seven_wide_state_views(tmp_path, capsys):
     assert "episodes [1], 5 frames" in capsys.readouterr().out.splitlines()[-1]
     steps, ep = read_scalars(tmp_path / "x.rrd", DEMO_ENTITY["episode"])
     assert list(steps) == [7] and list(ep) == [1.0]  # the new recording, not the old one
+
+
+def _tiny_policy(store, out, variant, n_points):
+    from afford_studio.policy.config import DP3_RECIPE, tiny_config
+    from afford_studio.policy.train import train_policy
+
+    extra = DP3_RECIPE if variant == "dp3" else {}
+    cfg = tiny_config(variant, n_points=n_points, max_steps=2, checkpoint_every=2, batch_size=8, **extra)
+    return train_policy(cfg, store, out, device="cpu", progress=False).policy_path
+
+
+def _chunk_errors(rrd, kind, action, ends, n_action, width):
+    """The per-chunk error recomputed from the logged predicted values and the recorded actions."""
+    vals = np.stack([read_scalars(rrd, f"metrics/prediction/{kind}/{j}")[1] for j in range(width)], axis=1)
+    steps = read_scalars(rrd, f"metrics/prediction/{kind}/0")[0]
+    out = []
+    for s, t in zip(np.concatenate([[0], ends[:-1]]), ends):
+        for i in range(s, t, n_action):
+            k = np.flatnonzero((steps >= i) & (steps < min(i + n_action, t)))
+            out.append(np.linalg.norm(vals[k] - action[steps[k]], axis=1).mean())
+    return np.array(out)
+
+
+@pytest.mark.slow
+def test_policy_predictions_against_the_recorded_actions(tmp_path, capsys):
+    """--policy: at every chunk start the chunk (guided and unguided for afforddp) beside the recorded
+    actions, each predicted value at the step it targets, and the logged per-chunk error is what those
+    values give; a DP3-shaped store with a dp3 policy gets the plots without the robot's paths."""
+    from tests.test_studio_demos import _store
+
+    store = tmp_path / "d.zarr"
+    _store(store, [12, 10])
+    ckpt = _tiny_policy(store, tmp_path / "run", "afforddp", 64)
+    rrd = tmp_path / "p.rrd"
+    main(["dataset", "view", str(store), "--no-robot-model", "--policy", str(ckpt), "--out", str(rrd)])
+    info = read_rrd(rrd)
+    root = zarr.open_group(str(store), mode="r")
+    action, ends = root["data/action"][:].astype(np.float64), root["meta/episode_ends"][:]
+    chunks = 3 + 3  # n_action 4: starts 0, 4, 8 in both episodes
+    for kind in ("recorded", "unguided", "guided"):
+        assert info[f"/world/predictions/{kind}"].rows == chunks
+    steps, _ = read_scalars(rrd, "metrics/prediction/guided/8")
+    assert list(steps) == list(range(22))  # every step has the value its chunk predicted for it
+    for kind in ("unguided", "guided"):
+        s, err = read_scalars(rrd, f"metrics/prediction_error/{kind}")
+        assert list(s) == [0, 4, 8, 12, 16, 20]
+        np.testing.assert_allclose(err, _chunk_errors(rrd, kind, action, ends, 4, 9), rtol=1e-5)
+    assert set(read_scalars(rrd, "metrics/prediction/guidance_active")[1]) <= {0.0, 1.0}
+    # the same seed gives the same chunks
+    main(["dataset", "view", str(store), "--no-robot-model", "--policy", str(ckpt), "--out", str(tmp_path / "q.rrd")])
+    np.testing.assert_array_equal(read_scalars(tmp_path / "q.rrd", "metrics/prediction_error/guided")[1],
+                                  read_scalars(rrd, "metrics/prediction_error/guided")[1])
+
+    dp3 = tmp_path / "dp3.zarr"
+    arrays = _dp3_store(dp3, lengths=(20, 18))
+    ckpt3 = _tiny_policy(dp3, tmp_path / "run3", "dp3", 20)
+    main(["dataset", "view", str(dp3), "--policy", str(ckpt3), "--out", str(tmp_path / "d3.rrd")])
+    info = read_rrd(tmp_path / "d3.rrd")
+    assert not any(k.startswith("/world/predictions") or "/guided/" in k for k in info)
+    s, err = read_scalars(tmp_path / "d3.rrd", "metrics/prediction_error/unguided")
+    assert list(s) == list(range(0, 20, 4)) + list(range(20, 38, 4))
+    np.testing.assert_allclose(err, _chunk_errors(tmp_path / "d3.rrd", "unguided", arrays["action"].astype(np.float64),
+                                                  np.array([20, 38]), 4, 4), rtol=1e-5)
+    capsys.readouterr()
+    # a policy that does not fit the store: one line, nothing written
+    code, err = _run([str(dp3), "--policy", str(ckpt), "--out", str(tmp_path / "x.rrd")], capsys)
+    assert code == 2 and "holds state 9 / action 4 wide data; the policy was trained on 16 / 9" in err
+    code, err = _run([str(dp3), "--policy", str(tmp_path / "none.safetensors"), "--out", str(tmp_path / "x.rrd")], capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "none.safetensors" in err
+    assert not (tmp_path / "x.rrd").exists()

@@ -20,6 +20,18 @@ has them; for our stores also the robot animated from the stored joint positions
     metrics/gripper            finger opening (sum of the two finger joints, metres), Scalars (our stores)
     metrics/episode            the episode index, Scalars
     episode/info               the episode's info dict (object, split, level, seed, ...), TextDocument
+
+With a policy checkpoint (``dataset view --policy CKPT``) the policy runs on the episode's own observations
+at every chunk start (every ``n_action`` steps; the ``n_obs`` frames up to it, edge-padded) and its chunk
+is drawn beside the recorded actions of the same steps (:data:`PRED_ENTITY`)::
+
+    world/predictions/recorded     TCP path of the recorded actions over the chunk (our stores), LineStrips3D
+    world/predictions/unguided     TCP path of the predicted chunk without guidance
+    world/predictions/guided       ... with the variant's guidance (afforddp), same noise
+    metrics/prediction/<kind>/<j>  every predicted action dimension at the step it targets (a "worm" of
+                                   chunks beside metrics/action/<j>), Scalars
+    metrics/prediction_error/<kind> the chunk's mean L2 distance to the recorded actions, at the chunk start
+    metrics/prediction/guidance_active  1 where guidance changed the guided chunk, else 0
 """
 
 from __future__ import annotations
@@ -49,6 +61,15 @@ DEMO_ENTITY = {
     "action": "metrics/action",
 }
 ACTION_COLOR = (180, 80, 255)
+PRED_ENTITY = {
+    "recorded": "world/predictions/recorded",
+    "unguided": "world/predictions/unguided",
+    "guided": "world/predictions/guided",
+    "values": "metrics/prediction",  # /<kind>/<j>
+    "error": "metrics/prediction_error",  # /<kind>
+    "guidance_active": "metrics/prediction/guidance_active",
+}
+PRED_COLOR = {"recorded": (180, 80, 255), "unguided": (80, 180, 255), "guided": (255, 140, 40)}
 DEFAULT_EPISODES = 10
 
 
@@ -77,10 +98,12 @@ def demos_blueprint():
                     rrb.Spatial2DView(origin="/world/camera", name="first frame", contents=["+ /world/camera/rgb"]),
                     rrb.Spatial2DView(origin="/demo", name="frames", contents=["+ /demo/img"]),
                 ),
-                rrb.TimeSeriesView(origin="/metrics", name="gripper, episode",
-                                   contents=["+ /metrics/gripper", "+ /metrics/episode"]),
+                rrb.TimeSeriesView(origin="/metrics", name="gripper, episode, prediction error",
+                                   contents=["+ /metrics/gripper", "+ /metrics/episode",
+                                             "+ /metrics/prediction_error/**"]),
                 rrb.TimeSeriesView(origin="/metrics/state", name="state"),
-                rrb.TimeSeriesView(origin="/metrics/action", name="action"),
+                rrb.TimeSeriesView(origin="/metrics", name="action (recorded, predicted)",
+                                   contents=["+ /metrics/action/**", "+ /metrics/prediction/**"]),
                 rrb.TextDocumentView(origin="/episode/info", name="episode"),
                 row_shares=[3, 2, 2, 2, 1],
             ),
@@ -102,9 +125,11 @@ def _cloud_colors(pc: np.ndarray) -> np.ndarray | None:
 
 
 def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=None, robot_model: bool = True,
-                 max_points: int | None = None, optimize: bool = True) -> DemoRecording:
+                 max_points: int | None = None, optimize: bool = True, policy=None, seed: int = 0) -> DemoRecording:
     """Write episodes ``episodes`` (default: the first ten) of the replay store ``zarr_path`` to ``out``
     (an ``.rrd``; written whole, then compacted). ``max_points``: log only that many points per cloud.
+    ``policy``: an ``AffordancePolicy`` whose chunks are drawn against the recorded actions (module doc);
+    ``seed`` its sampling noise (the guided and unguided chunk of one start share it).
 
     A store without our widths gets no robot, TCP or action path (nothing says what its numbers are),
     but its clouds, state and action plots. Bad stores and episodes raise ``DatasetError`` before anything
@@ -136,6 +161,7 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
         panda = Panda()
     root = layout.root
     has = {k: k in layout.shapes for k in ("point_cloud", "contact", "trajectory", "img", "depth")}
+    predictor = _Predictor(policy, layout, seed) if policy is not None else None
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.rrd")
     frames = 0
     logger = RolloutLogger(tmp, application_id="afford_studio_demos", robot_model=robot_model and ours,
@@ -185,6 +211,8 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
                     d = np.asarray(depth[i], dtype=np.float64)
                     logger.rec.log(DEMO_ENTITY["depth"],
                                    rr.DepthImage(np.clip(np.round(d * 1000), 0, 65535).astype(np.uint16), meter=1000.0))
+                if predictor is not None and i % predictor.n_action == 0:
+                    predictor.log(logger, rr, e, s, i, state, action, pc, panda, act_tcp)
                 frames += 1
     except BaseException:
         logger.close()
@@ -198,6 +226,79 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
         optimized = optimize_rrd(tmp)
     os.replace(tmp, out)
     return DemoRecording(out, chosen, frames, optimized)
+
+
+class _Predictor:
+    """Runs a policy on a stored episode's observations at chunk starts and logs its chunks (module doc)."""
+
+    def __init__(self, policy, layout, seed: int):
+        import dataclasses
+
+        from afford_studio.errors import DatasetError
+
+        cfg = policy.cfg
+        self.policy, self.seed = policy, int(seed)
+        self.n_obs, self.n_action = int(cfg.n_obs), int(cfg.n_action)
+        S, A = layout.shapes["state"][1], layout.shapes["action"][1]
+        if (S, A) != (cfg.state_dim, cfg.action_dim):
+            raise DatasetError(layout.path, f"holds state {S} / action {A} wide data; the policy was trained on "
+                                            f"{cfg.state_dim} / {cfg.action_dim}")
+        if "point_cloud" not in layout.shapes:
+            raise DatasetError(layout.path, "has no data/point_cloud for the policy to see")
+        if layout.shapes["point_cloud"][1] < cfg.input_points:
+            raise DatasetError(layout.path, f"clouds have {layout.shapes['point_cloud'][1]} points, the policy "
+                                            f"needs {cfg.input_points}")
+        g = cfg.default_guidance()
+        self.guided = g if g is not None and g.enabled else None
+        self.plain = dataclasses.replace(g, enabled=False) if self.guided is not None else g
+        self.needs_affordance = bool(cfg.use_contact or cfg.use_traj or self.guided is not None
+                                     or getattr(cfg, "frame", "world") != "world")
+        if self.needs_affordance and not {"contact", "trajectory"} <= set(layout.shapes):
+            raise DatasetError(layout.path, f"has no data/contact and data/trajectory, which the {cfg.variant} "
+                                            "policy (or its guidance) needs")
+        self.root = layout.root
+
+    def log(self, logger, rr, e: int, s: int, i: int, state, action, pc, panda, act_tcp) -> None:
+        import torch
+
+        L = len(action)
+        idx = np.clip(np.arange(i - self.n_obs + 1, i + 1), 0, L - 1)
+        n = self.policy.cfg.input_points
+        obs = {"point_cloud": torch.as_tensor(np.asarray(pc[idx, :n, :3], np.float32))[None],
+               "state": torch.as_tensor(np.asarray(state[idx], np.float32))[None]}
+        aff = None
+        if self.needs_affordance:
+            aff = {"contact": torch.as_tensor(np.asarray(self.root["data/contact"][s], np.float32))[None],
+                   "trajectory": torch.as_tensor(np.asarray(self.root["data/trajectory"][s], np.float32))[None]}
+        runs = {"unguided": self.plain}
+        if self.guided is not None:
+            runs["guided"] = self.guided
+        steps = np.arange(i, min(i + self.n_action, L))
+        rec = action[steps]
+        if panda is not None:
+            logger.rec.log(PRED_ENTITY["recorded"], rr.LineStrips3D([act_tcp[steps]], colors=[PRED_COLOR["recorded"]],
+                                                                    radii=0.004))
+        for kind, g in runs.items():
+            with torch.no_grad():
+                res = self.policy.predict(obs, aff, guidance=g, seed=self.seed + s + i,
+                                          return_trace=kind == "guided")
+            chunk = res.action[0, : len(steps)].detach().cpu().numpy().astype(np.float64)  # (k, A)
+            err = float(np.linalg.norm(chunk - rec, axis=1).mean())
+            logger.rec.log(f"{PRED_ENTITY['error']}/{kind}", rr.Scalars([err]))
+            if panda is not None:
+                path = np.stack([panda.fk_pos(a) for a in chunk])
+                logger.rec.log(PRED_ENTITY[kind], rr.LineStrips3D([path], colors=[PRED_COLOR[kind]], radii=0.004))
+            if kind == "guided":
+                tr = res.trace
+                active = bool((tr.active[:, 0].any(dim=-1) & tr.guided.bool()).any()) if tr is not None else False
+                logger.rec.log(PRED_ENTITY["guidance_active"], rr.Scalars([1.0 if active else 0.0]))
+            for k, t in enumerate(steps):  # each value at the step it targets (then back to the chunk start)
+                logger.set_step(s + int(t), sim_time=None)
+                logger.rec.set_time("episode_step", sequence=int(t))
+                for j, v in enumerate(chunk[k]):
+                    logger.rec.log(f"{PRED_ENTITY['values']}/{kind}/{j}", rr.Scalars([float(v)]))
+            logger.set_step(s + i, sim_time=None)
+            logger.rec.set_time("episode_step", sequence=i)
 
 
 def is_rrd(path: Path) -> bool:
@@ -219,6 +320,8 @@ def view(
     port: int = 9090,
     bind: str = "127.0.0.1",
     seconds: float = 0.0,
+    policy: str | None = None,
+    seed: int = 0,
 ) -> None:
     """Write a rerun recording of a demonstration dataset (cloud, robot, TCP and action paths, contact and
     trajectory, gripper over time) and optionally serve it in rerun's web viewer.
@@ -233,14 +336,17 @@ def view(
         port: HTTP port of the web viewer (0 = any free port).
         bind: address the viewer listens on; keep 127.0.0.1 unless you mean to expose it.
         seconds: with --serve, stop after this many seconds (0 = until Ctrl-C).
+        policy: a policy checkpoint (policy.safetensors): draw its predicted chunks (guided and unguided)
+            against the recorded actions at every chunk start, with the per-chunk error.
+        seed: the policy's sampling seed.
     """
     from afford_studio.cli import run_command
 
     run_command("dataset view", lambda: _view(store, out, episodes, max_points, robot_model, serve, port, bind,
-                                              seconds))
+                                              seconds, policy, seed))
 
 
-def _view(store, out, episodes, max_points, robot_model, serve, port, bind, seconds) -> None:
+def _view(store, out, episodes, max_points, robot_model, serve, port, bind, seconds, policy=None, seed=0) -> None:
     from afford_studio.data.layout import check_output, choose_episodes, inspect_store
     from afford_studio.errors import UsageError
 
@@ -251,7 +357,14 @@ def _view(store, out, episodes, max_points, robot_model, serve, port, bind, seco
         raise UsageError("--max-points", f"must be a positive count, got {max_points}")
     dst = Path(out) if out else src.with_name(src.name.removesuffix(".zarr") + ".rrd")
     check_output(dst, src, suffix=".rrd", replaceable=is_rrd, parent_must_exist=False)
-    rec = record_demos(src, dst, episodes=chosen, robot_model=robot_model, max_points=max_points)
+    pol = None
+    if policy is not None:
+        from afford_studio.policy.checkpoint import load_policy
+
+        pol = load_policy(policy, device="cpu")
+        _Predictor(pol, layout, seed)  # refuse a policy that does not fit the store before writing anything
+    rec = record_demos(src, dst, episodes=chosen, robot_model=robot_model, max_points=max_points, policy=pol,
+                       seed=seed)
     print(f"{rec.rrd}: episodes {rec.episodes}, {rec.frames} frames"
           f"{' (compacted)' if rec.optimized else ''}", flush=True)
     if not serve:
