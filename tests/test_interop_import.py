@@ -240,3 +240,24 @@ def test_other_robots_data_trains_only_the_plain_dp3_variant(tmp_path):
     cfg = tiny_config("dp3", n_points=20, max_steps=1, state_dim=9, action_dim=5)
     with pytest.raises(DatasetError, match="holds state 9 / action 4 wide data; the dp3 policy needs 9 / 5"):
         train_policy(cfg, src, tmp_path / "run", device="cpu", progress=False)
+
+
+def test_dp3_store_round_trips_through_our_lerobot_export(tmp_path, capsys):
+    """Another robot's widths survive LeRobot export (no joint names forced on them) and import back."""
+    src = tmp_path / "dp3.zarr"
+    arrays = _dp3_store(src, lengths=(6, 5), state_dim=9, action_dim=4, channels=6)
+    lr = export_lerobot(src, tmp_path / "lr", fps=10).out
+    info = json.loads((lr / "meta" / "info.json").read_text())
+    assert info["features"]["action"]["shape"] == [4] and info["features"]["action"]["names"] is None
+    s = import_dataset(lr, tmp_path / "back.zarr")
+    assert (s.episodes, s.frames, s.ours) == (2, 11, False)
+    root = zarr.open_group(str(tmp_path / "back.zarr"), mode="r")
+    for k in ("state", "action", "point_cloud"):
+        np.testing.assert_array_equal(root[f"data/{k}"][:], arrays[k], err_msg=k)
+    code = 0
+    try:
+        main(["dataset", "export", str(tmp_path / "missing.zarr"), str(tmp_path / "x")])
+    except SystemExit as e:
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "missing.zarr: dataset does not exist" in err

@@ -138,6 +138,8 @@ def _features(arrays: dict[str, np.ndarray], fps: float) -> dict[str, dict[str, 
             feats[name] = {"dtype": "image", "shape": list(a.shape[1:]), "names": ["height", "width", "channel"]}
             continue
         names = {"observation.state": STATE_NAMES, "action": ACTION_NAMES}.get(name)
+        if names is not None and (a.ndim != 2 or len(names) != a.shape[1]):  # another robot's widths
+            names = None
         if names is None and a.ndim == 2:
             names = ["x", "y", "z"] if a.shape[1] == 3 else None
         if a.ndim == 3:
@@ -179,7 +181,10 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, task_text: st
     (has ``meta/info.json``)."""
     from afford_studio.data.replay import committed_count, episode_infos, open_replay, store_settings
 
+    from afford_studio.data.layout import inspect_store
+
     pa, pq = _pa()
+    inspect_store(src)  # a missing, damaged or inconsistent store: one DatasetError naming it
     src, out = Path(src).resolve(), Path(out).resolve()
     root = open_replay(src)
     _check_export_target(src, out, overwrite, Path("meta") / "info.json", "a LeRobot dataset")
@@ -320,8 +325,10 @@ def export_zarr2(src: str | os.PathLike, out: str | os.PathLike, overwrite: bool
     the root attributes. Built under a temp name and swapped in whole."""
     import zarr
 
+    from afford_studio.data.layout import inspect_store
     from afford_studio.data.replay import _scenes_group, committed_count, compressor, open_replay
 
+    inspect_store(src, need=())  # a missing, damaged or inconsistent store: one DatasetError naming it
     src, out = Path(src).resolve(), Path(out).resolve()
     root = open_replay(src)
     _check_export_target(src, out, overwrite, Path(".zgroup"), "a zarr format 2 store")

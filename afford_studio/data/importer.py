@@ -125,7 +125,13 @@ def read_lerobot_source(folder: str | os.PathLike, mapping: dict[str, str]):
     for t, s in used.items():
         if s not in feats:
             raise DatasetError(folder, f"has no feature {s!r} (mapped to {t}; features: {', '.join(sorted(feats))})")
-        dt = feats[s].get("dtype") if isinstance(feats[s], dict) else None
+        ft = feats[s]
+        shape = ft.get("shape") if isinstance(ft, dict) else None
+        if not isinstance(shape, list) or not shape or not all(
+                isinstance(d, int) and not isinstance(d, bool) and d > 0 for d in shape):
+            raise DatasetError(folder / "meta" / "info.json", f"feature {s!r} has no valid shape (a list of "
+                                                               f"positive integers), got {str(shape)[:60]}")
+        dt = ft.get("dtype")
         if dt in ("video", "image", "string"):
             raise DatasetError(folder, f"feature {s!r} is a {dt} feature; {t} needs numbers")
     files = sorted((folder / "data").glob("chunk-*/file-*.parquet"))
@@ -152,7 +158,7 @@ def read_lerobot_source(folder: str | os.PathLike, mapping: dict[str, str]):
     ends = np.concatenate([change, [len(ep)]]).astype(np.int64)
     arrays = {}
     for t, s in used.items():
-        shape = list(feats[s].get("shape") or [1])
+        shape = list(feats[s]["shape"])
         arrays[t] = _column_array(table.column(s), len(table), shape, s, folder).astype(np.float32)
     tasks = _lerobot_tasks(folder, table, ends)
     fps = info.get("fps")
