@@ -1,9 +1,9 @@
 """Export a replay store for other tools: LeRobot's v3.0 dataset format, written with pyarrow alone.
 
-The ``lerobot`` package cannot be installed next to this project's pins (lerobot 0.4.4 asks for
-torch < 2.11, rerun-sdk < 0.27, diffusers < 0.36 and huggingface-hub < 0.36; we pin torch 2.13.0,
-rerun-sdk 0.41.0, diffusers 0.43.0), so the files are written directly in the layout its
-``LeRobotDataset`` / ``LeRobotDatasetMetadata`` read (codebase version ``v3.0``)::
+The ``lerobot`` package cannot be installed next to this project (lerobot 0.4.4 asks for rerun-sdk < 0.27
+and torch < 2.11; our code needs rerun-sdk 0.41 and was tested with torch 2.13; docs/interop.md), so the
+files are written directly in the layout its ``LeRobotDataset`` / ``LeRobotDatasetMetadata`` read
+(codebase version ``v3.0``); :mod:`afford_studio.data.importer` reads such folders back into a store::
 
     OUT/meta/info.json                                 codebase_version, fps, features, totals, paths
     OUT/meta/stats.json                                per feature: min, max, mean, std, count
@@ -138,6 +138,8 @@ def _features(arrays: dict[str, np.ndarray], fps: float) -> dict[str, dict[str, 
             feats[name] = {"dtype": "image", "shape": list(a.shape[1:]), "names": ["height", "width", "channel"]}
             continue
         names = {"observation.state": STATE_NAMES, "action": ACTION_NAMES}.get(name)
+        if names is not None and (a.ndim != 2 or len(names) != a.shape[1]):  # another robot's widths
+            names = None
         if names is None and a.ndim == 2:
             names = ["x", "y", "z"] if a.shape[1] == 3 else None
         if a.ndim == 3:
@@ -179,7 +181,10 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, task_text: st
     (has ``meta/info.json``)."""
     from afford_studio.data.replay import committed_count, episode_infos, open_replay, store_settings
 
+    from afford_studio.data.layout import inspect_store
+
     pa, pq = _pa()
+    inspect_store(src)  # a missing, damaged or inconsistent store: one DatasetError naming it
     src, out = Path(src).resolve(), Path(out).resolve()
     root = open_replay(src)
     _check_export_target(src, out, overwrite, Path("meta") / "info.json", "a LeRobot dataset")
@@ -320,8 +325,10 @@ def export_zarr2(src: str | os.PathLike, out: str | os.PathLike, overwrite: bool
     the root attributes. Built under a temp name and swapped in whole."""
     import zarr
 
+    from afford_studio.data.layout import inspect_store
     from afford_studio.data.replay import _scenes_group, committed_count, compressor, open_replay
 
+    inspect_store(src, need=())  # a missing, damaged or inconsistent store: one DatasetError naming it
     src, out = Path(src).resolve(), Path(out).resolve()
     root = open_replay(src)
     _check_export_target(src, out, overwrite, Path(".zgroup"), "a zarr format 2 store")
