@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from afford_studio.affordance.geometry import Handle, Plane, detect_handles, edge_distance, image_gradient
-from afford_studio.affordance.structure import FrontSlot, front_slots
+from afford_studio.affordance.structure import FrontSlot, front_slots, reach_ranked
 from afford_studio.perception.pointcloud import connected_components, fit_plane_ransac, voxel_groups
 from afford_studio.perception.rgbd import RGBDScene
 
@@ -285,13 +285,14 @@ class PartDescription:
     slot: "FrontSlot | None" = None
     orientation: str = ""  # the handle bar along the front's "horizontal" or "vertical"
     height: float = 0.0  # handle face centre above the floor (world z), m
+    reach_rank: int = 0  # 0 = the part of its kind whose handle is nearest the arm's comfortable height, 1 next...
 
     def to_dict(self) -> dict:
         d = {"kind": self.kind, "pos": [round(float(x), 3) for x in self.pos],
              "rank": [round(float(x), 3) for x in self.rank], "size": [round(float(x), 3) for x in self.size],
              "hinge": self.hinge, "asym": [round(float(x), 3) for x in self.asym],
              "world": [round(float(x), 4) for x in self.world], "orientation": self.orientation,
-             "height": round(float(self.height), 4)}
+             "height": round(float(self.height), 4), "reach_rank": int(self.reach_rank)}
         if self.slot is not None:
             d["slot"] = self.slot.to_dict()
         return d
@@ -399,7 +400,7 @@ def describe_parts(scene: RGBDScene, mask: np.ndarray, handles: list[Handle], po
         out.append(PartDescription(handle=h, kind=kind, pos=np.clip(pos, 0, 1), rank=np.array([row[i], col[i]]),
                                    size=size, hinge=hinge, world=h.face_center.copy(), asym=np.abs(asym),
                                    slot=slots[i], orientation=orient, height=float(h.face_center[2])))
-    return out
+    return reach_ranked(out)
 
 
 DESCRIPTION_WEIGHTS = {"kind": 1.0, "hinge": 0.5, "pos": 0.25, "rank": 0.25, "size": 2.0}

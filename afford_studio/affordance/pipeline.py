@@ -272,7 +272,14 @@ class TransferPipeline:
     handle_cues: weights of the handle-choice cues of ``static.HandleRefiner`` (default ``DEFAULT_HANDLE_CUES``;
         ``{}`` = feature score only).
     vote_k: the handle is chosen on the mean score map of the top ``vote_k`` retrieved sources (1 = the chosen
-        source only).
+        source only; the structural choice always uses the chosen source alone).
+    part_choice: "structure" (default: the target part in the same place of its object's structure as the
+        chosen source's part, ``structure`` module), "parts" (part descriptions voted over the top ``vote_k``
+        sources plus the demonstrations' spatial prior in the robot's frame: moves with what else the memory
+        holds and where the object stands), "feature" (the handle of the best dense match), "legacy".
+    structure_weights / structure_feature / tie_break: the structural choice's cue weights
+        (``structure.STRUCTURE_WEIGHTS``), dense-feature weight (``STRUCTURE_FEATURE_WEIGHT``) and how mirror
+        twins are told apart ("front": nearest the robot's forward axis; "score").
     correction: how ``override()`` registers the parts after a correction: a ``CorrectionSettings``, "fast"
         or "full" (the first transfer's registration); default "fast" with ``rotation="frame"``, "full" with
         "icp"; a call's ``correction=`` overrides it.

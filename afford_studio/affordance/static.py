@@ -7,7 +7,11 @@
    mask; ``restrict_to_mask=False`` reproduces that.) An optional position prior adds a Gaussian bonus for the
    same relative position inside the object's bounding box.
 3. c2D_T is back-projected with the target depth -> c3D_T (nearest valid mask pixel within ``snap_px``).
-4. Part-level choice + refinement (``HandleRefiner``, on by default, ``select="parts"``): the object's
+4. Part-level choice + refinement (``HandleRefiner``, on by default). The default, ``select="structure"``
+   (``structure`` module), describes every candidate handle's part by its place in its object's front (slot,
+   kind, hinge, orientation, size, position, height) and takes the one most like the chosen source's part,
+   the dense match a small extra term; mirror twins are one role, broken by the task's placement; a
+   designation ("top drawer") restricts the candidates. The earlier rule, ``select="parts"``: the object's
    handle-like protrusions are detected (``geometry.detect_handles``); each is a candidate movable part,
    described by ``parts.describe_parts`` (kind door/drawer from where the handle sits on its panel, hinge
    side, row/column rank in the front's layout, normalised position in the object's front box, panel size).

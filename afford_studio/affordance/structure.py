@@ -10,9 +10,11 @@ structure does not. A part is placed in its front by:
   row and column counts. Rows are handle heights closer than ``ROW_TOL``; columns, horizontal positions closer
   than ``COL_TOL`` within one row;
 - its kind (door / drawer), hinge side (doors), handle orientation (along the front's horizontal or
-  vertical), panel size, normalised position in the object's front box, and the handle's height above the
+  vertical), panel size, normalised position in the object's front box, the handle's height above the
   floor (the world's z: unchanged by where the object stands on the floor or how it is turned about the
-  vertical).
+  vertical), and its *reach rank*: where it comes among the object's parts of its kind by how near its handle
+  is to the height the arm reaches best (``reach_ranked``; a demonstration of "the drawer at arm height" carries
+  over as that, whatever the number of rows).
 
 ``structure_similarity`` compares a target candidate with the source part cue by cue; every cue is 0 for
 the same part of the same instance, so an exact match always wins over the instance's other parts, whatever
@@ -37,9 +39,13 @@ ROW_TOL = 0.06  # m: handles at heights closer than this share a row
 COL_TOL = 0.08  # m: handles of one row at horizontal positions closer than this share a column
 HEIGHT_SCALE = 0.15  # m: a height difference of this much (or more) counts as a full mismatch
 
-# weights of the cues in ``structure_similarity`` (chosen on the transfer-bench dev seeds only: bench.py)
+# Weights of the cues in ``structure_similarity``, chosen on the dev seeds only: the transfer benchmark's dev
+# set (both tasks, 180 scenes) and the robustness benchmark's PullDrawer dev run (360 transfers), candidates
+# re-scored offline from the logged descriptions. Reach 2 / height 0.5 took the dev wrong parts from 18 to 2
+# of 540 (the reach rank settles "which drawer of a 4-row dresser plays the role of the top one of 2");
+# row / position 0.5 or 1 made no difference there.
 STRUCTURE_WEIGHTS: dict[str, float] = {"kind": 3.0, "hinge": 1.5, "orientation": 1.0, "row": 1.0, "col": 1.0,
-                                       "pos": 1.0, "size": 1.0, "height": 1.0}
+                                       "pos": 1.0, "size": 1.0, "height": 0.5, "reach": 2.0}
 # How a tie between structurally equal candidates (mirror twins: the two doors of a double door, twin drawers
 # of one row) is broken: "front" = the one nearest the robot's forward axis (the world's x axis through the
 # robot base, |y| smallest), which is where our tasks, like the paper's, place the part to manipulate;
@@ -135,6 +141,7 @@ def structure_terms(t: "PartDescription", s: "PartDescription", mirror: bool = F
         "pos": 0.5 * (dx + abs(float(t.pos[1]) - float(s.pos[1]))),
         "size": float(np.mean(np.minimum(np.abs(np.log(np.maximum(t.size, 1e-3) / np.maximum(s.size, 1e-3))), 1.0))),
         "height": float(min(abs(t.height - s.height) / HEIGHT_SCALE, 1.0)),
+        "reach": float(min(abs(int(getattr(t, "reach_rank", 0)) - int(getattr(s, "reach_rank", 0))), 1)),
     }
     if t.slot is not None and s.slot is not None:
         a, b = t.slot, s.slot
@@ -155,6 +162,32 @@ def structure_similarity(t: "PartDescription", s: "PartDescription", weights: di
     d = structure_terms(t, s, mirror)
     tot = sum(w.get(k, 0.0) for k in d)
     return 1.0 - sum(w.get(k, 0.0) * d[k] for k in d) / max(tot, 1e-9), d
+
+
+REACH_TOL = 0.03  # m: handle heights whose distances to the reach height differ less than this share a reach rank
+
+
+def reach_ranked(descs: list["PartDescription"]) -> list["PartDescription"]:
+    """Set each part's ``reach_rank``: its rank among the object's parts of its kind by how far its handle is
+    from the height the arm reaches most comfortably (``assets.annotation.REACH_HEIGHT``), 0 = nearest; the
+    height above the floor does not change with where the object stands or how it is turned. Lips and edges
+    (not ``is_part``) get the rank after the last. Returns ``descs``."""
+    from afford_studio.assets.annotation import REACH_HEIGHT
+
+    for kind in {d.kind for d in descs}:
+        idx = sorted((i for i, d in enumerate(descs) if d.kind == kind and is_part(d)),
+                     key=lambda i: abs(descs[i].height - REACH_HEIGHT))
+        r, prev = -1, None
+        for i in idx:
+            v = abs(descs[i].height - REACH_HEIGHT)
+            if prev is None or v - prev > REACH_TOL:
+                r += 1
+            prev = v
+            descs[i].reach_rank = r
+        for i, d in enumerate(descs):
+            if d.kind == kind and not is_part(d):
+                d.reach_rank = r + 1
+    return descs
 
 
 MIN_PANEL = 0.04  # m: a "part" whose panel is thinner than this either way is an edge or lip, not a door or drawer
