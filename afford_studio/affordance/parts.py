@@ -286,13 +286,15 @@ class PartDescription:
     orientation: str = ""  # the handle bar along the front's "horizontal" or "vertical"
     height: float = 0.0  # handle face centre above the floor (world z), m
     reach_rank: int = 0  # 0 = the part of its kind whose handle is nearest the arm's comfortable height, 1 next...
+    hinge_side: str = ""  # ``hinge``, with a handle near a corner decided by the bar's orientation (structure)
 
     def to_dict(self) -> dict:
         d = {"kind": self.kind, "pos": [round(float(x), 3) for x in self.pos],
              "rank": [round(float(x), 3) for x in self.rank], "size": [round(float(x), 3) for x in self.size],
              "hinge": self.hinge, "asym": [round(float(x), 3) for x in self.asym],
              "world": [round(float(x), 4) for x in self.world], "orientation": self.orientation,
-             "height": round(float(self.height), 4), "reach_rank": int(self.reach_rank)}
+             "height": round(float(self.height), 4), "reach_rank": int(self.reach_rank),
+             "hinge_side": self.hinge_side}
         if self.slot is not None:
             d["slot"] = self.slot.to_dict()
         return d
@@ -397,9 +399,16 @@ def describe_parts(scene: RGBDScene, mask: np.ndarray, handles: list[Handle], po
             kind, hinge = "drawer", ""
         pos = np.array([(hu[i] - u0) / max(u1 - u0, 1e-6), (hv[i] - v0) / max(v1 - v0, 1e-6)])
         orient = "horizontal" if abs(h.axis @ e) >= abs(h.axis[2]) else "vertical"
+        side = hinge
+        if kind == "door" and np.min(np.abs(asym)) > door_asym:
+            # the handle sits near a corner: the larger offset is a toss-up between two edges, but a bar runs
+            # along its door's hinge (vertical bars on side-hinged doors, horizontal on drop-down ones)
+            side = (("right" if asym[0] > 0 else "left") if orient == "vertical"
+                    else ("top" if asym[1] > 0 else "bottom"))
         out.append(PartDescription(handle=h, kind=kind, pos=np.clip(pos, 0, 1), rank=np.array([row[i], col[i]]),
                                    size=size, hinge=hinge, world=h.face_center.copy(), asym=np.abs(asym),
-                                   slot=slots[i], orientation=orient, height=float(h.face_center[2])))
+                                   slot=slots[i], orientation=orient, height=float(h.face_center[2]),
+                                   hinge_side=side))
     return reach_ranked(out)
 
 

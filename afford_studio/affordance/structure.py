@@ -110,6 +110,11 @@ def _slot_distance(a_first: int, a_last: int, b_first: int, b_last: int, n_a: in
 MIRROR_HINGE = {"left": "right", "right": "left", "top": "top", "bottom": "bottom"}  # hinge side seen in a mirror
 
 
+def hinge_of(d: "PartDescription") -> str:
+    """The door's hinge side for the structural comparison (``hinge_side`` where described, else ``hinge``)."""
+    return getattr(d, "hinge_side", "") or d.hinge
+
+
 def doorness(d: "PartDescription") -> float:
     """0 (a drawer: handle centred on its panel) .. 1 (a door: handle at an edge), from the handle's offset
     on its panel; a continuous version of ``kind`` (off-centre drawer handles read half-way)."""
@@ -127,7 +132,8 @@ def structure_terms(t: "PartDescription", s: "PartDescription", mirror: bool = F
     position or its mirror image, a left hinge = a right hinge): for a target whose front has mirror twins."""
     kd = abs(doorness(t) - doorness(s))
     if t.kind == "door" and s.kind == "door":
-        same = t.hinge == s.hinge or (mirror and MIRROR_HINGE.get(t.hinge) == s.hinge)
+        th, sh = hinge_of(t), hinge_of(s)
+        same = th == sh or (mirror and MIRROR_HINGE.get(th) == sh)
         hinge = 0.0 if same else 1.0
     else:
         hinge = 0.0
@@ -234,7 +240,7 @@ def has_mirror_twins(descs: list["PartDescription"]) -> bool:
                 continue
             if a.slot.col_left != b.slot.col_right or a.kind != b.kind:
                 continue
-            if a.kind == "door" and MIRROR_HINGE.get(a.hinge) != b.hinge:
+            if a.kind == "door" and MIRROR_HINGE.get(hinge_of(a)) != hinge_of(b):
                 continue
             if np.all(np.abs(np.log(np.maximum(a.size, 1e-3) / np.maximum(b.size, 1e-3))) < 2 * SAME_FRONT_SIZE_TOL):
                 return True
@@ -289,7 +295,7 @@ def _col_ok(col: int | str, s: FrontSlot, d: "PartDescription") -> bool:
             return (s.col_left if col == "left" else s.col_right) == 0
         # alone in its row: a door named by side means its handle side ("left door" = the door on the left,
         # hinged on the left, as a person standing in front names it)
-        return d.kind == "door" and d.hinge == col
+        return d.kind == "door" and hinge_of(d) == col
     return s.col_left == int(col) - 1
 
 
