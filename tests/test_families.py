@@ -1,0 +1,242 @@
+"""Object families: each family's construction shows in its annotated geometry, its instances are drawn
+from their own seed ranges and never join a task split, each renders in front of the robot, and the
+scripted expert opens two of them from rendered observations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from afford_studio.assets import generators
+from afford_studio.assets.annotation import MIN_CLEARANCE
+from afford_studio.assets.catalog import CATEGORIES, get_asset
+from afford_studio.assets.families import (
+    FAMILIES, FAMILY_OBJECT_SEEDS, FAMILY_SPLIT, family_categories, family_instances, family_names, family_of,
+)
+from afford_studio.assets.splits import TASK_KIND, TASKS, find_entry
+from afford_studio.sim.tasks import nominal_object_pose
+
+FAMILY_TASKS = [(f, t) for f, fam in FAMILIES.items() for t in fam.tasks]
+
+
+def _radius(part) -> float:
+    """Distance of the grip centre from a side hinge's axis (object frame)."""
+    a, o, g = np.asarray(part.axis), np.asarray(part.origin), np.asarray(part.grasp_center)
+    d = g - o
+    return float(np.linalg.norm(d - (d @ a) * a))
+
+
+def test_registry_names_catalog_categories_apart_from_every_task_split():
+    from afford_studio.assets import splits
+
+    assert len(FAMILIES) >= 5
+    assert family_categories() <= set(CATEGORIES)
+    for name, fam in FAMILIES.items():
+        categories, tasks = fam  # the (categories, tasks) pair
+        assert categories and set(tasks) <= set(TASKS)
+        assert fam.kinds == tuple(TASK_KIND[t] for t in tasks)
+        for c in categories:
+            assert family_of(c) == name
+            assert {TASK_KIND[t] for t in tasks} <= set(CATEGORIES[c].kinds)
+    assert family_of("drawer_cabinet") is None
+    # no family category in any split table, training table or benchmark category list: the task splits'
+    # numbers cannot change when families are added
+    used = {c for t in TASKS for items in splits._SPLIT_TABLE[t].values() for c, _ in items}
+    used |= {c for t in TASKS for c, _ in splits._EXTRA_TRAIN_TABLE[t]}
+    used |= {c for t in TASKS for c, _, _ in splits._SCALED_TRAIN_TABLE[t]}
+    used |= {c for t in TASKS for c in splits.train_categories(t) + splits._unseen_categories(t)}
+    assert not used & family_categories()
+    assert family_names("PullDrawer") == ["mixed_cabinet", "vertical_handle_dresser"]
+    assert set(family_names("OpenDoor")) == {"mixed_cabinet", "sink_cabinet", "tall_cabinet", "wide_door_cabinet",
+                                             "low_flap_cabinet"}
+
+
+def test_family_instances_come_from_their_seed_set_and_are_reproducible():
+    dev = family_instances("PullDrawer", "vertical_handle_dresser", "dev", 3)
+    assert [e.seed for e in dev] == [30000, 30001, 30002]  # every dresser has a graspable drawer
+    assert all(e.split == FAMILY_SPLIT and e.category == "vertical_handle_dresser" and not e.is_train for e in dev)
+    assert family_instances("pull_drawer", "vertical_handle_dresser", "dev", 3) == dev
+    test = family_instances("OpenDoor", "mixed_cabinet", "test", 2)
+    assert all(FAMILY_OBJECT_SEEDS["test"][0] <= e.seed < FAMILY_OBJECT_SEEDS["test"][1] for e in test)
+    for e in dev + test:
+        assert get_asset(e.category, e.seed).part(e.part).kind == TASK_KIND[e.task]
+        assert find_entry(e.task, e.category, e.seed, split=FAMILY_SPLIT) == e
+    lo, hi = zip(*FAMILY_OBJECT_SEEDS.values())
+    assert all(h <= l2 for h, l2 in zip(sorted(hi)[:-1], sorted(lo)[1:]))  # the seed ranges never overlap
+    assert min(lo) > 20_999  # and lie above the benchmark splits' dev / test ranges
+    assert family_instances("OpenDoor", "sink_cabinet", "train", 0) == []
+
+
+def test_family_instances_refuse_what_does_not_exist():
+    with pytest.raises(ValueError, match=r"unknown family 'oven'; choose one of \['mixed_cabinet'"):
+        family_instances("OpenDoor", "oven", "dev", 1)
+    with pytest.raises(ValueError, match=r"family 'tall_cabinet' has no drawers for PullDrawer; it serves \['OpenDoor'\]"):
+        family_instances("PullDrawer", "tall_cabinet", "dev", 1)
+    with pytest.raises(ValueError, match=r"unknown seed set 'val'; choose one of \['dev', 'test', 'train'\]"):
+        family_instances("OpenDoor", "tall_cabinet", "val", 1)
+    with pytest.raises(ValueError, match="unknown task 'Push'"):
+        family_instances("Push", "tall_cabinet", "dev", 1)
+
+
+def test_fronts_are_thin_or_thick():
+    rng = np.random.default_rng(0)
+    draws = [generators._front_thickness(rng) for _ in range(200)]
+    thin = [t for t, k in draws if k == "thin"]
+    thick = [t for t, k in draws if k == "thick"]
+    assert 60 < len(thin) < 140 and len(thin) + len(thick) == 200
+    assert 0.008 <= min(thin) and max(thin) <= 0.012 and 0.03 <= min(thick) and max(thick) <= 0.045
+
+
+@pytest.mark.parametrize("family,task", FAMILY_TASKS)
+def test_family_targets_are_graspable_and_within_reach(family, task):
+    for e in family_instances(task, family, "dev", 3):
+        inst = get_asset(e.category, e.seed)
+        p = inst.part(e.part)
+        assert p.kind == TASK_KIND[task] and p.clearance >= MIN_CLEARANCE
+        T = nominal_object_pose(inst, p)
+        g = T[:3, :3] @ p.grasp_center + T[:3, 3]
+        assert 0.2 <= g[2] <= 0.8, (e.object_id, g)
+        if p.kind == "drawer":
+            assert p.upper >= 0.24, (e.object_id, p.upper)  # >= 0.24 m of travel
+        assert inst.params["front"] in ("thin", "thick")
+
+
+def test_mixed_cabinet_fronts_mix_doors_and_drawers():
+    layouts = set()
+    for seed in range(30000, 30004):
+        inst = get_asset("mixed_cabinet", seed)
+        kinds = [p.kind for p in inst.parts.values()]
+        assert "door" in kinds and "drawer" in kinds
+        types = inst.params["compartment_types"]
+        mask = np.asarray(inst.params["compartment_mask"])
+        assert sorted(np.unique(mask)) == list(range(len(types)))  # every leaf of the partition is a compartment
+        rows, cols = inst.params["grid"]
+        assert mask.shape == (rows, cols)
+        layouts.add(tuple(map(tuple, mask.tolist())))
+        for p in inst.parts.values():
+            if p.kind == "door":
+                assert abs(abs(p.axis[2]) - 1) < 1e-6  # side-hinged
+    assert len(layouts) >= 3  # the partitions differ from seed to seed
+
+
+def test_sink_cabinet_doors_swing_under_a_countertop_with_a_basin():
+    import xml.etree.ElementTree as ET
+
+    from afford_studio.assets import urdf as urdf_io
+
+    for seed in range(30000, 30003):
+        inst = get_asset("sink_cabinet", seed)
+        root = ET.parse(inst.urdf).getroot()
+        T = urdf_io.link_world_transforms(root)
+        links = {l.get("name"): l for l in root.findall("link")}
+
+        def z_range(link, prefix=""):
+            zs = []
+            for v in links[link].findall("visual"):
+                if (v.get("name") or "").removeprefix("obj_").startswith(prefix):
+                    m = urdf_io.geom_mesh(v.find("geometry"), root_dir)
+                    m.apply_transform(T[link] @ urdf_io.origin_matrix(v.find("origin")))
+                    zs += [m.bounds[0, 2], m.bounds[1, 2]]
+            return min(zs), max(zs)
+
+        from pathlib import Path
+
+        root_dir = Path(inst.urdf).parent
+        corpus = next(n for n in links if n.endswith("corpus"))
+        names = [v.get("name").removeprefix("obj_") for v in links[corpus].findall("visual")]
+        assert any(n.startswith("countertop") for n in names) and "basin_bottom" in names and "faucet_post" in names
+        counter_lo = z_range(corpus, "countertop")[0]
+        basin_lo = z_range(corpus, "basin")[0]
+        doors = [p for p in inst.parts.values() if p.kind == "door"]
+        assert all(z_range(p.link)[1] < counter_lo for p in doors)  # the doors swing clear of the slab
+        assert len(doors) == (2 if len(inst.params["compartment_types"]) - inst.params["false_front"] == 2 else 1)
+        for p in doors:
+            assert abs(abs(p.axis[2]) - 1) < 1e-6
+            assert p.handle.center[2] + p.handle.size[0] / 2 < counter_lo  # the handles sit below the top
+        if len(doors) == 2:
+            assert np.allclose(np.asarray(doors[0].axis), -np.asarray(doors[1].axis))  # hinged on opposite sides
+        assert basin_lo < counter_lo - 0.05  # the basin hangs into the cabinet
+
+
+def test_tall_cabinet_doors_are_tall_narrow_with_bars_at_reach_height():
+    for seed in range(30000, 30004):
+        inst = get_asset("tall_cabinet", seed)
+        p = inst.part()
+        H, W = inst.params["height"], inst.params["width"]
+        n_cols = len(inst.params["compartment_mask"][0])
+        assert H >= 0.9 and H / (W / n_cols) >= 2.4
+        assert p.handle_orientation == "vertical" and p.handle.size[0] >= 0.1
+        assert 0.4 <= p.grasp_center[2] <= 0.64
+
+
+def test_vertical_handle_dresser_moves_its_handles():
+    seen = set()
+    for seed in range(30000, 30008):
+        inst = get_asset("vertical_handle_dresser", seed)
+        style = inst.params["style"]
+        seen.add(style)
+        for p in inst.parts.values():
+            assert p.kind == "drawer"
+            assert p.handle_orientation == ("horizontal" if style == "offset" else "vertical"), (seed, p.name)
+            assert p.clearance >= MIN_CLEARANCE
+        if style != "vertical":  # off the front's centre by a good part of the free room
+            shift = inst.params["handle_shifts"][inst.default_part]
+            assert abs(shift[0]) >= 0.5
+    assert seen == {"vertical", "vertical_edge", "offset"}
+
+
+def test_wide_door_cabinet_handles_are_far_from_the_hinge():
+    radii = []
+    for seed in range(30000, 30006):
+        inst = get_asset("wide_door_cabinet", seed)
+        p = inst.part()
+        assert abs(abs(p.axis[2]) - 1) < 1e-6
+        r = _radius(p)
+        assert abs(r - inst.params["radius"]) < 0.015, (seed, r, inst.params["radius"])
+        radii.append(r)
+    assert 0.42 - 0.015 <= min(radii) and max(radii) <= 0.6 + 0.015 and max(radii) > 0.5
+
+
+def test_low_flap_cabinet_flaps_drop_down_near_the_floor():
+    for seed in range(30000, 30004):
+        inst = get_asset("low_flap_cabinet", seed)
+        p = inst.part()
+        assert p.kind == "door" and abs(p.axis[2]) < 1e-6  # hinged about a horizontal axis
+        assert p.origin[2] <= 0.07 and 0.3 <= p.grasp_center[2] <= 0.52  # hinge at the floor, handle on top
+        tau = p.trajectory()
+        assert tau[-1][1] < tau[0][1] - 0.1 and tau[-1][2] < tau[0][2] - 0.03  # opens toward the front, down
+
+
+@pytest.mark.parametrize("family", list(FAMILIES))
+def test_each_family_renders_in_front_of_the_robot(family, render_ok):
+    from afford_studio.sim.tasks import render_task_scene
+
+    task = FAMILIES[family].tasks[0]
+    e = family_instances(task, family, "dev", 1)[0]
+    ts = render_task_scene(task, e.category, e.seed, part=e.part)
+    sc = ts.scene
+    assert sc.color.shape[2] == 3 and sc.mask is not None
+    assert (sc.mask > 0).mean() > 0.02, "the object hardly shows"
+    u, v = np.round(sc.world_to_pixel(ts.contact)).astype(int)
+    h, w = sc.mask.shape
+    assert 0 <= u < w and 0 <= v < h
+    m = sc.mask[max(v - 6, 0): v + 7, max(u - 6, 0): u + 7]
+    assert (m > 0).any(), "the contact point does not land on the object's pixels"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("family,task", [("sink_cabinet", "OpenDoor"), ("vertical_handle_dresser", "PullDrawer")])
+def test_expert_opens_family_objects_seen_through_the_camera(family, task, render_ok):
+    from afford_studio.demos.expert import run_expert
+    from afford_studio.sim.scene import SimConfig
+    from afford_studio.sim.tasks import SUCCESS_THRESHOLD, TaskEnv
+
+    e = family_instances(task, family, "dev", 1)[0]
+    env = TaskEnv(task, e, "easy", seed=0, sim_config=SimConfig(render="on"), n_points=256)
+    clouds = []
+    res = run_expert(env, reset_seed=3, on_step=lambda t, obs, a: clouds.append(len(obs.point_cloud)) if t % 40 == 0 else None)
+    assert res.plan is not None, res.error
+    assert res.success, (e.object_id, res.opening, res.grasped)
+    assert res.opening >= SUCCESS_THRESHOLD[task]
+    assert clouds and min(clouds) == 256  # observations came from rendered depth
+    env.close()
