@@ -207,6 +207,34 @@ def test_low_flap_cabinet_flaps_drop_down_near_the_floor():
         assert tau[-1][1] < tau[0][1] - 0.1 and tau[-1][2] < tau[0][2] - 0.03  # opens toward the front, down
 
 
+def _cli(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "afford_studio.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_cli_lists_families_and_refuses_unknown_names():
+    import json
+
+    r = _cli("objects", "families", "--task", "pull_drawer", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == [
+        {"family": "mixed_cabinet", "categories": ["mixed_cabinet"], "tasks": ["OpenDoor", "PullDrawer"]},
+        {"family": "vertical_handle_dresser", "categories": ["vertical_handle_dresser"], "tasks": ["PullDrawer"]},
+    ]
+    r = _cli("objects", "categories")
+    assert r.returncode == 0 and all(f in r.stdout for f in FAMILIES)
+    r = _cli("objects", "screenshots", "--category", "sink_cabinet", "nope", "--out", "unused-folder")
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip().splitlines() == [
+        "afford-studio objects: --category: unknown category 'nope'; choose from " + ", ".join(CATEGORIES)]
+    r = _cli("objects", "families", "--task", "push")
+    assert r.returncode == 2
+    assert r.stderr.strip() == "afford-studio objects: --task: unknown task 'push'; choose one of ('OpenDoor', 'PullDrawer')"
+
+
+@pytest.mark.slow  # one SAPIEN scene and render per family (~5-25 s each on 2 shared cores)
 @pytest.mark.parametrize("family", list(FAMILIES))
 def test_each_family_renders_in_front_of_the_robot(family, render_ok):
     from afford_studio.sim.tasks import render_task_scene
@@ -226,17 +254,27 @@ def test_each_family_renders_in_front_of_the_robot(family, render_ok):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("family,task", [("sink_cabinet", "OpenDoor"), ("vertical_handle_dresser", "PullDrawer")])
-def test_expert_opens_family_objects_seen_through_the_camera(family, task, render_ok):
+def test_expert_opens_family_objects_and_the_camera_sees_them_open(family, task, render_ok):
     from afford_studio.demos.expert import run_expert
     from afford_studio.sim.scene import SimConfig
     from afford_studio.sim.tasks import SUCCESS_THRESHOLD, TaskEnv
 
     e = family_instances(task, family, "dev", 1)[0]
-    env = TaskEnv(task, e, "easy", seed=0, sim_config=SimConfig(render="on"), n_points=256)
-    clouds = []
-    res = run_expert(env, reset_seed=3, on_step=lambda t, obs, a: clouds.append(len(obs.point_cloud)) if t % 40 == 0 else None)
+    env = TaskEnv(task, e, "easy", seed=0, sim_config=SimConfig(render="on"))
+
+    def object_points():
+        sc = env.capture(with_meta=False)
+        return sc.point_cloud(mask=sc.mask > 0)
+
+    env.reset(seed=3)
+    closed = object_points()
+    res = run_expert(env, reset_seed=3)
     assert res.plan is not None, res.error
     assert res.success, (e.object_id, res.opening, res.grasped)
     assert res.opening >= SUCCESS_THRESHOLD[task]
-    assert clouds and min(clouds) == 256  # observations came from rendered depth
+    # the rendered object pixels show the part where it moved: points near the handle's open position, none
+    # there before it opened
+    c, _, _ = env.handle_box_world()
+    near = lambda pts: int((np.linalg.norm(pts - c, axis=1) < 0.05).sum())  # noqa: E731
+    assert near(object_points()) >= 20 and near(closed) == 0
     env.close()
