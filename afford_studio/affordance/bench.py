@@ -18,7 +18,7 @@ one). ``set_name=None`` keeps the older ad-hoc protocol (``seed``: 0 = the split
 
 Ground truth: the task's designated part (``splits.target_part``: the most reachable handle of the task's
 kind). The task places that part's handle in front of the robot (world y = 0 up to the object noise), so the
-designated part is observable in the scene; the transfer is asked for it (see ``docs``/README: the part that
+designated part is observable in the scene; the transfer is asked for it (see docs/experiments.md, "Affordance transfer": the part that
 corresponds to the source's part by layout rank can be another one, e.g. on a 2-column front the twin
 drawers tie in reachability and the task centres one of them).
 
@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import shutil
 import time
@@ -60,6 +59,7 @@ import numpy as np
 from afford_studio.assets.splits import SPLITS
 from afford_studio.io import atomic_folder, atomic_write_json
 from afford_studio.perception.rgbd import RGBDScene, load_scene, save_scene
+from afford_studio.stats import wilson_interval
 
 log = logging.getLogger(__name__)
 
@@ -82,8 +82,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "no_refine": {"refine": False},  # our dynamic part, the paper's static match
     "feature_only": {"part_choice": "feature"},
     "legacy": {"part_choice": "legacy"},  # the earlier handle cues (feature + panel layout + spatial prior)  # the handle holding the best feature match (no part reasoning)
-    "no_world": {"part_weights": {"world": 0.0}},  # part choice without the demonstrations' spatial prior
-    "no_description": {"part_weights": {"describe": 0.0}},  # part choice without the part descriptions
+    "parts_vote": {"part_choice": "parts"},  # descriptions voted over the top 3 sources + the spatial prior
+    "no_world": {"part_choice": "parts", "part_weights": {"world": 0.0}},  # ... without the spatial prior
+    "no_description": {"part_choice": "parts", "part_weights": {"describe": 0.0}},  # ... without the descriptions
+    "structure_no_feature": {"structure_feature": 0.0},  # structural choice without the dense-feature term
+    "structure_score_tie": {"tie_break": "score"},  # mirror twins broken by the dense features, not the task
     "icp_rotation": {"rotation": "icp", "scale_mode": "none"},  # our static part, the paper's dynamic one
     "release_scale": {"rotation": "icp", "scale_mode": "part"},  # ... with the release's part-size scaling
     "frame_rigid": {"scale_mode": "none"},  # frame rotation without rebuilding the arc
@@ -161,17 +164,6 @@ def wrong_part(contact: np.ndarray, parts: list[PartTruth], target: str,
     dt = d[target]
     others = [v for k, v in d.items() if k != target]
     return bool(dt > max_dist or (others and min(others) < dt)), dt, nearest
-
-
-def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95 % Wilson score interval of a rate k / n ((0, 1) for n = 0)."""
-    if n <= 0:
-        return 0.0, 1.0
-    p = k / n
-    den = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / den
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, c - h), min(1.0, c + h)
 
 
 def bench_objects(task: str, seed: int = 0, instances: int = 5,
@@ -330,6 +322,19 @@ def meets_targets(split: str, m: dict[str, Any]) -> bool:
                 and m.get("wrong_part_rate", 0.0) <= WRONG_PART_TARGET)
 
 
+def candidate_rows(res, bs: BenchScene) -> list[dict[str, Any]]:
+    """The part choice's candidates of one transfer, best first, each with its score terms and whether it is
+    the scene's target part."""
+    out = []
+    for c in getattr(res, "candidates", []) or []:
+        w, dt, nearest = wrong_part(c.contact, bs.parts, bs.part)
+        out.append({"part_id": c.part_id, "score": round(float(c.score), 4), "terms": c.terms,
+                    "description": c.description, "right_part": not w, "nearest_part": nearest,
+                    "target_dist_cm": round(dt * 100, 2)})
+    return out
+
+
+
 def _row(bs: BenchScene, res) -> dict[str, Any]:
     ce = float(np.linalg.norm(res.c3d - bs.contact)) * 100
     n = min(len(res.tau), len(bs.trajectory))
@@ -349,7 +354,8 @@ def _row(bs: BenchScene, res) -> dict[str, Any]:
     }
     if bs.parts:
         w, dt, nearest = wrong_part(res.c3d, bs.parts, bs.part)
-        row.update(wrong_part=w, target_handle_dist_cm=dt * 100, nearest_part=nearest)
+        row.update(wrong_part=w, target_handle_dist_cm=dt * 100, nearest_part=nearest,
+                   part_choice=res.info.get("part_choice", {}), candidates=candidate_rows(res, bs))
     return row
 
 

@@ -273,6 +273,7 @@ def transfer(
     contact_pixel: tuple[int, int] | None = None,
     encoder: str | None = None,
     dense: str | None = None,
+    part: str | None = None,
 ) -> None:
     """Transfer an affordance from the memory into one RGB-D scene folder and print (or write) the result.
 
@@ -287,9 +288,13 @@ def transfer(
             $AFFORD_STUDIO_ENCODER or effnet-lite0. Must match the one the memory's features were made with
             (features are cached per encoder, computed on first use).
         dense: dense feature spec ("xfeat,effnet", "dinov2:<local weights>,xfeat"); default $AFFORD_STUDIO_DENSE.
+        part: designate the target part by its place in the object ("top drawer", "left door", "row 2",
+            "row 1 column 2"); the choice is made among the parts that match.
     """
     from afford_studio.affordance.memory import AffordanceMemory
     from afford_studio.affordance.pipeline import TransferPipeline
+    from afford_studio.affordance.static import StaticTransferError
+    from afford_studio.affordance.structure import parse_designation
     from afford_studio.errors import UsageError
     from afford_studio.perception.features import make_global_encoder
     from afford_studio.perception.rgbd import load_scene
@@ -300,6 +305,10 @@ def transfer(
     # every argument is checked before the pipeline loads its networks or touches the memory's caches
     if not 1 <= top_k <= 1000:
         raise UsageError("--top-k", f"must be in [1, 1000] retrieved entries, got {top_k}")
+    try:
+        designation = parse_designation(part) if part is not None else None
+    except ValueError as exc:
+        raise UsageError("--part", str(exc)) from None
     mem = AffordanceMemory(memory, create=False)
     if task not in mem.tasks():
         raise UsageError("--task", f"the memory {memory} has no entry of task {task[:80]!r} "
@@ -313,9 +322,13 @@ def transfer(
     enc = make_global_encoder(encoder)
     pipe = TransferPipeline(mem, top_k=top_k, encoder=enc, featurizer=dense)
     try:
-        res = pipe.transfer(sc, task)
+        res = pipe.transfer(sc, task, part=designation)
     except SegmentationError as exc:  # no mask and nothing stands out of the scene (a flat wall, an empty table)
         raise SegmentationError(scene, f"no object found to transfer onto ({exc.problem})") from None
+    except StaticTransferError as exc:
+        if designation is None:
+            raise
+        raise UsageError(str(scene), str(exc)) from None
     if contact_pixel is not None:
         res = pipe.override(res, pixel=contact_pixel)
     s = res.summary()
@@ -346,13 +359,22 @@ def transfer_bench(
     rotation: Literal["frame", "icp"] = "frame",
     scale_mode: Literal["arc", "none", "part"] = "arc",
     refine: bool = True,
-    part_choice: Literal["parts", "feature", "legacy"] = "parts",
+    part_choice: Literal["structure", "parts", "feature", "legacy"] = "structure",
     encoder: str | None = None,
     dense: str | None = None,
     overrides: bool = False,
+    robustness: bool = False,
+    placements: list[Literal["easy", "median", "hard", "workspace"]] = ["easy", "median", "hard", "workspace"],
+    memories: list[Literal["full", "one_per_object", "own_only", "own_plus_one", "with_others", "without_own"]] = [
+        "full", "one_per_object", "own_only", "own_plus_one", "with_others", "without_own"],
+    robust_poses: int = 3,
+    unseen: int = 0,
 ) -> None:
     """Affordance-transfer benchmark: memory from the training instances, transfer into seen instances (new
     poses), unseen instances and unseen categories; writes per-split errors, wrong-part rates and timings.
+    With --robustness, the part choice's robustness benchmark instead (robustness.py): the training objects
+    (and --unseen new instances) over --placements, each with every memory of --memories, wrong-part rates
+    with intervals per memory and placement, every candidate's scores logged per scene; needs --set.
 
     Args:
         task: OpenDoor, PullDrawer, or "all" (both).
@@ -372,13 +394,24 @@ def transfer_bench(
         rotation: default pipeline rotation (frame or icp).
         scale_mode: default pipeline trajectory scale (arc, none, part).
         refine: default pipeline handle refinement.
-        part_choice: parts (part-level choice), feature (best feature match's handle), legacy (earlier cues).
+        part_choice: structure (the part in the same place of the object's structure as the source's, the
+            default), parts (part descriptions voted over the top sources + the demonstrations' spatial prior),
+            feature (best feature match's handle), legacy (earlier cues).
         encoder: appearance encoder spec (default $AFFORD_STUDIO_ENCODER or effnet-lite0).
         dense: dense feature spec (default $AFFORD_STUDIO_DENSE or "xfeat,effnet").
         overrides: also benchmark corrections: per scene three clicks (the ground truth's pixel, a random object
             point, a pixel near the ground truth) corrected by ``override`` with the full registration and the
             fast correction path, errors and deviation side by side (bench.py's module doc).
+        robustness: run the part-choice robustness benchmark (module doc of robustness.py) instead.
+        placements: (--robustness) noise levels, and "workspace" (the object moved over the reachable workspace).
+        memories: (--robustness) memory compositions.
+        robust_poses: (--robustness) poses per object and placement.
+        unseen: (--robustness) new instances of the training categories added to the training objects.
     """
+    if robustness:
+        return _robustness_bench(task, json, set, placements, memories, robust_poses, unseen, cache, variants,
+                                 {"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
+                                  "part_choice": part_choice, "encoder": encoder, "featurizer": dense})
     from afford_studio.affordance.bench import (VARIANTS, contact_histogram_png, override_table, run_transfer_bench,
                                                 summary_table)
     from afford_studio.assets.splits import TASKS, normalize_task
@@ -407,3 +440,31 @@ def transfer_bench(
     fig = figure or json.with_suffix(".png")
     contact_histogram_png(runs, fig)
     print(f"wrote {json} and {fig}")
+
+
+def _robustness_bench(task, json, set, placements, memories, poses, unseen, cache, variants, kw) -> None:
+    from afford_studio.affordance.bench import VARIANTS
+    from afford_studio.affordance.robustness import robustness_table, run_robustness_bench
+    from afford_studio.assets.splits import TASKS, normalize_task
+    from afford_studio.errors import UsageError
+    from afford_studio.io import atomic_write_json
+
+    if set is None:
+        raise UsageError("transfer-bench --robustness needs --set dev or --set test")
+    if poses < 1 or unseen < 0:
+        raise UsageError(f"--robust-poses must be >= 1 and --unseen >= 0, got {poses} and {unseen}")
+    bad = [v for v in (variants or []) if v not in VARIANTS]
+    if bad:
+        raise UsageError(f"unknown variant(s) {', '.join(bad)}; choose from {', '.join(sorted(VARIANTS))}")
+    pipes = {"default": {k: v for k, v in kw.items() if v is not None}}
+    pipes.update({v: {**pipes["default"], **VARIANTS[v]} for v in (variants or [])})
+    tasks = list(TASKS) if task.lower() == "all" else [normalize_task(task)]
+    runs = []
+    for t in tasks:
+        res = run_robustness_bench(t, set, placements=list(placements), memories=list(memories), poses=poses,
+                                   unseen=unseen, cache=cache, pipelines=pipes)
+        print(robustness_table(res), flush=True)
+        runs.append(res)
+        json.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(json, runs[0] if len(tasks) == 1 else {"runs": runs})
+    print(f"wrote {json}")

@@ -32,6 +32,7 @@ from afford_studio.affordance.memory import AffordanceMemory, EntryUnreadable, M
 from afford_studio.affordance.parts import GeometricPartSegmenter, PartSegmentation, PartSegmenter
 from afford_studio.affordance.retrieval import Retrieved, embed_scene, retrieve
 from afford_studio.affordance.static import DenseView, StaticResult, StaticTransfer, nearest_mask_pixel
+from afford_studio.affordance.structure import PartDesignation, parse_designation
 from afford_studio.perception.features import (DenseFeaturizer, GlobalEncoder, make_featurizer, make_global_encoder,
                                                torch_threads)
 from afford_studio.perception.rgbd import RGBDScene
@@ -75,7 +76,7 @@ class CorrectionSettings:
     path; its paired differences also had intervals containing 0 (means +0.14 / -0.16 cm against +0.08 /
     -0.25 with IoU 0.5 for the default pipeline, -0.59 / -0.53 against -0.21 / +0.11 for ``icp_rotation``),
     and the default pipeline decided: 0.5. On the test set the fast path matches the full one for the default
-    pipeline but is worse for ``icp_rotation`` on PullDrawer (README), so a pipeline with ``rotation="icp"``
+    pipeline but is worse for ``icp_rotation`` on PullDrawer (docs/experiments.md, "Corrections"), so a pipeline with ``rotation="icp"``
     defaults to ``mode="full"``."""
 
     mode: str = "fast"  # "fast" | "full"
@@ -214,6 +215,8 @@ class TransferResult:
             "rotation_deg": self.registration.angle_deg, "icp_init": self.registration.init,
             "tau": self.tau.tolist(), "timings": self.timings, "overridden": self.overridden,
             "ambiguous": self.ambiguous, "candidates": [c.to_dict() for c in self.candidates],
+            "part_choice": {k: (v if k != "margin" or np.isfinite(v) else None)
+                            for k, v in self.info.get("part_choice", {}).items()},
         }
 
 
@@ -240,6 +243,11 @@ DEFAULT_HANDLE_CUES: dict[str, float] = {"w_world": 1.0, "w_layout": 1.0}
 # is hard -- ovens, refrigerators, twin-drawer cabinets -- 1/1/1 put 15 on the wrong part, 0.5/1/2 10;
 # the description cue weights parts.DESCRIPTION_WEIGHTS were set on dev likewise)
 DEFAULT_PART_WEIGHTS: dict[str, float] = {"feature": 0.5, "describe": 1.0, "world": 2.0}
+# structural choice (part_choice="structure", the default): weight of the dense-feature term beside the
+# structural similarity to the chosen source's part (``structure.STRUCTURE_WEIGHTS`` for the cues); chosen on
+# the transfer-bench dev seeds only (bench.py, docs/results)
+STRUCTURE_FEATURE_WEIGHT = 0.25
+PART_CHOICES = ("structure", "parts", "feature", "legacy")
 
 
 class TransferPipeline:
@@ -264,7 +272,14 @@ class TransferPipeline:
     handle_cues: weights of the handle-choice cues of ``static.HandleRefiner`` (default ``DEFAULT_HANDLE_CUES``;
         ``{}`` = feature score only).
     vote_k: the handle is chosen on the mean score map of the top ``vote_k`` retrieved sources (1 = the chosen
-        source only).
+        source only; the structural choice always uses the chosen source alone).
+    part_choice: "structure" (default: the target part in the same place of its object's structure as the
+        chosen source's part, ``structure`` module), "parts" (part descriptions voted over the top ``vote_k``
+        sources plus the demonstrations' spatial prior in the robot's frame: moves with what else the memory
+        holds and where the object stands), "feature" (the handle of the best dense match), "legacy".
+    structure_weights / structure_feature / tie_break: the structural choice's cue weights
+        (``structure.STRUCTURE_WEIGHTS``), dense-feature weight (``STRUCTURE_FEATURE_WEIGHT``) and how mirror
+        twins are told apart ("front": nearest the robot's forward axis; "score").
     correction: how ``override()`` registers the parts after a correction: a ``CorrectionSettings``, "fast"
         or "full" (the first transfer's registration); default "fast" with ``rotation="frame"``, "full" with
         "icp"; a call's ``correction=`` overrides it.
@@ -275,11 +290,13 @@ class TransferPipeline:
                  part_segmenter: PartSegmenter | None = None, refine: bool = True, rotation: str = "frame",
                  scale_mode: str = "arc", top_k: int = 5, icp_inits: tuple[str, ...] = ("identity", "pca"),
                  source_rule: str = "top1", position_prior: float = 0.0, cache_size: int = 64,
-                 handle_cues: dict[str, float] | None = None, vote_k: int = 3, part_choice: str = "parts",
+                 handle_cues: dict[str, float] | None = None, vote_k: int = 3, part_choice: str = "structure",
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
-                 ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None):
+                 ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None,
+                 structure_weights: dict[str, float] | None = None, structure_feature: float | None = None,
+                 tie_break: str = "front"):
         # the fast correction path by default where the handle frame sets R (validated on dev and test); with
-        # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, README)
+        # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, docs/experiments.md)
         self.correction = CorrectionSettings.of(
             correction, CorrectionSettings(mode="fast" if rotation == "frame" else "full"))
         self.memory = memory
@@ -288,10 +305,14 @@ class TransferPipeline:
 
         if featurizer is None or isinstance(featurizer, str):
             featurizer = make_featurizer(featurizer)
-        if part_choice not in ("parts", "feature", "legacy"):
-            raise ValueError(f"part_choice must be parts, feature or legacy, got {part_choice!r}")
+        if part_choice not in PART_CHOICES:
+            raise ValueError(f"part_choice must be one of {', '.join(PART_CHOICES)}, got {part_choice!r}")
         self.part_choice = part_choice
-        if part_choice == "parts":
+        if part_choice == "structure":
+            wf = STRUCTURE_FEATURE_WEIGHT if structure_feature is None else float(structure_feature)
+            refiner = HandleRefiner(select="structure", w_feature=wf, structure_weights=structure_weights,
+                                    ambiguity_margin=ambiguity_margin, tie_break=tie_break)
+        elif part_choice == "parts":
             pw = {**DEFAULT_PART_WEIGHTS, **(part_weights or {})}
             refiner = HandleRefiner(select="parts", w_feature=pw["feature"], w_describe=pw["describe"],
                                     w_world=pw["world"], describe_weights=describe_weights,
@@ -337,8 +358,9 @@ class TransferPipeline:
 
         return self._parts.get_or((e.id, e.created), make)
 
-    def source_description(self, e: MemoryEntry):
-        """``PartDescription`` of the part the entry's contact lies on (None without a handle near it)."""
+    def source_front(self, e: MemoryEntry):
+        """(``PartDescription`` of every detected part of the entry's object, index of the part its contact lies
+        on), or None without a handle within 6 cm of the contact."""
         def make():
             from afford_studio.affordance.parts import describe_parts
 
@@ -351,9 +373,18 @@ class TransferPipeline:
             k = int(np.argmin(d))
             if d[k] > 0.06:
                 return None
-            return describe_parts(sc, e.mask, hs, pts)[k]
+            return describe_parts(sc, e.mask, hs, pts), k
 
         return self._descs.get_or((e.id, e.created), make)
+
+    def source_description(self, e: MemoryEntry):
+        """``PartDescription`` of the part the entry's contact lies on (None without a handle near it)."""
+        f = self.source_front(e)
+        return None if f is None else f[0][f[1]]
+
+    def _front_of(self, e: MemoryEntry):
+        f = self.source_front(e) if self.part_choice == "structure" else None
+        return None if f is None else f[0]
 
     def _task_contacts(self, memory: AffordanceMemory, task: str) -> np.ndarray | None:
         """Contacts of the memory's entries of ``task`` (the demonstrations' spatial prior)."""
@@ -369,15 +400,26 @@ class TransferPipeline:
     # ------------------------------------------------------------------ main entry
     def transfer(self, scene: RGBDScene, task: str, memory: AffordanceMemory | None = None, k: int | None = None,
                  source: str | MemoryEntry | None = None, object_mask: np.ndarray | None = None,
-                 exclude: set[str] | None = None, refine: bool | None = None) -> TransferResult:
+                 exclude: set[str] | None = None, refine: bool | None = None,
+                 part: "str | PartDesignation | None" = None) -> TransferResult:
         """Retrieve, transfer the contact point (static) and the trajectory (dynamic) into ``scene``.
 
         ``source`` forces the source entry (id or entry); ``exclude`` drops entry ids from retrieval;
-        ``object_mask`` overrides the segmenter; ``refine`` overrides the handle refinement."""
+        ``object_mask`` overrides the segmenter; ``refine`` overrides the handle refinement; ``part``
+        designates the target part by its structure ("top drawer", "left door", "row 2 column 1": see
+        ``structure.parse_designation``; needs the structural choice)."""
+        designation = self._designation(part)
         with torch_threads():
-            return self._transfer(scene, task, memory, k, source, object_mask, exclude, refine)
+            return self._transfer(scene, task, memory, k, source, object_mask, exclude, refine, designation)
 
-    def _transfer(self, scene, task, memory, k, source, object_mask, exclude, refine) -> TransferResult:
+    def _designation(self, part):
+        if part is None:
+            return None
+        if self.part_choice != "structure" or self.static.refiner is None:
+            raise ValueError("a part designation needs the structural part choice (part_choice='structure', refine on)")
+        return part if isinstance(part, PartDesignation) else parse_designation(part)
+
+    def _transfer(self, scene, task, memory, k, source, object_mask, exclude, refine, designation=None) -> TransferResult:
         memory = memory or self.memory
         if memory is None:
             raise ValueError("no memory: pass memory= to the pipeline or the call")
@@ -410,10 +452,10 @@ class TransferPipeline:
         if src_view is None:
             raise RuntimeError("no retrieved entry has a readable source scene")
         sp = self.source_part(src)
-        parts_mode = self.part_choice == "parts"
+        parts_mode = self.part_choice in ("parts", "structure")
         votes, vote_parts = [], [sp]
         descs = [self.source_description(src)] if parts_mode else []
-        if self.vote_k > 1:
+        if self.vote_k > 1 and self.part_choice != "structure":  # the structural choice uses the chosen source alone
             for r in retrieved[: self.vote_k]:
                 if r.entry is src:
                     continue
@@ -428,7 +470,8 @@ class TransferPipeline:
         st = self.static.transfer(src.scene, src.mask, src.contact, scene, mask, src_view=src_view,
                                   tgt_view=tgt_view, tgt_points=tgt_points, tgt_handles=tgt_handles or [],
                                   src_part=sp, refine=refine, prior_contacts=self._task_contacts(memory, task),
-                                  vote_sources=votes, vote_parts=vote_parts, src_descs=descs)
+                                  vote_sources=votes, vote_parts=vote_parts, src_descs=descs,
+                                  designation=designation, src_front=self._front_of(src))
         t4 = time.perf_counter()
         tm["static"] = t4 - t3
         res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix),
@@ -445,14 +488,20 @@ class TransferPipeline:
         info = st.refine_info if st is not None else {}
         if "chosen" not in info:
             return
-        per = {c["index"]: c for c in info["handle_scores"]}
-        res.candidates = [PartCandidate(part_id=i, score=float(per[i]["total"]), contact=np.asarray(per[i]["contact"]),
+        per = info["handle_scores"]  # "order" and "chosen" index this list; "index" is the handle's
+        res.candidates = [PartCandidate(part_id=int(per[i]["index"]), score=float(per[i]["total"]),
+                                        contact=np.asarray(per[i]["contact"]),
                                         pixel=scene.world_to_pixel(np.asarray(per[i]["contact"])),
                                         description=per[i]["description"],
-                                        terms={k: per[i][k] for k in ("feature", "describe", "world") if k in per[i]})
+                                        terms={k: per[i][k] for k in ("feature", "describe", "world", "structure",
+                                                                      "distances") if k in per[i]})
                           for i in info["order"]]
         res.ambiguous = bool(info["ambiguous"])
-        res.info["part_choice"] = {"margin": info["margin"], "ambiguous": res.ambiguous, "chosen": info["chosen"]}
+        res.info["part_choice"] = {"margin": info["margin"], "ambiguous": res.ambiguous,
+                                   "chosen": int(per[info["chosen"]]["index"])}
+        for key in ("source_description", "source_front", "designation", "exact_front", "mirror", "tie"):
+            if info.get(key) is not None:
+                res.info["part_choice"][key] = info[key]
 
     def _choose_source(self, retrieved: list[Retrieved]) -> MemoryEntry:
         if self.source_rule == "vote" and len(retrieved) > 1:
@@ -585,7 +634,9 @@ class TransferPipeline:
                                       tgt_points=result._target_points, tgt_handles=result._target_handles,
                                       src_part=self.source_part(src),
                                       prior_contacts=self._task_contacts(memory, result.task),
-                                      src_descs=[self.source_description(src)] if self.part_choice == "parts" else None)
+                                      src_descs=[self.source_description(src)]
+                                      if self.part_choice in ("parts", "structure") else None,
+                                      src_front=self._front_of(src))
             c3d, c2d = st.c3d, st.c2d
         else:
             raise ValueError("give contact=, pixel= or source=")

@@ -1,20 +1,37 @@
 """A rerun recording of a demonstration dataset (``afford-studio dataset view X.zarr``), in the spirit of
 LeRobot's dataset visualizer: scrub through episodes and see what the policy is trained on.
 
-One ``.rrd`` holds the chosen episodes one after another on the ``step`` timeline (the global frame index
-of the store) and the ``episode_step`` timeline (the step within its episode). Entities, beside the
-rollout layout of :mod:`afford_studio.eval.rerun_log` (robot animated from the stored joint positions,
-``world/observation/point_cloud`` the stored cloud of each frame, ``world/tcp`` / ``world/tcp_path`` the
-TCP and its path in the current episode, ``world/affordance/contact`` / ``trajectory`` the episode's
-demonstrated affordance, ``world/camera/...`` its first-frame RGB-D image)::
+Every store the readers accept is shown (checked first by :func:`afford_studio.data.layout.inspect_store`):
+ours (state 16, action 9: the Panda's joints) and other tools' (Diffusion Policy's, DP3's: e.g. state 9,
+action 4, xyz+rgb clouds, no robot model). One ``.rrd`` holds the chosen episodes one after another on the
+``step`` timeline (the global frame index of the store) and the ``episode_step`` timeline (the step within
+its episode). Entities, beside the rollout layout of :mod:`afford_studio.eval.rerun_log`
+(``world/observation/point_cloud`` the stored cloud of each frame, coloured from its rgb channels when it
+has them; for our stores also the robot animated from the stored joint positions, ``world/tcp`` /
+``world/tcp_path`` the TCP and its path in the current episode, ``world/affordance/contact`` /
+``trajectory`` the episode's demonstrated affordance, ``world/camera/...`` its first-frame RGB-D image)::
 
+    metrics/state/<i>          every state dimension, Scalars (all stores)
+    metrics/action/<i>         every action dimension, Scalars (all stores)
     world/demo/action_path     the TCP path the episode's actions command (forward kinematics of the
-                               9 joint targets), LineStrips3D, logged at the episode's first frame
-    world/demo/action_tcp      the TCP position the current action commands, Points3D
+                               9 joint targets; our stores), LineStrips3D, logged at the episode's first frame
+    world/demo/action_tcp      the TCP position the current action commands, Points3D (our stores)
     demo/img, demo/depth       the per-step small frames, in stores collected with --store-images
-    metrics/gripper            finger opening (sum of the two finger joints, metres), Scalars
+    metrics/gripper            finger opening (sum of the two finger joints, metres), Scalars (our stores)
     metrics/episode            the episode index, Scalars
     episode/info               the episode's info dict (object, split, level, seed, ...), TextDocument
+
+With a policy checkpoint (``dataset view --policy CKPT``) the policy runs on the episode's own observations
+at every chunk start (every ``n_action`` steps; the ``n_obs`` frames up to it, edge-padded) and its chunk
+is drawn beside the recorded actions of the same steps (:data:`PRED_ENTITY`)::
+
+    world/predictions/recorded     TCP path of the recorded actions over the chunk (our stores), LineStrips3D
+    world/predictions/unguided     TCP path of the predicted chunk without guidance
+    world/predictions/guided       ... with the variant's guidance (afforddp), same noise
+    metrics/prediction/<kind>/<j>  every predicted action dimension at the step it targets (a "worm" of
+                                   chunks beside metrics/action/<j>), Scalars
+    metrics/prediction_error/<kind> the chunk's mean L2 distance to the recorded actions, at the chunk start
+    metrics/prediction/guidance_active  1 where guidance changed the guided chunk, else 0
 """
 
 from __future__ import annotations
@@ -40,8 +57,19 @@ DEMO_ENTITY = {
     "depth": "demo/depth",
     "gripper": "metrics/gripper",
     "episode": "metrics/episode",
+    "state": "metrics/state",
+    "action": "metrics/action",
 }
 ACTION_COLOR = (180, 80, 255)
+PRED_ENTITY = {
+    "recorded": "world/predictions/recorded",
+    "unguided": "world/predictions/unguided",
+    "guided": "world/predictions/guided",
+    "values": "metrics/prediction",  # /<kind>/<j>
+    "error": "metrics/prediction_error",  # /<kind>
+    "guidance_active": "metrics/prediction/guidance_active",
+}
+PRED_COLOR = {"recorded": (180, 80, 255), "unguided": (80, 180, 255), "guided": (255, 140, 40)}
 DEFAULT_EPISODES = 10
 
 
@@ -70,11 +98,14 @@ def demos_blueprint():
                     rrb.Spatial2DView(origin="/world/camera", name="first frame", contents=["+ /world/camera/rgb"]),
                     rrb.Spatial2DView(origin="/demo", name="frames", contents=["+ /demo/img"]),
                 ),
-                rrb.TimeSeriesView(origin="/metrics", name="gripper, episode",
-                                   contents=["+ /metrics/gripper", "+ /metrics/episode"]),
-                rrb.TimeSeriesView(origin="/metrics/joints", name="joint positions"),
+                rrb.TimeSeriesView(origin="/metrics", name="gripper, episode, prediction error",
+                                   contents=["+ /metrics/gripper", "+ /metrics/episode",
+                                             "+ /metrics/prediction_error/**"]),
+                rrb.TimeSeriesView(origin="/metrics/state", name="state"),
+                rrb.TimeSeriesView(origin="/metrics", name="action (recorded, predicted)",
+                                   contents=["+ /metrics/action/**", "+ /metrics/prediction/**"]),
                 rrb.TextDocumentView(origin="/episode/info", name="episode"),
-                row_shares=[3, 2, 2, 1],
+                row_shares=[3, 2, 2, 2, 1],
             ),
             column_shares=[3, 2],
         ),
@@ -82,46 +113,69 @@ def demos_blueprint():
     )
 
 
-def _choose(n_committed: int, episodes) -> list[int]:
-    if episodes is None or len(episodes) == 0:
-        return list(range(min(DEFAULT_EPISODES, n_committed)))
-    eps = [int(e) for e in episodes]
-    bad = [e for e in eps if not 0 <= e < n_committed]
-    if bad:
-        raise IndexError(f"episodes {bad} not among the store's {n_committed} committed episodes")
-    return eps
+def _cloud_colors(pc: np.ndarray) -> np.ndarray | None:
+    """uint8 colours (N, 3) from a cloud's channels 3:6 (DP3's rgb, in [0, 1] or [0, 255]), else None."""
+    if pc.shape[-1] < 6:
+        return None
+    rgb = np.asarray(pc[:, 3:6], dtype=np.float64)
+    if not np.all(np.isfinite(rgb)):
+        return None
+    scale = 255.0 if rgb.max(initial=0.0) <= 1.0 else 1.0
+    return np.clip(np.round(rgb * scale), 0, 255).astype(np.uint8)
 
 
 def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=None, robot_model: bool = True,
-                 max_points: int | None = None, optimize: bool = True) -> DemoRecording:
+                 max_points: int | None = None, optimize: bool = True, policy=None, seed: int = 0) -> DemoRecording:
     """Write episodes ``episodes`` (default: the first ten) of the replay store ``zarr_path`` to ``out``
-    (an ``.rrd``; written whole, then compacted). ``max_points``: log only that many points per cloud."""
-    from afford_studio.data.replay import committed_count, episode_infos, load_episode_scene, open_replay
-    from afford_studio.robot.panda import Panda
+    (an ``.rrd``; written whole, then compacted). ``max_points``: log only that many points per cloud.
+    ``policy``: an ``AffordancePolicy`` whose chunks are drawn against the recorded actions (module doc);
+    ``seed`` its sampling noise (the guided and unguided chunk of one start share it).
+
+    A store without our widths gets no robot, TCP or action path (nothing says what its numbers are),
+    but its clouds, state and action plots. Bad stores and episodes raise ``DatasetError`` before anything
+    is written."""
+    from afford_studio.data.layout import choose_episodes, inspect_store
+    from afford_studio.data.replay import episode_infos, load_episode_scene
 
     src = Path(zarr_path)
-    root = open_replay(src)
-    chosen = _choose(committed_count(root), episodes)
+    layout = inspect_store(src)
+    chosen = choose_episodes(layout, episodes, default=DEFAULT_EPISODES)
     out = Path(out)
     if out.suffix != ".rrd":
         raise ValueError(f"{out}: the recording must be an .rrd file")
     if out.exists() and not out.is_file():
         raise ValueError(f"{out} exists and is not a file")
-    infos = episode_infos(src)
+    ours = layout.ours
+    try:
+        infos = episode_infos(src) if ours else []
+    except Exception:  # attributes of ours that do not parse: fall back to the bare episode bounds
+        infos = []
+    if len(infos) != layout.n_episodes:
+        infos = [{"episode": i, "start": int(s), "end": int(t), "steps": int(t - s)}
+                 for i, (s, t) in enumerate(zip(layout.starts(), layout.ends))]
     rr = quiet_rerun()
-    panda = Panda()
-    has = {k: f"data/{k}" in root for k in ("point_cloud", "contact", "trajectory", "img", "depth")}
+    panda = None
+    if ours:
+        from afford_studio.robot.panda import Panda
+
+        panda = Panda()
+    root = layout.root
+    has = {k: k in layout.shapes for k in ("point_cloud", "contact", "trajectory", "img", "depth")}
+    predictor = _Predictor(policy, layout, seed) if policy is not None else None
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.rrd")
     frames = 0
-    logger = RolloutLogger(tmp, application_id="afford_studio_demos", robot_model=robot_model, optimize=False)
+    logger = RolloutLogger(tmp, application_id="afford_studio_demos", robot_model=robot_model and ours,
+                           optimize=False)
     try:
         logger.rec.send_blueprint(demos_blueprint())
         for e in chosen:
             s, t = infos[e]["start"], infos[e]["end"]
-            state = np.asarray(root["data/state"][s:t], dtype=np.float64)  # (L, 16)
-            action = np.asarray(root["data/action"][s:t], dtype=np.float64)  # (L, 9)
-            pc = np.asarray(root["data/point_cloud"][s:t]) if has["point_cloud"] else None  # (L, N, 3+)
-            act_tcp = np.stack([panda.fk_pos(a) for a in action])  # (L, 3)
+            state = layout.read("state", s, t).astype(np.float64)  # (L, S)
+            action = layout.read("action", s, t).astype(np.float64)  # (L, A)
+            pc = layout.read("point_cloud", s, t) if has["point_cloud"] else None  # (L, N, 3+)
+            img = layout.read("img", s, t) if has["img"] else None
+            depth = layout.read("depth", s, t) if has["depth"] else None
+            act_tcp = np.stack([panda.fk_pos(a) for a in action]) if ours else None  # (L, 3)
             logger._tcp_path = []  # the TCP path restarts with each episode
             for i in range(t - s):
                 logger.set_step(s + i, sim_time=None)
@@ -129,27 +183,36 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
                 if i == 0:
                     logger.log_info(infos[e], static=False)  # changes with the episode
                     logger.rec.log(DEMO_ENTITY["episode"], rr.Scalars([float(e)]))
-                    logger.rec.log(DEMO_ENTITY["action_path"],
-                                   rr.LineStrips3D([act_tcp], colors=[ACTION_COLOR], radii=0.003))
-                    c = np.asarray(root["data/contact"][s]) if has["contact"] else None
-                    tr = np.asarray(root["data/trajectory"][s]) if has["trajectory"] else None
-                    logger.log_affordance(c, tr)
-                    try:
-                        logger.log_camera(load_episode_scene(src, e), force=True)
-                    except Exception as exc:  # a store from another tool has no first-frame scenes
-                        log.debug("episode %d: no scene (%s)", e, exc)
-                logger.log_robot(state[i, :9], tcp=state[i, 9:12])
-                logger.rec.log(DEMO_ENTITY["gripper"], rr.Scalars([float(state[i, 7] + state[i, 8])]))
-                logger.rec.log(DEMO_ENTITY["action_tcp"], rr.Points3D([act_tcp[i]], colors=[ACTION_COLOR], radii=0.008))
+                    if ours:
+                        logger.rec.log(DEMO_ENTITY["action_path"],
+                                       rr.LineStrips3D([act_tcp], colors=[ACTION_COLOR], radii=0.003))
+                        c = np.asarray(root["data/contact"][s]) if has["contact"] else None
+                        tr = np.asarray(root["data/trajectory"][s]) if has["trajectory"] else None
+                        logger.log_affordance(c, tr)
+                        try:
+                            logger.log_camera(load_episode_scene(src, e), force=True)
+                        except Exception as exc:  # a store from another tool has no first-frame scenes
+                            log.debug("episode %d: no scene (%s)", e, exc)
+                for j, v in enumerate(state[i]):
+                    logger.rec.log(f"{DEMO_ENTITY['state']}/{j}", rr.Scalars([float(v)]))
+                for j, v in enumerate(action[i]):
+                    logger.rec.log(f"{DEMO_ENTITY['action']}/{j}", rr.Scalars([float(v)]))
+                if ours:
+                    logger.log_robot(state[i, :9], tcp=state[i, 9:12])
+                    logger.rec.log(DEMO_ENTITY["gripper"], rr.Scalars([float(state[i, 7] + state[i, 8])]))
+                    logger.rec.log(DEMO_ENTITY["action_tcp"],
+                                   rr.Points3D([act_tcp[i]], colors=[ACTION_COLOR], radii=0.008))
                 if pc is not None:
-                    pts = pc[i, :, :3]
-                    logger.log_point_cloud(pts[:max_points] if max_points else pts)
-                if has["img"]:
-                    logger.rec.log(DEMO_ENTITY["img"], rr.Image(np.asarray(root["data/img"][s + i])))
-                if has["depth"]:
-                    d = np.asarray(root["data/depth"][s + i], dtype=np.float64)
+                    pts = pc[i][:max_points] if max_points else pc[i]
+                    logger.log_point_cloud(pts[:, :3], colors=_cloud_colors(pts))
+                if img is not None:
+                    logger.rec.log(DEMO_ENTITY["img"], rr.Image(np.asarray(img[i])))
+                if depth is not None:
+                    d = np.asarray(depth[i], dtype=np.float64)
                     logger.rec.log(DEMO_ENTITY["depth"],
                                    rr.DepthImage(np.clip(np.round(d * 1000), 0, 65535).astype(np.uint16), meter=1000.0))
+                if predictor is not None and i % predictor.n_action == 0:
+                    predictor.log(logger, rr, e, s, i, state, action, pc, panda, act_tcp)
                 frames += 1
     except BaseException:
         logger.close()
@@ -165,6 +228,88 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
     return DemoRecording(out, chosen, frames, optimized)
 
 
+class _Predictor:
+    """Runs a policy on a stored episode's observations at chunk starts and logs its chunks (module doc)."""
+
+    def __init__(self, policy, layout, seed: int):
+        import dataclasses
+
+        from afford_studio.errors import DatasetError
+
+        cfg = policy.cfg
+        self.policy, self.seed = policy, int(seed)
+        self.n_obs, self.n_action = int(cfg.n_obs), int(cfg.n_action)
+        S, A = layout.shapes["state"][1], layout.shapes["action"][1]
+        if (S, A) != (cfg.state_dim, cfg.action_dim):
+            raise DatasetError(layout.path, f"holds state {S} / action {A} wide data; the policy was trained on "
+                                            f"{cfg.state_dim} / {cfg.action_dim}")
+        if "point_cloud" not in layout.shapes:
+            raise DatasetError(layout.path, "has no data/point_cloud for the policy to see")
+        if layout.shapes["point_cloud"][1] < cfg.input_points:
+            raise DatasetError(layout.path, f"clouds have {layout.shapes['point_cloud'][1]} points, the policy "
+                                            f"needs {cfg.input_points}")
+        g = cfg.default_guidance()
+        self.guided = g if g is not None and g.enabled else None
+        self.plain = dataclasses.replace(g, enabled=False) if self.guided is not None else g
+        self.needs_affordance = bool(cfg.use_contact or cfg.use_traj or self.guided is not None
+                                     or getattr(cfg, "frame", "world") != "world")
+        if self.needs_affordance and not {"contact", "trajectory"} <= set(layout.shapes):
+            raise DatasetError(layout.path, f"has no data/contact and data/trajectory, which the {cfg.variant} "
+                                            "policy (or its guidance) needs")
+        self.root = layout.root
+
+    def log(self, logger, rr, e: int, s: int, i: int, state, action, pc, panda, act_tcp) -> None:
+        import torch
+
+        L = len(action)
+        idx = np.clip(np.arange(i - self.n_obs + 1, i + 1), 0, L - 1)
+        n = self.policy.cfg.input_points
+        obs = {"point_cloud": torch.as_tensor(np.asarray(pc[idx, :n, :3], np.float32))[None],
+               "state": torch.as_tensor(np.asarray(state[idx], np.float32))[None]}
+        aff = None
+        if self.needs_affordance:
+            aff = {"contact": torch.as_tensor(np.asarray(self.root["data/contact"][s], np.float32))[None],
+                   "trajectory": torch.as_tensor(np.asarray(self.root["data/trajectory"][s], np.float32))[None]}
+        runs = {"unguided": self.plain}
+        if self.guided is not None:
+            runs["guided"] = self.guided
+        steps = np.arange(i, min(i + self.n_action, L))
+        rec = action[steps]
+        if panda is not None:
+            logger.rec.log(PRED_ENTITY["recorded"], rr.LineStrips3D([act_tcp[steps]], colors=[PRED_COLOR["recorded"]],
+                                                                    radii=0.004))
+        for kind, g in runs.items():
+            with torch.no_grad():
+                res = self.policy.predict(obs, aff, guidance=g, seed=self.seed + s + i,
+                                          return_trace=kind == "guided")
+            chunk = res.action[0, : len(steps)].detach().cpu().numpy().astype(np.float64)  # (k, A)
+            err = float(np.linalg.norm(chunk - rec, axis=1).mean())
+            logger.rec.log(f"{PRED_ENTITY['error']}/{kind}", rr.Scalars([err]))
+            if panda is not None:
+                path = np.stack([panda.fk_pos(a) for a in chunk])
+                logger.rec.log(PRED_ENTITY[kind], rr.LineStrips3D([path], colors=[PRED_COLOR[kind]], radii=0.004))
+            if kind == "guided":
+                tr = res.trace
+                active = bool((tr.active[:, 0].any(dim=-1) & tr.guided.bool()).any()) if tr is not None else False
+                logger.rec.log(PRED_ENTITY["guidance_active"], rr.Scalars([1.0 if active else 0.0]))
+            for k, t in enumerate(steps):  # each value at the step it targets (then back to the chunk start)
+                logger.set_step(s + int(t), sim_time=None)
+                logger.rec.set_time("episode_step", sequence=int(t))
+                for j, v in enumerate(chunk[k]):
+                    logger.rec.log(f"{PRED_ENTITY['values']}/{kind}/{j}", rr.Scalars([float(v)]))
+            logger.set_step(s + i, sim_time=None)
+            logger.rec.set_time("episode_step", sequence=i)
+
+
+def is_rrd(path: Path) -> bool:
+    """Whether ``path`` starts like a rerun recording (the ``RRF`` magic of every .rrd version)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(3) == b"RRF"
+    except OSError:
+        return False
+
+
 def view(
     store: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="STORE.zarr")],
     out: str | None = None,
@@ -175,12 +320,14 @@ def view(
     port: int = 9090,
     bind: str = "127.0.0.1",
     seconds: float = 0.0,
+    policy: str | None = None,
+    seed: int = 0,
 ) -> None:
     """Write a rerun recording of a demonstration dataset (cloud, robot, TCP and action paths, contact and
     trajectory, gripper over time) and optionally serve it in rerun's web viewer.
 
     Args:
-        store: the zarr replay store (ours, or a Diffusion Policy / DP3 store).
+        store: the zarr replay store (ours, or a Diffusion Policy / DP3 store of any state / action width).
         out: the .rrd to write (default: next to the store, <store name>.rrd).
         episodes: which episodes (default: the first ten).
         max_points: log at most this many points of each cloud.
@@ -189,17 +336,35 @@ def view(
         port: HTTP port of the web viewer (0 = any free port).
         bind: address the viewer listens on; keep 127.0.0.1 unless you mean to expose it.
         seconds: with --serve, stop after this many seconds (0 = until Ctrl-C).
+        policy: a policy checkpoint (policy.safetensors): draw its predicted chunks (guided and unguided)
+            against the recorded actions at every chunk start, with the per-chunk error.
+        seed: the policy's sampling seed.
     """
-    src = Path(store)
-    dst = Path(out) if out else src.with_name(src.name.removesuffix(".zarr") + ".rrd")
-    from afford_studio.errors import DatasetError
+    from afford_studio.cli import run_command
 
-    try:
-        rec = record_demos(src, dst, episodes=episodes, robot_model=robot_model, max_points=max_points)
-    except DatasetError:  # already names the store
-        raise
-    except (FileNotFoundError, IndexError) as e:  # a missing store / an episode it does not hold
-        raise DatasetError(src, str(e)) from None
+    run_command("dataset view", lambda: _view(store, out, episodes, max_points, robot_model, serve, port, bind,
+                                              seconds, policy, seed))
+
+
+def _view(store, out, episodes, max_points, robot_model, serve, port, bind, seconds, policy=None, seed=0) -> None:
+    from afford_studio.data.layout import check_output, choose_episodes, inspect_store
+    from afford_studio.errors import UsageError
+
+    src = Path(store)
+    layout = inspect_store(src)  # every store problem before anything else
+    chosen = choose_episodes(layout, episodes, default=DEFAULT_EPISODES)
+    if max_points is not None and max_points <= 0:
+        raise UsageError("--max-points", f"must be a positive count, got {max_points}")
+    dst = Path(out) if out else src.with_name(src.name.removesuffix(".zarr") + ".rrd")
+    check_output(dst, src, suffix=".rrd", replaceable=is_rrd, parent_must_exist=False)
+    pol = None
+    if policy is not None:
+        from afford_studio.policy.checkpoint import load_policy
+
+        pol = load_policy(policy, device="cpu")
+        _Predictor(pol, layout, seed)  # refuse a policy that does not fit the store before writing anything
+    rec = record_demos(src, dst, episodes=chosen, robot_model=robot_model, max_points=max_points, policy=pol,
+                       seed=seed)
     print(f"{rec.rrd}: episodes {rec.episodes}, {rec.frames} frames"
           f"{' (compacted)' if rec.optimized else ''}", flush=True)
     if not serve:

@@ -2,7 +2,7 @@
 
 Two presets of :class:`PolicyConfig` exist (:func:`preset`):
 
-``paper``  the AffordDP paper table (METHOD.md section 5): 4096 points, horizon 16, 2 observation steps,
+``paper``  the AffordDP paper table (docs/method.md, section 5): 4096 points, horizon 16, 2 observation steps,
            8 action steps, U-Net 512/1024/2048, step embedding 128, kernel 5, 8 groups, batch 128,
            4000 epochs, epsilon prediction, 500 train timesteps (squaredcos_cap_v2), 10 DDIM steps, AdamW lr 1e-4 wd 1e-6
            betas (0.95, 0.999), cosine schedule with 500 warm-up steps, EMA power 0.75 max 0.9999, no
@@ -56,7 +56,7 @@ DP3_RECIPE: dict[str, Any] = {"train_timesteps": 100, "prediction_type": "sample
 
 @dataclass
 class GuidanceConfig:
-    """Adaptive affordance guidance (METHOD.md section 6) applied inside eta=1 DDIM sampling.
+    """Adaptive affordance guidance (docs/method.md, section 6) applied inside eta=1 DDIM sampling.
 
     Passing any ``GuidanceConfig`` to ``AffordancePolicy.predict`` switches the sampler to the stochastic
     (eta = 1) DDIM / DSG form; with ``enabled=False`` (or when no horizon step lies within ``theta``) the
@@ -292,6 +292,16 @@ class PolicyConfig:
             real("grad_clip", 0.0, 1e6, lo_open=True)
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown policy variant {self.variant!r}; choose one of {VARIANTS}")
+        if (self.state_dim, self.action_dim) != (STATE_DIM, ACTION_DIM):
+            # another robot's store (e.g. DP3's state 9 / action 4): nothing here knows its joints, so only
+            # the plain dp3 variant in the world frame with its own actions can learn from it
+            if self.variant != "dp3" or self.frame != "world" or self.action_space != "joint":
+                raise ValueError(f"state {self.state_dim} / action {self.action_dim} wide data (not the Panda's "
+                                 f"{STATE_DIM} / {ACTION_DIM}) trains only the dp3 variant in the world frame with "
+                                 f"joint actions (got variant {self.variant!r}, frame {self.frame!r}, action space "
+                                 f"{self.action_space!r})")
+            if self.state_dim < 1 or self.action_dim < 1:
+                raise ValueError(f"state_dim and action_dim must be >= 1, got {self.state_dim}, {self.action_dim}")
         if self.n_obs < 1 or self.n_action < 1 or self.n_obs - 1 + self.n_action > self.horizon:
             raise ValueError(
                 f"need n_obs - 1 + n_action <= horizon, got n_obs={self.n_obs} n_action={self.n_action} "

@@ -3,7 +3,7 @@
 AffordDP as published (``PolicyConfig`` defaults, the ``paper`` layout) sees the world frame and commands
 absolute joint targets, so a handle 20 cm higher than every demonstrated handle asks the network for
 joint configurations it never saw. The ``centric`` layout makes the transferred affordance the origin of
-what the policy sees and does (issue 13, levers 1-3):
+what the policy sees and does:
 
 ``frame="contact"``      the point cloud, the TCP position and the trajectory are expressed relative to the
                          contact point ``c`` (the contact itself becomes the origin, so the contact encoder
@@ -66,7 +66,7 @@ LAYOUTS: dict[str, dict] = {
     "aligned_up": dict(frame="aligned", action_space="tcp", crop_radius=0.30, world_cues="up"),
     "aligned_world": dict(frame="aligned", action_space="tcp", crop_radius=0.30, world_cues="up+base"),
 }
-"""Named layouts (``train --layout``): the paper's, and the affordance-centric ones of issue 13."""
+"""Named layouts (``train --layout``): the paper's, and the affordance-centric ones."""
 
 
 @dataclass(frozen=True)
@@ -78,20 +78,25 @@ class Layout:
     crop_radius: float | None = None
     n_points: int = 256
     world_cues: str = ""  # aligned frame only: "", "up" or "up+base" (WORLD_CUES_DIM more state values)
+    raw_state: int = STATE_DIM  # the stored state's width (16; another robot's store: its own)
+    raw_action: int = NQ  # the stored action's width (9 joint targets; another robot's store: its own)
 
     @classmethod
     def of(cls, cfg) -> "Layout":
         return cls(getattr(cfg, "frame", "world"), getattr(cfg, "action_space", "joint"),
-                   getattr(cfg, "crop_radius", None), int(cfg.n_points), str(getattr(cfg, "world_cues", "") or ""))
+                   getattr(cfg, "crop_radius", None), int(cfg.n_points), str(getattr(cfg, "world_cues", "") or ""),
+                   int(getattr(cfg, "state_dim", STATE_DIM)), int(getattr(cfg, "action_dim", NQ)))
 
     @property
     def action_dim(self) -> int:
-        return TCP_ACTION_DIM if self.action_space == "tcp" else NQ
+        """Width of what the network predicts: the TCP action, or the stored joint targets as they are."""
+        return TCP_ACTION_DIM if self.action_space == "tcp" else self.raw_action
 
     @property
     def state_dim(self) -> int:
+        """Width of the state the network sees: the frame's, or (world frame) the stored state as it is."""
         cues = WORLD_CUES_DIM[self.world_cues] if self.frame == "aligned" else 0
-        return {"contact": CONTACT_STATE_DIM, "aligned": ALIGNED_STATE_DIM + cues}.get(self.frame, STATE_DIM)
+        return {"contact": CONTACT_STATE_DIM, "aligned": ALIGNED_STATE_DIM + cues}.get(self.frame, self.raw_state)
 
     @property
     def relative(self) -> bool:
