@@ -329,6 +329,8 @@ def transfer_bench(
         "full", "one_per_object", "own_only", "own_plus_one", "with_others", "without_own"],
     robust_poses: int = 3,
     unseen: int = 0,
+    families: bool = False,
+    family_instances: int = 10,
 ) -> None:
     """Affordance-transfer benchmark: memory from the training instances, transfer into seen instances (new
     poses), unseen instances and unseen categories; writes per-split errors, wrong-part rates and timings.
@@ -367,7 +369,14 @@ def transfer_bench(
         memories: (--robustness) memory compositions.
         robust_poses: (--robustness) poses per object and placement.
         unseen: (--robustness) new instances of the training categories added to the training objects.
+        families: run the family benchmark (family_bench.py) instead: the held-out families and each training
+            category left out of the memory in turn; needs --set.
+        family_instances: (--families) instances per family (x --poses easy-level poses each).
     """
+    if families:
+        return _family_bench(task, json, set, family_instances, poses, cache, variants,
+                             {"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
+                              "part_choice": part_choice, "encoder": encoder, "featurizer": dense})
     if robustness:
         return _robustness_bench(task, json, set, placements, memories, robust_poses, unseen, cache, variants,
                                  {"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
@@ -424,6 +433,33 @@ def _robustness_bench(task, json, set, placements, memories, poses, unseen, cach
         res = run_robustness_bench(t, set, placements=list(placements), memories=list(memories), poses=poses,
                                    unseen=unseen, cache=cache, pipelines=pipes)
         print(robustness_table(res), flush=True)
+        runs.append(res)
+        json.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(json, runs[0] if len(tasks) == 1 else {"runs": runs})
+    print(f"wrote {json}")
+
+
+def _family_bench(task, json, set, n, poses, cache, variants, kw) -> None:
+    from afford_studio.affordance.bench import VARIANTS
+    from afford_studio.affordance.family_bench import family_table, run_family_bench
+    from afford_studio.assets.splits import TASKS, normalize_task
+    from afford_studio.errors import UsageError
+    from afford_studio.io import atomic_write_json
+
+    if set is None:
+        raise UsageError("transfer-bench --families needs --set dev or --set test")
+    if n < 1 or poses < 1:
+        raise UsageError(f"--family-instances and --poses must be >= 1, got {n} and {poses}")
+    bad = [v for v in (variants or []) if v not in VARIANTS]
+    if bad:
+        raise UsageError(f"unknown variant(s) {', '.join(bad)}; choose from {', '.join(sorted(VARIANTS))}")
+    pipes = {"default": {k: v for k, v in kw.items() if v is not None}}
+    pipes.update({v: {**pipes["default"], **VARIANTS[v]} for v in (variants or [])})
+    tasks = list(TASKS) if task.lower() == "all" else [normalize_task(task)]
+    runs = []
+    for t in tasks:
+        res = run_family_bench(t, set, n=n, poses=poses, cache=cache, pipelines=pipes)
+        print(family_table(res), flush=True)
         runs.append(res)
         json.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_json(json, runs[0] if len(tasks) == 1 else {"runs": runs})

@@ -1,0 +1,153 @@
+"""Families as the unit of held-out-ness for the transfer (``transfer-bench --families``).
+
+A *family* is a generator design. Two kinds are measured, both with a memory that holds no member of the
+family evaluated:
+
+* **held-out families** (``assets.families``): cabinet designs no memory entry, training set or tuning run
+  has seen (mixed door / drawer partitions, sink bases, tall pantries, vertical-handle dressers, wide doors,
+  low flaps). Memory: the task's training objects at the main benchmark's memory poses.
+* **leave one training family out**: each of the task's training categories in turn, with a memory of the
+  task's other training categories only; scenes: new instances of the left-out category
+  (``splits.benchmark_instances``, the seed set's range).
+
+Per family: ``n`` instances x ``poses`` easy-level poses, wrong-part rate with its 95 % Wilson interval,
+contact error, and each scene's part-choice candidates (``bench.candidate_rows``). Pose seeds:
+``seeds.ROBUST_SET_SEEDS`` + 500_000 (apart from the robustness benchmark's).
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from afford_studio.affordance.bench import MEMORY_NOISE_BASE, SceneSource, candidate_rows, wrong_part
+from afford_studio.seeds import ROBUST_SET_SEEDS
+from afford_studio.stats import wilson_interval
+
+FAMILY_POSE_OFFSET = 500_000
+
+
+def family_plan(task: str, set_name: str, n: int, training_families: bool = True) -> list[dict[str, Any]]:
+    """One dict per family: name, kind ("held_out" | "left_out_training"), the objects (CatalogEntry list)
+    and the training categories its memory may hold."""
+    from afford_studio.assets.families import family_instances, family_names
+    from afford_studio.assets.splits import benchmark_instances, task_splits, train_categories
+
+    train_cats = train_categories(task)
+    plan = [{"family": f, "kind": "held_out", "objects": family_instances(task, f, set_name, n),
+             "memory_categories": list(train_cats)} for f in family_names(task)]
+    if training_families:
+        unseen = benchmark_instances(task, "unseen_instance", set_name, max(n * len(train_cats), n))
+        for cat in train_cats:
+            others = [c for c in train_cats if c != cat]
+            if not others or not any(e.category in others for e in task_splits(task, "seen_instance")):
+                continue
+            plan.append({"family": cat, "kind": "left_out_training",
+                         "objects": [e for e in unseen if e.category == cat][:n], "memory_categories": others})
+    return plan
+
+
+def run_family_bench(task: str, set_name: str, n: int = 10, poses: int = 2, cache=None,
+                     pipelines: dict[str, dict[str, Any]] | None = None, training_families: bool = True,
+                     progress: bool = True) -> dict[str, Any]:
+    """Run the family benchmark (module doc) for ``task`` on ``set_name``; ``pipelines``: name ->
+    ``TransferPipeline`` keywords (default {"default": {}})."""
+    from tqdm import tqdm
+
+    from afford_studio.affordance.memory import AffordanceMemory
+    from afford_studio.affordance.pipeline import TransferPipeline
+    from afford_studio.assets.splits import normalize_task, task_splits
+
+    task = normalize_task(task)
+    if set_name not in ROBUST_SET_SEEDS:
+        raise ValueError(f"unknown seed set {set_name!r}; choose one of {sorted(ROBUST_SET_SEEDS)}")
+    pipelines = pipelines or {"default": {}}
+    t0 = time.time()
+    plan = family_plan(task, set_name, n, training_families)
+    train = [(e, MEMORY_NOISE_BASE + 10 * i + j) for i, e in enumerate(task_splits(task, "seen_instance"))
+             for j in range(2)]
+    src = SceneSource(task, "easy", cache)
+    root = Path(tempfile.mkdtemp(prefix="afford-family-"))
+    base = ROBUST_SET_SEEDS[set_name] + FAMILY_POSE_OFFSET
+    total = len(train) + sum(len(p["objects"]) * poses for p in plan)
+    bar = tqdm(total=total, desc=f"family bench {task} {set_name}", unit="scene", disable=not progress)
+    rows: list[dict[str, Any]] = []
+    try:
+        mem_scenes = {}
+        for e, ns in train:
+            mem_scenes[(e.category, e.seed, ns)] = (e, src.get("memory", e.category, e.seed, e.part, ns))
+            bar.update(1)
+        mems: dict[tuple[str, ...], AffordanceMemory] = {}
+
+        def memory_for(cats: list[str]) -> AffordanceMemory:
+            key = tuple(sorted(cats))
+            if key not in mems:
+                mem = AffordanceMemory(root / f"m{len(mems)}")
+                with mem.batch():
+                    for (c, s, ns), (e, bs) in mem_scenes.items():
+                        if c in cats:
+                            mem.add(task, bs.contact, bs.trajectory, bs.scene, category=c, object_id=bs.object_id,
+                                    split="seen_instance", part=e.part, origin="bench", entry_id=f"{task}-{c}-{s}-{ns}")
+                mems[key] = mem
+            return mems[key]
+
+        first = TransferPipeline(None, **pipelines[next(iter(pipelines))])
+        pipes = {name: first if i == 0 else TransferPipeline(None, encoder=first.encoder,
+                                                             featurizer=first.static.featurizer, **kw)
+                 for i, (name, kw) in enumerate(pipelines.items())}
+        for k, fam in enumerate(plan):
+            mem = memory_for(fam["memory_categories"])
+            for i, e in enumerate(fam["objects"]):
+                for j in range(poses):
+                    ns = base + 10_000 * k + 10 * i + j
+                    bar.set_postfix_str(f"{fam['family']} {e.object_id}")
+                    bs = src.get(fam["kind"], e.category, e.seed, e.part, ns)
+                    for name, pipe in pipes.items():
+                        with warnings.catch_warnings():
+                            warnings.simplefilter("ignore")
+                            res = pipe.transfer(bs.scene, task, memory=mem)
+                        w, dt, nearest = wrong_part(res.c3d, bs.parts, bs.part)
+                        rows.append({"pipeline": name, "family": fam["family"], "kind": fam["kind"],
+                                     "object": bs.object_id, "part": e.part, "noise_seed": ns,
+                                     "source": res.source.id, "wrong_part": bool(w), "nearest_part": nearest,
+                                     "target_dist_cm": round(dt * 100, 2),
+                                     "contact_err_cm": float(np.linalg.norm(res.c3d - bs.contact)) * 100,
+                                     "ambiguous": bool(getattr(res, "ambiguous", False)),
+                                     "part_choice": res.info.get("part_choice", {}),
+                                     "candidates": candidate_rows(res, bs)})
+                    bar.update(1)
+        bar.close()
+    finally:
+        src.close()
+        shutil.rmtree(root, ignore_errors=True)
+    summary: dict[str, Any] = {}
+    for name in pipelines:
+        summary[name] = {}
+        for fam in plan:
+            fr = [r for r in rows if r["pipeline"] == name and r["family"] == fam["family"]]
+            k_w = sum(r["wrong_part"] for r in fr)
+            lo, hi = wilson_interval(k_w, len(fr))
+            summary[name][fam["family"]] = {
+                "kind": fam["kind"], "n": len(fr), "wrong_part": k_w, "wrong_part_rate": k_w / len(fr) if fr else None,
+                "wrong_part_wilson95": [lo, hi], "memory_categories": fam["memory_categories"],
+                "contact_err_cm_median": float(np.median([r["contact_err_cm"] for r in fr])) if fr else None}
+    return {"task": task, "set": set_name, "instances": n, "poses": poses,
+            "families": [{k: (v if k != "objects" else [e.object_id for e in v]) for k, v in f.items()} for f in plan],
+            "summary": summary, "per_scene": rows, "wall_s": time.time() - t0}
+
+
+def family_table(res: dict[str, Any]) -> str:
+    lines = [f"{res['task']} families, set {res['set']}: wrong part k/n [95% Wilson], contact error median (cm)"]
+    for name, per in res["summary"].items():
+        lines.append(f"  {name}:")
+        for fam, d in per.items():
+            lo, hi = d["wrong_part_wilson95"]
+            lines.append(f"    {fam:24s} {d['kind']:18s} {d['wrong_part']:3d}/{d['n']:<3d} [{100 * lo:4.1f},{100 * hi:5.1f}]%"
+                         f"  c_med {d['contact_err_cm_median']:.2f}")
+    return "\n".join(lines)
