@@ -106,6 +106,19 @@ def parse_object(text: str) -> tuple[str, int]:
     return cat, int(inst)
 
 
+def _family(task: str, family: str | None) -> str | None:
+    """``family`` checked against the task's held-out families (one line, exit 2, for any other)."""
+    if family is None:
+        return None
+    from afford_studio.assets.families import family_names
+    from afford_studio.errors import UsageError
+
+    names = family_names(task)
+    if family not in names:
+        raise UsageError("--family", f"{family!r} is not a family of {task}; choose one of {', '.join(names)}")
+    return family
+
+
 def eval_seed(seed: int | None, seed_set: str | None) -> int:
     """Noise seed of episode 0: ``seed`` when given, else the seed set's base, else ``EVAL_SEED``."""
     from afford_studio.seeds import EVAL_SET_SEEDS
@@ -140,6 +153,7 @@ def eval_cmd(
     controller: Controller = "checkpoint",
     categories: tuple[str, ...] = (),
     objects: tuple[str, ...] = (),
+    family: Optional[str] = None,
     max_steps: int = 0,
     rrd_dir: Optional[str] = None,
     trace: bool = False,
@@ -184,6 +198,8 @@ def eval_cmd(
         categories: only these object categories of the split.
         objects: only these objects of the split, as CATEGORY-INSTANCE (e.g. drawer_cabinet-0: the
             object-specific setting, evaluated on the one object the policy was trained on).
+        family: a held-out object family (afford-studio objects families) instead of --split: its 15 instances
+            of the --set (default test), split "family"; the memory and the checkpoints hold none of them.
         max_steps: control-step limit (0 = the task default).
         rrd_dir: write one rerun recording per episode into this folder.
         trace: keep per-step traces in the JSON (large).
@@ -208,7 +224,7 @@ def eval_cmd(
     seed = eval_seed(seed, set)
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
                        max_steps=max_steps, categories=list(categories) or None,
-                       objects=[parse_object(o) for o in objects] or None, seed_set=set)
+                       objects=[parse_object(o) for o in objects] or None, seed_set=set, family=_family(task, family))
     opts = RunOptions(memory=memory, rrd=rrd_dir, keep_trace=trace, render=render)
     t0 = time.perf_counter()
     label = f"{specs[0].task} {variant if controller == 'checkpoint' else controller} {split} {level}"

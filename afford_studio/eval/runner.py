@@ -734,20 +734,30 @@ def episode_task(job: EpisodeJob) -> EpisodeResult:
 
 def make_specs(task: str, split: str, level: str, episodes: int, seed: int = 0, affordance: str = "transfer",
                max_steps: int = 0, categories: list[str] | None = None,
-               objects: list[tuple[str, int]] | None = None, seed_set: str | None = None) -> list[EpisodeSpec]:
+               objects: list[tuple[str, int]] | None = None, seed_set: str | None = None,
+               family: str | None = None) -> list[EpisodeSpec]:
     """``episodes`` specs cycling over the split's objects; episode i gets seed ``seed + i``.
 
     With 5 objects in a split and 30 episodes each object gets 6 episodes with distinct noise draws.
     ``categories`` / ``objects`` ((category, instance) pairs) restrict the objects used. ``seed_set``
     ("dev" | "test") replaces the split table's unseen objects by that set's ``EVAL_SET_OBJECTS`` new
     instances from the category generators (the seen split keeps the training objects: their noise draws are
-    what is new); the caller passes the set's noise seed base (``seeds.EVAL_SET_SEEDS``)."""
+    what is new); the caller passes the set's noise seed base (``seeds.EVAL_SET_SEEDS``). ``family``: a held-out
+    object family (``assets.families``) instead of a split: that family's ``EVAL_SET_OBJECTS`` instances of
+    the seed set (default "test"), split "family"."""
     from afford_studio.assets.splits import benchmark_instances, normalize_split, normalize_task, task_splits
     from afford_studio.seeds import EVAL_SET_OBJECTS
 
     task = normalize_task(task)
-    split = normalize_split(split)
-    pool = task_splits(task, split) if seed_set is None else benchmark_instances(task, split, seed_set, EVAL_SET_OBJECTS)
+    if family is not None:
+        from afford_studio.assets.families import FAMILY_SPLIT, family_instances
+
+        split = FAMILY_SPLIT
+        pool = family_instances(task, family, seed_set or "test", EVAL_SET_OBJECTS)
+    else:
+        split = normalize_split(split)
+        pool = (task_splits(task, split) if seed_set is None
+                else benchmark_instances(task, split, seed_set, EVAL_SET_OBJECTS))
     entries = [e for e in pool if not categories or e.category in categories]
     if objects:
         want = {(c, int(i)) for c, i in objects}
