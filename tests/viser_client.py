@@ -13,11 +13,90 @@ import viser
 from websockets.sync.client import connect
 
 
+def _create_types() -> frozenset[str]:
+    """Names of viser's scene-node create messages (every subclass of its create-message base)."""
+    from viser import _messages
+
+    out, todo = set(), [_messages._CreateSceneNodeMessage]
+    while todo:
+        for sub in todo.pop().__subclasses__():
+            out.add(sub.__name__)
+            todo.append(sub)
+    return frozenset(out)
+
+
+CREATE_TYPES = _create_types()
+
+
+class ClientScene:
+    """The scene tree as the browser holds it, rebuilt from the messages received, in wire order and with
+    the client's rules: a create adds (or supersedes, keeping its visibility) the node, a remove drops only
+    the named node (the server sends one per descendant; the client does not cascade), a visibility message
+    sets it. ``nodes``: name -> {"type", "visible", "n_points" (point clouds), "n_vertices" (meshes), "n_bytes"
+    (glTF models)}."""
+
+    def __init__(self):
+        self.nodes: dict[str, dict] = {}
+        self.lock = threading.Lock()
+
+    @staticmethod
+    def _rows(blob, lengths) -> int | None:
+        """Rows of 3 values in a binary placeholder (``{"__binary_index", "dtype"}``) or inline bytes."""
+        import numpy as np
+
+        if isinstance(blob, dict) and "__binary_index" in blob:
+            i = int(blob["__binary_index"])
+            return int(lengths[i]) // (3 * np.dtype(blob.get("dtype", "<f4")).itemsize) if i < len(lengths) else None
+        if isinstance(blob, (bytes, bytearray)):
+            return len(blob) // 12
+        return None
+
+    def apply(self, m: dict, lengths=()) -> None:
+        t, name = m.get("type"), m.get("name")
+        if not isinstance(name, str):
+            return
+        with self.lock:
+            if t in CREATE_TYPES:
+                props = m.get("props") or {}
+                node = {"type": t, "visible": self.nodes.get(name, {}).get("visible", True)}
+                for key, field in (("n_points", "points"), ("n_vertices", "vertices")):
+                    if field in props:
+                        node[key] = self._rows(props[field], lengths)
+                glb = props.get("glb_data")
+                if isinstance(glb, dict) and "__binary_index" in glb and int(glb["__binary_index"]) < len(lengths):
+                    node["n_bytes"] = int(lengths[int(glb["__binary_index"])])  # a glTF model's size
+                elif isinstance(glb, (bytes, bytearray)):
+                    node["n_bytes"] = len(glb)
+                self.nodes[name] = node
+            elif t == "RemoveSceneNodeMessage":
+                self.nodes.pop(name, None)
+            elif t == "SetSceneNodeVisibilityMessage" and name in self.nodes:
+                self.nodes[name]["visible"] = bool(m.get("visible"))
+
+    def under(self, prefix: str) -> dict[str, dict]:
+        """Nodes at ``prefix`` or below it."""
+        with self.lock:
+            return {k: dict(v) for k, v in self.nodes.items() if k == prefix or k.startswith(prefix.rstrip("/") + "/")}
+
+    def shown(self, name: str) -> bool:
+        """The node exists and it and every ancestor present are visible (what the browser renders)."""
+        with self.lock:
+            if name not in self.nodes:
+                return False
+            parts = name.split("/")
+            for i in range(2, len(parts) + 1):
+                n = self.nodes.get("/".join(parts[:i]))
+                if n is not None and not n["visible"]:
+                    return False
+            return True
+
+
 class FakeBrowser:
     def __init__(self, port: int):
         self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None)
         self.frames = 0
         self.counts: Counter = Counter()  # message type -> number received
+        self.scene = ClientScene()  # the 3D scene as this browser holds it
         self._stop = False
         self._reader = threading.Thread(target=self._drain, daemon=True)
         self._reader.start()
@@ -43,8 +122,11 @@ class FakeBrowser:
 
             n = int.from_bytes(raw[8:16], "little")
             inner = zstandard.ZstdDecompressor().decompress(bytes(raw[16:16 + n]), max_output_size=1 << 30)
-            for m in msgpack.unpackb(inner, raw=False).get("messages", ()):
+            bundle = msgpack.unpackb(inner, raw=False)
+            lengths = bundle.get("binaryBufferLengths") or ()
+            for m in bundle.get("messages", ()):
                 self.counts[m.get("type", "?")] += 1
+                self.scene.apply(m, lengths)
         except Exception:
             self.counts["<undecoded>"] += 1
 

@@ -5,6 +5,7 @@ state ("Samples here"); per chunk, whether guidance acted and how near the chunk
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
@@ -116,6 +117,7 @@ class RolloutPanel:
         self.viewer_link = gui.add_markdown("")
         self._stop = False
         self._viewer = None
+        self._start_lock = threading.Lock()
         self.run_button.on_click(lambda _: self.run())
         self.stop_button.on_click(lambda _: setattr(self, "_stop", True))
         self.replay.on_update(lambda _: self._replay())
@@ -155,6 +157,15 @@ class RolloutPanel:
                            max_steps=int(self.max_steps.value))
 
     def run(self):
+        """The Run button / ``p``: start a rollout, or refuse (a notification, nothing else) while one runs."""
+        with self._start_lock:  # two clicks arrive on two of viser's threads: one of them starts the rollout
+            running = self.ctx.jobs.get("Rollout")
+            if running is not None and not running.done():
+                self.ctx.notify("Rollout is already running", "wait for it to finish, or press Stop")
+                return None  # before anything of the tab's state is touched: the running rollout keeps its view
+            return self._start()
+
+    def _start(self):
         from afford_studio.eval.episode import PolicySource, RunOptions
         from afford_studio.eval.runner import run_episode
 
@@ -239,7 +250,7 @@ class RolloutPanel:
                     self.ctx.error("Could not save the rollout's observations", exc)
             return res
 
-        return self.ctx.run_job("Rollout", job, on_done=self._done, progress=self.progress)
+        return self.ctx.run_job("Rollout", job, on_done=lambda res: self._done(res, live), progress=self.progress)
 
     def _live_frame(self, q, live) -> None:
         with self.ctx.lock:
@@ -249,8 +260,8 @@ class RolloutPanel:
         self.plot.data = (np.asarray(live["steps"], np.float64), np.asarray(live["opening"], np.float64))
         self.result.content = f"*running*: step {live['steps'][-1]} · opening {live['opening'][-1]:.3f}"
 
-    def _done(self, res) -> None:
-        live = self.ctx.state.live
+    def _done(self, res, live: dict) -> None:
+        """The finished rollout (``live``: what this run recorded, whatever the tab's state holds now)."""
         view = rollout_view(res, live)
         with self.ctx.lock:
             st = self.ctx.state

@@ -59,12 +59,45 @@ def legend_html() -> str:
     return '<div style="font-size:0.8em;line-height:1.5">' + "<br>".join(rows) + "</div>"
 
 
+class _LayerScene:
+    """``client.scene`` for one layer's redraw: the ``add_*`` calls go through and their handles are kept, so
+    the redraw can remove exactly the layer's nodes it did not draw again. A node drawn again under its name
+    is replaced in place (viser's same-name replacement), never removed and re-created, so the browser never
+    sees a remove and a create of one name race in its message buffer."""
+
+    def __init__(self, scene, handles: dict):
+        self._scene = scene
+        self._handles = handles
+
+    def __getattr__(self, attr):
+        fn = getattr(self._scene, attr)
+        if not attr.startswith("add_"):
+            return fn
+
+        def add(name, *args, **kwargs):
+            h = fn(name, *args, **kwargs)
+            self._handles[name] = h
+            return h
+
+        return add
+
+
+# the order a sync visits the layers: the object before the scene cloud, which leaves out the object's own
+# points exactly when the object layer drew the object
+SYNC_ORDER = ("object", "scene", "image", "robot", "source", "parts", "contact", "trajectory", "samples", "rollout")
+
+
 class SceneView:
-    """Draws a tab's layers from its state; owns the robot model, the gizmo and the image plane pose."""
+    """Draws a tab's layers from its state; owns the robot model, the gizmo and the image plane pose.
+
+    ``sync()`` is the one path every redraw takes: for each layer it computes a small signature of the
+    state the layer shows (object identities, lengths, the step shown, visibility) and redraws the layers
+    whose signature changed since they were drawn, so a repeated call with the same state sends nothing."""
 
     def __init__(self, ctx):
         self.ctx = ctx
         self.visible = {layer.key: True for layer in LAYERS}
+        self.options = {"rings": True}  # sub-layer toggles: the rows guidance acted on, as rings
         self.robot = None
         self.gizmo = None
         self.on_gizmo = None  # callback(position) set by the contact panel
@@ -72,10 +105,16 @@ class SceneView:
         self.on_candidate = None  # callback(contact (3,)) set by the contact panel: a candidate marker clicked
         self.image_pose = None  # (center (3,), right (3,), up (3,), width_m, height_m, W, H)
         self.frame = None  # (inset anchor, image center, camera position, look-at) for the current scene
+        self._frame_for = None  # id of the scene the frame was computed for
         self.messages = 0  # scene messages queued by redraws (bench)
         self.draw_s: dict[str, float] = {}  # layer -> seconds its last redraw took (bench)
-        self._source_key = None  # (entry id, inset anchor) the source layer was last drawn for
+        self.redraws: dict[str, int] = {}  # layer -> how many times it was redrawn (tests, bench)
+        self._drawn: dict[str, object] = {}  # layer -> signature of the state it was last drawn from
+        self._nodes: dict[str, dict] = {}  # layer -> {node name: handle} it drew
+        self._s = None  # the _LayerScene of the layer being drawn
         self.object_model = None  # ViserUrdf of the rollout's object
+        self._object_root = None  # frame handle of its build (``/object/b<n>``: a fresh name per build)
+        self._object_builds = 0
         self._object_key = None  # (category, seed, pose) it was built for
         self.object_cfg = None  # (J,) joint values last applied to it, in its actuated-joint order
         self._scene_drops_object = False  # the scene cloud was last drawn without the object's points
@@ -83,18 +122,88 @@ class SceneView:
 
     # ------------------------------------------------------------------ public
     def set_visible(self, key: str, on: bool) -> None:
-        self.visible[key] = bool(on)
-        self.redraw(key)
+        if key in self.visible:
+            self.visible[key] = bool(on)
+        else:
+            self.options[key] = bool(on)
+        self.sync()
 
     def redraw(self, *keys: str) -> None:
-        """Redraw layers from the tab's state. Jobs finish on their own threads, so redraws are serialized:
-        two threads removing and re-adding the same scene nodes would touch each other's removed handles."""
-        keys = keys or tuple(layer.key for layer in LAYERS)
+        """Kept for callers that name layers: every redraw is a ``sync()`` of all layers from the state."""
+        self.sync()
+
+    def sync(self) -> None:
+        """Bring every layer in line with the tab's state. Jobs finish on their own threads, so syncs are
+        serialized: two threads replacing the same scene nodes would touch each other's handles."""
         with self._draw_lock:
-            for k in keys:
+            scene = self.ctx.state.scene
+            if id(scene) != self._frame_for or (scene is None) != (self.frame is None):
+                self._compute_frame()
+                self._frame_for = id(scene)
+            for k in SYNC_ORDER:
+                sig = self._signature(k)
+                if k in self._drawn and self._drawn[k] == sig:
+                    continue
                 t0 = time.perf_counter()
-                getattr(self, f"_draw_{k}")()
+                old, new = self._nodes.get(k, {}), {}
+                self._s = _LayerScene(self.ctx.client.scene, new)
+                try:
+                    getattr(self, f"_draw_{k}")()
+                finally:
+                    self._s = None
+                    self._drop_stale(old, new)
+                    self._nodes[k] = new
+                self._drawn[k] = self._signature(k)  # after the draw: it may have changed what it depends on
                 self.draw_s[k] = time.perf_counter() - t0
+                self.redraws[k] = self.redraws.get(k, 0) + 1
+
+    @staticmethod
+    def _drop_stale(old: dict, new: dict) -> None:
+        import warnings
+
+        for name in sorted(set(old) - set(new), key=lambda n: n.count("/")):
+            with warnings.catch_warnings():  # a child goes with its parent: removing it again only warns
+                warnings.simplefilter("ignore")
+                try:
+                    old[name].remove()
+                except Exception:
+                    pass
+
+    def _signature(self, k: str):
+        """What layer ``k`` shows, as a small comparable value (identities and lengths, no array contents)."""
+        st = self.ctx.state
+        on = bool(self.visible[k])
+        if k == "scene":
+            return on, id(st.scene), self._object_drawn()
+        if k == "image":
+            return on, id(st.scene), id(st.transfer), id(self.frame)
+        if k == "robot":
+            q = st.robot_q
+            return on, None if q is None else tuple(np.round(np.asarray(q, float).reshape(-1), 6))
+        if k == "object":
+            cur = self._object_rollout()
+            return on, None if cur is None else (id(cur[0]), len(cur[0].get("object_q") or ()), cur[1])
+        if k == "source":
+            return on, id(st.transfer), st.preview_entry, id(self.frame)
+        if k in ("parts",):
+            return on, id(st.transfer)
+        if k in ("contact", "trajectory"):
+            return on, id(st.transfer), id(st.preview)
+        if k == "samples":
+            sv = st.samples_view
+            theta = (st.session.settings or {}).get("theta")
+            extra = None if not sv else (id(sv), sv.get("step_shown"), tuple(sorted((sv.get("show") or {}).items())))
+            return on, id(st.transfer), theta, extra, self.options["rings"]
+        if k == "rollout":
+            rv = st.live if st.live is not None else st.rollout_view
+            if not rv:
+                return on, None
+            return on, id(rv), st.live is not None, st.replay_k, len(rv.get("tcp") or ()), len(rv.get("chunks") or ())
+        raise KeyError(k)
+
+    def _object_drawn(self) -> bool:
+        """Whether the object layer shows the object's model now (then the scene cloud leaves its points out)."""
+        return self.object_model is not None and self._object_key not in (None, "bad")
 
     def reset_camera(self) -> None:
         if self.frame is None:
@@ -113,9 +222,7 @@ class SceneView:
             self.frame = None
             return
         obj = scene.point_cloud(scene.mask > 0) if scene.mask is not None and (scene.mask > 0).any() else scene.point_cloud()
-        center = obj.mean(0)
-        if st.transfer is not None:
-            center = 0.5 * (center + np.asarray(st.transfer.c3d))
+        center = obj.mean(0)  # of the scene alone: the image plane and the inset stay put while the contact moves
         cam_p = scene.cam_to_world[:3, 3]
         d = center - cam_p
         d[2] = 0.0
@@ -132,17 +239,13 @@ class SceneView:
 
     # ------------------------------------------------------------------ layers
     def _draw_scene(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         scene = self.ctx.state.scene
-        s.remove_by_name("/scene")
-        self._compute_frame()
+        self._scene_drops_object = False
         if scene is None or not self.visible["scene"]:
             return
-        self._scene_drops_object = self._object_rollout() is not None
-        keep = (scene.mask == 0) if self._scene_drops_object and scene.mask is not None else None
-        pts, cols, _ = scene.point_cloud(keep, with_color=True)
-        near = np.all((pts > [-0.6, -1.2, -0.05]) & (pts < [1.8, 1.2, 2.0]), axis=1)  # drop far-away floor
-        pts, cols = subsample(pts[near], cols[near], self.ctx.config.max_points)
+        self._scene_drops_object = self._object_drawn()
+        pts, cols = scene_cloud(scene, self._scene_drops_object, self.ctx.config.max_points)
         s.add_point_cloud("/scene/cloud", points=pts.astype(np.float32), colors=cols, point_size=0.004, point_shape="rounded")
         T = scene.cam_to_world
         fov = 2 * np.arctan2(scene.height / 2, scene.K[1, 1])
@@ -151,9 +254,8 @@ class SceneView:
         self.messages += 2
 
     def _draw_image(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         st = self.ctx.state
-        s.remove_by_name("/image")
         if st.scene is None or not self.visible["image"] or self.frame is None:
             self.image_pose = None
             return
@@ -238,14 +340,9 @@ class SceneView:
 
     def _draw_object(self) -> None:
         """The rollout's articulated object (its URDF) at the shown state: the drawer / door opens live."""
-        s = self.ctx.client.scene
         cur = self._object_rollout()
-        if (cur is not None) != self._scene_drops_object:
-            self._draw_scene()  # the cloud's own (first-frame) object points go while the model shows the object
         if cur is None:
-            self.object_model = None
-            s.remove_by_name("/object")  # the model's frames and meshes with it
-            self._object_key, self.object_cfg = None, None
+            self._remove_object()
             return
         rv, k = cur
         obj = rv["object"]
@@ -256,49 +353,54 @@ class SceneView:
             names = [str(n) for n in obj["joints"]]
             if not np.isfinite(pose).all() or len(q) != len(names):
                 raise ValueError("pose or joint values do not fit")
-            if key != self._object_key:
+            if key != self._object_key or self.object_model is None:
                 self._build_object(key, pose)
         except (KeyError, TypeError, ValueError, IndexError, OSError) as exc:
             if self._object_key != "bad":
                 self.ctx.error("Cannot show the rollout's object", f"{type(exc).__name__}: {exc}")
+            self._remove_object()
             self._object_key = "bad"
             return
         values = dict(zip(names, q))
         cfg = np.array([float(values.get(n, 0.0)) for n in self.object_model.get_actuated_joint_names()])
-        self.object_model.update_cfg(cfg)
+        if self.object_cfg is None or not np.array_equal(cfg, self.object_cfg):
+            self.object_model.update_cfg(cfg)
+            self.messages += 1
         self.object_cfg = cfg
-        self.messages += 1
+
+    def _remove_object(self) -> None:
+        if self._object_root is not None:
+            self._drop_stale({"root": self._object_root}, {})  # its frames and meshes with it
+        self._object_root, self.object_model = None, None
+        self._object_key, self.object_cfg = None, None
 
     def _build_object(self, key, pose) -> None:
-        """The object's URDF model under ``/object``, placed at ``pose`` (4, 4) object -> world."""
-        s = self.ctx.client.scene
+        """The object's URDF model under a fresh ``/object/b<n>`` (a name never used before in this tab, so
+        no removal of an earlier build can race with it), placed at ``pose`` (4, 4) object -> world."""
         from pathlib import Path
 
         from viser.extras import ViserUrdf
 
         from afford_studio.assets.cache import get_asset
 
-        self.object_model = None
-        s.remove_by_name("/object")  # a previous model's frames and meshes with it
+        self._remove_object()
         urdf = Path(get_asset(key[0], key[1]).urdf)  # the catalog's own file (category checked there)
-        s.add_frame("/object", show_axes=False, wxyz=rotation_wxyz(pose[:3, :3]), position=pose[:3, 3])
-        self.object_model = ViserUrdf(self.ctx.client, urdf, root_node_name="/object")
+        self._object_builds += 1
+        root = f"/object/b{self._object_builds}"
+        self._object_root = self.ctx.client.scene.add_frame(root, show_axes=False, wxyz=rotation_wxyz(pose[:3, :3]),
+                                                            position=pose[:3, 3])
+        self.object_model = ViserUrdf(self.ctx.client, urdf, root_node_name=root)
         self._object_key = key
         self.messages += 2
 
     def _draw_source(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         st = self.ctx.state
         from web_panels import resources
 
         mem = resources.memory(self.ctx.resources)
         eid = st.transfer.source.id if st.transfer is not None else st.preview_entry
         on = self.visible["source"] and self.frame is not None and eid is not None and eid in mem
-        key = (eid, st.transfer is not None, tuple(np.round(self.frame[0], 6))) if on else None
-        if on and key == self._source_key:
-            return  # the same entry at the same place: nothing to redraw
-        s.remove_by_name("/source")
-        self._source_key = key
         if not on:
             return
         e = mem[eid]
@@ -316,9 +418,8 @@ class SceneView:
         self.messages += 4
 
     def _draw_parts(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         res = self.ctx.state.transfer
-        s.remove_by_name("/parts")
         if res is None or not self.visible["parts"]:
             return
         if len(res.part_points):
@@ -331,9 +432,8 @@ class SceneView:
         self.messages += 2
 
     def _draw_contact(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         res = self.ctx.state.transfer
-        s.remove_by_name("/contact")
         on = res is not None and self.visible["contact"]
         if not on:
             if self.gizmo is not None:
@@ -352,7 +452,7 @@ class SceneView:
         self.messages += 3
         self._draw_candidates(res, c)
         if self.gizmo is None:
-            self.gizmo = s.add_transform_controls("/gizmo", scale=0.16, line_width=4.0, disable_rotations=True,
+            self.gizmo = self.ctx.client.scene.add_transform_controls("/gizmo", scale=0.16, line_width=4.0, disable_rotations=True,
                                                   depth_test=False, position=tuple(c))
             self.gizmo_drag = False
 
@@ -375,7 +475,7 @@ class SceneView:
         """An ambiguous transfer's other candidate parts as clickable markers (a click makes it the contact)."""
         if not getattr(res, "ambiguous", False):
             return
-        s = self.ctx.client.scene
+        s = self._s
         for i, cand in enumerate(getattr(res, "candidates", None) or []):
             p = np.asarray(cand.contact, dtype=float)
             if np.linalg.norm(p - chosen) < 0.01:  # the chosen one is the contact marker itself
@@ -391,9 +491,8 @@ class SceneView:
                     self.on_candidate(p)
 
     def _draw_trajectory(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         res = self.ctx.state.transfer
-        s.remove_by_name("/trajectory")
         if res is None or not self.visible["trajectory"]:
             return
         pv = self.ctx.state.preview
@@ -404,9 +503,8 @@ class SceneView:
         self.messages += 2
 
     def _draw_samples(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         st = self.ctx.state
-        s.remove_by_name("/samples")
         sv = st.samples_view
         if not self.visible["samples"]:
             return
@@ -439,9 +537,8 @@ class SceneView:
                     self.messages += 1
 
     def _draw_rollout(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         st = self.ctx.state
-        s.remove_by_name("/rollout")
         if not self.visible["rollout"]:
             return
         rv = st.live if st.live is not None else st.rollout_view
@@ -458,6 +555,19 @@ class SceneView:
             color = ACTIVE_COLOR if chunks[-1].get("guidance_active") else (120, 120, 120)
             s.add_line_segments("/rollout/chunk", polyline_segments(p), colors=color, thickness=0.003)
             self.messages += 1
+
+
+def scene_cloud(scene, drop_object: bool, max_points: int):
+    """The scene layer's cloud: points (N, 3) and colours, far floor cut, at most ``max_points``; without the
+    object's own (first-frame) points when ``drop_object`` (the object layer shows the object then)."""
+    keep = (scene.mask == 0) if drop_object and scene.mask is not None else None
+    pts, cols, _ = scene.point_cloud(keep, with_color=True)
+    near = np.all((pts > [-0.6, -1.2, -0.05]) & (pts < [1.8, 1.2, 2.0]), axis=1)  # drop far-away floor
+    return subsample(pts[near], cols[near], max_points)
+
+
+def _q_key(q):
+    return None if q is None else tuple(np.round(np.asarray(q, float).reshape(-1), 5))
 
 
 def annotated_image(scene, res) -> np.ndarray:
