@@ -2,6 +2,11 @@
 autosave draft (``<sessions>/.autosave/<tab-id>.json``, never a named session), restoring the last draft after
 a page reload, and adding a confirmed correction to the memory as a new entry.
 
+Saving under a name that holds a session this tab did not write or read (another tab's, an earlier one) asks
+first in a dialog (Overwrite / Cancel), as rename refuses an existing name; delete asks too and moves the file
+to ``sessions/.trash/``, from where "Undo delete" brings it back. A restorable draft says whose tab it was, how
+old it is and its scene.
+
 Loading restores everything (scene, task, source, corrections, settings, samples, rollout) or nothing: the
 scene, task and source are checked and the transfer recomputed before the tab's state is touched."""
 
@@ -13,7 +18,7 @@ from pathlib import Path
 
 from web_panels import resources
 from web_panels.context import TabContext
-from web_panels.sessions import SessionError, StudioSession, check_name, describe
+from web_panels.sessions import SessionError, SessionExists, StudioSession, check_name, describe, describe_draft
 
 NONE = "(none)"
 
@@ -33,7 +38,9 @@ class SessionPanel:
         with gui.add_folder("Rename / delete", expand_by_default=False):
             self.new_name = gui.add_text("New name", "")
             self.rename_button = gui.add_button("Rename selected", icon="pencil")
-            self.delete_button = gui.add_button("Delete selected", icon="trash", color="red")
+            self.delete_button = gui.add_button("Delete selected", icon="trash", color="red",
+                                                hint="asks first; the file goes to sessions/.trash/")
+            self.undelete_button = gui.add_button("Undo delete", icon="arrow-back-up", disabled=True)
         self.autosave = gui.add_checkbox("Autosave draft", True, hint=f"to sessions/.autosave/{ctx.tab_id}.json")
         self.draft_info = gui.add_markdown("")
         self.restore_button = gui.add_button("Restore last draft", icon="history", visible=False)
@@ -45,11 +52,15 @@ class SessionPanel:
         self.refresh_button.on_click(lambda _: self.refresh())
         self.load_button.on_click(lambda _: self.load(self.known.value))
         self.rename_button.on_click(lambda _: self.rename(self.known.value, self.new_name.value.strip()))
-        self.delete_button.on_click(lambda _: self.delete(self.known.value))
+        self.delete_button.on_click(lambda _: self.ask_delete(self.known.value))
+        self.undelete_button.on_click(lambda _: self.undelete())
         self.restore_button.on_click(lambda _: self.restore_draft())
         self.add_button.on_click(lambda _: self.add_to_memory())
         self.confirm.on_update(lambda _: setattr(ctx.state.session, "confirmed", bool(self.confirm.value)))
         self.draft = None
+        self.dialog = None  # the open confirmation dialog: (kind, name, confirm button, cancel button, modal)
+        self.last_deleted: str | None = None
+        self._mine: dict[str, int] = {}  # session name -> the file's stamp when this tab saved or loaded it
         self._stop = threading.Event()
         ctx.on("closing", self._stop.set)
         self.offer_draft()
@@ -72,35 +83,86 @@ class SessionPanel:
             self.draft_info.content = ""
             return
         self.restore_button.visible = True
-        self.draft_info.content = f"unsaved draft: {describe(self.draft.session)}"
-        self.ctx.notify("Restore your last draft?", f"{describe(self.draft.session)} — Session tab, 'Restore last draft'",
-                        color="blue")
+        text = describe_draft(self.draft)
+        self.draft_info.content = f"unsaved draft of {text}"
+        self.ctx.notify("Restore a draft?", f"{text} — Session tab, 'Restore last draft'", color="blue")
 
     # ------------------------------------------------------------------ saving
-    def save(self):
+    def save(self, overwrite: bool = False):
         """Save the tab's work as the named session (the name field), off the UI thread with a spinner, then a
-        confirmation. Returns the job's future (its result: the saved path) or None when refused at once."""
+        confirmation. A name holding a session this tab did not write or read opens the Overwrite / Cancel
+        dialog instead (``overwrite``: its Overwrite button). Returns the job's future (its result: the saved
+        path) or None when refused or asked."""
         st = self.ctx.state
         try:
             name = check_name(self.name.value.strip())
         except SessionError as exc:
             self.ctx.error("Could not save the session", exc)
             return None
+        if not overwrite and self.store.stamp(name) not in (None, self._mine.get(name)):
+            self._ask("overwrite", name, f"A session named **{name}** exists already (saved by another tab or "
+                      f"earlier: {self._describe_file(name)}). Overwrite it with this tab's work?", "Overwrite")
+            return None
 
         def job(report):
             with self.ctx.lock:
-                path = self.store.save(st.session, name)
+                try:
+                    path = self.store.save(st.session, name, overwrite=overwrite, mine=self._mine.get(name))
+                except SessionExists:
+                    return None  # written by someone else between the check and now: asked in done()
+                self._mine[name] = self.store.stamp(name)
                 self.store.save_draft(st.session, self.ctx.tab_id)
                 st.dirty = False
             return path
 
         def done(path) -> None:
+            if path is None:
+                self._ask("overwrite", name, f"A session named **{name}** was just saved by another tab. "
+                          "Overwrite it with this tab's work?", "Overwrite")
+                return
             self.refresh()
             self.known.value = name
             self.info.content = f"saved **{name}** at {time.strftime('%H:%M:%S')} → `sessions/{path.name}`"
             self.ctx.notify("Session saved", f"{name} → sessions/{path.name}", color="green")
 
         return self.ctx.run_job("Save session", job, on_done=done, progress=self.progress)
+
+    def _describe_file(self, name: str) -> str:
+        try:
+            return describe(self.store.load(name))
+        except SessionError as exc:
+            return f"unreadable: {exc}"
+
+    def _ask(self, kind: str, name: str, text: str, verb: str) -> None:
+        """A dialog with ``text`` and two buttons: ``verb`` (runs the action for ``name``) and Cancel."""
+        self._close_dialog()
+        gui = self.ctx.client.gui
+        with gui.add_modal("Overwrite the session?" if kind == "overwrite" else "Delete the session?") as modal:
+            gui.add_markdown(text)
+            yes = gui.add_button(verb, color="red" if kind == "delete" else None)
+            no = gui.add_button("Cancel")
+        self.dialog = (kind, name, yes, no, modal)
+
+        def confirm(_):
+            if self.dialog is None or self.dialog[2] is not yes:
+                return
+            self._close_dialog()
+            if kind == "overwrite":
+                if self.name.value.strip() == name:
+                    self.save(overwrite=True)
+            else:
+                self.delete(name)
+
+        yes.on_click(confirm)
+        no.on_click(lambda _: self._close_dialog())
+
+    def _close_dialog(self) -> None:
+        d, self.dialog = self.dialog, None
+        if d is not None:
+            try:
+                d[4].close()
+            except Exception:
+                pass
 
     def _autosave_loop(self) -> None:
         # a reloaded page may connect before the server has seen the old tab go: look for its draft again
@@ -133,6 +195,9 @@ class SessionPanel:
         except (SessionError, OSError) as exc:
             self.ctx.error("Could not rename the session", exc)
             return None
+        if old in self._mine:
+            self._mine[new] = self.store.stamp(new)
+            del self._mine[old]
         if self.ctx.state.session.name == old:
             self.ctx.state.session.name = new
             self.name.value = new
@@ -141,25 +206,59 @@ class SessionPanel:
         self.info.content = f"renamed **{old}** → **{new}**"
         return path
 
+    def ask_delete(self, name: str) -> None:
+        """The Delete button: a dialog first (Delete / Cancel)."""
+        try:
+            check_name(name)
+            if not self.store.path(name).is_file():
+                raise SessionError(f"{self.store.path(name)}: session file is missing")
+        except SessionError as exc:
+            self.ctx.error("Could not delete the session", exc)
+            return
+        self._ask("delete", name, f"Delete the session **{name}** ({self._describe_file(name)})? It moves to "
+                  "`sessions/.trash/`; **Undo delete** brings it back.", "Delete")
+
     def delete(self, name: str):
+        """Move the named session to the trash (after the dialog); returns the trashed file."""
         try:
             path = self.store.delete(name)
         except (SessionError, OSError) as exc:
             self.ctx.error("Could not delete the session", exc)
             return None
+        self._mine.pop(name, None)
+        self.last_deleted = name
+        self.undelete_button.disabled = False
         self.refresh()
-        self.info.content = f"deleted **{name}**"
-        self.ctx.notify("Session deleted", name, color="yellow")
+        self.info.content = f"deleted **{name}** (moved to `sessions/.trash/{path.name}`; Undo delete brings it back)"
+        self.ctx.notify("Session deleted", f"{name} → sessions/.trash/ (Undo delete on the Session tab)", color="yellow")
+        return path
+
+    def undelete(self):
+        name = self.last_deleted
+        if name is None:
+            self.ctx.error("Nothing to undo", "no session was deleted in this tab")
+            return None
+        try:
+            path = self.store.undelete(name)
+        except (SessionError, OSError) as exc:
+            self.ctx.error("Could not undo the delete", exc)
+            return None
+        self.last_deleted = None
+        self.undelete_button.disabled = True
+        self.refresh()
+        self.known.value = name
+        self.info.content = f"restored the deleted session **{name}**"
         return path
 
     # ------------------------------------------------------------------ loading
     def load(self, name: str):
         try:
+            stamp = self.store.stamp(name)
             session = self.store.load(name)
         except SessionError as exc:
             self.ctx.error("Could not load the session", exc)
             return None
-        return self.restore(session, f"session {name}")
+        return self.restore(session, f"session {name}", after=lambda: self._mine.__setitem__(name, stamp))
 
     def restore_draft(self):
         d = self.draft

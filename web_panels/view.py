@@ -187,7 +187,11 @@ class SceneView:
             return on, id(st.transfer), st.preview_entry, id(self.frame)
         if k in ("parts",):
             return on, id(st.transfer)
-        if k in ("contact", "trajectory"):
+        if k == "contact":
+            res = st.transfer
+            cands = len(getattr(res, "candidates", None) or ()) if getattr(res, "ambiguous", False) else 0
+            return on, id(res), id(st.preview), cands, id(self.frame)
+        if k == "trajectory":
             return on, id(st.transfer), id(st.preview)
         if k == "samples":
             sv = st.samples_view
