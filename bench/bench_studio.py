@@ -14,7 +14,16 @@ override), interleaved click by click on the same targets so both see the same l
 chain of corrections (``TransferResult.branch``), so neither reuses the other's registrations. The machine's
 load average is recorded before and after.
 
-Run: .venv/bin/python bench/bench_studio.py [--workspace DIR] [--clicks 10] [--modes fast full] [--json OUT]
+Samples (4 samples x 2 modes): the studio's Draw samples at the scene's first state and "Samples here" at a
+rollout state, through the websocket (server time of the job); beside them, interleaved in the same run, the
+sample path as the studio ran it before (observation recomputed per call, the two modes one after the other)
+under torch's default thread count (what ``afford-studio serve`` used) and under one thread, and the path the
+studio runs now (cached observation, the modes side by side on one torch thread each), called directly;
+ratios old / new. ``--load 2`` starts two busy processes beside the server for the whole run (killed at the
+end) to see the figures on loaded cores.
+
+Run: .venv/bin/python bench/bench_studio.py [--workspace DIR] [--clicks 10] [--modes fast full] [--load 2]
+     [--skip-corrections] [--samples-repeats 5] [--json OUT]
 """
 
 from __future__ import annotations
@@ -48,6 +57,59 @@ def _settle(b, quiet_s: float = 0.4, timeout: float = 10.0) -> None:
             return
 
 
+def _busy_processes(n: int) -> list:
+    """``n`` processes that keep one core each busy (pure Python loops) until killed."""
+    import subprocess
+
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def _compare_sample_paths(ctx, panel, repeats: int, default_threads: int) -> dict:
+    """4 samples x 2 modes at the scene's first state, by the old path (observation recomputed with the
+    policy's ``n_points``, modes one after the other) at torch's default thread count and at one thread, and
+    by the studio's path now (cached observation, modes side by side), called directly and interleaved."""
+    import torch
+
+    from afford_studio.pipelines import observation_from_scene, predict_for_observation
+    from web_panels import resources
+    from web_panels.samples_panel import samples_view
+
+    st = ctx.state
+    tr, scene, g = st.transfer, st.scene, panel.guidance()
+    policy = resources.policy(ctx.resources, st.session.task)
+    n, seed = 4, 0
+
+    def old():
+        obs1 = observation_from_scene(scene, policy.cfg.n_points, policy.cfg.n_obs, seed=seed)
+        out = predict_for_observation(policy, obs1, tr.c3d, tr.tau, n_samples=n, guidance=g, seed=seed)
+        return samples_view(out.results, "scene start", tr.c3d, out.observation)
+
+    def new():
+        obs1 = panel.scene_observation(policy, scene, seed)
+        futs = {m: ctx.resources.submit_compute(predict_for_observation, policy, obs1, tr.c3d, tr.tau, n, g, seed, (m,))
+                for m in ("unguided", "guided")}
+        res = {m: f.result().results[m] for m, f in futs.items()}
+        return samples_view(res, "scene start", tr.c3d, obs1)
+
+    variants = {f"old path, {default_threads} torch threads": (old, default_threads), "old path, 1 torch thread": (old, 1),
+                "studio path now (1 thread per mode, modes side by side)": (new, 1)}
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    keep = torch.get_num_threads()
+    try:
+        for _ in range(repeats):
+            for name, (fn, threads) in variants.items():
+                torch.set_num_threads(threads)
+                t0 = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t0)
+    finally:
+        torch.set_num_threads(keep)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    now = med["studio path now (1 thread per mode, modes side by side)"]
+    return {"n_samples": n, "repeats": repeats, "median_s": med, "all_s": times,
+            "ratio_old_vs_now": {k: v / now for k, v in med.items()}, "loadavg": list(os.getloadavg())}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workspace", default=None, help="a prepared workspace (default: a fresh temporary one)")
@@ -56,10 +118,14 @@ def main() -> None:
     ap.add_argument("--modes", nargs="+", default=["fast", "full"], choices=["fast", "full"],
                     help="correction modes to time side by side (interleaved per click)")
     ap.add_argument("--skip-rollout", action="store_true", help="stop after the corrections, samples and save")
+    ap.add_argument("--skip-corrections", action="store_true", help="no correction clicks (samples, save, rollout)")
+    ap.add_argument("--samples-repeats", type=int, default=3, help="repeats of each sample-path variant")
+    ap.add_argument("--load", type=int, default=0, help="busy processes to run beside the server (e.g. 2)")
     args = ap.parse_args()
     import torch
 
-    torch.set_num_threads(1)
+    default_threads = torch.get_num_threads()  # what a plain `afford-studio serve` ran with before
+    busy = _busy_processes(args.load)
     from afford_studio.perception.pointcloud import ray_pick
     from afford_studio.workspace import prepare_workspace
     from tests.viser_client import FakeBrowser, wait_until
@@ -71,7 +137,8 @@ def main() -> None:
     st = Studio(StudioConfig(port=0, workspace=root, autosave_s=3600))
     b = FakeBrowser(st.server.get_port())
     out: dict = {"workspace": str(root), "clicks": args.clicks, "modes": args.modes, "actions": {},
-                 "loadavg_start": list(os.getloadavg()), "cpus": os.cpu_count()}
+                 "loadavg_start": list(os.getloadavg()), "cpus": os.cpu_count(), "busy_processes": args.load,
+                 "torch_threads_default": default_threads}
     try:
         cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
         ctx = st.wait_for_tab(cid)
@@ -126,17 +193,18 @@ def main() -> None:
                 chains[m] = ctx.state.transfer
                 out["actions"][f"{name} [{m}]"][-1]["registration"] = ctx.state.transfer.info.get("registration")
 
-        for i in range(args.clicks):
+        n_clicks = 0 if args.skip_corrections else args.clicks
+        for i in range(n_clicks):
             target = obj[rng.integers(len(obj))]
             correct("correction (cloud click)", lambda prev: b.click_scene(origin, target - origin))
         part = np.argwhere(np.asarray(first.part_mask))
         view = ctx.view
         cam = np.asarray(ctx.client.camera.position)
-        for i in range(args.clicks):
+        for i in range(n_clicks):
             v, u = part[rng.integers(len(part))]
             aim = view.pixel_point(u, v)
             correct("correction (image click)", lambda prev, aim=aim: b.click_node("/image/plane", cid, cam, aim - cam))
-        for i in range(3):
+        for i in range(0 if args.skip_corrections else 3):
             correct("correction (gizmo drag)",
                     lambda prev: b.drag_gizmo("/gizmo", cid, np.asarray(prev.c3d) + [0.0, 0.0, 0.02]))
         pipe.correction = default_corr
@@ -145,7 +213,7 @@ def main() -> None:
         pts = scene.point_cloud()
         lat: dict[str, list[float]] = {m: [] for m in args.modes}
         bare = {m: first.branch() for m in args.modes}
-        for _ in range(args.clicks):
+        for _ in range(n_clicks):
             target = obj[rng.integers(len(obj))]
             c = pts[ray_pick(pts, origin, target - origin)]
             for m in args.modes:
@@ -153,13 +221,14 @@ def main() -> None:
                 bare[m] = pipe.override(bare[m], contact=c, correction=m)
                 lat[m].append(time.perf_counter() - t)
         out["pipeline_click_ms"] = {m: {"median": 1e3 * float(np.median(v)), "p90": 1e3 * float(np.percentile(v, 90))}
-                                    for m, v in lat.items()}
+                                    for m, v in lat.items() if v}
         ctx.state.transfer = chains[args.modes[0]]
         if (root / "checkpoints" / "OpenDoor").exists():
-            for _ in range(2):
+            for _ in range(max(2, args.samples_repeats)):
                 ctx.state.samples_view = None
                 action("samples", "Sampling", lambda: b.click(p["samples"].draw_button),
                        lambda: ctx.state.samples_view is not None or ctx.errors, timeout=300)
+            out["sample_paths"] = _compare_sample_paths(ctx, p["samples"], args.samples_repeats, default_threads)
         sp = p["session"]
         b.set_value(sp.name, "bench")
         wait_until(lambda: sp.name.value == "bench")
@@ -189,11 +258,20 @@ def main() -> None:
                  "episode_timings_s": {k: round(float(v), 3) for k, v in ep.items()},  # where a start's time goes
                  "scene_messages_first_6_frames": b.scene_messages() - n0,
                  "live_fps": 5 / max(frames_t - first, 1e-9) if frames_t > first else None})
+        # samples at a state of the (stopped) expert rollout: "Samples here" at its last recorded chunk
+        if (root / "checkpoints" / "OpenDoor").exists() and rp.observations():
+            for _ in range(max(2, args.samples_repeats)):
+                ctx.state.samples_view = None
+                action("samples here (rollout state)", "Sampling", lambda: b.click(rp.here_button),
+                       lambda: ctx.state.samples_view is not None or ctx.errors, timeout=300)
     except _SkipRollout:
         pass
     finally:
         b.close()
         st.stop()
+        for proc in busy:
+            proc.kill()
+            proc.wait()
     out["loadavg_end"] = list(os.getloadavg())
 
     summary = {}
@@ -217,7 +295,8 @@ def main() -> None:
             f, o = summary[name], summary[name.replace("[fast]", "[full]")]
             if f["click_to_final_ms_median"] and o["click_to_final_ms_median"]:
                 f["click_to_final_ratio_fast_vs_full"] = f["click_to_final_ms_median"] / o["click_to_final_ms_median"]
-    print(json.dumps({"summary": summary, "pipeline_click_ms": out["pipeline_click_ms"],
+    print(json.dumps({"summary": summary, "pipeline_click_ms": out.get("pipeline_click_ms"),
+                      "sample_paths": out.get("sample_paths"), "busy_processes": args.load,
                       "loadavg": [out["loadavg_start"], out.get("loadavg_after_corrections"), out["loadavg_end"]],
                       "one_correction": {k: corr.get(k) for k in ("message_types", "draw_ms", "transfer_stage_ms")},
                       "rollout_start": out["actions"].get("rollout start")}, indent=1))

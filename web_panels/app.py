@@ -4,9 +4,9 @@ Run: ``afford-studio serve --workspace W`` (binds 127.0.0.1:8080 unless --host/-
 live in ``W/sessions`` (drafts in ``W/sessions/.autosave``).
 
 Keyboard: viser 1.1.1 has no Python API for key events, so a small script in an HTML element of the GUI
-listens for keys and presses the matching toolbar button (r retrieve, s draw samples, p run rollout,
-Ctrl+S save, Ctrl+Z / Ctrl+Y undo / redo, v reset view, ? help); it also keeps arrow keys on a focused
-slider or text field from reaching the 3D camera controls.
+listens for keys and presses the matching toolbar button (r retrieve, s samples, p run rollout,
+Ctrl+S save, Ctrl+Z / Ctrl+Y undo / redo, v reset view, ? help, Esc closes the help dialog); it also keeps
+arrow keys on a focused slider or text field from reaching the 3D camera controls.
 """
 
 from __future__ import annotations
@@ -30,19 +30,19 @@ log = logging.getLogger("afford_studio.studio")
 # (viser renders only the active tab's panel) and the keys work from any tab.
 SHORTCUTS = (
     ("r", "Retrieve", "retrieve + transfer for the Scene tab's task"),
-    ("s", "Draw", "draw policy samples (guided and unguided)"),
+    ("s", "Samples", "draw policy samples at the scene's start (guided and unguided)"),
     ("p", "Run", "run a rollout"),
     ("Ctrl+S", "Save", "save the session under the Session tab's name"),
     ("Ctrl+Z", "Undo", "undo the last contact correction"),
     ("Ctrl+Y", "Redo", "redo it"),
     ("v", "View", "reset the view: frame the target object and the contact"),
-    ("?", "Help", "this list"),
+    ("?", "Help", "this list (Esc closes it)"),
 )
 
 # Runs in the page: viser renders this HTML with innerHTML, where an <img onerror> handler executes once.
 _KEYS_JS = r"""
 if(!window.__affordKeys){window.__affordKeys=1;
-const map={"r":"Retrieve","s":"Draw","p":"Run","v":"View","?":"Help"};
+const map={"r":"Retrieve","s":"Samples","p":"Run","v":"View","?":"Help"};
 const ctl={"s":"Save","z":"Undo","y":"Redo"};
 const press=(label)=>{const b=[...document.querySelectorAll('button')].find(x=>x.getAttribute('role')!=='tab'&&x.textContent.trim()===label);
  if(b&&!b.disabled){b.click();return true}return false};
@@ -50,6 +50,7 @@ window.addEventListener('keydown',(e)=>{const t=e.target;const tag=(t&&t.tagName
  const typing=tag==='input'||tag==='textarea'||(t&&t.isContentEditable);
  const slider=t&&t.getAttribute&&t.getAttribute('role')==='slider';
  if((typing||slider)&&e.key.startsWith('Arrow')){e.stopImmediatePropagation();return}
+ if(e.key==='Escape'){const d=document.querySelector('[role=dialog]');if(d){const c=[...d.querySelectorAll('button')].find(x=>x.textContent.trim()==='Close');if(c){c.click();e.preventDefault();e.stopImmediatePropagation()}}return}
  if((e.ctrlKey||e.metaKey)&&ctl[e.key.toLowerCase()]){if(press(ctl[e.key.toLowerCase()])){e.preventDefault();e.stopImmediatePropagation()}return}
  if(typing||e.ctrlKey||e.metaKey||e.altKey)return;
  const l=map[e.key];if(l&&press(l)){e.preventDefault();e.stopImmediatePropagation()}},true);}
@@ -61,6 +62,10 @@ class Studio:
 
     def __init__(self, config: StudioConfig | None = None, default_scene: Path | None = None):
         self.config = config or StudioConfig()
+        if self.config.torch_threads > 0:
+            import torch
+
+            torch.set_num_threads(self.config.torch_threads)  # see StudioConfig.torch_threads
         for d in (self.config.scenes_dir, self.config.sessions_dir, self.config.memory_dir):
             d.mkdir(parents=True, exist_ok=True)
         self.resources = Resources(self.config)
@@ -116,7 +121,7 @@ class Studio:
             ctx = self.tabs.get(client.client_id)
             fns = {
                 "Retrieve": lambda: panels["memory"].retrieve(),
-                "Draw": lambda: panels["samples"].sample(),
+                "Samples": lambda: panels["samples"].sample(),
                 "Run": lambda: panels["rollout"].run(),
                 "Save": lambda: panels["session"].save(),
                 "Undo": lambda: panels["contact"].undo(),
@@ -168,6 +173,7 @@ class Studio:
     def stop(self) -> None:
         self.server.stop()
         self.resources.executor.shutdown(wait=False, cancel_futures=True)
+        self.resources.compute.shutdown(wait=False, cancel_futures=True)
 
 
 def serve_forever(studio: Studio) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 import traceback
@@ -32,6 +33,8 @@ class StudioConfig:
     autosave_s: float = 15.0
     max_points: int = 60000  # point cloud points sent to the browser
     live_fps: float = 4.0  # robot redraws per second during a rollout
+    torch_threads: int = 1  # intra-op threads of the studio process: its jobs run side by side, and on few
+    # cores OpenMP's spin-waiting threads make every prediction many times slower (0: torch's default)
 
     def __post_init__(self):
         self.workspace = Path(self.workspace)
@@ -72,6 +75,27 @@ class Resources:
         self._cache: dict[str, Any] = {}
         self.sim_lock = threading.Lock()
         self.executor = ThreadPoolExecutor(max_workers=3, thread_name_prefix="studio-job")
+        # the parts of one job that run side by side (guided and unguided samples): never the job pool itself,
+        # which a job waiting on its parts could fill
+        self.compute = ThreadPoolExecutor(max_workers=2, thread_name_prefix="studio-compute")
+
+    def pin_threads(self) -> None:
+        """Give the calling thread the configured torch thread count: torch keeps that count per thread, and
+        a thread started before the studio set it would otherwise run with torch's default."""
+        n = self.config.torch_threads
+        if n > 0 and "torch" in sys.modules:
+            import torch
+
+            if torch.get_num_threads() != n:
+                torch.set_num_threads(n)
+
+    def submit_compute(self, fn: Callable[..., Any], *args) -> Future:
+        """Run ``fn(*args)`` on a compute thread with the configured torch thread count."""
+        def task():
+            self.pin_threads()
+            return fn(*args)
+
+        return self.compute.submit(task)
 
     def get(self, key: str, factory: Callable[[], Any]) -> Any:
         with self._lock:
@@ -126,6 +150,7 @@ class TabContext:
         self._subs: dict[str, list[Callable[..., None]]] = defaultdict(list)
         self.jobs: dict[str, Future] = {}
         self.errors: list[str] = []  # last error messages (for tests and the status line)
+        self.last_outcome: dict[str, tuple[str, str, str]] = {}  # job name -> its last final notification
 
     # ------------------------------------------------------------------ events
     def on(self, event: str, fn: Callable[..., None]) -> None:
@@ -189,10 +214,13 @@ class TabContext:
 
     # ------------------------------------------------------------------ background work
     def run_job(self, name: str, fn: Callable[[Callable[[float, str], None]], Any],
-                on_done: Callable[[Any], None] | None = None, progress: Any = None) -> Future | None:
+                on_done: Callable[[Any], None] | None = None, progress: Any = None,
+                outcome: Callable[[Any], tuple[str, str, str]] | None = None) -> Future | None:
         """Run ``fn(report)`` off the UI thread; ``report(fraction, text)`` moves ``progress``.
 
-        One job per name at a time per tab; errors become red notifications, never a dead server."""
+        One job per name at a time per tab; errors become red notifications, never a dead server. The final
+        notification is a green "<name> done" unless ``outcome(result)`` gives its (title, body, colour): a
+        stopped or failed rollout is no green "done"."""
         running = self.jobs.get(name)
         if running is not None and not running.done():
             self.notify(f"{name} is already running", "wait for it to finish")
@@ -215,6 +243,7 @@ class TabContext:
 
         def work():
             try:
+                self.resources.pin_threads()
                 out = fn(report)
             except Exception as exc:
                 if note is not None:
@@ -239,7 +268,9 @@ class TabContext:
                 note.remove()
             dt = time.perf_counter() - t0
             self.record(name, dt)
-            self.notify(f"{name} done", f"{dt:.2f} s", color="green")
+            title, body, color = outcome(out) if outcome is not None else (f"{name} done", "", "green")
+            self.last_outcome[name] = (title, body, color)
+            self.notify(title, f"{body} · {dt:.2f} s" if body else f"{dt:.2f} s", color=color)
             return out
 
         fut = self.resources.executor.submit(work)

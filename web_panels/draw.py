@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-SOURCE_COLOR = (255, 140, 0)
+SOURCE_COLOR = (255, 140, 0)  # orange: the source entry (inset), its contact and trajectory
+ALIGNED_COLOR = (190, 150, 255)  # light violet: the source part after ICP, drawn over the target part
 TARGET_COLOR = (220, 30, 60)
 TRAJ_COLOR = (255, 200, 0)
 GUIDED_COLOR = (40, 180, 90)

@@ -13,6 +13,7 @@ import numpy as np
 
 from web_panels import resources
 from web_panels.context import TabContext
+from web_panels.inputs import parse_int
 from web_panels.paths import PathNotAllowed, confined_child, safe_stem
 
 
@@ -33,6 +34,49 @@ def rollout_view(res, live: dict | None = None) -> dict:
         d["obs_file"] = live["obs_file"]
         d["obs_steps"] = [int(o[0]) for o in live.get("obs", [])]
     return d
+
+
+MIN_STEPS, MAX_STEPS = 10, 1000
+OPENING_UNITS = {"OpenDoor": ("°", 180.0 / np.pi, 10.0), "PullDrawer": ("cm", 100.0, 5.0)}  # unit, scale, least range
+
+
+def opening_text(value: float, task: str | None) -> str:
+    """An opening in the plot's unit: a door's angle in degrees, a drawer's travel in cm."""
+    unit, scale, _ = OPENING_UNITS.get(task or "", ("", 1.0, 1.0))
+    return f"{value * scale:.1f} {unit}".strip()
+
+
+def opening_plot(rv: dict | None, task: str | None, k: int | None):
+    """The opening plot's (data, scales, axes) for a rollout view or live record ``rv`` (None: empty):
+    steps on x; the opening in degrees (doors) or cm (drawers) on y, whose range is at least the task's
+    least range (10° / 5 cm), so sub-millimetre noise never fills the height; a marker at replay step ``k``.
+    A run stopped before its first step plots a flat line over steps 0-1, not an empty chart."""
+    unit, scale, least = OPENING_UNITS.get(task or "", ("", 1.0, 1.0))
+    op = np.asarray((rv or {}).get("opening") or [], np.float64) * scale
+    steps = (rv or {}).get("steps")
+    x = np.asarray(steps, np.float64) if steps is not None and len(steps) == len(op) else np.arange(len(op), dtype=np.float64)
+    if len(op) < 2:  # nothing (or one value) recorded: a flat line over two steps keeps the axes readable
+        v = float(op[0]) if len(op) else 0.0
+        x, op = np.array([0.0, 1.0]), np.array([v, v])
+    mark = np.full(len(op), np.nan)
+    if k is not None and len(op):
+        i = int(np.argmin(np.abs(x - k)))
+        mark[i] = op[i]
+    lo, hi = min(0.0, float(op.min())), max(least, float(op.max()) * 1.1)
+    scales = {"x": {"time": False, "range": [float(x[0]), float(max(x[-1], x[0] + 1))]}, "y": {"range": [lo, hi]}}
+    axes = ({"label": "control step"}, {"label": f"opening ({unit})" if unit else "opening", "size": 52})
+    return (x, op, mark), scales, axes
+
+
+def rollout_outcome(res) -> tuple[str, str, str]:
+    """The notification a finished rollout gets: (title, body, colour). Green only for a success."""
+    err = getattr(res, "error", None)
+    if err:
+        last = str(err).splitlines()[-1]
+        return ("Rollout stopped", last, "yellow") if "stopped" in last else ("Rollout failed", last, "red")
+    if not getattr(res, "success", False):
+        return "Rollout done: failure", f"after {res.steps} steps, max opening {res.max_opening:.3f}", "yellow"
+    return "Rollout done: success", f"after {res.steps} steps", "green"
 
 
 class ObservingPlan:
@@ -100,15 +144,19 @@ class RolloutPanel:
         gui = ctx.client.gui
         self.controller = ctx.dropdown("Controller", options=("policy checkpoint", "scripted expert (oracle)"))
         self.guidance = ctx.dropdown("Guidance", options=("default", "on", "off"))
-        self.max_steps = gui.add_number("Max control steps", self._task_steps(), min=10, max=1000, step=10,
-                                        hint="defaults to the task's own limit")
+        self.max_steps = gui.add_text("Max control steps", str(self._task_steps()),
+                                      hint=f"a whole number, {MIN_STEPS} to {MAX_STEPS}; defaults to the task's own limit")
         self.run_button = gui.add_button("Run rollout", icon="player-play", hint="shortcut: p")
         self.stop_button = gui.add_button("Stop", icon="player-stop", color="red")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=False)
         self.result = gui.add_markdown("*no rollout yet*")
-        self.plot = gui.add_uplot((np.zeros(1), np.zeros(1)),
-                                  (uplot.Series(label="control step"), uplot.Series(label="opening", stroke="rgb(220,30,60)", width=2)),
-                                  title="opening over time", aspect=2.2, scales={"x": {"time": False}})
+        data, scales, axes = opening_plot(None, None, None)
+        self.plot = gui.add_uplot(data, (uplot.Series(label="control step"),
+                                         uplot.Series(label="opening", stroke="rgb(220,30,60)", width=2),
+                                         uplot.Series(label="replay step", stroke="rgb(20,20,20)", width=0,
+                                                      points={"show": True, "size": 10, "fill": "rgb(20,20,20)"})),
+                                  title="opening over time", aspect=2.2, scales=scales, axes=axes,
+                                  cursor={"show": True, "x": True, "y": False})
         self.replay = gui.add_slider("Replay step", 0, 1, 1, 0, disabled=True)
         self.here_button = gui.add_button("Samples here", icon="wand", disabled=True,
                                           hint="policy samples with the robot at this replay step (Samples tab)")
@@ -125,14 +173,14 @@ class RolloutPanel:
         self.viewer_button.on_click(lambda _: self.open_viewer())
         ctx.on("closing", self._close_viewer)
         ctx.on("scene_changed", self._cleared)
-        ctx.on("task_changed", lambda: setattr(self.max_steps, "value", self._task_steps()))
+        ctx.on("task_changed", lambda: setattr(self.max_steps, "value", str(self._task_steps())))
 
     def _task_steps(self) -> int:
         return int(self.default_steps.get(self.ctx.state.session.task or "", 300))
 
     def _cleared(self) -> None:
         self._close_viewer()
-        self.max_steps.value = self._task_steps()
+        self.max_steps.value = str(self._task_steps())
         self.show(None)
 
     def spec(self):
@@ -154,7 +202,7 @@ class RolloutPanel:
                            affordance="given" if given else "transfer",
                            contact=tuple(map(float, tr.c3d)) if given else None,
                            trajectory=tuple(tuple(map(float, w)) for w in tr.tau) if given else None,
-                           max_steps=int(self.max_steps.value))
+                           max_steps=parse_int(self.max_steps.value, "Max control steps", MIN_STEPS, MAX_STEPS))
 
     def run(self):
         """The Run button / ``p``: start a rollout, or refuse (a notification, nothing else) while one runs."""
@@ -250,14 +298,15 @@ class RolloutPanel:
                     self.ctx.error("Could not save the rollout's observations", exc)
             return res
 
-        return self.ctx.run_job("Rollout", job, on_done=lambda res: self._done(res, live), progress=self.progress)
+        return self.ctx.run_job("Rollout", job, on_done=lambda res: self._done(res, live), progress=self.progress,
+                                outcome=rollout_outcome)
 
     def _live_frame(self, q, live) -> None:
         with self.ctx.lock:
             self.ctx.state.robot_q = [float(x) for x in np.asarray(q).reshape(-1)]
         self.ctx.changed("robot", "object", "rollout")
         self.live_frames = getattr(self, "live_frames", 0) + 1
-        self.plot.data = (np.asarray(live["steps"], np.float64), np.asarray(live["opening"], np.float64))
+        self._plot(live, None)
         self.result.content = f"*running*: step {live['steps'][-1]} · opening {live['opening'][-1]:.3f}"
 
     def _done(self, res, live: dict) -> None:
@@ -279,7 +328,7 @@ class RolloutPanel:
         """Result text, plot, chunk table and replay slider from a rollout view (None: nothing yet)."""
         if view is None:
             self.result.content = "*no rollout yet*"
-            self.plot.data = (np.zeros(1), np.zeros(1))
+            self._plot(None, None)
             self.replay.disabled = True
             self.here_button.disabled = True
             self.viewer_button.disabled = True
@@ -290,10 +339,11 @@ class RolloutPanel:
         unit = "rad" if view.get("task") == "OpenDoor" else "m"
         op = view.get("opening") or [0.0]
         self.result.content = (f"**{'SUCCESS' if view['success'] else 'failure'}** after {view['steps']} steps · "
-                               f"max opening {max(op):.3f} {unit} · grasped {view['ever_grasped']} · "
+                               f"max opening {max(op):.3f} {unit} ({opening_text(max(op), view.get('task'))}) · "
+                               f"grasped {view['ever_grasped']} · "
                                f"guided chunks {view['guidance_chunks']}/{view['n_chunks']}"
                                + (f"  \nerror: {view['error'].splitlines()[-1]}" if view.get("error") else ""))
-        self.plot.data = (np.arange(len(op), dtype=np.float64), np.asarray(op, np.float64))
+        self._plot(view, self.ctx.state.replay_k)
         rows = [f"| {c['step']} | {'yes' if c['guidance_active'] else 'no'} | {c.get('guided_iterations', 0)} | "
                 f"{c['min_contact_dist']:.3f} |" if c.get("min_contact_dist") is not None else
                 f"| {c['step']} | {'yes' if c['guidance_active'] else 'no'} | {c.get('guided_iterations', 0)} | - |"
@@ -328,6 +378,18 @@ class RolloutPanel:
                 rv["replay_k"] = k  # saved with the session: a restore shows the same state
                 self.ctx.state.dirty = True
         self.ctx.changed("robot", "object", "rollout")
+        self._plot(rv, k)
+
+    def _plot(self, rv: dict | None, k: int | None) -> None:
+        data, scales, axes = opening_plot(rv, (rv or {}).get("task") or self.ctx.state.session.task, k)
+        try:
+            self.plot.data = data
+            if self.plot.scales != scales:
+                self.plot.scales = scales
+            if self.plot.axes != axes:
+                self.plot.axes = axes
+        except Exception:  # the tab is gone
+            pass
 
     def observations(self) -> list:
         """The shown rollout's per-chunk observations [(step, point_cloud (n_obs, N, 3), state (n_obs, S))]:

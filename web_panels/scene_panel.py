@@ -10,6 +10,7 @@ from pathlib import Path
 
 from afford_studio.perception.rgbd import RGBDScene, load_scene
 from web_panels.context import TabContext
+from web_panels.inputs import MAX_SEED, InputError, parse_int
 from afford_studio.assets.splits import TASKS
 from web_panels.paths import check_files_inside, find_scene_folders, resolve_inside
 from web_panels.view import LAYERS, legend_html
@@ -48,7 +49,7 @@ class ScenePanel:
         with gui.add_folder("Capture from the simulator", expand_by_default=False):
             self.cap_task = ctx.dropdown("Capture task", options=TASKS)
             self.category = ctx.dropdown("Category", options=self._categories("OpenDoor"))
-            self.seed = gui.add_number("Seed", 0, min=0, step=1)
+            self.seed = gui.add_text("Seed", "0", hint=f"the object instance's seed, a whole number 0 to {MAX_SEED}")
             self.level = ctx.dropdown("Noise level", options=("easy", "median", "hard"))
             self.capture_button = gui.add_button("Capture", icon="camera")
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -62,7 +63,7 @@ class ScenePanel:
                 self.layer_boxes[layer.key] = cb
             gui.add_html(legend_html())
         self.known.on_update(lambda _: setattr(self.path, "value", self.known.value) if self.known.value != "(none)" else None)
-        self.load_button.on_click(lambda _: self.load_async(self.path.value))
+        self.load_button.on_click(lambda _: self.load_async(self.target()))
         self.refresh_button.on_click(lambda _: self.refresh())
         self.cap_task.on_update(lambda _: self._set_categories())
         self.capture_button.on_click(lambda _: self.capture())
@@ -132,6 +133,13 @@ class ScenePanel:
         self.ctx.record("Load scene", time.perf_counter() - t0)
         return scene
 
+    def target(self) -> str:
+        """What the Load button loads: the Folder field, or, while it is empty, the Known scenes choice."""
+        typed = str(self.path.value or "").strip()
+        if typed:
+            return typed
+        return self.known.value if self.known.value != "(none)" else ""
+
     def load_async(self, text: str):
         """The Load button: read the folder off the UI thread with a spinner."""
         def job(report):
@@ -141,7 +149,12 @@ class ScenePanel:
         return self.ctx.run_job("Load scene", job, on_done=lambda out: self.set_scene(*out), progress=self.progress)
 
     def capture(self):
-        task, cat, seed, level = self.cap_task.value, self.category.value, int(self.seed.value), self.level.value
+        try:
+            seed = parse_int(self.seed.value, "Seed", 0, MAX_SEED)
+        except InputError as exc:
+            self.ctx.error("Cannot capture", exc)
+            return None
+        task, cat, level = self.cap_task.value, self.category.value, self.level.value
         out = self.ctx.config.scenes_dir / f"{task}_{cat}_{seed}_{level}"
 
         def job(report):

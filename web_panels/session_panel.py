@@ -343,7 +343,7 @@ class SessionPanel:
             sets = session.settings or {}
             for key, h in (("theta", sp.theta), ("rate", sp.rate), ("n_samples", sp.n), ("seed", sp.seed)):
                 if key in sets:
-                    h.value = sets[key]
+                    h.value = str(sets[key]) if h is sp.seed else sets[key]
         if res is not None:
             cp = self.panels["contact"]
             cp._log = list(session.corrections)

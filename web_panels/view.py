@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from web_panels.draw import (ACTIVE_COLOR, CANDIDATE_COLOR, CONTACT_COLOR, GUIDED_COLOR, OBS_COLOR, ROLLOUT_COLOR, SOURCE_COLOR,
+from web_panels.draw import (ACTIVE_COLOR, ALIGNED_COLOR, CANDIDATE_COLOR, CONTACT_COLOR, GUIDED_COLOR, OBS_COLOR, ROLLOUT_COLOR, SOURCE_COLOR,
                              TARGET_COLOR, TRAJ_COLOR, UNGUIDED_COLOR, polyline_segments, rotation_wxyz, subsample)
 
 INSET_SCALE = 0.5  # the source entry is drawn at half size
@@ -40,12 +40,13 @@ LAYERS = (
     Layer("robot", "Robot", ()),
     Layer("object", "Object at the rollout state (its joints move)", ()),
     Layer("source", "Source entry (inset)", (("source object / contact", SOURCE_COLOR),)),
-    Layer("parts", "Part clouds", (("target part", TARGET_COLOR), ("source part, ICP-aligned", SOURCE_COLOR))),
+    Layer("parts", "Part clouds", (("target part", TARGET_COLOR), ("source part, ICP-aligned (small points)", ALIGNED_COLOR))),
     Layer("contact", "Contact + drag gizmo", (("target contact", CONTACT_COLOR),
                                               ("other candidate part (ambiguous; click to use)", CANDIDATE_COLOR))),
     Layer("trajectory", "Transferred trajectory", (("trajectory", TRAJ_COLOR),)),
-    Layer("samples", "Policy samples", (("guided", GUIDED_COLOR), ("unguided", UNGUIDED_COLOR),
-                                        ("guidance acted", ACTIVE_COLOR), ("policy's observation cloud", OBS_COLOR))),
+    Layer("samples", "Policy samples", (("guided (thin, on top)", GUIDED_COLOR), ("unguided (wide, under)", UNGUIDED_COLOR),
+                                        ("rings: rows guidance acted on", ACTIVE_COLOR),
+                                        ("policy's observation cloud", OBS_COLOR))),
     Layer("rollout", "Rollout TCP path", (("executed TCP", ROLLOUT_COLOR), ("chunk predictions", (120, 120, 120)))),
 )
 
@@ -118,6 +119,8 @@ class SceneView:
         self._object_key = None  # (category, seed, pose) it was built for
         self.object_cfg = None  # (J,) joint values last applied to it, in its actuated-joint order
         self._scene_drops_object = False  # the scene cloud was last drawn without the object's points
+        self.demo_active = False  # the Demos tab shows a demonstration instead of the tab's scene
+        self.demo_q = None  # the demo's robot joints then
         self._draw_lock = threading.RLock()
 
     # ------------------------------------------------------------------ public
@@ -172,7 +175,9 @@ class SceneView:
     def _signature(self, k: str):
         """What layer ``k`` shows, as a small comparable value (identities and lengths, no array contents)."""
         st = self.ctx.state
-        on = bool(self.visible[k])
+        on = self._on(k)
+        if k == "robot" and self.demo_active:
+            return on, "demo", _q_key(self.demo_q)
         if k == "scene":
             return on, id(st.scene), self._object_drawn()
         if k == "image":
@@ -205,6 +210,17 @@ class SceneView:
             return on, id(rv), st.live is not None, st.replay_k, len(rv.get("tcp") or ()), len(rv.get("chunks") or ())
         raise KeyError(k)
 
+    def _on(self, k: str) -> bool:
+        """Whether layer ``k`` is drawn: its toggle, and no demonstration shown in its place (the Demos tab
+        hides the tab's scene while it shows a demo; the robot then shows the demo's joints)."""
+        return bool(self.visible[k]) and (k == "robot" or not self.demo_active)
+
+    def show_demo(self, active: bool, q=None) -> None:
+        """The Demos tab's view: ``active`` hides every layer but the robot, drawn at ``q`` (9,) joints."""
+        self.demo_active = bool(active)
+        self.demo_q = None if q is None else [float(x) for x in np.asarray(q).reshape(-1)]
+        self.sync()
+
     def _object_drawn(self) -> bool:
         """Whether the object layer shows the object's model now (then the scene cloud leaves its points out)."""
         return self.object_model is not None and self._object_key not in (None, "bad")
@@ -216,6 +232,24 @@ class SceneView:
         cam = self.ctx.client.camera
         cam.position = tuple(map(float, pos))
         cam.look_at = tuple(map(float, look))
+        cam.up_direction = (0.0, 0.0, 1.0)
+
+    def frame_points(self, pts, margin: float = 2.2) -> None:
+        """Point the browser's camera at ``pts`` (M, 3) from the scene camera's side, near enough that their
+        extent fills about half the view (samples at the scene's start are a few centimetres long)."""
+        pts = np.asarray(pts, float).reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(1)]
+        if not len(pts):
+            return
+        center = pts.mean(0)
+        extent = max(float(np.linalg.norm(pts.max(0) - pts.min(0))), 0.15)
+        scene = self.ctx.state.scene
+        away = (scene.cam_to_world[:3, 3] - center) if scene is not None else np.array([-1.0, -1.0, 0.8])
+        away[2] = max(away[2], 0.3 * np.linalg.norm(away[:2]))
+        away /= max(np.linalg.norm(away), 1e-9)
+        cam = self.ctx.client.camera
+        cam.look_at = tuple(map(float, center))
+        cam.position = tuple(map(float, center + margin * extent * away))
         cam.up_direction = (0.0, 0.0, 1.0)
 
     # ------------------------------------------------------------------ geometry of the view
@@ -246,7 +280,7 @@ class SceneView:
         s = self._s
         scene = self.ctx.state.scene
         self._scene_drops_object = False
-        if scene is None or not self.visible["scene"]:
+        if scene is None or not self._on("scene"):
             return
         self._scene_drops_object = self._object_drawn()
         pts, cols = scene_cloud(scene, self._scene_drops_object, self.ctx.config.max_points)
@@ -260,7 +294,7 @@ class SceneView:
     def _draw_image(self) -> None:
         s = self._s
         st = self.ctx.state
-        if st.scene is None or not self.visible["image"] or self.frame is None:
+        if st.scene is None or not self._on("image") or self.frame is None:
             self.image_pose = None
             return
         img = annotated_image(st.scene, st.transfer)
@@ -318,7 +352,7 @@ class SceneView:
         return center + right * (u / (W - 1) - 0.5) * w_m + up * (0.5 - v / (H - 1)) * h_m
 
     def _draw_robot(self) -> None:
-        q = self.ctx.state.robot_q
+        q = self.demo_q if self.demo_active else self.ctx.state.robot_q
         if q is None and self.robot is None:
             return
         if self.robot is None:
@@ -327,7 +361,7 @@ class SceneView:
             from web_panels.scene_panel import panda_urdf
 
             self.robot = ViserUrdf(self.ctx.client, panda_urdf(), root_node_name="/robot")
-        self.robot.show_visual = bool(self.visible["robot"])
+        self.robot.show_visual = bool(self._on("robot"))
         if q is not None:
             self.robot.update_cfg(np.asarray(q, dtype=np.float64).reshape(-1)[:8])
         self.messages += 1
@@ -336,7 +370,7 @@ class SceneView:
         """(rollout view or live record, step shown) when the object layer has a state to show, else None."""
         st = self.ctx.state
         rv = st.live if st.live is not None else st.rollout_view
-        if not self.visible["object"] or not rv or not rv.get("object") or not rv.get("object_q"):
+        if not self._on("object") or not rv or not rv.get("object") or not rv.get("object_q"):
             return None
         n = len(rv["object_q"])
         k = n - 1 if st.live is not None or st.replay_k is None else min(int(st.replay_k), n - 1)
@@ -404,7 +438,7 @@ class SceneView:
 
         mem = resources.memory(self.ctx.resources)
         eid = st.transfer.source.id if st.transfer is not None else st.preview_entry
-        on = self.visible["source"] and self.frame is not None and eid is not None and eid in mem
+        on = self._on("source") and self.frame is not None and eid is not None and eid in mem
         if not on:
             return
         e = mem[eid]
@@ -424,7 +458,7 @@ class SceneView:
     def _draw_parts(self) -> None:
         s = self._s
         res = self.ctx.state.transfer
-        if res is None or not self.visible["parts"]:
+        if res is None or not self._on("parts"):
             return
         if len(res.part_points):
             p, _ = subsample(np.asarray(res.part_points), None, 8000)
@@ -432,13 +466,14 @@ class SceneView:
         if len(res.source_part_points):
             q, _ = subsample(np.asarray(res.source_part_points), None, 8000)
             aligned = (q - res.source.contact) @ np.asarray(res.R).T + res.c3d
-            s.add_point_cloud("/parts/source_aligned", points=aligned.astype(np.float32), colors=SOURCE_COLOR, point_size=0.003)
+            s.add_point_cloud("/parts/source_aligned", points=aligned.astype(np.float32), colors=ALIGNED_COLOR,
+                              point_size=0.002)  # smaller than the target's points: the red part shows through
         self.messages += 2
 
     def _draw_contact(self) -> None:
         s = self._s
         res = self.ctx.state.transfer
-        on = res is not None and self.visible["contact"]
+        on = res is not None and self._on("contact")
         if not on:
             if self.gizmo is not None:
                 self.gizmo.visible = False
@@ -497,7 +532,7 @@ class SceneView:
     def _draw_trajectory(self) -> None:
         s = self._s
         res = self.ctx.state.transfer
-        if res is None or not self.visible["trajectory"]:
+        if res is None or not self._on("trajectory"):
             return
         pv = self.ctx.state.preview
         tau = np.asarray(pv["tau"] if pv is not None else res.tau)
@@ -510,7 +545,7 @@ class SceneView:
         s = self._s
         st = self.ctx.state
         sv = st.samples_view
-        if not self.visible["samples"]:
+        if not self._on("samples"):
             return
         theta = (st.session.settings or {}).get("theta")
         if st.transfer is not None and theta:
@@ -523,27 +558,29 @@ class SceneView:
                               point_size=0.006, point_shape="circle")
             self.messages += 1
         k = sv.get("step_shown", len(sv["tcp"]["guided"]) - 1 if "guided" in sv["tcp"] else 0)
-        for mode, color in (("unguided", UNGUIDED_COLOR), ("guided", GUIDED_COLOR)):
+        for mode in ("unguided", "guided"):
             if mode not in sv["tcp"] or not sv.get("show", {}).get(mode, True):
                 continue
             steps = sv["tcp"][mode]  # (S+1, B, T, 3)
             tcp = np.asarray(steps[min(k, len(steps) - 1)], dtype=np.float32)
-            segs = np.concatenate([polyline_segments(p) for p in tcp])
-            s.add_line_segments(f"/samples/{mode}/paths", segs, colors=color, thickness=0.005)
-            self.messages += 1
             if mode == "guided":
-                act = sv["active_rows"]  # (S, B, T) bool: rows guidance acted on, per denoising step
-                upto = np.asarray(act[: max(k, 1)]).any(0) if k else np.zeros(tcp.shape[:2], bool)
-                pts = tcp[upto]
-                if len(pts):
-                    s.add_point_cloud("/samples/guided/active", points=pts.astype(np.float32), colors=ACTIVE_COLOR,
-                                      point_size=0.02, point_shape="circle")
+                tcp = tcp + GUIDED_LIFT  # a hair above the unguided path: both stay visible where they overlap
+            width, color = SAMPLE_STYLE[mode]
+            segs = np.concatenate([polyline_segments(p) for p in tcp])
+            s.add_line_segments(f"/samples/{mode}/paths", segs, colors=color, thickness=width)
+            self.messages += 1
+            if mode == "guided" and self.options.get("rings", True) and sv.get("active_rows") is not None:
+                act = np.asarray(sv["active_rows"], bool)  # (S, B, T): rows guidance acted on, per denoising step
+                upto = act[:k].any(0) if k else np.zeros(tcp.shape[:2], bool)
+                rings = path_rings(tcp, upto)
+                if len(rings):
+                    s.add_line_segments("/samples/guided/rings", rings, colors=ACTIVE_COLOR, thickness=0.0015)
                     self.messages += 1
 
     def _draw_rollout(self) -> None:
         s = self._s
         st = self.ctx.state
-        if not self.visible["rollout"]:
+        if not self._on("rollout"):
             return
         rv = st.live if st.live is not None else st.rollout_view
         if not rv or not rv.get("tcp"):
@@ -568,6 +605,30 @@ def scene_cloud(scene, drop_object: bool, max_points: int):
     pts, cols, _ = scene.point_cloud(keep, with_color=True)
     near = np.all((pts > [-0.6, -1.2, -0.05]) & (pts < [1.8, 1.2, 2.0]), axis=1)  # drop far-away floor
     return subsample(pts[near], cols[near], max_points)
+
+
+GUIDED_LIFT = np.array([0.0, 0.0, 0.002], np.float32)
+SAMPLE_STYLE = {"unguided": (0.009, UNGUIDED_COLOR), "guided": (0.0035, GUIDED_COLOR)}  # width (m), colour
+RING_RADIUS = 0.007
+
+
+def path_rings(paths: np.ndarray, rows: np.ndarray, radius: float = RING_RADIUS, n: int = 12) -> np.ndarray:
+    """Small rings threaded on sample paths: for each selected row (``rows`` (B, T) bool) of ``paths``
+    (B, T, 3) a circle of ``radius`` around the path point, in the plane normal to the path there; as line
+    segments (R * n, 2, 3)."""
+    paths = np.asarray(paths, np.float64)
+    out = []
+    ang = np.linspace(0.0, 2 * np.pi, n + 1)
+    for b, t in zip(*np.nonzero(np.asarray(rows, bool))):
+        p = paths[b]
+        tan = p[min(t + 1, len(p) - 1)] - p[max(t - 1, 0)]
+        tan = tan / np.linalg.norm(tan) if np.linalg.norm(tan) > 1e-9 else np.array([0.0, 0.0, 1.0])
+        a = np.cross(tan, [0.0, 0.0, 1.0] if abs(tan[2]) < 0.9 else [1.0, 0.0, 0.0])
+        a /= np.linalg.norm(a)
+        c = np.cross(tan, a)
+        circle = p[t] + radius * (np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * c)  # (n + 1, 3)
+        out.append(np.stack([circle[:-1], circle[1:]], axis=1))
+    return np.concatenate(out).astype(np.float32) if out else np.zeros((0, 2, 3), np.float32)
 
 
 def _q_key(q):
