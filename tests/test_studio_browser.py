@@ -96,7 +96,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
                 page.get_by_role("combobox", name="Task", exact=True).click()
                 page.get_by_role("option", name=task, exact=True).click()
                 wait_until(lambda: ctx.state.session.task == task, timeout=20, what=f"task {task} from the dropdown")
-            assert panels["rollout"].max_steps.value == 300  # the task's own limit follows the task
+            assert panels["rollout"].max_steps.value == "300"  # the task's own limit follows the task
 
             # retrieve with the keyboard shortcut
             focus = lambda: page.get_by_role("heading", name="afford-studio").first.click()  # noqa: E731 (page, not a field)
@@ -140,10 +140,10 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
 
             # a rollout with the scripted expert: the robot moves while it runs
             rp = panels["rollout"]
-            assert rp.max_steps.value == 300  # the task's own limit (DEFAULT_MAX_STEPS)
+            assert rp.max_steps.value == "300"  # the task's own limit (DEFAULT_MAX_STEPS)
             page.get_by_role("tab", name="Rollout").click()
             rp.controller.value = "scripted expert (oracle)"
-            rp.max_steps.value = 170  # the expert opens this door from about step 125
+            rp.max_steps.value = "170"  # the expert opens this door from about step 125
             q0 = list(ctx.state.robot_q)
             page.get_by_role("button", name="Run rollout").click()
             wait_until(lambda: getattr(rp, "live_frames", 0) >= 3, timeout=300, what="live robot frames")

@@ -101,8 +101,8 @@ def test_short_rollout_with_the_expert(studio_tab):
     wait_until(lambda: ctx.state.scene is not None, what="default scene")
     rp = panels["rollout"]
     b.set_value(rp.controller, "scripted expert (oracle)")
-    b.set_value(rp.max_steps, 40)
-    wait_until(lambda: rp.controller.value.startswith("scripted") and rp.max_steps.value == 40)
+    b.set_value(rp.max_steps, "40")
+    wait_until(lambda: rp.controller.value.startswith("scripted") and rp.max_steps.value == "40")
     b.click(rp.run_button)
     wait_until(lambda: ctx.state.rollout is not None, timeout=300, what="rollout result")
     res = ctx.state.rollout

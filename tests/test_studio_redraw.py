@@ -68,8 +68,8 @@ def test_object_survives_double_run_repeated_runs_session_loads_and_scene_reload
     wait_until(lambda: ctx.state.scene is not None, what="default scene")
     rp = panels["rollout"]
     b.set_value(rp.controller, "scripted expert (oracle)")
-    b.set_value(rp.max_steps, 20)
-    wait_until(lambda: rp.controller.value.startswith("scripted") and rp.max_steps.value == 20)
+    b.set_value(rp.max_steps, "20")
+    wait_until(lambda: rp.controller.value.startswith("scripted") and rp.max_steps.value == "20")
 
     # a double-clicked Run: the second click is refused and changes nothing
     n_err = len(ctx.errors)

@@ -25,8 +25,8 @@ def test_live_object_joints_and_samples_at_the_replay_state(studio_tab):
     wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer")
     rp = panels["rollout"]
     b.set_value(rp.controller, "scripted expert (oracle)")
-    b.set_value(rp.max_steps, 170)
-    wait_until(lambda: rp.controller.value.startswith("scripted") and rp.max_steps.value == 170)
+    b.set_value(rp.max_steps, "170")
+    wait_until(lambda: rp.controller.value.startswith("scripted") and rp.max_steps.value == "170")
 
     applied = []  # the object joint values the view applied to its URDF model, frame by frame
     draw = ctx.view._draw_object
