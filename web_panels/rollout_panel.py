@@ -68,6 +68,19 @@ def opening_plot(rv: dict | None, task: str | None, k: int | None):
     return (x, op, mark), scales, axes
 
 
+def contact_line(view: dict) -> str:
+    """Which contact the rollout's controller was given, and from where (a rollout run before Retrieve
+    transfers on its own: this says where it put the contact)."""
+    c = view.get("contact")
+    if not c:
+        return ""
+    src = {"given": "this tab's transfer", "transfer": "transferred by the rollout itself (no Retrieve in this tab)",
+           "gt": "the simulator's ground truth"}.get(str(view.get("affordance_source", "")), str(view.get("affordance_source", "")) or "?")
+    err = view.get("contact_error")
+    return (f"  \ncontact used: `{np.round(np.asarray(c, float), 3).tolist()}` ({src})"
+            + (f" · {100 * float(err):.1f} cm from the ground truth" if err is not None else ""))
+
+
 def rollout_outcome(res) -> tuple[str, str, str]:
     """The notification a finished rollout gets: (title, body, colour). Green only for a success."""
     err = getattr(res, "error", None)
@@ -342,6 +355,7 @@ class RolloutPanel:
                                f"max opening {max(op):.3f} {unit} ({opening_text(max(op), view.get('task'))}) · "
                                f"grasped {view['ever_grasped']} · "
                                f"guided chunks {view['guidance_chunks']}/{view['n_chunks']}"
+                               + contact_line(view)
                                + (f"  \nerror: {view['error'].splitlines()[-1]}" if view.get("error") else ""))
         self._plot(view, self.ctx.state.replay_k)
         rows = [f"| {c['step']} | {'yes' if c['guidance_active'] else 'no'} | {c.get('guided_iterations', 0)} | "

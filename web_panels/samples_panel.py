@@ -164,6 +164,11 @@ class SamplesPanel:
         N, 3), state (1, n_obs, S)): what a rollout's controller saw at one of its chunks (Rollout tab,
         "Samples here")."""
         st = self.ctx.state
+        try:
+            seed = parse_int(self.seed.value, "Seed", 0, MAX_SEED)
+        except InputError as exc:
+            self.ctx.error("Cannot draw samples", exc)
+            return None
         if st.scene is None or st.transfer is None:
             self.ctx.error("Nothing to condition on", "load a scene and run a transfer first")
             return None
@@ -174,11 +179,6 @@ class SamplesPanel:
         scene, tr = st.scene, st.transfer
         label = label or "scene start"
         self._last_q = (observation, label) if observation is not None else None
-        try:
-            seed = parse_int(self.seed.value, "Seed", 0, MAX_SEED)
-        except InputError as exc:
-            self.ctx.error("Cannot draw samples", exc)
-            return None
         n, g = int(self.n.value), self.guidance()
 
         def job(report):
