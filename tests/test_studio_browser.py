@@ -1,8 +1,10 @@
 """The studio in headless Debian chromium (Playwright), the whole flow a researcher walks: load the page
 (default scene), set the task, retrieve (keyboard shortcut r), correct the contact by a click on the camera
 image and by dragging the gizmo, undo (Ctrl+Z), run a rollout and watch the robot move and the door open, scrub it and draw
-samples there with guidance active, save (Ctrl+S), reload the page and restore the draft. Screenshots of
-each step go to $AFFORD_STUDIO_SCREENSHOTS (default: the test's temp folder)."""
+samples there with guidance active, save (Ctrl+S), reload the page and restore the draft; then Esc closes
+Help, a double-clicked Run, the session loaded twice and the scene reloaded keep the object drawn (its meshes
+change the rendered pixels), and saving over the session asks first. Screenshots of each step go to
+$AFFORD_STUDIO_SCREENSHOTS (default: the test's temp folder)."""
 
 from __future__ import annotations
 
@@ -217,12 +219,98 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             page.get_by_text("TCP-to-contact distance per horizon step").first.scroll_into_view_if_needed()
             page.wait_for_timeout(1500)
             _shot(page, shots / "6-restored-guidance-plots.png")
+            _after_restore(page, st, ctx2, p2, shots)
             browser.close()
     finally:
         st.stop()
     img = np.asarray(Image.open(shots / "5-restored.png").convert("RGB"), dtype=np.float32)
     view = img[:, : int(img.shape[1] * 0.6)]  # the 3D view (the GUI panel sits on the right)
     assert view.std() > 12, "the 3D canvas looks blank"
+
+
+def _view_pixels(page, path) -> np.ndarray:
+    _shot(page, path)
+    img = np.asarray(Image.open(path).convert("RGB"), dtype=np.float32)
+    return img[:, : int(img.shape[1] * 0.6)]  # the 3D view (the GUI panel sits on the right)
+
+
+def _assert_object_on_screen(page, ctx, path) -> None:
+    """The browser renders the object's meshes: hiding only them (their build's root frame, no redraw)
+    changes the 3D view's pixels, and showing them again brings the picture back."""
+    assert ctx.view.object_model is not None and ctx.view._scene_drops_object
+    page.wait_for_timeout(1500)
+    shown = _view_pixels(page, path)
+    root = ctx.view._object_root
+    root.visible = False
+    page.wait_for_timeout(1500)
+    hidden = _view_pixels(page, path.with_name(path.stem + "-object-hidden.png"))
+    root.visible = True
+    page.wait_for_timeout(1500)
+    again = _view_pixels(page, path)
+    changed = np.abs(shown - hidden).max(-1) > 40  # pixels the object's meshes cover
+    assert changed.mean() > 0.002, f"the object's meshes cover {changed.mean():.4%} of the view"
+    assert (np.abs(again - shown).max(-1) > 40).mean() < 0.5 * changed.mean()
+
+
+def _after_restore(page, st, ctx, panels, shots) -> None:
+    """The sequences that used to lose the object or a session: Esc closes Help; a double-clicked Run; the
+    session loaded twice; the scene reloaded; saving over an existing session asks (Cancel keeps the file,
+    Overwrite replaces it)."""
+    # Help opens with ?, Esc closes it
+    page.get_by_role("heading", name="afford-studio").first.click()
+    page.keyboard.press("?")
+    page.get_by_text("Keyboard shortcuts").first.wait_for(state="visible", timeout=10000)
+    page.keyboard.press("Escape")
+    page.get_by_text("Keyboard shortcuts").first.wait_for(state="hidden", timeout=10000)
+
+    # a double-clicked Run: one rollout, the object drawn at its end
+    rp = panels["rollout"]
+    page.get_by_role("tab", name="Rollout").click()
+    rp.controller.value = "scripted expert (oracle)"
+    rp.max_steps.value = "40"
+    ctx.state.rollout = None
+    n_err = len(ctx.errors)
+    page.get_by_role("button", name="Run rollout").dblclick()
+    wait_until(lambda: ctx.state.rollout is not None, timeout=300, what="rollout after a double click")
+    assert len(ctx.errors) == n_err, ctx.errors
+    assert ctx.state.rollout_view.get("object")
+    _assert_object_on_screen(page, ctx, shots / "7-double-run.png")
+
+    # the session loaded twice into the tab showing its rollout
+    sp = panels["session"]
+    page.get_by_role("tab", name="Session").click()
+    sp.known.value = "browser-flow"
+    for i in range(2):
+        sp.info.content = ""
+        page.get_by_role("button", name="Load session").click()
+        wait_until(lambda: "restored" in sp.info.content or ctx.errors[n_err:], timeout=180, what=f"session load {i + 1}")
+        assert not ctx.errors[n_err:], ctx.errors
+    wait_until(lambda: ctx.view.object_model is not None, timeout=30, what="object after the loads")
+    _assert_object_on_screen(page, ctx, shots / "8-session-loaded-twice.png")
+
+    # the scene reloaded: no rollout, no object model, the cloud whole again
+    scp = panels["scene"]
+    page.get_by_role("tab", name="Scene").click()
+    scp.path.value = "scenes/demo"
+    page.get_by_role("button", name="Load scene").click()
+    wait_until(lambda: ctx.state.rollout_view is None and ctx.jobs["Load scene"].done(), timeout=60, what="scene reload")
+    wait_until(lambda: ctx.view.object_model is None and not ctx.view._scene_drops_object, what="cloud whole")
+
+    # saving over the named session this tab did not write: asked; Cancel keeps the file, Overwrite replaces it
+    saved = st.config.sessions_dir / "browser-flow.json"
+    before = saved.read_bytes()
+    sp.name.value = "browser-flow"
+    page.get_by_role("heading", name="afford-studio").first.click()
+    page.keyboard.press("Control+s")
+    page.get_by_role("button", name="Overwrite").wait_for(state="visible", timeout=20000)
+    _shot(page, shots / "9-overwrite-asked.png")
+    page.get_by_role("button", name="Cancel").click()
+    page.wait_for_timeout(1000)
+    assert saved.read_bytes() == before and sp.dialog is None
+    page.get_by_role("heading", name="afford-studio").first.click()
+    page.keyboard.press("Control+s")
+    page.get_by_role("button", name="Overwrite").click()
+    wait_until(lambda: saved.read_bytes() != before, timeout=30, what="overwritten after consent")
 
 
 def _project(p, cam, w, h):

@@ -54,6 +54,8 @@ def test_opening_plot_units_least_range_marker_and_a_run_stopped_at_once():
     assert axes[1]["label"] == "opening (cm)" and y.tolist() == pytest.approx([1.0, 2.0]) and scales["y"]["range"][1] == 5.0
     (x, y, _), scales, _ = opening_plot({"opening": [], "steps": []}, "OpenDoor", None)  # stopped before a step
     assert x.tolist() == [0.0, 1.0] and scales["x"]["range"] == [0.0, 1.0]
+    (x, y, _), _, _ = opening_plot({"opening": [0.0, 0.1, 0.2], "steps": 2}, "OpenDoor", 1)  # a finished view
+    assert x.tolist() == [0.0, 1.0, 2.0]
 
 
 def test_contact_line_and_transfer_warnings():

@@ -53,8 +53,9 @@ def opening_plot(rv: dict | None, task: str | None, k: int | None):
     A run stopped before its first step plots a flat line over steps 0-1, not an empty chart."""
     unit, scale, least = OPENING_UNITS.get(task or "", ("", 1.0, 1.0))
     op = np.asarray((rv or {}).get("opening") or [], np.float64) * scale
-    steps = (rv or {}).get("steps")
-    x = np.asarray(steps, np.float64) if steps is not None and len(steps) == len(op) else np.arange(len(op), dtype=np.float64)
+    steps = (rv or {}).get("steps")  # a live record's step per value (a finished view's "steps" is their count)
+    x = (np.asarray(steps, np.float64) if isinstance(steps, (list, tuple)) and len(steps) == len(op)
+         else np.arange(len(op), dtype=np.float64))
     if len(op) < 2:  # nothing (or one value) recorded: a flat line over two steps keeps the axes readable
         v = float(op[0]) if len(op) else 0.0
         x, op = np.array([0.0, 1.0]), np.array([v, v])

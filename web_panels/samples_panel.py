@@ -102,7 +102,7 @@ class SamplesPanel:
         for h in (self.theta, self.rate):
             h.on_update(lambda _: self._params_changed())
         self._last_q = None
-        self._obs_cache: tuple | None = None  # ((scene id, n points, n_obs, seed), observation)
+        self._obs_cache: tuple | None = None  # (scene, (n points, n_obs, seed), observation)
         ctx.on("scene_changed", self._cleared)
         ctx.on("transfer_changed", self._refresh_needs)
         ctx.on("task_changed", self._refresh_needs)
@@ -151,12 +151,12 @@ class SamplesPanel:
         and crops itself, as in a rollout), computed once per scene and seed."""
         from afford_studio.pipelines import observation_from_scene
 
-        key = (id(scene), int(policy.cfg.input_points), int(policy.cfg.n_obs), int(seed))
+        key = (int(policy.cfg.input_points), int(policy.cfg.n_obs), int(seed))
         cache = self._obs_cache
-        if cache is not None and cache[0] == key:
-            return cache[1]
+        if cache is not None and cache[0] is scene and cache[1] == key:
+            return cache[2]
         obs = observation_from_scene(scene, policy.cfg.input_points, policy.cfg.n_obs, seed=seed)
-        self._obs_cache = (key, obs)
+        self._obs_cache = (scene, key, obs)
         return obs
 
     def sample(self, observation: dict | None = None, label: str | None = None):

@@ -60,6 +60,22 @@ def legend_html() -> str:
     return '<div style="font-size:0.8em;line-height:1.5">' + "<br>".join(rows) + "</div>"
 
 
+class _Ref:
+    """An object's identity in a signature: equal only to a ``_Ref`` of the same object, and holding it, so
+    no new object can take its ``id`` while the signature is kept."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _Ref) and other.obj is self.obj
+
+    def __hash__(self) -> int:
+        return id(self.obj)
+
+
 class _LayerScene:
     """``client.scene`` for one layer's redraw: the ``add_*`` calls go through and their handles are kept, so
     the redraw can remove exactly the layer's nodes it did not draw again. A node drawn again under its name
@@ -106,7 +122,7 @@ class SceneView:
         self.on_candidate = None  # callback(contact (3,)) set by the contact panel: a candidate marker clicked
         self.image_pose = None  # (center (3,), right (3,), up (3,), width_m, height_m, W, H)
         self.frame = None  # (inset anchor, image center, camera position, look-at) for the current scene
-        self._frame_for = None  # id of the scene the frame was computed for
+        self._frame_for = None  # the scene the frame was computed for
         self.messages = 0  # scene messages queued by redraws (bench)
         self.draw_s: dict[str, float] = {}  # layer -> seconds its last redraw took (bench)
         self.redraws: dict[str, int] = {}  # layer -> how many times it was redrawn (tests, bench)
@@ -140,9 +156,9 @@ class SceneView:
         serialized: two threads replacing the same scene nodes would touch each other's handles."""
         with self._draw_lock:
             scene = self.ctx.state.scene
-            if id(scene) != self._frame_for or (scene is None) != (self.frame is None):
+            if scene is not self._frame_for or (scene is None) != (self.frame is None):
                 self._compute_frame()
-                self._frame_for = id(scene)
+                self._frame_for = scene
             for k in SYNC_ORDER:
                 sig = self._signature(k)
                 if k in self._drawn and self._drawn[k] == sig:
@@ -173,41 +189,42 @@ class SceneView:
                     pass
 
     def _signature(self, k: str):
-        """What layer ``k`` shows, as a small comparable value (identities and lengths, no array contents)."""
+        """What layer ``k`` shows, as a small comparable value (identities and lengths, no array contents).
+        Identities are held as ``_Ref``s, never as ``id()`` numbers, which a new object may reuse."""
         st = self.ctx.state
         on = self._on(k)
         if k == "robot" and self.demo_active:
             return on, "demo", _q_key(self.demo_q)
         if k == "scene":
-            return on, id(st.scene), self._object_drawn()
+            return on, _Ref(st.scene), self._object_drawn()
         if k == "image":
-            return on, id(st.scene), id(st.transfer), id(self.frame)
+            return on, _Ref(st.scene), _Ref(st.transfer), _Ref(self.frame)
         if k == "robot":
             q = st.robot_q
             return on, None if q is None else tuple(np.round(np.asarray(q, float).reshape(-1), 6))
         if k == "object":
             cur = self._object_rollout()
-            return on, None if cur is None else (id(cur[0]), len(cur[0].get("object_q") or ()), cur[1])
+            return on, None if cur is None else (_Ref(cur[0]), len(cur[0].get("object_q") or ()), cur[1])
         if k == "source":
-            return on, id(st.transfer), st.preview_entry, id(self.frame)
+            return on, _Ref(st.transfer), st.preview_entry, _Ref(self.frame)
         if k in ("parts",):
-            return on, id(st.transfer)
+            return on, _Ref(st.transfer)
         if k == "contact":
             res = st.transfer
             cands = len(getattr(res, "candidates", None) or ()) if getattr(res, "ambiguous", False) else 0
-            return on, id(res), id(st.preview), cands, id(self.frame)
+            return on, _Ref(res), _Ref(st.preview), cands, _Ref(self.frame)
         if k == "trajectory":
-            return on, id(st.transfer), id(st.preview)
+            return on, _Ref(st.transfer), _Ref(st.preview)
         if k == "samples":
             sv = st.samples_view
             theta = (st.session.settings or {}).get("theta")
-            extra = None if not sv else (id(sv), sv.get("step_shown"), tuple(sorted((sv.get("show") or {}).items())))
-            return on, id(st.transfer), theta, extra, self.options["rings"]
+            extra = None if not sv else (_Ref(sv), sv.get("step_shown"), tuple(sorted((sv.get("show") or {}).items())))
+            return on, _Ref(st.transfer), theta, extra, self.options["rings"]
         if k == "rollout":
             rv = st.live if st.live is not None else st.rollout_view
             if not rv:
                 return on, None
-            return on, id(rv), st.live is not None, st.replay_k, len(rv.get("tcp") or ()), len(rv.get("chunks") or ())
+            return on, _Ref(rv), st.live is not None, st.replay_k, len(rv.get("tcp") or ()), len(rv.get("chunks") or ())
         raise KeyError(k)
 
     def _on(self, k: str) -> bool:
