@@ -58,10 +58,12 @@ def _settle(b, quiet_s: float = 0.4, timeout: float = 10.0) -> None:
 
 
 def _busy_processes(n: int) -> list:
-    """``n`` processes that keep one core each busy (pure Python loops) until killed."""
+    """``n`` processes that keep one core each busy (pure Python loops) until killed, or until the bench is gone
+    (they check their parent every few million iterations)."""
     import subprocess
 
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    loop = ("import os\np = os.getppid()\nwhile os.getppid() == p:\n    for _ in range(3_000_000):\n        pass\n")
+    return [subprocess.Popen([sys.executable, "-c", loop]) for _ in range(n)]
 
 
 def _compare_sample_paths(ctx, panel, repeats: int, default_threads: int) -> dict:
@@ -230,8 +232,9 @@ def main() -> None:
                        lambda: ctx.state.samples_view is not None or ctx.errors, timeout=300)
             out["sample_paths"] = _compare_sample_paths(ctx, p["samples"], args.samples_repeats, default_threads)
         sp = p["session"]
-        b.set_value(sp.name, "bench")
-        wait_until(lambda: sp.name.value == "bench")
+        name = f"bench-{time.strftime('%Y%m%d-%H%M%S')}"  # a new name: the second save is over this tab's own file
+        b.set_value(sp.name, name)
+        wait_until(lambda: sp.name.value == name)
         for _ in range(2):
             action("save", "Save session", lambda: b.click(sp.save_button), lambda: True, timeout=60)
         out["loadavg_after_corrections"] = list(os.getloadavg())
