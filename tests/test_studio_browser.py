@@ -296,10 +296,14 @@ def _after_restore(page, st, ctx, panels, shots) -> None:
     wait_until(lambda: ctx.state.rollout_view is None and ctx.jobs["Load scene"].done(), timeout=60, what="scene reload")
     wait_until(lambda: ctx.view.object_model is None and not ctx.view._scene_drops_object, what="cloud whole")
 
-    # saving over the named session this tab did not write: asked; Cancel keeps the file, Overwrite replaces it
-    saved = st.config.sessions_dir / "browser-flow.json"
+    # saving over a named session this tab neither wrote nor loaded (another tab's): asked; Cancel keeps the
+    # file, Overwrite replaces it (the tab loaded browser-flow itself, so saving over that one is not asked)
+    from web_panels.sessions import StudioSession
+
+    st.sessions.save(StudioSession(scene_path="scenes/demo", task="OpenDoor"), "another-tab")
+    saved = st.config.sessions_dir / "another-tab.json"
     before = saved.read_bytes()
-    sp.name.value = "browser-flow"
+    sp.name.value = "another-tab"
     page.get_by_role("heading", name="afford-studio").first.click()
     page.keyboard.press("Control+s")
     page.get_by_role("button", name="Overwrite").wait_for(state="visible", timeout=20000)
