@@ -63,6 +63,7 @@ def _run(b, rp, ctx, clicks: int = 1):
     wait_until(lambda: ctx.state.rollout is not None, timeout=300, what="rollout result")
 
 
+@pytest.mark.slow  # four short expert rollouts and two session loads
 def test_object_survives_double_run_repeated_runs_session_loads_and_scene_reload(studio_tab):
     st, b, ctx, panels = studio_tab
     wait_until(lambda: ctx.state.scene is not None, what="default scene")
