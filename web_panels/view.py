@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from web_panels.draw import (ACTIVE_COLOR, CANDIDATE_COLOR, CONTACT_COLOR, GUIDED_COLOR, OBS_COLOR, ROLLOUT_COLOR, SOURCE_COLOR,
+from web_panels.draw import (ACTIVE_COLOR, ALIGNED_COLOR, CANDIDATE_COLOR, CONTACT_COLOR, GUIDED_COLOR, OBS_COLOR, ROLLOUT_COLOR, SOURCE_COLOR,
                              TARGET_COLOR, TRAJ_COLOR, UNGUIDED_COLOR, polyline_segments, rotation_wxyz, subsample)
 
 INSET_SCALE = 0.5  # the source entry is drawn at half size
@@ -40,12 +40,13 @@ LAYERS = (
     Layer("robot", "Robot", ()),
     Layer("object", "Object at the rollout state (its joints move)", ()),
     Layer("source", "Source entry (inset)", (("source object / contact", SOURCE_COLOR),)),
-    Layer("parts", "Part clouds", (("target part", TARGET_COLOR), ("source part, ICP-aligned", SOURCE_COLOR))),
+    Layer("parts", "Part clouds", (("target part", TARGET_COLOR), ("source part, ICP-aligned (small points)", ALIGNED_COLOR))),
     Layer("contact", "Contact + drag gizmo", (("target contact", CONTACT_COLOR),
                                               ("other candidate part (ambiguous; click to use)", CANDIDATE_COLOR))),
     Layer("trajectory", "Transferred trajectory", (("trajectory", TRAJ_COLOR),)),
-    Layer("samples", "Policy samples", (("guided", GUIDED_COLOR), ("unguided", UNGUIDED_COLOR),
-                                        ("guidance acted", ACTIVE_COLOR), ("policy's observation cloud", OBS_COLOR))),
+    Layer("samples", "Policy samples", (("guided (thin, on top)", GUIDED_COLOR), ("unguided (wide, under)", UNGUIDED_COLOR),
+                                        ("rings: rows guidance acted on", ACTIVE_COLOR),
+                                        ("policy's observation cloud", OBS_COLOR))),
     Layer("rollout", "Rollout TCP path", (("executed TCP", ROLLOUT_COLOR), ("chunk predictions", (120, 120, 120)))),
 )
 
@@ -59,12 +60,61 @@ def legend_html() -> str:
     return '<div style="font-size:0.8em;line-height:1.5">' + "<br>".join(rows) + "</div>"
 
 
+class _Ref:
+    """An object's identity in a signature: equal only to a ``_Ref`` of the same object, and holding it, so
+    no new object can take its ``id`` while the signature is kept."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _Ref) and other.obj is self.obj
+
+    def __hash__(self) -> int:
+        return id(self.obj)
+
+
+class _LayerScene:
+    """``client.scene`` for one layer's redraw: the ``add_*`` calls go through and their handles are kept, so
+    the redraw can remove exactly the layer's nodes it did not draw again. A node drawn again under its name
+    is replaced in place (viser's same-name replacement), never removed and re-created, so the browser never
+    sees a remove and a create of one name race in its message buffer."""
+
+    def __init__(self, scene, handles: dict):
+        self._scene = scene
+        self._handles = handles
+
+    def __getattr__(self, attr):
+        fn = getattr(self._scene, attr)
+        if not attr.startswith("add_"):
+            return fn
+
+        def add(name, *args, **kwargs):
+            h = fn(name, *args, **kwargs)
+            self._handles[name] = h
+            return h
+
+        return add
+
+
+# the order a sync visits the layers: the object before the scene cloud, which leaves out the object's own
+# points exactly when the object layer drew the object
+SYNC_ORDER = ("object", "scene", "image", "robot", "source", "parts", "contact", "trajectory", "samples", "rollout")
+
+
 class SceneView:
-    """Draws a tab's layers from its state; owns the robot model, the gizmo and the image plane pose."""
+    """Draws a tab's layers from its state; owns the robot model, the gizmo and the image plane pose.
+
+    ``sync()`` is the one path every redraw takes: for each layer it computes a small signature of the
+    state the layer shows (object identities, lengths, the step shown, visibility) and redraws the layers
+    whose signature changed since they were drawn, so a repeated call with the same state sends nothing."""
 
     def __init__(self, ctx):
         self.ctx = ctx
         self.visible = {layer.key: True for layer in LAYERS}
+        self.options = {"rings": True}  # sub-layer toggles: the rows guidance acted on, as rings
         self.robot = None
         self.gizmo = None
         self.on_gizmo = None  # callback(position) set by the contact panel
@@ -72,29 +122,125 @@ class SceneView:
         self.on_candidate = None  # callback(contact (3,)) set by the contact panel: a candidate marker clicked
         self.image_pose = None  # (center (3,), right (3,), up (3,), width_m, height_m, W, H)
         self.frame = None  # (inset anchor, image center, camera position, look-at) for the current scene
+        self._frame_for = None  # the scene the frame was computed for
         self.messages = 0  # scene messages queued by redraws (bench)
         self.draw_s: dict[str, float] = {}  # layer -> seconds its last redraw took (bench)
-        self._source_key = None  # (entry id, inset anchor) the source layer was last drawn for
+        self.redraws: dict[str, int] = {}  # layer -> how many times it was redrawn (tests, bench)
+        self._drawn: dict[str, object] = {}  # layer -> signature of the state it was last drawn from
+        self._nodes: dict[str, dict] = {}  # layer -> {node name: handle} it drew
+        self._s = None  # the _LayerScene of the layer being drawn
         self.object_model = None  # ViserUrdf of the rollout's object
+        self._object_root = None  # frame handle of its build (``/object/b<n>``: a fresh name per build)
+        self._object_builds = 0
         self._object_key = None  # (category, seed, pose) it was built for
         self.object_cfg = None  # (J,) joint values last applied to it, in its actuated-joint order
         self._scene_drops_object = False  # the scene cloud was last drawn without the object's points
+        self.demo_active = False  # the Demos tab shows a demonstration instead of the tab's scene
+        self.demo_q = None  # the demo's robot joints then
         self._draw_lock = threading.RLock()
 
     # ------------------------------------------------------------------ public
     def set_visible(self, key: str, on: bool) -> None:
-        self.visible[key] = bool(on)
-        self.redraw(key)
+        if key in self.visible:
+            self.visible[key] = bool(on)
+        else:
+            self.options[key] = bool(on)
+        self.sync()
 
     def redraw(self, *keys: str) -> None:
-        """Redraw layers from the tab's state. Jobs finish on their own threads, so redraws are serialized:
-        two threads removing and re-adding the same scene nodes would touch each other's removed handles."""
-        keys = keys or tuple(layer.key for layer in LAYERS)
+        """Kept for callers that name layers: every redraw is a ``sync()`` of all layers from the state."""
+        self.sync()
+
+    def sync(self) -> None:
+        """Bring every layer in line with the tab's state. Jobs finish on their own threads, so syncs are
+        serialized: two threads replacing the same scene nodes would touch each other's handles."""
         with self._draw_lock:
-            for k in keys:
+            scene = self.ctx.state.scene
+            if scene is not self._frame_for or (scene is None) != (self.frame is None):
+                self._compute_frame()
+                self._frame_for = scene
+            for k in SYNC_ORDER:
+                sig = self._signature(k)
+                if k in self._drawn and self._drawn[k] == sig:
+                    continue
                 t0 = time.perf_counter()
-                getattr(self, f"_draw_{k}")()
+                old, new = self._nodes.get(k, {}), {}
+                self._s = _LayerScene(self.ctx.client.scene, new)
+                try:
+                    getattr(self, f"_draw_{k}")()
+                finally:
+                    self._s = None
+                    self._drop_stale(old, new)
+                    self._nodes[k] = new
+                self._drawn[k] = self._signature(k)  # after the draw: it may have changed what it depends on
                 self.draw_s[k] = time.perf_counter() - t0
+                self.redraws[k] = self.redraws.get(k, 0) + 1
+
+    @staticmethod
+    def _drop_stale(old: dict, new: dict) -> None:
+        import warnings
+
+        for name in sorted(set(old) - set(new), key=lambda n: n.count("/")):
+            with warnings.catch_warnings():  # a child goes with its parent: removing it again only warns
+                warnings.simplefilter("ignore")
+                try:
+                    old[name].remove()
+                except Exception:
+                    pass
+
+    def _signature(self, k: str):
+        """What layer ``k`` shows, as a small comparable value (identities and lengths, no array contents).
+        Identities are held as ``_Ref``s, never as ``id()`` numbers, which a new object may reuse."""
+        st = self.ctx.state
+        on = self._on(k)
+        if k == "robot" and self.demo_active:
+            return on, "demo", _q_key(self.demo_q)
+        if k == "scene":
+            return on, _Ref(st.scene), self._object_drawn()
+        if k == "image":
+            return on, _Ref(st.scene), _Ref(st.transfer), _Ref(self.frame)
+        if k == "robot":
+            q = st.robot_q
+            return on, None if q is None else tuple(np.round(np.asarray(q, float).reshape(-1), 6))
+        if k == "object":
+            cur = self._object_rollout()
+            return on, None if cur is None else (_Ref(cur[0]), len(cur[0].get("object_q") or ()), cur[1])
+        if k == "source":
+            return on, _Ref(st.transfer), st.preview_entry, _Ref(self.frame)
+        if k in ("parts",):
+            return on, _Ref(st.transfer)
+        if k == "contact":
+            res = st.transfer
+            cands = len(getattr(res, "candidates", None) or ()) if getattr(res, "ambiguous", False) else 0
+            return on, _Ref(res), _Ref(st.preview), cands, _Ref(self.frame)
+        if k == "trajectory":
+            return on, _Ref(st.transfer), _Ref(st.preview)
+        if k == "samples":
+            sv = st.samples_view
+            theta = (st.session.settings or {}).get("theta")
+            extra = None if not sv else (_Ref(sv), sv.get("step_shown"), tuple(sorted((sv.get("show") or {}).items())))
+            return on, _Ref(st.transfer), theta, extra, self.options["rings"]
+        if k == "rollout":
+            rv = st.live if st.live is not None else st.rollout_view
+            if not rv:
+                return on, None
+            return on, _Ref(rv), st.live is not None, st.replay_k, len(rv.get("tcp") or ()), len(rv.get("chunks") or ())
+        raise KeyError(k)
+
+    def _on(self, k: str) -> bool:
+        """Whether layer ``k`` is drawn: its toggle, and no demonstration shown in its place (the Demos tab
+        hides the tab's scene while it shows a demo; the robot then shows the demo's joints)."""
+        return bool(self.visible[k]) and (k == "robot" or not self.demo_active)
+
+    def show_demo(self, active: bool, q=None) -> None:
+        """The Demos tab's view: ``active`` hides every layer but the robot, drawn at ``q`` (9,) joints."""
+        self.demo_active = bool(active)
+        self.demo_q = None if q is None else [float(x) for x in np.asarray(q).reshape(-1)]
+        self.sync()
+
+    def _object_drawn(self) -> bool:
+        """Whether the object layer shows the object's model now (then the scene cloud leaves its points out)."""
+        return self.object_model is not None and self._object_key not in (None, "bad")
 
     def reset_camera(self) -> None:
         if self.frame is None:
@@ -105,6 +251,24 @@ class SceneView:
         cam.look_at = tuple(map(float, look))
         cam.up_direction = (0.0, 0.0, 1.0)
 
+    def frame_points(self, pts, margin: float = 2.2) -> None:
+        """Point the browser's camera at ``pts`` (M, 3) from the scene camera's side, near enough that their
+        extent fills about half the view (samples at the scene's start are a few centimetres long)."""
+        pts = np.asarray(pts, float).reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(1)]
+        if not len(pts):
+            return
+        center = pts.mean(0)
+        extent = max(float(np.linalg.norm(pts.max(0) - pts.min(0))), 0.15)
+        scene = self.ctx.state.scene
+        away = (scene.cam_to_world[:3, 3] - center) if scene is not None else np.array([-1.0, -1.0, 0.8])
+        away[2] = max(away[2], 0.3 * np.linalg.norm(away[:2]))
+        away /= max(np.linalg.norm(away), 1e-9)
+        cam = self.ctx.client.camera
+        cam.look_at = tuple(map(float, center))
+        cam.position = tuple(map(float, center + margin * extent * away))
+        cam.up_direction = (0.0, 0.0, 1.0)
+
     # ------------------------------------------------------------------ geometry of the view
     def _compute_frame(self) -> None:
         st = self.ctx.state
@@ -113,9 +277,7 @@ class SceneView:
             self.frame = None
             return
         obj = scene.point_cloud(scene.mask > 0) if scene.mask is not None and (scene.mask > 0).any() else scene.point_cloud()
-        center = obj.mean(0)
-        if st.transfer is not None:
-            center = 0.5 * (center + np.asarray(st.transfer.c3d))
+        center = obj.mean(0)  # of the scene alone: the image plane and the inset stay put while the contact moves
         cam_p = scene.cam_to_world[:3, 3]
         d = center - cam_p
         d[2] = 0.0
@@ -132,17 +294,13 @@ class SceneView:
 
     # ------------------------------------------------------------------ layers
     def _draw_scene(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         scene = self.ctx.state.scene
-        s.remove_by_name("/scene")
-        self._compute_frame()
-        if scene is None or not self.visible["scene"]:
+        self._scene_drops_object = False
+        if scene is None or not self._on("scene"):
             return
-        self._scene_drops_object = self._object_rollout() is not None
-        keep = (scene.mask == 0) if self._scene_drops_object and scene.mask is not None else None
-        pts, cols, _ = scene.point_cloud(keep, with_color=True)
-        near = np.all((pts > [-0.6, -1.2, -0.05]) & (pts < [1.8, 1.2, 2.0]), axis=1)  # drop far-away floor
-        pts, cols = subsample(pts[near], cols[near], self.ctx.config.max_points)
+        self._scene_drops_object = self._object_drawn()
+        pts, cols = scene_cloud(scene, self._scene_drops_object, self.ctx.config.max_points)
         s.add_point_cloud("/scene/cloud", points=pts.astype(np.float32), colors=cols, point_size=0.004, point_shape="rounded")
         T = scene.cam_to_world
         fov = 2 * np.arctan2(scene.height / 2, scene.K[1, 1])
@@ -151,10 +309,9 @@ class SceneView:
         self.messages += 2
 
     def _draw_image(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         st = self.ctx.state
-        s.remove_by_name("/image")
-        if st.scene is None or not self.visible["image"] or self.frame is None:
+        if st.scene is None or not self._on("image") or self.frame is None:
             self.image_pose = None
             return
         img = annotated_image(st.scene, st.transfer)
@@ -212,7 +369,7 @@ class SceneView:
         return center + right * (u / (W - 1) - 0.5) * w_m + up * (0.5 - v / (H - 1)) * h_m
 
     def _draw_robot(self) -> None:
-        q = self.ctx.state.robot_q
+        q = self.demo_q if self.demo_active else self.ctx.state.robot_q
         if q is None and self.robot is None:
             return
         if self.robot is None:
@@ -221,7 +378,7 @@ class SceneView:
             from web_panels.scene_panel import panda_urdf
 
             self.robot = ViserUrdf(self.ctx.client, panda_urdf(), root_node_name="/robot")
-        self.robot.show_visual = bool(self.visible["robot"])
+        self.robot.show_visual = bool(self._on("robot"))
         if q is not None:
             self.robot.update_cfg(np.asarray(q, dtype=np.float64).reshape(-1)[:8])
         self.messages += 1
@@ -230,7 +387,7 @@ class SceneView:
         """(rollout view or live record, step shown) when the object layer has a state to show, else None."""
         st = self.ctx.state
         rv = st.live if st.live is not None else st.rollout_view
-        if not self.visible["object"] or not rv or not rv.get("object") or not rv.get("object_q"):
+        if not self._on("object") or not rv or not rv.get("object") or not rv.get("object_q"):
             return None
         n = len(rv["object_q"])
         k = n - 1 if st.live is not None or st.replay_k is None else min(int(st.replay_k), n - 1)
@@ -238,14 +395,9 @@ class SceneView:
 
     def _draw_object(self) -> None:
         """The rollout's articulated object (its URDF) at the shown state: the drawer / door opens live."""
-        s = self.ctx.client.scene
         cur = self._object_rollout()
-        if (cur is not None) != self._scene_drops_object:
-            self._draw_scene()  # the cloud's own (first-frame) object points go while the model shows the object
         if cur is None:
-            self.object_model = None
-            s.remove_by_name("/object")  # the model's frames and meshes with it
-            self._object_key, self.object_cfg = None, None
+            self._remove_object()
             return
         rv, k = cur
         obj = rv["object"]
@@ -256,49 +408,54 @@ class SceneView:
             names = [str(n) for n in obj["joints"]]
             if not np.isfinite(pose).all() or len(q) != len(names):
                 raise ValueError("pose or joint values do not fit")
-            if key != self._object_key:
+            if key != self._object_key or self.object_model is None:
                 self._build_object(key, pose)
         except (KeyError, TypeError, ValueError, IndexError, OSError) as exc:
             if self._object_key != "bad":
                 self.ctx.error("Cannot show the rollout's object", f"{type(exc).__name__}: {exc}")
+            self._remove_object()
             self._object_key = "bad"
             return
         values = dict(zip(names, q))
         cfg = np.array([float(values.get(n, 0.0)) for n in self.object_model.get_actuated_joint_names()])
-        self.object_model.update_cfg(cfg)
+        if self.object_cfg is None or not np.array_equal(cfg, self.object_cfg):
+            self.object_model.update_cfg(cfg)
+            self.messages += 1
         self.object_cfg = cfg
-        self.messages += 1
+
+    def _remove_object(self) -> None:
+        if self._object_root is not None:
+            self._drop_stale({"root": self._object_root}, {})  # its frames and meshes with it
+        self._object_root, self.object_model = None, None
+        self._object_key, self.object_cfg = None, None
 
     def _build_object(self, key, pose) -> None:
-        """The object's URDF model under ``/object``, placed at ``pose`` (4, 4) object -> world."""
-        s = self.ctx.client.scene
+        """The object's URDF model under a fresh ``/object/b<n>`` (a name never used before in this tab, so
+        no removal of an earlier build can race with it), placed at ``pose`` (4, 4) object -> world."""
         from pathlib import Path
 
         from viser.extras import ViserUrdf
 
         from afford_studio.assets.cache import get_asset
 
-        self.object_model = None
-        s.remove_by_name("/object")  # a previous model's frames and meshes with it
+        self._remove_object()
         urdf = Path(get_asset(key[0], key[1]).urdf)  # the catalog's own file (category checked there)
-        s.add_frame("/object", show_axes=False, wxyz=rotation_wxyz(pose[:3, :3]), position=pose[:3, 3])
-        self.object_model = ViserUrdf(self.ctx.client, urdf, root_node_name="/object")
+        self._object_builds += 1
+        root = f"/object/b{self._object_builds}"
+        self._object_root = self.ctx.client.scene.add_frame(root, show_axes=False, wxyz=rotation_wxyz(pose[:3, :3]),
+                                                            position=pose[:3, 3])
+        self.object_model = ViserUrdf(self.ctx.client, urdf, root_node_name=root)
         self._object_key = key
         self.messages += 2
 
     def _draw_source(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         st = self.ctx.state
         from web_panels import resources
 
         mem = resources.memory(self.ctx.resources)
         eid = st.transfer.source.id if st.transfer is not None else st.preview_entry
-        on = self.visible["source"] and self.frame is not None and eid is not None and eid in mem
-        key = (eid, st.transfer is not None, tuple(np.round(self.frame[0], 6))) if on else None
-        if on and key == self._source_key:
-            return  # the same entry at the same place: nothing to redraw
-        s.remove_by_name("/source")
-        self._source_key = key
+        on = self._on("source") and self.frame is not None and eid is not None and eid in mem
         if not on:
             return
         e = mem[eid]
@@ -316,10 +473,9 @@ class SceneView:
         self.messages += 4
 
     def _draw_parts(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         res = self.ctx.state.transfer
-        s.remove_by_name("/parts")
-        if res is None or not self.visible["parts"]:
+        if res is None or not self._on("parts"):
             return
         if len(res.part_points):
             p, _ = subsample(np.asarray(res.part_points), None, 8000)
@@ -327,14 +483,14 @@ class SceneView:
         if len(res.source_part_points):
             q, _ = subsample(np.asarray(res.source_part_points), None, 8000)
             aligned = (q - res.source.contact) @ np.asarray(res.R).T + res.c3d
-            s.add_point_cloud("/parts/source_aligned", points=aligned.astype(np.float32), colors=SOURCE_COLOR, point_size=0.003)
+            s.add_point_cloud("/parts/source_aligned", points=aligned.astype(np.float32), colors=ALIGNED_COLOR,
+                              point_size=0.002)  # smaller than the target's points: the red part shows through
         self.messages += 2
 
     def _draw_contact(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         res = self.ctx.state.transfer
-        s.remove_by_name("/contact")
-        on = res is not None and self.visible["contact"]
+        on = res is not None and self._on("contact")
         if not on:
             if self.gizmo is not None:
                 self.gizmo.visible = False
@@ -352,7 +508,7 @@ class SceneView:
         self.messages += 3
         self._draw_candidates(res, c)
         if self.gizmo is None:
-            self.gizmo = s.add_transform_controls("/gizmo", scale=0.16, line_width=4.0, disable_rotations=True,
+            self.gizmo = self.ctx.client.scene.add_transform_controls("/gizmo", scale=0.16, line_width=4.0, disable_rotations=True,
                                                   depth_test=False, position=tuple(c))
             self.gizmo_drag = False
 
@@ -375,7 +531,7 @@ class SceneView:
         """An ambiguous transfer's other candidate parts as clickable markers (a click makes it the contact)."""
         if not getattr(res, "ambiguous", False):
             return
-        s = self.ctx.client.scene
+        s = self._s
         for i, cand in enumerate(getattr(res, "candidates", None) or []):
             p = np.asarray(cand.contact, dtype=float)
             if np.linalg.norm(p - chosen) < 0.01:  # the chosen one is the contact marker itself
@@ -391,10 +547,9 @@ class SceneView:
                     self.on_candidate(p)
 
     def _draw_trajectory(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         res = self.ctx.state.transfer
-        s.remove_by_name("/trajectory")
-        if res is None or not self.visible["trajectory"]:
+        if res is None or not self._on("trajectory"):
             return
         pv = self.ctx.state.preview
         tau = np.asarray(pv["tau"] if pv is not None else res.tau)
@@ -404,11 +559,10 @@ class SceneView:
         self.messages += 2
 
     def _draw_samples(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         st = self.ctx.state
-        s.remove_by_name("/samples")
         sv = st.samples_view
-        if not self.visible["samples"]:
+        if not self._on("samples"):
             return
         theta = (st.session.settings or {}).get("theta")
         if st.transfer is not None and theta:
@@ -421,28 +575,29 @@ class SceneView:
                               point_size=0.006, point_shape="circle")
             self.messages += 1
         k = sv.get("step_shown", len(sv["tcp"]["guided"]) - 1 if "guided" in sv["tcp"] else 0)
-        for mode, color in (("unguided", UNGUIDED_COLOR), ("guided", GUIDED_COLOR)):
+        for mode in ("unguided", "guided"):
             if mode not in sv["tcp"] or not sv.get("show", {}).get(mode, True):
                 continue
             steps = sv["tcp"][mode]  # (S+1, B, T, 3)
             tcp = np.asarray(steps[min(k, len(steps) - 1)], dtype=np.float32)
-            segs = np.concatenate([polyline_segments(p) for p in tcp])
-            s.add_line_segments(f"/samples/{mode}/paths", segs, colors=color, thickness=0.005)
-            self.messages += 1
             if mode == "guided":
-                act = sv["active_rows"]  # (S, B, T) bool: rows guidance acted on, per denoising step
-                upto = np.asarray(act[: max(k, 1)]).any(0) if k else np.zeros(tcp.shape[:2], bool)
-                pts = tcp[upto]
-                if len(pts):
-                    s.add_point_cloud("/samples/guided/active", points=pts.astype(np.float32), colors=ACTIVE_COLOR,
-                                      point_size=0.02, point_shape="circle")
+                tcp = tcp + GUIDED_LIFT  # a hair above the unguided path: both stay visible where they overlap
+            width, color = SAMPLE_STYLE[mode]
+            segs = np.concatenate([polyline_segments(p) for p in tcp])
+            s.add_line_segments(f"/samples/{mode}/paths", segs, colors=color, thickness=width)
+            self.messages += 1
+            if mode == "guided" and self.options.get("rings", True) and sv.get("active_rows") is not None:
+                act = np.asarray(sv["active_rows"], bool)  # (S, B, T): rows guidance acted on, per denoising step
+                upto = act[:k].any(0) if k else np.zeros(tcp.shape[:2], bool)
+                rings = path_rings(tcp, upto)
+                if len(rings):
+                    s.add_line_segments("/samples/guided/rings", rings, colors=ACTIVE_COLOR, thickness=0.0015)
                     self.messages += 1
 
     def _draw_rollout(self) -> None:
-        s = self.ctx.client.scene
+        s = self._s
         st = self.ctx.state
-        s.remove_by_name("/rollout")
-        if not self.visible["rollout"]:
+        if not self._on("rollout"):
             return
         rv = st.live if st.live is not None else st.rollout_view
         if not rv or not rv.get("tcp"):
@@ -458,6 +613,43 @@ class SceneView:
             color = ACTIVE_COLOR if chunks[-1].get("guidance_active") else (120, 120, 120)
             s.add_line_segments("/rollout/chunk", polyline_segments(p), colors=color, thickness=0.003)
             self.messages += 1
+
+
+def scene_cloud(scene, drop_object: bool, max_points: int):
+    """The scene layer's cloud: points (N, 3) and colours, far floor cut, at most ``max_points``; without the
+    object's own (first-frame) points when ``drop_object`` (the object layer shows the object then)."""
+    keep = (scene.mask == 0) if drop_object and scene.mask is not None else None
+    pts, cols, _ = scene.point_cloud(keep, with_color=True)
+    near = np.all((pts > [-0.6, -1.2, -0.05]) & (pts < [1.8, 1.2, 2.0]), axis=1)  # drop far-away floor
+    return subsample(pts[near], cols[near], max_points)
+
+
+GUIDED_LIFT = np.array([0.0, 0.0, 0.002], np.float32)
+SAMPLE_STYLE = {"unguided": (0.009, UNGUIDED_COLOR), "guided": (0.0035, GUIDED_COLOR)}  # width (m), colour
+RING_RADIUS = 0.007
+
+
+def path_rings(paths: np.ndarray, rows: np.ndarray, radius: float = RING_RADIUS, n: int = 12) -> np.ndarray:
+    """Small rings threaded on sample paths: for each selected row (``rows`` (B, T) bool) of ``paths``
+    (B, T, 3) a circle of ``radius`` around the path point, in the plane normal to the path there; as line
+    segments (R * n, 2, 3)."""
+    paths = np.asarray(paths, np.float64)
+    out = []
+    ang = np.linspace(0.0, 2 * np.pi, n + 1)
+    for b, t in zip(*np.nonzero(np.asarray(rows, bool))):
+        p = paths[b]
+        tan = p[min(t + 1, len(p) - 1)] - p[max(t - 1, 0)]
+        tan = tan / np.linalg.norm(tan) if np.linalg.norm(tan) > 1e-9 else np.array([0.0, 0.0, 1.0])
+        a = np.cross(tan, [0.0, 0.0, 1.0] if abs(tan[2]) < 0.9 else [1.0, 0.0, 0.0])
+        a /= np.linalg.norm(a)
+        c = np.cross(tan, a)
+        circle = p[t] + radius * (np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * c)  # (n + 1, 3)
+        out.append(np.stack([circle[:-1], circle[1:]], axis=1))
+    return np.concatenate(out).astype(np.float32) if out else np.zeros((0, 2, 3), np.float32)
+
+
+def _q_key(q):
+    return None if q is None else tuple(np.round(np.asarray(q, float).reshape(-1), 5))
 
 
 def annotated_image(scene, res) -> np.ndarray:
