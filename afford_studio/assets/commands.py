@@ -48,6 +48,8 @@ def objects(
     def normalize_task(t: str) -> str:
         try:
             return _normalize_task(t)
+        except UsageError:  # already names --task
+            raise
         except ValueError as exc:
             raise UsageError("--task", str(exc)) from None
 
