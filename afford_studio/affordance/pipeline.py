@@ -273,7 +273,7 @@ class TransferPipeline:
         ``{}`` = feature score only).
     vote_k: the handle is chosen on the mean score map of the top ``vote_k`` retrieved sources (1 = the chosen
         source only; the structural choice always uses the chosen source alone).
-    part_choice: "structure" (default: the target part in the same place of its object's structure as the
+    part_choice: "structure" (default, or ``$AFFORD_STUDIO_PART_CHOICE``: the target part in the same place of its object's structure as the
         chosen source's part, ``structure`` module), "parts" (part descriptions voted over the top ``vote_k``
         sources plus the demonstrations' spatial prior in the robot's frame: moves with what else the memory
         holds and where the object stands), "feature" (the handle of the best dense match), "legacy".
@@ -290,7 +290,7 @@ class TransferPipeline:
                  part_segmenter: PartSegmenter | None = None, refine: bool = True, rotation: str = "frame",
                  scale_mode: str = "arc", top_k: int = 5, icp_inits: tuple[str, ...] = ("identity", "pca"),
                  source_rule: str = "top1", position_prior: float = 0.0, cache_size: int = 64,
-                 handle_cues: dict[str, float] | None = None, vote_k: int = 3, part_choice: str = "structure",
+                 handle_cues: dict[str, float] | None = None, vote_k: int = 3, part_choice: str | None = None,
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
                  ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None,
                  structure_weights: dict[str, float] | None = None, structure_feature: float | None = None,
@@ -305,6 +305,10 @@ class TransferPipeline:
 
         if featurizer is None or isinstance(featurizer, str):
             featurizer = make_featurizer(featurizer)
+        if part_choice is None:  # the default, or $AFFORD_STUDIO_PART_CHOICE (how evaluations reproduce older rows)
+            import os
+
+            part_choice = os.environ.get("AFFORD_STUDIO_PART_CHOICE", "structure")
         if part_choice not in PART_CHOICES:
             raise ValueError(f"part_choice must be one of {', '.join(PART_CHOICES)}, got {part_choice!r}")
         self.part_choice = part_choice
