@@ -68,7 +68,9 @@ def test_demos_tab(demos_tab):
     b.click(dp.open_button)
     wait_until(lambda: dp.store is not None, what="dataset open")
     assert "2 episodes, 15 frames" in dp.summary.content and "64 points" in dp.summary.content
-    # episode 1, then scrub to its last frame
+    # episode 1, then scrub to its last frame (once the slider is bounded by the store: a value past its old
+    # bound would be put back)
+    wait_until(lambda: dp.episode.max == 1, what="episode slider bounded by the store")
     b.set_value(dp.episode, 1)
     wait_until(lambda: "episode **1**" in dp.details.content, what="episode 1")
     assert len(dp.ep["state"]) == 9
