@@ -266,6 +266,7 @@ class SceneSource:
                 log.warning("re-rendering %s (cache unreadable: %s)", key, exc)
         env = self._env(cat, seed, part)
         env.reset(seed=noise_seed)
+        self.place(env, noise_seed)
         sc = env.capture()
         bs = BenchScene(key, split, cat, seed, part, noise_seed, sc, env.gt_contact(), env.gt_trajectory(),
                         part_truths(env.asset, env.object_pose))
@@ -278,11 +279,29 @@ class SceneSource:
             bs.scene = load_scene(folder / "scene")  # what a cached re-run will see (depth quantised to 1 mm)
         return bs
 
+    def place(self, env, noise_seed: int) -> None:
+        """Hook after ``env.reset``: move the object further (a subclass's placement); none here."""
+
     def close(self):
         for env in self._envs.values():
             env.close()
         self._envs.clear()
         self._keep = None
+
+
+def build_pipelines(pipelines: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """name -> ``TransferPipeline`` from name -> keywords; the first one's models (encoder, dense features)
+    are shared by the others."""
+    from afford_studio.affordance.pipeline import TransferPipeline
+
+    out: dict[str, Any] = {}
+    for name, kw in pipelines.items():
+        if not out:
+            out[name] = TransferPipeline(None, **kw)
+        else:
+            first = next(iter(out.values()))
+            out[name] = TransferPipeline(None, encoder=first.encoder, featurizer=first.static.featurizer, **kw)
+    return out
 
 
 def _metrics(rows: list[dict]) -> dict[str, Any]:

@@ -451,8 +451,21 @@ def transfer_bench(
     print(f"wrote {json} and {fig}")
 
 
-def _robustness_bench(task, json, set, placements, memories, poses, unseen, cache, variants, kw) -> None:
+def _variant_pipelines(kw: dict, variants) -> dict[str, dict]:
+    """{"default": the command's pipeline keywords, each variant: those plus ``bench.VARIANTS[variant]``};
+    an unknown variant is a one-line refusal."""
     from afford_studio.affordance.bench import VARIANTS
+    from afford_studio.errors import UsageError
+
+    bad = [v for v in (variants or []) if v not in VARIANTS]
+    if bad:
+        raise UsageError(f"unknown variant(s) {', '.join(bad)}; choose from {', '.join(sorted(VARIANTS))}")
+    pipes = {"default": {k: v for k, v in kw.items() if v is not None}}
+    pipes.update({v: {**pipes["default"], **VARIANTS[v]} for v in (variants or [])})
+    return pipes
+
+
+def _robustness_bench(task, json, set, placements, memories, poses, unseen, cache, variants, kw) -> None:
     from afford_studio.affordance.robustness import robustness_table, run_robustness_bench
     from afford_studio.assets.splits import TASKS, normalize_task
     from afford_studio.errors import UsageError
@@ -462,11 +475,7 @@ def _robustness_bench(task, json, set, placements, memories, poses, unseen, cach
         raise UsageError("transfer-bench --robustness needs --set dev or --set test")
     if poses < 1 or unseen < 0:
         raise UsageError(f"--robust-poses must be >= 1 and --unseen >= 0, got {poses} and {unseen}")
-    bad = [v for v in (variants or []) if v not in VARIANTS]
-    if bad:
-        raise UsageError(f"unknown variant(s) {', '.join(bad)}; choose from {', '.join(sorted(VARIANTS))}")
-    pipes = {"default": {k: v for k, v in kw.items() if v is not None}}
-    pipes.update({v: {**pipes["default"], **VARIANTS[v]} for v in (variants or [])})
+    pipes = _variant_pipelines(kw, variants)
     tasks = list(TASKS) if task.lower() == "all" else [normalize_task(task)]
     runs = []
     for t in tasks:
@@ -480,7 +489,6 @@ def _robustness_bench(task, json, set, placements, memories, poses, unseen, cach
 
 
 def _family_bench(task, json, set, n, poses, cache, variants, kw) -> None:
-    from afford_studio.affordance.bench import VARIANTS
     from afford_studio.affordance.family_bench import family_table, run_family_bench
     from afford_studio.assets.splits import TASKS, normalize_task
     from afford_studio.errors import UsageError
@@ -490,11 +498,7 @@ def _family_bench(task, json, set, n, poses, cache, variants, kw) -> None:
         raise UsageError("transfer-bench --families needs --set dev or --set test")
     if n < 1 or poses < 1:
         raise UsageError(f"--family-instances and --poses must be >= 1, got {n} and {poses}")
-    bad = [v for v in (variants or []) if v not in VARIANTS]
-    if bad:
-        raise UsageError(f"unknown variant(s) {', '.join(bad)}; choose from {', '.join(sorted(VARIANTS))}")
-    pipes = {"default": {k: v for k, v in kw.items() if v is not None}}
-    pipes.update({v: {**pipes["default"], **VARIANTS[v]} for v in (variants or [])})
+    pipes = _variant_pipelines(kw, variants)
     tasks = list(TASKS) if task.lower() == "all" else [normalize_task(task)]
     runs = []
     for t in tasks:

@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from afford_studio.affordance.bench import MEMORY_NOISE_BASE, SceneSource, candidate_rows, wrong_part
+from afford_studio.affordance.bench import (MEMORY_NOISE_BASE, SceneSource, build_pipelines, candidate_rows,
+                                            wrong_part)
 from afford_studio.seeds import ROBUST_SET_SEEDS
 from afford_studio.stats import wilson_interval
 
@@ -61,7 +62,6 @@ def run_family_bench(task: str, set_name: str, n: int = 10, poses: int = 2, cach
     from tqdm import tqdm
 
     from afford_studio.affordance.memory import AffordanceMemory
-    from afford_studio.affordance.pipeline import TransferPipeline
     from afford_studio.assets.splits import normalize_task, task_splits
 
     task = normalize_task(task)
@@ -97,10 +97,7 @@ def run_family_bench(task: str, set_name: str, n: int = 10, poses: int = 2, cach
                 mems[key] = mem
             return mems[key]
 
-        first = TransferPipeline(None, **pipelines[next(iter(pipelines))])
-        pipes = {name: first if i == 0 else TransferPipeline(None, encoder=first.encoder,
-                                                             featurizer=first.static.featurizer, **kw)
-                 for i, (name, kw) in enumerate(pipelines.items())}
+        pipes = build_pipelines(pipelines)
         for k, fam in enumerate(plan):
             mem = memory_for(fam["memory_categories"])
             for i, e in enumerate(fam["objects"]):

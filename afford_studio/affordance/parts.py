@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from afford_studio.affordance.geometry import Handle, Plane, detect_handles, edge_distance, image_gradient
-from afford_studio.affordance.structure import FrontSlot, front_slots, reach_ranked
+from afford_studio.affordance.structure import FrontSlot, _levels, front_slots, reach_ranked
 from afford_studio.perception.pointcloud import connected_components, fit_plane_ransac, voxel_groups
 from afford_studio.perception.rgbd import RGBDScene
 
@@ -318,14 +318,8 @@ def front_axes(handles: list[Handle], cam_pos: np.ndarray, points: np.ndarray) -
 
 def _ranks(x: np.ndarray, tol: float) -> np.ndarray:
     """Rank of each value among the distinct levels of ``x`` (levels closer than ``tol`` merge), 0..1."""
-    order = np.argsort(x)
-    levels = np.zeros(len(x), dtype=int)
-    lv = 0
-    for a, b in zip(order[:-1], order[1:]):
-        if x[b] - x[a] > tol:
-            lv += 1
-        levels[b] = lv
-    return levels / lv if lv > 0 else np.full(len(x), 0.5)
+    lv, n = _levels(x, tol)
+    return lv / (n - 1) if n > 1 else np.full(len(x), 0.5)
 
 
 # Image-gradient level at which the part-description edge walks stop (``geometry.image_gradient`` units, on

@@ -29,7 +29,6 @@ test), disjoint from the main benchmark's.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
@@ -42,10 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from afford_studio.affordance.bench import (MEMORY_NOISE_BASE, BenchScene, PartTruth, SceneSource, candidate_rows,
-                                            part_truths, wrong_part)
-from afford_studio.io import atomic_folder, atomic_write_json
-from afford_studio.perception.rgbd import load_scene, save_scene
+from afford_studio.affordance.bench import (MEMORY_NOISE_BASE, BenchScene, SceneSource, build_pipelines,
+                                            candidate_rows, wrong_part)
 from afford_studio.seeds import ROBUST_SET_SEEDS
 from afford_studio.stats import wilson_interval
 
@@ -86,34 +83,13 @@ class PlacedSceneSource(SceneSource):
     def key(self, cat: str, seed: int, part: str, noise_seed: int) -> str:
         return "ws-" + super().key(cat, seed, part, noise_seed)
 
-    def get(self, split: str, cat: str, seed: int, part: str, noise_seed: int) -> BenchScene:
-        key = self.key(cat, seed, part, noise_seed)
-        folder = self.cache / key if self.cache else None
-        if folder is not None and (folder / "gt.json").is_file():
-            try:
-                gt = json.loads((folder / "gt.json").read_text())
-                return BenchScene(key, split, cat, seed, part, noise_seed, load_scene(folder / "scene"),
-                                  np.asarray(gt["contact"]), np.asarray(gt["trajectory"]),
-                                  [PartTruth.from_json(d) for d in gt["parts"]])
-            except Exception as exc:
-                log.warning("re-rendering %s (cache unreadable: %s)", key, exc)
-        env = self._env(cat, seed, part)
-        env.reset(seed=noise_seed)
+    def place(self, env, noise_seed: int) -> None:
+        """The workspace placement: the easy level's pose, then the object moved by ``WORKSPACE`` offsets drawn
+        from ``[noise_seed, WORKSPACE_SALT]``."""
         rng = np.random.default_rng([int(noise_seed), WORKSPACE_SALT])
         w = WORKSPACE
         xy = np.asarray(env.object_pose)[:2, 3] + [rng.uniform(*w.dx), rng.uniform(*w.dy)]
         env.set_object_xy(xy, yaw_delta=float(rng.uniform(*w.yaw)))
-        sc = env.capture()
-        bs = BenchScene(key, split, cat, seed, part, noise_seed, sc, env.gt_contact(), env.gt_trajectory(),
-                        part_truths(env.asset, env.object_pose))
-        if folder is not None:
-            gt = {"contact": bs.contact.tolist(), "trajectory": bs.trajectory.tolist(),
-                  "parts": [p.to_json() for p in bs.parts], "object_pose": np.asarray(env.object_pose).tolist()}
-            with atomic_folder(folder) as tmp:
-                save_scene(sc, Path(tmp) / "scene")
-                atomic_write_json(Path(tmp) / "gt.json", gt)
-            bs.scene = load_scene(folder / "scene")
-        return bs
 
     def close(self):
         for s in self._by_level.values():
@@ -225,7 +201,6 @@ def run_robustness_bench(task: str, set_name: str, placements=PLACEMENTS, memori
     from tqdm import tqdm
 
     from afford_studio.affordance.memory import AffordanceMemory
-    from afford_studio.affordance.pipeline import TransferPipeline
     from afford_studio.assets.splits import normalize_task
 
     task = normalize_task(task)
@@ -261,10 +236,7 @@ def run_robustness_bench(task: str, set_name: str, placements=PLACEMENTS, memori
                 mems[key] = mem
             return mems[key]
 
-        first = TransferPipeline(None, **pipelines[next(iter(pipelines))])
-        pipes = {name: first if i == 0 else TransferPipeline(None, encoder=first.encoder,
-                                                             featurizer=first.static.featurizer, **kw)
-                 for i, (name, kw) in enumerate(pipelines.items())}
+        pipes = build_pipelines(pipelines)
         rows: list[dict[str, Any]] = []
         for pl, split, c, s, p, ns in jobs:
             bar.set_postfix_str(f"{pl} {c}-{s}")
