@@ -45,16 +45,6 @@ class _SkipRollout(Exception):
     pass
 
 
-def _settle(b, quiet_s: float = 0.4, timeout: float = 10.0) -> None:
-    """Wait until the tab has received no message for ``quiet_s`` (the action's messages have all arrived)."""
-    t0 = time.time()
-    last, since = b.frames, time.time()
-    while time.time() - t0 < timeout:
-        time.sleep(0.05)
-        if b.frames != last:
-            last, since = b.frames, time.time()
-        elif time.time() - since >= quiet_s:
-            return
 
 
 def _busy_processes(n: int) -> list:
@@ -130,7 +120,7 @@ def main() -> None:
     busy = _busy_processes(args.load)
     from afford_studio.perception.pointcloud import ray_pick
     from afford_studio.workspace import prepare_workspace
-    from tests.viser_client import FakeBrowser, wait_until
+    from tests.viser_client import FakeBrowser, settle, wait_until
     from web_panels.app import Studio
     from web_panels.context import StudioConfig
 
@@ -145,7 +135,7 @@ def main() -> None:
         cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
         ctx = st.wait_for_tab(cid)
         p = st.panels[cid]
-        _settle(b)
+        settle(b)
 
         def action(name, key, start, done, timeout=300):
             n0 = b.scene_messages()
@@ -155,7 +145,7 @@ def main() -> None:
             ctx.timings.pop("Contact preview", None)
             start()
             wait_until(lambda: done() and key in ctx.timings, timeout=timeout, what=name)
-            _settle(b)
+            settle(b)
             types = {k: v - c0.get(k, 0) for k, v in b.counts.items() if v - c0.get(k, 0)}
             rec = {"server_s": ctx.timings.get(key), "preview_s": ctx.timings.get("Contact preview"), "scene_messages": b.scene_messages() - n0, "message_types": types,
                    "draw_ms": {k: round(1e3 * v, 2) for k, v in ctx.view.draw_s.items()},

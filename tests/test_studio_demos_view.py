@@ -11,7 +11,7 @@ import pytest
 from afford_studio.perception.rgbd import save_scene
 from tests.test_studio_demos import _store
 from tests.test_studio_scene import _synthetic_scene
-from tests.viser_client import FakeBrowser, wait_until
+from tests.viser_client import FakeBrowser, settle, wait_until
 from web_panels.demos_panel import number_text
 
 
@@ -25,16 +25,6 @@ def _studio(ws, tmp_path):
     return st, b, st.wait_for_tab(cid), st.panels[cid]
 
 
-def _settle(b, quiet_s=0.4, timeout=10.0):
-    import time
-
-    t0, last, since = time.time(), b.frames, time.time()
-    while time.time() - t0 < timeout:
-        time.sleep(0.05)
-        if b.frames != last:
-            last, since = b.frames, time.time()
-        elif time.time() - since >= quiet_s:
-            return
 
 
 @pytest.fixture()
@@ -55,7 +45,7 @@ def test_sliders_stop_at_the_store_and_the_demo_hides_the_scene(one_episode):
     wait_until(lambda: sp.path.value == "scenes/mine")
     b.click(sp.load_button)
     wait_until(lambda: ctx.state.scene is not None, what="scene")
-    _settle(b)
+    settle(b)
     assert b.scene.shown("/scene/cloud")
     q_tab = list(ctx.state.robot_q)
     b.click(dp.open_button)
@@ -70,14 +60,14 @@ def test_sliders_stop_at_the_store_and_the_demo_hides_the_scene(one_episode):
     wait_until(lambda: ("Frame", 7) in dp.clamped and dp.frame.value == 2 and "frame 2" in dp.details.content,
                what="frame clamped")
     # the demo in its own node, the tab's scene hidden, the robot at the demo's joints, the tab's state untouched
-    _settle(b)
+    settle(b)
     assert b.scene.shown("/demos/cloud") and not b.scene.shown("/scene/cloud")
     np.testing.assert_allclose(ctx.view.demo_q, dp.ep["state"][2][:9], atol=1e-6)
     assert ctx.state.robot_q == q_tab
     # the toggle off: the scene back, the demo hidden
     b.set_value(dp.show_demo, False)
     wait_until(lambda: not dp.show_demo.value)
-    _settle(b)
+    settle(b)
     assert b.scene.shown("/scene/cloud") and not b.scene.shown("/demos/cloud")
     assert not ctx.view.demo_active
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.viser_client import studio_tab_for, wait_until
+from tests.viser_client import settle, studio_tab_for, wait_until
 from web_panels.samples_panel import difference_text
 from web_panels.view import RING_RADIUS, SAMPLE_STYLE, path_rings
 
@@ -48,16 +48,6 @@ def studio_tab(workspace, tiny_policy, tmp_path):
         yield tab
 
 
-def _settle(b, quiet_s=0.5, timeout=20.0):
-    import time
-
-    t0, last, since = time.time(), b.frames, time.time()
-    while time.time() - t0 < timeout:
-        time.sleep(0.05)
-        if b.frames != last:
-            last, since = b.frames, time.time()
-        elif time.time() - since >= quiet_s:
-            return
 
 
 @pytest.mark.slow  # a transfer, then samples of the tiny policy twice
@@ -77,7 +67,7 @@ def test_guided_unguided_and_rings_in_the_browser_scene_and_g0(studio_tab):
     sv = ctx.state.samples_view
     acted = np.asarray(sv["active_rows"], bool)[: sv["step_shown"]].any(0)
     assert acted.any(), "guidance never acted with theta 0.5 m"
-    _settle(b)
+    settle(b, 0.5, 20.0)
     nodes = b.scene.under("/samples")
     assert b.scene.shown("/samples/unguided/paths") and b.scene.shown("/samples/guided/paths")
     assert nodes["/samples/guided/rings"]["n_points"] == 2 * 12 * int(acted.sum())  # 12 segments a ring

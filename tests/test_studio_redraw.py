@@ -5,10 +5,9 @@ the scene cloud without the object's own points, or, with no rollout, the cloud 
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
-from tests.viser_client import studio_tab_for, wait_until
+from tests.viser_client import settle, studio_tab_for, wait_until
 
 
 @pytest.fixture()
@@ -20,16 +19,8 @@ def studio_tab(workspace, tmp_path):
 
 def _settled(b, ctx, quiet_s: float = 0.6, timeout: float = 30.0) -> None:
     """Wait until no job runs and the browser has received nothing for ``quiet_s``."""
-    import time
-
     wait_until(lambda: all(f.done() for f in ctx.jobs.values()), timeout=300, what="jobs done")
-    t0, last, since = time.time(), b.frames, time.time()
-    while time.time() - t0 < timeout:
-        time.sleep(0.05)
-        if b.frames != last:
-            last, since = b.frames, time.time()
-        elif time.time() - since >= quiet_s:
-            return
+    settle(b, quiet_s, timeout)
 
 
 def _cloud_size(ctx, drop_object: bool) -> int:

@@ -165,6 +165,18 @@ class FakeBrowser:
         self.ws.close()
 
 
+def settle(b, quiet_s: float = 0.4, timeout: float = 10.0) -> None:
+    """Wait until browser ``b`` has received no message for ``quiet_s`` (an action's messages have all
+    arrived), at most ``timeout`` seconds."""
+    t0, last, since = time.time(), b.frames, time.time()
+    while time.time() - t0 < timeout:
+        time.sleep(0.05)
+        if b.frames != last:
+            last, since = b.frames, time.time()
+        elif time.time() - since >= quiet_s:
+            return
+
+
 def wait_until(cond, timeout: float = 60.0, what: str = "condition"):
     t0 = time.time()
     while time.time() - t0 < timeout:
