@@ -37,6 +37,13 @@ ROBUST_SET_SEEDS = {"dev": 1_700_000, "test": 2_700_000}
 """Noise seed of scene 0 of the part-choice robustness benchmark (``transfer-bench --robustness``): placement k,
 object i, pose j uses base + 10_000 k + 10 i + j. Apart from the main transfer benchmark's ranges
 (1_000_000 / 2_000_000 + under 100_000) and from the evaluation window."""
+ROBUST_WORKSPACE_SALT = 31337
+"""Salt of the robustness benchmark's workspace offsets (``default_rng([noise_seed, salt])``), independent of the
+noise level's own stream."""
+ROBUST_MEMORY_SALT = 4242
+"""Salt of the robustness benchmark's per-scene draw of the "own + one" memory's other object."""
+FAMILY_POSE_OFFSET = 500_000
+"""Added to ``ROBUST_SET_SEEDS`` for the family benchmark's pose seeds (apart from the robustness scenes')."""
 EVAL_SET_OBJECTS = 15
 """New instances per unseen split in a closed-loop seed set (30 episodes = 15 objects x 2 noise draws)."""
 

@@ -132,3 +132,16 @@ def test_fronts_match_needs_every_part():
     assert not fronts_match(front, bigger)
     lip = _desc(size=(0.5, 0.012), slot=FrontSlot(0, 3, 4, 0, 0, 1))
     assert not is_part(lip) and fronts_match(front, again + [lip])  # a countertop lip is no part
+
+
+def test_pipeline_designation_errors_are_typed():
+    from afford_studio.affordance.pipeline import TransferPipeline
+    from afford_studio.errors import UsageError
+
+    pipe = TransferPipeline(part_choice="parts")
+    with pytest.raises(UsageError, match=r"^part: a part designation needs the structural part choice"):
+        pipe._designation("top drawer")
+    pipe = TransferPipeline(encoder=pipe.encoder, featurizer=pipe.static.featurizer)
+    with pytest.raises(UsageError, match=r"^part: part designation 'top shelf': unknown word"):
+        pipe._designation("top shelf")
+    assert pipe._designation("top drawer").row == "top" and pipe._designation(None) is None

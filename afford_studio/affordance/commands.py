@@ -465,46 +465,45 @@ def _variant_pipelines(kw: dict, variants) -> dict[str, dict]:
     return pipes
 
 
+def _per_task(task: str, json: Path, run, table) -> None:
+    """``run(task)`` for the task (or both with "all"), each result's ``table`` printed and the JSON rewritten
+    after every task (a crash keeps the finished ones)."""
+    from afford_studio.assets.splits import TASKS, normalize_task
+    from afford_studio.io import atomic_write_json
+
+    tasks = list(TASKS) if task.lower() == "all" else [normalize_task(task)]
+    runs = []
+    for t in tasks:
+        res = run(t)
+        print(table(res), flush=True)
+        runs.append(res)
+        json.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(json, runs[0] if len(tasks) == 1 else {"runs": runs})
+    print(f"wrote {json}")
+
+
 def _robustness_bench(task, json, set, placements, memories, poses, unseen, cache, variants, kw) -> None:
     from afford_studio.affordance.robustness import robustness_table, run_robustness_bench
-    from afford_studio.assets.splits import TASKS, normalize_task
     from afford_studio.errors import UsageError
-    from afford_studio.io import atomic_write_json
 
     if set is None:
         raise UsageError("transfer-bench --robustness needs --set dev or --set test")
     if poses < 1 or unseen < 0:
         raise UsageError(f"--robust-poses must be >= 1 and --unseen >= 0, got {poses} and {unseen}")
     pipes = _variant_pipelines(kw, variants)
-    tasks = list(TASKS) if task.lower() == "all" else [normalize_task(task)]
-    runs = []
-    for t in tasks:
-        res = run_robustness_bench(t, set, placements=list(placements), memories=list(memories), poses=poses,
-                                   unseen=unseen, cache=cache, pipelines=pipes)
-        print(robustness_table(res), flush=True)
-        runs.append(res)
-        json.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(json, runs[0] if len(tasks) == 1 else {"runs": runs})
-    print(f"wrote {json}")
+    _per_task(task, json, lambda t: run_robustness_bench(t, set, placements=list(placements), memories=list(memories),
+                                                         poses=poses, unseen=unseen, cache=cache, pipelines=pipes),
+              robustness_table)
 
 
 def _family_bench(task, json, set, n, poses, cache, variants, kw) -> None:
     from afford_studio.affordance.family_bench import family_table, run_family_bench
-    from afford_studio.assets.splits import TASKS, normalize_task
     from afford_studio.errors import UsageError
-    from afford_studio.io import atomic_write_json
 
     if set is None:
         raise UsageError("transfer-bench --families needs --set dev or --set test")
     if n < 1 or poses < 1:
         raise UsageError(f"--family-instances and --poses must be >= 1, got {n} and {poses}")
     pipes = _variant_pipelines(kw, variants)
-    tasks = list(TASKS) if task.lower() == "all" else [normalize_task(task)]
-    runs = []
-    for t in tasks:
-        res = run_family_bench(t, set, n=n, poses=poses, cache=cache, pipelines=pipes)
-        print(family_table(res), flush=True)
-        runs.append(res)
-        json.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(json, runs[0] if len(tasks) == 1 else {"runs": runs})
-    print(f"wrote {json}")
+    _per_task(task, json, lambda t: run_family_bench(t, set, n=n, poses=poses, cache=cache, pipelines=pipes),
+              family_table)

@@ -28,10 +28,8 @@ import numpy as np
 
 from afford_studio.affordance.bench import (MEMORY_NOISE_BASE, SceneSource, build_pipelines, candidate_rows,
                                             wrong_part)
-from afford_studio.seeds import ROBUST_SET_SEEDS
+from afford_studio.seeds import FAMILY_POSE_OFFSET, ROBUST_SET_SEEDS
 from afford_studio.stats import wilson_interval
-
-FAMILY_POSE_OFFSET = 500_000
 
 
 def family_plan(task: str, set_name: str, n: int, training_families: bool = True) -> list[dict[str, Any]]:

@@ -419,9 +419,17 @@ class TransferPipeline:
     def _designation(self, part):
         if part is None:
             return None
+        from afford_studio.errors import UsageError
+
         if self.part_choice != "structure" or self.static.refiner is None:
-            raise ValueError("a part designation needs the structural part choice (part_choice='structure', refine on)")
-        return part if isinstance(part, PartDesignation) else parse_designation(part)
+            raise UsageError("part", "a part designation needs the structural part choice (part_choice='structure', "
+                                     f"refine on); this pipeline has part_choice={self.part_choice!r}")
+        if isinstance(part, PartDesignation):
+            return part
+        try:
+            return parse_designation(part)
+        except ValueError as exc:
+            raise UsageError("part", str(exc)) from None
 
     def _transfer(self, scene, task, memory, k, source, object_mask, exclude, refine, designation=None) -> TransferResult:
         memory = memory or self.memory

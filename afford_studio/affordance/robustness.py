@@ -43,7 +43,7 @@ import numpy as np
 
 from afford_studio.affordance.bench import (MEMORY_NOISE_BASE, BenchScene, SceneSource, build_pipelines,
                                             candidate_rows, wrong_part)
-from afford_studio.seeds import ROBUST_SET_SEEDS
+from afford_studio.seeds import ROBUST_MEMORY_SALT, ROBUST_SET_SEEDS, ROBUST_WORKSPACE_SALT
 from afford_studio.stats import wilson_interval
 
 log = logging.getLogger(__name__)
@@ -63,7 +63,6 @@ class WorkspaceRange:
 
 
 WORKSPACE = WorkspaceRange()
-WORKSPACE_SALT = 31337  # salt of the workspace offsets' stream (independent of the level's noise stream)
 
 
 class PlacedSceneSource(SceneSource):
@@ -85,8 +84,8 @@ class PlacedSceneSource(SceneSource):
 
     def place(self, env, noise_seed: int) -> None:
         """The workspace placement: the easy level's pose, then the object moved by ``WORKSPACE`` offsets drawn
-        from ``[noise_seed, WORKSPACE_SALT]``."""
-        rng = np.random.default_rng([int(noise_seed), WORKSPACE_SALT])
+        from ``[noise_seed, seeds.ROBUST_WORKSPACE_SALT]``."""
+        rng = np.random.default_rng([int(noise_seed), ROBUST_WORKSPACE_SALT])
         w = WORKSPACE
         xy = np.asarray(env.object_pose)[:2, 3] + [rng.uniform(*w.dx), rng.uniform(*w.dy)]
         env.set_object_xy(xy, yaw_delta=float(rng.uniform(*w.yaw)))
@@ -241,7 +240,7 @@ def run_robustness_bench(task: str, set_name: str, placements=PLACEMENTS, memori
         for pl, split, c, s, p, ns in jobs:
             bar.set_postfix_str(f"{pl} {c}-{s}")
             bs = src.source(pl).get(split, c, s, p, ns)
-            rng = np.random.default_rng([int(ns), 4242])
+            rng = np.random.default_rng([int(ns), ROBUST_MEMORY_SALT])
             for mname in memories:
                 ids = memory_ids(mname, bs.object_id, train, others, rng)
                 if ids is None:

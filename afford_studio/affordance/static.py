@@ -176,8 +176,10 @@ class HandleRefiner:
         self.describe_weights = dict(describe_weights or {})
         self.ambiguity_margin = ambiguity_margin
         self.structure_weights = dict(structure_weights or {})
-        if tie_break not in ("front", "score"):
-            raise ValueError(f"tie_break must be front or score, got {tie_break!r}")
+        from afford_studio.affordance.structure import TIE_BREAKS
+
+        if tie_break not in TIE_BREAKS:
+            raise ValueError(f"tie_break must be one of {', '.join(TIE_BREAKS)}, got {tie_break!r}")
         self.tie_break = tie_break
 
     def settings(self) -> dict[str, Any]:

@@ -249,8 +249,6 @@ def has_mirror_twins(descs: list["PartDescription"]) -> bool:
 
 # ----------------------------------------------------------------------------- designation
 _ORDINALS = {"first": 1, "second": 2, "third": 3, "fourth": 4, "fifth": 5}
-_WORDS = {"top", "bottom", "upper", "lower", "middle", "left", "right", "drawer", "door", "the", "of", "row",
-          "column", "col", "in"}
 
 
 @dataclass(frozen=True)
