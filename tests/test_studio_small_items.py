@@ -15,7 +15,6 @@ from tests.test_studio_scene import _synthetic_scene
 from tests.viser_client import FakeBrowser, wait_until
 from web_panels.inputs import MAX_SEED, InputError, parse_int
 from web_panels.rollout_panel import contact_line, opening_plot, rollout_outcome
-from web_panels.transfer_panel import transfer_warnings
 
 
 def test_parse_int_refuses_text_fractions_and_huge_values_with_one_message():
@@ -66,11 +65,17 @@ def test_contact_line_and_transfer_warnings():
     assert contact_line({}) == ""
     rng = np.random.default_rng(0)
     part = rng.random((50, 3)) * 0.05 + [0.6, 0.0, 0.5]
-    good = SimpleNamespace(fitness=0.9, part_points=part, source_part_points=part - part.mean(0),
-                           source=SimpleNamespace(contact=np.zeros(3)), R=np.eye(3), c3d=part.mean(0))
-    assert transfer_warnings(good) == []
-    bad = SimpleNamespace(**dict(vars(good), fitness=0.66, c3d=part.mean(0) + [0, 0, 0.2]))
-    w = transfer_warnings(bad)
+    from afford_studio.affordance.pipeline import TransferResult
+
+    def warnings_of(**kw):  # TransferResult's checks on a stand-in holding only the fields they read
+        ns = SimpleNamespace(**kw)
+        ns.aligned_source_points = lambda points=None: TransferResult.aligned_source_points(ns, points)
+        return TransferResult.warnings(ns)
+
+    good = dict(fitness=0.9, part_points=part, source_part_points=part - part.mean(0),
+                source=SimpleNamespace(contact=np.zeros(3)), R=np.eye(3), c3d=part.mean(0))
+    assert warnings_of(**good) == []
+    w = warnings_of(**dict(good, fitness=0.66, c3d=part.mean(0) + [0, 0, 0.2]))
     assert len(w) == 2 and "fitness 0.66 is low" in w[0] and "20 cm from the target part" in w[1]
 
 

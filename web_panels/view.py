@@ -482,7 +482,7 @@ class SceneView:
             s.add_point_cloud("/parts/target", points=p.astype(np.float32), colors=TARGET_COLOR, point_size=0.004)
         if len(res.source_part_points):
             q, _ = subsample(np.asarray(res.source_part_points), None, 8000)
-            aligned = (q - res.source.contact) @ np.asarray(res.R).T + res.c3d
+            aligned = res.aligned_source_points(q)
             s.add_point_cloud("/parts/source_aligned", points=aligned.astype(np.float32), colors=ALIGNED_COLOR,
                               point_size=0.002)  # smaller than the target's points: the red part shows through
         self.messages += 2

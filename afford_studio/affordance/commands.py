@@ -341,6 +341,8 @@ def transfer(
     print(f"contact {[round(v, 4) for v in s['c3d']]} pixel {s['c2d']}, ICP fitness {s['fitness']:.3f}, scale {s['scale']:.2f}")
     print("trajectory " + " ".join(f"({p[0]:.3f},{p[1]:.3f},{p[2]:.3f})" for p in s["tau"]))
     print("timings " + ", ".join(f"{k} {v:.3f}s" for k, v in s["timings"].items()))
+    for w in s["warnings"]:
+        print(f"check this transfer: {w}")
 
 
 def transfer_bench(

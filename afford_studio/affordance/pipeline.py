@@ -39,6 +39,10 @@ from afford_studio.perception.rgbd import RGBDScene
 from afford_studio.perception.segmentation import AutoSegmenter, ObjectSegmenter
 
 
+LOW_FITNESS = 0.75  # ICP inlier fraction under which a transfer is flagged (``TransferResult.warnings``)
+FAR_PART_M = 0.05  # aligned source part centre this far from the target part's: flagged
+
+
 @dataclass
 class PartCandidate:
     """One candidate part of the target for the transferred contact (the part-level choice's ranking)."""
@@ -207,6 +211,28 @@ class TransferResult:
 
         return replace(self, _registry=None if self._registry is None else self._registry.copy())
 
+    def aligned_source_points(self, points: np.ndarray | None = None) -> np.ndarray:
+        """(M, 3) the source part's points (or ``points`` of the source scene) carried onto the target by the
+        transfer's rotation about the contacts: where the registration put the source part."""
+        q = np.asarray(self.source_part_points if points is None else points, float).reshape(-1, 3)
+        return (q - np.asarray(self.source.contact, float)) @ np.asarray(self.R, float).T + np.asarray(self.c3d, float)
+
+    def warnings(self) -> list[str]:
+        """What looks wrong with this transfer, to check before using it: an ICP fitness under
+        ``LOW_FITNESS``, or an aligned source part whose centre lies more than ``FAR_PART_M`` from the target
+        part's (the alignment slid onto another surface)."""
+        out = []
+        if float(self.fitness) < LOW_FITNESS:
+            out.append(f"ICP fitness {self.fitness:.2f} is low (under {LOW_FITNESS:.2f}): the source part may not "
+                       "match this part")
+        tgt = np.asarray(self.part_points, float).reshape(-1, 3)
+        if len(tgt) and len(self.source_part_points):
+            d = float(np.linalg.norm(self.aligned_source_points().mean(0) - tgt.mean(0)))
+            if d > FAR_PART_M:
+                out.append(f"the aligned source part's centre is {100 * d:.0f} cm from the target part's: the "
+                           "alignment may have slid onto another surface")
+        return out
+
     def summary(self) -> dict[str, Any]:
         return {
             "task": self.task, "source": self.source.id, "source_category": self.source.category,
@@ -215,6 +241,7 @@ class TransferResult:
             "rotation_deg": self.registration.angle_deg, "icp_init": self.registration.init,
             "tau": self.tau.tolist(), "timings": self.timings, "overridden": self.overridden,
             "ambiguous": self.ambiguous, "candidates": [c.to_dict() for c in self.candidates],
+            "warnings": self.warnings(),
             "part_choice": {k: (v if k != "margin" or np.isfinite(v) else None)
                             for k, v in self.info.get("part_choice", {}).items()},
         }
