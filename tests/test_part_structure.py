@@ -145,3 +145,39 @@ def test_pipeline_designation_errors_are_typed():
     with pytest.raises(UsageError, match=r"^part: part designation 'top shelf': unknown word"):
         pipe._designation("top shelf")
     assert pipe._designation("top drawer").row == "top" and pipe._designation(None) is None
+
+
+def _three_column_front():
+    """A dresser of one row of three drawers (left, middle, right), the middle one on the robot's axis with
+    its bar upright (so it is structurally further from a level-bar source than the outer twins)."""
+    u = np.array([-0.3, 0.0, 0.3])
+    slots = front_slots(u, np.full(3, 0.4))
+    return [_desc(slot=sl, pos=(p, 0.75), height=0.4, orientation=o)
+            for sl, p, o in zip(slots, (0.17, 0.5, 0.83), ("horizontal", "vertical", "horizontal"))], list(u)
+
+
+def test_placement_prior_settles_a_middle_column_the_source_front_lacked():
+    from afford_studio.affordance.structure import placement_prior, rank_candidates
+
+    descs, offsets = _three_column_front()
+    # source: the left drawer of a two-column row (its left/right twin is the outer pair of the target)
+    src = _desc(slot=FrontSlot(0, 1, 2, 0, 1, 2), pos=(0.25, 0.75), height=0.4)
+    src_front = [src, _desc(slot=FrontSlot(0, 1, 2, 1, 0, 2), pos=(0.75, 0.75), height=0.4)]
+    feats = [0.6, 0.6, 0.6]
+    plain = rank_candidates(descs, feats, offsets, src, src_front, w_placement=0.0)
+    assert plain.mirror and not plain.exact and plain.best in (0, 2) and plain.ambiguous
+    placed = rank_candidates(descs, feats, offsets, src, src_front, w_placement=0.5)
+    assert placed.best == 1 and placed.terms[1]["placement"] == pytest.approx(1.0)
+    assert placement_prior(0.08) == pytest.approx(np.exp(-0.5)) and placement_prior(0.3) < 1e-3
+
+
+def test_an_exact_front_match_ignores_where_the_object_stands():
+    from afford_studio.affordance.structure import rank_candidates
+
+    slots = front_slots(np.zeros(3), np.array([0.2, 0.4, 0.6]))
+    front = [_desc(slot=s, pos=(0.5, p), height=h) for s, p, h in zip(slots, (0.15, 0.5, 0.85), (0.2, 0.4, 0.6))]
+    # the own entry's part is the top drawer; the object moved so that the bottom one faces the robot
+    for own in range(3):
+        offsets = [0.0 if j == (own + 1) % 3 else 0.14 for j in range(3)]
+        rk = rank_candidates(front, [0.5, 0.5, 0.5], offsets, front[own], front, w_placement=0.5)
+        assert rk.exact and rk.best == own and "placement" not in rk.terms[own]

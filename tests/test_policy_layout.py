@@ -294,3 +294,87 @@ def test_aligned_state_with_world_cues_adds_up_axis_and_base_offset_in_the_frame
             np.testing.assert_allclose(got[0, k, 14:17].double().numpy(), R.T @ -c0, atol=1e-6)
     out = pol.predict(b["obs"], dict(b["affordance"], trajectory=traj), seed=1)
     assert out.native.shape[-1] == 10 and torch.isfinite(out.native).all()
+
+
+def _quarter_about(x: np.ndarray) -> np.ndarray:
+    """The rotation by +90 degrees about the unit axis ``x`` (v -> (x.v) x + x cross v)."""
+    K = np.array([[0, -x[2], x[1]], [x[2], 0, -x[0]], [-x[1], x[0], 0]])
+    return np.outer(x, x) + K
+
+
+def test_matrix_to_quat_round_trips_with_the_states_sign():
+    from scipy.spatial.transform import Rotation
+
+    from afford_studio.policy.layout import matrix_to_quat, quat_to_matrix
+
+    R = torch.tensor(Rotation.random(200, random_state=1).as_matrix())
+    q = matrix_to_quat(R)
+    torch.testing.assert_close(quat_to_matrix(q), R, atol=1e-9, rtol=0)
+    assert bool((q[:, 0] >= 0).all())
+    want = torch.tensor(np.stack([_quat_wxyz(r) for r in R.numpy()]))
+    torch.testing.assert_close(q, want, atol=1e-9, rtol=0)
+
+
+def test_handle_roll_turns_an_upright_bar_onto_a_level_one(centric):
+    """With ``handle_roll`` a contact-frame policy sees a drawer whose bar stands upright exactly as the same
+    drawer turned a quarter about the pull with its bar level: the same network inputs, and the predicted TCP
+    path turned by that quarter (so the fingers close across the upright bar). A level bar, or no detected
+    bar, leaves the frame as it is."""
+    pol, ds = centric
+    b = ds.batch(torch.tensor([5]))
+    obs = {k: v.clone() for k, v in b["obs"].items()}
+    aff = {k: v.clone() for k, v in b["affordance"].items()}
+    c = aff["contact"][0].double().numpy()
+    tr = aff["trajectory"][0].double().numpy()
+    x = (tr[1] - tr[0]) / np.linalg.norm(tr[1] - tr[0])
+    level = np.cross([0.0, 0.0, 1.0], x)
+    level /= np.linalg.norm(level)
+    Q = _quarter_about(x)
+    Qt = torch.tensor(Q, dtype=torch.float32)
+    ct = torch.tensor(c, dtype=torch.float32)
+    move = lambda v: (v - ct) @ Qt.T + ct  # noqa: E731  the scene turned about the pull through c
+    from afford_studio.policy.layout import quat_to_matrix
+
+    st = obs["state"].clone()
+    st[..., 9:12] = move(st[..., 9:12])
+    turned = np.einsum("ij,bnjk->bnik", Q, quat_to_matrix(obs["state"][..., 12:16]).double().numpy())
+    st[..., 12:16] = torch.tensor(np.stack([[_quat_wxyz(r) for r in row] for row in turned]), dtype=st.dtype)
+    up_obs = dict(point_cloud=move(obs["point_cloud"]), state=st)
+    up_aff = dict(contact=aff["contact"], trajectory=move(aff["trajectory"]),
+                  handle_axis=torch.tensor(Q @ level, dtype=torch.float32)[None])
+    level_aff = dict(aff, handle_axis=torch.tensor(level, dtype=torch.float32)[None])
+    plain = pol.encode(obs, aff)
+    try:
+        pol.set_handle_roll(True)
+        torch.testing.assert_close(pol.encode(obs, level_aff), plain, atol=0, rtol=0)  # level bar: no turn
+        torch.testing.assert_close(pol.encode(up_obs, up_aff), plain, atol=1e-4, rtol=1e-4)
+        a = pol.predict(obs, level_aff, seed=3).native
+        m = pol.predict(up_obs, up_aff, seed=3).native
+    finally:
+        pol.set_handle_roll(False)
+    torch.testing.assert_close(m[..., :3], move(a[..., :3]), atol=1e-4, rtol=0)
+    torch.testing.assert_close(m[..., 3:6], a[..., 3:6] @ Qt.T, atol=1e-4, rtol=0)
+    torch.testing.assert_close(m[..., 9], a[..., 9], atol=1e-5, rtol=0)
+    # without the roll the upright scene is another input
+    assert not torch.allclose(pol.encode(up_obs, up_aff), plain, atol=1e-3)
+
+
+def test_handle_roll_is_refused_outside_the_contact_frame(store):
+    pol, _ = _fitted(store, ALIGNED)
+    with pytest.raises(ValueError, match="handle_roll needs frame='contact', got 'aligned'"):
+        pol.set_handle_roll(True)
+    assert pol.layout.handle_roll is False and pol.cfg.handle_roll is False
+
+
+def test_policy_affordance_stacks_handle_axes_with_zeros_where_missing():
+    from afford_studio.eval.controllers import policy_affordance
+    from afford_studio.policy.layout import handle_roll_rotation
+
+    tr = np.stack([np.zeros(3), [-0.1, 0, 0]] * 4)[:8]
+    a = {"contact": np.zeros(3), "trajectory": tr}
+    out = policy_affordance([a, dict(a, handle_axis=np.array([0.0, 0.0, 1.0]))])
+    assert out["handle_axis"].tolist() == [[0, 0, 0], [0, 0, 1]]
+    R = handle_roll_rotation(torch.tensor(out["trajectory"], dtype=torch.float64), torch.tensor(out["handle_axis"], dtype=torch.float64))
+    torch.testing.assert_close(R[0], torch.eye(3, dtype=torch.float64))  # no axis: never turned
+    assert abs(float(R[1, 2, 1])) == 1.0  # the upright bar: a quarter turn about the pull
+    assert "handle_axis" not in policy_affordance([a])

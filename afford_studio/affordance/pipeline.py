@@ -41,6 +41,7 @@ from afford_studio.perception.segmentation import AutoSegmenter, ObjectSegmenter
 
 LOW_FITNESS = 0.75  # ICP inlier fraction under which a transfer is flagged (``TransferResult.warnings``)
 FAR_PART_M = 0.05  # aligned source part centre this far from the target part's: flagged
+HANDLE_AXIS_RADIUS = 0.03  # metres: a handle bar this near the contact is the one it holds (``handle_axis``)
 
 
 @dataclass
@@ -217,6 +218,15 @@ class TransferResult:
         q = np.asarray(self.source_part_points if points is None else points, float).reshape(-1, 3)
         return (q - np.asarray(self.source.contact, float)) @ np.asarray(self.R, float).T + np.asarray(self.c3d, float)
 
+    def handle_axis(self, max_dist: float = HANDLE_AXIS_RADIUS) -> np.ndarray | None:
+        """Unit long axis (3,) (world, no sign) of the detected handle bar under the contact (its nearest point
+        within ``max_dist`` metres of ``c3d``), or None where no handle is that close (a knob-less part, a
+        contact placed away from every bar)."""
+        from afford_studio.affordance.static import nearest_handle
+
+        h = nearest_handle(self._target_handles or [], np.asarray(self.c3d, float), max_dist)
+        return None if h is None else np.asarray(h.axis, float).reshape(3)
+
     def warnings(self) -> list[str]:
         """What looks wrong with this transfer, to check before using it: an ICP fitness under
         ``LOW_FITNESS``, or an aligned source part whose centre lies more than ``FAR_PART_M`` from the target
@@ -307,6 +317,8 @@ class TransferPipeline:
     structure_weights / structure_feature / tie_break: the structural choice's cue weights
         (``structure.STRUCTURE_WEIGHTS``), dense-feature weight (``STRUCTURE_FEATURE_WEIGHT``) and how mirror
         twins are told apart ("front": nearest the robot's forward axis; "score").
+    placement: weight of the task-placement prior of the structural choice (``structure.PLACEMENT_WEIGHT`` by
+        default; 0 = the structure and the features alone).
     correction: how ``override()`` registers the parts after a correction: a ``CorrectionSettings``, "fast"
         or "full" (the first transfer's registration); default "fast" with ``rotation="frame"``, "full" with
         "icp"; a call's ``correction=`` overrides it.
@@ -321,7 +333,7 @@ class TransferPipeline:
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
                  ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None,
                  structure_weights: dict[str, float] | None = None, structure_feature: float | None = None,
-                 tie_break: str = "front"):
+                 tie_break: str = "front", placement: float | None = None):
         # the fast correction path by default where the handle frame sets R (validated on dev and test); with
         # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, docs/experiments.md)
         self.correction = CorrectionSettings.of(
@@ -341,8 +353,12 @@ class TransferPipeline:
         self.part_choice = part_choice
         if part_choice == "structure":
             wf = STRUCTURE_FEATURE_WEIGHT if structure_feature is None else float(structure_feature)
+            from afford_studio.affordance.structure import PLACEMENT_SIGMA, PLACEMENT_WEIGHT
+
+            wp = PLACEMENT_WEIGHT if placement is None else float(placement)
             refiner = HandleRefiner(select="structure", w_feature=wf, structure_weights=structure_weights,
-                                    ambiguity_margin=ambiguity_margin, tie_break=tie_break)
+                                    ambiguity_margin=ambiguity_margin, tie_break=tie_break, w_placement=wp,
+                                    placement_sigma=PLACEMENT_SIGMA)
         elif part_choice == "parts":
             pw = {**DEFAULT_PART_WEIGHTS, **(part_weights or {})}
             refiner = HandleRefiner(select="parts", w_feature=pw["feature"], w_describe=pw["describe"],

@@ -166,7 +166,8 @@ class HandleRefiner:
                  w_layout: float = 0.0, w_axis: float = 0.0, w_world: float = 0.0, world_sigma: float = 0.08,
                  layout_asym: float = 0.0, w_feature: float = 1.0, w_describe: float = 1.0,
                  describe_weights: dict[str, float] | None = None, ambiguity_margin: float = 0.05,
-                 structure_weights: dict[str, float] | None = None, tie_break: str = "front"):
+                 structure_weights: dict[str, float] | None = None, tie_break: str = "front",
+                 w_placement: float = 0.0, placement_sigma: float = 0.08):
         if select not in ("score", "nearest", "parts", "structure") or place not in ("relative", "project", "center"):
             raise ValueError("select in {structure, parts, score, nearest}; place in {relative, project, center}")
         self.select, self.place, self.max_snap = select, place, max_snap
@@ -181,11 +182,14 @@ class HandleRefiner:
         if tie_break not in TIE_BREAKS:
             raise ValueError(f"tie_break must be one of {', '.join(TIE_BREAKS)}, got {tie_break!r}")
         self.tie_break = tie_break
+        if not (np.isfinite(w_placement) and w_placement >= 0 and np.isfinite(placement_sigma) and placement_sigma > 0):
+            raise ValueError(f"need w_placement >= 0 and placement_sigma > 0, got {w_placement!r}, {placement_sigma!r}")
+        self.w_placement, self.placement_sigma = float(w_placement), float(placement_sigma)
 
     def settings(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("select", "place", "w_feature", "w_describe", "w_world", "world_sigma",
                                               "w_layout", "w_axis", "describe_weights", "ambiguity_margin",
-                                              "structure_weights", "tie_break")}
+                                              "structure_weights", "tie_break", "w_placement", "placement_sigma")}
 
     @staticmethod
     def handle_feature(h: Handle, scene: RGBDScene, tgt: DenseView, scores: np.ndarray) -> tuple[float, int]:
@@ -254,10 +258,13 @@ class HandleRefiner:
           candidates whose structural score lies within ``ambiguity_margin`` of the best are one role: the
           result is ``ambiguous`` and ``tie_break`` picks among them ("front": nearest the robot's forward
           axis, where the task puts the part to manipulate).
+        - ``w_placement`` x ``structure.placement_prior`` of the handle's offset from the robot's forward axis
+          is added to every total, except when the fronts match exactly (the structure then decides alone);
+          the tie is then taken on the totals, so a part the prior favours is not overruled by a twin pair.
         - With a ``designation`` (``structure.PartDesignation``) only the candidates that satisfy it compete;
           none satisfying it is a ``StaticTransferError``."""
         from afford_studio.affordance.parts import describe_parts
-        from afford_studio.affordance.structure import fronts_match, has_mirror_twins, is_part, structure_similarity
+        from afford_studio.affordance.structure import is_part, rank_candidates
 
         descs = describe_parts(scene, mask, handles, tgt_points)
         allowed = [i for i, d in enumerate(descs) if is_part(d)] or list(range(len(handles)))
@@ -268,44 +275,16 @@ class HandleRefiner:
                                          for d in descs if d.slot is not None}))
                 raise StaticTransferError(f"no part of the target matches the designation {designation.text!r} "
                                           f"(detected: {seen or 'no part with a slot'})")
-        exact = bool(src_front) and fronts_match(src_front, descs)
-        mirror = (not exact) and has_mirror_twins([descs[i] for i in allowed])
-        per, totals, structs = [], [], []
-        for i in allowed:
-            h, d = handles[i], descs[i]
-            f, k = self.handle_feature(h, scene, tgt, scores)
-            terms: dict[str, Any] = {"feature": round(f, 4)}
-            total = self.w_feature * f
-            sim = 0.0
-            if src_desc is not None:
-                sim, dist = structure_similarity(d, src_desc, self.structure_weights, mirror=mirror)
-                total += sim
-                terms["structure"] = round(sim, 4)
-                terms["distances"] = {key: round(v, 3) for key, v in dist.items()}
-            terms["total"] = round(total, 4)
-            per.append({"index": i, **terms, "description": d.to_dict(), "best_point": h.points[k]})
-            totals.append(total)
-            structs.append(sim)
-        order = [int(j) for j in np.argsort(-np.asarray(totals), kind="stable")]
-        best = order[0]
-        # rivals: candidates in another slot (pieces of one handle bar -- a bar on two standoffs can be detected
-        # as two clusters -- share a slot and never make the choice ambiguous)
-        slot = descs[allowed[best]].slot
-
-        def rival(j: int) -> bool:
-            return slot is None or descs[allowed[j]].slot != slot
-
-        tie = []
-        if mirror and src_desc is not None:
-            top = max(structs)
-            tie = [j for j in range(len(allowed)) if structs[j] >= top - self.ambiguity_margin]
-            if len({descs[allowed[j]].slot for j in tie}) > 1 and self.tie_break == "front":
-                best = min(tie, key=lambda j: abs(float(handles[allowed[j]].face_center[1])))
-                order = [best] + [j for j in order if j != best]
-                slot = descs[allowed[best]].slot
-        rivals = [j for j in order[1:] if rival(j)]
-        margin = float(totals[best] - totals[rivals[0]]) if rivals else float("inf")
-        ambiguous = bool(margin < self.ambiguity_margin) or len({descs[allowed[j]].slot for j in tie}) > 1
+        feats = [self.handle_feature(handles[i], scene, tgt, scores) for i in allowed]  # (value, best point)
+        rk = rank_candidates([descs[i] for i in allowed], [f for f, _ in feats],
+                             [float(handles[i].face_center[1]) for i in allowed], src_desc, src_front,
+                             weights=self.structure_weights, w_feature=self.w_feature, w_placement=self.w_placement,
+                             placement_sigma=self.placement_sigma, margin=self.ambiguity_margin,
+                             tie_break=self.tie_break, front=descs)
+        per = [{"index": i, **terms, "description": descs[i].to_dict(), "best_point": handles[i].points[k]}
+               for i, terms, (_, k) in zip(allowed, rk.terms, feats)]
+        best, tie, exact, mirror = rk.best, rk.tie, rk.exact, rk.mirror
+        order, margin, ambiguous = rk.order, rk.margin, rk.ambiguous
         return handles[allowed[best]], {"n_handles": len(handles), "handle_scores": per, "chosen": best,
                                         "margin": margin, "ambiguous": ambiguous, "order": order,
                                         "exact_front": exact, "mirror": mirror,

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -51,6 +51,19 @@ STRUCTURE_WEIGHTS: dict[str, float] = {"kind": 3.0, "hinge": 1.5, "orientation":
 # robot base, |y| smallest), which is where our tasks, like the paper's, place the part to manipulate;
 # "score" = the higher total score (dense features)
 TIE_BREAKS = ("front", "score")
+# The task's placement as a prior: our tasks (like the paper's) put the part to manipulate in front of the robot,
+# so a candidate whose handle lies y metres off the robot's forward axis gains PLACEMENT_WEIGHT x
+# exp(-y^2 / 2 PLACEMENT_SIGMA^2). It matters only between parts the structure cannot tell apart (a middle
+# column the source's front did not have, the twins of a double door); an exact front match (the same
+# structure, part by part: the same instance) does without it, so an own entry gives its own part at any pose.
+# Chosen on the dev seeds (main, robustness and family benchmarks, candidates re-scored offline).
+PLACEMENT_WEIGHT = 0.5
+PLACEMENT_SIGMA = 0.08  # m
+
+
+def placement_prior(y: float, sigma: float = PLACEMENT_SIGMA) -> float:
+    """exp(-y^2 / 2 sigma^2): 1 on the robot's forward axis (world y = 0), about 0.6 at one sigma off it."""
+    return float(np.exp(-0.5 * (float(y) / sigma) ** 2))
 
 
 @dataclass(frozen=True)
@@ -341,3 +354,64 @@ def parse_designation(text: str) -> PartDesignation:
         if isinstance(val, int) and val < 1:
             raise ValueError(f"part designation {text!r}: {name} numbers start at 1")
     return PartDesignation(kind=kind, row=row, col=col, text=raw)
+
+
+@dataclass
+class StructureRanking:
+    """The structural choice among candidate parts (indices into the candidates ``rank_candidates`` got)."""
+
+    best: int  # the chosen candidate
+    order: list[int]  # candidates by total, best first (the chosen one first after a tie-break)
+    totals: list[float]  # structure similarity + w_feature x feature (+ w_placement x placement prior)
+    terms: list[dict[str, Any]]  # per candidate: feature, structure, distances, placement, total (rounded, for logs)
+    exact: bool  # the target's front matches the source's part for part
+    mirror: bool  # left and right compared alike (mirror twins in a front that is not the source's)
+    tie: list[int]  # candidates within the margin of the best in a mirror front (one role)
+    margin: float  # total of the chosen one minus that of the best candidate in another slot
+    ambiguous: bool  # margin under the ambiguity margin, or a tie between slots
+
+
+def rank_candidates(descs: list, features: list[float], offsets: list[float], src_desc, src_front: list | None,
+                    weights: dict[str, float] | None = None, w_feature: float = 0.25, w_placement: float = 0.0,
+                    placement_sigma: float = PLACEMENT_SIGMA, margin: float = 0.05,
+                    tie_break: str = "front", front: list | None = None) -> StructureRanking:
+    """Rank candidate parts (their ``PartDescription``s, best dense-feature values and handle offsets y from
+    the robot's forward axis, metres) against the source's part ``src_desc`` (None: features only) in the
+    source's front ``src_front``; ``front``: every part of the target's front, for the exact-match test (default
+    ``descs``: a designation narrows the candidates, not the front). The rules are ``static.HandleRefiner.choose_structure``'s; kept free of
+    images so they can be read and tested on descriptions alone."""
+    exact = bool(src_front) and fronts_match(src_front, descs if front is None else front)
+    mirror = (not exact) and has_mirror_twins(descs)
+    totals, structs, terms = [], [], []
+    for d, f, y in zip(descs, features, offsets):
+        t: dict[str, Any] = {"feature": round(float(f), 4)}
+        total, sim = w_feature * float(f), 0.0
+        if src_desc is not None:
+            sim, dist = structure_similarity(d, src_desc, weights, mirror=mirror)
+            total += sim
+            t["structure"] = round(sim, 4)
+            t["distances"] = {key: round(v, 3) for key, v in dist.items()}
+        if w_placement > 0 and not exact:
+            prior = placement_prior(y, placement_sigma)
+            total += w_placement * prior
+            t["placement"] = round(prior, 4)
+        t["total"] = round(total, 4)
+        totals.append(total)
+        structs.append(sim)
+        terms.append(t)
+    order = [int(j) for j in np.argsort(-np.asarray(totals), kind="stable")]
+    best = order[0]
+    tie: list[int] = []
+    if mirror and src_desc is not None:
+        ref = totals if w_placement > 0 else structs  # with the prior, the tie is among the totals
+        tie = [j for j in range(len(descs)) if ref[j] >= max(ref) - margin]
+        if len({descs[j].slot for j in tie}) > 1 and tie_break == "front":
+            best = min(tie, key=lambda j: abs(offsets[j]))
+            order = [best] + [j for j in order if j != best]
+    # rivals: candidates in another slot (pieces of one handle bar -- a bar on two standoffs can be detected as
+    # two clusters -- share a slot and never make the choice ambiguous)
+    slot = descs[best].slot
+    rivals = [j for j in order[1:] if slot is None or descs[j].slot != slot]
+    gap = float(totals[best] - totals[rivals[0]]) if rivals else float("inf")
+    ambiguous = bool(gap < margin) or len({descs[j].slot for j in tie}) > 1
+    return StructureRanking(best, order, totals, terms, exact, mirror, tie, gap, ambiguous)

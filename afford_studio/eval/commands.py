@@ -11,7 +11,7 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 from afford_studio.assets.splits import SPLITS
-from afford_studio.eval.episode import POSTURES, PostureMode
+from afford_studio.eval.episode import HANDLE_ROLLS, POSTURES, HandleRollMode, PostureMode
 from afford_studio.io import atomic_write_json, atomic_write_text
 from afford_studio.policy.variants import default_guidance, same_network, uses_affordance
 from afford_studio.seeds import EVAL_SEED
@@ -27,8 +27,8 @@ SplitChoice = Literal[SPLITS + ("train",)]  # the splits of afford_studio.assets
 # (afford_studio.seeds says for which ranges, tests/test_seeds.py checks it).
 
 
-def _checkpoint_variant(checkpoint: str) -> str | None:
-    """The variant stored with a checkpoint (policy.json / run.json / state.json), without loading torch."""
+def _checkpoint_field(checkpoint: str, name: str, default=None):
+    """A config field stored with a checkpoint (policy.json / run.json / state.json), without loading torch."""
     from afford_studio.errors import AffordStudioError, load_json_file
 
     p = Path(checkpoint)
@@ -36,10 +36,15 @@ def _checkpoint_variant(checkpoint: str) -> str | None:
         if f.is_file():
             try:
                 d = load_json_file(f)  # bounded: a huge or endless file is refused, not read
-                return (d.get("config") or d).get("variant")
+                return (d.get("config") or d).get(name, default)
             except (AffordStudioError, AttributeError):
                 return None
     return None
+
+
+def _checkpoint_variant(checkpoint: str) -> str | None:
+    """The variant stored with a checkpoint, without loading torch."""
+    return _checkpoint_field(checkpoint, "variant")
 
 
 def check_source_checkpoint(src) -> None:
@@ -64,11 +69,13 @@ def default_memory() -> str | None:
 
 
 def resolve_source(controller: str, checkpoint: str | None, variant: str, guidance: str,
-                   guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off"):
+                   guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off",
+                   handle_roll: str = "checkpoint"):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
     "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
-    off | arc (``PolicySource.posture``)."""
+    off | arc (``PolicySource.posture``); ``handle_roll``: checkpoint | on | off (``PolicySource.handle_roll``,
+    ``on`` refused for a checkpoint whose frame is not the contact frame)."""
     from afford_studio.eval.episode import PolicySource
 
     if controller != "checkpoint":
@@ -84,10 +91,16 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
         raise UsageError(checkpoint, f"--variant {variant} does not match the checkpoint's network ({stored})")
     if posture not in POSTURES:
         raise UsageError("--posture", f"unknown posture {posture!r}; choose one of {POSTURES}")
+    if handle_roll not in HANDLE_ROLLS:
+        raise UsageError("--handle-roll", f"unknown handle roll {handle_roll!r}; choose one of {HANDLE_ROLLS}")
+    frame = _checkpoint_field(checkpoint, "frame", "world")
+    if handle_roll == "on" and frame != "contact":
+        raise UsageError(checkpoint, f"--handle-roll on needs a contact-frame checkpoint; this one's frame is {frame!r}")
     if guidance == "default":
         guidance = default_guidance(variant)
     return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance,
-                        guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture)
+                        guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture,
+                        handle_roll=handle_roll)
 
 
 def auto_table(table: str, split: str, objects) -> str:
@@ -167,6 +180,7 @@ def eval_cmd(
     guidance_theta: Optional[float] = None,
     guidance_rate: Optional[float] = None,
     posture: PostureMode = "off",
+    handle_roll: HandleRollMode = "checkpoint",
     controller: Controller = "checkpoint",
     categories: tuple[str, ...] = (),
     objects: tuple[str, ...] = (),
@@ -211,6 +225,9 @@ def eval_cmd(
         guidance_rate: override the guidance mix rate g.
         posture: arc = a TCP-space policy grasps with the arm posture (elbow swivel) chosen from the
             transferred affordance so the predicted opening stays inside the joint limits; off = plain IK.
+        handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
+            handle bar stands upright (a vertical bar seen as the level bars it was trained on); off = never;
+            checkpoint = the checkpoint's own setting.
         controller: checkpoint, or a scripted reference (oracle / wrong / hold).
         categories: only these object categories of the split.
         objects: only these objects of the split, as CATEGORY-INSTANCE (e.g. drawer_cabinet-0: the
@@ -230,7 +247,7 @@ def eval_cmd(
     from afford_studio.eval.runner import make_specs, run_episodes
     from afford_studio.eval.tables import make_cell, rate_of, single_markdown
 
-    src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture)
+    src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture, handle_roll)
     if episodes < 1:
         from afford_studio.errors import UsageError
 
@@ -270,11 +287,14 @@ def eval_cmd(
                      controller=controller)
     if posture != "off":
         cell["posture"] = posture
+    if handle_roll != "checkpoint":
+        cell["handle_roll"] = handle_roll
     report = {
         "cell": cell,
         "args": dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes, objects=list(objects),
                      seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address, affordance=affordance, memory=memory,
-                     guidance=src.guidance, posture=posture, controller=controller, max_steps=max_steps),
+                     guidance=src.guidance, posture=posture, handle_roll=handle_roll, controller=controller,
+                     max_steps=max_steps),
         "elapsed_s": elapsed,
         "episodes": [r.to_dict(trace=trace) for r in results],
         "markdown": single_markdown(cell),

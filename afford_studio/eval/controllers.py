@@ -95,10 +95,7 @@ class PolicyController:
     def act(self, history: list, affordance: dict | None) -> Chunk:
         pc = np.stack([o.point_cloud for o in history])[None].astype(np.float32)  # (1, n_obs, N, 3)
         st = np.stack([o.state for o in history])[None].astype(np.float32)  # (1, n_obs, 16)
-        aff = None
-        if affordance is not None:
-            aff = {"contact": np.asarray(affordance["contact"], np.float32)[None],
-                   "trajectory": np.asarray(affordance["trajectory"], np.float32)[None]}
+        aff = None if affordance is None else policy_affordance([affordance])
         res = self.policy.predict({"point_cloud": pc, "state": st}, aff, guidance=self.guidance,
                                   generator=self.generator, return_trace=self.guidance is not None)
         active, iters = False, 0
@@ -131,10 +128,7 @@ class PolicyController:
         rows = list(range(n)) + [0] * pad
         pc = np.stack([np.stack([o.point_cloud for o in histories[i]]) for i in rows]).astype(np.float32)  # (B, n_obs, N, 3)
         st = np.stack([np.stack([o.state for o in histories[i]]) for i in rows]).astype(np.float32)  # (B, n_obs, 16)
-        aff = None
-        if affordances[0] is not None:
-            aff = {"contact": np.stack([np.asarray(affordances[i]["contact"], np.float32) for i in rows]),  # (B, 3)
-                   "trajectory": np.stack([np.asarray(affordances[i]["trajectory"], np.float32) for i in rows])}  # (B, L, 3)
+        aff = None if affordances[0] is None else policy_affordance([affordances[i] for i in rows])
         gens = [c.generator for c in ctrls] + [torch.Generator().manual_seed(0) for _ in range(pad)]
         res = head.policy.predict({"point_cloud": pc, "state": st}, aff, guidance=head.guidance,
                                   generator=gens[0] if len(gens) == 1 else gens, return_trace=head.guidance is not None)
@@ -153,6 +147,18 @@ class PolicyController:
     def batch_key(self, affordance: dict | None):
         """Controllers with equal keys can act in one batched call (same network, guidance, inputs)."""
         return (id(self.policy), repr(self.guidance), affordance is None)
+
+
+def policy_affordance(affordances: list[dict]) -> dict[str, np.ndarray]:
+    """Episodes' affordances (world: contact (3,), trajectory (L, 3), optionally the detected handle's axis
+    (3,)) stacked as ``predict`` takes them: contact (B, 3), trajectory (B, L, 3), and handle_axis (B, 3)
+    when any episode has one (zeros where one has none: a zero axis never turns the frame)."""
+    aff = {"contact": np.stack([np.asarray(a["contact"], np.float32).reshape(3) for a in affordances]),
+           "trajectory": np.stack([np.asarray(a["trajectory"], np.float32).reshape(-1, 3) for a in affordances])}
+    if any(a.get("handle_axis") is not None for a in affordances):
+        aff["handle_axis"] = np.stack([np.zeros(3, np.float32) if a.get("handle_axis") is None
+                                       else np.asarray(a["handle_axis"], np.float32).reshape(3) for a in affordances])
+    return aff
 
 
 # m: the posture is chosen when the TCP first comes within the first radius of the contact, and chosen again at
@@ -325,11 +331,15 @@ def wrong_plan_fn(offset: float) -> Callable:
 
 
 # ---------------------------------------------------------------------------------------------- loading
-def load_checkpoint(path: str, device: str = "cpu"):
-    """``afford_studio.policy.load_policy(path, device)`` (the policy layer's loader)."""
+def load_checkpoint(path: str, device: str = "cpu", handle_roll: str = "checkpoint"):
+    """``afford_studio.policy.load_policy(path, device)`` (the policy layer's loader), with the handle roll
+    forced ``on`` / ``off`` unless ``handle_roll`` is "checkpoint" (``PolicySource.handle_roll``)."""
     from afford_studio.policy import load_policy
 
-    return load_policy(path, device=device)
+    policy = load_policy(path, device=device)
+    if handle_roll != "checkpoint":
+        policy.set_handle_roll(handle_roll == "on")
+    return policy
 
 
 class ControllerCache:
@@ -345,7 +355,7 @@ class ControllerCache:
         with self._lock:
             policy = self._policies.get(key)
             if policy is None:
-                policy = load_checkpoint(source.path, source.device)
+                policy = load_checkpoint(source.path, source.device, source.handle_roll)
                 self._policies[key] = policy
         return policy
 
@@ -367,6 +377,7 @@ def load_controller(source: PolicySource, cache: ControllerCache | None = None) 
         raise ValueError(f"unknown controller kind {source.kind!r}")
     if not source.path:
         raise ValueError("PolicySource(kind='checkpoint') needs path=<checkpoint folder>")
-    policy = cache.policy(source) if cache is not None else load_checkpoint(source.path, source.device)
+    policy = cache.policy(source) if cache is not None else load_checkpoint(source.path, source.device,
+                                                                            source.handle_roll)
     return PolicyController(policy, guidance_for(policy.cfg, source), label=source.label, device=source.device,
                             posture=source.posture)

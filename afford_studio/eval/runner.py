@@ -174,7 +174,8 @@ def resolve_affordance(spec: EpisodeSpec, ctrl, env, first, get_pipeline: Callab
             raise RuntimeError("affordance transfer needs a rendered first frame, but the scene has no camera "
                                f"({env.sim.render_reason}); use --affordance gt or given")
         tres = get_pipeline().transfer(first, env.task)
-        aff = {"contact": np.asarray(tres.c3d, float).reshape(3), "trajectory": np.asarray(tres.tau, float).reshape(-1, 3)}
+        aff = {"contact": np.asarray(tres.c3d, float).reshape(3), "trajectory": np.asarray(tres.tau, float).reshape(-1, 3),
+               "handle_axis": tres.handle_axis()}
         return AffordanceOutcome(src, aff, _transfer_summary(tres))
     if src == "gt":
         return AffordanceOutcome(src, {"contact": env.gt_contact(), "trajectory": env.gt_trajectory()})

@@ -148,6 +148,10 @@ class PolicyConfig:
     world_cues: str = ""
     """Aligned frame only: "up" appends the world's up axis in the frame to the state, "up+base" also the
     robot base's offset from c in it (``layout.WORLD_CUES_DIM``; ``train --layout aligned_up / aligned_world``)."""
+    handle_roll: bool = False
+    """Contact frame only: turn the frame a quarter about the pull when the detected handle bar stands upright
+    (``layout.handle_roll_rotation``), so a vertical bar is seen as the level bars of the training drawers.
+    An inference choice: a policy trained without it can run with it (``eval --handle-roll on``)."""
     scene_points: int | None = None
     """Points per scene cloud the policy receives before its crop (the training store's clouds); None =
     ``n_points`` (no crop). The runner renders this many."""
@@ -333,6 +337,8 @@ class PolicyConfig:
             raise ValueError(f"world_cues must be one of {tuple(WORLD_CUES_DIM)}, got {self.world_cues!r}")
         if self.world_cues and self.frame != "aligned":
             raise ValueError(f"world_cues needs frame='aligned', got {self.frame!r}")
+        if self.handle_roll and self.frame != "contact":
+            raise ValueError(f"handle_roll needs frame='contact', got {self.frame!r}")
         if self.crop_radius is not None and (self.frame == "world" or not self.crop_radius > 0):
             raise ValueError(f"crop_radius needs a contact-centred frame and a radius > 0, got {self.crop_radius!r}")
         if self.scene_points is not None and self.scene_points < self.n_points:

@@ -55,6 +55,9 @@ WORLD_CUES_DIM = {"": 0, "up": 3, "up+base": 6}
 """State values ``world_cues`` appends to the aligned frame's state: "up", the world's up axis in the frame;
 "up+base", also the robot base's offset from c (the world origin minus c) in it. The frame makes every
 door alike; these say which way gravity pulls and on which side the arm stands (what its reach depends on)."""
+HANDLE_ROLL_MIN = np.pi / 4
+"""Radians: a detected handle bar further than this from the horizontal (across the pull direction) reads as
+upright, and the contact frame is given a quarter turn about the pull (``handle_roll_rotation``)."""
 MIN_BEND = 0.02
 """Metres: a trajectory whose end strays less than this from its first direction (a drawer's straight pull)
 does not define a bend; the aligned frame's y then comes from the world's up axis."""
@@ -78,6 +81,7 @@ class Layout:
     crop_radius: float | None = None
     n_points: int = 256
     world_cues: str = ""  # aligned frame only: "", "up" or "up+base" (WORLD_CUES_DIM more state values)
+    handle_roll: bool = False  # contact frame: turn it a quarter about the pull when the handle bar stands upright
     raw_state: int = STATE_DIM  # the stored state's width (16; another robot's store: its own)
     raw_action: int = NQ  # the stored action's width (9 joint targets; another robot's store: its own)
 
@@ -85,7 +89,8 @@ class Layout:
     def of(cls, cfg) -> "Layout":
         return cls(getattr(cfg, "frame", "world"), getattr(cfg, "action_space", "joint"),
                    getattr(cfg, "crop_radius", None), int(cfg.n_points), str(getattr(cfg, "world_cues", "") or ""),
-                   int(getattr(cfg, "state_dim", STATE_DIM)), int(getattr(cfg, "action_dim", NQ)))
+                   bool(getattr(cfg, "handle_roll", False)), int(getattr(cfg, "state_dim", STATE_DIM)),
+                   int(getattr(cfg, "action_dim", NQ)))
 
     @property
     def action_dim(self) -> int:
@@ -103,8 +108,17 @@ class Layout:
         """The frame's origin is the contact point (``contact`` and ``aligned``)."""
         return self.frame in ("contact", "aligned")
 
-    def rotation(self, contact: torch.Tensor | None, traj: torch.Tensor | None) -> torch.Tensor | None:
-        """The frame's rotation (..., 3, 3) (columns: its axes in world coordinates), or None (no rotation)."""
+    def rotation(self, contact: torch.Tensor | None, traj: torch.Tensor | None,
+                 handle_axis: torch.Tensor | None = None) -> torch.Tensor | None:
+        """The frame's rotation (..., 3, 3) (columns: its axes in world coordinates), or None (no rotation).
+
+        The contact frame is unrotated, except with ``handle_roll`` and a detected handle axis (..., 3): a
+        quarter turn about the pull where the bar stands upright (``handle_roll_rotation``), so that an
+        upright bar reads as the level bars the policy was trained on."""
+        if self.frame == "contact" and self.handle_roll and handle_axis is not None and traj is not None:
+            rot = handle_roll_rotation(traj, handle_axis)
+            eye = torch.eye(3, dtype=rot.dtype, device=rot.device)
+            return None if bool((rot == eye).all()) else rot  # no bar upright: exactly the unrotated frame
         if self.frame != "aligned":
             return None
         if contact is None or traj is None:
@@ -126,7 +140,10 @@ class Layout:
         if not self.relative:
             return state
         if self.frame == "contact":
-            return torch.cat([state[..., 9:12] - contact, state[..., 12:16], state[..., 7:9]], dim=-1)
+            if rot is None:
+                return torch.cat([state[..., 9:12] - contact, state[..., 12:16], state[..., 7:9]], dim=-1)
+            pos = ((state[..., 9:12] - contact)[..., None, :] @ rot)[..., 0, :]
+            return torch.cat([pos, turn_quaternion(state[..., 12:16], rot), state[..., 7:9]], dim=-1)
         pos = ((state[..., 9:12] - contact)[..., None, :] @ rot)[..., 0, :]
         R = rot.transpose(-1, -2) @ quat_to_matrix(state[..., 12:16])  # (..., 3, 3) TCP rotation in the frame
         parts = [pos, R[..., :, 0], R[..., :, 1], state[..., 7:9]]
@@ -228,6 +245,57 @@ def aligned_rotation(contact: torch.Tensor, traj: torch.Tensor) -> torch.Tensor:
     y = y / y.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     z = torch.cross(x, y, dim=-1)
     return torch.stack([x, y, z], dim=-1).to(traj.dtype)
+
+
+def handle_roll_rotation(traj: torch.Tensor, handle_axis: torch.Tensor) -> torch.Tensor:
+    """Rotations (..., 3, 3) about the pull direction x (traj[1] - traj[0]) that carry a level bar onto the
+    detected one: the identity when the bar, taken across x, lies within ``HANDLE_ROLL_MIN`` of the
+    horizontal, otherwise a quarter turn (the level direction across x goes to the world's up axis), so a
+    vertical bar on a drawer front is seen, and grasped, as the level bars of the training drawers.
+    A quarter turn, not the measured angle: the detected axis is noisy by a few degrees, and a gripper that
+    is symmetric under a half turn needs no more. Columns are the frame's axes in world coordinates."""
+    t = traj.to(torch.float64)
+    x = t[..., 1, :] - t[..., 0, :]
+    x = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    h = handle_axis.to(torch.float64).expand_as(x)
+    h = h - (h * x).sum(-1, keepdim=True) * x
+    up = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand_as(x)
+    up = up - (up * x).sum(-1, keepdim=True) * x
+    cos_up = (h * up).sum(-1).abs() / (h.norm(dim=-1) * up.norm(dim=-1)).clamp_min(1e-9)
+    upright = cos_up > float(np.cos(HANDLE_ROLL_MIN))  # (...,) the bar is nearer the vertical
+    # a quarter turn about x: v -> (x.v) x + x cross v (Rodrigues at 90 degrees)
+    eye = torch.eye(3, dtype=torch.float64).expand(*x.shape[:-1], 3, 3)
+    K = torch.zeros_like(eye)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -x[..., 2], x[..., 1], -x[..., 0]
+    K = K - K.transpose(-1, -2)
+    quarter = x[..., :, None] * x[..., None, :] + K
+    return torch.where(upright[..., None, None], quarter, eye).to(traj.dtype)
+
+
+def turn_quaternion(q: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
+    """Quaternions (..., 4) (w x y z, w >= 0, the state's convention) of the rotations ``q`` read in a frame
+    whose axes are the columns of ``rot`` (..., 3, 3): R^T R_q."""
+    return matrix_to_quat(rot.transpose(-1, -2).to(q.dtype) @ quat_to_matrix(q))
+
+
+def matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions (..., 4) (w x y z, w >= 0) of rotation matrices (..., 3, 3), by the largest of the
+    four squared components (stable for every rotation)."""
+    m = R
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    cand = torch.stack([
+        torch.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
+        torch.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - tr, m[..., 0, 1] + m[..., 1, 0],
+                     m[..., 0, 2] + m[..., 2, 0]], -1),
+        torch.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - tr,
+                     m[..., 1, 2] + m[..., 2, 1]], -1),
+        torch.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1],
+                     1 + 2 * m[..., 2, 2] - tr], -1),
+    ], -2)  # (..., 4, 4): row k is 4 q_k q (exact for row k's own largest component)
+    k = torch.stack([1 + tr, 1 + 2 * m[..., 0, 0] - tr, 1 + 2 * m[..., 1, 1] - tr, 1 + 2 * m[..., 2, 2] - tr], -1).argmax(-1)
+    q = cand.gather(-2, k[..., None, None].expand(*k.shape, 1, 4))[..., 0, :]
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return torch.where(q[..., :1] < 0, -q, q)
 
 
 def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,11 +127,26 @@ class AffordancePolicy(nn.Module):
             tr = tr.expand(B, -1, -1)
         return c, tr
 
+    def set_handle_roll(self, on: bool) -> None:
+        """Run with (or without) the contact frame's handle roll (``PolicyConfig.handle_roll``); the weights
+        are untouched, only how observations and actions are turned. Refused for other frames."""
+        cfg = dataclasses.replace(self.cfg, handle_roll=bool(on))
+        cfg.validate()
+        self.cfg, self.layout = cfg, Layout.of(cfg)
+
+    def _handle_axis(self, affordance: dict | None, contact: torch.Tensor | None) -> torch.Tensor | None:
+        """The detected handle bar's axis (B, 3) (``affordance["handle_axis"]``, world), or None; read only by a
+        layout with ``handle_roll``."""
+        h = None if affordance is None else affordance.get("handle_axis")
+        if h is None or contact is None or not self.layout.handle_roll:
+            return None
+        return _as_tensor(h, self.device).reshape(-1, 3).expand(contact.shape[0], 3)
+
     def encode(self, obs: dict, affordance: dict | None) -> torch.Tensor:  # -> (B, global_cond_dim)
         """Global condition from raw observations (B, n_obs, ...) and the raw affordance."""
         lay = self.layout
         c, tr = self._affordance(affordance, obs["point_cloud"].shape[0])
-        rot = lay.rotation(c, tr)  # (B, 3, 3) or None
+        rot = lay.rotation(c, tr, self._handle_axis(affordance, c))  # (B, 3, 3) or None
         cb = None if c is None else c[:, None, :]  # (B, 1, 3) against the n_obs axis
         rb = None if rot is None else rot[:, None]  # (B, 1, 3, 3)
         pc = lay.points(obs["point_cloud"], cb, rb)  # (B, n_obs, N, 3)
@@ -230,7 +246,7 @@ class AffordancePolicy(nn.Module):
         B = obs["point_cloud"].shape[0]
         cond = self.encode(obs, affordance)  # (B, global_cond_dim)
         contact, traj = self._affordance(affordance, B)
-        rot = self.layout.rotation(contact, traj)  # (B, 3, 3): the aligned frame's turn, else None
+        rot = self.layout.rotation(contact, traj, self._handle_axis(affordance, contact))  # (B, 3, 3) or None
         if guidance is not None:
             guidance.validate(cfg.horizon, cfg.inference_steps)
             if guidance.enabled and contact is None:
