@@ -125,3 +125,21 @@ def test_per_row_generators_give_each_row_its_own_noise(tiny_run):
     assert torch.allclose(both.action_full[1], row1.action_full[0], atol=1e-5)
     with pytest.raises(ValueError, match="1 generators for a batch of 2"):
         pol.predict(obs, aff, generator=[torch.Generator().manual_seed(7)])
+
+
+def test_handle_roll_on_a_world_frame_checkpoint_is_one_line_and_exit_2(tiny_run, tmp_path, capsys):
+    """The tiny checkpoint is the paper's world frame: --handle-roll on is refused before any episode runs,
+    naming the checkpoint and its frame; auto (the default) and off run it unturned."""
+    from afford_studio.cli import main
+    from afford_studio.eval.controllers import load_checkpoint
+
+    out = tmp_path / "e.json"
+    with pytest.raises(SystemExit) as ei:
+        main(["eval", "--task", "PullDrawer", "--checkpoint", str(tiny_run), "--affordance", "gt", "--episodes", "1",
+              "--handle-roll", "on", "--json", str(out), "--no-progress"])
+    assert ei.value.code == 2 and not out.exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--handle-roll on needs a contact-frame checkpoint; this one's frame is 'world'" in err[0]
+    assert str(tiny_run) in err[0]
+    for mode in ("auto", "off"):
+        assert load_checkpoint(str(tiny_run), "cpu", mode).layout.handle_roll is False

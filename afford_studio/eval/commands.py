@@ -70,11 +70,11 @@ def default_memory() -> str | None:
 
 def resolve_source(controller: str, checkpoint: str | None, variant: str, guidance: str,
                    guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off",
-                   handle_roll: str = "checkpoint"):
+                   handle_roll: str = "auto"):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
     "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
-    off | arc (``PolicySource.posture``); ``handle_roll``: checkpoint | on | off (``PolicySource.handle_roll``,
+    off | arc (``PolicySource.posture``); ``handle_roll``: auto | on | off (``PolicySource.handle_roll``,
     ``on`` refused for a checkpoint whose frame is not the contact frame)."""
     from afford_studio.eval.episode import PolicySource
 
@@ -180,7 +180,7 @@ def eval_cmd(
     guidance_theta: Optional[float] = None,
     guidance_rate: Optional[float] = None,
     posture: PostureMode = "off",
-    handle_roll: HandleRollMode = "checkpoint",
+    handle_roll: HandleRollMode = "auto",
     controller: Controller = "checkpoint",
     categories: tuple[str, ...] = (),
     objects: tuple[str, ...] = (),
@@ -227,7 +227,7 @@ def eval_cmd(
             transferred affordance so the predicted opening stays inside the joint limits; off = plain IK.
         handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
             handle bar stands upright (a vertical bar seen as the level bars it was trained on); off = never;
-            checkpoint = the checkpoint's own setting.
+            auto = on for contact-frame checkpoints.
         controller: checkpoint, or a scripted reference (oracle / wrong / hold).
         categories: only these object categories of the split.
         objects: only these objects of the split, as CATEGORY-INSTANCE (e.g. drawer_cabinet-0: the
@@ -287,7 +287,7 @@ def eval_cmd(
                      controller=controller)
     if posture != "off":
         cell["posture"] = posture
-    if handle_roll != "checkpoint":
+    if handle_roll != "auto":
         cell["handle_roll"] = handle_roll
     report = {
         "cell": cell,

@@ -331,14 +331,15 @@ def wrong_plan_fn(offset: float) -> Callable:
 
 
 # ---------------------------------------------------------------------------------------------- loading
-def load_checkpoint(path: str, device: str = "cpu", handle_roll: str = "checkpoint"):
+def load_checkpoint(path: str, device: str = "cpu", handle_roll: str = "auto"):
     """``afford_studio.policy.load_policy(path, device)`` (the policy layer's loader), with the handle roll
-    forced ``on`` / ``off`` unless ``handle_roll`` is "checkpoint" (``PolicySource.handle_roll``)."""
+    of ``PolicySource.handle_roll``: "auto" = on for a contact-frame checkpoint, "on" / "off" forced."""
     from afford_studio.policy import load_policy
 
     policy = load_policy(path, device=device)
-    if handle_roll != "checkpoint":
-        policy.set_handle_roll(handle_roll == "on")
+    on = policy.cfg.frame == "contact" if handle_roll == "auto" else handle_roll == "on"
+    if on != policy.cfg.handle_roll:
+        policy.set_handle_roll(on)
     return policy
 
 

@@ -26,7 +26,7 @@ GuidanceMode = Literal["default", "on", "off", "none"]
 ControllerKind = Literal["checkpoint", "oracle", "wrong", "hold"]
 PostureMode = Literal["off", "arc"]
 POSTURES: tuple[str, ...] = get_args(PostureMode)
-HandleRollMode = Literal["checkpoint", "on", "off"]
+HandleRollMode = Literal["auto", "on", "off"]
 HANDLE_ROLLS: tuple[str, ...] = get_args(HandleRollMode)
 
 
@@ -84,7 +84,8 @@ class PolicySource:
     ``posture``: ``arc`` lets a TCP-space checkpoint grasp with the arm posture chosen from the transferred
     affordance (``eval.controllers.ArcPosture``); ``off`` = plain chained IK. Joint-space checkpoints ignore it.
     ``handle_roll``: ``on`` / ``off`` run a contact-frame checkpoint with / without the quarter turn for upright
-    handle bars (``PolicyConfig.handle_roll``); ``checkpoint`` keeps its own setting; other frames refuse ``on``.
+    handle bars (``PolicyConfig.handle_roll``); ``auto`` = on for a contact-frame checkpoint (the turn is the
+    identity wherever no detected bar stands upright), off otherwise; other frames refuse ``on``.
     """
 
     kind: ControllerKind = "checkpoint"
@@ -96,7 +97,7 @@ class PolicySource:
     wrong_offset: float = 0.25
     device: str = "cpu"
     posture: PostureMode = "off"  # "arc": a TCP policy grasps with the arm posture chosen from the affordance
-    handle_roll: HandleRollMode = "checkpoint"  # "on"/"off" override a contact-frame checkpoint's handle roll
+    handle_roll: HandleRollMode = "auto"  # auto: on for contact-frame checkpoints; on / off force it
 
     @property
     def label(self) -> str:
