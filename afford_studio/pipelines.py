@@ -36,12 +36,15 @@ def observation_from_scene(scene: RGBDScene, n_points: int, n_obs: int, qpos=Non
 
 
 def predict_for_scene(policy, scene: RGBDScene, contact: np.ndarray, trajectory: np.ndarray, n_samples: int = 4,
-                      guidance=None, seed: int = 0, modes: tuple[str, ...] = ("unguided", "guided")) -> SceneSamples:
+                      guidance=None, seed: int = 0, modes: tuple[str, ...] = ("unguided", "guided"),
+                      handle_axis: np.ndarray | None = None) -> SceneSamples:
     """Draw ``n_samples`` action sequences per mode with identical seeds, returning every intermediate step.
 
-    "unguided" uses the same eta = 1 sampler with guidance disabled, so the two differ only where guidance acted."""
+    "unguided" uses the same eta = 1 sampler with guidance disabled, so the two differ only where guidance acted.
+    ``handle_axis``: the detected handle bar's axis (``TransferResult.handle_axis()``), for a policy with the
+    handle roll (as the rollout gives it)."""
     obs1 = observation_from_scene(scene, policy.cfg.input_points, policy.cfg.n_obs, seed=seed)  # the policy crops its own view
-    return predict_for_observation(policy, obs1, contact, trajectory, n_samples, guidance, seed, modes)
+    return predict_for_observation(policy, obs1, contact, trajectory, n_samples, guidance, seed, modes, handle_axis)
 
 
 def observation_from_history(history: list) -> dict:
@@ -52,7 +55,8 @@ def observation_from_history(history: list) -> dict:
 
 
 def predict_for_observation(policy, obs1: dict, contact: np.ndarray, trajectory: np.ndarray, n_samples: int = 4,
-                            guidance=None, seed: int = 0, modes: tuple[str, ...] = ("unguided", "guided")) -> SceneSamples:
+                            guidance=None, seed: int = 0, modes: tuple[str, ...] = ("unguided", "guided"),
+                            handle_axis: np.ndarray | None = None) -> SceneSamples:
     """``predict_for_scene`` for a ready observation ``obs1`` (point_cloud (1, n_obs, N, 3), state (1, n_obs, S)):
     e.g. what a rollout's controller saw at one of its chunks (``observation_from_history``)."""
     import dataclasses
@@ -69,6 +73,8 @@ def predict_for_observation(policy, obs1: dict, contact: np.ndarray, trajectory:
     obs = {k: np.repeat(v, n_samples, axis=0) for k, v in obs1.items()}
     aff = {"contact": np.repeat(np.asarray(contact, np.float32)[None], n_samples, 0),
            "trajectory": np.repeat(np.asarray(trajectory, np.float32)[None], n_samples, 0)}
+    if handle_axis is not None:
+        aff["handle_axis"] = np.repeat(np.asarray(handle_axis, np.float32).reshape(1, 3), n_samples, 0)
     g = guidance or GuidanceConfig()
     out = {}
     for mode in modes:
