@@ -18,7 +18,8 @@ The stride is prime so that collection seeds never share a residue pattern with 
 Within one episode, ``TaskEnv.reset(seed)`` splits the noise seed into two independent streams by salting
 it: ``numpy.random.default_rng([seed, INITIAL_STATE_SALT])`` draws the object and robot noise, and
 ``default_rng([seed, OBSERVATION_SALT])`` the point-cloud sampling. Salts differ, so the two seed
-sequences differ for every pair of seeds (numpy hashes the whole list); the observation stream can change
+sequences differ for every pair of seeds (numpy hashes the whole list); a third, ``INITIAL_OPENING_SALT``,
+draws how far the part starts open for tasks that start it open; the observation stream can change
 (e.g. a different number of points) without moving any initial state.
 
 Training draws each optimizer step's noise and each epoch's batch order from ``train_step_seed``.
@@ -55,6 +56,10 @@ INITIAL_STATE_SALT = 7919
 
 OBSERVATION_SALT = 104729
 """Salt of the observation stream of ``TaskEnv.reset`` (point-cloud subsampling and FPS start)."""
+
+INITIAL_OPENING_SALT = 1299709
+"""Salt of the initial-opening stream of ``TaskEnv.reset``: tasks that start with their part open (a
+``TaskSpec.initial_opening`` range) draw the opening here, so the object and robot noise stay those of the seed."""
 
 # train_step_seed: its own affine map; the values are part of bit-identical resumption of training runs
 _TRAIN_SEED_MUL, _TRAIN_STEP_MUL, _TRAIN_OFFSET = 1_000_003, 7_919, 12_345

@@ -10,7 +10,8 @@ from afford_studio.assets.splits import target_part
 from afford_studio.data.recorder import demo_trajectory, resample_path
 from afford_studio.demos.expert import ExpertConfig, ScriptedExpert, run_expert
 from afford_studio.sim.scene import SimConfig
-from afford_studio.sim.tasks import SUCCESS_THRESHOLD, TaskEnv
+from afford_studio.sim.tasks import TaskEnv
+from afford_studio.tasks import get_task
 
 CASES = [(c, "OpenDoor" if CATEGORIES[c].kinds[0] == "door" else "PullDrawer") for c in CATEGORIES]
 CASES += [("oven", "PullDrawer"), ("base_cabinet", "OpenDoor")]
@@ -22,7 +23,7 @@ def test_expert_succeeds_on_each_category(category, task):
     res = run_expert(env, reset_seed=11)
     assert res.plan is not None, res.error
     assert res.success, (category, task, res.opening, res.grasped, res.error)
-    assert env.part_opening() >= SUCCESS_THRESHOLD[task] * 0.98
+    assert env.part_opening() >= get_task(task).threshold * 0.98
     # small joint motion per control step: densified by the planner
     A = res.plan.actions
     assert np.abs(np.diff(A[:, :7], axis=0)).max() <= ExpertConfig().max_joint_step + 1e-9
@@ -39,7 +40,7 @@ def test_failed_grasp_is_detected():
         a = a.copy()
         a[7:] = 0.04  # never close the gripper
         env.step(a)
-    assert env.part_opening() < SUCCESS_THRESHOLD["PullDrawer"]
+    assert env.part_opening() < get_task("PullDrawer").threshold
     assert not env.success()
 
 

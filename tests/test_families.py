@@ -15,6 +15,7 @@ from afford_studio.assets.families import (
 )
 from afford_studio.assets.splits import TASK_KIND, TASKS, find_entry
 from afford_studio.sim.tasks import nominal_object_pose
+from afford_studio.tasks import get_task
 
 FAMILY_TASKS = [(f, t) for f, fam in FAMILIES.items() for t in fam.tasks]
 
@@ -41,9 +42,9 @@ def test_registry_names_catalog_categories_apart_from_every_task_split():
     assert family_of("drawer_cabinet") is None
     # no family category in any split table, training table or benchmark category list: the task splits'
     # numbers cannot change when families are added
-    used = {c for t in TASKS for items in splits._SPLIT_TABLE[t].values() for c, _ in items}
-    used |= {c for t in TASKS for c, _ in splits._EXTRA_TRAIN_TABLE[t]}
-    used |= {c for t in TASKS for c, _, _ in splits._SCALED_TRAIN_TABLE[t]}
+    used = {c for t in TASKS for items in get_task(t).splits.values() for c, _ in items}
+    used |= {c for t in TASKS for c, _ in get_task(t).extra_train}
+    used |= {c for t in TASKS for c, _, _ in get_task(t).scaled_train}
     used |= {c for t in TASKS for c in splits.train_categories(t) + splits._unseen_categories(t)}
     assert not used & family_categories()
     assert family_names("PullDrawer") == ["mixed_cabinet", "vertical_handle_dresser"]
@@ -257,7 +258,7 @@ def test_each_family_renders_in_front_of_the_robot(family, render_ok):
 def test_expert_opens_family_objects_and_the_camera_sees_them_open(family, task, render_ok):
     from afford_studio.demos.expert import run_expert
     from afford_studio.sim.scene import SimConfig
-    from afford_studio.sim.tasks import SUCCESS_THRESHOLD, TaskEnv
+    from afford_studio.sim.tasks import TaskEnv
 
     e = family_instances(task, family, "dev", 1)[0]
     env = TaskEnv(task, e, "easy", seed=0, sim_config=SimConfig(render="on"))
@@ -271,7 +272,7 @@ def test_expert_opens_family_objects_and_the_camera_sees_them_open(family, task,
     res = run_expert(env, reset_seed=3)
     assert res.plan is not None, res.error
     assert res.success, (e.object_id, res.opening, res.grasped)
-    assert res.opening >= SUCCESS_THRESHOLD[task]
+    assert res.opening >= get_task(task).threshold
     # the rendered object pixels show the part where it moved: points near the handle's open position, none
     # there before it opened
     c, _, _ = env.handle_box_world()

@@ -10,7 +10,6 @@ from afford_studio.robot.panda import READY_Q, Panda
 from afford_studio.sim.scene import CameraConfig, SimConfig
 from afford_studio.sim.tasks import (
     LEVELS,
-    SUCCESS_THRESHOLD,
     TaskEnv,
     crop_and_sample,
     farthest_point_sample,
@@ -18,6 +17,8 @@ from afford_studio.sim.tasks import (
     noisy,
     render_task_scene,
 )
+
+from afford_studio.tasks import get_task
 
 OFF = SimConfig(render="off")
 
@@ -83,10 +84,10 @@ def test_success_needs_opening_and_grasp():
     env = TaskEnv("PullDrawer", e, "easy", seed=0, sim_config=OFF)
     env.reset()
     q = np.zeros(len(env._joint), dtype=np.float32)
-    q[env._jidx] = SUCCESS_THRESHOLD["PullDrawer"] + 0.02
+    q[env._jidx] = get_task("PullDrawer").threshold + 0.02
     env.obj.set_qpos(q)
     env.step(env.sim.qpos)
-    assert env.part_opening() >= SUCCESS_THRESHOLD["PullDrawer"]
+    assert env.part_opening() >= get_task("PullDrawer").threshold
     assert not env.grasped() and not env.success()  # opened, but nobody holds the handle
 
 

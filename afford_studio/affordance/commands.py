@@ -279,7 +279,7 @@ def transfer(
 
     Args:
         scene: scene folder (color/depth/camera[/mask]); without mask.png the object is segmented geometrically.
-        task: OpenDoor or PullDrawer (any task name stored in the memory).
+        task: a task name stored in the memory (OpenDoor, PullDrawer, ...).
         memory: the memory folder.
         json: write the result (contact, trajectory, source, scores, timings) to this file.
         top_k: retrieved entries.
@@ -381,7 +381,7 @@ def transfer_bench(
     with intervals per memory and placement, every candidate's scores logged per scene; needs --set.
 
     Args:
-        task: OpenDoor, PullDrawer, or "all" (both).
+        task: a registered task (OpenDoor, PullDrawer, ...), or "all" (every task).
         json: output JSON file (one result per task and level under "runs").
         set: the seed protocol: "dev" (tune here) or "test" (report here, never tune); 15 new instances x 2
             poses per unseen split, the 5 training objects x 6 poses for seen instances (bench.py documents

@@ -85,9 +85,13 @@ class PartAnnotation:
 
     def trajectory(self, n: int = 8, amount: float | None = None) -> np.ndarray:
         """(n, 3) ground-truth post-contact path of the contact point while opening (object frame)."""
-        amount = self.open_target if amount is None else amount
+        return self.path(0.0, self.open_target if amount is None else amount, n)
+
+    def path(self, start: float, end: float, n: int = 8) -> np.ndarray:
+        """(n, 3) path of the contact point while the part moves from opening ``start`` to ``end`` (object
+        frame; ``end < start`` runs it closed)."""
         c = np.append(np.asarray(self.contact), 1.0)
-        return np.stack([(self.motion(q) @ c)[:3] for q in np.linspace(0.0, amount, n)])
+        return np.stack([(self.motion(q) @ c)[:3] for q in np.linspace(start, end, n)])
 
 
 @dataclass

@@ -23,7 +23,7 @@ def objects(
 
     Args:
         action: list (task split entries), categories, families, or screenshots.
-        task: OpenDoor or PullDrawer (default: both).
+        task: a registered task (OpenDoor, PullDrawer, ...; default: every task).
         split: all, train (= seen_instance), unseen_instance, unseen_category, extra_train (the extended
             protocol's added training objects) or scaled_train (the scaled protocol's; neither is part of all).
         json: print JSON instead of a table.

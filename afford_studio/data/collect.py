@@ -337,7 +337,7 @@ def collect(task: str, split: str = "train", episodes: int = 10, level: str = "e
     discarded and counted.
 
     Args:
-        task: OpenDoor or PullDrawer.
+        task: a registered task (OpenDoor, PullDrawer, ...: afford_studio/tasks).
         split: train (= seen_instance), unseen_instance, unseen_category, extra_train (the extended
             protocol's added training objects: OpenDoor's 5 flap cabinets) or scaled_train (the scaled protocol's
             further 69 OpenDoor instances, about 20 a training category).

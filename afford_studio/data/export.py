@@ -17,7 +17,7 @@ Frame features: ``observation.state`` (16,), ``action`` (9,), ``observation.poin
 ``observation.contact`` (3,), ``observation.trajectory`` (8, 3) (when the store has them),
 ``observation.image`` (h, w, 3) PNG images (stores collected with ``--store-images``), and LeRobot's
 ``timestamp``, ``frame_index``, ``episode_index``, ``index``, ``task_index``. The task text per episode
-comes from its task (``TASK_TEXT``) or ``task_text``. Each episode row also carries our episode info
+comes from its task (``TaskSpec.text``) or ``task_text``. Each episode row also carries our episode info
 (object, split, level, seed) under ``info/...``. :func:`read_lerobot` reads such a folder back.
 """
 
@@ -41,12 +41,21 @@ CHUNKS_SIZE = 1000  # files per chunk folder (LeRobot's default)
 DATA_FILE_MB = 100  # max size of one data file (LeRobot's default)
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-TASK_TEXT = {"OpenDoor": "open the door", "PullDrawer": "pull the drawer open"}
 STATE_NAMES = [f"joint_{i}" for i in range(7)] + ["finger_0", "finger_1", "tcp_x", "tcp_y", "tcp_z",
                                                   "tcp_qw", "tcp_qx", "tcp_qy", "tcp_qz"]
 ACTION_NAMES = [f"joint_{i}" for i in range(7)] + ["finger_0", "finger_1"]
 DEFAULT_FPS = 25.0  # the collector's control rate, for stores that do not record one
 FPS_RANGE = (1e-3, 1e4)  # frames per second an export accepts (timestamps stay finite float32)
+
+
+def _task_text(task) -> str:
+    """The instruction of a registered task (``TaskSpec.text``), else the task's name as given."""
+    from afford_studio.tasks import get_task
+
+    try:
+        return get_task(str(task)).text
+    except KeyError:
+        return str(task or "demonstration")
 
 
 class ExportError(DatasetError):
@@ -286,7 +295,7 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, task_text: st
         _check_finite(src, f"data/{name.split('.')[-1]}", a)
     features = _features(arrays, fps)
 
-    texts = [task_text or TASK_TEXT.get(str(i.get("task")), str(i.get("task") or "demonstration")) for i in infos]
+    texts = [task_text or _task_text(i.get("task")) for i in infos]
     tasks = list(dict.fromkeys(texts))
     task_of = np.array([tasks.index(t) for t in texts], dtype=np.int64)
     starts = np.array([i["start"] for i in infos], dtype=np.int64)

@@ -1,12 +1,13 @@
-"""Scripted expert for OpenDoor / PullDrawer, using privileged ground truth (the part's handle and joint).
+"""Scripted expert for every task, using privileged ground truth (the part's handle and joint).
 
 Plan (all from the episode's initial state, open loop):
 1. joint-space move to a far pre-grasp 0.20 m in front of the handle (IK of the TCP pose);
 2. straight line to 0.10 m in front, then straight in to the grip bar's centre (TCP z = into the
    part, fingers closing across the bar);
 3. close the gripper (finger targets 0) while holding the arm;
-4. pull along the part's joint motion: the grasp pose carried by the door's rotation about its hinge, or by
-   the drawer's slide, to the part's ``open_target`` (50 deg / 0.21 m), then hold.
+4. move along the part's joint motion: the grasp pose carried by the door's rotation about its hinge, or by
+   the drawer's slide, over the task's ``TaskSpec.motion`` (the opening tasks: from closed to the part's
+   ``open_target``, 45 deg / 0.21 m; CloseDrawer: from the episode's initial opening back to closed), then hold.
 Every Cartesian path is IK-solved waypoint by waypoint (warm-started, damped IK of ``robot.panda``) and
 joint targets are densified so no joint moves more than ``max_joint_step`` per control step.
 """
@@ -176,6 +177,28 @@ class ScriptedExpert:
         raise PlanningError(f"no feasible grasp/pull plan for {env.entry.object_id} {env.entry.part}: "
                             + ("; ".join(errors[:3]) or "pre-grasp unreachable"))
 
+    def _pull(self, env, Tg, q_grasp) -> tuple[list[np.ndarray], float]:
+        """IK of the grasp pose ``Tg`` carried along the task's part motion (``TaskSpec.motion`` from the
+        episode's initial opening), gripper closed: the joint waypoints and the largest position error."""
+        part = env.part_ann
+        To = env.object_pose
+        To_inv = np.linalg.inv(To)
+        start, end = env.spec.motion(part, env.initial_opening)
+        back = np.linalg.inv(part.motion(start)) if start else None  # grasp pose -> the part's closed pose
+        step = self.cfg.pull_step_door if part.kind == "door" else self.cfg.pull_step_drawer
+        k = max(int(np.ceil(abs(end - start) / step)), 1)
+        q = q_grasp.copy()
+        pull, err = [], 0.0
+        for s in np.linspace(start, end, k + 1)[1:]:
+            M = part.motion(s) if back is None else part.motion(s) @ back
+            r = self._ik(env, To @ M @ To_inv @ Tg, q)
+            self._check(r)
+            q = r.q.copy()
+            q[7:] = GRIPPER_CLOSED
+            err = max(err, r.pos_err)
+            pull.append(q)
+        return pull, err
+
     def _plan_from(self, env, q0, q_far, Tfar, Tg, flip) -> ExpertPlan:
         c = self.cfg
         n = -Tg[:3, 2]
@@ -197,21 +220,7 @@ class ScriptedExpert:
             acts.append(q)
             phases.append("close")
         pull_index = len(acts)
-        part = env.part_ann
-        To = env.object_pose
-        To_inv = np.linalg.inv(To)
-        step = c.pull_step_door if part.kind == "door" else c.pull_step_drawer
-        k = max(int(np.ceil(part.open_target / step)), 1)
-        q = acts[-1].copy()
-        pull, e3 = [], 0.0
-        for s in np.linspace(0, part.open_target, k + 1)[1:]:
-            T = To @ part.motion(s) @ To_inv @ Tg
-            r = self._ik(env, T, q)
-            self._check(r)
-            q = r.q.copy()
-            q[7:] = GRIPPER_CLOSED
-            e3 = max(e3, r.pos_err)
-            pull.append(q)
+        pull, e3 = self._pull(env, Tg, acts[-1])
         seg = self._densify(pull, acts[-1])
         acts += seg
         phases += ["pull"] * len(seg)

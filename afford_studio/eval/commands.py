@@ -188,7 +188,7 @@ def eval_cmd(
     ``--controller oracle`` replays the scripted expert (a check of the runner and the success tests).
 
     Args:
-        task: OpenDoor or PullDrawer.
+        task: a registered task (OpenDoor, PullDrawer, ...: afford_studio/tasks).
         checkpoint: policy checkpoint folder (from the policy trainer).
         variant: afforddp (guidance on), contact_traj (same network, no guidance), contact, dp3.
         split: object split.
@@ -451,7 +451,10 @@ def spatial_map(
     label = variant if controller == "checkpoint" else controller
     png = plot_spatial_map(xy, succ, out, demo_xy, title=f"{task} {e0.object_id} {label}")
     rate = rate_of(results)
-    paper = {"dp3": 65, "afforddp": 170}.get(variant) if task == "PullDrawer" and controller == "checkpoint" else None
+    from afford_studio.eval.stats import PAPER, VARIANT_TO_PAPER
+
+    paper_row = PAPER["spatial"].get(task, {}).get(VARIANT_TO_PAPER.get(variant, "")) if controller == "checkpoint" else None
+    paper = None if paper_row is None else paper_row[0]
     report = {"task": task, "object": e0.object_id, "variant": label, "checkpoint": checkpoint, "positions": xy.tolist(),
               "success": succ.tolist(), "successes": int(succ.sum()), "n": len(succ), "rate": rate.to_dict(),
               "paper_successes_of_1000": paper, "demo_positions": None if demo_xy is None else np.asarray(demo_xy).tolist(),

@@ -46,9 +46,11 @@ import numpy as np
 
 from afford_studio.eval.episode import ChunkRecord, EpisodeResult, EpisodeSpec, PolicySource, RunOptions
 from afford_studio.robot.state import ACTION_DIM
+from afford_studio.tasks import get_task, task_names
 
-# Control runs at 25 Hz (SimConfig: 10 substeps of 4 ms). Default limits leave ~1.6x the expert's length.
-DEFAULT_MAX_STEPS = {"OpenDoor": 300, "PullDrawer": 250}
+# Each task's default step limit (``TaskSpec.max_steps``), by task name, for callers that list them all.
+DEFAULT_MAX_STEPS = {t: get_task(t).max_steps for t in task_names()}
+
 
 
 @dataclass
@@ -84,14 +86,14 @@ def set_object_xy(env, xy) -> None:
 
 
 def episode_max_steps(spec: EpisodeSpec) -> int:
-    """The spec's step limit, or its task's default (``DEFAULT_MAX_STEPS``)."""
-    from afford_studio.assets.splits import normalize_task
-
+    """The spec's step limit, or its task's default (``TaskSpec.max_steps``: about 1.6x the expert's length at
+    25 Hz control)."""
+    if spec.max_steps:
+        return int(spec.max_steps)
     try:
-        task = normalize_task(spec.task)
-    except Exception:  # an unknown task fails later, inside the episode, with its own message
-        task = spec.task
-    return int(spec.max_steps or DEFAULT_MAX_STEPS.get(task, 300))
+        return int(get_task(spec.task).max_steps)
+    except KeyError:  # an unknown task fails later, inside the episode, with its own message
+        return 300
 
 
 def transfer_pipeline(memory: str):

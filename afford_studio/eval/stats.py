@@ -11,6 +11,7 @@ from typing import Iterable
 
 from afford_studio.assets.splits import SPLITS, TASKS, normalize_task  # noqa: F401  (SPLITS, TASKS re-exported)
 from afford_studio.stats import wilson_interval  # noqa: F401  (re-exported: its home is afford_studio.stats)
+from afford_studio.tasks import get_task
 
 
 @dataclass
@@ -56,23 +57,16 @@ class Rate:
 LEVELS = ("easy", "median", "hard")
 # SPLITS and TASKS: afford_studio.assets.splits (re-exported here for the tables)
 
-# Success rates in percent, from the AffordDP paper (CVPR 2025): its object-specific, unified and ablation tables.
+# Success rates in percent, from the AffordDP paper (CVPR 2025): its object-specific, unified and ablation tables,
+# gathered from the task modules (``TaskSpec.paper``): PAPER[table][task][method] = (values, ...), except the
+# ablation table (one task's: PAPER["ablation"][row]) and "spatial" (successes out of positions).
 PAPER = {
-    "object_specific": {  # 30 demos of one object, noise levels easy / median / hard
-        "PullDrawer": {"DP": (80.0, 16.7, 13.3), "DP3": (80.0, 13.3, 16.7), "AffordDP": (80.0, 33.3, 26.7)},
-        "OpenDoor": {"DP": (76.7, 26.7, 30.0), "DP3": (66.7, 36.7, 20.0), "AffordDP": (90.0, 53.3, 50.0)},
-    },
-    "unified": {  # 5 objects x 20 demos; seen instance / unseen instance / unseen category
-        "PullDrawer": {"DP": (20.7, 6.7, 3.3), "DP3": (41.3, 10.0, 3.3), "AffordDP": (90.0, 55.6, 73.3)},
-        "OpenDoor": {"DP": (23.3, 17.5, 3.3), "DP3": (41.1, 5.0, 5.6), "AffordDP": (74.4, 52.5, 26.7)},
-    },
-    "ablation": {  # OpenDoor, unified; seen instance / unseen instance / unseen category
-        "contact only": (72.2, 42.5, 17.8),
-        "+ trajectory": (71.6, 50.0, 22.2),
-        "+ guidance": (74.4, 52.5, 26.7),
-    },
-    "spatial": {"PullDrawer": {"DP3": (65, 1000), "AffordDP": (170, 1000)}},  # successes out of positions
+    "object_specific": {t: get_task(t).paper["object_specific"] for t in TASKS if "object_specific" in get_task(t).paper},
+    "unified": {t: get_task(t).paper["unified"] for t in TASKS if "unified" in get_task(t).paper},
+    "ablation": next((dict(get_task(t).paper["ablation"]) for t in TASKS if "ablation" in get_task(t).paper), {}),
+    "spatial": {t: get_task(t).paper["spatial"] for t in TASKS if "spatial" in get_task(t).paper},
 }
+ABLATION_TASK = next((t for t in TASKS if "ablation" in get_task(t).paper), TASKS[0])  # the task the paper ablates
 
 # Our policy variants (afford_studio.policy.config.VARIANTS) -> the paper's row names.
 VARIANT_TO_PAPER = {"dp3": "DP3", "afforddp": "AffordDP", "contact": "contact only", "contact_traj": "+ trajectory"}

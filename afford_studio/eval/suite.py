@@ -17,6 +17,7 @@ from typing import Literal, Optional
 from afford_studio.assets.splits import SPLITS, TASKS, task_splits
 from afford_studio.eval.commands import AffordanceChoice, Backend, resolve_source
 from afford_studio.eval.episode import PostureMode
+from afford_studio.eval.stats import ABLATION_TASK
 from afford_studio.io import atomic_write_json, atomic_write_text
 from afford_studio.policy.variants import sharing_network, uses_affordance
 from afford_studio.seeds import EVAL_SEED
@@ -57,7 +58,7 @@ def suite_cells(tables: tuple[str, ...], tasks: tuple[str, ...], unified_level: 
         # "+ trajectory" is the AffordDP network with guidance off: it is looked up in the afforddp folder
         for v, net in (("contact", "contact"), ("contact_traj", "afforddp"), ("afforddp", "afforddp")):
             for s in SPLITS:
-                cells.append(SuiteCell("ablation", "OpenDoor", v, net, "unified", s, unified_level))
+                cells.append(SuiteCell("ablation", ABLATION_TASK, v, net, "unified", s, unified_level))
     return cells
 
 

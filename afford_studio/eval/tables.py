@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any, Iterable
 
 from afford_studio.eval.stats import (
-    ABLATION_ROWS, LEVELS, PAPER, SPLITS, TASKS, VARIANT_TO_PAPER, Rate, canonical_task, paper_value,
+    ABLATION_ROWS, ABLATION_TASK, LEVELS, PAPER, SPLITS, TASKS, VARIANT_TO_PAPER, Rate, canonical_task, paper_value,
 )
 
 LEVEL_NAMES = {"easy": "Easy", "median": "Median", "hard": "Hard"}
@@ -77,8 +77,9 @@ def _methods_markdown(cells: list[dict], table: str, field: str, columns: tuple[
             ours = [next((x for x in cells if x.get("table") == table and x.get("task") == task and _row_of(x) == row
                           and x.get(field) == c), None) for c in columns]
             rows.append(f"| {task} | {name} (ours) | " + " | ".join(_fmt_cell(c) for c in ours) + " |")
-            if row in VARIANT_TO_PAPER:
-                rows.append(f"| {task} | {name} (paper) | " + " | ".join(_fmt_paper(v) for v in PAPER[table][task][name]) + " |")
+            paper = PAPER[table].get(task, {}).get(name) if row in VARIANT_TO_PAPER else None
+            if paper is not None:
+                rows.append(f"| {task} | {name} (paper) | " + " | ".join(_fmt_paper(v) for v in paper) + " |")
     return "\n".join(rows)
 
 
@@ -90,7 +91,7 @@ def unified_markdown(cells: list[dict], rows: tuple[str, ...] = ("dp3", "affordd
     return _methods_markdown(cells, "unified", "split", SPLITS, SPLIT_NAMES, rows)
 
 
-def ablation_markdown(cells: list[dict], task: str = "OpenDoor") -> str:
+def ablation_markdown(cells: list[dict], task: str = ABLATION_TASK) -> str:
     rows = [f"| {task}, unified | Seen instance | Unseen instance | Unseen category |", "|---|---|---|---|"]
     for variant, name in ABLATION_ROWS:
         ours = [_find(cells, table="ablation", task=task, variant=variant, split=s) for s in SPLITS]
@@ -111,7 +112,7 @@ def suite_markdown(cells: list[dict], title: str = "Closed-loop evaluation", not
     if "unified" in have:
         parts += ["## Unified training (generalization)", "", unified_markdown(cells, rows), ""]
     if "ablation" in have:
-        parts += ["## Ablation (OpenDoor, unified)", "", ablation_markdown(cells), ""]
+        parts += [f"## Ablation ({ABLATION_TASK}, unified)", "", ablation_markdown(cells), ""]
     for c in cells:
         if c.get("skipped"):
             parts.append(f"- not run: {c['table']} {c['task']} {c['variant']} {c['split']} {c['level']}: {c['skipped']}")

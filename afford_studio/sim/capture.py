@@ -10,6 +10,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from afford_studio.perception.rgbd import RGBDScene, save_scene
+from afford_studio.tasks import get_task
 
 
 @dataclass
@@ -26,9 +27,8 @@ class CaptureResult:
 def categories_for_task(task: str) -> list[str]:
     """Catalog categories that have a part of the task's kind (doors for OpenDoor, drawers for PullDrawer)."""
     from afford_studio.assets.catalog import CATEGORIES
-    from afford_studio.assets.splits import TASK_KIND, normalize_task
 
-    kind = TASK_KIND[normalize_task(task)]
+    kind = get_task(task).kind
     return [name for name, cat in CATEGORIES.items() if kind in cat.kinds]
 
 

@@ -1,4 +1,7 @@
-"""OpenDoor and PullDrawer: a catalog object in front of the Panda, noise levels, observations, success.
+"""Task episodes: a catalog object in front of the Panda, noise levels, observations, success.
+
+Which part moves, how it starts, and when the episode succeeds come from the task's ``TaskSpec``
+(``afford_studio.tasks``); this module builds and runs the scene.
 
 Placement. Objects face the robot: the object frame's front (-y) is turned to world -x (yaw -90 deg)
 and the object is shifted so that the target handle's grip centre sits at ``(HANDLE_X, 0, z)`` in the
@@ -23,8 +26,12 @@ hard       0.1                  0.1              0.05                 0.175 (10 
 * object position noise: on the object's x and y; object yaw noise: about the vertical axis through
   the object-frame origin (our choice of magnitude; the paper gives none).
 
-Success. OpenDoor: the designated door is open >= 30 deg and its handle is grasped. PullDrawer: the
-designated drawer is out >= 0.15 m and its handle is grasped. Grasped = both finger links touched the
+Initial opening. A task with an ``initial_opening`` range (a "close" goal) starts its part open by a draw from
+that range, from its own salted stream (``INITIAL_OPENING_SALT``), so the object and robot noise of a seed
+do not move; other tasks start closed.
+
+Success: ``TaskSpec.success`` (e.g. OpenDoor: the designated door is open >= 30 deg and its handle is
+grasped; PullDrawer: the designated drawer is out >= 0.15 m and its handle is grasped). Grasped = both finger links touched the
 part's link at points within 1.5 cm of the handle's grip box (within 5 control steps of each other:
 PhysX contacts flicker on edge contacts), and since then the TCP stayed within 1.5 cm of that box with
 the finger gap at most the bar's thickness + 2 cm, and a finger still touches it (last 5 steps).
@@ -39,19 +46,19 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from afford_studio.assets.catalog import AssetInstance, PartAnnotation, get_asset
-from afford_studio.assets.splits import TASK_KIND, CatalogEntry, normalize_task, target_part
+from afford_studio.assets.splits import CatalogEntry, normalize_task, target_part
 from afford_studio.perception.rgbd import RGBDScene
 from afford_studio.robot.panda import ARM_DOF, NQ, READY_Q, Panda
 from afford_studio.robot.state import ACTION_DIM, STATE_DIM, quat_wxyz, state_from_tcp  # noqa: F401 (re-exported)
-from afford_studio.seeds import INITIAL_STATE_SALT, OBSERVATION_SALT
+from afford_studio.seeds import INITIAL_OPENING_SALT, INITIAL_STATE_SALT, OBSERVATION_SALT
 from afford_studio.sim.scene import SimConfig, SimScene
+from afford_studio.tasks import get_task
 
 if TYPE_CHECKING:
     from afford_studio.sim.pool import ScenePool
 
 log = logging.getLogger(__name__)
 
-SUCCESS_THRESHOLD = {"OpenDoor": float(np.deg2rad(30.0)), "PullDrawer": 0.15}
 HANDLE_X = {"door": 0.62, "drop_door": 0.75, "drawer": 0.60}
 
 
@@ -195,8 +202,9 @@ class TaskEnv:
     def __init__(self, task: str, entry: CatalogEntry | tuple[str, int] | None = None, level: str = "easy",
                  seed: int = 0, sim_config: SimConfig | None = None, n_points: int = 1024, part: str | None = None,
                  category: str | None = None, object_seed: int | None = None, scenes: "ScenePool | None" = None):
-        self.task = normalize_task(task)
-        self.kind = TASK_KIND[self.task]
+        self.spec = get_task(task)
+        self.task = self.spec.name
+        self.kind = self.spec.kind
         if entry is None:
             if category is None:
                 raise ValueError("give an entry or category and object_seed")
@@ -228,6 +236,7 @@ class TaskEnv:
         self._step = 0
         self._warned_no_points = False
         self._episode = 0
+        self.initial_opening = 0.0  # the target part's opening at this episode's reset (rad or m)
         self.rng = np.random.default_rng(self.seed)
 
     # ------------------------------------------------------------------ building
@@ -321,6 +330,9 @@ class TaskEnv:
         self.object_pose = T
         self.obj.set_root_pose(sapien.Pose(T))
         q0 = np.zeros(len(self._joint), dtype=np.float32)
+        self.initial_opening = self.spec.draw_opening(self.part_ann, np.random.default_rng([s, INITIAL_OPENING_SALT]))
+        if self.initial_opening:
+            q0[self._jidx] = self.part_ann.lower + self.initial_opening
         self.obj.set_qpos(q0)
         self.obj.set_qvel(np.zeros_like(q0))
         self.place_stand()
@@ -430,23 +442,33 @@ class TaskEnv:
         return any(self._step - self._last_contact[n] <= GRASP_MEMORY for n in FINGER_LINKS)
 
     def success(self) -> bool:
-        return self.part_opening() >= SUCCESS_THRESHOLD[self.task] and self.grasped()
+        """The task's success test (``TaskSpec.success``) on the current state."""
+        return self.spec.success(self)
 
     def gt_contact(self) -> np.ndarray:
-        """Ground-truth contact point (3,), world frame (closed part, this episode's object pose)."""
-        return (self.object_pose[:3, :3] @ np.asarray(self.part_ann.contact) + self.object_pose[:3, 3])
+        """Ground-truth contact point (3,), world frame: the part at this episode's initial opening (closed
+        for the opening tasks), this episode's object pose."""
+        c = np.asarray(self.part_ann.contact)
+        if self.initial_opening:
+            c = (self.part_ann.motion(self.initial_opening) @ np.append(c, 1.0))[:3]
+        return self.object_pose[:3, :3] @ c + self.object_pose[:3, 3]
 
     def gt_trajectory(self, n: int = 8) -> np.ndarray:
-        """Ground-truth post-contact path (n, 3) of the contact point while opening, world frame."""
-        t = self.part_ann.trajectory(n)
+        """Ground-truth post-contact path (n, 3) of the contact point along the task's motion
+        (``TaskSpec.motion``: closed -> open target, or initial opening -> closed), world frame."""
+        start, end = self.spec.motion(self.part_ann, self.initial_opening)
+        t = self.part_ann.path(start, end, n)
         return t @ self.object_pose[:3, :3].T + self.object_pose[:3, 3]
 
     def grasp_pose(self) -> np.ndarray:
-        """World 4x4 of the grip bar's centre frame (columns: long axis, cross axis, outward normal)."""
+        """World 4x4 of the grip bar's centre frame (columns: long axis, cross axis, outward normal), the part
+        at this episode's initial opening."""
         h = self.part_ann.handle
         T = np.eye(4)
         T[:3, :3] = np.asarray(h.rotation)
         T[:3, 3] = self.part_ann.grasp_center
+        if self.initial_opening:
+            T = self.part_ann.motion(self.initial_opening) @ T
         return self.object_pose @ T
 
     def meta(self) -> dict[str, Any]:
