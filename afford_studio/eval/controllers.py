@@ -64,7 +64,9 @@ class PolicyController:
         self.cfg = policy.cfg
         self.guidance = guidance
         self.label = label
-        self.posture = ArcPosture() if posture == "arc" and self.cfg.action_space == "tcp" else None
+        from afford_studio.policy.layout import Layout
+
+        self.posture = ArcPosture() if posture == "arc" and Layout.of(self.cfg).actions.tcp_targets else None
         self.n_obs = int(self.cfg.n_obs)
         self.n_action = int(self.cfg.n_action)
         self.n_points = int(self.cfg.input_points)  # what the runner renders (the policy may crop it)

@@ -53,7 +53,7 @@ def bench_setup(cfg: PolicyConfig, device: str = "cpu") -> tuple[AffordancePolic
     tcp = panda.fk_pos(READY_Q)
     c = torch.tensor(tcp, dtype=torch.float32)[None] + torch.tensor([[0.25, 0.0, 0.0]])
     traj = c[:, None] + torch.linspace(0, 1, cfg.traj_len)[None, :, None] * torch.tensor([-0.15, 0.0, 0.0])
-    if pol.layout.action_space == "joint":
+    if not pol.layout.actions.tcp_targets:
         lim = torch.tensor(np.stack([panda.lower, panda.upper]), dtype=torch.float32)  # (2, 9)
         pol.normalizer.fit("action", lim)
         st = torch.cat([lim, torch.tensor([[0.2, -0.4, 0.0, 0, 0, 0, 0], [0.8, 0.4, 0.8, 1, 1, 1, 1]])], dim=1)

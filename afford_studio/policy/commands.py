@@ -7,6 +7,9 @@ from pathlib import Path
 from typing import Literal
 
 from afford_studio.policy.config import Variant
+from afford_studio.policy.layouts import LAYOUT_NAMES
+
+LayoutName = Literal[LAYOUT_NAMES]  # the named layouts (policy/layouts.py)
 
 
 def train(
@@ -15,7 +18,7 @@ def train(
     variant: Variant = "afforddp",
     preset: Literal["cpu", "paper"] = "cpu",
     recipe: Literal["default", "dp3"] = "default",
-    layout: Literal["paper", "centric", "aligned", "aligned_up", "aligned_world"] = "paper",
+    layout: LayoutName = "paper",
     crop_radius: float | None = None,
     steps: int | None = None,
     epochs: int | None = None,
@@ -40,7 +43,7 @@ def train(
         preset: cpu (small, minutes on 2 cores) or paper (the paper's sizes; needs a GPU).
         recipe: default, or dp3: DP3's diffusion recipe (100 train timesteps, sample prediction, point clouds
             normalized to [-1, 1]) on the preset's sizes; with --variant dp3 the faithful DP3 baseline.
-        layout: paper (world frame, joint targets: the published policy) or centric (cloud, TCP and
+        layout: a named layout (afford_studio/policy/layouts.py): paper (world frame, joint targets: the published policy) or centric (cloud, TCP and
             trajectory relative to the contact point, the cloud cropped to a ball around it, TCP targets
             executed through IK; see afford_studio/policy/layout.py), or aligned (centric, with the frame
             turned onto the trajectory: a door hinged on any side looks the same to the policy), or
@@ -110,8 +113,7 @@ def bench_policy(
     repeats: int = 20,
     device: str = "cpu",
     warmup: int = 3,
-    layouts: tuple[Literal["paper", "centric", "aligned", "aligned_up", "aligned_world"], ...] = (
-        "paper", "centric", "aligned", "aligned_up", "aligned_world"),
+    layouts: tuple[LayoutName, ...] = LAYOUT_NAMES,
 ) -> dict:
     """Batch-1 latency of point encoding + DDIM sampling (+ IK for TCP layouts), unguided vs guided, per
     layout in one run (targets: ratio <= 1.3, unguided <= 50 ms).

@@ -322,18 +322,19 @@ class PolicyConfig:
         from afford_studio.policy.layout import ACTION_SPACES, FRAMES, WORLD_CUES_DIM
 
         if self.frame not in FRAMES:
-            raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
+            raise ValueError(f"frame must be one of {tuple(FRAMES)}, got {self.frame!r}")
         if self.action_space not in ACTION_SPACES:
-            raise ValueError(f"action_space must be one of {ACTION_SPACES}, got {self.action_space!r}")
-        if self.frame != "world" and not self.use_contact:
+            raise ValueError(f"action_space must be one of {tuple(ACTION_SPACES)}, got {self.action_space!r}")
+        view = FRAMES[self.frame]
+        if view.relative and not self.use_contact:
             raise ValueError(f"frame={self.frame!r} needs a contact point: variant {self.variant!r} has none")
-        if self.frame == "aligned" and not self.use_traj:
-            raise ValueError(f"frame='aligned' needs a trajectory: variant {self.variant!r} has none")
+        if view.needs_traj and not self.use_traj:
+            raise ValueError(f"frame={self.frame!r} needs a trajectory: variant {self.variant!r} has none")
         if self.world_cues not in WORLD_CUES_DIM:
             raise ValueError(f"world_cues must be one of {tuple(WORLD_CUES_DIM)}, got {self.world_cues!r}")
-        if self.world_cues and self.frame != "aligned":
+        if self.world_cues and not view.takes_cues:
             raise ValueError(f"world_cues needs frame='aligned', got {self.frame!r}")
-        if self.crop_radius is not None and (self.frame == "world" or not self.crop_radius > 0):
+        if self.crop_radius is not None and (not view.relative or not self.crop_radius > 0):
             raise ValueError(f"crop_radius needs a contact-centred frame and a radius > 0, got {self.crop_radius!r}")
         if self.scene_points is not None and self.scene_points < self.n_points:
             raise ValueError(f"scene_points ({self.scene_points}) < n_points ({self.n_points})")
@@ -374,12 +375,11 @@ class PolicyConfig:
 def preset(name: Literal["cpu", "paper"], variant: Variant = "afforddp", recipe: Recipe = "default",
            layout: str = "paper", **overrides: Any) -> PolicyConfig:
     """A named preset (see the module docstring) with ``variant``, the diffusion ``recipe`` ("dp3":
-    :data:`DP3_RECIPE`), the observation / action ``layout`` (``policy.layout.LAYOUTS``: "paper" or
-    "centric") and any field overrides applied (overrides win over the recipe and the layout)."""
-    from afford_studio.policy.layout import LAYOUTS
+    :data:`DP3_RECIPE`), the observation / action ``layout`` (a name of ``policy.layouts.LAYOUTS``: "paper",
+    "centric", ...) and any field overrides applied (overrides win over the recipe and the layout)."""
+    from afford_studio.policy.layouts import get_layout
 
-    if layout not in LAYOUTS:
-        raise ValueError(f"unknown layout {layout!r}; choose one of {tuple(LAYOUTS)}")
+    named = get_layout(layout)
     if recipe not in RECIPES:
         raise ValueError(f"unknown recipe {recipe!r}; choose one of {RECIPES}")
     if name == "cpu":
@@ -406,8 +406,7 @@ def preset(name: Literal["cpu", "paper"], variant: Variant = "afforddp", recipe:
         raise ValueError(f"unknown preset {name!r}; choose 'cpu' or 'paper'")
     if recipe == "dp3":
         cfg = cfg.replace(**DP3_RECIPE)
-    if layout != "paper":
-        cfg = dataclasses.replace(cfg, **LAYOUTS[layout])
+    cfg = dataclasses.replace(cfg, **named.overrides())
     return cfg.replace(**overrides)
 
 

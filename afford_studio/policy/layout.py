@@ -33,6 +33,10 @@ what the policy sees and does:
 
 Training batches always carry joint targets (the collector's ``data/action``); the layout converts them
 (forward kinematics) and the normalizer is fitted on the converted values.
+
+Each frame is a ``Frame`` subclass (``FRAMES``, ``register_frame``) and each action space a strategy object
+(``ACTION_SPACES``) owning its transforms and state / action sizes; ``Layout`` (one policy's choices) hands the
+work to them. The named layouts ``train --layout`` offers live in ``afford_studio.policy.layouts``.
 """
 
 from __future__ import annotations
@@ -45,8 +49,6 @@ import torch
 from afford_studio.robot.panda import NQ, thread_panda
 from afford_studio.robot.state import STATE_DIM, TCP_ACTION_DIM, joints_from_tcp_actions, tcp_actions
 
-FRAMES = ("world", "contact", "aligned")
-ACTION_SPACES = ("joint", "tcp")
 CONTACT_STATE_DIM = 3 + 4 + 2
 """State of the contact frame: TCP position - c, TCP quaternion (w x y z), the two finger joints."""
 ALIGNED_STATE_DIM = 3 + 6 + 2
@@ -59,19 +61,198 @@ MIN_BEND = 0.02
 """Metres: a trajectory whose end strays less than this from its first direction (a drawer's straight pull)
 does not define a bend; the aligned frame's y then comes from the world's up axis."""
 
-LAYOUTS: dict[str, dict] = {
-    "paper": dict(frame="world", action_space="joint", crop_radius=None),
-    "centric": dict(frame="contact", action_space="tcp", crop_radius=0.30),
-    "aligned": dict(frame="aligned", action_space="tcp", crop_radius=0.30),
-    "aligned_up": dict(frame="aligned", action_space="tcp", crop_radius=0.30, world_cues="up"),
-    "aligned_world": dict(frame="aligned", action_space="tcp", crop_radius=0.30, world_cues="up+base"),
-}
-"""Named layouts (``train --layout``): the paper's, and the affordance-centric ones."""
+
+# ---------------------------------------------------------------------------------------------- frames
+class Frame:
+    """Where the policy looks from: how points, state, trajectory and contact reach the network. The base
+    class is the world frame (everything as it is); a new frame subclasses it and is added with
+    ``register_frame``."""
+
+    name = "world"
+    relative = False  # the frame's origin is the contact point
+    needs_traj = False  # the frame is built from the transferred trajectory
+    takes_cues = False  # the state can carry ``world_cues``
+
+    def state_dim(self, raw_state: int, world_cues: str) -> int:
+        """Width of the state the network sees (the stored state as it is, for the world frame)."""
+        return raw_state
+
+    def rotation(self, contact, traj):
+        """The frame's rotation (..., 3, 3) (columns: its axes in world coordinates), or None."""
+        return None
+
+    def points(self, pc, contact, rot, crop_radius, n_points):
+        return pc[..., :n_points, :]
+
+    def state(self, state, contact, rot, world_cues):
+        return state
+
+    def trajectory(self, traj, contact, rot):
+        return traj
+
+    def contact_input(self, contact):
+        return contact
+
+
+class ContactFrame(Frame):
+    """The contact point is the origin: the cloud (cut to a ball around c when asked), TCP and trajectory
+    relative to it, the contact encoder sees zeros, the state drops the arm joints."""
+
+    name = "contact"
+    relative = True
+
+    def state_dim(self, raw_state: int, world_cues: str) -> int:
+        return CONTACT_STATE_DIM
+
+    def points(self, pc, contact, rot, crop_radius, n_points):
+        pc = pc - contact[..., None, :]
+        pc = pc[..., :n_points, :] if crop_radius is None else ball_crop(pc, crop_radius, n_points)
+        return pc if rot is None else pc @ rot  # row vectors: v @ R = (R^T v)^T
+
+    def state(self, state, contact, rot, world_cues):
+        return torch.cat([state[..., 9:12] - contact, state[..., 12:16], state[..., 7:9]], dim=-1)
+
+    def trajectory(self, traj, contact, rot):
+        if traj is None:
+            return traj
+        traj = traj - contact[..., None, :]
+        return traj if rot is None else traj @ rot
+
+    def contact_input(self, contact):
+        return None if contact is None else torch.zeros_like(contact)
+
+
+class AlignedFrame(ContactFrame):
+    """The contact frame turned onto the transferred trajectory (``aligned_rotation``); the state holds the
+    TCP rotation in it (6D form) and, with ``world_cues``, the world's up axis (and the base's offset)."""
+
+    name = "aligned"
+    needs_traj = True
+    takes_cues = True
+
+    def state_dim(self, raw_state: int, world_cues: str) -> int:
+        return ALIGNED_STATE_DIM + WORLD_CUES_DIM[world_cues]
+
+    def rotation(self, contact, traj):
+        if contact is None or traj is None:
+            raise ValueError("the aligned frame needs affordance['contact'] and affordance['trajectory']")
+        return aligned_rotation(contact, traj)
+
+    def state(self, state, contact, rot, world_cues):
+        pos = ((state[..., 9:12] - contact)[..., None, :] @ rot)[..., 0, :]
+        R = rot.transpose(-1, -2) @ quat_to_matrix(state[..., 12:16])  # (..., 3, 3) TCP rotation in the frame
+        parts = [pos, R[..., :, 0], R[..., :, 1], state[..., 7:9]]
+        if world_cues:  # the world's up axis in the frame: e_z @ rot = rot's row 2
+            parts.append(rot[..., 2, :].expand_as(pos))
+        if world_cues == "up+base":  # the base's offset from c (base at the world origin), in the frame
+            parts.append(((-contact)[..., None, :] @ rot)[..., 0, :].expand_as(pos))
+        return torch.cat(parts, dim=-1)
+
+
+FRAMES: dict[str, Frame] = {}
+"""The frames by name (``PolicyConfig.frame``)."""
+
+
+def register_frame(frame: Frame) -> Frame:
+    """Add a frame (ValueError for a name already taken)."""
+    if frame.name in FRAMES:
+        raise ValueError(f"frame {frame.name!r} is already registered")
+    FRAMES[frame.name] = frame
+    return frame
+
+
+for _f in (Frame(), ContactFrame(), AlignedFrame()):
+    register_frame(_f)
+
+
+# ---------------------------------------------------------------------------------------------- action spaces
+class JointActions:
+    """Absolute joint targets, as stored (the paper's action space)."""
+
+    name = "joint"
+    tcp_targets = False  # the network predicts TCP targets (IK turns them into joints)
+
+    def action_dim(self, raw_action: int) -> int:
+        return raw_action
+
+    def actions_in(self, joints, contact, rot, relative):
+        return joints
+
+    def actions_out(self, a, contact, rot, relative):
+        return a
+
+    def tcp(self, a, contact, base_pose, rot, relative):
+        from afford_studio.robot.torch_fk import tcp_positions
+
+        return tcp_positions(a, base_pose)
+
+    def tcp_jacobian(self, a, contact, base_pose, rot, relative):
+        return thread_panda(base_pose).fk_pos_jac_batch(a)
+
+    def width(self, a):
+        return a[..., 7] + a[..., 8]
+
+    def joints(self, a, q0, base_pose):
+        return a
+
+
+class TcpActions(JointActions):
+    """TCP targets [position (relative to c in a contact-centred frame), 6D rotation, finger width]
+    (``TCP_ACTION_DIM`` = 10), turned into joint targets by damped IK chained from the current joints."""
+
+    name = "tcp"
+    tcp_targets = True
+
+    def action_dim(self, raw_action: int) -> int:
+        return TCP_ACTION_DIM
+
+    def actions_in(self, joints, contact, rot, relative):
+        B, T, _ = joints.shape
+        a = torch.from_numpy(tcp_actions(joints.detach().cpu().double().numpy().reshape(-1, NQ)))
+        a = a.to(joints.dtype).reshape(B, T, TCP_ACTION_DIM).to(joints.device)
+        if not relative:
+            return a
+        a = torch.cat([a[..., :3] - contact[..., None, :], a[..., 3:]], dim=-1)
+        return a if rot is None else _turn(a, rot, inverse=True)
+
+    def actions_out(self, a, contact, rot, relative):
+        if not relative:
+            return a
+        a = a if rot is None else _turn(a, rot, inverse=False)
+        return torch.cat([a[..., :3] + contact[..., None, :], a[..., 3:]], dim=-1)
+
+    def tcp(self, a, contact, base_pose, rot, relative):
+        return self.actions_out(a, contact, rot, relative)[..., :3]
+
+    def tcp_jacobian(self, a, contact, base_pose, rot, relative):
+        J = np.zeros((len(a), 3, TCP_ACTION_DIM))
+        if rot is None:
+            P = a[:, :3] + (contact if relative else 0.0)
+            J[:, [0, 1, 2], [0, 1, 2]] = 1.0
+        else:  # P = c + R p: the Jacobian of the position block is R
+            P = contact + np.einsum("nij,nj->ni", rot, a[:, :3])
+            J[:, :, :3] = rot
+        return P, J
+
+    def width(self, a):
+        return a[..., 9]
+
+    def joints(self, a, q0, base_pose):
+        panda = thread_panda(None if base_pose is None else np.asarray(base_pose, dtype=np.float64))
+        A = a.detach().cpu().double().numpy()
+        Q0 = q0.detach().cpu().double().numpy()
+        out = np.stack([joints_from_tcp_actions(A[b], Q0[b], panda) for b in range(A.shape[0])])
+        return torch.from_numpy(out).to(a.dtype).to(a.device)
+
+
+ACTION_SPACES: dict[str, JointActions] = {s.name: s for s in (JointActions(), TcpActions())}
+"""The action spaces by name (``PolicyConfig.action_space``)."""
 
 
 @dataclass(frozen=True)
 class Layout:
-    """The frame / crop / action-space choices of one policy (built from its ``PolicyConfig``)."""
+    """The frame / crop / action-space choices of one policy (built from its ``PolicyConfig``); its methods
+    hand the work to the frame (``FRAMES[frame]``) and the action space (``ACTION_SPACES[action_space]``)."""
 
     frame: str = "world"
     action_space: str = "joint"
@@ -88,126 +269,81 @@ class Layout:
                    int(getattr(cfg, "state_dim", STATE_DIM)), int(getattr(cfg, "action_dim", NQ)))
 
     @property
+    def view(self) -> Frame:
+        """The frame's strategy object."""
+        return FRAMES[self.frame]
+
+    @property
+    def actions(self) -> JointActions:
+        """The action space's strategy object."""
+        return ACTION_SPACES[self.action_space]
+
+    @property
     def action_dim(self) -> int:
         """Width of what the network predicts: the TCP action, or the stored joint targets as they are."""
-        return TCP_ACTION_DIM if self.action_space == "tcp" else self.raw_action
+        return self.actions.action_dim(self.raw_action)
 
     @property
     def state_dim(self) -> int:
         """Width of the state the network sees: the frame's, or (world frame) the stored state as it is."""
-        cues = WORLD_CUES_DIM[self.world_cues] if self.frame == "aligned" else 0
-        return {"contact": CONTACT_STATE_DIM, "aligned": ALIGNED_STATE_DIM + cues}.get(self.frame, self.raw_state)
+        return self.view.state_dim(self.raw_state, self.world_cues)
 
     @property
     def relative(self) -> bool:
         """The frame's origin is the contact point (``contact`` and ``aligned``)."""
-        return self.frame in ("contact", "aligned")
+        return self.view.relative
 
     def rotation(self, contact: torch.Tensor | None, traj: torch.Tensor | None) -> torch.Tensor | None:
         """The frame's rotation (..., 3, 3) (columns: its axes in world coordinates), or None (no rotation)."""
-        if self.frame != "aligned":
-            return None
-        if contact is None or traj is None:
-            raise ValueError("the aligned frame needs affordance['contact'] and affordance['trajectory']")
-        return aligned_rotation(contact, traj)
+        return self.view.rotation(contact, traj)
 
     # ------------------------------------------------------------------ observations (torch)
     def points(self, pc: torch.Tensor, contact: torch.Tensor | None, rot: torch.Tensor | None = None) -> torch.Tensor:
         """Cloud (..., M, 3) world -> (..., N, 3) in the policy's frame (cropped to the ball when asked).
         ``rot`` (..., 3, 3): the frame's rotation (``rotation``), None for an unrotated frame."""
-        if not self.relative:
-            return pc[..., : self.n_points, :]
-        pc = pc - contact[..., None, :]
-        pc = pc[..., : self.n_points, :] if self.crop_radius is None else ball_crop(pc, self.crop_radius, self.n_points)
-        return pc if rot is None else pc @ rot  # row vectors: v @ R = (R^T v)^T
+        return self.view.points(pc, contact, rot, self.crop_radius, self.n_points)
 
     def state(self, state: torch.Tensor, contact: torch.Tensor | None, rot: torch.Tensor | None = None) -> torch.Tensor:
         """Raw state (..., 16) -> the policy's state (..., state_dim)."""
-        if not self.relative:
-            return state
-        if self.frame == "contact":
-            return torch.cat([state[..., 9:12] - contact, state[..., 12:16], state[..., 7:9]], dim=-1)
-        pos = ((state[..., 9:12] - contact)[..., None, :] @ rot)[..., 0, :]
-        R = rot.transpose(-1, -2) @ quat_to_matrix(state[..., 12:16])  # (..., 3, 3) TCP rotation in the frame
-        parts = [pos, R[..., :, 0], R[..., :, 1], state[..., 7:9]]
-        if self.world_cues:  # the world's up axis in the frame: e_z @ rot = rot's row 2
-            parts.append(rot[..., 2, :].expand_as(pos))
-        if self.world_cues == "up+base":  # the base's offset from c (base at the world origin), in the frame
-            parts.append(((-contact)[..., None, :] @ rot)[..., 0, :].expand_as(pos))
-        return torch.cat(parts, dim=-1)
+        return self.view.state(state, contact, rot, self.world_cues)
 
     def trajectory(self, traj: torch.Tensor | None, contact: torch.Tensor | None,
                    rot: torch.Tensor | None = None) -> torch.Tensor | None:
         """Trajectory (..., L, 3) world -> the policy's frame."""
-        if traj is None or not self.relative:
-            return traj
-        traj = traj - contact[..., None, :]
-        return traj if rot is None else traj @ rot
+        return self.view.trajectory(traj, contact, rot)
 
     def contact_input(self, contact: torch.Tensor | None) -> torch.Tensor | None:
         """What the contact encoder sees: c itself, or the origin of the contact frame."""
-        if contact is None or not self.relative:
-            return contact
-        return torch.zeros_like(contact)
+        return self.view.contact_input(contact)
 
     # ------------------------------------------------------------------ actions
     def actions_in(self, joints: torch.Tensor, contact: torch.Tensor | None,
                    rot: torch.Tensor | None = None) -> torch.Tensor:
         """Training targets: joint targets (B, T, 9) -> actions in the policy's space and frame (B, T, D)."""
-        if self.action_space == "joint":
-            return joints
-        B, T, _ = joints.shape
-        a = torch.from_numpy(tcp_actions(joints.detach().cpu().double().numpy().reshape(-1, NQ)))
-        a = a.to(joints.dtype).reshape(B, T, TCP_ACTION_DIM).to(joints.device)
-        if not self.relative:
-            return a
-        a = torch.cat([a[..., :3] - contact[..., None, :], a[..., 3:]], dim=-1)
-        return a if rot is None else _turn(a, rot, inverse=True)
+        return self.actions.actions_in(joints, contact, rot, self.relative)
 
     def actions_out(self, a: torch.Tensor, contact: torch.Tensor | None, rot: torch.Tensor | None = None) -> torch.Tensor:
         """Policy-frame actions (..., T, D) -> world-frame actions of the same space."""
-        if self.action_space != "tcp" or not self.relative:
-            return a
-        a = a if rot is None else _turn(a, rot, inverse=False)
-        return torch.cat([a[..., :3] + contact[..., None, :], a[..., 3:]], dim=-1)
+        return self.actions.actions_out(a, contact, rot, self.relative)
 
     def tcp(self, a: torch.Tensor, contact: torch.Tensor | None, base_pose=None,
             rot: torch.Tensor | None = None) -> torch.Tensor:
         """TCP positions (..., T, 3) of policy-frame actions (..., T, D), differentiable."""
-        if self.action_space == "joint":
-            from afford_studio.robot.torch_fk import tcp_positions
-
-            return tcp_positions(a, base_pose)
-        return self.actions_out(a, contact, rot)[..., :3]
+        return self.actions.tcp(a, contact, base_pose, rot, self.relative)
 
     def tcp_jacobian(self, a: np.ndarray, contact: np.ndarray, base_pose=None,
                      rot: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """TCP positions (N, 3) and d position / d action (N, 3, D) of policy-frame actions ``a`` (N, D)
         whose contacts are ``contact`` (N, 3) and frame rotations ``rot`` (N, 3, 3) (None: unrotated)."""
-        if self.action_space == "joint":
-            return thread_panda(base_pose).fk_pos_jac_batch(a)
-        J = np.zeros((len(a), 3, TCP_ACTION_DIM))
-        if rot is None:
-            P = a[:, :3] + (contact if self.relative else 0.0)
-            J[:, [0, 1, 2], [0, 1, 2]] = 1.0
-        else:  # P = c + R p: the Jacobian of the position block is R
-            P = contact + np.einsum("nij,nj->ni", rot, a[:, :3])
-            J[:, :, :3] = rot
-        return P, J
+        return self.actions.tcp_jacobian(a, contact, base_pose, rot, self.relative)
 
     def width(self, a):
         """Finger width (...,) of policy-frame actions (..., D)."""
-        return a[..., 9] if self.action_space == "tcp" else a[..., 7] + a[..., 8]
+        return self.actions.width(a)
 
     def joints(self, a: torch.Tensor, q0: torch.Tensor, base_pose=None) -> torch.Tensor:
         """World-frame actions (B, T, D) -> joint targets (B, T, 9) (IK from the current joints ``q0`` (B, 9))."""
-        if self.action_space == "joint":
-            return a
-        panda = thread_panda(None if base_pose is None else np.asarray(base_pose, dtype=np.float64))
-        A = a.detach().cpu().double().numpy()
-        Q0 = q0.detach().cpu().double().numpy()
-        out = np.stack([joints_from_tcp_actions(A[b], Q0[b], panda) for b in range(A.shape[0])])
-        return torch.from_numpy(out).to(a.dtype).to(a.device)
+        return self.actions.joints(a, q0, base_pose)
 
 
 def aligned_rotation(contact: torch.Tensor, traj: torch.Tensor) -> torch.Tensor:
