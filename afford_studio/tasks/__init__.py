@@ -11,11 +11,11 @@ Layer: imports only ``afford_studio.errors`` (and numpy), so ``assets`` and ``si
 
 from __future__ import annotations
 
-from afford_studio.tasks import open_door, pull_drawer
+from afford_studio.tasks import close_drawer, open_door, pull_drawer
 from afford_studio.tasks.registry import get_task, normalize_task, register, task_key, task_names, tasks_of_kind
 from afford_studio.tasks.spec import KIND_SI_UNIT, KIND_UNITS, TaskSpec
 
-_MODULES = (open_door, pull_drawer)
+_MODULES = (open_door, pull_drawer, close_drawer)
 for _m in _MODULES:
     register(_m.SPEC)
 
