@@ -97,7 +97,7 @@ def _phases(results) -> dict:
     return {k: round(sum(r.timings.get(k, 0.0) for r in results) / n, 3) for k in keys}
 
 
-def main() -> None:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default=str(ROOT / "checkpoints" / "PullDrawer"),
                     help="policy folder for the checkpoint rows ('' to skip them)")
@@ -115,48 +115,42 @@ def main() -> None:
     ap.add_argument("--oracle-check", action="store_true", help="run the 180-episode oracle check instead")
     ap.add_argument("--per-cell", type=int, default=10)
     ap.add_argument("--json", default=None)
-    args = ap.parse_args()
-    if args.oracle_check:
-        return oracle_check(args)
+    return ap
 
-    from afford_studio.eval.episode import PolicySource, RunOptions
+
+def _profile(specs, sources: dict, old, new, out: dict) -> None:
+    """Where the time goes: one episode of each path in this process (a warm-up episode first, so the new
+    path's kept renderer exists; the old path pays its renderer every episode by design)."""
     from afford_studio.eval.resources import RolloutResources
-    from afford_studio.eval.runner import make_specs, run_episode, run_episodes
+    from afford_studio.eval.runner import run_episode
 
-    specs = make_specs(args.task, "seen_instance", "easy", args.episodes, seed=0, affordance="gt", max_steps=args.max_steps)
-    sources = {"oracle": PolicySource(kind="oracle")}
-    if args.checkpoint:
-        sources["checkpoint"] = PolicySource(kind="checkpoint", path=args.checkpoint)
-    old = RunOptions(keep_trace=False, threads=1, fast=False)
-    new = RunOptions(keep_trace=False, threads=1)
-    out: dict[str, object] = {"task": args.task, "episodes": args.episodes, "workers": args.workers,
-                              "cpus": os.cpu_count(), "load_before": _load()}
-    print(f"bench_eval: {args.task}, {args.episodes} episodes a row, {args.workers} workers, "
-          f"{os.cpu_count()} CPUs, load {out['load_before']}", flush=True)
+    for name, src in sources.items():
+        for path, opts in (("old", old), ("new", new)):
+            with RolloutResources() as res:
+                run_episode(specs[1], src, opts, resources=res)
+                r_box = {}
+                wall, table = profile_table(lambda: r_box.setdefault("r", run_episode(specs[0], src, opts, resources=res)))
+            r = r_box["r"]
+            out[f"profile_{name}_{path}"] = {"wall_s": wall, "steps": r.steps, "success": r.success, "timings": r.timings}
+            print(f"\n{name} / {path} path: one episode {wall:.2f} s, {r.steps} steps, success {r.success}; "
+                  f"runner timings {r.timings}\n  cProfile, by own time:\n{table}", flush=True)
 
-    # ---- where the time goes: one episode of each path in this process (a warm-up episode first, so the
-    # new path's kept renderer exists; the old path pays its renderer every episode by design)
-    if not args.skip_profile:
-        for name, src in sources.items():
-            for path, opts in (("old", old), ("new", new)):
-                with RolloutResources() as res:
-                    run_episode(specs[1], src, opts, resources=res)
-                    r_box = {}
-                    wall, table = profile_table(lambda: r_box.setdefault("r", run_episode(specs[0], src, opts, resources=res)))
-                r = r_box["r"]
-                out[f"profile_{name}_{path}"] = {"wall_s": wall, "steps": r.steps, "success": r.success, "timings": r.timings}
-                print(f"\n{name} / {path} path: one episode {wall:.2f} s, {r.steps} steps, success {r.success}; "
-                      f"runner timings {r.timings}\n  cProfile, by own time:\n{table}", flush=True)
 
-    if args.rrd:
-        with tempfile.TemporaryDirectory() as d, RolloutResources() as res:
-            t = time.perf_counter()
-            r2 = run_episode(specs[0], sources["oracle"], dataclasses.replace(new, rrd=os.path.join(d, "ep.rrd")), resources=res)
-            out["episode_with_rrd_s"] = time.perf_counter() - t
-            out["rrd_mb"] = os.path.getsize(r2.rrd) / 1e6
-            out["rrd_log_s"] = r2.timings.get("log")
+def _rrd_cost(specs, sources: dict, new, out: dict) -> None:
+    """The cost of one oracle episode writing an .rrd, and the file's size."""
+    from afford_studio.eval.resources import RolloutResources
+    from afford_studio.eval.runner import run_episode
 
-    # ---- throughput, old vs new, same specs, same machine, one after the other
+    with tempfile.TemporaryDirectory() as d, RolloutResources() as res:
+        t = time.perf_counter()
+        r2 = run_episode(specs[0], sources["oracle"], dataclasses.replace(new, rrd=os.path.join(d, "ep.rrd")), resources=res)
+        out["episode_with_rrd_s"] = time.perf_counter() - t
+        out["rrd_mb"] = os.path.getsize(r2.rrd) / 1e6
+        out["rrd_log_s"] = r2.timings.get("log")
+
+
+def _throughput_rows(specs, sources: dict, old, new, args, out: dict) -> None:
+    """Throughput, old vs new (and batched sub-scenes), same specs, same machine, one after the other."""
     print("\nthroughput (spawn pool, worker start-up included; mean seconds per episode by phase):", flush=True)
     paths = [("old", old, 1), ("new", new, 1)]
     for k in [int(x) for x in str(args.slots).split(",") if x.strip()]:
@@ -189,18 +183,50 @@ def main() -> None:
             print(f"  {name:10s} new path, observation camera {w}x{h} (not what this checkpoint was trained on): "
                   f"{r['episodes_per_min']:6.2f} episodes/min ({r['s']:.1f} s, {r['successes']}/{args.episodes} "
                   f"successes), ratio to old {out[name][f'ratio_obs_{w}x{h}']:.2f}x", flush=True)
-    if args.ray:
-        import ray
 
-        ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
-        try:
-            t = time.perf_counter()
-            res = run_episodes(specs, sources["oracle"], new, workers=args.workers, backend="ray", progress=False)
-            dt = time.perf_counter() - t
-        finally:
-            ray.shutdown()
-        out["ray_oracle_new_episodes_per_min"] = 60 * len(res) / dt
-        print(f"  oracle     new path on Ray: {60 * len(res) / dt:.2f} episodes/min")
+
+def _ray_row(specs, sources: dict, new, workers: int, out: dict) -> None:
+    """The oracle on the new path through the Ray backend (a local instance)."""
+    from afford_studio.eval.runner import run_episodes
+
+    import ray
+
+    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    try:
+        t = time.perf_counter()
+        res = run_episodes(specs, sources["oracle"], new, workers=workers, backend="ray", progress=False)
+        dt = time.perf_counter() - t
+    finally:
+        ray.shutdown()
+    out["ray_oracle_new_episodes_per_min"] = 60 * len(res) / dt
+    print(f"  oracle     new path on Ray: {60 * len(res) / dt:.2f} episodes/min")
+
+
+def main() -> None:
+    args = _parser().parse_args()
+    if args.oracle_check:
+        return oracle_check(args)
+
+    from afford_studio.eval.episode import PolicySource, RunOptions
+    from afford_studio.eval.runner import make_specs
+
+    specs = make_specs(args.task, "seen_instance", "easy", args.episodes, seed=0, affordance="gt", max_steps=args.max_steps)
+    sources = {"oracle": PolicySource(kind="oracle")}
+    if args.checkpoint:
+        sources["checkpoint"] = PolicySource(kind="checkpoint", path=args.checkpoint)
+    old = RunOptions(keep_trace=False, threads=1, fast=False)
+    new = RunOptions(keep_trace=False, threads=1)
+    out: dict[str, object] = {"task": args.task, "episodes": args.episodes, "workers": args.workers,
+                              "cpus": os.cpu_count(), "load_before": _load()}
+    print(f"bench_eval: {args.task}, {args.episodes} episodes a row, {args.workers} workers, "
+          f"{os.cpu_count()} CPUs, load {out['load_before']}", flush=True)
+    if not args.skip_profile:
+        _profile(specs, sources, old, new, out)
+    if args.rrd:
+        _rrd_cost(specs, sources, new, out)
+    _throughput_rows(specs, sources, old, new, args, out)
+    if args.ray:
+        _ray_row(specs, sources, new, args.workers, out)
     out["load_after"] = _load()
     print(f"load average after: {out['load_after']}")
     if args.json:

@@ -507,6 +507,81 @@ def override_metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _memory_folder(memory_dir) -> tuple[str | os.PathLike, str | None]:
+    """Where the benchmark's memory goes: ``memory_dir`` (an existing memory there is replaced, any other
+    folder refused), or a new temp folder when None; and the temp folder to delete afterwards (or None)."""
+    if memory_dir is None:
+        import tempfile
+
+        tmp_mem = tempfile.mkdtemp(prefix="afford-bench-mem-")
+        return tmp_mem, tmp_mem
+    if Path(memory_dir).exists():
+        from afford_studio.affordance.memory import check_memory_output
+
+        check_memory_output(Path(memory_dir), append=False)  # never delete a folder that is not a memory
+        shutil.rmtree(memory_dir)
+    return memory_dir, None
+
+
+def _fill_memory(mem, task: str, level: str, src: "SceneSource", jobs_mem, bar) -> None:
+    """Add the training instances' scenes (``jobs_mem``) to the benchmark's memory."""
+    with mem.batch():
+        for c, s, p, ns in jobs_mem:
+            bar.set_postfix_str(f"memory {c}-{s}")
+            bs = src.get("memory", c, s, p, ns)
+            mem.add(task, bs.contact, bs.trajectory, bs.scene, category=c, object_id=bs.object_id,
+                    split="seen_instance", part=p, origin="bench", entry_id=f"{task}-{c}-{s}-{ns}",
+                    meta={"noise_seed": ns, "level": level})
+            bar.update(1)
+
+
+def _bench_pipelines(mem, task: str, variants: bool | list[str], pipeline_kwargs: dict[str, Any] | None, pipeline):
+    """The default pipeline (``pipeline`` reused with ``mem``, or a new one from ``pipeline_kwargs``), warmed up,
+    and one pipeline per requested variant sharing its models: ``{"default": ..., variant: ...}``."""
+    from afford_studio.affordance.pipeline import TransferPipeline
+
+    kw = dict(pipeline_kwargs or {})
+    enc_spec, dense_spec = kw.pop("encoder", None), kw.pop("featurizer", None)
+    if pipeline is not None:
+        pipe = pipeline
+        pipe.memory = mem
+    else:
+        pipe = TransferPipeline(mem, encoder=enc_spec, featurizer=dense_spec, **kw)
+    pipe.warm_up(mem, task)
+    pipes = {"default": pipe}
+    names = list(VARIANTS) if variants is True else list(variants or [])
+    for name in names:
+        if name not in VARIANTS:
+            raise ValueError(f"unknown variant {name!r}; choose from {sorted(VARIANTS)}")
+        pipes[name] = TransferPipeline(mem, encoder=pipe.encoder, featurizer=pipe.static.featurizer,
+                                       **{**kw, **VARIANTS[name]})
+    return pipes
+
+
+def _bench_report(out: dict[str, Any], pipes: dict, rows: dict[str, list[dict]], orows: dict[str, list[dict]],
+                  overrides: bool) -> None:
+    """Add the per-split metrics of the default pipeline and of each variant (and the correction benchmark's,
+    with ``overrides``) and the per-scene rows to ``out``."""
+    for split in SPLITS:
+        m = _metrics([r for r in rows["default"] if r["split"] == split])
+        out["splits"][split] = m
+        if m["n"]:
+            out["meets_targets"][split] = meets_targets(split, m)
+    for name in pipes:
+        if name == "default":
+            continue
+        out["variants"][name] = {"settings": VARIANTS[name],
+                                 **{split: _metrics([r for r in rows[name] if r["split"] == split]) for split in SPLITS}}
+    if overrides:
+        out["overrides"] = {name: {split: override_metrics([r for r in orows[name] if r["split"] == split])
+                                   for split in SPLITS} for name in pipes}
+        out["overrides_all_splits"] = {name: override_metrics(orows[name]) for name in pipes}
+        out["per_click"] = orows
+        out["loadavg_end"] = list(os.getloadavg())
+    out["per_scene"] = rows["default"]
+    out["per_scene_variants"] = {k: v for k, v in rows.items() if k != "default"}
+
+
 def run_transfer_bench(task: str, seed: int = 0, instances: int | None = 5, poses: int = 2, memory_poses: int = 2,
                        level: str = "easy", cache: str | os.PathLike | None = None,
                        variants: bool | list[str] = True, progress: bool = True,
@@ -523,7 +598,6 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int | None = 5, pose
     from tqdm import tqdm
 
     from afford_studio.affordance.memory import AffordanceMemory
-    from afford_studio.affordance.pipeline import TransferPipeline
     from afford_studio.assets.splits import normalize_task
 
     task = normalize_task(task)
@@ -534,44 +608,13 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int | None = 5, pose
     t_start = time.time()
     objs, jobs_mem, jobs = bench_jobs(task, seed, instances or 5, poses, memory_poses, set_name)
     src = SceneSource(task, level, cache)
-    # ---------------------------------------------------------------- memory from the training instances
-    tmp_mem = None
-    if memory_dir is None:
-        import tempfile
-
-        tmp_mem = tempfile.mkdtemp(prefix="afford-bench-mem-")
-        memory_dir = tmp_mem
-    elif Path(memory_dir).exists():
-        from afford_studio.affordance.memory import check_memory_output
-
-        check_memory_output(Path(memory_dir), append=False)  # never delete a folder that is not a memory
-        shutil.rmtree(memory_dir)
+    memory_dir, tmp_mem = _memory_folder(memory_dir)
     mem = AffordanceMemory(memory_dir)
     bar = tqdm(total=len(jobs_mem) + len(jobs), desc=f"transfer-bench {task} {set_name or f'seed {seed}'} {level}",
                disable=not progress, unit="scene")
-    with mem.batch():
-        for c, s, p, ns in jobs_mem:
-            bar.set_postfix_str(f"memory {c}-{s}")
-            bs = src.get("memory", c, s, p, ns)
-            mem.add(task, bs.contact, bs.trajectory, bs.scene, category=c, object_id=bs.object_id,
-                    split="seen_instance", part=p, origin="bench", entry_id=f"{task}-{c}-{s}-{ns}",
-                    meta={"noise_seed": ns, "level": level})
-            bar.update(1)
-    kw = dict(pipeline_kwargs or {})
-    enc_spec, dense_spec = kw.pop("encoder", None), kw.pop("featurizer", None)
-    if pipeline is not None:
-        pipe = pipeline
-        pipe.memory = mem
-    else:
-        pipe = TransferPipeline(mem, encoder=enc_spec, featurizer=dense_spec, **kw)
-    pipe.warm_up(mem, task)
-    pipes = {"default": pipe}
-    names = list(VARIANTS) if variants is True else list(variants or [])
-    for name in names:
-        if name not in VARIANTS:
-            raise ValueError(f"unknown variant {name!r}; choose from {sorted(VARIANTS)}")
-        pipes[name] = TransferPipeline(mem, encoder=pipe.encoder, featurizer=pipe.static.featurizer,
-                                       **{**kw, **VARIANTS[name]})
+    _fill_memory(mem, task, level, src, jobs_mem, bar)
+    pipes = _bench_pipelines(mem, task, variants, pipeline_kwargs, pipeline)
+    pipe = pipes["default"]
     rows: dict[str, list[dict]] = {name: [] for name in pipes}
     orows: dict[str, list[dict]] = {name: [] for name in pipes}
     for split, c, s, p, ns in jobs:
@@ -598,24 +641,7 @@ def run_transfer_bench(task: str, seed: int = 0, instances: int | None = 5, pose
         "wrong_part_target": WRONG_PART_TARGET,
         "splits": {}, "meets_targets": {}, "variants": {},
     }
-    for split in SPLITS:
-        m = _metrics([r for r in rows["default"] if r["split"] == split])
-        out["splits"][split] = m
-        if m["n"]:
-            out["meets_targets"][split] = meets_targets(split, m)
-    for name in pipes:
-        if name == "default":
-            continue
-        out["variants"][name] = {"settings": VARIANTS[name],
-                                 **{split: _metrics([r for r in rows[name] if r["split"] == split]) for split in SPLITS}}
-    if overrides:
-        out["overrides"] = {name: {split: override_metrics([r for r in orows[name] if r["split"] == split])
-                                   for split in SPLITS} for name in pipes}
-        out["overrides_all_splits"] = {name: override_metrics(orows[name]) for name in pipes}
-        out["per_click"] = orows
-        out["loadavg_end"] = list(os.getloadavg())
-    out["per_scene"] = rows["default"]
-    out["per_scene_variants"] = {k: v for k, v in rows.items() if k != "default"}
+    _bench_report(out, pipes, rows, orows, overrides)
     out["wall_s"] = time.time() - t_start
     if tmp_mem:
         shutil.rmtree(tmp_mem, ignore_errors=True)

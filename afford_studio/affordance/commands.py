@@ -160,10 +160,31 @@ def memory(
             studio's memory): train, extra_train (the extended protocol's added training objects) or scaled_train; with
             --task, that task only. Adds to --out (objects already in it are skipped).
     """
-    from afford_studio.affordance.memory import AffordanceMemory, check_entry_id, check_memory_output, is_memory_folder
+    from afford_studio.affordance.memory import is_memory_folder
     from afford_studio.errors import UsageError
 
-    if action == "build" and split is not None:
+    if action == "build":
+        _memory_build(out, data, append, per_object, task, encoder, split)
+        return
+    if action in ("repair", "remove", "list") and Path(out).is_dir() and not is_memory_folder(Path(out)):
+        raise UsageError(out, "not an afford-studio memory (no index.json of ours, no entries/ folder)")
+    if action == "repair":
+        _memory_repair(out)
+    elif action == "add":
+        _memory_add(out, scene, task, contact, trajectory, category, object_id, entry, encoder)
+    elif action == "remove":
+        _memory_remove(out, entry)
+    else:
+        _memory_list(out, task, json)
+
+
+def _memory_build(out: Path, data: list[Path], append: bool, per_object: int, task: str | None, encoder: str,
+                  split: str | None) -> None:
+    """``memory build``: from renders of a split's objects (``--split``) or from demonstration stores (``--data``)."""
+    from afford_studio.affordance.memory import AffordanceMemory, check_memory_output
+    from afford_studio.errors import UsageError
+
+    if split is not None:
         from afford_studio.assets.splits import normalize_split, normalize_task
 
         try:
@@ -177,62 +198,77 @@ def memory(
         n = build_render_memory(out, tasks, split)
         print(f"{out}: {n} entries")
         return
-    if action == "build":
-        if not data:
-            raise UsageError("--data", "memory build needs --data FILE.zarr [FILE.zarr ...]")
-        n, problems = build_memory_from_demos(list(data), out, append=append, per_object=per_object, encoder=encoder)
-        for p in problems:
-            print(f"warning: {p}", file=sys.stderr)
-        print(f"wrote {n} entries to {out} ({len(AffordanceMemory(out, create=False))} in total)")
-        if n == 0:
-            raise SystemExit(1)
-        return
-    if action in ("repair", "remove", "list") and Path(out).is_dir() and not is_memory_folder(Path(out)):
-        raise UsageError(out, "not an afford-studio memory (no index.json of ours, no entries/ folder)")
-    if action == "repair":
-        mem = AffordanceMemory(out, create=False)
-        done = mem.repair()
-        print(f"{out}: {len(done)} repairs" + ("".join(f"\n  {d}" for d in done) if done else "") +
-              f"\n{len(mem)} entries in the index")
-        return
-    if action == "add":
-        from afford_studio.errors import load_json_file
-        from afford_studio.perception.features import make_global_encoder
-        from afford_studio.perception.rgbd import load_scene
+    if not data:
+        raise UsageError("--data", "memory build needs --data FILE.zarr [FILE.zarr ...]")
+    n, problems = build_memory_from_demos(list(data), out, append=append, per_object=per_object, encoder=encoder)
+    for p in problems:
+        print(f"warning: {p}", file=sys.stderr)
+    print(f"wrote {n} entries to {out} ({len(AffordanceMemory(out, create=False))} in total)")
+    if n == 0:
+        raise SystemExit(1)
 
-        if scene is None or task is None:
-            raise UsageError("--scene/--task", "memory add needs --scene DIR and --task T")
-        if entry is not None:
-            check_entry_id(entry)
-        check_memory_output(out, append=True)
-        sc = load_scene(scene)
-        c = contact if contact is not None else sc.meta.get("contact")
-        tau = load_json_file(trajectory, UsageError) if trajectory else sc.meta.get("trajectory")
-        if c is None or tau is None:
-            raise UsageError(scene, "give --contact and --trajectory (or put them in the scene's meta.json)")
-        if sc.mask is None:
-            raise UsageError(Path(scene) / "mask.png", "file is missing (a memory entry needs the object mask)")
-        enc = make_global_encoder(encoder)
-        mem = AffordanceMemory(out)
-        try:
-            e = mem.add(task, c, tau, sc, category=category or sc.meta.get("category", ""),
-                        object_id=object_id or sc.meta.get("object_id", ""), origin=f"scene:{scene}", entry_id=entry,
-                        encoder=enc)
-        except ValueError as exc:
-            raise UsageError(scene, str(exc)) from None
-        print(f"added {e.id} to {out} ({len(mem)} entries)")
-        return
-    if action == "remove":
-        if not entry:
-            raise UsageError("--entry", "memory remove needs --entry ID")
+
+def _memory_repair(out: Path) -> None:
+    """``memory repair``: complete entries missing from the index go back in, crash leftovers go."""
+    from afford_studio.affordance.memory import AffordanceMemory
+
+    mem = AffordanceMemory(out, create=False)
+    done = mem.repair()
+    print(f"{out}: {len(done)} repairs" + ("".join(f"\n  {d}" for d in done) if done else "") +
+          f"\n{len(mem)} entries in the index")
+
+
+def _memory_add(out: Path, scene: Path | None, task: str | None, contact, trajectory: Path | None, category: str,
+                object_id: str, entry: str | None, encoder: str) -> None:
+    """``memory add``: one scene folder with its affordance (from the options or the scene's meta.json)."""
+    from afford_studio.affordance.memory import AffordanceMemory, check_entry_id, check_memory_output
+    from afford_studio.errors import UsageError, load_json_file
+    from afford_studio.perception.features import make_global_encoder
+    from afford_studio.perception.rgbd import load_scene
+
+    if scene is None or task is None:
+        raise UsageError("--scene/--task", "memory add needs --scene DIR and --task T")
+    if entry is not None:
         check_entry_id(entry)
-        mem = AffordanceMemory(out, create=False)
-        mem.remove(entry)
-        print(f"removed {entry} ({len(mem)} entries left)")
-        return
+    check_memory_output(out, append=True)
+    sc = load_scene(scene)
+    c = contact if contact is not None else sc.meta.get("contact")
+    tau = load_json_file(trajectory, UsageError) if trajectory else sc.meta.get("trajectory")
+    if c is None or tau is None:
+        raise UsageError(scene, "give --contact and --trajectory (or put them in the scene's meta.json)")
+    if sc.mask is None:
+        raise UsageError(Path(scene) / "mask.png", "file is missing (a memory entry needs the object mask)")
+    enc = make_global_encoder(encoder)
+    mem = AffordanceMemory(out)
+    try:
+        e = mem.add(task, c, tau, sc, category=category or sc.meta.get("category", ""),
+                    object_id=object_id or sc.meta.get("object_id", ""), origin=f"scene:{scene}", entry_id=entry,
+                    encoder=enc)
+    except ValueError as exc:
+        raise UsageError(scene, str(exc)) from None
+    print(f"added {e.id} to {out} ({len(mem)} entries)")
+
+
+def _memory_remove(out: Path, entry: str | None) -> None:
+    """``memory remove --entry ID``."""
+    from afford_studio.affordance.memory import AffordanceMemory, check_entry_id
+    from afford_studio.errors import UsageError
+
+    if not entry:
+        raise UsageError("--entry", "memory remove needs --entry ID")
+    check_entry_id(entry)
+    mem = AffordanceMemory(out, create=False)
+    mem.remove(entry)
+    print(f"removed {entry} ({len(mem)} entries left)")
+
+
+def _memory_list(out: Path, task: str | None, as_json: bool) -> None:
+    """``memory list``: the entries (of ``task``), as a table or JSON."""
+    from afford_studio.affordance.memory import AffordanceMemory
+
     mem = AffordanceMemory(out, create=False)
     rows = [e.light() | {"path": str(e.path)} for e in mem.by_task(task)]
-    if json:
+    if as_json:
         print(_json.dumps({"memory": str(out), "entries": rows, "skipped": mem.skipped}, indent=1))
         return
     print(f"{out}: {len(mem)} entries, tasks: {', '.join(mem.tasks()) or '-'}" +

@@ -52,6 +52,56 @@ def family_plan(task: str, set_name: str, n: int, training_families: bool = True
     return plan
 
 
+class _MemoryOfCategories:
+    """The benchmark's memories, one per set of training categories (built on first use from the training
+    scenes ``mem_scenes``: (category, seed, noise seed) -> (entry, scene))."""
+
+    def __init__(self, task: str, root: Path, mem_scenes: dict):
+        self.task, self.root, self.mem_scenes = task, root, mem_scenes
+        self.mems: dict[tuple[str, ...], Any] = {}
+
+    def __call__(self, cats: list[str]):
+        from afford_studio.affordance.memory import AffordanceMemory
+
+        key = tuple(sorted(cats))
+        if key not in self.mems:
+            mem = AffordanceMemory(self.root / f"m{len(self.mems)}")
+            with mem.batch():
+                for (c, s, ns), (e, bs) in self.mem_scenes.items():
+                    if c in cats:
+                        mem.add(self.task, bs.contact, bs.trajectory, bs.scene, category=c, object_id=bs.object_id,
+                                split="seen_instance", part=e.part, origin="bench",
+                                entry_id=f"{self.task}-{c}-{s}-{ns}")
+            self.mems[key] = mem
+        return self.mems[key]
+
+
+def _family_row(name: str, fam: dict, part: str, ns: int, bs, res) -> dict[str, Any]:
+    """One transfer's row: its source, whether it chose the wrong part, its contact error, its candidates."""
+    w, dt, nearest = wrong_part(res.c3d, bs.parts, bs.part)
+    return {"pipeline": name, "family": fam["family"], "kind": fam["kind"], "object": bs.object_id, "part": part,
+            "noise_seed": ns, "source": res.source.id, "wrong_part": bool(w), "nearest_part": nearest,
+            "target_dist_cm": round(dt * 100, 2), "contact_err_cm": float(np.linalg.norm(res.c3d - bs.contact)) * 100,
+            "ambiguous": bool(getattr(res, "ambiguous", False)), "part_choice": res.info.get("part_choice", {}),
+            "candidates": candidate_rows(res, bs)}
+
+
+def _family_summary(pipelines: dict, plan: list[dict], rows: list[dict]) -> dict[str, Any]:
+    """Per pipeline and family: wrong-part count, rate and Wilson interval, median contact error."""
+    summary: dict[str, Any] = {}
+    for name in pipelines:
+        summary[name] = {}
+        for fam in plan:
+            fr = [r for r in rows if r["pipeline"] == name and r["family"] == fam["family"]]
+            k_w = sum(r["wrong_part"] for r in fr)
+            lo, hi = wilson_interval(k_w, len(fr))
+            summary[name][fam["family"]] = {
+                "kind": fam["kind"], "n": len(fr), "wrong_part": k_w, "wrong_part_rate": k_w / len(fr) if fr else None,
+                "wrong_part_wilson95": [lo, hi], "memory_categories": fam["memory_categories"],
+                "contact_err_cm_median": float(np.median([r["contact_err_cm"] for r in fr])) if fr else None}
+    return summary
+
+
 def run_family_bench(task: str, set_name: str, n: int = 10, poses: int = 2, cache=None,
                      pipelines: dict[str, dict[str, Any]] | None = None, training_families: bool = True,
                      progress: bool = True) -> dict[str, Any]:
@@ -59,7 +109,6 @@ def run_family_bench(task: str, set_name: str, n: int = 10, poses: int = 2, cach
     ``TransferPipeline`` keywords (default {"default": {}})."""
     from tqdm import tqdm
 
-    from afford_studio.affordance.memory import AffordanceMemory
     from afford_studio.assets.splits import normalize_task, task_splits
 
     task = normalize_task(task)
@@ -81,20 +130,7 @@ def run_family_bench(task: str, set_name: str, n: int = 10, poses: int = 2, cach
         for e, ns in train:
             mem_scenes[(e.category, e.seed, ns)] = (e, src.get("memory", e.category, e.seed, e.part, ns))
             bar.update(1)
-        mems: dict[tuple[str, ...], AffordanceMemory] = {}
-
-        def memory_for(cats: list[str]) -> AffordanceMemory:
-            key = tuple(sorted(cats))
-            if key not in mems:
-                mem = AffordanceMemory(root / f"m{len(mems)}")
-                with mem.batch():
-                    for (c, s, ns), (e, bs) in mem_scenes.items():
-                        if c in cats:
-                            mem.add(task, bs.contact, bs.trajectory, bs.scene, category=c, object_id=bs.object_id,
-                                    split="seen_instance", part=e.part, origin="bench", entry_id=f"{task}-{c}-{s}-{ns}")
-                mems[key] = mem
-            return mems[key]
-
+        memory_for = _MemoryOfCategories(task, root, mem_scenes)
         pipes = build_pipelines(pipelines)
         for k, fam in enumerate(plan):
             mem = memory_for(fam["memory_categories"])
@@ -107,31 +143,13 @@ def run_family_bench(task: str, set_name: str, n: int = 10, poses: int = 2, cach
                         with warnings.catch_warnings():
                             warnings.simplefilter("ignore")
                             res = pipe.transfer(bs.scene, task, memory=mem)
-                        w, dt, nearest = wrong_part(res.c3d, bs.parts, bs.part)
-                        rows.append({"pipeline": name, "family": fam["family"], "kind": fam["kind"],
-                                     "object": bs.object_id, "part": e.part, "noise_seed": ns,
-                                     "source": res.source.id, "wrong_part": bool(w), "nearest_part": nearest,
-                                     "target_dist_cm": round(dt * 100, 2),
-                                     "contact_err_cm": float(np.linalg.norm(res.c3d - bs.contact)) * 100,
-                                     "ambiguous": bool(getattr(res, "ambiguous", False)),
-                                     "part_choice": res.info.get("part_choice", {}),
-                                     "candidates": candidate_rows(res, bs)})
+                        rows.append(_family_row(name, fam, e.part, ns, bs, res))
                     bar.update(1)
         bar.close()
     finally:
         src.close()
         shutil.rmtree(root, ignore_errors=True)
-    summary: dict[str, Any] = {}
-    for name in pipelines:
-        summary[name] = {}
-        for fam in plan:
-            fr = [r for r in rows if r["pipeline"] == name and r["family"] == fam["family"]]
-            k_w = sum(r["wrong_part"] for r in fr)
-            lo, hi = wilson_interval(k_w, len(fr))
-            summary[name][fam["family"]] = {
-                "kind": fam["kind"], "n": len(fr), "wrong_part": k_w, "wrong_part_rate": k_w / len(fr) if fr else None,
-                "wrong_part_wilson95": [lo, hi], "memory_categories": fam["memory_categories"],
-                "contact_err_cm_median": float(np.median([r["contact_err_cm"] for r in fr])) if fr else None}
+    summary = _family_summary(pipelines, plan, rows)
     return {"task": task, "set": set_name, "instances": n, "poses": poses,
             "families": [{k: (v if k != "objects" else [e.object_id for e in v]) for k, v in f.items()} for f in plan],
             "summary": summary, "per_scene": rows, "wall_s": time.time() - t0}

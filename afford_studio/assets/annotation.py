@@ -133,12 +133,23 @@ class AssetInstance:
         return AssetInstance(**d)
 
 
-def annotate(urdf_path: Path, root, link_T: dict[str, np.ndarray], handle_types: str) -> tuple[dict[str, PartAnnotation], list]:
+def _link_meshes(link, urdf_dir: Path, T: np.ndarray) -> tuple[list, list]:
+    """The visual meshes of a URDF ``link`` placed by ``T`` (its pose in the object frame), split into the
+    handle's (visuals named "...handle...") and the rest (the boards)."""
+    handle_meshes, board_meshes = [], []
+    for vis in link.findall("visual"):
+        m = geom_mesh(vis.find("geometry"), urdf_dir)
+        if m is None:
+            continue
+        m.apply_transform(T @ origin_matrix(vis.find("origin")))
+        (handle_meshes if "handle" in (vis.get("name") or "").lower() else board_meshes).append(m)
+    return handle_meshes, board_meshes
+
+
+def _object_bounds(links: dict, urdf_dir: Path, link_T: dict[str, np.ndarray]):
+    """The object-frame AABB of every visual mesh, as [[x0, y0, z0], [x1, y1, z1]]."""
     import trimesh
 
-    urdf_dir = urdf_path.parent
-    links = {l.get("name"): l for l in root.findall("link")}
-    parts: dict[str, PartAnnotation] = {}
     all_meshes = []
     for link in links.values():
         for vis in link.findall("visual"):
@@ -146,61 +157,71 @@ def annotate(urdf_path: Path, root, link_T: dict[str, np.ndarray], handle_types:
             if m is not None:
                 m.apply_transform(link_T[link.get("name")] @ origin_matrix(vis.find("origin")))
                 all_meshes.append(m)
-    bounds = trimesh.util.concatenate(all_meshes).bounds.tolist() if all_meshes else [[0, 0, 0], [0, 0, 0]]
+    return trimesh.util.concatenate(all_meshes).bounds.tolist() if all_meshes else [[0, 0, 0], [0, 0, 0]]
+
+
+def _grip_geometry(handle_meshes: list, board_meshes: list, n: np.ndarray):
+    """The handle's grip bar read off its meshes (object frame): its box, long-axis index, contact point, grip
+    centre and the clearance behind it to the part's front face."""
+    import trimesh
+
+    hm = trimesh.util.concatenate(handle_meshes)
+    # dense surface samples (box handles have vertices only at their corners)
+    samples, _ = trimesh.sample.sample_surface(hm, 20000, seed=0)
+    V = np.concatenate([hm.vertices, samples])
+    # long axis of the grip: the larger extent among object x and z
+    ext = V.max(0) - V.min(0)
+    long_i = 0 if ext[0] >= ext[2] else 2
+    a = np.eye(3)[long_i]
+    b = np.cross(n, a)
+    R = np.stack([a, b, n], axis=1)
+    L = V @ R  # handle vertices in (long, cross, normal) coordinates
+    mid = 0.5 * (L[:, 0].min() + L[:, 0].max())
+    half = 0.5 * (L[:, 0].max() - L[:, 0].min())
+    sel = np.abs(L[:, 0] - mid) < 0.2 * half
+    if sel.sum() < 4:
+        sel = np.abs(L[:, 0] - mid) < 0.5 * half
+    front = L[sel, 2].max()
+    back = L[sel, 2].min()
+    thick_n = front - back
+    cross_c = 0.5 * (L[sel, 1].min() + L[sel, 1].max())
+    thick_b = L[sel, 1].max() - L[sel, 1].min()
+    # grip length: the part of the handle whose outer surface is within 3 mm of the bar's front
+    bar = L[:, 2] >= front - 0.003
+    grip_lo, grip_hi = L[bar, 0].min(), L[bar, 0].max()
+    grip_mid = 0.5 * (grip_lo + grip_hi)
+    center_l = np.array([grip_mid, cross_c, 0.5 * (front + back)])
+    center = R @ center_l
+    box = HandleBox(center=center.tolist(), rotation=R.tolist(), size=[float(grip_hi - grip_lo), float(thick_b), float(thick_n)])
+    # contact: closest point of the handle mesh to a point in front of the bar's middle
+    probe = R @ np.array([grip_mid, cross_c, front + 0.05])
+    cp, _, _ = trimesh.proximity.closest_point(hm, probe[None])
+    contact = cp[0]
+    # the part's front face (boards only) behind the handle, for clearance
+    BV = np.concatenate([m.vertices for m in board_meshes]) @ R
+    near = (np.abs(BV[:, 0] - grip_mid) < half) & (np.abs(BV[:, 1] - cross_c) < 0.05)
+    face = BV[near, 2].max() if near.any() else BV[:, 2].max()
+    clearance = float(back - face)
+    return box, long_i, contact, center, clearance
+
+
+def annotate(urdf_path: Path, root, link_T: dict[str, np.ndarray], handle_types: str) -> tuple[dict[str, PartAnnotation], list]:
+    """The parts (movable links with a handle) of a post-processed URDF (``root``: its parsed XML, ``link_T``:
+    each link's pose in the object frame at the closed configuration) and the object's bounds."""
+    urdf_dir = urdf_path.parent
+    links = {l.get("name"): l for l in root.findall("link")}
+    parts: dict[str, PartAnnotation] = {}
+    bounds = _object_bounds(links, urdf_dir, link_T)
     n = FRONT_NORMAL
     for j in root.findall("joint"):
         jtype = j.get("type")
         if jtype not in ("revolute", "prismatic"):
             continue
         child = j.find("child").get("link")
-        link = links[child]
-        Tl = link_T[child]
-        handle_meshes, board_meshes = [], []
-        for vis in link.findall("visual"):
-            m = geom_mesh(vis.find("geometry"), urdf_dir)
-            if m is None:
-                continue
-            m.apply_transform(Tl @ origin_matrix(vis.find("origin")))
-            (handle_meshes if "handle" in (vis.get("name") or "").lower() else board_meshes).append(m)
+        handle_meshes, board_meshes = _link_meshes(links[child], urdf_dir, link_T[child])
         if not handle_meshes or not board_meshes:
             continue  # baskets and other handle-less parts are not manipulation targets
-        hm = trimesh.util.concatenate(handle_meshes)
-        # dense surface samples (box handles have vertices only at their corners)
-        samples, _ = trimesh.sample.sample_surface(hm, 20000, seed=0)
-        V = np.concatenate([hm.vertices, samples])
-        # long axis of the grip: the larger extent among object x and z
-        ext = V.max(0) - V.min(0)
-        long_i = 0 if ext[0] >= ext[2] else 2
-        a = np.eye(3)[long_i]
-        b = np.cross(n, a)
-        R = np.stack([a, b, n], axis=1)
-        L = V @ R  # handle vertices in (long, cross, normal) coordinates
-        mid = 0.5 * (L[:, 0].min() + L[:, 0].max())
-        half = 0.5 * (L[:, 0].max() - L[:, 0].min())
-        sel = np.abs(L[:, 0] - mid) < 0.2 * half
-        if sel.sum() < 4:
-            sel = np.abs(L[:, 0] - mid) < 0.5 * half
-        front = L[sel, 2].max()
-        back = L[sel, 2].min()
-        thick_n = front - back
-        cross_c = 0.5 * (L[sel, 1].min() + L[sel, 1].max())
-        thick_b = L[sel, 1].max() - L[sel, 1].min()
-        # grip length: the part of the handle whose outer surface is within 3 mm of the bar's front
-        bar = L[:, 2] >= front - 0.003
-        grip_lo, grip_hi = L[bar, 0].min(), L[bar, 0].max()
-        grip_mid = 0.5 * (grip_lo + grip_hi)
-        center_l = np.array([grip_mid, cross_c, 0.5 * (front + back)])
-        center = R @ center_l
-        box = HandleBox(center=center.tolist(), rotation=R.tolist(), size=[float(grip_hi - grip_lo), float(thick_b), float(thick_n)])
-        # contact: closest point of the handle mesh to a point in front of the bar's middle
-        probe = R @ np.array([grip_mid, cross_c, front + 0.05])
-        cp, _, _ = trimesh.proximity.closest_point(hm, probe[None])
-        contact = cp[0]
-        # the part's front face (boards only) behind the handle, for clearance
-        BV = np.concatenate([m.vertices for m in board_meshes]) @ R
-        near = (np.abs(BV[:, 0] - grip_mid) < half) & (np.abs(BV[:, 1] - cross_c) < 0.05)
-        face = BV[near, 2].max() if near.any() else BV[:, 2].max()
-        clearance = float(back - face)
+        box, long_i, contact, center, clearance = _grip_geometry(handle_meshes, board_meshes, n)
         axis = np.array([float(v) for v in (j.find("axis").get("xyz") if j.find("axis") is not None else "1 0 0").split()])
         Tj = link_T[j.find("parent").get("link")] @ origin_matrix(j.find("origin"))
         axis_obj = Tj[:3, :3] @ axis

@@ -218,6 +218,102 @@ def check_collect_counts(**values) -> None:
             raise UsageError(f"--{name.replace('_', '-')}", f"must be an integer in [{lo}, {hi}], got {v!r}")
 
 
+def _collect_spec(task: str, split: str, level: str, seed: int, n_points: int, width: int, height: int,
+                  category: str | None, instance: int | None, obs_width: int, obs_height: int, fast: bool,
+                  store_images: bool, image_height: int) -> CollectSpec:
+    """The collection's ``CollectSpec`` from checked, canonical arguments (names normalized, level known)."""
+    from afford_studio.assets.splits import normalize_split, normalize_task
+    from afford_studio.sim.tasks import LEVEL_ALIASES, LEVELS
+
+    task = normalize_task(task)
+    split = normalize_split(split, extra=True)
+    level = LEVEL_ALIASES.get(level, level)
+    if level not in LEVELS:
+        from afford_studio.errors import UnknownName
+
+        raise UnknownName("--level", f"unknown level {level!r}; choose one of {tuple(LEVELS)}")
+    return CollectSpec(task, split, level, int(seed), int(n_points), int(width), int(height), category,
+                       None if instance is None else int(instance), int(obs_width), int(obs_height), bool(fast),
+                       int(image_height) if store_images else None)
+
+
+def _open_writer(out: str, spec: CollectSpec, store_images: bool):
+    """The store's ``ReplayWriter`` (created or resumed) and the attributes every episode of ``spec`` carries;
+    a store whose per-step images or observation settings differ from ``spec``'s is refused."""
+    from afford_studio.data.recorder import image_size
+    from afford_studio.data.replay import ReplayWriter
+
+    attrs = spec.store_attrs()
+    # fps / camera_resolution are the names Diffusion Policy / LeRobot tools read: the control rate and the
+    # camera that made the clouds (the same values as control_hz / obs_resolution of store_attrs).
+    writer = ReplayWriter(out, n_points=spec.n_points,
+                          image_hw=image_size(spec.image_height, (spec.height, spec.width)) if store_images else None,
+                          settings={"fps": attrs["control_hz"], "camera_resolution": attrs["obs_resolution"]})
+    if writer.image_hw is not None and not store_images:
+        raise ValueError(f"{out} stores per-step images {writer.image_hw}: resume it with --store-images "
+                         f"--image-height {writer.image_hw[0]}")
+    return writer, check_store_attrs(out, writer, spec)
+
+
+class _Tally:
+    """The running count of one collection: stores each finished attempt (a demo, or a failure record) and
+    keeps the progress bar's numbers."""
+
+    def __init__(self, writer, key: dict, store_attrs: dict, bar, have: int):
+        self.writer, self.key, self.store_attrs, self.bar = writer, key, store_attrs, bar
+        self.have, self.new, self.fails, self.finished = have, 0, 0, 0
+
+    def __call__(self, attempt, status, payload) -> None:
+        self.finished += 1
+        if status == "ok":
+            payload.info.update(self.key)
+            payload.info.update(self.store_attrs)
+            if self.writer.n_episodes == 0 or self.writer.root.attrs.get("obs_resolution") is None:
+                self.writer.root.attrs.update(self.store_attrs)
+            self.writer.append(payload)
+            self.have += 1
+            self.new += 1
+            self.bar.update(1)
+        else:
+            self.writer.record_failure({**payload, **self.key, "attempt": int(attempt)})
+            self.fails += 1
+        tried = self.new + self.fails
+        self.bar.set_postfix(success=f"{self.new}/{tried}", rate=f"{self.new / max(tried, 1):.0%}")
+
+
+def _run_attempts(spec: CollectSpec, tally: _Tally, episodes: int, max_attempts: int, done: set, workers: int,
+                  stop_after: int | None) -> None:
+    """Run attempts 0, 1, ... (skipping those already ``done``) until ``episodes`` demos are stored, attempts run
+    out, or ``stop_after`` attempts finished: in this process, or over a spawn pool of ``workers``."""
+    next_attempt = 0
+    if workers <= 1:
+        while tally.have < episodes and next_attempt < max_attempts:
+            if stop_after is not None and tally.finished >= stop_after:
+                break
+            a = next_attempt
+            next_attempt += 1
+            if a in done:
+                continue
+            tally(*_worker((spec, a)))
+        return
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        while tally.have < episodes and next_attempt < max_attempts:
+            if stop_after is not None and tally.finished >= stop_after:
+                break
+            batch = []
+            want = episodes - tally.have
+            while len(batch) < max(want, workers) and next_attempt < max_attempts:
+                if next_attempt not in done:
+                    batch.append(next_attempt)
+                next_attempt += 1
+            for res in pool.imap_unordered(_worker, [(spec, a) for a in batch]):
+                tally(*res)
+                if stop_after is not None and tally.finished >= stop_after:
+                    pool.terminate()
+                    break
+
+
 def collect_demos(task: str, split: str, episodes: int, level: str, out: str, seed: int = 0, workers: int = 1,
                   n_points: int = 1024, width: int = 640, height: int = 480, max_attempts: int | None = None,
                   progress: bool = True, stop_after: int | None = None, category: str | None = None,
@@ -232,99 +328,31 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
     store per-step ``img`` / ``depth`` frames ``image_height`` rows high (a new store only)."""
     from tqdm import tqdm
 
-    from afford_studio.assets.splits import normalize_split, normalize_task
-    from afford_studio.data.replay import ReplayWriter
-    from afford_studio.sim.tasks import LEVEL_ALIASES, LEVELS
-
     check_collect_counts(episodes=episodes, workers=workers, n_points=n_points, width=width, height=height,
                          obs_width=obs_width, obs_height=obs_height, image_height=image_height if store_images else None,
                          max_attempts=max_attempts)
-    task = normalize_task(task)
-    split = normalize_split(split, extra=True)
-    level = LEVEL_ALIASES.get(level, level)
-    if level not in LEVELS:
-        from afford_studio.errors import UnknownName
-
-        raise UnknownName("--level", f"unknown level {level!r}; choose one of {tuple(LEVELS)}")
-    from afford_studio.data.recorder import image_size
-
-    spec = CollectSpec(task, split, level, int(seed), int(n_points), int(width), int(height), category,
-                       None if instance is None else int(instance), int(obs_width), int(obs_height), bool(fast),
-                       int(image_height) if store_images else None)
+    spec = _collect_spec(task, split, level, seed, n_points, width, height, category, instance, obs_width, obs_height,
+                         fast, store_images, image_height)
     spec_entries(spec)  # builds (and caches) the objects before workers start; unknown objects fail here
-    attrs = spec.store_attrs()
-    # fps / camera_resolution are the names Diffusion Policy / LeRobot tools read: the control rate and the
-    # camera that made the clouds (the same values as control_hz / obs_resolution of store_attrs).
-    writer = ReplayWriter(out, n_points=n_points,
-                          image_hw=image_size(image_height, (height, width)) if store_images else None,
-                          settings={"fps": attrs["control_hz"], "camera_resolution": attrs["obs_resolution"]})
-    if writer.image_hw is not None and not store_images:
-        raise ValueError(f"{out} stores per-step images {writer.image_hw}: resume it with --store-images "
-                         f"--image-height {writer.image_hw[0]}")
-    store_attrs = check_store_attrs(out, writer, spec)
-    key = {"task": task, "split": split, "level": level, "collect_seed": int(seed)}
+    writer, store_attrs = _open_writer(out, spec, store_images)
+    key = {"task": spec.task, "split": spec.split, "level": spec.level, "collect_seed": int(seed)}
     if category is not None or instance is not None:
         key["object"] = f"{category or '*'}-{'*' if instance is None else int(instance)}"
     mine = [e for e in writer.root.attrs.get("episodes", [])[: writer.n_episodes] if all(e.get(k) == v for k, v in key.items())]
     done = writer.attempts_done(**key)
-    have = len(mine)
     max_attempts = max_attempts if max_attempts is not None else max(3 * episodes, episodes + 10)
     t0 = time.time()
-    new = fails = finished = 0
-    bar = tqdm(total=episodes, initial=min(have, episodes), desc=f"{task}/{split}/{level}", unit="demo",
-               disable=not progress, dynamic_ncols=True)
-
-    def handle(attempt, status, payload):
-        nonlocal have, new, fails, finished
-        finished += 1
-        if status == "ok":
-            payload.info.update(key)
-            payload.info.update(store_attrs)
-            if writer.n_episodes == 0 or writer.root.attrs.get("obs_resolution") is None:
-                writer.root.attrs.update(store_attrs)
-            writer.append(payload)
-            have += 1
-            new += 1
-            bar.update(1)
-        else:
-            writer.record_failure({**payload, **key, "attempt": int(attempt)})
-            fails += 1
-        tried = new + fails
-        bar.set_postfix(success=f"{new}/{tried}", rate=f"{new / max(tried, 1):.0%}")
-
-    next_attempt = 0
+    bar = tqdm(total=episodes, initial=min(len(mine), episodes), desc=f"{spec.task}/{spec.split}/{spec.level}",
+               unit="demo", disable=not progress, dynamic_ncols=True)
+    tally = _Tally(writer, key, store_attrs, bar, len(mine))
     try:
-        if workers <= 1:
-            while have < episodes and next_attempt < max_attempts:
-                if stop_after is not None and finished >= stop_after:
-                    break
-                a = next_attempt
-                next_attempt += 1
-                if a in done:
-                    continue
-                handle(*_worker((spec, a)))
-        else:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(workers) as pool:
-                while have < episodes and next_attempt < max_attempts:
-                    if stop_after is not None and finished >= stop_after:
-                        break
-                    batch = []
-                    want = episodes - have
-                    while len(batch) < max(want, workers) and next_attempt < max_attempts:
-                        if next_attempt not in done:
-                            batch.append(next_attempt)
-                        next_attempt += 1
-                    for res in pool.imap_unordered(_worker, [(spec, a) for a in batch]):
-                        handle(*res)
-                        if stop_after is not None and finished >= stop_after:
-                            pool.terminate()
-                            break
+        _run_attempts(spec, tally, episodes, max_attempts, done, workers, stop_after)
     finally:
         bar.close()
-    tried = new + fails
-    return {"out": str(out), "stored": writer.n_episodes, "collection_episodes": have, "new": new, "failures": fails,
-            "attempts": tried, "success_rate": new / max(tried, 1), "seconds": time.time() - t0}
+    tried = tally.new + tally.fails
+    return {"out": str(out), "stored": writer.n_episodes, "collection_episodes": tally.have, "new": tally.new,
+            "failures": tally.fails, "attempts": tried, "success_rate": tally.new / max(tried, 1),
+            "seconds": time.time() - t0}
 
 
 def collect(task: str, split: str = "train", episodes: int = 10, level: str = "easy", out: str = "runs/demos.zarr",

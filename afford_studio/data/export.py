@@ -258,6 +258,86 @@ def _write_tasks(pa, pq, path: Path, tasks: list[str]) -> None:
     pq.write_table(table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()}), path)
 
 
+def _export_fps(fps: float | None, settings: dict, src: Path) -> float:
+    """The export's frame rate: ``--fps`` when given (checked), else the store's own, else ``DEFAULT_FPS``."""
+    if fps is not None and not (np.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
+        raise ExportError("--fps", f"must be a finite rate in [{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}] frames per second, "
+                                   f"got {fps}")
+    try:
+        fps = float(fps if fps is not None else settings["fps"] or DEFAULT_FPS)
+    except (TypeError, ValueError):
+        raise ExportError(src, f"the store's fps attribute {settings['fps']!r} is not a number") from None
+    if not (np.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
+        raise ExportError(src, f"the store's fps {fps} is not a finite rate in [{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}]; "
+                               "pass --fps")
+    return fps
+
+
+def _file_plan(starts: np.ndarray, ends: np.ndarray, per_file: int) -> np.ndarray:
+    """The data file of each episode: whole episodes per file, a new file once the next would pass
+    ``per_file`` rows (``DATA_FILE_MB``)."""
+    file_of = np.zeros(len(starts), dtype=np.int64)
+    f, rows = 0, 0
+    for e in range(len(starts)):
+        n = int(ends[e] - starts[e])
+        if rows and rows + n > per_file:
+            f, rows = f + 1, 0
+        file_of[e] = f
+        rows += n
+    return file_of
+
+
+def _frame_columns(pa, arrays: dict[str, np.ndarray], lo: int, hi: int, frame_index: np.ndarray,
+                   episode_index: np.ndarray, task_of: np.ndarray, fps: float) -> dict[str, Any]:
+    """The columns of frames ``lo:hi`` of one data file: the features (images as PNG structs) and LeRobot's
+    bookkeeping columns."""
+    cols: dict[str, Any] = {}
+    for name, a in arrays.items():
+        if name == "observation.image":
+            cols[name] = pa.array([{"bytes": _png(im), "path": None} for im in a[lo:hi]],
+                                  pa.struct([("bytes", pa.binary()), ("path", pa.string())]))
+        else:
+            cols[name] = _column(pa, a[lo:hi])
+    cols["timestamp"] = pa.array((frame_index[lo:hi] / fps).astype(np.float32))
+    cols["frame_index"] = pa.array(frame_index[lo:hi])
+    cols["episode_index"] = pa.array(episode_index[lo:hi])
+    cols["index"] = pa.array(np.arange(lo, hi, dtype=np.int64))
+    cols["task_index"] = pa.array(task_of[episode_index[lo:hi]])
+    return cols
+
+
+def _episode_columns(pa, infos: list[dict], texts: list[str], arrays: dict[str, np.ndarray], starts: np.ndarray,
+                     ends: np.ndarray, file_of: np.ndarray) -> dict[str, Any]:
+    """The episodes metadata table (one file): where each episode lies, our episode info, and LeRobot's
+    per-episode stats columns."""
+    E = len(starts)
+    ep_cols: dict[str, Any] = {
+        "episode_index": pa.array(np.arange(E, dtype=np.int64)),
+        "tasks": pa.array([[t] for t in texts], pa.list_(pa.string())),
+        "length": pa.array(ends - starts),
+        "data/chunk_index": pa.array(file_of // CHUNKS_SIZE),
+        "data/file_index": pa.array(file_of % CHUNKS_SIZE),
+        "dataset_from_index": pa.array(starts),
+        "dataset_to_index": pa.array(ends),
+        "meta/episodes/chunk_index": pa.array(np.zeros(E, dtype=np.int64)),
+        "meta/episodes/file_index": pa.array(np.zeros(E, dtype=np.int64)),
+    }
+    for k in ("task", "category", "object_id", "split", "level", "seed", "noise_seed", "attempt"):
+        vals = [i.get(k) for i in infos]
+        if any(v is not None for v in vals):
+            ep_cols[f"info/{k}"] = pa.array([None if v is None else str(v) for v in vals], pa.string())
+    for name, a in arrays.items():
+        if name == "observation.image":
+            continue
+        for stat in ("min", "max", "mean"):
+            fn = getattr(np, stat)
+            ep_cols[f"stats/{name}/{stat}"] = pa.array(
+                [np.asarray(fn(a[s:t], axis=0), dtype=np.float64).reshape(-1).tolist() for s, t in zip(starts, ends)],
+                pa.list_(pa.float64()))
+        ep_cols[f"stats/{name}/count"] = pa.array([[int(t - s)] for s, t in zip(starts, ends)], pa.list_(pa.int64()))
+    return ep_cols
+
+
 def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, task_text: str | None = None,
                    fps: float | None = None, overwrite: bool = False, robot_type: str = "franka_panda") -> ExportSummary:
     """Write the committed episodes of replay store ``src`` as a LeRobot v3.0 dataset folder ``out``.
@@ -280,16 +360,7 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, task_text: st
     _ends, T = _check_source(root, src, E)
     infos = episode_infos(src)
     settings = store_settings(root)
-    if fps is not None and not (np.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
-        raise ExportError("--fps", f"must be a finite rate in [{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}] frames per second, "
-                                   f"got {fps}")
-    try:
-        fps = float(fps if fps is not None else settings["fps"] or DEFAULT_FPS)
-    except (TypeError, ValueError):
-        raise ExportError(src, f"the store's fps attribute {settings['fps']!r} is not a number") from None
-    if not (np.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
-        raise ExportError(src, f"the store's fps {fps} is not a finite rate in [{FPS_RANGE[0]:g}, {FPS_RANGE[1]:g}]; "
-                               "pass --fps")
+    fps = _export_fps(fps, settings, src)
     arrays = _feature_arrays(root, T, src)
     for name, a in arrays.items():
         _check_finite(src, f"data/{name.split('.')[-1]}", a)
@@ -304,63 +375,19 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, task_text: st
     frame_index = np.arange(T, dtype=np.int64) - np.repeat(starts, ends - starts)
 
     row_bytes = sum(a[0].nbytes for a in arrays.values()) + 40
-    per_file = max(1, int(DATA_FILE_MB * 1e6 // row_bytes))
+    file_of = _file_plan(starts, ends, max(1, int(DATA_FILE_MB * 1e6 // row_bytes)))
+    n_files = int(file_of[-1]) + 1
     with atomic_folder(out) as tmp:
         tmp.chmod(0o755)  # a dataset folder others read, not a private temp folder
         (tmp / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
-        # ---- data files: whole episodes per file, a new file once the next would pass DATA_FILE_MB
-        file_of = np.zeros(E, dtype=np.int64)
-        f, rows = 0, 0
-        for e in range(E):
-            n = int(ends[e] - starts[e])
-            if rows and rows + n > per_file:
-                f, rows = f + 1, 0
-            file_of[e] = f
-            rows += n
-        n_files = int(file_of[-1]) + 1
         for f in range(n_files):
             eps = np.flatnonzero(file_of == f)
             lo, hi = int(starts[eps[0]]), int(ends[eps[-1]])
-            cols: dict[str, Any] = {}
-            for name, a in arrays.items():
-                if name == "observation.image":
-                    cols[name] = pa.array([{"bytes": _png(im), "path": None} for im in a[lo:hi]],
-                                          pa.struct([("bytes", pa.binary()), ("path", pa.string())]))
-                else:
-                    cols[name] = _column(pa, a[lo:hi])
-            cols["timestamp"] = pa.array((frame_index[lo:hi] / fps).astype(np.float32))
-            cols["frame_index"] = pa.array(frame_index[lo:hi])
-            cols["episode_index"] = pa.array(episode_index[lo:hi])
-            cols["index"] = pa.array(np.arange(lo, hi, dtype=np.int64))
-            cols["task_index"] = pa.array(task_of[episode_index[lo:hi]])
+            cols = _frame_columns(pa, arrays, lo, hi, frame_index, episode_index, task_of, fps)
             path = tmp / DATA_PATH.format(chunk_index=f // CHUNKS_SIZE, file_index=f % CHUNKS_SIZE)
             path.parent.mkdir(parents=True, exist_ok=True)
             pq.write_table(pa.table(cols), path)
-        # ---- episodes metadata (one file; LeRobot's per-episode stats columns included)
-        ep_cols: dict[str, Any] = {
-            "episode_index": pa.array(np.arange(E, dtype=np.int64)),
-            "tasks": pa.array([[t] for t in texts], pa.list_(pa.string())),
-            "length": pa.array(ends - starts),
-            "data/chunk_index": pa.array(file_of // CHUNKS_SIZE),
-            "data/file_index": pa.array(file_of % CHUNKS_SIZE),
-            "dataset_from_index": pa.array(starts),
-            "dataset_to_index": pa.array(ends),
-            "meta/episodes/chunk_index": pa.array(np.zeros(E, dtype=np.int64)),
-            "meta/episodes/file_index": pa.array(np.zeros(E, dtype=np.int64)),
-        }
-        for k in ("task", "category", "object_id", "split", "level", "seed", "noise_seed", "attempt"):
-            vals = [i.get(k) for i in infos]
-            if any(v is not None for v in vals):
-                ep_cols[f"info/{k}"] = pa.array([None if v is None else str(v) for v in vals], pa.string())
-        for name, a in arrays.items():
-            if name == "observation.image":
-                continue
-            for stat in ("min", "max", "mean"):
-                fn = getattr(np, stat)
-                ep_cols[f"stats/{name}/{stat}"] = pa.array(
-                    [np.asarray(fn(a[s:t], axis=0), dtype=np.float64).reshape(-1).tolist() for s, t in zip(starts, ends)],
-                    pa.list_(pa.float64()))
-            ep_cols[f"stats/{name}/count"] = pa.array([[int(t - s)] for s, t in zip(starts, ends)], pa.list_(pa.int64()))
+        ep_cols = _episode_columns(pa, infos, texts, arrays, starts, ends, file_of)
         pq.write_table(pa.table(ep_cols), tmp / EPISODES_PATH.format(chunk_index=0, file_index=0))
         _write_tasks(pa, pq, tmp / "meta" / "tasks.parquet", tasks)
         stats = {name: _stats(a) for name, a in arrays.items()}

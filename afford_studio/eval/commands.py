@@ -53,6 +53,31 @@ def check_source_checkpoint(src) -> None:
     check_checkpoint(src.path)
 
 
+_COUNT_WORDS = {"episodes": "episode", "workers": "worker", "slots": "episode per worker"}
+
+
+def _check_counts(**counts: int) -> None:
+    """Refuse a count below 1 (``--episodes``, ``--workers``, ``--slots``) as a one-line usage error."""
+    from afford_studio.errors import UsageError
+
+    for name, v in counts.items():
+        if v < 1:
+            raise UsageError(f"--{name}", f"needs at least 1 {_COUNT_WORDS[name]}, got {v}")
+
+
+def _workspace_memory() -> str:
+    """The studio workspace's memory for ``--affordance transfer`` without ``--memory`` (announced), or a usage
+    error saying how to get one."""
+    from afford_studio.errors import UsageError
+
+    memory = default_memory()
+    if memory is None:
+        raise UsageError("--memory", "--affordance transfer needs --memory DIR (none given and no workspace/memory; "
+                                     "run `afford-studio prepare` or `afford-studio memory build`, or use --affordance gt)")
+    print(f"eval: using the affordance memory {memory}")
+    return memory
+
+
 def default_memory() -> str | None:
     """The studio workspace's memory (``afford-studio prepare``), used when ``--memory`` is not given."""
     try:
@@ -231,24 +256,11 @@ def eval_cmd(
     from afford_studio.eval.tables import make_cell, rate_of, single_markdown
 
     src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture)
-    if episodes < 1:
-        from afford_studio.errors import UsageError
-
-        raise UsageError("--episodes", f"needs at least 1 episode, got {episodes}")
-    if workers < 1:
-        from afford_studio.errors import UsageError
-
-        raise UsageError("--workers", f"needs at least 1 worker, got {workers}")
+    _check_counts(episodes=episodes, workers=workers)
     check_source_checkpoint(src)
     uses_aff = controller == "checkpoint" and uses_affordance(variant)
     if affordance == "transfer" and uses_aff and not memory:
-        memory = default_memory()
-        if memory is None:
-            from afford_studio.errors import UsageError
-
-            raise UsageError("--memory", "--affordance transfer needs --memory DIR (none given and no workspace/memory; "
-                                         "run `afford-studio prepare` or `afford-studio memory build`, or use --affordance gt)")
-        print(f"eval: using the affordance memory {memory}")
+        memory = _workspace_memory()
     seed = eval_seed(seed, set)
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
                        max_steps=max_steps, categories=list(categories) or None,
@@ -256,10 +268,7 @@ def eval_cmd(
     opts = RunOptions(memory=memory, rrd=rrd_dir, keep_trace=trace, render=render)
     t0 = time.perf_counter()
     label = f"{specs[0].task} {variant if controller == 'checkpoint' else controller} {split} {level}"
-    if slots < 1:
-        from afford_studio.errors import UsageError
-
-        raise UsageError("--slots", f"needs at least 1 episode per worker, got {slots}")
+    _check_counts(slots=slots)
     results = run_episodes(specs, src, opts, workers=workers, backend=backend, address=address, progress=progress, desc=label,
                            slots=slots)
     elapsed = time.perf_counter() - t0
@@ -270,15 +279,12 @@ def eval_cmd(
                      controller=controller)
     if posture != "off":
         cell["posture"] = posture
-    report = {
-        "cell": cell,
-        "args": dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes, objects=list(objects),
-                     seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address, affordance=affordance, memory=memory,
-                     guidance=src.guidance, posture=posture, controller=controller, max_steps=max_steps),
-        "elapsed_s": elapsed,
-        "episodes": [r.to_dict(trace=trace) for r in results],
-        "markdown": single_markdown(cell),
-    }
+    args = dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes,
+                objects=list(objects), seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address,
+                affordance=affordance, memory=memory, guidance=src.guidance, posture=posture, controller=controller,
+                max_steps=max_steps)
+    report = {"cell": cell, "args": args, "elapsed_s": elapsed, "episodes": [r.to_dict(trace=trace) for r in results],
+              "markdown": single_markdown(cell)}
     atomic_write_json(json, report)
     if markdown:
         atomic_write_text(markdown, single_markdown(cell))

@@ -124,6 +124,62 @@ def _cloud_colors(pc: np.ndarray) -> np.ndarray | None:
     return np.clip(np.round(rgb * scale), 0, 255).astype(np.uint8)
 
 
+def _store_infos(src: Path, layout) -> list[dict]:
+    """Each episode's info from our store's attributes, or (a store of another tool, or attributes that do not
+    parse) the bare episode bounds."""
+    from afford_studio.data.replay import episode_infos
+
+    try:
+        infos = episode_infos(src) if layout.ours else []
+    except Exception:  # attributes of ours that do not parse: fall back to the bare episode bounds
+        infos = []
+    if len(infos) != layout.n_episodes:
+        infos = [{"episode": i, "start": int(s), "end": int(t), "steps": int(t - s)}
+                 for i, (s, t) in enumerate(zip(layout.starts(), layout.ends))]
+    return infos
+
+
+def _log_episode_start(logger, rr, src: Path, root, e: int, info: dict, s: int, has: dict, act_tcp) -> None:
+    """What an episode logs once, at its first step: its info and index; for our stores the action path, the
+    affordance and the first-frame camera."""
+    from afford_studio.data.replay import load_episode_scene
+
+    logger.log_info(info, static=False)  # changes with the episode
+    logger.rec.log(DEMO_ENTITY["episode"], rr.Scalars([float(e)]))
+    if act_tcp is None:
+        return
+    logger.rec.log(DEMO_ENTITY["action_path"], rr.LineStrips3D([act_tcp], colors=[ACTION_COLOR], radii=0.003))
+    c = np.asarray(root["data/contact"][s]) if has["contact"] else None
+    tr = np.asarray(root["data/trajectory"][s]) if has["trajectory"] else None
+    logger.log_affordance(c, tr)
+    try:
+        logger.log_camera(load_episode_scene(src, e), force=True)
+    except Exception as exc:  # a store from another tool has no first-frame scenes
+        log.debug("episode %d: no scene (%s)", e, exc)
+
+
+def _log_demo_frame(logger, rr, state, action, pc, img, depth, act_tcp, max_points: int | None) -> None:
+    """One stored step: the state and action plots; for our stores (``act_tcp`` given) the robot, gripper and
+    commanded TCP; the cloud, image and depth frames the store has."""
+    for j, v in enumerate(state):
+        logger.rec.log(f"{DEMO_ENTITY['state']}/{j}", rr.Scalars([float(v)]))
+    for j, v in enumerate(action):
+        logger.rec.log(f"{DEMO_ENTITY['action']}/{j}", rr.Scalars([float(v)]))
+    if act_tcp is not None:
+        logger.log_robot(state[:9], tcp=state[9:12])
+        logger.rec.log(DEMO_ENTITY["gripper"], rr.Scalars([float(state[7] + state[8])]))
+        logger.rec.log(DEMO_ENTITY["action_tcp"], rr.Points3D([act_tcp], colors=[ACTION_COLOR], radii=0.008))
+    if pc is not None:
+        pts = pc[:max_points] if max_points else pc
+        logger.log_point_cloud(pts[:, :3], colors=_cloud_colors(pts))
+    if img is not None:
+        logger.rec.log(DEMO_ENTITY["img"], rr.Image(np.asarray(img)))
+    if depth is not None:
+        d = np.asarray(depth, dtype=np.float64)
+        logger.rec.log(DEMO_ENTITY["depth"],
+                       rr.DepthImage(np.clip(np.round(d * 1000), 0, 65535).astype(np.uint16), meter=1000.0))
+
+
 def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=None, robot_model: bool = True,
                  max_points: int | None = None, optimize: bool = True, policy=None, seed: int = 0) -> DemoRecording:
     """Write episodes ``episodes`` (default: the first ten) of the replay store ``zarr_path`` to ``out``
@@ -135,7 +191,6 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
     but its clouds, state and action plots. Bad stores and episodes raise ``DatasetError`` before anything
     is written."""
     from afford_studio.data.layout import choose_episodes, inspect_store
-    from afford_studio.data.replay import episode_infos, load_episode_scene
 
     src = Path(zarr_path)
     layout = inspect_store(src)
@@ -146,13 +201,7 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
     if out.exists() and not out.is_file():
         raise ValueError(f"{out} exists and is not a file")
     ours = layout.ours
-    try:
-        infos = episode_infos(src) if ours else []
-    except Exception:  # attributes of ours that do not parse: fall back to the bare episode bounds
-        infos = []
-    if len(infos) != layout.n_episodes:
-        infos = [{"episode": i, "start": int(s), "end": int(t), "steps": int(t - s)}
-                 for i, (s, t) in enumerate(zip(layout.starts(), layout.ends))]
+    infos = _store_infos(src, layout)
     rr = quiet_rerun()
     panda = None
     if ours:
@@ -181,36 +230,10 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
                 logger.set_step(s + i, sim_time=None)
                 logger.rec.set_time("episode_step", sequence=i)
                 if i == 0:
-                    logger.log_info(infos[e], static=False)  # changes with the episode
-                    logger.rec.log(DEMO_ENTITY["episode"], rr.Scalars([float(e)]))
-                    if ours:
-                        logger.rec.log(DEMO_ENTITY["action_path"],
-                                       rr.LineStrips3D([act_tcp], colors=[ACTION_COLOR], radii=0.003))
-                        c = np.asarray(root["data/contact"][s]) if has["contact"] else None
-                        tr = np.asarray(root["data/trajectory"][s]) if has["trajectory"] else None
-                        logger.log_affordance(c, tr)
-                        try:
-                            logger.log_camera(load_episode_scene(src, e), force=True)
-                        except Exception as exc:  # a store from another tool has no first-frame scenes
-                            log.debug("episode %d: no scene (%s)", e, exc)
-                for j, v in enumerate(state[i]):
-                    logger.rec.log(f"{DEMO_ENTITY['state']}/{j}", rr.Scalars([float(v)]))
-                for j, v in enumerate(action[i]):
-                    logger.rec.log(f"{DEMO_ENTITY['action']}/{j}", rr.Scalars([float(v)]))
-                if ours:
-                    logger.log_robot(state[i, :9], tcp=state[i, 9:12])
-                    logger.rec.log(DEMO_ENTITY["gripper"], rr.Scalars([float(state[i, 7] + state[i, 8])]))
-                    logger.rec.log(DEMO_ENTITY["action_tcp"],
-                                   rr.Points3D([act_tcp[i]], colors=[ACTION_COLOR], radii=0.008))
-                if pc is not None:
-                    pts = pc[i][:max_points] if max_points else pc[i]
-                    logger.log_point_cloud(pts[:, :3], colors=_cloud_colors(pts))
-                if img is not None:
-                    logger.rec.log(DEMO_ENTITY["img"], rr.Image(np.asarray(img[i])))
-                if depth is not None:
-                    d = np.asarray(depth[i], dtype=np.float64)
-                    logger.rec.log(DEMO_ENTITY["depth"],
-                                   rr.DepthImage(np.clip(np.round(d * 1000), 0, 65535).astype(np.uint16), meter=1000.0))
+                    _log_episode_start(logger, rr, src, root, e, infos[e], s, has, act_tcp)
+                _log_demo_frame(logger, rr, state[i], action[i], None if pc is None else pc[i],
+                                None if img is None else img[i], None if depth is None else depth[i],
+                                None if act_tcp is None else act_tcp[i], max_points)
                 if predictor is not None and i % predictor.n_action == 0:
                     predictor.log(logger, rr, e, s, i, state, action, pc, panda, act_tcp)
                 frames += 1

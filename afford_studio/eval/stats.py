@@ -66,6 +66,7 @@ PAPER = {
     "ablation": next((dict(get_task(t).paper["ablation"]) for t in TASKS if "ablation" in get_task(t).paper), {}),
     "spatial": {t: get_task(t).paper["spatial"] for t in TASKS if "spatial" in get_task(t).paper},
 }
+PAPER_TASKS = tuple(t for t in TASKS if t in PAPER["unified"])  # the tasks of the paper's tables (eval-suite's default)
 ABLATION_TASK = next((t for t in TASKS if "ablation" in get_task(t).paper), TASKS[0])  # the task the paper ablates
 
 # Our policy variants (afford_studio.policy.config.VARIANTS) -> the paper's row names.

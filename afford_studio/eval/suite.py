@@ -14,10 +14,10 @@ import time
 from pathlib import Path
 from typing import Literal, Optional
 
-from afford_studio.assets.splits import SPLITS, TASKS, task_splits
+from afford_studio.assets.splits import SPLITS, task_splits
 from afford_studio.eval.commands import AffordanceChoice, Backend, resolve_source
 from afford_studio.eval.episode import PostureMode
-from afford_studio.eval.stats import ABLATION_TASK
+from afford_studio.eval.stats import ABLATION_TASK, PAPER_TASKS, Rate
 from afford_studio.io import atomic_write_json, atomic_write_text
 from afford_studio.policy.variants import sharing_network, uses_affordance
 from afford_studio.seeds import EVAL_SEED
@@ -88,12 +88,102 @@ def _find_checkpoint(pattern: str, root: str, c: SuiteCell) -> str | None:
     return None
 
 
+def _resume_state(json_path: Path, resume: bool) -> tuple[dict[str, dict], dict[tuple, list]]:
+    """The finished cells of an earlier run (``resume``; cells whose every episode crashed, e.g. a checkpoint that
+    vanished, are run again) and the results cache keyed (checkpoint, guidance, spec tuple): the ablation's
+    "+ guidance" row is the AffordDP cell, also when that cell was finished by an earlier call."""
+    from afford_studio.eval.episode import EpisodeResult
+
+    done: dict[str, dict] = {}
+    if resume and json_path.is_file():
+        old = json.loads(json_path.read_text())
+        done = {c["id"]: c for c in old.get("cells", [])
+                if not c.get("skipped") and c.get("rate", {}).get("errors", 0) < max(1, c.get("rate", {}).get("n", 0))}
+    cache: dict[tuple, list] = {}
+    for d in done.values():
+        eps = [EpisodeResult.from_dict(e) for e in d.get("episodes", [])]
+        if eps and d.get("checkpoint"):
+            cache[(d["checkpoint"], d.get("guidance"), tuple(e.spec for e in eps))] = eps
+    return done, cache
+
+
+@dataclasses.dataclass
+class _SuiteRun:
+    """What every cell of one ``eval_suite`` call shares: where checkpoints and memories are, how episodes run,
+    and the results cache."""
+
+    checkpoints: str
+    pattern: str
+    memory: Optional[str]
+    affordance: str
+    episodes: int
+    seed: int
+    seed_set: Optional[str]
+    max_steps: int
+    posture: str
+    workers: int
+    backend: str
+    address: Optional[str]
+    render: str
+    progress: bool
+    object_category: Optional[str]
+    cache: dict
+
+    def locate(self, c: SuiteCell):
+        """(checkpoint, memory, variant, affordance source, why it is skipped or "") of a cell."""
+        ckpt = _find_checkpoint(self.pattern, self.checkpoints, c)
+        mem = (self.memory.format(root=self.checkpoints, setting=c.setting, task=c.task, variant=c.network)
+               if self.memory else None)
+        if ckpt is None:
+            p = self.pattern.format(root=self.checkpoints, setting=c.setting, task=c.task, variant=c.network)
+            return None, mem, None, None, f"no checkpoint at {p}"
+        variant = _row_variant(c, ckpt)
+        aff = self.affordance if uses_affordance(variant) else "none"
+        if aff == "transfer" and (mem is None or not Path(mem).exists()):
+            return ckpt, mem, variant, aff, f"no affordance memory at {mem}"
+        return ckpt, mem, variant, aff, ""
+
+    def cell(self, c: SuiteCell, cid: str, ckpt: str, mem: Optional[str], variant: str, aff: str) -> dict:
+        """Run (or take from the cache) one cell's episodes; its table cell with the paper's number."""
+        from afford_studio.eval.episode import RunOptions
+        from afford_studio.eval.runner import make_specs, run_episodes
+        from afford_studio.eval.tables import make_cell, rate_of
+
+        uses_aff = uses_affordance(variant)
+        objects = None
+        if c.table == "object_specific":  # trained and evaluated on one object
+            ents = task_splits(c.task, "seen_instance")
+            e0 = next((e for e in ents if self.object_category is None or e.category == self.object_category), ents[0])
+            objects = [(e0.category, int(e0.seed))]
+        specs = make_specs(c.task, c.split, c.level, self.episodes, seed=self.seed, affordance=aff,
+                           max_steps=self.max_steps, objects=objects,
+                           seed_set=self.seed_set if c.table != "object_specific" else None)
+        src = resolve_source("checkpoint", ckpt, variant, "default", posture=self.posture)
+        key = (ckpt, src.guidance, tuple(specs))
+        t0 = time.perf_counter()
+        if key in self.cache:
+            results = self.cache[key]
+        else:
+            results = run_episodes(specs, src, RunOptions(memory=mem if uses_aff else None, keep_trace=False,
+                                                          render=self.render),
+                                   workers=self.workers, backend=self.backend, address=self.address,
+                                   progress=self.progress, desc=cid)
+            self.cache[key] = results
+        cell = make_cell(c.table, c.task, variant, c.split, c.level, rate_of(results), checkpoint=ckpt,
+                         guidance=src.guidance, affordance=aff, memory=mem if uses_aff else None, row=c.variant,
+                         seed_set=self.seed_set, seed=self.seed)
+        cell.update(id=cid, elapsed_s=time.perf_counter() - t0, episodes=[r.to_dict() for r in results])
+        if self.posture != "off":
+            cell["posture"] = self.posture
+        return cell
+
+
 def eval_suite(
     checkpoints: str = "runs",
     out: str = "eval_suite",
     episodes: int = 30,
     tables: tuple[Literal["object_specific", "unified", "ablation"], ...] = ("object_specific", "unified", "ablation"),
-    tasks: tuple[str, ...] = TASKS,
+    tasks: tuple[str, ...] = PAPER_TASKS,
     pattern: str = "{root}/{setting}/{task}/{variant}",
     memory: Optional[str] = "{root}/{setting}/{task}/memory",
     affordance: AffordanceChoice = "transfer",
@@ -126,7 +216,7 @@ def eval_suite(
         out: output folder.
         episodes: episodes per cell.
         tables: which tables to run.
-        tasks: tasks of the object-specific and unified tables.
+        tasks: tasks of the object-specific and unified tables (default: the paper's; any registered task).
         pattern: checkpoint folder pattern.
         memory: affordance memory folder pattern (same fields; for --affordance transfer).
         affordance: transfer (from the memory), gt (ground truth) or none.
@@ -150,78 +240,37 @@ def eval_suite(
         render: camera rendering (off: physics only, empty point clouds; plumbing checks only).
         progress: progress bars.
     """
-    from afford_studio.eval.episode import EpisodeResult, RunOptions
-    from afford_studio.eval.runner import make_specs, run_episodes
     from afford_studio.eval.commands import eval_seed
-    from afford_studio.eval.tables import make_cell, rate_of, suite_markdown
+    from afford_studio.eval.tables import suite_markdown
 
     seed = eval_seed(seed, set)
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     json_path, md_path = outdir / "suite.json", outdir / "suite.md"
-    done: dict[str, dict] = {}
-    if resume and json_path.is_file():
-        old = json.loads(json_path.read_text())
-        # cells whose every episode crashed (e.g. a checkpoint that vanished) are run again
-        done = {c["id"]: c for c in old.get("cells", [])
-                if not c.get("skipped") and c.get("rate", {}).get("errors", 0) < max(1, c.get("rate", {}).get("n", 0))}
+    done, cache = _resume_state(json_path, resume)
+    run = _SuiteRun(checkpoints, pattern, memory, affordance, episodes, seed, set, max_steps, posture, workers, backend,
+                    address, render, progress, object_category, cache)
     cells_out: list[dict] = []
-    # (checkpoint, guidance, spec tuple) -> results: the ablation's "+ guidance" row is the AffordDP cell,
-    # also when that cell was finished by an earlier call
-    cache: dict[tuple, list] = {}
-    for d in done.values():
-        eps = [EpisodeResult.from_dict(e) for e in d.get("episodes", [])]
-        if eps and d.get("checkpoint"):
-            cache[(d["checkpoint"], d.get("guidance"), tuple(e.spec for e in eps))] = eps
     plan = suite_cells(tuple(tables), tuple(tasks), unified_level, tuple(rows))
     t_suite = time.perf_counter()
     for c in plan:
         cid = f"{c.table}/{c.task}/{c.variant}/{c.split}/{c.level}"
-        ckpt = _find_checkpoint(pattern, checkpoints, c)
-        mem = memory.format(root=checkpoints, setting=c.setting, task=c.task, variant=c.network) if memory else None
-        if ckpt is None:
-            p = pattern.format(root=checkpoints, setting=c.setting, task=c.task, variant=c.network)
-            cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=f"no checkpoint at {p}", rate={"successes": 0, "n": 0}))
-            print(f"[suite] {cid}: no checkpoint at {p}; skipped")
-            continue
-        variant = _row_variant(c, ckpt)
-        uses_aff = uses_affordance(variant)
-        aff = affordance if uses_aff else "none"
-        if aff == "transfer" and (mem is None or not Path(mem).exists()):
-            cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=f"no affordance memory at {mem}", rate={"successes": 0, "n": 0}))
-            print(f"[suite] {cid}: no affordance memory at {mem}; skipped")
+        ckpt, mem, variant, aff, skip = run.locate(c)
+        if skip:
+            cells_out.append(dict(id=cid, **dataclasses.asdict(c), skipped=skip, rate={"successes": 0, "n": 0}))
+            print(f"[suite] {cid}: {skip}; skipped")
             continue
         if dry_run:
-            print(f"[suite] {cid}: {ckpt} memory={mem if uses_aff else '-'}")
+            print(f"[suite] {cid}: {ckpt} memory={mem if uses_affordance(variant) else '-'}")
             continue
         if cid in done:
             cells_out.append(done[cid])
             print(f"[suite] {cid}: already done ({done[cid]['rate']['successes']}/{done[cid]['rate']['n']})")
             continue
-        objects = None
-        if c.table == "object_specific":  # trained and evaluated on one object
-            ents = task_splits(c.task, "seen_instance")
-            e0 = next((e for e in ents if object_category is None or e.category == object_category), ents[0])
-            objects = [(e0.category, int(e0.seed))]
-        specs = make_specs(c.task, c.split, c.level, episodes, seed=seed, affordance=aff, max_steps=max_steps, objects=objects,
-                           seed_set=set if c.table != "object_specific" else None)
-        src = resolve_source("checkpoint", ckpt, variant, "default", posture=posture)
-        key = (ckpt, src.guidance, tuple(specs))
-        t0 = time.perf_counter()
-        if key in cache:
-            results = cache[key]
-        else:
-            results = run_episodes(specs, src, RunOptions(memory=mem if uses_aff else None, keep_trace=False, render=render),
-                                   workers=workers, backend=backend, address=address, progress=progress, desc=cid)
-            cache[key] = results
-        rate = rate_of(results)
-        cell = make_cell(c.table, c.task, variant, c.split, c.level, rate, checkpoint=ckpt, guidance=src.guidance,
-                         affordance=aff, memory=mem if uses_aff else None, row=c.variant, seed_set=set, seed=seed)
-        cell.update(id=cid, elapsed_s=time.perf_counter() - t0, episodes=[r.to_dict() for r in results])
-        if posture != "off":
-            cell["posture"] = posture
+        cell = run.cell(c, cid, ckpt, mem, variant, aff)
         cells_out.append(cell)
-        print(f"[suite] {cid}: {rate.fmt()}  (paper {cell['paper']})")
+        r = cell["rate"]
+        print(f"[suite] {cid}: {Rate(r['successes'], r['n'], r['errors']).fmt()}  (paper {cell['paper']})")
         atomic_write_json(json_path, {"cells": cells_out + _kept(done, cells_out)})
     # finished cells of tables outside this call's plan stay in the report (a later --tables unified run
     # must not drop the object-specific table measured before it)

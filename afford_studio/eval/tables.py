@@ -71,7 +71,9 @@ def _methods_markdown(cells: list[dict], table: str, field: str, columns: tuple[
     """One row per method of one task-by-method table (ours; the paper's below the DP3 and AffordDP rows), one
     column per value of ``field`` ("level" for the object-specific table, "split" for the unified one)."""
     rows = ["| Task | Method | " + " | ".join(names[c] for c in columns) + " |", "|---" * (len(columns) + 2) + "|"]
-    for task in TASKS:
+    # every task the paper has this table for, and any other task with a cell in it
+    tasks = [t for t in TASKS if t in PAPER[table] or any(x.get("table") == table and x.get("task") == t for x in cells)]
+    for task in tasks:
         for row in rows_:
             name = VARIANT_TO_PAPER.get(row, row)
             ours = [next((x for x in cells if x.get("table") == table and x.get("task") == task and _row_of(x) == row

@@ -467,6 +467,108 @@ def _units_per_metre(cam: dict, path: Path) -> float:
     return _number(cam.get("depth_scale", 1000.0), "depth_scale", path)
 
 
+# Each camera-file format's reader: (cam dict, path, width, height) -> (K, cam_to_world, depth units per metre,
+# width, height, distortion or None); width / height come in as the file's top-level values (or None).
+def _camera_opencv(cam: dict, path: Path, width, height):
+    """OpenCV cv2.FileStorage JSON (a calibration's output)."""
+    for key in ("image_width", "image_height"):
+        if key not in cam:
+            raise SceneFileError(path, f"missing key {key!r} (OpenCV calibration format)")
+    K = _cv_matrix(cam["camera_matrix"], "camera_matrix", path)
+    if K.shape != (3, 3):
+        raise SceneFileError(path, f"camera_matrix must be 3x3, got {K.shape[0]}x{K.shape[1]}")
+    width = _int(cam["image_width"], "image_width", path)
+    height = _int(cam["image_height"], "image_height", path)
+    dist = None
+    if "distortion_coefficients" in cam:
+        D = _cv_matrix(cam["distortion_coefficients"], "distortion_coefficients", path).reshape(-1)
+        dist = parse_distortion(cam.get("distortion_model", "brown_conrady"), D.tolist(), path,
+                                "distortion_model", "distortion_coefficients")
+    T = _identity_pose(path, "OpenCV calibration")
+    return K, T, _units_per_metre(cam, path), width, height, dist
+
+
+def _camera_native(cam: dict, path: Path, width, height):
+    """Our own camera.json: K, cam_to_world, optional distortion."""
+    for key in ("K", "cam_to_world"):
+        if key not in cam:
+            raise SceneFileError(path, f"missing key {key!r}")
+    K = _matrix(cam["K"], 3, 3, "K", path)
+    T = _matrix(cam["cam_to_world"], 4, 4, "cam_to_world", path)
+    ds = _units_per_metre(cam, path)
+    dist = None
+    if "dist_coeffs" in cam:
+        dist = parse_distortion(cam.get("distortion_model", "brown_conrady"), cam["dist_coeffs"], path,
+                                "distortion_model", "dist_coeffs")
+    elif "distortion_model" in cam:
+        raise SceneFileError(path, "distortion_model without dist_coeffs")
+    return K, T, ds, width, height, dist
+
+
+def _camera_open3d_intrinsic(cam: dict, path: Path, width, height):
+    """Open3D PinholeCameraIntrinsic."""
+    K, width, height = _o3d_intrinsic(cam, path)
+    return K, _identity_pose(path, "Open3D intrinsic"), _units_per_metre(cam, path), width, height, None
+
+
+def _camera_open3d_parameters(cam: dict, path: Path, width, height):
+    """Open3D PinholeCameraParameters (intrinsic + world-to-camera extrinsic)."""
+    K, width, height = _o3d_intrinsic(cam["intrinsic"], path)
+    if "extrinsic" in cam:
+        e = cam["extrinsic"]
+        if not isinstance(e, list) or len(e) != 16:
+            raise SceneFileError(path, "extrinsic must list 16 numbers (column-major 4x4)")
+        W2C = np.array([_number(x, "extrinsic", path) for x in e]).reshape(4, 4).T
+        _check_rigid(W2C, path)
+        T = np.linalg.inv(W2C)
+    else:
+        T = _identity_pose(path, "Open3D camera parameters")
+    return K, T, _units_per_metre(cam, path), width, height, None
+
+
+def _camera_realsense(cam: dict, path: Path, width, height):
+    """RealSense rs2_intrinsics as JSON (depth_scale in metres per unit, or depth units per metre)."""
+    for key in ("fx", "fy", "ppx", "ppy", "width", "height"):
+        if key not in cam:
+            raise SceneFileError(path, f"missing key {key!r} (RealSense intrinsics format)")
+    fx, fy, ppx, ppy = (_number(cam[k], k, path) for k in ("fx", "fy", "ppx", "ppy"))
+    K = np.array([[fx, 0.0, ppx], [0.0, fy, ppy], [0.0, 0.0, 1.0]])
+    T = _identity_pose(path, "RealSense intrinsics")
+    m_per_unit = _number(cam.get("depth_scale", 0.001), "depth_scale", path)
+    if m_per_unit <= 0:
+        raise SceneFileError(path, f"depth_scale must be a positive number (metres per unit, or depth units "
+                                   f"per metre), got {m_per_unit}")
+    # RealSense writes metres per unit (0.001); a value >= 1 can only mean depth units per metre (1000)
+    ds = m_per_unit if m_per_unit >= 1.0 else 1.0 / m_per_unit
+    dist = None
+    if "coeffs" in cam or "model" in cam:
+        if "model" not in cam:
+            raise SceneFileError(path, "coeffs without model (RealSense's rs2_distortion)")
+        dist = parse_distortion(cam["model"], cam.get("coeffs"), path)
+    return K, T, ds, width, height, dist
+
+
+def _camera_format(cam: dict) -> str | None:
+    """Which format a camera file is in (the first that fits, in this order), or None."""
+    if "camera_matrix" in cam:
+        return "opencv"
+    if "K" in cam or not {"intrinsic_matrix", "intrinsic", "fx"} & set(cam):
+        return "native"
+    if "intrinsic_matrix" in cam:
+        return "open3d_intrinsic"
+    if "intrinsic" in cam:
+        return "open3d_parameters"
+    if "fx" in cam:
+        return "realsense"
+    return None
+
+
+_CAMERA_READERS = {"opencv": ("opencv", _camera_opencv), "native": ("native", _camera_native),
+                   "open3d_intrinsic": ("open3d", _camera_open3d_intrinsic),
+                   "open3d_parameters": ("open3d", _camera_open3d_parameters),
+                   "realsense": ("realsense", _camera_realsense)}
+
+
 def read_camera(folder: str | os.PathLike) -> Camera:
     """The camera of a scene folder from the first file of :data:`CAMERA_FILES` present (see module doc)."""
     folder = Path(folder)
@@ -479,75 +581,12 @@ def read_camera(folder: str | os.PathLike) -> Camera:
         raise SceneFileError(path, "must hold a JSON object")
     width = _int(cam["width"], "width", path) if "width" in cam else None
     height = _int(cam["height"], "height", path) if "height" in cam else None
-    dist = None
-    if "camera_matrix" in cam:  # OpenCV cv2.FileStorage JSON (a calibration's output)
-        for key in ("image_width", "image_height"):
-            if key not in cam:
-                raise SceneFileError(path, f"missing key {key!r} (OpenCV calibration format)")
-        K = _cv_matrix(cam["camera_matrix"], "camera_matrix", path)
-        if K.shape != (3, 3):
-            raise SceneFileError(path, f"camera_matrix must be 3x3, got {K.shape[0]}x{K.shape[1]}")
-        width = _int(cam["image_width"], "image_width", path)
-        height = _int(cam["image_height"], "image_height", path)
-        if "distortion_coefficients" in cam:
-            D = _cv_matrix(cam["distortion_coefficients"], "distortion_coefficients", path).reshape(-1)
-            dist = parse_distortion(cam.get("distortion_model", "brown_conrady"), D.tolist(), path,
-                                    "distortion_model", "distortion_coefficients")
-        T = _identity_pose(path, "OpenCV calibration")
-        ds = _units_per_metre(cam, path)
-        kind = "opencv"
-    elif "K" in cam or not {"intrinsic_matrix", "intrinsic", "fx"} & set(cam):
-        for key in ("K", "cam_to_world"):
-            if key not in cam:
-                raise SceneFileError(path, f"missing key {key!r}")
-        K = _matrix(cam["K"], 3, 3, "K", path)
-        T = _matrix(cam["cam_to_world"], 4, 4, "cam_to_world", path)
-        ds = _units_per_metre(cam, path)
-        if "dist_coeffs" in cam:
-            dist = parse_distortion(cam.get("distortion_model", "brown_conrady"), cam["dist_coeffs"], path,
-                                    "distortion_model", "dist_coeffs")
-        elif "distortion_model" in cam:
-            raise SceneFileError(path, "distortion_model without dist_coeffs")
-        kind = "native"
-    elif "intrinsic_matrix" in cam:  # Open3D PinholeCameraIntrinsic
-        K, width, height = _o3d_intrinsic(cam, path)
-        T = _identity_pose(path, "Open3D intrinsic")
-        ds = _units_per_metre(cam, path)
-        kind = "open3d"
-    elif "intrinsic" in cam:  # Open3D PinholeCameraParameters (intrinsic + world-to-camera extrinsic)
-        K, width, height = _o3d_intrinsic(cam["intrinsic"], path)
-        if "extrinsic" in cam:
-            e = cam["extrinsic"]
-            if not isinstance(e, list) or len(e) != 16:
-                raise SceneFileError(path, "extrinsic must list 16 numbers (column-major 4x4)")
-            W2C = np.array([_number(x, "extrinsic", path) for x in e]).reshape(4, 4).T
-            _check_rigid(W2C, path)
-            T = np.linalg.inv(W2C)
-        else:
-            T = _identity_pose(path, "Open3D camera parameters")
-        ds = _units_per_metre(cam, path)
-        kind = "open3d"
-    elif "fx" in cam:  # RealSense rs2_intrinsics as JSON
-        for key in ("fx", "fy", "ppx", "ppy", "width", "height"):
-            if key not in cam:
-                raise SceneFileError(path, f"missing key {key!r} (RealSense intrinsics format)")
-        fx, fy, ppx, ppy = (_number(cam[k], k, path) for k in ("fx", "fy", "ppx", "ppy"))
-        K = np.array([[fx, 0.0, ppx], [0.0, fy, ppy], [0.0, 0.0, 1.0]])
-        T = _identity_pose(path, "RealSense intrinsics")
-        m_per_unit = _number(cam.get("depth_scale", 0.001), "depth_scale", path)
-        if m_per_unit <= 0:
-            raise SceneFileError(path, f"depth_scale must be a positive number (metres per unit, or depth units "
-                                       f"per metre), got {m_per_unit}")
-        # RealSense writes metres per unit (0.001); a value >= 1 can only mean depth units per metre (1000)
-        ds = m_per_unit if m_per_unit >= 1.0 else 1.0 / m_per_unit
-        if "coeffs" in cam or "model" in cam:
-            if "model" not in cam:
-                raise SceneFileError(path, "coeffs without model (RealSense's rs2_distortion)")
-            dist = parse_distortion(cam["model"], cam.get("coeffs"), path)
-        kind = "realsense"
-    else:
+    fmt = _camera_format(cam)
+    if fmt is None:
         raise SceneFileError(path, "missing key 'K' (nor Open3D 'intrinsic_matrix' nor RealSense 'fx' nor "
                                    "OpenCV 'camera_matrix')")
+    kind, reader = _CAMERA_READERS[fmt]
+    K, T, ds, width, height, dist = reader(cam, path, width, height)
     _check_rigid(T, path)
     lo, hi = DEPTH_SCALE_RANGE
     if not lo <= ds <= hi:
