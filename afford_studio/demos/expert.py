@@ -107,10 +107,19 @@ class ScriptedExpert:
         """IK along a straight TCP line (same orientation as T1) from T0 to T1."""
         d = np.linalg.norm(T1[:3, 3] - T0[:3, 3])
         n = max(int(np.ceil(d / step)), 1)
-        qs, q, err = [], q0.copy(), 0.0
-        for s in np.linspace(0, 1, n + 1)[1:]:
+
+        def pose(s):
             T = T1.copy()
             T[:3, 3] = (1 - s) * T0[:3, 3] + s * T1[:3, 3]
+            return T
+
+        return self._follow(env, (pose(s) for s in np.linspace(0, 1, n + 1)[1:]), q0, fingers)
+
+    def _follow(self, env, poses, q0, fingers) -> tuple[list[np.ndarray], float]:
+        """IK of each TCP pose in turn, warm-started from the last solution, fingers held at ``fingers``: the
+        joint waypoints and the largest position error (``PlanningError`` when a waypoint is missed)."""
+        qs, q, err = [], q0.copy(), 0.0
+        for T in poses:
             r = self._ik(env, T, q)
             self._check(r)
             q = r.q.copy()
@@ -187,17 +196,8 @@ class ScriptedExpert:
         back = np.linalg.inv(part.motion(start)) if start else None  # grasp pose -> the part's closed pose
         step = self.cfg.pull_step_door if part.kind == "door" else self.cfg.pull_step_drawer
         k = max(int(np.ceil(abs(end - start) / step)), 1)
-        q = q_grasp.copy()
-        pull, err = [], 0.0
-        for s in np.linspace(start, end, k + 1)[1:]:
-            M = part.motion(s) if back is None else part.motion(s) @ back
-            r = self._ik(env, To @ M @ To_inv @ Tg, q)
-            self._check(r)
-            q = r.q.copy()
-            q[7:] = GRIPPER_CLOSED
-            err = max(err, r.pos_err)
-            pull.append(q)
-        return pull, err
+        moves = (part.motion(s) if back is None else part.motion(s) @ back for s in np.linspace(start, end, k + 1)[1:])
+        return self._follow(env, (To @ M @ To_inv @ Tg for M in moves), q_grasp, GRIPPER_CLOSED)
 
     def _plan_from(self, env, q0, q_far, Tfar, Tg, flip) -> ExpertPlan:
         c = self.cfg

@@ -155,10 +155,9 @@ FRAMES: dict[str, Frame] = {}
 
 def register_frame(frame: Frame) -> Frame:
     """Add a frame (ValueError for a name already taken)."""
-    if frame.name in FRAMES:
-        raise ValueError(f"frame {frame.name!r} is already registered")
-    FRAMES[frame.name] = frame
-    return frame
+    from afford_studio.policy.layouts import add_unique
+
+    return add_unique(FRAMES, frame.name, frame, "frame")
 
 
 for _f in (Frame(), ContactFrame(), AlignedFrame()):

@@ -32,12 +32,17 @@ class NamedLayout:
 LAYOUTS: dict[str, NamedLayout] = {}
 
 
+def add_unique(table: dict, name: str, value, what: str):
+    """``table[name] = value`` for a name not yet in ``table`` (ValueError naming the ``what`` otherwise)."""
+    if name in table:
+        raise ValueError(f"{what} {name!r} is already registered")
+    table[name] = value
+    return value
+
+
 def register_layout(layout: NamedLayout) -> NamedLayout:
     """Add a named layout (ValueError for a name already taken)."""
-    if layout.name in LAYOUTS:
-        raise ValueError(f"layout {layout.name!r} is already registered")
-    LAYOUTS[layout.name] = layout
-    return layout
+    return add_unique(LAYOUTS, layout.name, layout, "layout")
 
 
 def get_layout(name: str) -> NamedLayout:
