@@ -32,6 +32,10 @@ is drawn beside the recorded actions of the same steps (:data:`PRED_ENTITY`)::
                                    chunks beside metrics/action/<j>), Scalars
     metrics/prediction_error/<kind> the chunk's mean L2 distance to the recorded actions, at the chunk start
     metrics/prediction/guidance_active  1 where guidance changed the guided chunk, else 0
+    world/predictions/guided_rows  the guided chunk's rows guidance acted on, magenta Points3D (our stores)
+
+The chunks come from :func:`afford_studio.pipelines.predict_episode`, the call the studio's Demos tab makes
+for its predictions view.
 """
 
 from __future__ import annotations
@@ -68,8 +72,10 @@ PRED_ENTITY = {
     "values": "metrics/prediction",  # /<kind>/<j>
     "error": "metrics/prediction_error",  # /<kind>
     "guidance_active": "metrics/prediction/guidance_active",
+    "guided_rows": "world/predictions/guided_rows",
 }
-PRED_COLOR = {"recorded": (180, 80, 255), "unguided": (80, 180, 255), "guided": (255, 140, 40)}
+PRED_COLOR = {"recorded": (180, 80, 255), "unguided": (80, 180, 255), "guided": (255, 140, 40),
+              "guided_rows": (255, 40, 200)}
 DEFAULT_EPISODES = 10
 
 
@@ -161,7 +167,10 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
         panda = Panda()
     root = layout.root
     has = {k: k in layout.shapes for k in ("point_cloud", "contact", "trajectory", "img", "depth")}
-    predictor = _Predictor(policy, layout, seed) if policy is not None else None
+    if policy is not None:
+        from afford_studio.pipelines import EpisodePredictor, predict_episode
+
+        EpisodePredictor(policy, layout, seed)  # a policy that does not fit the store: refused before writing
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.rrd")
     frames = 0
     logger = RolloutLogger(tmp, application_id="afford_studio_demos", robot_model=robot_model and ours,
@@ -176,6 +185,8 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
             img = layout.read("img", s, t) if has["img"] else None
             depth = layout.read("depth", s, t) if has["depth"] else None
             act_tcp = np.stack([panda.fk_pos(a) for a in action]) if ours else None  # (L, 3)
+            # the predictions view: the same call as the studio's Demos tab (pipelines.predict_episode)
+            preds = predict_episode(policy, layout, e, seed) if policy is not None else None
             logger._tcp_path = []  # the TCP path restarts with each episode
             for i in range(t - s):
                 logger.set_step(s + i, sim_time=None)
@@ -211,8 +222,8 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
                     d = np.asarray(depth[i], dtype=np.float64)
                     logger.rec.log(DEMO_ENTITY["depth"],
                                    rr.DepthImage(np.clip(np.round(d * 1000), 0, 65535).astype(np.uint16), meter=1000.0))
-                if predictor is not None and i % predictor.n_action == 0:
-                    predictor.log(logger, rr, e, s, i, state, action, pc, panda, act_tcp)
+                if preds is not None and i % preds.n_action == 0:
+                    _log_prediction(logger, rr, s, preds.chunks[i // preds.n_action], panda)
                 frames += 1
     except BaseException:
         logger.close()
@@ -228,77 +239,29 @@ def record_demos(zarr_path: str | os.PathLike, out: str | os.PathLike, episodes=
     return DemoRecording(out, chosen, frames, optimized)
 
 
-class _Predictor:
-    """Runs a policy on a stored episode's observations at chunk starts and logs its chunks (module doc)."""
-
-    def __init__(self, policy, layout, seed: int):
-        import dataclasses
-
-        from afford_studio.errors import DatasetError
-
-        cfg = policy.cfg
-        self.policy, self.seed = policy, int(seed)
-        self.n_obs, self.n_action = int(cfg.n_obs), int(cfg.n_action)
-        S, A = layout.shapes["state"][1], layout.shapes["action"][1]
-        if (S, A) != (cfg.state_dim, cfg.action_dim):
-            raise DatasetError(layout.path, f"holds state {S} / action {A} wide data; the policy was trained on "
-                                            f"{cfg.state_dim} / {cfg.action_dim}")
-        if "point_cloud" not in layout.shapes:
-            raise DatasetError(layout.path, "has no data/point_cloud for the policy to see")
-        if layout.shapes["point_cloud"][1] < cfg.input_points:
-            raise DatasetError(layout.path, f"clouds have {layout.shapes['point_cloud'][1]} points, the policy "
-                                            f"needs {cfg.input_points}")
-        g = cfg.default_guidance()
-        self.guided = g if g is not None and g.enabled else None
-        self.plain = dataclasses.replace(g, enabled=False) if self.guided is not None else g
-        self.needs_affordance = bool(cfg.use_contact or cfg.use_traj or self.guided is not None
-                                     or getattr(cfg, "frame", "world") != "world")
-        if self.needs_affordance and not {"contact", "trajectory"} <= set(layout.shapes):
-            raise DatasetError(layout.path, f"has no data/contact and data/trajectory, which the {cfg.variant} "
-                                            "policy (or its guidance) needs")
-        self.root = layout.root
-
-    def log(self, logger, rr, e: int, s: int, i: int, state, action, pc, panda, act_tcp) -> None:
-        import torch
-
-        L = len(action)
-        idx = np.clip(np.arange(i - self.n_obs + 1, i + 1), 0, L - 1)
-        n = self.policy.cfg.input_points
-        obs = {"point_cloud": torch.as_tensor(np.asarray(pc[idx, :n, :3], np.float32))[None],
-               "state": torch.as_tensor(np.asarray(state[idx], np.float32))[None]}
-        aff = None
-        if self.needs_affordance:
-            aff = {"contact": torch.as_tensor(np.asarray(self.root["data/contact"][s], np.float32))[None],
-                   "trajectory": torch.as_tensor(np.asarray(self.root["data/trajectory"][s], np.float32))[None]}
-        runs = {"unguided": self.plain}
-        if self.guided is not None:
-            runs["guided"] = self.guided
-        steps = np.arange(i, min(i + self.n_action, L))
-        rec = action[steps]
+def _log_prediction(logger, rr, s: int, pred, panda) -> None:
+    """One ``ChunkPrediction`` (``afford_studio.pipelines``) at its chunk start (module doc)."""
+    i = pred.start
+    if panda is not None:
+        logger.rec.log(PRED_ENTITY["recorded"], rr.LineStrips3D([pred.recorded_tcp], colors=[PRED_COLOR["recorded"]],
+                                                                radii=0.004))
+    for kind, chunk in pred.predicted.items():
+        logger.rec.log(f"{PRED_ENTITY['error']}/{kind}", rr.Scalars([pred.error[kind]]))
         if panda is not None:
-            logger.rec.log(PRED_ENTITY["recorded"], rr.LineStrips3D([act_tcp[steps]], colors=[PRED_COLOR["recorded"]],
-                                                                    radii=0.004))
-        for kind, g in runs.items():
-            with torch.no_grad():
-                res = self.policy.predict(obs, aff, guidance=g, seed=self.seed + s + i,
-                                          return_trace=kind == "guided")
-            chunk = res.action[0, : len(steps)].detach().cpu().numpy().astype(np.float64)  # (k, A)
-            err = float(np.linalg.norm(chunk - rec, axis=1).mean())
-            logger.rec.log(f"{PRED_ENTITY['error']}/{kind}", rr.Scalars([err]))
-            if panda is not None:
-                path = np.stack([panda.fk_pos(a) for a in chunk])
-                logger.rec.log(PRED_ENTITY[kind], rr.LineStrips3D([path], colors=[PRED_COLOR[kind]], radii=0.004))
-            if kind == "guided":
-                tr = res.trace
-                active = bool((tr.active[:, 0].any(dim=-1) & tr.guided.bool()).any()) if tr is not None else False
-                logger.rec.log(PRED_ENTITY["guidance_active"], rr.Scalars([1.0 if active else 0.0]))
-            for k, t in enumerate(steps):  # each value at the step it targets (then back to the chunk start)
-                logger.set_step(s + int(t), sim_time=None)
-                logger.rec.set_time("episode_step", sequence=int(t))
-                for j, v in enumerate(chunk[k]):
-                    logger.rec.log(f"{PRED_ENTITY['values']}/{kind}/{j}", rr.Scalars([float(v)]))
-            logger.set_step(s + i, sim_time=None)
-            logger.rec.set_time("episode_step", sequence=i)
+            logger.rec.log(PRED_ENTITY[kind], rr.LineStrips3D([pred.tcp[kind]], colors=[PRED_COLOR[kind]], radii=0.004))
+        if kind == "guided":
+            logger.rec.log(PRED_ENTITY["guidance_active"], rr.Scalars([1.0 if pred.guidance_active else 0.0]))
+            if panda is not None:  # empty where guidance did not act: the last chunk's markers never linger
+                rows = pred.active_rows if pred.active_rows is not None else np.zeros(len(pred.steps), bool)
+                logger.rec.log(PRED_ENTITY["guided_rows"], rr.Points3D(pred.tcp[kind][rows], colors=[PRED_COLOR["guided_rows"]],
+                                                                       radii=0.007))
+        for k, t in enumerate(pred.steps):  # each value at the step it targets (then back to the chunk start)
+            logger.set_step(s + int(t), sim_time=None)
+            logger.rec.set_time("episode_step", sequence=int(t))
+            for j, v in enumerate(chunk[k]):
+                logger.rec.log(f"{PRED_ENTITY['values']}/{kind}/{j}", rr.Scalars([float(v)]))
+        logger.set_step(s + i, sim_time=None)
+        logger.rec.set_time("episode_step", sequence=i)
 
 
 def is_rrd(path: Path) -> bool:
@@ -362,7 +325,9 @@ def _view(store, out, episodes, max_points, robot_model, serve, port, bind, seco
         from afford_studio.policy.checkpoint import load_policy
 
         pol = load_policy(policy, device="cpu")
-        _Predictor(pol, layout, seed)  # refuse a policy that does not fit the store before writing anything
+        from afford_studio.pipelines import EpisodePredictor
+
+        EpisodePredictor(pol, layout, seed)  # refuse a policy that does not fit the store before writing anything
     rec = record_demos(src, dst, episodes=chosen, robot_model=robot_model, max_points=max_points, policy=pol,
                        seed=seed)
     print(f"{rec.rrd}: episodes {rec.episodes}, {rec.frames} frames"
