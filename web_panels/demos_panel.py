@@ -6,7 +6,19 @@ add the episode to the affordance memory, or write it as a rerun recording (``da
 A demo is drawn under its own scene node ``/demos`` with the tab's scene hidden meanwhile ("Show the demo"
 toggle; the robot then shows the demo's joints and the tab's own state is left as it was). The sliders are
 bounded by the store's episodes and the episode's frames; a value past them (a client may send any) is
-clamped back with a message. A workspace without a store says how to make one."""
+clamped back with a message. A workspace without a store says how to make one.
+
+Predictions vs the demonstration: pick a policy checkpoint of the workspace and press **Predict chunks**;
+the policy runs on the episode's own observations at every chunk start (one call of
+``afford_studio.pipelines.predict_episode``, the call ``dataset view --policy`` makes) and the view draws, at
+the frame's chunk, the recorded actions' TCP path (violet), the unguided chunk (blue, wide) and the guided one
+(green, thin) with magenta rings on the rows guidance acted on, and every chunk of the episode as a thin
+"worm" of paths over time; a plot holds the recorded action dimension over the episode beside what each chunk
+predicted for those steps, another the per-chunk error. The **Chunk** slider scrubs chunk by chunk.
+
+Opening a store resolves every entry under it (``data/``, ``meta/``, ``scenes/`` and their files, symlinks
+followed) and refuses one that lands outside the allowed folders before anything is read; the tab keeps
+what it showed."""
 
 from __future__ import annotations
 
@@ -17,11 +29,46 @@ import numpy as np
 
 from web_panels import resources
 from web_panels.context import TabContext
-from web_panels.draw import SOURCE_COLOR, TRAJ_COLOR, polyline_segments, subsample
-from web_panels.paths import resolve_inside
+from web_panels.draw import (ACTIVE_COLOR, GUIDED_COLOR, SOURCE_COLOR, TRAJ_COLOR, UNGUIDED_COLOR, polyline_segments,
+                             subsample)
+from web_panels.paths import check_tree_inside, resolve_inside
 
 ACTION_COLOR = (180, 80, 255)
 TCP_COLOR = (120, 120, 120)
+WORM_COLOR = (150, 200, 160)  # every chunk's predicted TCP path, thin and pale under the chunk shown
+PRED_STYLE = {"recorded": (0.005, ACTION_COLOR), "unguided": (0.009, UNGUIDED_COLOR), "guided": (0.0035, GUIDED_COLOR)}
+NO_CHECKPOINT = "(no checkpoint found)"
+
+
+def find_checkpoints(roots: list[Path], limit: int = 50) -> list[Path]:
+    """Policy checkpoints (folders holding ``policy.safetensors``) under the roots' ``checkpoints/`` and
+    ``runs/`` folders, sorted by path."""
+    found: set[Path] = set()
+    for root in roots:
+        for sub in ("checkpoints", "runs"):
+            d = Path(root) / sub
+            if not d.is_dir():
+                continue
+            for f in d.rglob("policy.safetensors"):
+                if not any(part.startswith(".") for part in f.relative_to(d).parts):
+                    found.add(f.parent)
+                if len(found) >= limit:
+                    break
+    return sorted(found)[:limit]
+
+
+def prediction_text(preds, c) -> str:
+    """The predictions line for chunk ``c`` of ``preds`` (``afford_studio.pipelines.EpisodePredictions``)."""
+    n = preds.chunks.index(c)
+    errs = " · ".join(f"{k} {c.error[k]:.4f}" for k in preds.kinds)
+    line = (f"chunk **{n + 1}/{len(preds.chunks)}** (steps {int(c.steps[0])}-{int(c.steps[-1])}): mean action "
+            f"error to the recorded actions {errs}")
+    if c.active_rows is not None:
+        r = int(np.asarray(c.active_rows).sum())
+        line += (f"  \nguidance acted on {r} of the chunk's {len(c.steps)} rows (magenta rings)" if r else
+                 "  \nguidance did not act on this chunk's rows" + (" (it acted elsewhere in the horizon)"
+                                                                     if c.guidance_active else ""))
+    return line
 
 
 def no_store_hint(workspace: Path) -> str:
@@ -66,6 +113,40 @@ class DemosPanel:
         self.add_button = gui.add_button("Add episode to memory", icon="database-plus", disabled=True)
         self.rrd_button = gui.add_button("Write rerun recording", icon="movie", disabled=True)
         self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+        from viser import uplot
+
+        gui.add_markdown("---\n**Predictions vs the demonstration**")
+        ckpts = [self._rel(p) for p in find_checkpoints(ctx.config.roots)]
+        self.checkpoint = ctx.dropdown("Policy checkpoint", options=tuple(ckpts) or (NO_CHECKPOINT,))
+        self.predict_button = gui.add_button("Predict chunks", icon="chart-dots", disabled=True,
+                                             hint="run the policy at every chunk start of the episode")
+        self.pred_progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+        self.chunk = gui.add_slider("Chunk", 0, 1, 1, 0, disabled=True)
+        self.show_worm = gui.add_checkbox("Show every chunk (worm)", True)
+        self.action_dim = gui.add_slider("Action dimension (plot)", 0, 8, 1, 0)
+        self.pred_info = gui.add_markdown("")
+        self.pred_plot = gui.add_uplot(
+            (np.arange(2, dtype=np.float64), np.zeros(2), np.full(2, np.nan), np.full(2, np.nan), np.full(2, np.nan)),
+            (uplot.Series(label="step"), uplot.Series(label="recorded", stroke="rgb(180,80,255)", width=2),
+             uplot.Series(label="unguided", stroke="rgb(90,120,255)", width=2),
+             uplot.Series(label="guided", stroke="rgb(40,180,90)", width=2),
+             uplot.Series(label="frame", stroke="rgb(20,20,20)", width=0,
+                          points={"show": True, "size": 9, "fill": "rgb(20,20,20)"})),
+            title="action: recorded vs predicted chunks", aspect=2.0, scales={"x": {"time": False}},
+            axes=({"label": "episode step"}, {"label": "action", "size": 52}), cursor={"show": True, "x": True, "y": False})
+        self.err_plot = gui.add_uplot(
+            (np.arange(2, dtype=np.float64), np.zeros(2), np.full(2, np.nan)),
+            (uplot.Series(label="chunk start"), uplot.Series(label="unguided error", stroke="rgb(90,120,255)", width=2),
+             uplot.Series(label="guided error", stroke="rgb(40,180,90)", width=2)),
+            title="per-chunk error to the recorded actions", aspect=2.4, scales={"x": {"time": False}},
+            axes=({"label": "chunk start step"}, {"label": "mean L2", "size": 52}), cursor={"show": True, "x": True, "y": False})
+        self.preds = None  # EpisodePredictions of the shown store / episode
+        self.preds_for: tuple | None = None  # (store, episode) they belong to
+        self.pred_nodes: set[str] = set()  # the predictions layer's scene nodes drawn now
+        self.predict_button.on_click(lambda _: self.predict())
+        self.chunk.on_update(lambda _: self._chunk_moved())
+        self.show_worm.on_update(lambda _: self.show_frame())
+        self.action_dim.on_update(lambda _: self._plot_predictions())
         self.open_button.on_click(lambda _: self.open(self.path.value))
         self.episode.on_update(lambda _: self.show_episode())
         self.frame.on_update(lambda _: self.show_frame())
@@ -96,7 +177,10 @@ class DemosPanel:
             self.ctx.error("Cannot open the dataset", exc)
             return None
 
+        roots = self.ctx.config.roots
+
         def job(report):
+            check_tree_inside(path, roots)  # a data/, meta/ or scenes/ linked outside: refused before any read
             infos = episode_infos(path)  # errors: "Open dataset failed: <the store's problem>"
             settings = store_settings(open_replay(path))
             if not infos:
@@ -113,6 +197,7 @@ class DemosPanel:
             self.episode.value = 0
             for b in (self.add_button, self.rrd_button):
                 b.disabled = False
+            self.predict_button.disabled = self.checkpoint.value == NO_CHECKPOINT
             self.show_episode(force=True)
 
         return self.ctx.run_job("Open dataset", job, on_done=done, progress=self.progress)
@@ -177,6 +262,8 @@ class DemosPanel:
             sc.add_line_segments("/demos/trajectory", polyline_segments(ep["trajectory"][0]), colors=TRAJ_COLOR,
                                  thickness=0.006)
         self.ep = ep  # last: a frame callback sees a complete episode or none
+        if self.preds_for != (self.store, e):
+            self._clear_predictions()
         if not self.show_demo.value:
             self.show_demo.value = True  # its callback hides the scene and shows the demo
         self._show_frame()
@@ -204,10 +291,146 @@ class DemosPanel:
             sc.remove_by_name("/demos/tcp_path")
         sc.add_icosphere("/demos/action_tcp", radius=0.008, color=ACTION_COLOR, position=ep["action_tcp"][i])
         self.frame_q = st[:9].astype(np.float64)  # the robot at the demo's joints (the tab's own state untouched)
+        self._draw_predictions(i)
         self._demo_view()
         grip = float(st[7] + st[8])
         self.details.content = (f"{self._header}  \nframe {i}: gripper {grip * 100:.1f} cm, "
                                 f"TCP {np.round(st[9:12], 3).tolist()}")
+
+    # ------------------------------------------------------------------ predictions vs the demonstration
+    def _rel(self, p: Path) -> str:
+        try:
+            return str(Path(p).relative_to(self.ctx.config.workspace))
+        except ValueError:
+            return str(p)
+
+    def predict(self):
+        """Run the chosen checkpoint on the shown episode at every chunk start (a background job with its
+        own progress bar; ``pipelines.predict_episode``, the call ``dataset view --policy`` makes)."""
+        if self.store is None or self.ep is None or self._shown is None:
+            self.ctx.error("No dataset", "open a dataset and pick an episode first")
+            return None
+        if self.checkpoint.value == NO_CHECKPOINT:
+            self.ctx.error("No policy checkpoint", "none under the workspace's checkpoints/ or runs/ "
+                           "(`afford-studio train` or `afford-studio prepare` puts one there)")
+            return None
+        try:
+            ckpt = resolve_inside(self.checkpoint.value, self.ctx.config.roots)
+        except Exception as exc:
+            self.ctx.error("Cannot load the checkpoint", exc)
+            return None
+        store, e = self.store, int(self._shown)
+
+        def job(report):
+            from afford_studio.pipelines import predict_episode
+            from afford_studio.policy.checkpoint import load_policy
+
+            report(0.02, f"loading {ckpt.name}")
+            policy = self.ctx.resources.get(f"policy@{ckpt}", lambda: load_policy(ckpt, device="cpu"))
+            return predict_episode(policy, store, e, progress=lambda f, text: report(0.05 + 0.95 * f, text))
+
+        def done(preds) -> None:
+            with self._draw_lock:
+                if (self.store, self._shown) != (store, e):
+                    return  # the tab moved on to another episode meanwhile: these belong to none shown
+                self.preds, self.preds_for = preds, (store, e)
+                n = len(preds.chunks)
+                self.chunk.max = max(1, n - 1)
+                self.chunk.disabled = n == 1
+                self.action_dim.max = max(1, preds.chunks[0].recorded.shape[1] - 1)
+                self._show_frame()
+
+        return self.ctx.run_job("Predict chunks", job, on_done=done, progress=self.pred_progress)
+
+    def _clear_predictions(self) -> None:
+        self.preds, self.preds_for = None, None
+        self.chunk.disabled = True
+        self.pred_info.content = ""
+        for name in self.pred_nodes:
+            self.ctx.client.scene.remove_by_name(name)
+        self.pred_nodes = set()
+
+    def _chunk_moved(self) -> None:
+        """The Chunk slider: the frame slider jumps to that chunk's start (whose callback redraws)."""
+        preds = self.preds
+        if preds is None or self.ep is None:
+            return
+        n = min(max(int(self.chunk.value), 0), len(preds.chunks) - 1)
+        if preds.chunk_at(int(self.frame.value)) is preds.chunks[n]:
+            return  # the frame is inside that chunk already (the frame slider moved the chunk slider)
+        self.frame.value = preds.chunks[n].start
+
+    def _draw_predictions(self, i: int) -> None:
+        """The predictions layer at frame ``i`` (nothing when there are none for the shown episode)."""
+        preds = self.preds
+        if preds is None or self.preds_for != (self.store, self._shown):
+            return
+        c = preds.chunk_at(i)
+        if c is None:
+            return
+        sc = self.ctx.client.scene
+        drawn = set()
+        if c.recorded_tcp is not None and len(c.recorded_tcp) > 1:
+            for kind, path in (("recorded", c.recorded_tcp), *((k, c.tcp[k]) for k in preds.kinds)):
+                width, color = PRED_STYLE[kind]
+                lift = np.array([0.0, 0.0, 0.002]) if kind == "guided" else 0.0  # both visible where they overlap
+                sc.add_line_segments(f"/demos/pred/{kind}", polyline_segments(np.asarray(path) + lift), colors=color,
+                                     thickness=width)
+                drawn.add(f"/demos/pred/{kind}")
+            if "guided" in preds.kinds and c.active_rows is not None and np.any(c.active_rows):
+                from web_panels.view import path_rings
+
+                rings = path_rings(np.asarray(c.tcp["guided"])[None] + [0.0, 0.0, 0.002], np.asarray(c.active_rows)[None])
+                sc.add_line_segments("/demos/pred/rings", rings, colors=ACTIVE_COLOR, thickness=0.0015)
+                drawn.add("/demos/pred/rings")
+            if self.show_worm.value:
+                kind = "guided" if "guided" in preds.kinds else "unguided"
+                segs = [polyline_segments(ch.tcp[kind]) for ch in preds.chunks if len(ch.tcp[kind]) > 1]
+                if segs:
+                    sc.add_line_segments("/demos/pred/worm", np.concatenate(segs), colors=WORM_COLOR, thickness=0.002)
+                    drawn.add("/demos/pred/worm")
+        for name in self.pred_nodes - drawn:
+            sc.remove_by_name(name)
+        self.pred_nodes = drawn
+        n = preds.chunks.index(c)
+        if int(self.chunk.value) != n and not self.chunk.disabled:
+            self.chunk.value = n  # its callback finds the frame inside the chunk and only redraws
+        self.pred_info.content = prediction_text(preds, c)
+        self._plot_predictions(i)
+
+    def _plot_predictions(self, i: int | None = None) -> None:
+        """The action plot (recorded dimension j over the episode beside each chunk's prediction for the same
+        steps, a dot at the frame) and the per-chunk error plot."""
+        preds, ep = self.preds, self.ep
+        if preds is None or ep is None:
+            return
+        i = int(self.frame.value) if i is None else i
+        A = preds.chunks[0].recorded.shape[1]
+        j = min(max(int(self.action_dim.value), 0), A - 1)
+        rec = np.asarray(ep["action"], np.float64)[:, j]
+        L = len(rec)
+        series = {}
+        for kind in ("unguided", "guided"):
+            y = np.full(L, np.nan)
+            if kind in preds.kinds:
+                for ch in preds.chunks:
+                    y[ch.steps] = ch.predicted[kind][:, j]
+            series[kind] = y
+        mark = np.full(L, np.nan)
+        mark[min(max(i, 0), L - 1)] = rec[min(max(i, 0), L - 1)]
+        x = np.arange(L, dtype=np.float64)
+        if L < 2:
+            x, rec, mark = np.array([0.0, 1.0]), np.repeat(rec, 2), np.repeat(mark, 2)
+            series = {k: np.repeat(v, 2) for k, v in series.items()}
+        try:
+            self.pred_plot.data = (x, rec, series["unguided"], series["guided"], mark)
+            starts = np.array([ch.start for ch in preds.chunks], np.float64)
+            errs = [np.array([ch.error.get(k, np.nan) for ch in preds.chunks], np.float64) for k in ("unguided", "guided")]
+            if len(starts) < 2:
+                starts, errs = np.array([starts[0], starts[0] + 1]), [np.repeat(e, 2) for e in errs]
+            self.err_plot.data = (starts, *errs)
+        except Exception:  # the tab is gone
+            pass
 
     def _demo_view(self) -> None:
         """Demo shown: the tab's layers hidden, /demos visible, the robot at the frame's joints; else back."""

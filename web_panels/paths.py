@@ -98,3 +98,36 @@ def find_scene_folders(roots: list[Path], limit: int = 200) -> list[Path]:
             found.append(cam.parent)
     found.sort(key=lambda p: p.stat().st_mtime, reverse=True)
     return found[:limit]
+
+
+MAX_TREE_ENTRIES = 200_000
+
+
+def check_tree_inside(folder: Path, roots: list[Path], limit: int = MAX_TREE_ENTRIES) -> Path:
+    """Require every entry under ``folder`` (all levels; symlinked files and folders resolved and followed)
+    inside the roots; returns the resolved folder. For a store whose ``data/``, ``meta/`` or ``scenes/`` (or
+    any file in them) may be a link to elsewhere: call it before reading anything of it. More than ``limit``
+    entries is refused too (the walk stays bounded)."""
+    top = Path(os.path.realpath(folder))
+    if not _inside(top, roots):
+        raise PathNotAllowed(f"{folder} resolves to {top}, outside the allowed folders")
+    seen = {top}
+    stack = [top]
+    n = 0
+    while stack:
+        d = stack.pop()
+        try:
+            entries = list(os.scandir(d))
+        except OSError as exc:
+            raise PathNotAllowed(f"{d} cannot be listed ({exc.strerror or exc})") from None
+        for ent in entries:
+            n += 1
+            if n > limit:
+                raise PathNotAllowed(f"{folder} holds more than {limit} entries; refusing to walk it")
+            real = Path(os.path.realpath(ent.path))
+            if not _inside(real, roots):
+                raise PathNotAllowed(f"{ent.path} is a link to {real}, outside the allowed folders; refusing to read it")
+            if real.is_dir() and real not in seen:
+                seen.add(real)
+                stack.append(real)
+    return top
