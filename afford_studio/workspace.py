@@ -1,5 +1,6 @@
-"""The studio's embedded default workspace: a demo memory, a demo scene and policy checkpoints, built by
-the project's own code on first run (``afford-studio prepare``; ``serve`` calls it when anything is missing)."""
+"""The studio's embedded default workspace: a demo memory, a demo scene, policy checkpoints and a small
+demonstration store, built by the project's own code on first run (``afford-studio prepare``; ``serve`` calls
+it when anything is missing)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ from afford_studio.assets.splits import TASKS
 
 DEFAULT_WORKSPACE = PROJECT_ROOT / "workspace"
 SHIPPED_CHECKPOINTS = PROJECT_ROOT / "checkpoints"  # small cpu-preset checkpoints committed to the repo
+DEMO_STORE = Path("demos") / "opendoor.zarr"  # the Demos tab's store on a fresh workspace
+DEMO_EPISODES = 3
 
 
 @dataclass
@@ -21,6 +24,7 @@ class Workspace:
 
     root: Path
     demo_scene: Path | None = None
+    demo_store: Path | None = None
     memory_entries: int = 0
     checkpoints: dict[str, Path] = field(default_factory=dict)
 
@@ -56,7 +60,42 @@ def _same_bytes(a: Path, b: Path) -> bool:
     return a.stat().st_size == b.stat().st_size and a.read_bytes() == b.read_bytes()
 
 
-def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True) -> Workspace:
+def committed_episodes(store: Path) -> int:
+    """Committed episodes of a replay store (0 when it is missing or unreadable)."""
+    try:
+        from afford_studio.data.layout import inspect_store
+
+        return inspect_store(store).n_episodes
+    except Exception:
+        return 0
+
+
+def prepare_demo_store(root: Path, episodes: int = DEMO_EPISODES, progress: bool = True) -> Path:
+    """``W/demos/opendoor.zarr``: a few scripted-expert OpenDoor demonstrations of training objects, so the
+    studio's Demos tab (and its predictions view) has something to open on a fresh workspace. The clouds are
+    recorded as the workspace's OpenDoor policy observes (its points per cloud and camera), so that policy runs
+    on them; without a checkpoint, the collector's defaults. A store already holding ``episodes`` episodes is
+    kept as it is (nothing renders); an interrupted one is resumed by the collector."""
+    from afford_studio.data.collect import collect_demos
+
+    out = Path(root) / DEMO_STORE
+    if committed_episodes(out) >= episodes:
+        return out
+    n_points, (w, h) = 1024, (320, 240)
+    ckpt = Path(root) / "checkpoints" / "OpenDoor"
+    if (ckpt / "policy.json").is_file():
+        from afford_studio.eval.controllers import checkpoint_obs_resolution
+        from afford_studio.policy.checkpoint import resolve_weights
+
+        cfg = resolve_weights(ckpt)[1]
+        n_points, (w, h) = int(cfg.input_points), checkpoint_obs_resolution(cfg)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    collect_demos("OpenDoor", "train", episodes, "easy", str(out), n_points=n_points, obs_width=w, obs_height=h,
+                  progress=progress)
+    return out
+
+
+def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True, demo_episodes: int = DEMO_EPISODES) -> Workspace:
     """Create (idempotently) the demo memory, a demo scene of an unseen object, and the checkpoints.
 
     The memory holds render entries of every object the shipped policies were trained on: each task's 5
@@ -89,17 +128,21 @@ def prepare_workspace(root: Path = DEFAULT_WORKSPACE, progress: bool = True) -> 
             tmp.rename(dst)
         if dst.is_dir():
             ws.checkpoints[task] = dst
+    if demo_episodes > 0:  # after the checkpoints: the demos are recorded as the OpenDoor policy observes
+        ws.demo_store = prepare_demo_store(ws.root, demo_episodes, progress=progress)
     (ws.root / "workspace.json").write_text(json.dumps({"demo_scene": str(ws.demo_scene), "memory_entries": ws.memory_entries,
+                                                        "demo_store": str(ws.demo_store) if ws.demo_store else None,
                                                         "checkpoints": {k: str(v) for k, v in ws.checkpoints.items()}}, indent=1))
     return ws
 
 
 def prepare(workspace: Path = DEFAULT_WORKSPACE) -> None:
-    """Build the studio's demo workspace: memory from the training objects, a demo scene, checkpoints.
+    """Build the studio's demo workspace: memory from the training objects, a demo scene, checkpoints and a
+    small demonstration store (demos/opendoor.zarr, 3 scripted-expert episodes) for the Demos tab.
 
     Args:
         workspace: folder to fill (idempotent: what exists is kept).
     """
     ws = prepare_workspace(workspace)
     print(f"workspace {ws.root}: {ws.memory_entries} memory entries, demo scene {ws.demo_scene}, "
-          f"checkpoints {sorted(ws.checkpoints) or 'none'}")
+          f"checkpoints {sorted(ws.checkpoints) or 'none'}, demonstrations {ws.demo_store}")

@@ -125,7 +125,7 @@ def main() -> None:
     from web_panels.context import StudioConfig
 
     root = Path(args.workspace) if args.workspace else Path(tempfile.mkdtemp(prefix="afford-bench-"))
-    ws = prepare_workspace(root, progress=False)
+    ws = prepare_workspace(root, progress=False, demo_episodes=0)  # no demonstrations: nothing here times them
     st = Studio(StudioConfig(port=0, workspace=root, autosave_s=3600))
     b = FakeBrowser(st.server.get_port())
     out: dict = {"workspace": str(root), "clicks": args.clicks, "modes": args.modes, "actions": {},

@@ -22,3 +22,41 @@ def test_stale_copy_only_for_unchanged_older_releases(tmp_path):
     mine = _ckpt(tmp_path / "mine", 1)
     (mine / "checkpoints").mkdir()  # a user's own training run lives here: keep it
     assert not _stale_copy(shipped, mine)
+
+
+def test_prepare_writes_a_demo_store_the_workspace_policy_runs_on(tmp_path, render_ok, monkeypatch):
+    """prepare's demonstration store: scripted-expert OpenDoor episodes recorded with the workspace OpenDoor
+    policy's points per cloud and camera (so the Demos tab's predictions view runs it on them); a second call
+    keeps the store without rendering anything."""
+    import shutil
+
+    import numpy as np
+
+    from afford_studio.data.layout import inspect_store
+    from afford_studio.pipelines import predict_episode
+    from afford_studio.policy.checkpoint import load_policy
+    from afford_studio.workspace import DEMO_STORE, SHIPPED_CHECKPOINTS, prepare_demo_store
+
+    ckpt = tmp_path / "checkpoints" / "OpenDoor"
+    shutil.copytree(SHIPPED_CHECKPOINTS / "OpenDoor", ckpt)
+    policy = load_policy(ckpt, device="cpu")
+    out = prepare_demo_store(tmp_path, episodes=1, progress=False)
+    assert out == tmp_path / DEMO_STORE
+    layout = inspect_store(out)
+    assert layout.n_episodes == 1 and layout.ours
+    assert layout.shapes["point_cloud"][1] == policy.cfg.input_points
+    assert list(layout.attrs["obs_resolution"]) == [640, 480]  # the shipped policy's camera
+    info = layout.attrs["episodes"][0]
+    assert info["task"] == "OpenDoor" and info["split"] == "seen_instance"
+    preds = predict_episode(policy, out, 0)
+    L = int(layout.ends[0])
+    assert [c.start for c in preds.chunks] == list(range(0, L, policy.cfg.n_action))
+    assert all(np.isfinite(c.error["guided"]) for c in preds.chunks)
+
+    import afford_studio.data.collect as collect
+
+    def no_render(*a, **k):
+        raise AssertionError("a prepared store is collected again")
+
+    monkeypatch.setattr(collect, "collect_demos", no_render)
+    assert prepare_demo_store(tmp_path, episodes=1, progress=False) == out

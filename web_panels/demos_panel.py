@@ -75,7 +75,8 @@ def no_store_hint(workspace: Path) -> str:
     """What the tab says on a workspace without a demonstration store: how to make one."""
     return ("*no demonstration store (`*.zarr`) in this workspace yet.* Record a few scripted-expert demos with  \n"
             f"`afford-studio collect --task OpenDoor --episodes 3 --out {Path(workspace) / 'demos' / 'opendoor.zarr'}`  \n"
-            "then type its path above and press Open dataset.")
+            "then type its path above and press Open dataset (`afford-studio prepare --workspace W` writes "
+            "three of them to `W/demos/opendoor.zarr`).")
 
 
 def number_text(v) -> str:
