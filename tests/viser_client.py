@@ -97,6 +97,7 @@ class FakeBrowser:
         self.frames = 0
         self.counts: Counter = Counter()  # message type -> number received
         self.scene = ClientScene()  # the 3D scene as this browser holds it
+        self.downloads: dict[str, dict] = {}  # transfer uuid -> {"filename", "size", "parts": {index: bytes}}
         self._stop = False
         self._reader = threading.Thread(target=self._drain, daemon=True)
         self._reader.start()
@@ -127,8 +128,36 @@ class FakeBrowser:
             for m in bundle.get("messages", ()):
                 self.counts[m.get("type", "?")] += 1
                 self.scene.apply(m, lengths)
+                self._file(m, raw, 16 + n, lengths)
         except Exception:
             self.counts["<undecoded>"] += 1
+
+    def _file(self, m: dict, raw, offset: int, lengths) -> None:
+        """Keep a file download's start and parts (``downloaded`` puts them together); a part's content is
+        inline bytes or a binary placeholder into the frame's 8-byte aligned buffers after ``offset``."""
+        t = m.get("type")
+        if t == "FileTransferStartDownload":
+            self.downloads[m["transfer_uuid"]] = {"filename": m["filename"], "size": m["size_bytes"],
+                                                  "count": m["part_count"], "parts": {}}
+        elif t == "FileTransferPart" and m.get("transfer_uuid") in self.downloads:
+            c = m.get("content")
+            if isinstance(c, dict) and "__binary_index" in c:
+                pos = offset
+                for i, size in enumerate(lengths):
+                    pos += (8 - pos % 8) % 8
+                    if i == int(c["__binary_index"]):
+                        c = bytes(raw[pos:pos + int(size)])
+                        break
+                    pos += int(size)
+            self.downloads[m["transfer_uuid"]]["parts"][int(m["part_index"])] = bytes(c)
+
+    def downloaded(self, filename: str) -> bytes | None:
+        """The contents of the last complete download named ``filename`` (None until all parts arrived)."""
+        for d in reversed(list(self.downloads.values())):
+            if d["filename"] == filename and len(d["parts"]) == d["count"]:
+                data = b"".join(d["parts"][i] for i in range(d["count"]))
+                return data if len(data) == d["size"] else None
+        return None
 
     def scene_messages(self) -> int:
         """Messages received so far that change the 3D scene (not GUI, notifications or theme)."""

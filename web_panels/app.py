@@ -94,6 +94,7 @@ class Studio:
         client.gui.configure_theme(control_width="large", dark_mode=False)
         client.gui.add_markdown("### afford-studio\nAffordDP: transferable affordances + guided diffusion")
         ctx.status_md = client.gui.add_markdown("<small>ready · press ? for keyboard shortcuts</small>")
+        ctx.jobs_md = client.gui.add_markdown("")  # the running jobs' progress, whichever tab is open
         self._keyboard(client)
         tabs = client.gui.add_tab_group()
         panels: dict[str, object] = {}

@@ -145,6 +145,8 @@ class TabContext:
         self.state = TabState()
         self.view = None  # web_panels.view.SceneView, set by the app
         self.status_md = None  # status line (server-side time of each action)
+        self.jobs_md = None  # the running jobs' progress, above the tabs (every tab's long job shows there)
+        self.running: dict[str, tuple[float, str]] = {}  # job name -> (fraction, text) of the jobs running now
         self.timings: dict[str, float] = {}  # action -> last server-side seconds (status line, bench)
         self.lock = threading.RLock()  # guards self.state
         self._subs: dict[str, list[Callable[..., None]]] = defaultdict(list)
@@ -179,6 +181,20 @@ class TabContext:
                 self.status_md.content = f"<small>last: **{action}** {1000 * seconds:.0f} ms (server){extra}</small>"
             except Exception:
                 pass
+
+    def job_line(self) -> str:
+        """The running jobs and their progress, e.g. "Rollout 45% (rollout step 120/300) · Sampling 55%"."""
+        items = sorted(self.running.items())
+        return " · ".join(f"**{n}** {100 * f:.0f}%" + (f" ({t})" if t else "") for n, (f, t) in items)
+
+    def _show_jobs(self) -> None:
+        if self.jobs_md is None:
+            return
+        line = self.job_line()
+        try:
+            self.jobs_md.content = f"<small>running: {line}</small>" if line else ""
+        except Exception:  # the tab is gone
+            pass
 
     # ------------------------------------------------------------------ messages
     def notify(self, title: str, body: str = "", color: str | None = None, loading: bool = False):
@@ -228,7 +244,12 @@ class TabContext:
         note = self.notify(f"{name}…", "", loading=True)
         t0 = time.perf_counter()
 
+        self.running[name] = (0.0, "")
+        self._show_jobs()
+
         def report(frac: float, text: str = "") -> None:
+            self.running[name] = (float(max(0.0, min(1.0, frac))), str(text)[:120])
+            self._show_jobs()
             if progress is not None:
                 try:
                     progress.value = float(max(0.0, min(100.0, 100.0 * frac)))
@@ -246,6 +267,8 @@ class TabContext:
                 self.resources.pin_threads()
                 out = fn(report)
             except Exception as exc:
+                self.running.pop(name, None)
+                self._show_jobs()
                 if note is not None:
                     note.remove()
                 self.error(f"{name} failed", exc)
@@ -262,10 +285,14 @@ class TabContext:
                 except Exception as exc:
                     if note is not None:
                         note.remove()
+                    self.running.pop(name, None)
+                    self._show_jobs()
                     self.error(f"{name}: showing the result failed", exc)
                     raise
             if note is not None:
                 note.remove()
+            self.running.pop(name, None)
+            self._show_jobs()
             dt = time.perf_counter() - t0
             self.record(name, dt)
             title, body, color = outcome(out) if outcome is not None else (f"{name} done", "", "green")

@@ -90,8 +90,9 @@ class MemoryPanel:
             return None
 
         def job(report):
+            report(0.05, "loading the transfer models (once per server)")
             pipe = resources.pipeline(self.ctx.resources)
-            report(0.2, f"retrieving {task} entries and transferring")
+            report(0.3, f"retrieving {task} entries, segmenting parts, ICP, trajectory")
             return pipe.transfer(scene, task)
 
         return self.ctx.run_job("Transfer", job, on_done=self._set_result, progress=self.progress)

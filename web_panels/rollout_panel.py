@@ -1,7 +1,13 @@
 """Rollout panel: run a SAPIEN rollout with the current (corrected) affordance; the robot moves in the 3D view
 while it runs (a few frames per second, from ``run_episode``'s ``progress(StepUpdate)``), the opening is
 plotted over time, each result links to its own ``.rrd``; scrub the replay and draw policy samples at that
-state ("Samples here"); per chunk, whether guidance acted and how near the chunk came to the contact."""
+state ("Samples here"); per chunk, whether guidance acted and how near the chunk came to the contact.
+
+Replay: **Play** / **Pause** walks the replay slider through the finished rollout at the chosen speed (1x:
+the control rate, 25 steps a second; a few redraws a second, several steps each at higher speeds); the
+line under the plot reads the opening at the replay step (the plot's legend shows the values under the
+mouse). **Download recording** sends the rollout's ``.rrd`` to the browser (a file of the workspace's runs/,
+at most ``MAX_DOWNLOAD_BYTES``)."""
 
 from __future__ import annotations
 
@@ -37,6 +43,37 @@ def rollout_view(res, live: dict | None = None) -> dict:
 
 
 MIN_STEPS, MAX_STEPS = 10, 1000
+SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
+PLAY_FPS = 8.0  # replay redraws per second while playing
+MAX_DOWNLOAD_BYTES = 512 * 1024 * 1024
+
+
+def play_steps(speed: str, control_hz: float, fps: float = PLAY_FPS) -> float:
+    """Replay steps per redraw at ``speed`` ("2x": twice the control rate)."""
+    return float(speed.rstrip("x")) * control_hz / fps
+
+
+def recording_bytes(path, roots) -> tuple[str, bytes]:
+    """(file name, contents) of a rollout's ``.rrd`` for a download: resolved inside the roots, a regular file
+    starting like a rerun recording, at most ``MAX_DOWNLOAD_BYTES``; ``PathNotAllowed`` / ``ValueError``
+    otherwise."""
+    import os
+    import stat
+
+    from web_panels.paths import resolve_inside
+
+    real = resolve_inside(str(path), roots)
+    st = os.stat(real)
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"{real} is not a file")
+    if st.st_size > MAX_DOWNLOAD_BYTES:
+        raise ValueError(f"{real} is {st.st_size / 2**20:.0f} MiB, over the {MAX_DOWNLOAD_BYTES / 2**20:.0f} MiB a "
+                         "download sends; open it with `afford-studio replay`")
+    with open(real, "rb") as f:
+        data = f.read(MAX_DOWNLOAD_BYTES + 1)
+    if not data.startswith(b"RRF"):
+        raise ValueError(f"{real} is not a rerun recording")
+    return real.name, data
 OPENING_UNITS = {"OpenDoor": ("°", 180.0 / np.pi, 10.0), "PullDrawer": ("cm", 100.0, 5.0)}  # unit, scale, least range
 
 
@@ -171,13 +208,22 @@ class RolloutPanel:
                                                       points={"show": True, "size": 10, "fill": "rgb(20,20,20)"})),
                                   title="opening over time", aspect=2.2, scales=scales, axes=axes,
                                   cursor={"show": True, "x": True, "y": False})
+        self.readout = gui.add_markdown("")
         self.replay = gui.add_slider("Replay step", 0, 1, 1, 0, disabled=True)
+        self.play_button = gui.add_button("Play", icon="player-play", disabled=True,
+                                          hint="play / pause the replay of the finished rollout")
+        self.speed = ctx.dropdown("Replay speed", options=SPEEDS, initial_value="1x",
+                                  hint="1x = the control rate (25 steps a second)")
         self.here_button = gui.add_button("Samples here", icon="wand", disabled=True,
                                           hint="policy samples with the robot at this replay step (Samples tab)")
         self.chunks = gui.add_markdown("")
         self.viewer_button = gui.add_button("Open in rerun web viewer", icon="external-link", disabled=True)
         self.viewer_link = gui.add_markdown("")
+        self.download_button = gui.add_button("Download recording (.rrd)", icon="download", disabled=True)
         self._stop = False
+        self._play_stop: threading.Event | None = None  # set: the playing replay stops
+        self._play_thread: threading.Thread | None = None
+        self.downloads: list[str] = []  # file names sent to the browser (tests)
         self._viewer = None
         self._start_lock = threading.Lock()
         self.run_button.on_click(lambda _: self.run())
@@ -185,7 +231,10 @@ class RolloutPanel:
         self.replay.on_update(lambda _: self._replay())
         self.here_button.on_click(lambda _: self.samples_here())
         self.viewer_button.on_click(lambda _: self.open_viewer())
+        self.play_button.on_click(lambda _: self.toggle_play())
+        self.download_button.on_click(lambda _: self.download())
         ctx.on("closing", self._close_viewer)
+        ctx.on("closing", self.pause)
         ctx.on("scene_changed", self._cleared)
         ctx.on("task_changed", lambda: setattr(self.max_steps, "value", str(self._task_steps())))
 
@@ -193,6 +242,7 @@ class RolloutPanel:
         return int(self.default_steps.get(self.ctx.state.session.task or "", 300))
 
     def _cleared(self) -> None:
+        self.pause()
         self._close_viewer()
         self.max_steps.value = str(self._task_steps())
         self.show(None)
@@ -250,6 +300,7 @@ class RolloutPanel:
             self.ctx.error("Cannot start a rollout", exc)
             return None
         opts = RunOptions(memory=str(self.ctx.config.memory_dir), rrd=str(rrd))
+        self.pause()
         self._stop = False
         self._close_viewer()
         live = {"tcp": [], "opening": [], "chunks": [], "steps": [], "object_q": [], "obs": []}
@@ -344,6 +395,9 @@ class RolloutPanel:
             self.result.content = "*no rollout yet*"
             self._plot(None, None)
             self.replay.disabled = True
+            self.play_button.disabled = True
+            self.download_button.disabled = True
+            self.readout.content = ""
             self.here_button.disabled = True
             self.viewer_button.disabled = True
             self.viewer_link.content = ""
@@ -374,10 +428,12 @@ class RolloutPanel:
             self.replay.max = max(n, 1)
             self.replay.value = min(self.ctx.state.replay_k if self.ctx.state.replay_k is not None else n, n)
             self.replay.disabled = False
+            self.play_button.disabled = False
             self.here_button.disabled = False
             self._replay()
         rrd = view.get("rrd") or ""
         self.viewer_button.disabled = not rrd
+        self.download_button.disabled = not rrd
         self.viewer_link.content = f"recording of this rollout: `{rrd}`" if rrd else ""
         self.ctx.changed("rollout")
 
@@ -394,6 +450,84 @@ class RolloutPanel:
                 self.ctx.state.dirty = True
         self.ctx.changed("robot", "object", "rollout")
         self._plot(rv, k)
+        op = rv.get("opening") or []
+        if op:
+            v = float(op[min(k, len(op) - 1)])
+            self.readout.content = (f"<small>replay step **{k}** / {len(rv['joints']) - 1} · opening "
+                                    f"**{opening_text(v, rv.get('task'))}**</small>")
+
+    # ------------------------------------------------------------------ replay playback and download
+    @property
+    def playing(self) -> bool:
+        return self._play_thread is not None and self._play_thread.is_alive()
+
+    def toggle_play(self) -> None:
+        """The Play / Pause button."""
+        if self.playing:
+            self.pause()
+        else:
+            self.play()
+
+    def play(self) -> None:
+        """Walk the replay slider from its step (from 0 when at the end) to the end at the chosen speed."""
+        rv = self.ctx.state.rollout_view
+        if not rv or not rv.get("joints") or self.ctx.state.live is not None:
+            self.ctx.error("Nothing to replay", "run a rollout (and let it finish) first")
+            return
+        from afford_studio.sim.scene import SimConfig
+
+        last = len(rv["joints"]) - 1
+        if int(self.replay.value) >= last:
+            self.replay.value = 0
+        stop = threading.Event()
+        per_frame = play_steps(self.speed.value if self.speed.value in SPEEDS else "1x", SimConfig().control_hz)
+
+        def loop() -> None:
+            pos = float(self.replay.value)
+            while not stop.wait(1.0 / PLAY_FPS):
+                if self.ctx.state.rollout_view is not rv:
+                    break  # another rollout or session replaced this one
+                pos = min(pos + per_frame, last)
+                if int(pos) != int(self.replay.value):
+                    self.replay.value = int(pos)  # its callback moves robot, object and plot marker
+                if pos >= last:
+                    break
+            self._set_play_label("Play")
+
+        self._play_stop = stop
+        self._play_thread = threading.Thread(target=loop, name="studio-replay", daemon=True)
+        self._set_play_label("Pause")
+        self._play_thread.start()
+
+    def pause(self) -> None:
+        """Stop a playing replay where it is (waits for its thread, so the slider stays put afterwards)."""
+        stop, t = self._play_stop, self._play_thread
+        if stop is not None:
+            stop.set()
+        if t is not None and t.is_alive() and t is not threading.current_thread():
+            t.join(timeout=5.0)
+        self._set_play_label("Play")
+
+    def _set_play_label(self, label: str) -> None:
+        try:
+            self.play_button.label = label
+            self.play_button.icon = "player-pause" if label == "Pause" else "player-play"
+        except Exception:  # the tab is gone
+            pass
+
+    def download(self) -> None:
+        """Send the shown rollout's ``.rrd`` to the browser as a file download."""
+        rv = self.ctx.state.rollout_view
+        if not rv or not rv.get("rrd"):
+            self.ctx.error("No recording", "run a rollout first")
+            return
+        try:
+            name, data = recording_bytes(rv["rrd"], self.ctx.config.roots)
+        except (PathNotAllowed, ValueError, OSError) as exc:
+            self.ctx.error("Cannot download the recording", exc)
+            return
+        self.ctx.client.send_file_download(name, data)
+        self.downloads.append(name)
 
     def _plot(self, rv: dict | None, k: int | None) -> None:
         data, scales, axes = opening_plot(rv, (rv or {}).get("task") or self.ctx.state.session.task, k)

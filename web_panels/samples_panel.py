@@ -190,10 +190,14 @@ class SamplesPanel:
             for bar in self.mode_progress.values():
                 self._bar(bar, 10.0, True)
 
+            finished = []
+
             def one(mode):
                 out = predict_for_observation(policy, obs1, tr.c3d, tr.tau, n_samples=n, guidance=g, seed=seed,
                                               modes=(mode,))
                 self._bar(self.mode_progress[mode], 100.0, True)
+                finished.append(mode)
+                report(0.1 + 0.45 * len(finished), f"{' and '.join(finished)} done ({len(finished)}/2 modes)")
                 return out
 
             # the two modes side by side, one torch thread each (the same draws: each mode seeds its own generator)
