@@ -3,12 +3,18 @@
 image and by dragging the gizmo, undo (Ctrl+Z), run a rollout and watch the robot move and the door open, scrub it and draw
 samples there with guidance active, save (Ctrl+S), reload the page and restore the draft; then Esc closes
 Help, a double-clicked Run, the session loaded twice and the scene reloaded keep the object drawn (its meshes
-change the rendered pixels), and saving over the session asks first. Screenshots of each step go to
-$AFFORD_STUDIO_SCREENSHOTS (default: the test's temp folder)."""
+change the rendered pixels), and saving over the session asks first; the replay plays and pauses, the plot's
+legend reads values under the mouse, the rollout's .rrd downloads; the Demos tab draws a checkpoint's predicted
+chunks against a demonstration's recorded actions. Screenshots of each step go to $AFFORD_STUDIO_SCREENSHOTS
+(default: the test's temp folder); with $AFFORD_STUDIO_README_IMAGES set, the README's images are written
+there under their names. The walk counts the user's inputs from page load to a corrected transfer, a
+successful rollout and guided samples, and the server time of those jobs (``walk.json`` beside the shots)."""
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -53,6 +59,32 @@ def _shot(page, path) -> None:
     page.screenshot(path=str(path))
 
 
+def _readme_shot(page, readme, name) -> None:
+    """A README image (``docs/images/<name>``) when $AFFORD_STUDIO_README_IMAGES names a folder."""
+    if readme is not None:
+        _shot(page, readme / name)
+
+
+def _demo_store(root: Path):
+    """One scripted-expert OpenDoor demonstration recorded as the shipped OpenDoor policy observes (512 points,
+    640x480), and that checkpoint, under ``root`` (an extra root of the studio)."""
+    from afford_studio.data.collect import collect_demos
+    from afford_studio.workspace import SHIPPED_CHECKPOINTS
+
+    ckpt = root / "checkpoints" / "OpenDoor"
+    shutil.copytree(SHIPPED_CHECKPOINTS / "OpenDoor", ckpt)
+    out = root / "demos" / "opendoor.zarr"
+    collect_demos("OpenDoor", "train", 1, "easy", str(out), n_points=512, obs_width=640, obs_height=480,
+                  progress=False)
+    return out, ckpt
+
+
+def _choose(page, label: str, option: str) -> None:
+    """Pick ``option`` of viser's dropdown ``label`` (a Mantine combobox): two clicks."""
+    page.get_by_role("combobox", name=label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
 def _canvas_box(page):
     boxes = [c.bounding_box() for c in page.locator("canvas").all()]
     return max((b for b in boxes if b), key=lambda b: b["width"] * b["height"])  # the 3D view
@@ -74,10 +106,18 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
     from web_panels.app import Studio
     from web_panels.context import StudioConfig
 
-    st = Studio(StudioConfig(port=0, workspace=workspace, sessions_dir=tmp_path / "sessions", autosave_s=1.0),
+    extra = tmp_path / "extra"  # the demonstration store and the shipped checkpoint for the Demos tab
+    store, shipped = _demo_store(extra)
+    st = Studio(StudioConfig(port=0, workspace=workspace, sessions_dir=tmp_path / "sessions", autosave_s=1.0,
+                             extra_roots=(extra,)),
                 default_scene=workspace / "scenes" / "demo")
     shots = Path(os.environ.get("AFFORD_STUDIO_SCREENSHOTS", tmp_path / "shots"))
     shots.mkdir(parents=True, exist_ok=True)
+    readme = Path(os.environ["AFFORD_STUDIO_README_IMAGES"]) if os.environ.get("AFFORD_STUDIO_README_IMAGES") else None
+    if readme is not None:
+        readme.mkdir(parents=True, exist_ok=True)
+    inputs: list[str] = []  # the user's inputs from page load to transfer, rollout and samples
+    server_s: dict[str, float] = {}  # the server time of the jobs they started
     try:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)  # playwright makes a fresh profile
@@ -93,7 +133,10 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             _dismiss(page, "Software WebGL")  # headless chromium renders in software; the note would cover the view
             _shot(page, shots / "1-scene.png")
 
-            # set the task on the Scene tab (the demo's meta.json says OpenDoor; pick PullDrawer, then OpenDoor)
+            server_s["Load scene (page load)"] = wait_until(lambda: ctx.timings.get("Load scene"), timeout=60,
+                                                            what="default scene time")
+            # set the task on the Scene tab (the demo's meta.json says OpenDoor; pick PullDrawer, then OpenDoor):
+            # a check of the dropdown, not an input the walk needs
             for task in ("PullDrawer", "OpenDoor"):  # viser's dropdown: a Mantine combobox labelled "Task"
                 page.get_by_role("combobox", name="Task", exact=True).click()
                 page.get_by_role("option", name=task, exact=True).click()
@@ -103,8 +146,11 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             # retrieve with the keyboard shortcut
             focus = lambda: page.get_by_role("heading", name="afford-studio").first.click()  # noqa: E731 (page, not a field)
             focus()
+            ctx.timings.pop("Transfer", None)
             page.keyboard.press("r")
+            inputs.append("r (retrieve + transfer)")
             wait_until(lambda: ctx.state.transfer is not None, timeout=180, what="transfer from the 'r' shortcut")
+            server_s["Transfer"] = wait_until(lambda: ctx.timings.get("Transfer"), what="transfer time")
             first = ctx.state.transfer
             page.wait_for_timeout(1500)
 
@@ -113,12 +159,18 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             pm = np.argwhere(np.asarray(first.part_mask))  # (M, 2) rows (v, u)
             d = np.abs(np.linalg.norm(pm - first.c2d[::-1], axis=1) - 15)
             v, u = pm[np.argmin(d)]
+            ctx.timings.pop("Correct contact", None)
             _click_world(page, ctx, view.pixel_point(u, v))
+            inputs.append("click on the camera image (correct the contact)")
             wait_until(lambda: ctx.state.transfer is not first, timeout=60, what="contact corrected by the image click")
+            server_s["Correct contact"] = wait_until(lambda: ctx.timings.get("Correct contact"), what="correction time")
             assert panels["contact"].last_click[0] == "image"
             assert np.abs(np.asarray(ctx.state.transfer.c2d) - [u, v]).max() <= 3
             page.wait_for_timeout(1500)
             _shot(page, shots / "2-image-click.png")
+            page.get_by_role("tab", name="Transfer").click()  # to look at it (the screenshot), not needed
+            page.wait_for_timeout(1000)
+            _readme_shot(page, readme, "studio-transfer-corrected.png")
 
             # correct by dragging the gizmo's z arrow
             by_click = ctx.state.transfer
@@ -144,10 +196,20 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             rp = panels["rollout"]
             assert rp.max_steps.value == "300"  # the task's own limit (DEFAULT_MAX_STEPS)
             page.get_by_role("tab", name="Rollout").click()
-            rp.controller.value = "scripted expert (oracle)"
-            rp.max_steps.value = "170"  # the expert opens this door from about step 125
+            inputs.append("Rollout tab")
+            _choose(page, "Controller", "scripted expert (oracle)")  # the test's tiny policy cannot open doors
+            inputs += ["Controller dropdown", "scripted expert option"]
+            wait_until(lambda: rp.controller.value == "scripted expert (oracle)", what="controller chosen")
+            steps_box = page.locator("xpath=//label[normalize-space()='Max control steps']/ancestor::div"
+                                     "[contains(@class,'mantine-Flex-root')][1]//input").first
+            steps_box.fill("170")  # the expert opens this door from about step 125
+            steps_box.press("Tab")
+            inputs.append("Max control steps typed (170)")
+            wait_until(lambda: rp.max_steps.value == "170", what="max steps typed")
             q0 = list(ctx.state.robot_q)
+            ctx.timings.pop("Rollout", None)
             page.get_by_role("button", name="Run rollout").click()
+            inputs.append("Run rollout")
             wait_until(lambda: getattr(rp, "live_frames", 0) >= 3, timeout=300, what="live robot frames")
             assert ctx.state.robot_q != q0
             cfg0 = ctx.view.object_cfg.copy()  # the door's joint, drawn live
@@ -161,28 +223,42 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             page.wait_for_timeout(300)
             _shot(page, shots / "3-live-rollout.png")
             wait_until(lambda: ctx.state.rollout is not None, timeout=400, what="rollout result")
+            server_s["Rollout"] = wait_until(lambda: ctx.timings.get("Rollout"), what="rollout time")
             rv = ctx.state.rollout_view
             assert rv["rrd"] and rv["rrd"] in rp.viewer_link.content
+            assert rv["success"], rv.get("error")
             page.wait_for_timeout(1000)
             _shot(page, shots / "3b-rollout-done.png")
+            _readme_shot(page, readme, "studio-rollout.png")
+            _replay_controls(page, ctx, rp, rv, shots)
 
             # scrub to the state nearest the contact and draw samples there: guidance acts
             tcp = np.asarray(rv["tcp"])
             k = int(np.argmin(np.linalg.norm(tcp - ctx.state.transfer.c3d, axis=1)))
             rp.replay.value = k
+            inputs.append("Replay step slider dragged")  # set by the test; a user drags the slider
             wait_until(lambda: ctx.state.replay_k == k, what="replay scrubbed")
             k = max(o[0] for o in rp.observations() if o[0] <= k)  # the policy observes at chunk starts
+            ctx.timings.pop("Sampling", None)
             page.get_by_role("button", name="Samples here").click()
+            inputs.append("Samples here")
             wait_until(lambda: (ctx.state.samples_view or {}).get("state") == f"rollout step {k}" or ctx.errors,
                        timeout=180, what="samples at the rollout state")
             assert not [e for e in ctx.errors if "failed" in e], ctx.errors
             sv = ctx.state.samples_view
             assert sum(sv["per_step"]["guided"]) > 0 and sum(sv["per_step"]["unguided"]) == 0
             assert not sv["identical"]
+            server_s["Sampling"] = wait_until(lambda: ctx.timings.get("Sampling"), what="sampling time")
             page.get_by_role("tab", name="Samples").click()
+            inputs.append("Samples tab (to read the debugger)")
             page.wait_for_timeout(2000)
             _shot(page, shots / "4-samples-at-rollout-state.png")
-
+            _readme_shot(page, readme, "studio-guided-samples-rings.png")
+            walk = {"inputs": inputs, "n_inputs": len(inputs), "server_s": server_s,
+                    "server_s_total": round(sum(server_s.values()), 3)}
+            (shots / "walk.json").write_text(json.dumps(walk, indent=1))
+            print("walk:", json.dumps(walk))
+            assert len(inputs) <= 10, inputs
             # save with Ctrl+S under a typed name
             page.get_by_role("tab", name="Session").click()
             name_box = page.locator("xpath=//label[normalize-space()='Session name']/ancestor::div"
@@ -220,6 +296,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             page.wait_for_timeout(1500)
             _shot(page, shots / "6-restored-guidance-plots.png")
             _after_restore(page, st, ctx2, p2, shots)
+            _demos_predictions(page, ctx2, p2, store, shipped, shots, readme)
             browser.close()
     finally:
         st.stop()
@@ -315,6 +392,63 @@ def _after_restore(page, st, ctx, panels, shots) -> None:
     page.keyboard.press("Control+s")
     page.get_by_role("button", name="Overwrite").click()
     wait_until(lambda: saved.read_bytes() != before, timeout=30, what="overwritten after consent")
+
+
+def _replay_controls(page, ctx, rp, rv, shots) -> None:
+    """The finished rollout's replay plays and pauses in the browser, the opening plot's legend reads the value
+    under the mouse, and the .rrd downloads byte for byte."""
+    chart = page.locator(".uplot", has_text="opening over time").first
+    chart.scroll_into_view_if_needed()
+    box = chart.locator(".u-over").first.bounding_box()
+    page.mouse.move(box["x"] + 0.6 * box["width"], box["y"] + 0.5 * box["height"])
+    page.wait_for_timeout(500)
+    legend = chart.locator(".u-legend").first.inner_text()
+    assert re.search(r"opening[^\n]*\n?\s*-?\d+(\.\d+)?", legend), legend  # a number under the mouse, not "--"
+    _shot(page, shots / "3c-plot-hover.png")
+    page.get_by_role("button", name="Play", exact=True).click()  # at the end: plays from step 0
+    wait_until(lambda: rp.playing, what="replay playing")
+    page.get_by_role("button", name="Pause", exact=True).click()
+    wait_until(lambda: not rp.playing, what="replay paused")
+    k = int(rp.replay.value)
+    assert k < len(rv["joints"]) - 1 and ctx.state.replay_k == k
+    with page.expect_download(timeout=60000) as dl:
+        page.get_by_role("button", name="Download recording (.rrd)").click()
+    assert Path(dl.value.path()).read_bytes() == Path(rv["rrd"]).read_bytes()
+    assert dl.value.suggested_filename == Path(rv["rrd"]).name
+
+
+def _demos_predictions(page, ctx, panels, store, shipped, shots, readme) -> None:
+    """The Demos tab: open the demonstration, run the shipped checkpoint on it (Predict chunks) and see its
+    chunks against the recorded actions drawn in the browser (hiding them changes the view's pixels)."""
+    dp = panels["demos"]
+    page.get_by_role("tab", name="Demos").click()
+    dp.path.value = str(store)
+    page.get_by_role("button", name="Open dataset").click()
+    wait_until(lambda: dp.ep is not None and ctx.jobs["Open dataset"].done(), timeout=60, what="demo opened")
+    _choose(page, "Policy checkpoint", dp._rel(shipped))
+    wait_until(lambda: dp.checkpoint.value == dp._rel(shipped), what="checkpoint chosen")
+    page.get_by_role("button", name="Predict chunks").click()
+    wait_until(lambda: dp.preds is not None or [e for e in ctx.errors if "Predict" in e], timeout=300,
+               what="predictions")
+    assert dp.preds is not None, ctx.errors
+    acted = [c for c in dp.preds.chunks if c.active_rows is not None and np.any(c.active_rows)]
+    c = acted[0] if acted else dp.preds.chunks[len(dp.preds.chunks) // 2]
+    dp.frame.value = int(c.start)
+    wait_until(lambda: f"chunk **{dp.preds.chunks.index(c) + 1}/" in dp.pred_info.content, what="chunk shown")
+    assert {"/demos/pred/recorded", "/demos/pred/unguided", "/demos/pred/guided", "/demos/pred/worm"} <= set(dp.pred_nodes)
+    assert ("/demos/pred/rings" in dp.pred_nodes) == bool(np.any(c.active_rows))
+    page.get_by_text("per-chunk error to the recorded actions").first.scroll_into_view_if_needed()
+    page.wait_for_timeout(2000)
+    shown = _view_pixels(page, shots / "10-demos-predictions.png")
+    _readme_shot(page, readme, "studio-demos-predictions.png")
+    for h in dp.pred_nodes.values():
+        h.visible = False
+    page.wait_for_timeout(1500)
+    hidden = _view_pixels(page, shots / "10-demos-predictions-hidden.png")
+    for h in dp.pred_nodes.values():
+        h.visible = True
+    changed = np.abs(shown - hidden).max(-1) > 40
+    assert changed.mean() > 0.0005, f"the predicted chunks cover {changed.mean():.4%} of the view"
 
 
 def _project(p, cam, w, h):

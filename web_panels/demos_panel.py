@@ -143,7 +143,7 @@ class DemosPanel:
             axes=({"label": "chunk start step"}, {"label": "mean L2", "size": 52}), cursor={"show": True, "x": True, "y": False})
         self.preds = None  # EpisodePredictions of the shown store / episode
         self.preds_for: tuple | None = None  # (store, episode) they belong to
-        self.pred_nodes: set[str] = set()  # the predictions layer's scene nodes drawn now
+        self.pred_nodes: dict[str, object] = {}  # the predictions layer's scene nodes drawn now: name -> handle
         self.predict_button.on_click(lambda _: self.predict())
         self.chunk.on_update(lambda _: self._chunk_moved())
         self.show_worm.on_update(lambda _: self.show_frame())
@@ -340,6 +340,9 @@ class DemosPanel:
                 self.chunk.disabled = n == 1
                 self.action_dim.max = max(1, preds.chunks[0].recorded.shape[1] - 1)
                 self._show_frame()
+                paths = [np.asarray(ch.recorded_tcp) for ch in preds.chunks if ch.recorded_tcp is not None]
+                if paths:  # the camera onto the episode's predicted and recorded paths
+                    self.ctx.view.frame_points(np.concatenate(paths), margin=1.6)
 
         return self.ctx.run_job("Predict chunks", job, on_done=done, progress=self.pred_progress)
 
@@ -347,9 +350,9 @@ class DemosPanel:
         self.preds, self.preds_for = None, None
         self.chunk.disabled = True
         self.pred_info.content = ""
-        for name in self.pred_nodes:
-            self.ctx.client.scene.remove_by_name(name)
-        self.pred_nodes = set()
+        for h in self.pred_nodes.values():
+            h.remove()
+        self.pred_nodes = {}
 
     def _chunk_moved(self) -> None:
         """The Chunk slider: the frame slider jumps to that chunk's start (whose callback redraws)."""
@@ -370,28 +373,27 @@ class DemosPanel:
         if c is None:
             return
         sc = self.ctx.client.scene
-        drawn = set()
+        drawn: dict[str, object] = {}
         if c.recorded_tcp is not None and len(c.recorded_tcp) > 1:
             for kind, path in (("recorded", c.recorded_tcp), *((k, c.tcp[k]) for k in preds.kinds)):
                 width, color = PRED_STYLE[kind]
                 lift = np.array([0.0, 0.0, 0.002]) if kind == "guided" else 0.0  # both visible where they overlap
-                sc.add_line_segments(f"/demos/pred/{kind}", polyline_segments(np.asarray(path) + lift), colors=color,
-                                     thickness=width)
-                drawn.add(f"/demos/pred/{kind}")
+                drawn[f"/demos/pred/{kind}"] = sc.add_line_segments(
+                    f"/demos/pred/{kind}", polyline_segments(np.asarray(path) + lift), colors=color, thickness=width)
             if "guided" in preds.kinds and c.active_rows is not None and np.any(c.active_rows):
                 from web_panels.view import path_rings
 
                 rings = path_rings(np.asarray(c.tcp["guided"])[None] + [0.0, 0.0, 0.002], np.asarray(c.active_rows)[None])
-                sc.add_line_segments("/demos/pred/rings", rings, colors=ACTIVE_COLOR, thickness=0.0015)
-                drawn.add("/demos/pred/rings")
+                drawn["/demos/pred/rings"] = sc.add_line_segments("/demos/pred/rings", rings, colors=ACTIVE_COLOR,
+                                                                  thickness=0.0015)
             if self.show_worm.value:
                 kind = "guided" if "guided" in preds.kinds else "unguided"
                 segs = [polyline_segments(ch.tcp[kind]) for ch in preds.chunks if len(ch.tcp[kind]) > 1]
                 if segs:
-                    sc.add_line_segments("/demos/pred/worm", np.concatenate(segs), colors=WORM_COLOR, thickness=0.002)
-                    drawn.add("/demos/pred/worm")
-        for name in self.pred_nodes - drawn:
-            sc.remove_by_name(name)
+                    drawn["/demos/pred/worm"] = sc.add_line_segments("/demos/pred/worm", np.concatenate(segs),
+                                                                     colors=WORM_COLOR, thickness=0.002)
+        for name in set(self.pred_nodes) - set(drawn):
+            self.pred_nodes[name].remove()
         self.pred_nodes = drawn
         n = preds.chunks.index(c)
         if int(self.chunk.value) != n and not self.chunk.disabled:

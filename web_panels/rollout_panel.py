@@ -526,7 +526,7 @@ class RolloutPanel:
         except (PathNotAllowed, ValueError, OSError) as exc:
             self.ctx.error("Cannot download the recording", exc)
             return
-        self.ctx.client.send_file_download(name, data)
+        self.ctx.client.send_file_download(name, data, save_immediately=True)
         self.downloads.append(name)
 
     def _plot(self, rv: dict | None, k: int | None) -> None:
