@@ -180,7 +180,7 @@ def test_policy_predictions_against_the_recorded_actions(tmp_path, capsys):
     root = zarr.open_group(str(store), mode="r")
     action, ends = root["data/action"][:].astype(np.float64), root["meta/episode_ends"][:]
     chunks = 3 + 3  # n_action 4: starts 0, 4, 8 in both episodes
-    for kind in ("recorded", "unguided", "guided"):
+    for kind in ("recorded", "unguided", "guided", "guided_rows"):  # guided_rows: where guidance acted (may be none)
         assert info[f"/world/predictions/{kind}"].rows == chunks
     steps, _ = read_scalars(rrd, "metrics/prediction/guided/8")
     assert list(steps) == list(range(22))  # every step has the value its chunk predicted for it

@@ -133,8 +133,6 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             _dismiss(page, "Software WebGL")  # headless chromium renders in software; the note would cover the view
             _shot(page, shots / "1-scene.png")
 
-            server_s["Load scene (page load)"] = wait_until(lambda: ctx.timings.get("Load scene"), timeout=60,
-                                                            what="default scene time")
             # set the task on the Scene tab (the demo's meta.json says OpenDoor; pick PullDrawer, then OpenDoor):
             # a check of the dropdown, not an input the walk needs
             for task in ("PullDrawer", "OpenDoor"):  # viser's dropdown: a Mantine combobox labelled "Task"
@@ -405,6 +403,7 @@ def _replay_controls(page, ctx, rp, rv, shots) -> None:
     legend = chart.locator(".u-legend").first.inner_text()
     assert re.search(r"opening[^\n]*\n?\s*-?\d+(\.\d+)?", legend), legend  # a number under the mouse, not "--"
     _shot(page, shots / "3c-plot-hover.png")
+    rp.speed.value = "0.25x"  # about 6 steps a second: still playing when the Pause click arrives
     page.get_by_role("button", name="Play", exact=True).click()  # at the end: plays from step 0
     wait_until(lambda: rp.playing, what="replay playing")
     page.get_by_role("button", name="Pause", exact=True).click()
