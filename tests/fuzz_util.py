@@ -8,6 +8,9 @@ import os
 from pathlib import Path
 
 
+BIG = 64 << 20  # bytes; larger files are fingerprinted, not read whole
+
+
 def snapshot(root: Path, ignore: tuple[str, ...] = ()) -> dict[str, str]:
     """relative path -> sha1 of the content ('<dir>' for folders, '-> target' for links) of everything
     under ``root`` (``root`` itself missing: {})."""
@@ -27,6 +30,13 @@ def snapshot(root: Path, ignore: tuple[str, ...] = ()) -> dict[str, str]:
                 out[rel] = "<dir>"
             elif not p.is_file():  # a FIFO or a device: never read (it would block or never end)
                 out[rel] = "<special>"
+            elif p.stat().st_size > BIG:  # a (sparse) huge file: its size, mtime and both ends
+                st = p.stat()
+                with open(p, "rb") as f:
+                    head = f.read(1 << 20)
+                    f.seek(max(0, st.st_size - (1 << 20)))
+                    tail = f.read()
+                out[rel] = f"{st.st_size}:{st.st_mtime_ns}:" + hashlib.sha1(head + tail).hexdigest()
             else:
                 out[rel] = hashlib.sha1(p.read_bytes()).hexdigest()
     return out

@@ -72,6 +72,9 @@ def store_obs_resolution(path) -> tuple[int, int] | None:
     the same camera then; None for a store with neither (e.g. synthetic data)."""
     import zarr
 
+    from afford_studio.data.integrity import check_store_files
+
+    check_store_files(path)  # a .zattrs linked to /dev/zero would otherwise be read until memory runs out
     try:
         root = zarr.open_group(str(path), mode="r")
     except Exception:

@@ -110,7 +110,9 @@ class WindowDataset(Dataset):
         if len(ends) == 0:
             raise DatasetError(path, "holds no (committed) episodes")
         total = int(ends[-1])
-        arrays = {k.split("/")[1]: np.asarray(root[k][:total], dtype=np.float32) for k in needed}
+        from afford_studio.data.integrity import read_array
+
+        arrays = {k.split("/")[1]: read_array(root[k], path, k, total).astype(np.float32) for k in needed}
         for k, a in arrays.items():
             if a.shape[0] != total:
                 raise DatasetError(path, f"data/{k} has {a.shape[0]} frames but episode_ends ends at {total}")

@@ -160,12 +160,14 @@ def _pa():
 
 def _feature_arrays(root, T: int, src: Path | str = "") -> dict[str, np.ndarray]:
     """Our step arrays under LeRobot feature names, the committed rows only."""
+    from afford_studio.data.integrity import read_array
+
     names = {"state": "observation.state", "action": "action", "point_cloud": "observation.point_cloud",
              "contact": "observation.contact", "trajectory": "observation.trajectory", "img": "observation.image"}
     out = {}
     for k, name in names.items():
         if f"data/{k}" in root:
-            a = np.asarray(root[f"data/{k}"][:T])
+            a = read_array(root[f"data/{k}"], src, f"data/{k}", T)
             out[name] = a if k == "img" else a.astype(np.float32)
     for need in ("observation.state", "action"):
         if need not in out:
@@ -412,6 +414,7 @@ def export_zarr2(src: str | os.PathLike, out: str | os.PathLike, overwrite: bool
     the root attributes. Built under a temp name and swapped in whole."""
     import zarr
 
+    from afford_studio.data.integrity import all_chunks_written, check_scene_chunks, read_array
     from afford_studio.data.layout import inspect_store
     from afford_studio.data.replay import _scenes_group, committed_count, compressor, open_replay
 
@@ -425,11 +428,13 @@ def export_zarr2(src: str | os.PathLike, out: str | os.PathLike, overwrite: bool
     ends, T = _check_source(root, src, E)
 
     def copy(dst_group, name, a, rows):
-        v = np.asarray(a[:rows] if rows is not None else a[...])
+        v = read_array(a, src, f"{a.path}", rows)
         _check_finite(src, f"{dst_group.path}/{name}".lstrip("/"), v)  # inside the temp folder: nothing at OUT yet
         chunks = (a.chunks[0],) + tuple(v.shape[1:]) if v.ndim else ()
-        d = dst_group.create_array(name, shape=v.shape, chunks=chunks or None, dtype=v.dtype, compressors=compressor(2))
-        d[...] = v
+        with all_chunks_written():  # the copied ``chunks: complete`` attribute stays true
+            d = dst_group.create_array(name, shape=v.shape, chunks=chunks or None, dtype=v.dtype,
+                                       compressors=compressor(2))
+            d[...] = v
 
     with atomic_folder(out) as tmp:
         tmp.chmod(0o755)
@@ -443,6 +448,7 @@ def export_zarr2(src: str | os.PathLike, out: str | os.PathLike, overwrite: bool
             sg = dst.require_group("scenes")
             for name in sorted(scenes.group_keys()):
                 if name.startswith("ep_") and int(name[3:]) < E:
+                    check_scene_chunks(root, src, scenes[name])
                     g = sg.create_group(name)
                     for k, a in scenes[name].arrays():
                         copy(g, k, a, None)

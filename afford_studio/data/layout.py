@@ -86,6 +86,9 @@ def inspect_store(path: str | os.PathLike, need: tuple[str, ...] = ("state", "ac
         raise DatasetError(p, "not a zarr store (a store is a folder; this is a file)")
     if not is_store(p):
         raise DatasetError(p, "not a zarr group (no .zgroup or zarr.json)")
+    from afford_studio.data.integrity import check_chunks, check_store_files
+
+    check_store_files(p)  # no FIFO / device / link out of the store / huge metadata file reaches zarr
     import zarr
 
     try:
@@ -132,6 +135,7 @@ def inspect_store(path: str | os.PathLike, need: tuple[str, ...] = ("state", "ac
         s = shapes["point_cloud"]
         if len(s) != 3 or s[2] < 3:
             raise DatasetError(p, f"data/point_cloud has shape {s}, expected (T, N, 3) or (T, N, 3 + C)")
+    check_chunks(root, p, T, len(ends))  # a lost chunk of a store we wrote; an oversized chunk file
     layout = StoreLayout(p, root, ends, shapes, dtypes, attrs)
     if attrs.get("format") == FORMAT and not layout.ours:
         raise DatasetError(p, f"says it is an afford-studio store ({FORMAT}) but data/state is "

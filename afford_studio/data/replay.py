@@ -49,6 +49,8 @@ from typing import Any
 
 import numpy as np
 
+from afford_studio.data.integrity import (CHUNKS_ATTR, CHUNKS_COMPLETE, all_chunks_written, check_chunks,
+                                          check_scene_chunks, check_store_files, read_array)
 from afford_studio.io import to_jsonable
 
 FORMAT = "afford-studio-replay/1"
@@ -187,6 +189,7 @@ class ReplayWriter:
         if Path(self.path).exists() and not Path(self.path).is_dir():
             raise ReplayFormatError(f"{self.path}: exists and is not a folder (a zarr store is a folder)")
         if is_store(self.path):
+            check_store_files(self.path)  # never append through a FIFO, a device or a link out of the store
             self.root = zarr.open_group(self.path, mode="r+")
             if self.root.attrs.get("format") != FORMAT:
                 raise ReplayFormatError(f"{self.path} is not an afford-studio replay store "
@@ -213,6 +216,8 @@ class ReplayWriter:
             if self.image_hw is not None:
                 attrs["image_resolution"] = [self.image_hw[1], self.image_hw[0]]
             attrs.update({"committed_episodes": 0, "episodes": [], "failures": []})
+            # every chunk is written (all_chunks_written), so readers may treat a missing one as lost
+            attrs[CHUNKS_ATTR] = CHUNKS_COMPLETE
             self.root.attrs.update(to_jsonable(attrs))
 
     # ------------------------------------------------------------------ state
@@ -259,7 +264,11 @@ class ReplayWriter:
 
     # ------------------------------------------------------------------ writing
     def append(self, ep: Episode) -> int:
-        """Write one episode and commit it; returns its index."""
+        """Write one episode and commit it; returns its index. Every chunk is stored, also one of zeros."""
+        with all_chunks_written():
+            return self._append(ep)
+
+    def _append(self, ep: Episode) -> int:
         E, T0 = self.n_episodes, self.n_steps
         L = ep.length
         if L == 0:
@@ -343,7 +352,12 @@ def open_replay(path: str | os.PathLike):
         raise DatasetMissing(p, "dataset does not exist")
     if not is_store(p):
         raise ReplayFormatError(f"{p}: not a zarr group (no .zgroup or zarr.json)")
-    root = _zarr().open_group(str(p), mode="r")
+    check_store_files(p)  # no FIFO / device / link out of the store / huge metadata file reaches zarr
+    try:
+        root = _zarr().open_group(str(p), mode="r")
+    except Exception as exc:  # a damaged .zattrs / .zgroup / zarr.json
+        raise ReplayFormatError(p, f"not a readable zarr store ({exc.__class__.__name__}: "
+                                   f"{' '.join(str(exc).split())[:160]})") from None
     if "data" not in root or "meta/episode_ends" not in root:
         raise ReplayFormatError(f"{p}: not a replay buffer (needs data/<key> arrays and meta/episode_ends)")
     return root
@@ -365,9 +379,10 @@ def checked_episode_ends(root, path: str | os.PathLike, E: int) -> np.ndarray:
     a = root["meta/episode_ends"]
     if a.ndim != 1 or np.dtype(a.dtype).kind not in "iu":
         raise ReplayFormatError(path, f"meta/episode_ends must be a 1-D integer array, got {a.dtype} {a.shape}")
-    ends = np.asarray(a[:E], dtype=np.int64)
+    ends = read_array(a, path, "meta/episode_ends", E).astype(np.int64)
     if len(ends) and (ends[0] <= 0 or np.any(np.diff(ends) <= 0)):
         raise ReplayFormatError(path, f"meta/episode_ends must increase strictly from > 0, got {ends[:8].tolist()}")
+    check_chunks(root, path, int(ends[-1]) if len(ends) else 0, int(E))  # lost / oversized chunk files
     return ends
 
 
@@ -402,16 +417,18 @@ def load_episode_scene(zarr_path: str | os.PathLike, episode: int):
     if scenes is None or name not in scenes:
         raise ReplayFormatError(f"{zarr_path}: episode {episode} has no stored scene (scenes/{name})")
     g = scenes[name]
+    check_scene_chunks(root, zarr_path, g)
     attrs = dict(g.attrs)
     meta = dict(attrs.pop("meta", {}) or {})
     K = np.asarray(attrs.pop("K"), dtype=np.float64)
     T = np.asarray(attrs.pop("cam_to_world"), dtype=np.float64)
     meta.update(attrs)
     if "meta/contact" in root:
-        meta["contact"] = np.asarray(root["meta/contact"][episode]).tolist()
-        meta["trajectory"] = np.asarray(root["meta/trajectory"][episode]).tolist()
-    return RGBDScene(color=np.asarray(g["color"][...]), depth=np.asarray(g["depth"][...]), K=K, cam_to_world=T,
-                     mask=np.asarray(g["mask"][...]), meta=meta)
+        meta["contact"] = read_array(root["meta/contact"], zarr_path, "meta/contact", episode + 1)[episode].tolist()
+        meta["trajectory"] = read_array(root["meta/trajectory"], zarr_path, "meta/trajectory",
+                                        episode + 1)[episode].tolist()
+    color, depth, mask = (read_array(g[k], zarr_path, f"{g.path}/{k}") for k in ("color", "depth", "mask"))
+    return RGBDScene(color=color, depth=depth, K=K, cam_to_world=T, mask=mask, meta=meta)
 
 
 def load_arrays(zarr_path: str | os.PathLike, keys=STEP_KEYS) -> tuple[dict[str, np.ndarray], np.ndarray]:

@@ -9,7 +9,6 @@ later call with ``--resume`` goes on where this one stopped.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 from typing import Literal, Optional
@@ -155,12 +154,18 @@ def eval_suite(
     from afford_studio.eval.tables import make_cell, rate_of, suite_markdown
 
     seed = eval_seed(seed, set)
+    from afford_studio.eval.checks import check_counts, check_suite_inputs, load_suite_json
+
+    # every count, pattern, checkpoint and memory of the whole plan, before anything is written or run
+    check_counts(episodes, workers, max_steps, seed=seed)
+    check_suite_inputs(suite_cells(tuple(tables), tuple(tasks), unified_level, tuple(rows)), checkpoints, pattern,
+                       memory, affordance, out, resume, _find_checkpoint, _row_variant)
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     json_path, md_path = outdir / "suite.json", outdir / "suite.md"
     done: dict[str, dict] = {}
     if resume and json_path.is_file():
-        old = json.loads(json_path.read_text())
+        old = load_suite_json(json_path)  # bounded, checked (a FIFO, garbage: one line, exit 2)
         # cells whose every episode crashed (e.g. a checkpoint that vanished) are run again
         done = {c["id"]: c for c in old.get("cells", [])
                 if not c.get("skipped") and c.get("rate", {}).get("errors", 0) < max(1, c.get("rate", {}).get("n", 0))}
