@@ -86,6 +86,26 @@ def _format(pattern: str, option: str, **fields) -> str:
                                  f"are {{root}}, {{setting}}, {{task}}, {{variant}}") from None
 
 
+def _holds_weights(p: Path) -> bool:
+    """Whether a checkpoint folder (or file) holds something training writes: weights or their pointers."""
+    if p.is_file() or p.is_symlink():
+        return p.exists() or p.is_symlink()
+    return p.is_dir() and any((p / n).exists() or (p / n).is_symlink()
+                              for n in ("policy.safetensors", "policy.json", "latest.json", "state.json"))
+
+
+def _check_one(ckpt: str | Path) -> None:
+    """Open and check one checkpoint (``check_checkpoint``): its refusal is one typed error naming it."""
+    from afford_studio.policy.checkpoint import check_checkpoint
+
+    try:
+        check_checkpoint(ckpt)
+    except AffordStudioError:
+        raise
+    except Exception as exc:  # a loader failure the checkpoint checks do not type yet
+        raise UsageError(ckpt, f"checkpoint cannot be loaded ({exc.__class__.__name__}: {exc})") from None
+
+
 def check_suite_inputs(plan, checkpoints: str, pattern: str, memory: str | None, affordance: str, out: str,
                        resume: bool, find_checkpoint, row_variant) -> None:
     """Everything ``eval-suite`` will read, checked before it writes anything or runs an episode.
@@ -94,8 +114,7 @@ def check_suite_inputs(plan, checkpoints: str, pattern: str, memory: str | None,
     own lookups, so the cells checked are exactly the cells that will run.
     """
     from afford_studio.eval.commands import resolve_source
-    from afford_studio.policy.checkpoint import check_checkpoint
-    from afford_studio.policy.variants import uses_affordance
+    from afford_studio.policy.variants import sharing_network, uses_affordance
 
     from afford_studio.assets.splits import normalize_task
 
@@ -116,14 +135,15 @@ def check_suite_inputs(plan, checkpoints: str, pattern: str, memory: str | None,
     for c in plan:
         ckpt = find_checkpoint(pattern, checkpoints, c)
         if ckpt is None:
-            continue  # listed as not run
+            # listed as not run when training has not written a policy yet; a folder that holds weights the
+            # lookup could not use is a broken checkpoint, not a missing one: check it to say why
+            for net in sharing_network(c.network):
+                p = Path(_format(pattern, "--pattern", root=checkpoints, setting=c.setting, task=c.task, variant=net))
+                if _holds_weights(p):
+                    _check_one(p)
+            continue
         if ckpt not in checked:
-            try:
-                check_checkpoint(ckpt)
-            except AffordStudioError:
-                raise
-            except Exception as exc:  # a loader failure the checkpoint checks do not type yet
-                raise UsageError(ckpt, f"checkpoint cannot be loaded ({exc.__class__.__name__}: {exc})") from None
+            _check_one(ckpt)
             checked.add(ckpt)
         variant = row_variant(c, ckpt)
         resolve_source("checkpoint", ckpt, variant, "default")  # the row's variant and the checkpoint's network agree
