@@ -413,3 +413,125 @@ def test_export_fps_is_a_finite_rate(store, tmp_path_factory, capsys, fps):
     else:
         assert code == 2 and "--fps" in err and len(err.strip().splitlines()) == 1
         assert not (top / "lr").exists()
+
+
+# ---------------------------------------------------------------------- replay store files (chunks, metadata)
+def _store_files(p: Path) -> list[str]:
+    return sorted(str(f.relative_to(p)) for f in p.rglob("*") if f.is_file())
+
+
+@FUZZ
+@given(pick=st.integers(0, 1 << 16), pos=st.integers(0, 1 << 16), byte=st.integers(0, 255),
+       how=st.sampled_from(["flip", "cut", "delete", "empty", "grow"]))
+def test_damaged_store_files_read_or_are_one_dataset_error(store, tmp_path_factory, pick, pos, byte, how):
+    """One file of the store (a chunk or a metadata file) flipped, cut, deleted, emptied or grown: every
+    reader of the store returns, or raises the typed error; it never reads zeros for a lost chunk."""
+    from afford_studio.data.export import export_lerobot
+    from afford_studio.data.layout import inspect_store
+    from afford_studio.data.replay import episode_infos, load_episode_scene
+
+    top = tmp_path_factory.mktemp("sf")
+    p = top / "d.zarr"
+    shutil.copytree(store, p)
+    files = _store_files(p)
+    rel = files[pick % len(files)]
+    f = p / rel
+    b = bytearray(f.read_bytes())
+    if how == "delete":
+        f.unlink()
+    elif how == "empty" or not b:
+        f.write_bytes(b"")
+    elif how == "cut":
+        f.write_bytes(bytes(b[: pos % len(b)]))
+    elif how == "grow":
+        f.write_bytes(bytes(b) + bytes([byte]) * (1 + pos % 4096))
+    else:
+        b[pos % len(b)] = byte
+        f.write_bytes(bytes(b))
+    lost_chunk = how == "delete" and rel.split("/")[-1][0].isdigit()
+    before = snapshot(p)
+    whole = ("data/", "meta/")  # what each reader reads, so must notice lost
+    for call, reads in ((lambda: episode_infos(p), whole), (lambda: inspect_store(p), whole),
+                        (lambda: load_episode_scene(p, 0), ("scenes/ep_00000/", "meta/contact/", "meta/trajectory/")),
+                        (lambda: export_lerobot(p, top / "lr"), whole)):
+        try:
+            call()
+        except AffordStudioError:
+            pass
+        except IndexError:  # load_episode_scene of a store whose damage left no episode 0
+            pass
+        else:
+            assert not lost_chunk or not rel.startswith(reads), rel
+    assert snapshot(p) == before
+
+
+# ---------------------------------------------------------------------- scene images
+@FUZZ
+@given(name=st.sampled_from(["color.png", "depth.png", "mask.png"]), pos=st.integers(0, 1 << 14),
+       byte=st.integers(0, 255), cut=st.booleans())
+def test_damaged_scene_images_load_or_are_one_scene_error(scene_dir, tmp_path_factory, name, pos, byte, cut):
+    from afford_studio.perception.rgbd import SceneFileError, SceneWarning, load_scene
+
+    d = tmp_path_factory.mktemp("img") / "s"
+    shutil.copytree(scene_dir, d)
+    f = d / name
+    b = bytearray(f.read_bytes())
+    at = pos % len(b)
+    if cut:
+        b = b[:at]
+    else:
+        b[at] = byte
+    f.write_bytes(bytes(b))
+    before = snapshot(d)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SceneWarning)
+        try:
+            sc = load_scene(d)
+        except SceneFileError as exc:
+            assert name in str(exc) or str(d) in str(exc)
+        else:
+            assert sc.color.shape == (sc.height, sc.width, 3) and sc.depth.shape == (sc.height, sc.width)
+            assert np.all(np.isfinite(sc.depth)) and np.all(sc.depth >= 0)
+    assert snapshot(d) == before
+
+
+# ---------------------------------------------------------------------- eval-suite's resume file
+@FUZZ
+@given(doc=JSON | st.fixed_dictionaries({"cells": st.lists(
+    JSON | st.fixed_dictionaries({"id": NUMBERISH | st.text(max_size=8), "rate": JSON | st.fixed_dictionaries(
+        {"n": NUMBERISH, "errors": NUMBERISH, "successes": NUMBERISH}), "episodes": JSON,
+        "skipped": st.none() | st.text(max_size=4)}), max_size=3)}))
+def test_suite_report_loads_or_is_one_usage_error(tmp_path_factory, doc):
+    from afford_studio.errors import UsageError
+    from afford_studio.eval.checks import load_suite_json
+
+    p = tmp_path_factory.mktemp("sj") / "suite.json"
+    p.write_text(_dump(doc))
+    try:
+        d = load_suite_json(p)
+    except UsageError as exc:
+        assert str(p) in str(exc)
+        return
+    # accepted: what eval-suite's resume reads of it works
+    for c in d.get("cells", []):
+        assert isinstance(c["id"], str)
+        if not c.get("skipped"):
+            r = c.get("rate", {})
+            assert r.get("errors", 0) < max(1, r.get("n", 0)) or True  # comparable ints
+
+
+# ---------------------------------------------------------------------- rerun recordings (replay)
+@FUZZ
+@given(head=st.binary(max_size=64), magic=st.booleans())
+def test_replay_file_check_accepts_only_a_recording_header(tmp_path_factory, head, magic):
+    from afford_studio.errors import AffordStudioError as E
+    from afford_studio.eval.commands import check_rrd_file
+
+    p = tmp_path_factory.mktemp("rrd") / "x.rrd"
+    p.write_bytes((b"RRF" if magic else b"") + head)
+    try:
+        check_rrd_file(str(p))
+    except E as exc:
+        assert str(p) in str(exc)
+    else:
+        assert p.read_bytes().startswith(b"RRF")

@@ -140,9 +140,12 @@ def check_chunks(root, store: str | os.PathLike, frames: int, episodes: int) -> 
     ``0:episodes``) of the opened store ``root`` at ``store``."""
     complete = chunks_complete(root)
     for group, rows in (("data", frames), ("meta", episodes)):
-        if group not in root:
-            continue
-        for name, a in root[group].arrays():
+        try:
+            arrays = list(root[group].arrays()) if group in root else []
+        except Exception as exc:  # a damaged .zarray / .zattrs of one of its arrays
+            raise _error(store, f"{group}/: its zarr metadata cannot be read ({exc.__class__.__name__}: "
+                                f"{' '.join(str(exc).split())[:160]})") from None
+        for name, a in arrays:
             check_array_chunks(store, f"{group}/{name}", a, rows, complete)
 
 

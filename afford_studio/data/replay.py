@@ -358,7 +358,15 @@ def open_replay(path: str | os.PathLike):
     except Exception as exc:  # a damaged .zattrs / .zgroup / zarr.json
         raise ReplayFormatError(p, f"not a readable zarr store ({exc.__class__.__name__}: "
                                    f"{' '.join(str(exc).split())[:160]})") from None
-    if "data" not in root or "meta/episode_ends" not in root:
+    try:  # every group's and array's metadata read once here: a damaged .zarray / .zattrs is one error
+        members = "data" in root and "meta/episode_ends" in root
+        if members:
+            for group in ("data", "meta"):
+                [(a.shape, a.dtype, dict(a.attrs)) for _n, a in root[group].arrays()]
+    except Exception as exc:
+        raise ReplayFormatError(p, f"its zarr metadata cannot be read ({exc.__class__.__name__}: "
+                                   f"{' '.join(str(exc).split())[:160]})") from None
+    if not members:
         raise ReplayFormatError(f"{p}: not a replay buffer (needs data/<key> arrays and meta/episode_ends)")
     return root
 
@@ -412,22 +420,36 @@ def load_episode_scene(zarr_path: str | os.PathLike, episode: int):
     E = committed_count(root)
     if not 0 <= episode < E:
         raise IndexError(f"episode {episode} not in {zarr_path} ({E} episodes)")
-    scenes = _scenes_group(root)
     name = f"ep_{episode:05d}"
-    if scenes is None or name not in scenes:
+    try:
+        scenes = _scenes_group(root)
+        found = scenes is not None and name in scenes
+        if found:
+            g = scenes[name]
+            attrs = dict(g.attrs)
+            arrays = {k: a for k, a in g.arrays()}
+    except Exception as exc:  # a damaged .zgroup / .zattrs / .zarray of the scene
+        raise ReplayFormatError(zarr_path, f"scenes/{name}: its zarr metadata cannot be read ({exc.__class__.__name__}: "
+                                           f"{' '.join(str(exc).split())[:160]})") from None
+    if not found:
         raise ReplayFormatError(f"{zarr_path}: episode {episode} has no stored scene (scenes/{name})")
-    g = scenes[name]
+    missing = [k for k in ("color", "depth", "mask") if k not in arrays]
+    if missing or "K" not in attrs or "cam_to_world" not in attrs:
+        raise ReplayFormatError(zarr_path, f"scenes/{name} lacks {missing or 'its K / cam_to_world attributes'}")
     check_scene_chunks(root, zarr_path, g)
-    attrs = dict(g.attrs)
-    meta = dict(attrs.pop("meta", {}) or {})
-    K = np.asarray(attrs.pop("K"), dtype=np.float64)
-    T = np.asarray(attrs.pop("cam_to_world"), dtype=np.float64)
+    meta_raw = attrs.pop("meta", {})
+    meta = dict(meta_raw) if isinstance(meta_raw, dict) else {}
+    try:
+        K = np.asarray(attrs.pop("K"), dtype=np.float64).reshape(3, 3)
+        T = np.asarray(attrs.pop("cam_to_world"), dtype=np.float64).reshape(4, 4)
+    except (TypeError, ValueError) as exc:
+        raise ReplayFormatError(zarr_path, f"scenes/{name}: K / cam_to_world are not 3x3 / 4x4 numbers ({exc})") from None
     meta.update(attrs)
     if "meta/contact" in root:
         meta["contact"] = read_array(root["meta/contact"], zarr_path, "meta/contact", episode + 1)[episode].tolist()
         meta["trajectory"] = read_array(root["meta/trajectory"], zarr_path, "meta/trajectory",
                                         episode + 1)[episode].tolist()
-    color, depth, mask = (read_array(g[k], zarr_path, f"{g.path}/{k}") for k in ("color", "depth", "mask"))
+    color, depth, mask = (read_array(arrays[k], zarr_path, f"{g.path}/{k}") for k in ("color", "depth", "mask"))
     return RGBDScene(color=color, depth=depth, K=K, cam_to_world=T, mask=mask, meta=meta)
 
 
