@@ -182,6 +182,9 @@ def memory(
     if action == "build":
         if not data:
             raise UsageError("--data", "memory build needs --data FILE.zarr [FILE.zarr ...]")
+        from afford_studio.pathcheck import check_disjoint
+
+        check_disjoint("--out", out, [("--data", d) for d in data])  # the memory replaces --out whole
         n, problems = build_memory_from_demos(list(data), out, append=append, per_object=per_object, encoder=encoder)
         for p in problems:
             print(f"warning: {p}", file=sys.stderr)
@@ -305,6 +308,9 @@ def transfer(
     import numpy as np
 
     # every argument is checked before the pipeline loads its networks or touches the memory's caches
+    from afford_studio.pathcheck import check_disjoint
+
+    check_disjoint("--json", json, [("--memory", memory), ("--scene", scene)], out_is_folder=False)
     if not 1 <= top_k <= 1000:
         raise UsageError("--top-k", f"must be in [1, 1000] retrieved entries, got {top_k}")
     try:

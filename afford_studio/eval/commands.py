@@ -53,6 +53,22 @@ def check_source_checkpoint(src) -> None:
     check_checkpoint(src.path)
 
 
+def check_eval_outputs(json: str, markdown: str | None, rrd_dir: str | None, checkpoint: str | None,
+                       memory: str | None, task: str) -> None:
+    """Before the first episode: the reports go outside the checkpoint and the memory (an ``--json``
+    of ``RUN/policy.json`` would replace the checkpoint's config), and the memory is one every transfer of
+    ``task`` can use (``check_eval_memory``)."""
+    from afford_studio.eval.checks import check_eval_memory
+    from afford_studio.pathcheck import check_disjoint
+
+    inputs = [("--checkpoint", checkpoint), ("--memory", memory)]
+    check_disjoint("--json", json, inputs, out_is_folder=False)
+    check_disjoint("--markdown", markdown, inputs, out_is_folder=False)
+    check_disjoint("--rrd-dir", rrd_dir, inputs)
+    if memory is not None:
+        check_eval_memory(memory, task)
+
+
 def default_memory() -> str | None:
     """The studio workspace's memory (``afford-studio prepare``), used when ``--memory`` is not given."""
     try:
@@ -249,6 +265,8 @@ def eval_cmd(
             raise UsageError("--memory", "--affordance transfer needs --memory DIR (none given and no workspace/memory; "
                                          "run `afford-studio prepare` or `afford-studio memory build`, or use --affordance gt)")
         print(f"eval: using the affordance memory {memory}")
+    check_eval_outputs(json, markdown, rrd_dir, checkpoint if controller == "checkpoint" else None,
+                       memory if affordance == "transfer" and uses_aff else None, task)
     seed = eval_seed(seed, set)
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
                        max_steps=max_steps, categories=list(categories) or None,

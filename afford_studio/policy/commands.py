@@ -91,6 +91,9 @@ def train(
         option = {"max_steps": "--steps"}.get(field, f"--{field.replace('_', '-')}")
         raise UsageError(option if field in overrides or field in ("max_steps", "epochs") else "--layout",
                          str(e)) from None
+    from afford_studio.pathcheck import check_disjoint
+
+    check_disjoint("--out", out, [("--data", data)])  # a run folder inside the store, or the store in it
     try:
         result = train_policy(cfg, data, out, device=device, stop_at=stop_at, progress=progress)
     except KeyboardInterrupt as e:

@@ -1,0 +1,42 @@
+"""Outputs and inputs that overlap: an output written inside one of the command's inputs (a run folder
+inside the dataset store it trains on, an eval report inside the checkpoint it evaluates) or an input
+inside the output folder a command may replace. Both directions are refused before anything is written,
+with one ``UsageError`` naming the option, the path and the input it overlaps.
+
+Paths are compared after resolving symlinks (``a/link/x`` into ``b`` counts as inside ``b``). Standard
+library only: every layer may import it.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Iterable
+
+from afford_studio.errors import UsageError
+
+
+def _real(p: str | os.PathLike) -> str:
+    return os.path.realpath(os.fspath(p))
+
+
+def _inside(child: str, parent: str) -> bool:
+    return child == parent or os.path.commonpath([child, parent]) == parent
+
+
+def check_disjoint(option: str, out: str | os.PathLike | None,
+                   inputs: Iterable[tuple[str, str | os.PathLike | None]], out_is_folder: bool = True) -> None:
+    """Refuse ``out`` (given as ``option``) when it lies inside one of ``inputs`` ((option, path) pairs;
+    None entries are skipped) or, for an output folder (``out_is_folder``), when an input lies inside it."""
+    if out is None:
+        return
+    o = _real(out)
+    for name, path in inputs:
+        if path is None or not os.path.exists(os.fspath(path)):
+            continue
+        i = _real(path)
+        if _inside(o, i):
+            raise UsageError(option, f"{out} lies inside {name} {path}; refusing to write into an input "
+                                     f"(choose another {option})")
+        if out_is_folder and _inside(i, o):
+            raise UsageError(option, f"{name} {path} lies inside {out}; refusing to write over an input "
+                                     f"(choose another {option})")
