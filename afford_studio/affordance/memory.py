@@ -173,6 +173,21 @@ def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+#: largest .npy file of an entry read (points, features); an entry's cloud is at most MAX_POINTS x 3 floats
+MAX_NPY_BYTES = 64 * 1024 * 1024
+
+
+def load_entry_npy(path: Path, memory_root: Path | None = None) -> np.ndarray:
+    """``np.load`` (no pickles) of an entry's array after the checks every read inside a root gets: a
+    regular file (a FIFO would block, ``/dev/zero`` never ends), inside the memory after resolving links,
+    at most ``MAX_NPY_BYTES``. Raises ``MemoryFolderError`` naming the file."""
+    check_regular_file(path, MemoryFolderError, root=memory_root)
+    size = os.stat(path).st_size
+    if size > MAX_NPY_BYTES:
+        raise MemoryFolderError(path, f"is {size} bytes, larger than the {MAX_NPY_BYTES} byte limit for an entry's array")
+    return np.load(path, allow_pickle=False)
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -231,7 +246,9 @@ class MemoryEntry:
         if self._points is None:
             p = self.path / "points.npy"
             try:
-                pts = np.load(p, allow_pickle=False)
+                pts = load_entry_npy(p, self.path.parent.parent)
+            except MemoryFolderError as exc:
+                raise EntryUnreadable(self.id, p, exc.problem) from None
             except Exception as exc:
                 raise EntryUnreadable(self.id, p, f"unreadable ({exc.__class__.__name__}: {exc})") from None
             if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
@@ -390,6 +407,7 @@ class AffordanceMemory:
             self.skip(eid, d, "entry folder is missing" if not d.is_symlink() else "entry folder is a symlink")
             return None
         try:
+            check_regular_file(ej, MemoryFolderError, root=self.root)  # never read through a link out of it
             e = MemoryEntry.from_light(load_json_file(ej, MemoryFolderError), d)
             if e.id != eid:
                 raise ValueError(f"entry.json names id {e.id!r}")
@@ -669,7 +687,7 @@ class AffordanceMemory:
         p = e.path / f"feat-{_slug(encoder.name)}.npy"
         if p.exists():
             try:
-                z = np.load(p, allow_pickle=False)
+                z = load_entry_npy(p, self.root)
                 if z.shape == (encoder.dim,) and np.all(np.isfinite(z)):
                     return z.astype(np.float32)
             except Exception:
