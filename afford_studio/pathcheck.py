@@ -40,3 +40,28 @@ def check_disjoint(option: str, out: str | os.PathLike | None,
         if out_is_folder and _inside(i, o):
             raise UsageError(option, f"{name} {path} lies inside {out}; refusing to write over an input "
                                      f"(choose another {option})")
+
+
+def check_output_file(option: str, out: str | os.PathLike | None) -> None:
+    """Refuse, before any work, an output file the command could not replace at its end: an existing
+    folder, FIFO or device at that path (a FIFO would block the write, a folder makes it fail after the
+    whole run), or a parent that is a file."""
+    import stat
+
+    if out is None:
+        return
+    p = os.fspath(out)
+    try:
+        st = os.stat(p)
+    except (FileNotFoundError, NotADirectoryError):
+        parent = os.path.dirname(os.path.abspath(p))
+        while parent and not os.path.exists(parent) and os.path.dirname(parent) != parent:
+            parent = os.path.dirname(parent)
+        if os.path.exists(parent) and not os.path.isdir(parent):
+            raise UsageError(option, f"{out}: {parent} is not a folder") from None
+        return
+    except OSError as exc:
+        raise UsageError(option, f"{out}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a folder" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode) else "not a regular file"
+        raise UsageError(option, f"{out} is {kind}; the output is written as a file there")

@@ -149,3 +149,27 @@ def test_entry_points_that_are_not_a_small_regular_file_inside_the_memory(mem_di
     e = AffordanceMemory(mem_dir, create=False)["e000"]
     with pytest.raises(EntryUnreadable, match=message):
         e.points
+
+
+@pytest.mark.parametrize("kind", ["folder", "fifo", "parent-file"])
+def test_eval_json_that_cannot_be_written_is_refused_first(tmp_path, capsys, monkeypatch, kind):
+    import afford_studio.eval.runner as runner
+
+    run, _cfg, _sd = make_run(tmp_path / "run")
+    out = tmp_path / "e.json"
+    if kind == "folder":
+        out.mkdir()
+        message = "is a folder; the output is written as a file there"
+    elif kind == "fifo":
+        os.mkfifo(out)
+        message = "is a FIFO"
+    else:
+        (tmp_path / "plain").write_text("x")
+        out = tmp_path / "plain" / "e.json"
+        message = "is not a folder"
+    ran = []
+    monkeypatch.setattr(runner, "run_episodes", lambda *a, **k: ran.append(1) or [])
+    line = _refused(["eval", "--task", "PullDrawer", "--checkpoint", run, "--affordance", "gt", "--episodes", "1",
+                     "--backend", "serial", "--render", "off", "--no-progress", "--json", out], capsys,
+                    f"--json: {out}", tmp_path)
+    assert ran == [] and message in line

@@ -308,8 +308,9 @@ def transfer(
     import numpy as np
 
     # every argument is checked before the pipeline loads its networks or touches the memory's caches
-    from afford_studio.pathcheck import check_disjoint
+    from afford_studio.pathcheck import check_disjoint, check_output_file
 
+    check_output_file("--json", json)
     check_disjoint("--json", json, [("--memory", memory), ("--scene", scene)], out_is_folder=False)
     if not 1 <= top_k <= 1000:
         raise UsageError("--top-k", f"must be in [1, 1000] retrieved entries, got {top_k}")

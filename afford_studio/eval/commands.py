@@ -59,8 +59,10 @@ def check_eval_outputs(json: str, markdown: str | None, rrd_dir: str | None, che
     of ``RUN/policy.json`` would replace the checkpoint's config), and the memory is one every transfer of
     ``task`` can use (``check_eval_memory``)."""
     from afford_studio.eval.checks import check_eval_memory
-    from afford_studio.pathcheck import check_disjoint
+    from afford_studio.pathcheck import check_disjoint, check_output_file
 
+    check_output_file("--json", json)
+    check_output_file("--markdown", markdown)
     inputs = [("--checkpoint", checkpoint), ("--memory", memory)]
     check_disjoint("--json", json, inputs, out_is_folder=False)
     check_disjoint("--markdown", markdown, inputs, out_is_folder=False)
