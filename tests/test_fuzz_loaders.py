@@ -28,7 +28,8 @@ from hypothesis import strategies as st  # noqa: E402
 from afford_studio.errors import AffordStudioError  # noqa: E402
 from tests.fuzz_util import snapshot  # noqa: E402
 
-#: examples per property: 40 in the fast tier; ``AFFORD_STUDIO_FUZZ_EXAMPLES=2000`` for a long sweep
+#: examples per property: 40 in the fast tier; ``AFFORD_STUDIO_FUZZ_EXAMPLES=3000`` for the long sweep
+#: (docs/robustness.md, "Fuzzing")
 EXAMPLES = int(os.environ.get("AFFORD_STUDIO_FUZZ_EXAMPLES", "40"))
 # derandomized (the same examples every run) and no example database (nothing written into the repository)
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
