@@ -85,7 +85,7 @@ def test_bad_dataset_is_one_typed_error_and_changes_nothing(store, tmp_path, cas
 
 @pytest.mark.parametrize("case, breakage, message", [
     ("missing", lambda p: shutil.rmtree(p), "does not exist"),
-    ("not-zarr", lambda p: (shutil.rmtree(p), p.mkdir()), "not a zarr group"),
+    ("not-zarr", lambda p: (shutil.rmtree(p), p.mkdir()), "not a readable replay store"),
     ("nothing-committed", _attrs(committed_episodes=0), "no committed episodes"),
 ])
 def test_memory_build_refuses_a_bad_dataset_before_writing(store, tmp_path, monkeypatch, case, breakage, message):

@@ -69,7 +69,7 @@ CASES = {
     "missing-zero-chunk": (lambda s: (s / "data/action/0.0").unlink(),
                            "data/action: chunk 0.0 (rows 0:12) is missing"),
     "missing-meta-chunk": (lambda s: (s / "meta/contact/0.0").unlink(), "meta/contact: chunk 0.0 (rows 0:3) is missing"),
-    "truncated-chunk": (lambda s: _cut(s / "data/point_cloud/0.0.0"), "cannot be read (RuntimeError: error during blosc"),
+    "truncated-chunk": (lambda s: _cut(s / "data/point_cloud/0.0.0"), "is a damaged chunk of data/point_cloud: its Blosc header"),
     "sparse-chunk": (lambda s: _sparse(s / "data/point_cloud/0.0.0"), "is 1073741824 bytes; a chunk of data/point_cloud"),
     "fifo-chunk": (lambda s: _fifo(s / "data/state/0.0"), "data/state/0.0: is a FIFO, not a file"),
     "zattrs-dev-zero": (lambda s: ((s / ".zattrs").unlink(), os.symlink("/dev/zero", s / ".zattrs")),
@@ -88,8 +88,6 @@ def test_a_damaged_store_is_one_line_for_every_reader(src, tmp_path, capsys, mon
     monkeypatch.setattr(feats, "make_global_encoder", lambda spec=None: FakeEncoder())
     if command == "view" and case == "missing-meta-chunk":
         pytest.skip("dataset view reads no meta/contact")
-    if command == "memory-build" and case == "truncated-chunk":
-        pytest.skip("memory build reads no data/point_cloud rows (the files of the whole store are checked)")
     breakage, message = CASES[case]
     breakage(src)
     argv = {"export": ["dataset", "export", src, tmp_path / "out"],

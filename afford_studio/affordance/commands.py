@@ -20,8 +20,6 @@ def _dataset_infos(path: Path) -> list[dict]:
         raise DatasetError(path, "dataset does not exist")
     try:
         infos = episode_infos(path)
-    except DatasetError:
-        raise  # already one line naming the store
     except Exception as exc:  # zarr raises many types for a folder that is not a store
         raise DatasetError(path, f"not a readable replay store ({exc.__class__.__name__}: {exc})") from None
     if not infos:

@@ -95,6 +95,32 @@ def _chunk_limit(a) -> int:
     return 2 * raw + 65536
 
 
+def _plain_blosc(a) -> bool:
+    """Whether each chunk file of ``a`` is one Blosc frame of the raw chunk bytes (zarr 2 metadata with a
+    Blosc compressor and no filters: how our writer and Diffusion Policy / DP3 store arrays)."""
+    md = a.metadata
+    comp = getattr(md, "compressor", None)
+    if comp is None or getattr(md, "filters", None):
+        return False
+    return getattr(comp, "codec_id", None) == "blosc"
+
+
+def _check_blosc_frame(p: Path, size: int, raw: int, name: str) -> None:
+    """A Blosc frame records its compressed length (bytes 12-16) and its raw length (bytes 4-8): a file cut
+    short or grown, or a frame of another array, is refused before the decoder reads past its end (numcodecs
+    does not always notice a truncated frame and may return garbage)."""
+    import struct
+
+    with open(p, "rb") as f:
+        head = f.read(16)
+    if len(head) < 16:
+        raise _error(p, f"is {size} bytes, shorter than a Blosc header: a damaged chunk of {name}")
+    nbytes, cbytes = struct.unpack("<I", head[4:8])[0], struct.unpack("<I", head[12:16])[0]
+    if cbytes != size or nbytes != raw:
+        raise _error(p, f"is a damaged chunk of {name}: its Blosc header says {cbytes} compressed / {nbytes} raw "
+                        f"bytes, the file has {size} and a chunk {raw}")
+
+
 def check_array_chunks(store: str | os.PathLike, name: str, a, rows: int | None, complete: bool) -> None:
     """Check the chunk files of ``a`` (the array ``name`` of the store) that hold rows ``0:rows`` (all rows
     when ``rows`` is None): regular files within the size a chunk can have and, with ``complete``, present."""
@@ -107,6 +133,10 @@ def check_array_chunks(store: str | os.PathLike, name: str, a, rows: int | None,
     grid = [range(math.ceil(n0 / chunks[0]))] + [range(math.ceil(s / c)) for s, c in zip(shape[1:], chunks[1:])]
     base = Path(store) / a.path
     limit = _chunk_limit(a)
+    blosc = _plain_blosc(a)
+    import numpy as np
+
+    raw = int(np.dtype(a.dtype).itemsize) * math.prod(chunks)
     for idx in itertools.product(*grid):
         key = a.metadata.encode_chunk_key(idx)
         p = base / key
@@ -125,6 +155,8 @@ def check_array_chunks(store: str | os.PathLike, name: str, a, rows: int | None,
         if st.st_size > limit:
             raise _error(p, f"is {st.st_size} bytes; a chunk of {name} holds at most {limit}: not a chunk "
                             f"zarr wrote, refusing to read it")
+        if blosc:
+            _check_blosc_frame(p, st.st_size, raw, name)
 
 
 def chunks_complete(root) -> bool:
