@@ -200,6 +200,9 @@ def _memory_build(out: Path, data: list[Path], append: bool, per_object: int, ta
         return
     if not data:
         raise UsageError("--data", "memory build needs --data FILE.zarr [FILE.zarr ...]")
+    from afford_studio.pathcheck import check_disjoint
+
+    check_disjoint("--out", out, [("--data", d) for d in data])  # the memory replaces --out whole
     n, problems = build_memory_from_demos(list(data), out, append=append, per_object=per_object, encoder=encoder)
     for p in problems:
         print(f"warning: {p}", file=sys.stderr)
@@ -339,6 +342,10 @@ def transfer(
     import numpy as np
 
     # every argument is checked before the pipeline loads its networks or touches the memory's caches
+    from afford_studio.pathcheck import check_disjoint, check_output_file
+
+    check_output_file("--json", json)
+    check_disjoint("--json", json, [("--memory", memory), ("--scene", scene)], out_is_folder=False)
     if not 1 <= top_k <= 1000:
         raise UsageError("--top-k", f"must be in [1, 1000] retrieved entries, got {top_k}")
     try:

@@ -83,6 +83,24 @@ def _workspace_memory() -> str:
     return memory
 
 
+def check_eval_outputs(json: str, markdown: str | None, rrd_dir: str | None, checkpoint: str | None,
+                       memory: str | None, task: str) -> None:
+    """Before the first episode: the reports go outside the checkpoint and the memory (an ``--json``
+    of ``RUN/policy.json`` would replace the checkpoint's config), and the memory is one every transfer of
+    ``task`` can use (``check_eval_memory``)."""
+    from afford_studio.eval.checks import check_eval_memory
+    from afford_studio.pathcheck import check_disjoint, check_output_file
+
+    check_output_file("--json", json)
+    check_output_file("--markdown", markdown)
+    inputs = [("--checkpoint", checkpoint), ("--memory", memory)]
+    check_disjoint("--json", json, inputs, out_is_folder=False)
+    check_disjoint("--markdown", markdown, inputs, out_is_folder=False)
+    check_disjoint("--rrd-dir", rrd_dir, inputs)
+    if memory is not None:
+        check_eval_memory(memory, task)
+
+
 def default_memory() -> str | None:
     """The studio workspace's memory (``afford-studio prepare``), used when ``--memory`` is not given."""
     try:
@@ -278,6 +296,8 @@ def eval_cmd(
     uses_aff = controller == "checkpoint" and uses_affordance(variant)
     if affordance == "transfer" and uses_aff and not memory:
         memory = _workspace_memory()
+    check_eval_outputs(json, markdown, rrd_dir, checkpoint if controller == "checkpoint" else None,
+                       memory if affordance == "transfer" and uses_aff else None, task)
     seed = eval_seed(seed, set)
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
                        max_steps=max_steps, categories=list(categories) or None,
