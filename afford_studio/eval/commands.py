@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -70,7 +71,8 @@ def default_memory() -> str | None:
 
 def resolve_source(controller: str, checkpoint: str | None, variant: str, guidance: str,
                    guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off",
-                   handle_roll: str = "auto"):
+                   handle_roll: str = "auto", guidance_trajectory: bool = False,
+                   guidance_traj_theta: float | None = None):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
     "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
@@ -98,9 +100,16 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
         raise UsageError(checkpoint, f"--handle-roll on needs a contact-frame checkpoint; this one's frame is {frame!r}")
     if guidance == "default":
         guidance = default_guidance(variant)
+    if guidance_traj_theta is not None and not (math.isfinite(guidance_traj_theta) and guidance_traj_theta > 0):
+        raise UsageError("--guidance-traj-theta", f"must be a finite number > 0 (metres), got {guidance_traj_theta}")
+    if guidance_traj_theta is not None and not guidance_trajectory:
+        raise UsageError("--guidance-traj-theta", "is the trajectory guidance's gate radius: it needs --guidance-trajectory")
+    if guidance_trajectory and guidance != "on":
+        raise UsageError("--guidance-trajectory", f"trajectory guidance needs guidance on; this run's guidance is {guidance!r}")
     return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance,
                         guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture,
-                        handle_roll=handle_roll)
+                        handle_roll=handle_roll, guidance_trajectory=bool(guidance_trajectory),
+                        guidance_traj_theta=guidance_traj_theta)
 
 
 def auto_table(table: str, split: str, objects) -> str:
@@ -179,6 +188,8 @@ def eval_cmd(
     guidance: Guidance = "default",
     guidance_theta: Optional[float] = None,
     guidance_rate: Optional[float] = None,
+    guidance_trajectory: bool = False,
+    guidance_traj_theta: Optional[float] = None,
     posture: PostureMode = "off",
     handle_roll: HandleRollMode = "auto",
     controller: Controller = "checkpoint",
@@ -223,6 +234,9 @@ def eval_cmd(
         guidance: default (from --variant), on, off (eta=1 sampler, guidance disabled), none (eta=0 DDIM).
         guidance_theta: override the guidance gate radius (m).
         guidance_rate: override the guidance mix rate g.
+        guidance_trajectory: also guide the closed-gripper steps near the transferred trajectory onto it
+            (post-contact trajectory guidance, GuidanceConfig.trajectory; needs guidance on).
+        guidance_traj_theta: override the trajectory term's gate radius (m, default 0.05; needs guidance on).
         posture: arc = a TCP-space policy grasps with the arm posture (elbow swivel) chosen from the
             transferred affordance so the predicted opening stays inside the joint limits; off = plain IK.
         handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
@@ -247,7 +261,8 @@ def eval_cmd(
     from afford_studio.eval.runner import make_specs, run_episodes
     from afford_studio.eval.tables import make_cell, rate_of, single_markdown
 
-    src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture, handle_roll)
+    src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture, handle_roll,
+                         guidance_trajectory, guidance_traj_theta)
     if episodes < 1:
         from afford_studio.errors import UsageError
 
@@ -289,11 +304,14 @@ def eval_cmd(
         cell["posture"] = posture
     if handle_roll != "auto":
         cell["handle_roll"] = handle_roll
+    if src.guidance_trajectory:
+        cell["guidance_trajectory"] = True if src.guidance_traj_theta is None else float(src.guidance_traj_theta)
     report = {
         "cell": cell,
         "args": dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes, objects=list(objects),
                      seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address, affordance=affordance, memory=memory,
-                     guidance=src.guidance, posture=posture, handle_roll=handle_roll, controller=controller,
+                     guidance=src.guidance, guidance_trajectory=src.guidance_trajectory,
+                     guidance_traj_theta=src.guidance_traj_theta, posture=posture, handle_roll=handle_roll, controller=controller,
                      max_steps=max_steps),
         "elapsed_s": elapsed,
         "episodes": [r.to_dict(trace=trace) for r in results],

@@ -274,6 +274,10 @@ def guidance_for(cfg, source: PolicySource):
             kw["theta"] = float(source.guidance_theta)
         if source.guidance_rate is not None:
             kw["rate"] = float(source.guidance_rate)
+        if getattr(source, "guidance_trajectory", False):
+            kw["trajectory"] = True
+        if getattr(source, "guidance_traj_theta", None) is not None:
+            kw["traj_theta"] = float(source.guidance_traj_theta)
         if kw:
             g = dataclasses.replace(g, **kw)
     return g
@@ -352,7 +356,8 @@ class ControllerCache:
         self._lock = threading.Lock()
 
     def policy(self, source: PolicySource):
-        key = dataclasses.replace(source, guidance="default", guidance_theta=None, guidance_rate=None, posture="off")
+        key = dataclasses.replace(source, guidance="default", guidance_theta=None, guidance_rate=None, posture="off",
+                                  guidance_trajectory=False, guidance_traj_theta=None)
         with self._lock:
             policy = self._policies.get(key)
             if policy is None:

@@ -93,6 +93,8 @@ class PolicySource:
     guidance: GuidanceMode = "default"
     guidance_theta: float | None = None  # override GuidanceConfig.theta
     guidance_rate: float | None = None  # override GuidanceConfig.rate
+    guidance_trajectory: bool = False  # GuidanceConfig.trajectory: post-contact trajectory guidance as well
+    guidance_traj_theta: float | None = None  # override GuidanceConfig.traj_theta
     n_action: int = 8  # chunk length of the scripted controllers (checkpoints use their config)
     wrong_offset: float = 0.25
     device: str = "cpu"
@@ -103,6 +105,7 @@ class PolicySource:
     def label(self) -> str:
         if self.kind == "checkpoint":
             extra = ", posture arc" if self.posture == "arc" else ""
+            extra += ", trajectory" if self.guidance_trajectory else ""
             return f"{self.path} (guidance {self.guidance}{extra})"
         return self.kind
 

@@ -39,6 +39,7 @@ The variant selects which conditions enter the network:
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -94,8 +95,22 @@ class GuidanceConfig:
     """Extension (not in the paper): only gate in steps whose predicted finger opening (sum of the two
     finger joints) is above ``open_width``, i.e. approach steps, so post-grasp steps are not pulled back."""
     open_width: float = 0.06
+    trajectory: bool = False
+    """Extension (not in the paper), post-contact trajectory guidance: horizon steps whose predicted finger
+    opening is below ``open_width`` (the gripper closed, i.e. holding the part) and whose predicted TCP lies
+    within ``traj_theta`` of the transferred trajectory tau (the polyline through its waypoints, world frame)
+    also enter L_g with their distance to that polyline, so after the grasp the sample is pulled onto the
+    transferred path (rebuilt about the target's own hinge) rather than the arc the network learnt."""
+    traj_theta: float = 0.05
+    """Gate radius in metres of the trajectory term: a closed-gripper step contributes its distance to tau
+    only if that distance is < traj_theta."""
 
     def validate(self, horizon: int, n_inference_steps: int) -> None:
+        if not (math.isfinite(self.traj_theta) and self.traj_theta > 0):
+            raise ValueError(f"GuidanceConfig.traj_theta must be a finite number > 0 (metres), got {self.traj_theta}")
+        if self.trajectory and not (math.isfinite(self.open_width) and self.open_width > 0):
+            raise ValueError("GuidanceConfig.open_width must be a finite number > 0 (metres) for trajectory "
+                             f"guidance, got {self.open_width}")
         if self.theta < 0:
             raise ValueError(f"GuidanceConfig.theta must be >= 0, got {self.theta}")
         if not 0.0 <= self.rate <= 1.0:

@@ -25,6 +25,14 @@ At DDIM iteration k with noisy sample a_k and predicted noise eps:
    Where the gradient is exactly zero (nothing in the gate for that item, or that row in "D" mode) the
    update is the plain eta = 1 DDIM step mu + sigma z with the same z, bit for bit. The last DDIM step has
    sigma = 0, so guidance cannot act there (r = 0) and the result is a0_hat, as in DSG.
+
+Post-contact trajectory guidance (``GuidanceConfig.trajectory``, an extension, off by default): L_g also
+sums, over the steps in the horizon range whose predicted gripper is closed (width < ``open_width``) and
+whose TCP lies within ``traj_theta`` of the transferred trajectory tau (the polyline through its waypoints,
+world frame), the distance ||p_ee[h] - proj_tau(p_ee[h])|| to the nearest point of that polyline. The
+projection is held constant for the gradient, so d/dp = (p - proj) / ||p - proj||, and the rest (closed-form
+x0 gradient, DSG update, per-row normalization, bit-exact fallback) is the contact term's. With the option
+off nothing is computed for it and every result is the contact guidance's.
 """
 
 from __future__ import annotations
@@ -51,6 +59,35 @@ class GateResult:
     dist: torch.Tensor  # (B, T) ||p_ee - c|| per horizon step
     active: torch.Tensor  # (B, T) bool, steps inside the gate
     tcp: torch.Tensor  # (B, T, 3) TCP positions
+    traj_active: torch.Tensor | None = None  # (B, T) bool, steps in the trajectory term's gate (all False when
+    #                                          ``GuidanceConfig.trajectory`` is off)
+
+
+def project_to_polyline(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """The nearest point (B, T, 3) of each polyline ``poly`` (B, L, 3) (its segments between consecutive
+    waypoints, ends included) to the points ``p`` (B, T, 3); ties go to the earliest segment."""
+    if poly.shape[1] == 1:
+        return np.broadcast_to(poly, p.shape).copy()
+    a = poly[:, None, :-1]  # (B, 1, L-1, 3)
+    ab = poly[:, None, 1:] - a
+    den = (ab * ab).sum(-1)  # (B, 1, L-1)
+    t = ((p[:, :, None] - a) * ab).sum(-1) / np.where(den > 0, den, 1.0)  # a repeated waypoint: t = 0, its point
+    q = a + np.clip(t, 0.0, 1.0)[..., None] * ab  # (B, T, L-1, 3)
+    k = ((p[:, :, None] - q) ** 2).sum(-1).argmin(-1)  # (B, T)
+    return np.take_along_axis(q, k[..., None, None], axis=2)[:, :, 0]
+
+
+def _traj_gate(tdist, width, in_range, cfg: GuidanceConfig):
+    """Steps in the trajectory term's gate: near tau, gripper closed, inside the horizon range."""
+    return (tdist < cfg.traj_theta) & (width < cfg.open_width) & in_range
+
+
+def _need_traj(cfg: GuidanceConfig, traj) -> bool:
+    if not cfg.trajectory:
+        return False
+    if traj is None:
+        raise ValueError("trajectory guidance needs affordance['trajectory'] (B, L, 3)")
+    return True
 
 
 def gated_contact_loss(
@@ -61,9 +98,11 @@ def gated_contact_loss(
     base_pose: np.ndarray | torch.Tensor | None = None,
     layout: Layout = JOINT_LAYOUT,
     rot: torch.Tensor | None = None,  # (B, 3, 3) the aligned frame's rotation (``Layout.rotation``)
+    traj: torch.Tensor | None = None,  # (B, L, 3) world frame; read only with ``cfg.trajectory``
 ) -> GateResult:
     """L_g of docs/method.md, section 6 (differentiable w.r.t. ``a0`` where a0 requires grad). ``a0`` is in the
-    policy's action space and frame (``layout``): joint targets (paper) or TCP actions."""
+    policy's action space and frame (``layout``): joint targets (paper) or TCP actions. With
+    ``cfg.trajectory`` it includes the trajectory term (its projections on tau detached)."""
     q = normalizer.unnormalize("action", a0)  # (B, T, D) policy-frame actions
     tcp = layout.tcp(q, contact, base_pose, rot)  # (B, T, 3)
     diff = tcp - contact[:, None, :]
@@ -76,7 +115,14 @@ def gated_contact_loss(
     if cfg.open_gripper_only:
         active &= layout.width(q).detach() > cfg.open_width
     loss = torch.where(active, dist, torch.zeros_like(dist)).sum(-1)  # (B,)
-    return GateResult(loss=loss, dist=dist.detach(), active=active, tcp=tcp.detach())
+    traj_active = torch.zeros_like(active)
+    if _need_traj(cfg, traj):
+        poly = traj.detach().cpu().double().numpy()
+        proj = torch.from_numpy(project_to_polyline(tcp.detach().cpu().double().numpy(), poly)).to(tcp)
+        tdist = (tcp - proj).square().sum(-1).clamp_min(1e-18).sqrt()  # (B, T)
+        traj_active = _traj_gate(tdist.detach(), layout.width(q).detach(), in_range, cfg)
+        loss = loss + torch.where(traj_active, tdist, torch.zeros_like(tdist)).sum(-1)
+    return GateResult(loss=loss, dist=dist.detach(), active=active, tcp=tcp.detach(), traj_active=traj_active)
 
 
 def dsg_update(
@@ -109,6 +155,7 @@ def x0_gradient(
     need_grad: bool = True,
     layout: Layout = JOINT_LAYOUT,
     rot: torch.Tensor | None = None,  # (B, 3, 3) the aligned frame's rotation
+    traj: torch.Tensor | None = None,  # (B, L, 3) world frame; read only with ``cfg.trajectory``
 ) -> tuple[torch.Tensor | None, GateResult]:
     """Gate at a0_hat and, if anything is active and ``need_grad``, d L_g / d a0_hat (B, T, 9).
 
@@ -117,7 +164,8 @@ def x0_gradient(
     dL/da0[h] = J(q[h])^T (p[h] - c) / ||p[h] - c|| / scale for gated steps h, 0 elsewhere.
     One pinocchio pass gives p and J together; no autograd graph is built (about 4x cheaper). A TCP-space
     policy (``layout``) predicts p itself (relative to c in the contact frame): J selects the position
-    (turned by the frame's rotation in the aligned frame).
+    (turned by the frame's rotation in the aligned frame). The trajectory term (``cfg.trajectory``) adds
+    J^T (p - proj) / ||p - proj|| / scale on its gated steps, the projection on tau held constant.
     """
     B, T, D = a0.shape
     mod = getattr(normalizer, "action")
@@ -129,23 +177,32 @@ def x0_gradient(
     P, J = layout.tcp_jacobian(q, np.repeat(c, T, axis=0), base, R)  # (BT, 3), (BT, 3, D)
     diff = P.reshape(B, T, 3) - c[:, None, :]
     dist = np.sqrt((diff * diff).sum(-1))  # (B, T)
-    active = dist < cfg.theta
-    active[:, : cfg.horizon_start] = False
-    if cfg.horizon_stop is not None:
-        active[:, cfg.horizon_stop :] = False
+    in_range = np.zeros(T, dtype=bool)
+    in_range[cfg.horizon_start : T if cfg.horizon_stop is None else cfg.horizon_stop] = True
+    active = (dist < cfg.theta) & in_range
     if cfg.open_gripper_only:
         active &= layout.width(q).reshape(B, T) > cfg.open_width
     loss = np.where(active, dist, 0.0).sum(-1)
+    g_p = np.where(active[..., None], diff / np.maximum(dist, 1e-12)[..., None], 0.0)  # (B, T, 3) dL/dp
+    traj_active = np.zeros_like(active)
+    if _need_traj(cfg, traj):
+        pos = P.reshape(B, T, 3)
+        tdiff = pos - project_to_polyline(pos, traj.detach().cpu().double().numpy())
+        tdist = np.sqrt((tdiff * tdiff).sum(-1))  # (B, T)
+        traj_active = _traj_gate(tdist, layout.width(q).reshape(B, T), in_range, cfg)
+        loss = loss + np.where(traj_active, tdist, 0.0).sum(-1)
+        g_p = g_p + np.where(traj_active[..., None], tdiff / np.maximum(tdist, 1e-12)[..., None], 0.0)
     dev, dt = a0.device, a0.dtype
     gate = GateResult(
         loss=torch.from_numpy(loss).to(dev, dt),
         dist=torch.from_numpy(dist).to(dev, dt),
         active=torch.from_numpy(active).to(dev),
         tcp=torch.from_numpy(P.reshape(B, T, 3)).to(dev, dt),
+        traj_active=torch.from_numpy(traj_active).to(dev),
     )
-    if not need_grad or not active.any():
+    if not need_grad or not (active.any() or traj_active.any()):
         return None, gate
-    g_p = np.where(active[..., None], diff / np.maximum(dist, 1e-12)[..., None], 0.0).reshape(-1, 3)
+    g_p = g_p.reshape(-1, 3)
     g_q = np.einsum("ni,nij->nj", g_p, J).reshape(B, T, D)
     grad = torch.from_numpy(g_q).to(dev, dt) / mod.scale  # d q / d a0 = 1 / scale
     return grad, gate
@@ -153,13 +210,13 @@ def x0_gradient(
 
 def x0_gradient_autograd(
     a0: torch.Tensor, normalizer: LinearNormalizer, contact: torch.Tensor, cfg: GuidanceConfig, base_pose=None,
-    layout: Layout = JOINT_LAYOUT, rot: torch.Tensor | None = None,
+    layout: Layout = JOINT_LAYOUT, rot: torch.Tensor | None = None, traj: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor | None, GateResult]:
     """Reference for :func:`x0_gradient`: the same gradient through ``layout.tcp`` with autograd."""
     with torch.enable_grad():
         leaf = a0.detach().requires_grad_(True)
-        gate = gated_contact_loss(leaf, normalizer, contact, cfg, base_pose, layout=layout, rot=rot)
-        if not bool(gate.active.any()):
+        gate = gated_contact_loss(leaf, normalizer, contact, cfg, base_pose, layout=layout, rot=rot, traj=traj)
+        if not bool((gate.active | gate.traj_active).any()):
             return None, gate
         (grad,) = torch.autograd.grad(gate.loss.sum(), leaf)
     return grad, gate
@@ -174,13 +231,14 @@ def network_gradient(
     base_pose=None,
     layout: Layout = JOINT_LAYOUT,
     rot: torch.Tensor | None = None,
+    traj: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """d L_g / d a_k through the denoising network (``denoise`` maps the noisy sample to a0_hat)."""
     with torch.enable_grad():
         leaf = sample.detach().requires_grad_(True)
         a0 = denoise(leaf)
-        gate = gated_contact_loss(a0, normalizer, contact, cfg, base_pose, layout=layout, rot=rot)
-        if not bool(gate.active.any()):
+        gate = gated_contact_loss(a0, normalizer, contact, cfg, base_pose, layout=layout, rot=rot, traj=traj)
+        if not bool((gate.active | gate.traj_active).any()):
             return torch.zeros_like(sample)
         (grad,) = torch.autograd.grad(gate.loss.sum(), leaf)
     return grad

@@ -32,10 +32,13 @@ class SampleTrace:
     tcp_x0: torch.Tensor  # (S, B, T, 3) TCP path of every a0_hat estimate
     dist: torch.Tensor  # (S, B, T) ||TCP(a0_hat) - c|| (NaN without a contact point)
     active: torch.Tensor  # (S, B, T) bool, rows guidance acted on: inside the gate (theta, horizon range) at
-    #                        a0_hat on a guided iteration; all False when guidance is None or disabled
+    #                        a0_hat on a guided iteration, or in the trajectory term's gate (``traj_active``);
+    #                        all False when guidance is None or disabled
     guided: torch.Tensor  # (S,) bool, iterations on which guidance was allowed to act (see ``active``)
     loss: torch.Tensor  # (S, B) L_g at a0_hat
     grad_norm: torch.Tensor  # (S, B) ||grad L_g|| per batch item (0 where inactive)
+    traj_active: torch.Tensor | None = None  # (S, B, T) bool, the rows of ``active`` that the trajectory term
+    #                                          (``GuidanceConfig.trajectory``) acted on; all False without it
 
 
 @dataclass
@@ -251,14 +254,17 @@ class AffordancePolicy(nn.Module):
             guidance.validate(cfg.horizon, cfg.inference_steps)
             if guidance.enabled and contact is None:
                 raise ValueError("guidance needs affordance['contact'] (B, 3)")
+            if guidance.enabled and guidance.trajectory and traj is None:
+                raise ValueError("trajectory guidance needs affordance['trajectory'] (B, L, 3)")
         eta = 0.0 if guidance is None else 1.0
+        trace_cfg = dataclasses.replace(guidance, trajectory=False) if guidance is not None else None
         shape = (B, cfg.horizon, cfg.net_action_dim)
         sample = self._randn(shape, generator)  # (B, T, 9) a_K
 
         S = len(self.steps)
         tr = None
         if return_trace:
-            tr = dict(samples=[sample], x0=[], dist=[], active=[], loss=[], grad_norm=[], guided=[])
+            tr = dict(samples=[sample], x0=[], dist=[], active=[], loss=[], grad_norm=[], guided=[], traj_active=[])
 
         # FiLM parameters of all S steps in one pass: [(S*B, 2C, 1)] per block
         ts = torch.tensor([s.t for s in self.steps], device=self.device).repeat_interleave(B)
@@ -277,14 +283,15 @@ class AffordancePolicy(nn.Module):
                 if guide_now:
                     want = guidance.grad_through == "x0"
                     grad, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=want,
-                                             layout=self.layout, rot=rot)
-                    if guidance.grad_through == "network" and bool(gate.active.any()):
+                                             layout=self.layout, rot=rot, traj=traj)
+                    if guidance.grad_through == "network" and bool((gate.active | gate.traj_active).any()):
                         denoise = lambda a, net=net, step=step: x0_and_eps(  # noqa: E731
                             a, net(a), step, cfg.prediction_type, cfg.clip_sample, straight_through=True)[0]
                         grad = network_gradient(sample, denoise, self.normalizer, contact, guidance, base_pose,
-                                                layout=self.layout, rot=rot)
+                                                layout=self.layout, rot=rot, traj=traj)
                 elif return_trace and contact is not None:
-                    _, gate = x0_gradient(x0, self.normalizer, contact, guidance, base_pose, need_grad=False,
+                    # distances for the trace only (nothing acts here): the trajectory term is not evaluated
+                    _, gate = x0_gradient(x0, self.normalizer, contact, trace_cfg, base_pose, need_grad=False,
                                           layout=self.layout, rot=rot)
                 if grad is not None:
                     sample = dsg_update(mu, d_sample, std, grad, guidance.rate, guidance.n_mode)
@@ -304,7 +311,10 @@ class AffordancePolicy(nn.Module):
                 # "active" means guidance acted on that row: only on guided iterations. The unguided (enabled=False)
                 # sampler still records distances, but its gate never acts, so it reports no active step.
                 acted = gate is not None and guide_now
-                tr["active"].append(gate.active.cpu() if acted else torch.zeros(B, cfg.horizon, dtype=torch.bool))
+                none = torch.zeros(B, cfg.horizon, dtype=torch.bool)
+                tj = gate.traj_active.cpu() if acted and gate.traj_active is not None else none
+                tr["active"].append(gate.active.cpu() | tj if acted else none)
+                tr["traj_active"].append(tj)
                 tr["loss"].append(gate.loss.detach().cpu() if gate is not None else torch.zeros(B))
                 tr["grad_norm"].append(grad.flatten(1).norm(dim=1).cpu() if grad is not None else torch.zeros(B))
 
@@ -336,4 +346,5 @@ class AffordancePolicy(nn.Module):
             guided=torch.tensor(tr["guided"], dtype=torch.bool),
             loss=torch.stack(tr["loss"]),
             grad_norm=torch.stack(tr["grad_norm"]),
+            traj_active=torch.stack(tr["traj_active"]),
         )
