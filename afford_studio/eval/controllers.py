@@ -274,9 +274,9 @@ def guidance_for(cfg, source: PolicySource):
             kw["theta"] = float(source.guidance_theta)
         if source.guidance_rate is not None:
             kw["rate"] = float(source.guidance_rate)
-        if getattr(source, "guidance_trajectory", False):
+        if source.guidance_trajectory:
             kw["trajectory"] = True
-        if getattr(source, "guidance_traj_theta", None) is not None:
+        if source.guidance_traj_theta is not None:
             kw["traj_theta"] = float(source.guidance_traj_theta)
         if kw:
             g = dataclasses.replace(g, **kw)
