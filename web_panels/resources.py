@@ -22,11 +22,12 @@ def checkpoint_dir(res: Resources, task: str):
 
 
 def policy(res: Resources, task: str):
-    """The task's policy from ``<workspace>/checkpoints/<task>`` (loaded once, EMA weights)."""
-    from afford_studio.policy.checkpoint import load_policy
+    """The task's policy from ``<workspace>/checkpoints/<task>`` (loaded once, EMA weights), set up as the
+    rollouts run it (``eval.controllers.load_checkpoint``: the handle roll of a contact-frame policy on)."""
+    from afford_studio.eval.controllers import load_checkpoint
 
     d = checkpoint_dir(res, task)
     if not d.exists():
         raise FileNotFoundError(f"{d}: no policy checkpoint for {task} (train one with `afford-studio train` "
                                 f"or run `afford-studio prepare`)")
-    return res.get(f"policy:{task}", lambda: load_policy(d))
+    return res.get(f"policy:{task}", lambda: load_checkpoint(str(d), "cpu", "auto"))
