@@ -215,12 +215,16 @@ def test_objects_list_cli_json():
 
 
 def test_env_loads_every_split_entry_physics_only():
-    # each entry builds a TaskEnv whose designated joint exists and starts closed
+    # each entry builds a TaskEnv whose designated joint exists and starts where its task says (closed, or
+    # inside the task's initial-opening range: CloseDrawer's drawer starts pulled out)
+    from afford_studio.tasks.registry import get_task
+
     for task in TASKS:
+        lo, hi = get_task(task).initial_opening or (0.0, 0.0)
         for e in task_splits(task)[::3]:
             env = TaskEnv(task, e, "easy", seed=0, sim_config=SimConfig(render="off"))
             env.reset()
-            assert abs(env.part_opening()) < 1e-3
+            assert lo - 1e-3 <= env.part_opening() <= hi + 1e-3
             assert not env.success()
 
 
