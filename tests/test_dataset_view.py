@@ -98,7 +98,7 @@ def _two_d_ends(p):
     ("dp3", ["{tmp}/s.zarr", "--episodes", "99"], "episodes [99] not among the store's 2 committed episodes (0..1)"),
     ("dp3", ["{tmp}/s.zarr", "--episodes", "0", "-1"], "episodes [-1] not among"),
     (_corrupt_zattrs, ["{tmp}/s.zarr"], "{tmp}/s.zarr: not a readable zarr store (JSONDecodeError"),
-    (_corrupt_chunk, ["{tmp}/s.zarr"], "{tmp}/s.zarr: data/state rows 0:7 cannot be read"),
+    (_corrupt_chunk, ["{tmp}/s.zarr"], "{tmp}/s.zarr/data/state/0.0: is a damaged chunk of data/state"),
     (_decreasing, ["{tmp}/s.zarr"], "meta/episode_ends must increase strictly from > 0, got [7, 3]"),
     (_two_d_ends, ["{tmp}/s.zarr"], "meta/episode_ends must be 1-D (one end per episode), got shape (2, 1)"),
     ("ours7", ["{tmp}/s.zarr"], "says it is an afford-studio store (afford-studio-replay/1) but data/state is 7 wide"),

@@ -109,9 +109,7 @@ def import_(
 
     def run():
         from afford_studio.data.importer import import_dataset
-        from afford_studio.pathcheck import check_disjoint
 
-        check_disjoint("OUT", out, [("SRC", src)])
         s = import_dataset(src, out, maps=list(map), overwrite=overwrite)
         shapes = ", ".join(f"{t} {list(v)} <- {s.mapping[t]}" for t, v in s.shapes.items())
         print(f"{s.out}: {s.episodes} episodes, {s.frames} frames from {s.source_kind} {src} "
