@@ -518,7 +518,8 @@ def test_suite_report_loads_or_is_one_usage_error(tmp_path_factory, doc):
         assert isinstance(c["id"], str)
         if not c.get("skipped"):
             r = c.get("rate", {})
-            assert r.get("errors", 0) < max(1, r.get("n", 0)) or True  # comparable ints
+            assert all(type(r.get(k, 0)) is int for k in ("n", "errors", "successes"))  # resume compares them
+            assert isinstance(c.get("episodes", []), list)
 
 
 # ---------------------------------------------------------------------- rerun recordings (replay)
