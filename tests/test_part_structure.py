@@ -168,6 +168,8 @@ def test_placement_prior_settles_a_middle_column_the_source_front_lacked():
     assert plain.mirror and not plain.exact and plain.best in (0, 2) and plain.ambiguous
     placed = rank_candidates(descs, feats, offsets, src, src_front, w_placement=0.5)
     assert placed.best == 1 and placed.terms[1]["placement"] == pytest.approx(1.0)
+    # the outer twins still play one role for the structure: the result stays flagged
+    assert placed.tie == [0, 2] and placed.ambiguous
     assert placement_prior(0.08) == pytest.approx(np.exp(-0.5)) and placement_prior(0.3) < 1e-3
 
 
@@ -181,3 +183,16 @@ def test_an_exact_front_match_ignores_where_the_object_stands():
         offsets = [0.0 if j == (own + 1) % 3 else 0.14 for j in range(3)]
         rk = rank_candidates(front, [0.5, 0.5, 0.5], offsets, front[own], front, w_placement=0.5)
         assert rk.exact and rk.best == own and "placement" not in rk.terms[own]
+
+
+def test_twin_doors_moved_sideways_stay_ambiguous_under_the_placement_prior():
+    """A double door moved 10 cm sideways: the prior picks the door nearer the robot's axis, and the result is
+    still flagged ambiguous (the two doors are one role for the structure)."""
+    from afford_studio.affordance.structure import rank_candidates
+
+    slots = front_slots(np.array([-0.15, 0.15]), np.array([0.4, 0.4]))
+    left = _desc(kind="door", hinge="left", slot=slots[0], pos=(0.25, 0.5))
+    right = _desc(kind="door", hinge="right", slot=slots[1], pos=(0.75, 0.5))
+    src = _desc(kind="door", hinge="right", slot=FrontSlot(0, 0, 1, 0, 0, 1), pos=(0.8, 0.5))
+    rk = rank_candidates([left, right], [0.5, 0.5], [-0.02, 0.28], src, [src], w_placement=0.5)
+    assert rk.mirror and rk.best == 0 and rk.ambiguous and sorted(rk.tie) == [0, 1]

@@ -366,7 +366,7 @@ class StructureRanking:
     terms: list[dict[str, Any]]  # per candidate: feature, structure, distances, placement, total (rounded, for logs)
     exact: bool  # the target's front matches the source's part for part
     mirror: bool  # left and right compared alike (mirror twins in a front that is not the source's)
-    tie: list[int]  # candidates within the margin of the best in a mirror front (one role)
+    tie: list[int]  # candidates within the margin of the best structural score in a mirror front (one role)
     margin: float  # total of the chosen one minus that of the best candidate in another slot
     ambiguous: bool  # margin under the ambiguity margin, or a tie between slots
 
@@ -401,12 +401,14 @@ def rank_candidates(descs: list, features: list[float], offsets: list[float], sr
         terms.append(t)
     order = [int(j) for j in np.argsort(-np.asarray(totals), kind="stable")]
     best = order[0]
-    tie: list[int] = []
+    tie: list[int] = []  # the structure's tie (one role): what makes the result ambiguous
     if mirror and src_desc is not None:
-        ref = totals if w_placement > 0 else structs  # with the prior, the tie is among the totals
-        tie = [j for j in range(len(descs)) if ref[j] >= max(ref) - margin]
-        if len({descs[j].slot for j in tie}) > 1 and tie_break == "front":
-            best = min(tie, key=lambda j: abs(offsets[j]))
+        tie = [j for j in range(len(descs)) if structs[j] >= max(structs) - margin]
+        # the choice among twins: with the prior, among the totals (a part the prior favours is not overruled
+        # by a twin pair); the flag stays the structure's, since the prior is a guess about the scene
+        pick = [j for j in range(len(descs)) if totals[j] >= max(totals) - margin] if w_placement > 0 else tie
+        if len({descs[j].slot for j in pick}) > 1 and tie_break == "front":
+            best = min(pick, key=lambda j: abs(offsets[j]))
             order = [best] + [j for j in order if j != best]
     # rivals: candidates in another slot (pieces of one handle bar -- a bar on two standoffs can be detected as
     # two clusters -- share a slot and never make the choice ambiguous)
