@@ -20,6 +20,7 @@ from afford_studio.assets.splits import SPLITS, TASKS, task_splits, train_catego
 from afford_studio.sim._physics import configure_object
 from afford_studio.sim.scene import SimConfig, SimScene
 from afford_studio.sim.tasks import TaskEnv, nominal_object_pose
+from afford_studio.tasks import get_task
 
 SEEDS = (0, 7)
 
@@ -152,7 +153,7 @@ def test_splits():
         assert {e.category for e in by["unseen_instance"]} <= train
         assert not ({e.category for e in by["unseen_category"]} & train)
         assert not ({(e.category, e.seed) for e in by["seen_instance"]} & {(e.category, e.seed) for e in by["unseen_instance"]})
-        kind = "door" if task == "OpenDoor" else "drawer"
+        kind = get_task(task).kind
         for e in entries:
             assert get_asset(e.category, e.seed).part(e.part).kind == kind
         assert task_splits(task, "train") == by["seen_instance"]
@@ -215,12 +216,14 @@ def test_objects_list_cli_json():
 
 
 def test_env_loads_every_split_entry_physics_only():
-    # each entry builds a TaskEnv whose designated joint exists and starts closed
+    # each entry builds a TaskEnv whose designated joint exists and starts where its task says: closed for the
+    # opening tasks, open by the drawn amount for a closing one
     for task in TASKS:
         for e in task_splits(task)[::3]:
             env = TaskEnv(task, e, "easy", seed=0, sim_config=SimConfig(render="off"))
             env.reset()
-            assert abs(env.part_opening()) < 1e-3
+            assert abs(env.part_opening() - env.initial_opening) < 1e-3
+            assert (env.initial_opening == 0.0) == (env.spec.goal == "open")
             assert not env.success()
 
 
