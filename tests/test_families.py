@@ -232,7 +232,7 @@ def test_cli_lists_families_and_refuses_unknown_names():
         "afford-studio objects: --category: unknown category 'nope'; choose from " + ", ".join(CATEGORIES)]
     r = _cli("objects", "families", "--task", "push")
     assert r.returncode == 2
-    assert r.stderr.strip() == "afford-studio objects: --task: unknown task 'push'; choose one of ('OpenDoor', 'PullDrawer')"
+    assert r.stderr.strip() == "afford-studio objects: --task: unknown task 'push'; choose one of ('OpenDoor', 'PullDrawer', 'CloseDrawer')"
 
 
 @pytest.mark.slow  # one SAPIEN scene and render per family (~5-25 s each on 2 shared cores)

@@ -21,7 +21,7 @@ from afford_studio.cli import COMMANDS, GROUPS
 ROOT = Path(__file__).resolve().parents[1] / "afford_studio"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "io", "shapes", "stats", "seeds", "_vulkan", "tasks"),  # no project dependencies
+    ("errors", "io", "pathcheck", "shapes", "stats", "seeds", "_vulkan", "tasks"),  # no project dependencies
     ("robot", "perception", "assets"),  # the Panda, images and clouds, the object catalog
     ("sim", "demos"),  # scenes and task episodes, the scripted expert
     ("data",),  # demonstrations: recording, stores, export

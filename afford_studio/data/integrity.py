@@ -28,6 +28,8 @@ import stat
 from pathlib import Path
 from typing import Iterator
 
+from afford_studio.errors import DatasetError
+
 #: root attribute value that says every chunk of the committed rows was written (see the module doc)
 CHUNKS_ATTR, CHUNKS_COMPLETE = "chunks", "complete"
 #: metadata files zarr reads whole; a root ``.zattrs`` with 100k episode infos is ~30 MB
@@ -35,9 +37,12 @@ MAX_METADATA_BYTES = 256 * 1024 * 1024
 METADATA_NAMES = (".zarray", ".zattrs", ".zgroup", ".zmetadata", "zarr.json")
 
 
-def _error(path, problem):
-    from afford_studio.data.replay import ReplayFormatError
+class ReplayFormatError(DatasetError):
+    """A store that is not (or not compatibly) a replay buffer; the message names the path and the problem.
+    (Defined here, below the replay buffer, which re-exports it.)"""
 
+
+def _error(path, problem):
     return ReplayFormatError(path, problem)
 
 

@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from afford_studio.data.integrity import (CHUNKS_ATTR, CHUNKS_COMPLETE, all_chunks_written, check_chunks,
+from afford_studio.data.integrity import (ReplayFormatError, CHUNKS_ATTR, CHUNKS_COMPLETE, all_chunks_written, check_chunks,
                                           check_scene_chunks, check_store_files, read_array)
 from afford_studio.io import to_jsonable
 
@@ -60,9 +60,6 @@ N_TRAJ = 8
 ZARR_FORMAT = 2  # what new stores are written as (Diffusion Policy / DP3 / zarr 2.x readers)
 TIME_CHUNK_BYTES = 2_000_000  # ~2 MB chunks along time, Diffusion Policy's target
 
-
-class ReplayFormatError(DatasetError):
-    """A store that is not (or not compatibly) a replay buffer; the message names the path and the problem."""
 
 
 class DatasetMissing(DatasetError, FileNotFoundError):

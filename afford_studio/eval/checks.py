@@ -107,13 +107,13 @@ def _check_one(ckpt: str | Path) -> None:
 
 
 def check_suite_inputs(plan, checkpoints: str, pattern: str, memory: str | None, affordance: str, out: str,
-                       resume: bool, find_checkpoint, row_variant) -> None:
+                       resume: bool, find_checkpoint, row_variant, resolve_source) -> None:
     """Everything ``eval-suite`` will read, checked before it writes anything or runs an episode.
 
     ``plan``: its cells; ``find_checkpoint(pattern, root, cell)`` / ``row_variant(cell, ckpt)``: the suite's
-    own lookups, so the cells checked are exactly the cells that will run.
+    own lookups, so the cells checked are exactly the cells that will run; ``resolve_source``: the eval
+    command's (``eval.commands.resolve_source``), passed in so this module stays below the commands.
     """
-    from afford_studio.eval.commands import resolve_source
     from afford_studio.policy.variants import sharing_network, uses_affordance
 
     from afford_studio.assets.splits import normalize_task

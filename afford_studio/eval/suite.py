@@ -249,7 +249,7 @@ def eval_suite(
     # every count, pattern, checkpoint and memory of the whole plan, before anything is written or run
     check_counts(episodes, workers, max_steps, seed=seed)
     check_suite_inputs(suite_cells(tuple(tables), tuple(tasks), unified_level, tuple(rows)), checkpoints, pattern,
-                       memory, affordance, out, resume, _find_checkpoint, _row_variant)
+                       memory, affordance, out, resume, _find_checkpoint, _row_variant, resolve_source)
     outdir = Path(out)
     outdir.mkdir(parents=True, exist_ok=True)
     json_path, md_path = outdir / "suite.json", outdir / "suite.md"
