@@ -123,6 +123,7 @@ def test_browser_full_flow(workspace, tiny_policy, tmp_path):
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)  # playwright makes a fresh profile
             page = browser.new_page(viewport={"width": 1500, "height": 900})
             page.add_init_script(NO_RENDERER_INFO)  # no software-WebGL note (see NO_RENDERER_INFO)
+            page.set_default_timeout(90000)  # software WebGL on two shared, busy cores: clicks can wait long
             page.goto(f"http://127.0.0.1:{st.server.get_port()}")
             cid = wait_until(lambda: sorted(st.tabs), timeout=60, what="browser tab")[0]
             ctx = st.wait_for_tab(cid)

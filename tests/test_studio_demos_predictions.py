@@ -76,6 +76,11 @@ def test_predictions_view_draws_the_cli_chunks(predictions_tab, tmp_path):
     np.testing.assert_allclose(gui[4:8], preds.chunks[1].predicted["guided"][:, 0])
     assert np.isfinite(ung).all() and np.isfinite(mark).sum() == 1
     np.testing.assert_allclose(dp.err_plot.data[2], [c.error["guided"] for c in preds.chunks])
+    lo, hi = dp.pred_plot.scales["y"]["range"]  # set from the data: NaN (steps without a value) never blanks it
+    finite = np.concatenate([rec, ung, gui])
+    assert lo < finite.min() and hi > finite.max() and np.isfinite([lo, hi]).all()
+    assert dp.err_plot.scales["y"]["range"][0] == 0.0 and dp.err_plot.scales["y"]["range"][1] > max(
+        c.error[k] for c in preds.chunks for k in preds.kinds)
     # the Chunk slider moves the frame to the chunk's start; a frame inside a chunk moves the Chunk slider
     b.set_value(dp.chunk, 2)
     wait_until(lambda: int(dp.frame.value) == 8 and "chunk **3/3**" in dp.pred_info.content, what="chunk 3")

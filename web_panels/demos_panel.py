@@ -38,6 +38,19 @@ TCP_COLOR = (120, 120, 120)
 WORM_COLOR = (150, 200, 160)  # every chunk's predicted TCP path, thin and pale under the chunk shown
 PRED_STYLE = {"recorded": (0.005, ACTION_COLOR), "unguided": (0.009, UNGUIDED_COLOR), "guided": (0.0035, GUIDED_COLOR)}
 NO_CHECKPOINT = "(no checkpoint found)"
+DEMO_VIEW_DIRECTION = (0.25, -1.0, 0.7)  # the predictions view's camera, from the paths: the robot's right side
+
+
+def value_range(*series) -> list[float]:
+    """A y range holding every finite value of the series, with a margin (uPlot's own autoscale turns NaN,
+    which the plots use for steps without a value, into an empty chart)."""
+    v = np.concatenate([np.asarray(a, np.float64).ravel() for a in series])
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return [-1.0, 1.0]
+    lo, hi = float(v.min()), float(v.max())
+    pad = max(0.08 * (hi - lo), 1e-3)
+    return [lo - pad, hi + pad]
 
 
 def find_checkpoints(roots: list[Path], limit: int = 50) -> list[Path]:
@@ -341,8 +354,9 @@ class DemosPanel:
                 self.action_dim.max = max(1, preds.chunks[0].recorded.shape[1] - 1)
                 self._show_frame()
                 paths = [np.asarray(ch.recorded_tcp) for ch in preds.chunks if ch.recorded_tcp is not None]
-                if paths:  # the camera onto the episode's predicted and recorded paths
-                    self.ctx.view.frame_points(np.concatenate(paths), margin=1.6)
+                if paths:  # the camera onto the episode's recorded paths, from the side and above (the arm
+                    # stands between the scene camera and the object)
+                    self.ctx.view.frame_points(np.concatenate(paths), margin=2.4, direction=DEMO_VIEW_DIRECTION)
 
         return self.ctx.run_job("Predict chunks", job, on_done=done, progress=self.pred_progress)
 
@@ -427,11 +441,17 @@ class DemosPanel:
             series = {k: np.repeat(v, 2) for k, v in series.items()}
         try:
             self.pred_plot.data = (x, rec, series["unguided"], series["guided"], mark)
+            scales = {"x": {"time": False}, "y": {"range": value_range(rec, series["unguided"], series["guided"])}}
+            if self.pred_plot.scales != scales:
+                self.pred_plot.scales = scales
             starts = np.array([ch.start for ch in preds.chunks], np.float64)
             errs = [np.array([ch.error.get(k, np.nan) for ch in preds.chunks], np.float64) for k in ("unguided", "guided")]
             if len(starts) < 2:
                 starts, errs = np.array([starts[0], starts[0] + 1]), [np.repeat(e, 2) for e in errs]
             self.err_plot.data = (starts, *errs)
+            scales = {"x": {"time": False}, "y": {"range": [0.0, value_range(*errs)[1]]}}
+            if self.err_plot.scales != scales:
+                self.err_plot.scales = scales
         except Exception:  # the tab is gone
             pass
 

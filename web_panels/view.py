@@ -251,9 +251,10 @@ class SceneView:
         cam.look_at = tuple(map(float, look))
         cam.up_direction = (0.0, 0.0, 1.0)
 
-    def frame_points(self, pts, margin: float = 2.2) -> None:
-        """Point the browser's camera at ``pts`` (M, 3) from the scene camera's side, near enough that their
-        extent fills about half the view (samples at the scene's start are a few centimetres long)."""
+    def frame_points(self, pts, margin: float = 2.2, direction=None) -> None:
+        """Point the browser's camera at ``pts`` (M, 3) from the scene camera's side (or from ``direction``,
+        a world vector from the points toward the camera), near enough that their extent fills about half the
+        view (samples at the scene's start are a few centimetres long)."""
         pts = np.asarray(pts, float).reshape(-1, 3)
         pts = pts[np.isfinite(pts).all(1)]
         if not len(pts):
@@ -261,7 +262,8 @@ class SceneView:
         center = pts.mean(0)
         extent = max(float(np.linalg.norm(pts.max(0) - pts.min(0))), 0.15)
         scene = self.ctx.state.scene
-        away = (scene.cam_to_world[:3, 3] - center) if scene is not None else np.array([-1.0, -1.0, 0.8])
+        away = (np.asarray(direction, float).copy() if direction is not None else
+                (scene.cam_to_world[:3, 3] - center) if scene is not None else np.array([-1.0, -1.0, 0.8]))
         away[2] = max(away[2], 0.3 * np.linalg.norm(away[:2]))
         away /= max(np.linalg.norm(away), 1e-9)
         cam = self.ctx.client.camera
