@@ -437,7 +437,12 @@ def _demos_predictions(page, ctx, panels, store, shipped, shots, readme) -> None
     wait_until(lambda: f"chunk **{dp.preds.chunks.index(c) + 1}/" in dp.pred_info.content, what="chunk shown")
     assert {"/demos/pred/recorded", "/demos/pred/unguided", "/demos/pred/guided", "/demos/pred/worm"} <= set(dp.pred_nodes)
     assert ("/demos/pred/rings" in dp.pred_nodes) == bool(np.any(c.active_rows))
-    page.get_by_text("per-chunk error to the recorded actions").first.scroll_into_view_if_needed()
+    for _ in range(5):  # the plots re-render when their data and scales arrive: retry a detached element
+        try:
+            page.get_by_text("per-chunk error to the recorded actions").first.scroll_into_view_if_needed(timeout=10000)
+            break
+        except Exception:
+            page.wait_for_timeout(1000)
     page.wait_for_timeout(2000)
     shown = _view_pixels(page, shots / "10-demos-predictions.png")
     _readme_shot(page, readme, "studio-demos-predictions.png")
