@@ -40,3 +40,21 @@ def snapshot(root: Path, ignore: tuple[str, ...] = ()) -> dict[str, str]:
             else:
                 out[rel] = hashlib.sha1(p.read_bytes()).hexdigest()
     return out
+
+
+def refused(argv, capsys, message: str, root) -> str:
+    """Run the CLI on ``argv`` and assert the refusal contract: exit 2, one stderr line holding ``message``, no
+    traceback, and nothing under ``root`` changed (``snapshot``); returns the line."""
+    import pytest
+
+    from afford_studio.cli import main
+
+    before = snapshot(root)
+    with pytest.raises(SystemExit) as ex:
+        main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert ex.value.code == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert message in lines[0], (message, lines[0])
+    assert snapshot(root) == before
+    return lines[0]

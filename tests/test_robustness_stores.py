@@ -13,20 +13,8 @@ import pytest
 import zarr
 
 from afford_studio.cli import main
-from tests.fuzz_util import snapshot
+from tests.fuzz_util import refused as _refused
 from tests.test_fuzz_concurrency import demo_store
-
-
-def _refused(argv, capsys, message, root):
-    before = snapshot(root)
-    with pytest.raises(SystemExit) as ex:
-        main([str(a) for a in argv])
-    err = capsys.readouterr().err
-    lines = err.strip().splitlines()
-    assert ex.value.code == 2 and len(lines) == 1 and "Traceback" not in err, err
-    assert message in lines[0], (message, lines[0])
-    assert snapshot(root) == before
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
