@@ -99,8 +99,8 @@ def test_multi_door_part_choice(warm, pipes, tmp_path_factory):
 
 
 def test_ambiguous_on_twin_drawers(warm, pipes, tmp_path_factory):
-    """drawer_cabinet-10008: two columns of identical drawers. With the source a one-column dresser and no
-    spatial prior (weight 0: nothing says which twin the task means), the twins describe alike and match
+    """drawer_cabinet-10008: two columns of identical drawers. With the source a one-column dresser and neither
+    prior (weights 0: nothing says which twin the task means), the twins describe alike and match
     alike: ``ambiguous``, both twins among the candidates, each with its own contact on its own handle.
     (With the benchmark's memory the spatial prior decides: the task centres the designated twin in front of
     the robot; the multi-drawer test and the bench cover that.)"""
@@ -111,7 +111,7 @@ def test_ambiguous_on_twin_drawers(warm, pipes, tmp_path_factory):
     mem = _memory(tmp_path_factory.mktemp("amb"), task, [("drawer_cabinet", 1, 100010)])  # one column
     ts, truths = _scene(task, "drawer_cabinet", 10008, 1010080)
     blind = TransferPipeline(encoder=parts.encoder, featurizer=parts.static.featurizer, part_weights={"world": 0.0},
-                             ambiguity_margin=0.05)
+                             ambiguity_margin=0.05, placement=0.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         r = blind.transfer(ts.scene, task, memory=mem)
