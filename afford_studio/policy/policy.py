@@ -250,12 +250,7 @@ class AffordancePolicy(nn.Module):
         cond = self.encode(obs, affordance)  # (B, global_cond_dim)
         contact, traj = self._affordance(affordance, B)
         rot = self.layout.rotation(contact, traj, self._handle_axis(affordance, contact))  # (B, 3, 3) or None
-        if guidance is not None:
-            guidance.validate(cfg.horizon, cfg.inference_steps)
-            if guidance.enabled and contact is None:
-                raise ValueError("guidance needs affordance['contact'] (B, 3)")
-            if guidance.enabled and guidance.trajectory and traj is None:
-                raise ValueError("trajectory guidance needs affordance['trajectory'] (B, L, 3)")
+        self._check_guidance(guidance, contact, traj)
         eta = 0.0 if guidance is None else 1.0
         trace_cfg = dataclasses.replace(guidance, trajectory=False) if guidance is not None else None
         shape = (B, cfg.horizon, cfg.net_action_dim)
@@ -300,23 +295,7 @@ class AffordancePolicy(nn.Module):
             else:
                 sample = mu
             if tr is not None:
-                if gate is None and contact is not None:  # eta = 0 sampler: distances only, no gate
-                    gate = gated_contact_loss(x0, self.normalizer, contact, GuidanceConfig(theta=0.0), base_pose,
-                                              layout=self.layout, rot=rot)
-                tr["samples"].append(sample)
-                tr["x0"].append(x0)
-                tr["guided"].append(guide_now)
-                nan = torch.full((B, cfg.horizon), float("nan"))
-                tr["dist"].append(gate.dist.cpu() if gate is not None else nan)
-                # "active" means guidance acted on that row: only on guided iterations. The unguided (enabled=False)
-                # sampler still records distances, but its gate never acts, so it reports no active step.
-                acted = gate is not None and guide_now
-                none = torch.zeros(B, cfg.horizon, dtype=torch.bool)
-                tj = gate.traj_active.cpu() if acted and gate.traj_active is not None else none
-                tr["active"].append(gate.active.cpu() | tj if acted else none)
-                tr["traj_active"].append(tj)
-                tr["loss"].append(gate.loss.detach().cpu() if gate is not None else torch.zeros(B))
-                tr["grad_norm"].append(grad.flatten(1).norm(dim=1).cpu() if grad is not None else torch.zeros(B))
+                self._record_step(tr, sample, x0, gate, grad, guide_now, contact, rot, base_pose)
 
         native = self.layout.actions_out(self.normalizer.unnormalize("action", sample), contact, rot)  # (B, T, D) world
         q_now = obs["state"][:, -1, : self.cfg.action_dim]  # (B, 9) the joints the chunk starts from
@@ -327,6 +306,37 @@ class AffordancePolicy(nn.Module):
         if tr is not None:
             result.trace = self._finish_trace(tr, base_pose, contact, rot)
         return result
+
+    def _check_guidance(self, guidance: GuidanceConfig | None, contact, traj) -> None:
+        """Refuse a guidance config the sampler cannot follow (before any sampling)."""
+        if guidance is None:
+            return
+        guidance.validate(self.cfg.horizon, self.cfg.inference_steps)
+        if guidance.enabled and contact is None:
+            raise ValueError("guidance needs affordance['contact'] (B, 3)")
+        if guidance.enabled and guidance.trajectory and traj is None:
+            raise ValueError("trajectory guidance needs affordance['trajectory'] (B, L, 3)")
+
+    def _record_step(self, tr: dict, sample, x0, gate, grad, guide_now: bool, contact, rot, base_pose) -> None:
+        """Append one DDIM iteration to the trace ``tr``: the sample, a0_hat, the gate's distances, the rows
+        guidance acted on (contact and trajectory terms), the loss and the gradient norm."""
+        B, T = sample.shape[0], self.cfg.horizon
+        if gate is None and contact is not None:  # eta = 0 sampler: distances only, no gate
+            gate = gated_contact_loss(x0, self.normalizer, contact, GuidanceConfig(theta=0.0), base_pose,
+                                      layout=self.layout, rot=rot)
+        tr["samples"].append(sample)
+        tr["x0"].append(x0)
+        tr["guided"].append(guide_now)
+        tr["dist"].append(gate.dist.cpu() if gate is not None else torch.full((B, T), float("nan")))
+        # "active" means guidance acted on that row: only on guided iterations. The unguided (enabled=False)
+        # sampler still records distances, but its gate never acts, so it reports no active step.
+        acted = gate is not None and guide_now
+        none = torch.zeros(B, T, dtype=torch.bool)
+        tj = gate.traj_active.cpu() if acted and gate.traj_active is not None else none
+        tr["active"].append(gate.active.cpu() | tj if acted else none)
+        tr["traj_active"].append(tj)
+        tr["loss"].append(gate.loss.detach().cpu() if gate is not None else torch.zeros(B))
+        tr["grad_norm"].append(grad.flatten(1).norm(dim=1).cpu() if grad is not None else torch.zeros(B))
 
     def _finish_trace(self, tr: dict, base_pose, contact: torch.Tensor | None, rot: torch.Tensor | None) -> SampleTrace:
         un = lambda x: self.normalizer.unnormalize("action", torch.stack(x)).cpu()  # noqa: E731
