@@ -278,7 +278,7 @@ class RolloutPanel:
             return self._start()
 
     def _start(self):
-        from afford_studio.eval.episode import PolicySource, RunOptions
+        from afford_studio.eval.episode import RunOptions
         from afford_studio.eval.runner import run_episode
 
         try:
@@ -287,13 +287,9 @@ class RolloutPanel:
             self.ctx.error("Cannot start a rollout", exc)
             return None
         ckpt = self.ctx.config.checkpoints_dir / spec.task
-        if self.controller.value.startswith("policy"):
-            if not ckpt.exists():
-                self.ctx.error("No policy checkpoint", f"{ckpt} is missing; choose the scripted expert or train one")
-                return None
-            source = PolicySource(kind="checkpoint", path=str(ckpt), guidance=self.guidance.value)
-        else:
-            source = PolicySource(kind="oracle")
+        source = self._controller_source(ckpt)
+        if source is None:
+            return None
         try:
             rrd = recording_path(self.ctx)
         except PathNotAllowed as exc:
@@ -318,8 +314,6 @@ class RolloutPanel:
         period = 1.0 / max(self.ctx.config.live_fps, 0.1)
         last = [0.0]
 
-        from afford_studio.pipelines import observation_from_history
-
         def job(report):
             ctrl = source
             if source.kind == "oracle" and ckpt.exists():  # record the clouds the policy would see ("Samples here")
@@ -328,31 +322,7 @@ class RolloutPanel:
                 ctrl = ObservingPlan(load_controller(source), resources.policy(self.ctx.resources, spec.task).cfg)
 
             def on_step(u):
-                if u.max_steps:
-                    report(u.step / u.max_steps, f"{u.phase} step {u.step}/{u.max_steps} · opening {u.opening:.3f}")
-                if u.phase != "rollout" or u.q is None:
-                    return
-                if u.object_qpos is not None:
-                    if "object" not in live:
-                        live["object"] = dict(obj_key, joints=list(u.object_qpos),
-                                              pose=np.asarray(u.object_pose, float).tolist() if u.object_pose is not None else None)
-                    live["object_q"].append([float(u.object_qpos.get(j, 0.0)) for j in live["object"]["joints"]])
-                if u.observation:  # what the controller was given for this chunk (clouds only when it observes them)
-                    o1 = observation_from_history(u.observation)
-                    if np.any(o1["point_cloud"]):
-                        live["obs"].append((u.chunk.step, o1["point_cloud"][0], o1["state"][0]))
-                live["steps"].append(u.step)
-                live["opening"].append(float(u.opening))
-                if u.tcp is not None:
-                    live["tcp"].append(np.asarray(u.tcp, float).reshape(-1)[:3].tolist())
-                if u.chunk is not None:
-                    live["chunks"].append(u.chunk.to_dict())
-                now = time.perf_counter()
-                if now - last[0] >= period:  # a few frames per second
-                    last[0] = now
-                    if self.first_frame_s is None:
-                        self.first_frame_s = now - self.started
-                    self._live_frame(u.q, live)
+                self._record_live_step(u, live, obj_key, report, period, last)
 
             with self.ctx.resources.sim_lock:
                 res = run_episode(spec, ctrl, opts, progress=on_step, should_stop=lambda: self._stop)
@@ -365,6 +335,49 @@ class RolloutPanel:
 
         return self.ctx.run_job("Rollout", job, on_done=lambda res: self._done(res, live), progress=self.progress,
                                 outcome=rollout_outcome)
+
+    def _controller_source(self, ckpt: Path):
+        """The rollout's controller: the tab's policy checkpoint (with its guidance) or the scripted expert;
+        None, with a notification, when the policy is chosen and ``ckpt`` is missing."""
+        from afford_studio.eval.episode import PolicySource
+
+        if not self.controller.value.startswith("policy"):
+            return PolicySource(kind="oracle")
+        if not ckpt.exists():
+            self.ctx.error("No policy checkpoint", f"{ckpt} is missing; choose the scripted expert or train one")
+            return None
+        return PolicySource(kind="checkpoint", path=str(ckpt), guidance=self.guidance.value)
+
+    def _record_live_step(self, u, live: dict, obj_key: dict, report, period: float, last: list) -> None:
+        """One rollout step into the live record (the object's joints, what the controller observed, the
+        opening, the TCP, the chunk) and, a few times a second, a live frame in the 3D view."""
+        from afford_studio.pipelines import observation_from_history
+
+        if u.max_steps:
+            report(u.step / u.max_steps, f"{u.phase} step {u.step}/{u.max_steps} · opening {u.opening:.3f}")
+        if u.phase != "rollout" or u.q is None:
+            return
+        if u.object_qpos is not None:
+            if "object" not in live:
+                live["object"] = dict(obj_key, joints=list(u.object_qpos),
+                                      pose=np.asarray(u.object_pose, float).tolist() if u.object_pose is not None else None)
+            live["object_q"].append([float(u.object_qpos.get(j, 0.0)) for j in live["object"]["joints"]])
+        if u.observation:  # what the controller was given for this chunk (clouds only when it observes them)
+            o1 = observation_from_history(u.observation)
+            if np.any(o1["point_cloud"]):
+                live["obs"].append((u.chunk.step, o1["point_cloud"][0], o1["state"][0]))
+        live["steps"].append(u.step)
+        live["opening"].append(float(u.opening))
+        if u.tcp is not None:
+            live["tcp"].append(np.asarray(u.tcp, float).reshape(-1)[:3].tolist())
+        if u.chunk is not None:
+            live["chunks"].append(u.chunk.to_dict())
+        now = time.perf_counter()
+        if now - last[0] >= period:  # a few frames per second
+            last[0] = now
+            if self.first_frame_s is None:
+                self.first_frame_s = now - self.started
+            self._live_frame(u.q, live)
 
     def _live_frame(self, q, live) -> None:
         with self.ctx.lock:
