@@ -196,3 +196,40 @@ def test_twin_doors_moved_sideways_stay_ambiguous_under_the_placement_prior():
     src = _desc(kind="door", hinge="right", slot=FrontSlot(0, 0, 1, 0, 0, 1), pos=(0.8, 0.5))
     rk = rank_candidates([left, right], [0.5, 0.5], [-0.02, 0.28], src, [src], w_placement=0.5)
     assert rk.mirror and rk.best == 0 and rk.ambiguous and sorted(rk.tie) == [0, 1]
+
+
+def _door_over_drawer(door_y: float):
+    """A cabinet moved sideways: a door above a drawer, the drawer's handle nearer the robot's forward axis."""
+    slots = [FrontSlot(0, 1, 2, 0, 0, 1), FrontSlot(1, 0, 2, 0, 0, 1)]
+    door = _desc(kind="door", hinge="left", slot=slots[0], pos=(0.85, 0.35), size=(0.4, 0.45), height=0.5)
+    drawer = _desc(kind="drawer", slot=slots[1], pos=(0.5, 0.85), size=(0.4, 0.17), height=0.15)
+    return [door, drawer], [door_y, 0.0]
+
+
+def test_door_task_prior_never_favours_a_centred_handle():
+    """For a door task the placement prior skips candidates whose handle sits mid-panel (a drawer's): the
+    drawer in front of the robot does not outweigh the door, which the structure prefers. Without the gate
+    (or with no task kind) the prior does outweigh it; a drawer task is never gated."""
+    from afford_studio.affordance.structure import DOOR_PRIOR_MIN_DOORNESS, doorness, rank_candidates
+
+    descs, offsets = _door_over_drawer(0.2)
+    src = _desc(kind="door", hinge="left", slot=FrontSlot(0, 0, 1, 0, 0, 1), pos=(0.85, 0.5), size=(0.4, 0.6),
+                height=0.45)
+    feats = [0.55, 0.7]  # the drawer also matches the dense features a little better
+    assert doorness(descs[1]) < DOOR_PRIOR_MIN_DOORNESS <= doorness(descs[0])
+    ungated = rank_candidates(descs, feats, offsets, src, [src], w_placement=0.5)
+    assert ungated.best == 1  # the failure the gate removes
+    gated = rank_candidates(descs, feats, offsets, src, [src], w_placement=0.5, task_kind="door")
+    assert gated.best == 0 and gated.terms[1]["placement"] == 0.0
+    assert gated.terms[0]["placement"] == pytest.approx(np.exp(-0.5 * (0.2 / 0.08) ** 2), abs=1e-4)
+    drawer_task = rank_candidates(descs, feats, offsets, src, [src], w_placement=0.5, task_kind="drawer")
+    assert drawer_task.totals == ungated.totals
+    off = rank_candidates(descs, feats, offsets, src, [src], w_placement=0.5, task_kind="door", door_min_doorness=0.0)
+    assert off.totals == ungated.totals
+
+
+def test_pipeline_gates_the_prior_by_the_registered_task_kind():
+    from afford_studio.affordance.pipeline import task_part_kind
+
+    assert [task_part_kind(t) for t in ("OpenDoor", "PullDrawer", "CloseDrawer")] == ["door", "drawer", "drawer"]
+    assert task_part_kind("a user's own task") is None

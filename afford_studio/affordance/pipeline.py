@@ -36,6 +36,7 @@ from afford_studio.affordance.structure import PartDesignation, parse_designatio
 from afford_studio.perception.features import (DenseFeaturizer, GlobalEncoder, make_featurizer, make_global_encoder,
                                                torch_threads)
 from afford_studio.perception.rgbd import RGBDScene
+from afford_studio.tasks import get_task
 from afford_studio.perception.segmentation import AutoSegmenter, ObjectSegmenter
 
 
@@ -287,6 +288,15 @@ STRUCTURE_FEATURE_WEIGHT = 0.25
 PART_CHOICES = ("structure", "parts", "feature", "legacy")
 
 
+def task_part_kind(task: str) -> str | None:
+    """The part kind ("door" | "drawer") a registered task manipulates; None for a task the registry does not
+    know (a memory may hold entries of a user's own task), which leaves the placement prior ungated."""
+    try:
+        return get_task(task).kind
+    except (KeyError, ValueError):
+        return None
+
+
 class TransferPipeline:
     """Loads the models once; ``transfer()`` and ``override()`` reuse them.
 
@@ -318,7 +328,8 @@ class TransferPipeline:
         (``structure.STRUCTURE_WEIGHTS``), dense-feature weight (``STRUCTURE_FEATURE_WEIGHT``) and how mirror
         twins are told apart ("front": nearest the robot's forward axis; "score").
     placement: weight of the task-placement prior of the structural choice (``structure.PLACEMENT_WEIGHT`` by
-        default; 0 = the structure and the features alone).
+        default; 0 = the structure and the features alone). placement_gate: for door tasks, no prior for
+        candidates whose handle sits near the middle of its panel (``structure.DOOR_PRIOR_MIN_DOORNESS``).
     correction: how ``override()`` registers the parts after a correction: a ``CorrectionSettings``, "fast"
         or "full" (the first transfer's registration); default "fast" with ``rotation="frame"``, "full" with
         "icp"; a call's ``correction=`` overrides it.
@@ -333,7 +344,7 @@ class TransferPipeline:
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
                  ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None,
                  structure_weights: dict[str, float] | None = None, structure_feature: float | None = None,
-                 tie_break: str = "front", placement: float | None = None):
+                 tie_break: str = "front", placement: float | None = None, placement_gate: bool = True):
         # the fast correction path by default where the handle frame sets R (validated on dev and test); with
         # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, docs/experiments.md)
         self.correction = CorrectionSettings.of(
@@ -353,12 +364,13 @@ class TransferPipeline:
         self.part_choice = part_choice
         if part_choice == "structure":
             wf = STRUCTURE_FEATURE_WEIGHT if structure_feature is None else float(structure_feature)
-            from afford_studio.affordance.structure import PLACEMENT_SIGMA, PLACEMENT_WEIGHT
+            from afford_studio.affordance.structure import DOOR_PRIOR_MIN_DOORNESS, PLACEMENT_SIGMA, PLACEMENT_WEIGHT
 
             wp = PLACEMENT_WEIGHT if placement is None else float(placement)
             refiner = HandleRefiner(select="structure", w_feature=wf, structure_weights=structure_weights,
                                     ambiguity_margin=ambiguity_margin, tie_break=tie_break, w_placement=wp,
-                                    placement_sigma=PLACEMENT_SIGMA)
+                                    placement_sigma=PLACEMENT_SIGMA,
+                                    door_min_doorness=DOOR_PRIOR_MIN_DOORNESS if placement_gate else 0.0)
         elif part_choice == "parts":
             pw = {**DEFAULT_PART_WEIGHTS, **(part_weights or {})}
             refiner = HandleRefiner(select="parts", w_feature=pw["feature"], w_describe=pw["describe"],
@@ -526,7 +538,8 @@ class TransferPipeline:
                                   tgt_view=tgt_view, tgt_points=tgt_points, tgt_handles=tgt_handles or [],
                                   src_part=sp, refine=refine, prior_contacts=self._task_contacts(memory, task),
                                   vote_sources=votes, vote_parts=vote_parts, src_descs=descs,
-                                  designation=designation, src_front=self._front_of(src))
+                                  designation=designation, src_front=self._front_of(src),
+                                  task_kind=task_part_kind(task))
         t4 = time.perf_counter()
         tm["static"] = t4 - t3
         res = self._dynamic(scene, task, retrieved, src, mask, st.c3d, st.c2d, tm, tgt_handles, (tgt_points, tgt_pix),
@@ -691,7 +704,7 @@ class TransferPipeline:
                                       prior_contacts=self._task_contacts(memory, result.task),
                                       src_descs=[self.source_description(src)]
                                       if self.part_choice in ("parts", "structure") else None,
-                                      src_front=self._front_of(src))
+                                      src_front=self._front_of(src), task_kind=task_part_kind(result.task))
             c3d, c2d = st.c3d, st.c2d
         else:
             raise ValueError("give contact=, pixel= or source=")

@@ -167,7 +167,7 @@ class HandleRefiner:
                  layout_asym: float = 0.0, w_feature: float = 1.0, w_describe: float = 1.0,
                  describe_weights: dict[str, float] | None = None, ambiguity_margin: float = 0.05,
                  structure_weights: dict[str, float] | None = None, tie_break: str = "front",
-                 w_placement: float = 0.0, placement_sigma: float = 0.08):
+                 w_placement: float = 0.0, placement_sigma: float = 0.08, door_min_doorness: float = 0.0):
         if select not in ("score", "nearest", "parts", "structure") or place not in ("relative", "project", "center"):
             raise ValueError("select in {structure, parts, score, nearest}; place in {relative, project, center}")
         self.select, self.place, self.max_snap = select, place, max_snap
@@ -185,11 +185,15 @@ class HandleRefiner:
         if not (np.isfinite(w_placement) and w_placement >= 0 and np.isfinite(placement_sigma) and placement_sigma > 0):
             raise ValueError(f"need w_placement >= 0 and placement_sigma > 0, got {w_placement!r}, {placement_sigma!r}")
         self.w_placement, self.placement_sigma = float(w_placement), float(placement_sigma)
+        if not (np.isfinite(door_min_doorness) and 0.0 <= door_min_doorness <= 1.0):
+            raise ValueError(f"need 0 <= door_min_doorness <= 1, got {door_min_doorness!r}")
+        self.door_min_doorness = float(door_min_doorness)  # 0: the placement prior is not gated by the task's kind
 
     def settings(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("select", "place", "w_feature", "w_describe", "w_world", "world_sigma",
                                               "w_layout", "w_axis", "describe_weights", "ambiguity_margin",
-                                              "structure_weights", "tie_break", "w_placement", "placement_sigma")}
+                                              "structure_weights", "tie_break", "w_placement", "placement_sigma",
+                                              "door_min_doorness")}
 
     @staticmethod
     def handle_feature(h: Handle, scene: RGBDScene, tgt: DenseView, scores: np.ndarray) -> tuple[float, int]:
@@ -245,7 +249,7 @@ class HandleRefiner:
 
     def choose_structure(self, handles: list[Handle], scene: RGBDScene, tgt: DenseView, scores: np.ndarray,
                          mask: np.ndarray, tgt_points: np.ndarray, src_desc, designation=None,
-                         src_front: list | None = None) -> tuple[Handle | None, dict]:
+                         src_front: list | None = None, task_kind: str | None = None) -> tuple[Handle | None, dict]:
         """The structural part choice (``structure`` module): every candidate handle's part is described in
         its object's front and scored against the chosen source's part alone as ``structure_similarity`` +
         ``w_feature`` x its best dense-feature match (the chosen source's map), so neither the memory's other
@@ -261,6 +265,9 @@ class HandleRefiner:
         - ``w_placement`` x ``structure.placement_prior`` of the handle's offset from the robot's forward axis
           is added to every total, except when the fronts match exactly (the structure then decides alone);
           the tie is then taken on the totals, so a part the prior favours is not overruled by a twin pair.
+          For a door task (``task_kind`` "door") candidates whose handle sits near the middle of its panel
+          (doorness under ``door_min_doorness``) get no prior: a drawer in front of the robot never outweighs
+          the door the task asks for.
         - With a ``designation`` (``structure.PartDesignation``) only the candidates that satisfy it compete;
           none satisfying it is a ``StaticTransferError``."""
         from afford_studio.affordance.parts import describe_parts
@@ -280,7 +287,8 @@ class HandleRefiner:
                              [float(handles[i].face_center[1]) for i in allowed], src_desc, src_front,
                              weights=self.structure_weights, w_feature=self.w_feature, w_placement=self.w_placement,
                              placement_sigma=self.placement_sigma, margin=self.ambiguity_margin,
-                             tie_break=self.tie_break, front=descs)
+                             tie_break=self.tie_break, front=descs, task_kind=task_kind,
+                             door_min_doorness=self.door_min_doorness)
         per = [{"index": i, **terms, "description": descs[i].to_dict(), "best_point": handles[i].points[k]}
                for i, terms, (_, k) in zip(allowed, rk.terms, feats)]
         best, tie, exact, mirror = rk.best, rk.tie, rk.exact, rk.mirror
@@ -381,10 +389,11 @@ class StaticTransfer:
                  prior_contacts: np.ndarray | None = None,
                  vote_sources: list[tuple[DenseView, np.ndarray]] | None = None,
                  vote_parts: list | None = None, src_descs: list | None = None, designation=None,
-                 src_front: list | None = None) -> StaticResult:
+                 src_front: list | None = None, task_kind: str | None = None) -> StaticResult:
         """Transfer ``c_src`` (world, source scene) into the target scene. ``tgt_handles`` (detected on the
         target object; detected here when None) and ``src_handle`` / ``src_part`` (the source contact's handle
-        and its ``PartSegmentation``) feed the refinement."""
+        and its ``PartSegmentation``) feed the refinement; ``task_kind`` (the task's part kind) gates the
+        structural choice's placement prior."""
         src_view = src_view or self.view(src_scene, src_mask)
         tgt_view = tgt_view or self.view(tgt_scene, tgt_mask)
         src_uv = src_scene.world_to_pixel(np.asarray(c_src, dtype=np.float64))
@@ -416,7 +425,8 @@ class StaticTransfer:
             pts = tgt_points if tgt_points is not None else tgt_scene.point_cloud(tgt_mask)
             if self.refiner.select == "structure":
                 h, info = self.refiner.choose_structure(tgt_handles, tgt_scene, tgt_view, maps[0], tgt_mask, pts,
-                                                        (src_descs or [None])[0], designation, src_front)
+                                                        (src_descs or [None])[0], designation, src_front,
+                                                        task_kind)
             else:
                 h, info = self.refiner.choose_part(tgt_handles, tgt_scene, tgt_view, maps, tgt_mask, pts,
                                                    list(src_descs or []), prior_contacts, c_src)

@@ -61,6 +61,14 @@ PLACEMENT_WEIGHT = 0.5
 PLACEMENT_SIGMA = 0.08  # m
 
 
+# For a door task the prior skips candidates whose handle sits near the middle of its panel (doorness under
+# this): such a handle cannot open a hinged door, so a drawer in front of the robot never outweighs the door
+# the task asks for. Drawer tasks are not gated: a drawer's handle may sit off-centre and read as a door's.
+# The part kind comes from the task, not from the source's picture (a door whose handle sits a third of the way
+# in reads as a drawer). Chosen on the dev seeds (candidates re-scored offline).
+DOOR_PRIOR_MIN_DOORNESS = 0.25
+
+
 def placement_prior(y: float, sigma: float = PLACEMENT_SIGMA) -> float:
     """exp(-y^2 / 2 sigma^2): 1 on the robot's forward axis (world y = 0), about 0.6 at one sigma off it."""
     return float(np.exp(-0.5 * (float(y) / sigma) ** 2))
@@ -374,11 +382,14 @@ class StructureRanking:
 def rank_candidates(descs: list, features: list[float], offsets: list[float], src_desc, src_front: list | None,
                     weights: dict[str, float] | None = None, w_feature: float = 0.25, w_placement: float = 0.0,
                     placement_sigma: float = PLACEMENT_SIGMA, margin: float = 0.05,
-                    tie_break: str = "front", front: list | None = None) -> StructureRanking:
+                    tie_break: str = "front", front: list | None = None,
+                    task_kind: str | None = None,
+                    door_min_doorness: float = DOOR_PRIOR_MIN_DOORNESS) -> StructureRanking:
     """Rank candidate parts (their ``PartDescription``s, best dense-feature values and handle offsets y from
     the robot's forward axis, metres) against the source's part ``src_desc`` (None: features only) in the
     source's front ``src_front``; ``front``: every part of the target's front, for the exact-match test (default
-    ``descs``: a designation narrows the candidates, not the front). The rules are ``static.HandleRefiner.choose_structure``'s; kept free of
+    ``descs``: a designation narrows the candidates, not the front); ``task_kind``: the part kind of the task
+    ("door" | "drawer" | None), which gates the placement prior (``DOOR_PRIOR_MIN_DOORNESS``). The rules are ``static.HandleRefiner.choose_structure``'s; kept free of
     images so they can be read and tested on descriptions alone."""
     exact = bool(src_front) and fronts_match(src_front, descs if front is None else front)
     mirror = (not exact) and has_mirror_twins(descs)
@@ -392,7 +403,8 @@ def rank_candidates(descs: list, features: list[float], offsets: list[float], sr
             t["structure"] = round(sim, 4)
             t["distances"] = {key: round(v, 3) for key, v in dist.items()}
         if w_placement > 0 and not exact:
-            prior = placement_prior(y, placement_sigma)
+            gated = task_kind == "door" and doorness(d) < door_min_doorness
+            prior = 0.0 if gated else placement_prior(y, placement_sigma)
             total += w_placement * prior
             t["placement"] = round(prior, 4)
         t["total"] = round(total, 4)
