@@ -95,6 +95,7 @@ class PolicySource:
     guidance_rate: float | None = None  # override GuidanceConfig.rate
     guidance_trajectory: bool = False  # GuidanceConfig.trajectory: post-contact trajectory guidance as well
     guidance_traj_theta: float | None = None  # override GuidanceConfig.traj_theta
+    guidance_turn: bool = False  # GuidanceConfig.turn: post-contact turn guidance (TCP-action checkpoints)
     n_action: int = 8  # chunk length of the scripted controllers (checkpoints use their config)
     wrong_offset: float = 0.25
     device: str = "cpu"
@@ -106,6 +107,7 @@ class PolicySource:
         if self.kind == "checkpoint":
             extra = ", posture arc" if self.posture == "arc" else ""
             extra += ", trajectory" if self.guidance_trajectory else ""
+            extra += ", turn" if self.guidance_turn else ""
             return f"{self.path} (guidance {self.guidance}{extra})"
         return self.kind
 

@@ -104,11 +104,22 @@ class GuidanceConfig:
     traj_theta: float = 0.05
     """Gate radius in metres of the trajectory term: a closed-gripper step contributes its distance to tau
     only if that distance is < traj_theta."""
+    turn: bool = False
+    """Extension (not in the paper), post-contact turn guidance: while the part is held, the gripper should
+    turn about the vertical as tau's tangent turns (a door turns its handle by exactly the turn of the handle's
+    path). Steps in the trajectory term's gate (closed gripper, within ``traj_theta`` of tau), with the chunk's
+    first step in it too, add ``turn_weight`` x |(psi_h - psi_0) - (phi_h - phi_0)|: psi the heading of the
+    predicted approach axis, phi that of tau's tangent at the step's projection on tau. TCP-action policies
+    only (the rotation is read from the action)."""
+    turn_weight: float = 0.1
+    """Metres per radian: the turn term's weight against the position terms (0.3 rad counts as 3 cm)."""
 
     def validate(self, horizon: int, n_inference_steps: int) -> None:
         if not (math.isfinite(self.traj_theta) and self.traj_theta > 0):
             raise ValueError(f"GuidanceConfig.traj_theta must be a finite number > 0 (metres), got {self.traj_theta}")
-        if self.trajectory and not (math.isfinite(self.open_width) and self.open_width > 0):
+        if not (math.isfinite(self.turn_weight) and self.turn_weight > 0):
+            raise ValueError(f"GuidanceConfig.turn_weight must be a finite number > 0, got {self.turn_weight}")
+        if (self.trajectory or self.turn) and not (math.isfinite(self.open_width) and self.open_width > 0):
             raise ValueError("GuidanceConfig.open_width must be a finite number > 0 (metres) for trajectory "
                              f"guidance, got {self.open_width}")
         if self.theta < 0:

@@ -33,6 +33,13 @@ world frame), the distance ||p_ee[h] - proj_tau(p_ee[h])|| to the nearest point 
 projection is held constant for the gradient, so d/dp = (p - proj) / ||p - proj||, and the rest (closed-form
 x0 gradient, DSG update, per-row normalization, bit-exact fallback) is the contact term's. With the option
 off nothing is computed for it and every result is the contact guidance's.
+
+Post-contact turn guidance (``GuidanceConfig.turn``, an extension, off by default; TCP-action policies):
+on the trajectory term's gated steps h, with the chunk's first step gated too, L_g also gains
+turn_weight x |wrap((psi_h - psi_0) - (phi_h - phi_0))|: psi the heading about the vertical of the predicted
+approach axis, phi that of tau's tangent where the step projects on tau (held constant). A held door turns
+its handle by the turn of the handle's path, so the gripper should too; the gradient reaches the 6D rotation
+columns only, by autograd through the normalizer and the frame.
 """
 
 from __future__ import annotations
@@ -66,15 +73,78 @@ class GateResult:
 def project_to_polyline(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """The nearest point (B, T, 3) of each polyline ``poly`` (B, L, 3) (its segments between consecutive
     waypoints, ends included) to the points ``p`` (B, T, 3); ties go to the earliest segment."""
+    return _projection(p, poly)[0]
+
+
+def _projection(p: np.ndarray, poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``project_to_polyline``'s points (B, T, 3) and their arc length along the polyline (B, T)."""
     if poly.shape[1] == 1:
-        return np.broadcast_to(poly, p.shape).copy()
+        return np.broadcast_to(poly, p.shape).copy(), np.zeros(p.shape[:2])
     a = poly[:, None, :-1]  # (B, 1, L-1, 3)
     ab = poly[:, None, 1:] - a
     den = (ab * ab).sum(-1)  # (B, 1, L-1)
-    t = ((p[:, :, None] - a) * ab).sum(-1) / np.where(den > 0, den, 1.0)  # a repeated waypoint: t = 0, its point
-    q = a + np.clip(t, 0.0, 1.0)[..., None] * ab  # (B, T, L-1, 3)
+    t = np.clip(((p[:, :, None] - a) * ab).sum(-1) / np.where(den > 0, den, 1.0), 0.0, 1.0)  # repeated: t = 0
+    q = a + t[..., None] * ab  # (B, T, L-1, 3)
     k = ((p[:, :, None] - q) ** 2).sum(-1).argmin(-1)  # (B, T)
-    return np.take_along_axis(q, k[..., None, None], axis=2)[:, :, 0]
+    seg = np.sqrt(den[:, 0])  # (B, L-1) segment lengths
+    start = np.concatenate([np.zeros((len(seg), 1)), np.cumsum(seg, -1)[:, :-1]], -1)  # (B, L-1)
+    s = np.take_along_axis(start, k, 1) + np.take_along_axis(t, k[..., None], 2)[..., 0] * np.take_along_axis(seg, k, 1)
+    return np.take_along_axis(q, k[..., None, None], axis=2)[:, :, 0], s
+
+
+def tangent_heading(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """The heading (B, T), radians about the world's vertical, of the polyline's tangent where each point of
+    ``p`` (B, T, 3) projects on ``poly`` (B, L, 3): the segments' headings (unwrapped along the polyline),
+    interpolated linearly in arc length between the segments' midpoints and extrapolated to the ends, so it
+    turns smoothly along a door's arc (at a waypoint of an arc: its tangent) rather than in one step per
+    segment. Segments shorter than 1 mm take their neighbour's."""
+    _, s = _projection(p, poly)
+    d = np.diff(poly, axis=1)  # (B, L-1, 3)
+    seg = np.linalg.norm(d, axis=-1)  # (B, L-1)
+    out = np.zeros(s.shape)
+    for b in range(len(poly)):
+        keep = seg[b] > 1e-3
+        if not keep.any():
+            continue
+        h = np.unwrap(np.arctan2(d[b, keep, 1], d[b, keep, 0]))
+        mid = (np.cumsum(seg[b]) - 0.5 * seg[b])[keep]
+        if len(h) > 1:  # extend linearly to both ends of the polyline
+            total = float(seg[b].sum())
+            lo = h[0] - (h[1] - h[0]) * mid[0] / (mid[1] - mid[0])
+            hi = h[-1] + (h[-1] - h[-2]) * (total - mid[-1]) / (mid[-1] - mid[-2])
+            mid, h = np.concatenate([[0.0], mid, [total]]), np.concatenate([[lo], h, [hi]])
+        out[b] = np.interp(s[b], mid, h)
+    return out
+
+
+def approach_heading(a_world: torch.Tensor) -> torch.Tensor:
+    """The heading (...,), radians about the world's vertical, of the approach axis (the rotation's third
+    column, the hand's z) of TCP actions (..., 10) in the world frame; differentiable in the 6D columns."""
+    x, y = a_world[..., 3:6], a_world[..., 6:9]
+    x = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    y = y - (x * y).sum(-1, keepdim=True) * x
+    z = torch.cross(x, y, dim=-1)
+    return torch.atan2(z[..., 1], z[..., 0])
+
+
+def turn_term(q: torch.Tensor, contact: torch.Tensor, rot: torch.Tensor | None, traj: torch.Tensor,
+              traj_gate: np.ndarray, cfg: GuidanceConfig, layout: "Layout") -> tuple[torch.Tensor, np.ndarray]:
+    """The turn guidance's loss (B,) and gate (B, T) for policy-frame TCP actions ``q`` (B, T, 10), which may
+    require grad: on the steps of ``traj_gate`` (the trajectory gate) whose chunk's first step is in it too,
+    ``cfg.turn_weight`` x |wrap((psi_h - psi_0) - (phi_h - phi_0))|, psi the predicted approach heading,
+    phi tau's tangent heading at the projection (held constant, as the trajectory term's projections)."""
+    world = layout.actions_out(q, contact, rot)  # (B, T, 10)
+    pos = world[..., :3].detach().cpu().double().numpy()
+    phi = tangent_heading(pos, traj.detach().cpu().double().numpy())  # (B, T)
+    gate = traj_gate & traj_gate[:, :1]
+    gate[:, 0] = False
+    psi = approach_heading(world)  # (B, T)
+    want = torch.from_numpy(phi - phi[:, :1]).to(psi)
+    turned = psi - psi[:, :1].detach()
+    err = torch.atan2(torch.sin(turned - want), torch.cos(turned - want))
+    g = torch.from_numpy(gate).to(psi.device)
+    loss = cfg.turn_weight * torch.where(g, err.abs(), torch.zeros_like(err)).sum(-1)
+    return loss, gate
 
 
 def _traj_gate(tdist, width, in_range, cfg: GuidanceConfig):
@@ -83,7 +153,7 @@ def _traj_gate(tdist, width, in_range, cfg: GuidanceConfig):
 
 
 def _need_traj(cfg: GuidanceConfig, traj) -> bool:
-    if not cfg.trajectory:
+    if not (cfg.trajectory or cfg.turn):
         return False
     if traj is None:
         raise ValueError("trajectory guidance needs affordance['trajectory'] (B, L, 3)")
@@ -120,8 +190,14 @@ def gated_contact_loss(
         poly = traj.detach().cpu().double().numpy()
         proj = torch.from_numpy(project_to_polyline(tcp.detach().cpu().double().numpy(), poly)).to(tcp)
         tdist = (tcp - proj).square().sum(-1).clamp_min(1e-18).sqrt()  # (B, T)
-        traj_active = _traj_gate(tdist.detach(), layout.width(q).detach(), in_range, cfg)
-        loss = loss + torch.where(traj_active, tdist, torch.zeros_like(tdist)).sum(-1)
+        traj_gate = _traj_gate(tdist.detach(), layout.width(q).detach(), in_range, cfg)
+        traj_active = traj_gate if cfg.trajectory else torch.zeros_like(traj_gate)
+        if cfg.trajectory:
+            loss = loss + torch.where(traj_gate, tdist, torch.zeros_like(tdist)).sum(-1)
+        if cfg.turn:
+            tl, tg = turn_term(q, contact, rot, traj, traj_gate.cpu().numpy(), cfg, layout)
+            loss = loss + tl
+            traj_active = traj_active | torch.from_numpy(tg).to(traj_active.device)
     return GateResult(loss=loss, dist=dist.detach(), active=active, tcp=tcp.detach(), traj_active=traj_active)
 
 
@@ -189,9 +265,22 @@ def x0_gradient(
         pos = P.reshape(B, T, 3)
         tdiff = pos - project_to_polyline(pos, traj.detach().cpu().double().numpy())
         tdist = np.sqrt((tdiff * tdiff).sum(-1))  # (B, T)
-        traj_active = _traj_gate(tdist, layout.width(q).reshape(B, T), in_range, cfg)
-        loss = loss + np.where(traj_active, tdist, 0.0).sum(-1)
-        g_p = g_p + np.where(traj_active[..., None], tdiff / np.maximum(tdist, 1e-12)[..., None], 0.0)
+        traj_gate = _traj_gate(tdist, layout.width(q).reshape(B, T), in_range, cfg)
+        if cfg.trajectory:
+            traj_active = traj_gate.copy()
+            loss = loss + np.where(traj_gate, tdist, 0.0).sum(-1)
+            g_p = g_p + np.where(traj_gate[..., None], tdiff / np.maximum(tdist, 1e-12)[..., None], 0.0)
+    g_turn = None
+    if cfg.turn and traj_active is not None and _need_traj(cfg, traj):
+        with torch.enable_grad():
+            leaf = a0.detach().double().requires_grad_(True)
+            qa = normalizer.unnormalize("action", leaf.to(a0.dtype)).double()
+            R_t = None if rot is None else rot.detach().double()
+            tl, tg = turn_term(qa, contact.detach().double(), R_t, traj, traj_gate, cfg, layout)
+            if tg.any():
+                (g_turn,) = torch.autograd.grad(tl.sum(), leaf)
+        loss = loss + tl.detach().cpu().double().numpy()
+        traj_active = traj_active | tg
     dev, dt = a0.device, a0.dtype
     gate = GateResult(
         loss=torch.from_numpy(loss).to(dev, dt),
@@ -205,6 +294,8 @@ def x0_gradient(
     g_p = g_p.reshape(-1, 3)
     g_q = np.einsum("ni,nij->nj", g_p, J).reshape(B, T, D)
     grad = torch.from_numpy(g_q).to(dev, dt) / mod.scale  # d q / d a0 = 1 / scale
+    if g_turn is not None:
+        grad = grad + g_turn.to(dev, dt)  # already w.r.t. a0 (autograd through the normalizer)
     return grad, gate
 
 

@@ -252,7 +252,7 @@ class AffordancePolicy(nn.Module):
         rot = self.layout.rotation(contact, traj, self._handle_axis(affordance, contact))  # (B, 3, 3) or None
         self._check_guidance(guidance, contact, traj)
         eta = 0.0 if guidance is None else 1.0
-        trace_cfg = dataclasses.replace(guidance, trajectory=False) if guidance is not None else None
+        trace_cfg = dataclasses.replace(guidance, trajectory=False, turn=False) if guidance is not None else None
         shape = (B, cfg.horizon, cfg.net_action_dim)
         sample = self._randn(shape, generator)  # (B, T, 9) a_K
 
@@ -314,8 +314,11 @@ class AffordancePolicy(nn.Module):
         guidance.validate(self.cfg.horizon, self.cfg.inference_steps)
         if guidance.enabled and contact is None:
             raise ValueError("guidance needs affordance['contact'] (B, 3)")
-        if guidance.enabled and guidance.trajectory and traj is None:
+        if guidance.enabled and (guidance.trajectory or guidance.turn) and traj is None:
             raise ValueError("trajectory guidance needs affordance['trajectory'] (B, L, 3)")
+        if guidance.enabled and guidance.turn and not self.layout.actions.tcp_targets:
+            raise ValueError("turn guidance reads the gripper's rotation from TCP actions; this policy predicts "
+                             f"{self.layout.actions.name} actions")
 
     def _record_step(self, tr: dict, sample, x0, gate, grad, guide_now: bool, contact, rot, base_pose) -> None:
         """Append one DDIM iteration to the trace ``tr``: the sample, a0_hat, the gate's distances, the rows
