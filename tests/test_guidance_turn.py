@@ -162,11 +162,57 @@ def test_eval_option_reaches_the_guidance_config(tmp_path):
         d.mkdir()
         (d / "policy.json").write_text(json.dumps({"variant": "afforddp", "action_space": space}))
     cfg = tiny_config("afforddp", **ALIGNED)
-    src = resolve_source("checkpoint", str(tcp), "afforddp", "default", guidance_turn=True)
+    src = resolve_source("checkpoint", str(tcp), "afforddp", "default", guidance_turn="guide")
     g = guidance_for(cfg, src)
-    assert (g.enabled, g.turn, g.trajectory) == (True, True, False) and "turn" in src.label
+    assert (g.enabled, g.turn, g.trajectory) == (True, True, False) and "turn guide" in src.label
+    g = guidance_for(cfg, resolve_source("checkpoint", str(tcp), "afforddp", "default", guidance_turn="project"))
+    assert (g.turn, g.turn_project) == (False, True)
+    with pytest.raises(UsageError, match="unknown turn mode 'spin'"):
+        resolve_source("checkpoint", str(tcp), "afforddp", "default", guidance_turn="spin")
     assert guidance_for(cfg, resolve_source("checkpoint", str(tcp), "afforddp", "default")).turn is False
     with pytest.raises(UsageError, match="turn guidance needs guidance on; this run's guidance is 'off'"):
-        resolve_source("checkpoint", str(tcp), "contact_traj", "default", guidance_turn=True)
+        resolve_source("checkpoint", str(tcp), "contact_traj", "default", guidance_turn="guide")
     with pytest.raises(UsageError, match="reads the gripper's rotation from TCP actions; this checkpoint predicts joint"):
-        resolve_source("checkpoint", str(joint), "afforddp", "default", guidance_turn=True)
+        resolve_source("checkpoint", str(joint), "afforddp", "default", guidance_turn="project")
+
+
+def test_project_turn_makes_held_rows_turn_with_tau(fitted):
+    from afford_studio.policy.guidance import project_turn, turn_errors
+
+    pol, b = fitted
+    a0, c, rot, tau = _holding_chunk(pol, b, rate=2.0)
+    world = pol.layout.actions_out(pol.normalizer.unnormalize("action", a0).double(), c.double(), rot.double())
+    cfg = GuidanceConfig(turn_project=True, open_width=OPEN_WIDTH)
+    err, gate = turn_errors(world, tau.double(), cfg)
+    assert gate[:, 1:].all() and np.abs(err[:, -1]).min() > 0.3  # the last row leads tau's turn by ~0.6 rad
+    fixed, gate2 = project_turn(world, tau.double(), cfg)
+    err2, _ = turn_errors(fixed, tau.double(), cfg)
+    np.testing.assert_allclose(err2, 0.0, atol=1e-6)
+    assert torch.equal(fixed[..., :3], world[..., :3]) and torch.equal(fixed[..., 9], world[..., 9])
+    assert torch.equal(fixed[:, 0], world[:, 0])  # the reference row is left alone
+    # open gripper rows are not held: nothing is turned
+    opened = world.clone()
+    opened[..., 9] = 0.08
+    same, shut = project_turn(opened, tau.double(), cfg)
+    assert not shut.any() and torch.equal(same, opened)
+
+
+def test_turn_against_the_actual_pose_now(fitted):
+    """With the gripper's pose now as the reference, every held row (row 0 too) is turned against it; a reference
+    that is not holding the handle (open fingers) shuts the gate."""
+    from afford_studio.policy.guidance import project_turn, turn_errors
+
+    pol, b = fitted
+    a0, c, rot, tau = _holding_chunk(pol, b, rate=2.0)
+    world = pol.layout.actions_out(pol.normalizer.unnormalize("action", a0).double(), c.double(), rot.double())
+    cfg = GuidanceConfig(turn_project=True, open_width=OPEN_WIDTH)
+    err_row0, _ = turn_errors(world, tau.double(), cfg)
+    err_ref, gate = turn_errors(world, tau.double(), cfg, reference=world[:, 0])
+    assert gate.all()
+    np.testing.assert_allclose(err_ref[:, 1:], err_row0[:, 1:], atol=1e-9)
+    fixed, _ = project_turn(world, tau.double(), cfg, reference=world[:, 3])  # "now" is row 3's pose
+    np.testing.assert_allclose(turn_errors(fixed, tau.double(), cfg, reference=world[:, 3])[0], 0.0, atol=1e-6)
+    opened = world[:, 3].clone()
+    opened[:, 9] = 0.08
+    same, shut = project_turn(world, tau.double(), cfg, reference=opened)
+    assert not shut.any() and torch.equal(same, world)

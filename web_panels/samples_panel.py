@@ -194,7 +194,7 @@ class SamplesPanel:
 
             def one(mode):
                 out = predict_for_observation(policy, obs1, tr.c3d, tr.tau, n_samples=n, guidance=g, seed=seed,
-                                              modes=(mode,), handle_axis=getattr(tr, "handle_axis", lambda: None)())
+                                              modes=(mode,), handle_axis=tr.handle_axis())
                 self._bar(self.mode_progress[mode], 100.0, True)
                 finished.append(mode)
                 report(0.1 + 0.45 * len(finished), f"{' and '.join(finished)} done ({len(finished)}/2 modes)")

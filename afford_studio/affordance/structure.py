@@ -218,7 +218,7 @@ def reach_ranked(descs: list["PartDescription"]) -> list["PartDescription"]:
 
 
 MIN_PANEL = 0.04  # m: a "part" whose panel is thinner than this either way is an edge or lip, not a door or drawer
-SAME_FRONT_SIZE_TOL = 0.12  # relative panel-size difference within which two parts count as the same
+SAME_FRONT_SIZE_TOL = 0.12  # relative panel-size difference within which two mirror twins count as equal
 
 
 def is_part(d: "PartDescription") -> bool:
@@ -227,18 +227,22 @@ def is_part(d: "PartDescription") -> bool:
     return bool(np.min(d.size) >= MIN_PANEL)
 
 
-def _same_part(a: "PartDescription", b: "PartDescription", tol: float = SAME_FRONT_SIZE_TOL) -> bool:
+def _same_part(a: "PartDescription", b: "PartDescription") -> bool:
+    """The same role in two fronts of one layout: kind, slot and, for doors, hinge side. Sizes are not
+    compared: a panel's measured size moves by 10-20 % with the viewpoint (an object turned 12 degrees or seen
+    partly from the side), and a front with the source's layout names its parts unambiguously anyway."""
     if a.slot is None or b.slot is None or a.kind != b.kind:
         return False
     if (a.slot.row_top, a.slot.col_left, a.slot.n_rows, a.slot.n_cols) != (b.slot.row_top, b.slot.col_left,
                                                                            b.slot.n_rows, b.slot.n_cols):
         return False
-    return bool(np.all(np.abs(np.log(np.maximum(a.size, 1e-3) / np.maximum(b.size, 1e-3))) < tol))
+    return a.kind != "door" or hinge_of(a) == hinge_of(b)
 
 
 def fronts_match(src: list["PartDescription"], tgt: list["PartDescription"]) -> bool:
-    """Whether two fronts have the same structure: the same number of parts and a part of the same kind, slot
-    and size (within ``SAME_FRONT_SIZE_TOL``) for each (the same object, or a copy of it)."""
+    """Whether two fronts have the same layout: the same number of parts and a part of the same kind, slot and
+    (doors) hinge side for each (``_same_part``): the same object at another pose, or one built like it. The
+    structural choice then compares left and right as they are and skips the placement prior."""
     src, tgt = [d for d in src if is_part(d)], [d for d in tgt if is_part(d)]
     if not src or len(src) != len(tgt):
         return False

@@ -12,7 +12,7 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 from afford_studio.assets.splits import SPLITS
-from afford_studio.eval.episode import HANDLE_ROLLS, POSTURES, HandleRollMode, PostureMode
+from afford_studio.eval.episode import HANDLE_ROLLS, POSTURES, TURN_MODES, HandleRollMode, PostureMode, TurnMode
 from afford_studio.io import atomic_write_json, atomic_write_text
 from afford_studio.policy.variants import default_guidance, same_network, uses_affordance
 from afford_studio.seeds import EVAL_SEED
@@ -115,7 +115,7 @@ def default_memory() -> str | None:
 def resolve_source(controller: str, checkpoint: str | None, variant: str, guidance: str,
                    guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off",
                    handle_roll: str = "auto", guidance_trajectory: bool = False,
-                   guidance_traj_theta: float | None = None, guidance_turn: bool = False):
+                   guidance_traj_theta: float | None = None, guidance_turn: str = "off"):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
     "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
@@ -149,15 +149,17 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
         raise UsageError("--guidance-traj-theta", "is the trajectory guidance's gate radius: it needs --guidance-trajectory")
     if guidance_trajectory and guidance != "on":
         raise UsageError("--guidance-trajectory", f"trajectory guidance needs guidance on; this run's guidance is {guidance!r}")
-    if guidance_turn and guidance != "on":
+    if guidance_turn not in TURN_MODES:
+        raise UsageError("--guidance-turn", f"unknown turn mode {guidance_turn!r}; choose one of {TURN_MODES}")
+    if guidance_turn != "off" and guidance != "on":
         raise UsageError("--guidance-turn", f"turn guidance needs guidance on; this run's guidance is {guidance!r}")
-    if guidance_turn and _checkpoint_field(checkpoint, "action_space", "joint") != "tcp":
+    if guidance_turn != "off" and _checkpoint_field(checkpoint, "action_space", "joint") != "tcp":
         raise UsageError(checkpoint, "--guidance-turn reads the gripper's rotation from TCP actions; this "
                                      "checkpoint predicts joint targets")
     return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance,
                         guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture,
                         handle_roll=handle_roll, guidance_trajectory=bool(guidance_trajectory),
-                        guidance_traj_theta=guidance_traj_theta, guidance_turn=bool(guidance_turn))
+                        guidance_traj_theta=guidance_traj_theta, guidance_turn=guidance_turn)
 
 
 def auto_table(table: str, split: str, objects) -> str:
@@ -238,7 +240,7 @@ def eval_cmd(
     guidance_rate: Optional[float] = None,
     guidance_trajectory: bool = False,
     guidance_traj_theta: Optional[float] = None,
-    guidance_turn: bool = False,
+    guidance_turn: TurnMode = "off",
     posture: PostureMode = "off",
     handle_roll: HandleRollMode = "auto",
     controller: Controller = "checkpoint",
@@ -286,8 +288,9 @@ def eval_cmd(
         guidance_trajectory: also guide the closed-gripper steps near the transferred trajectory onto it
             (post-contact trajectory guidance, GuidanceConfig.trajectory; needs guidance on).
         guidance_traj_theta: override the trajectory term's gate radius (m, default 0.05; needs guidance on).
-        guidance_turn: while the handle is held, guide the gripper to turn about the vertical as the
-            transferred trajectory's tangent turns (GuidanceConfig.turn; TCP-action checkpoints, guidance on).
+        guidance_turn: while the handle is held, make the gripper turn about the vertical as the transferred
+            trajectory's tangent turns: guide = a guidance term (GuidanceConfig.turn), project = turn the
+            sampled rows' rotations onto it (GuidanceConfig.turn_project); TCP-action checkpoints, guidance on.
         posture: arc = a TCP-space policy grasps with the arm posture (elbow swivel) chosen from the
             transferred affordance so the predicted opening stays inside the joint limits; off = plain IK.
         handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
@@ -343,8 +346,8 @@ def eval_cmd(
         cell["handle_roll"] = handle_roll
     if src.guidance_trajectory:
         cell["guidance_trajectory"] = True if src.guidance_traj_theta is None else float(src.guidance_traj_theta)
-    if src.guidance_turn:
-        cell["guidance_turn"] = True
+    if src.guidance_turn != "off":
+        cell["guidance_turn"] = src.guidance_turn
     args = dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes,
                 objects=list(objects), seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address,
                 affordance=affordance, memory=memory, guidance=src.guidance, guidance_trajectory=src.guidance_trajectory,

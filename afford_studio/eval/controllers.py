@@ -280,8 +280,10 @@ def guidance_for(cfg, source: PolicySource):
             kw["trajectory"] = True
         if source.guidance_traj_theta is not None:
             kw["traj_theta"] = float(source.guidance_traj_theta)
-        if source.guidance_turn:
+        if source.guidance_turn == "guide":
             kw["turn"] = True
+        elif source.guidance_turn == "project":
+            kw["turn_project"] = True
         if kw:
             g = dataclasses.replace(g, **kw)
     return g
@@ -361,7 +363,7 @@ class ControllerCache:
 
     def policy(self, source: PolicySource):
         key = dataclasses.replace(source, guidance="default", guidance_theta=None, guidance_rate=None, posture="off",
-                                  guidance_trajectory=False, guidance_traj_theta=None, guidance_turn=False)
+                                  guidance_trajectory=False, guidance_traj_theta=None, guidance_turn="off")
         with self._lock:
             policy = self._policies.get(key)
             if policy is None:

@@ -28,6 +28,8 @@ PostureMode = Literal["off", "arc"]
 POSTURES: tuple[str, ...] = get_args(PostureMode)
 HandleRollMode = Literal["auto", "on", "off"]
 HANDLE_ROLLS: tuple[str, ...] = get_args(HandleRollMode)
+TurnMode = Literal["off", "guide", "project"]  # post-contact turn: none, a guidance term, a projection
+TURN_MODES: tuple[str, ...] = get_args(TurnMode)
 
 
 @dataclass(frozen=True)
@@ -95,7 +97,7 @@ class PolicySource:
     guidance_rate: float | None = None  # override GuidanceConfig.rate
     guidance_trajectory: bool = False  # GuidanceConfig.trajectory: post-contact trajectory guidance as well
     guidance_traj_theta: float | None = None  # override GuidanceConfig.traj_theta
-    guidance_turn: bool = False  # GuidanceConfig.turn: post-contact turn guidance (TCP-action checkpoints)
+    guidance_turn: TurnMode = "off"  # TURN_MODES: "guide" = GuidanceConfig.turn, "project" = .turn_project
     n_action: int = 8  # chunk length of the scripted controllers (checkpoints use their config)
     wrong_offset: float = 0.25
     device: str = "cpu"
@@ -107,7 +109,7 @@ class PolicySource:
         if self.kind == "checkpoint":
             extra = ", posture arc" if self.posture == "arc" else ""
             extra += ", trajectory" if self.guidance_trajectory else ""
-            extra += ", turn" if self.guidance_turn else ""
+            extra += f", turn {self.guidance_turn}" if self.guidance_turn != "off" else ""
             return f"{self.path} (guidance {self.guidance}{extra})"
         return self.kind
 

@@ -111,6 +111,9 @@ class GuidanceConfig:
     first step in it too, add ``turn_weight`` x |(psi_h - psi_0) - (phi_h - phi_0)|: psi the heading of the
     predicted approach axis, phi that of tau's tangent at the step's projection on tau. TCP-action policies
     only (the rotation is read from the action)."""
+    turn_project: bool = False
+    """Extension: after sampling, turn each held row's rotation about the vertical by minus its turn error
+    (``guidance.project_turn``), a hard version of ``turn`` (TCP-action policies)."""
     turn_weight: float = 0.1
     """Metres per radian: the turn term's weight against the position terms (0.3 rad counts as 3 cm)."""
 

@@ -127,6 +127,46 @@ def approach_heading(a_world: torch.Tensor) -> torch.Tensor:
     return torch.atan2(z[..., 1], z[..., 0])
 
 
+def turn_errors(world: torch.Tensor, traj: torch.Tensor, cfg: GuidanceConfig,
+                reference: torch.Tensor | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """For world-frame TCP actions ``world`` (B, T, 10): each row's turn error (B, T), radians about the vertical,
+    wrap((psi_h - psi_r) - (phi_h - phi_r)), and the gate (B, T) it is read on: a closed gripper within
+    ``traj_theta`` of tau, for the row and for the reference r. The reference is ``reference`` (B, 10), the
+    gripper's actual pose now (world TCP action), or else the chunk's row 0 (which the gate then leaves out)."""
+    pos = world[..., :3].detach().cpu().double().numpy()
+    poly = traj.detach().cpu().double().numpy()
+    held = lambda p, w: (np.linalg.norm(p - project_to_polyline(p, poly), axis=-1) < cfg.traj_theta) & (  # noqa: E731
+        w < cfg.open_width)
+    gate = held(pos, world[..., 9].detach().cpu().double().numpy())
+    phi = tangent_heading(pos, poly)
+    psi = approach_heading(world.detach().double()).cpu().numpy()
+    if reference is None:
+        ref_ok, phi_r, psi_r = gate[:, :1].copy(), phi[:, :1], psi[:, :1]
+        gate[:, 0] = False
+    else:
+        r = reference.detach().cpu().double().numpy()[:, None]  # (B, 1, 10)
+        ref_ok = held(r[..., :3], r[..., 9])
+        phi_r, psi_r = tangent_heading(r[..., :3], poly), approach_heading(reference.detach().double()).cpu().numpy()[:, None]
+    gate &= ref_ok
+    err = (psi - psi_r) - (phi - phi_r)
+    return np.arctan2(np.sin(err), np.cos(err)), gate
+
+
+def project_turn(world: torch.Tensor, traj: torch.Tensor, cfg: GuidanceConfig,
+                 reference: torch.Tensor | None = None) -> tuple[torch.Tensor, np.ndarray]:
+    """World-frame TCP actions (B, T, 10) with each gated row's rotation turned about the world's vertical by
+    minus its turn error (``turn_errors``, against ``reference``), so the held gripper turns as tau's tangent
+    turns; positions and widths untouched. Returns the actions and the gate."""
+    err, gate = turn_errors(world, traj, cfg, reference)
+    a = -np.where(gate, err, 0.0)  # (B, T)
+    c, s_ = torch.from_numpy(np.cos(a)).to(world), torch.from_numpy(np.sin(a)).to(world)
+    out = world.clone()
+    for k in (3, 6):  # both 6D columns: v -> Rz(a) v
+        x, y = world[..., k], world[..., k + 1]
+        out[..., k], out[..., k + 1] = c * x - s_ * y, s_ * x + c * y
+    return out, gate
+
+
 def turn_term(q: torch.Tensor, contact: torch.Tensor, rot: torch.Tensor | None, traj: torch.Tensor,
               traj_gate: np.ndarray, cfg: GuidanceConfig, layout: "Layout") -> tuple[torch.Tensor, np.ndarray]:
     """The turn guidance's loss (B,) and gate (B, T) for policy-frame TCP actions ``q`` (B, T, 10), which may

@@ -13,7 +13,8 @@ from torch.nn import functional as F
 from afford_studio.policy.config import GuidanceConfig, PolicyConfig
 from afford_studio.policy.diffusion import ddim_mean, ddim_steps, make_scheduler, x0_and_eps
 from afford_studio.policy.encoders import ObservationEncoder
-from afford_studio.policy.guidance import dsg_update, gated_contact_loss, network_gradient, x0_gradient
+from afford_studio.policy.guidance import (dsg_update, gated_contact_loss, network_gradient, project_turn,
+                                          x0_gradient)
 from afford_studio.policy.layout import Layout
 from afford_studio.policy.normalizer import LinearNormalizer
 from afford_studio.policy.unet import ConditionalUnet1D
@@ -299,6 +300,8 @@ class AffordancePolicy(nn.Module):
 
         native = self.layout.actions_out(self.normalizer.unnormalize("action", sample), contact, rot)  # (B, T, D) world
         q_now = obs["state"][:, -1, : self.cfg.action_dim]  # (B, 9) the joints the chunk starts from
+        if guidance is not None and guidance.enabled and guidance.turn_project and traj is not None:
+            native = project_turn(native, traj, guidance, reference=self._tcp_now(q_now, base_pose))[0]
         action_full = self.layout.joints(native, q_now, base_pose)  # (B, T, 9)
         start = cfg.n_obs - 1
         result = PredictResult(action=action_full[:, start : start + cfg.n_action], action_full=action_full,
@@ -307,6 +310,15 @@ class AffordancePolicy(nn.Module):
             result.trace = self._finish_trace(tr, base_pose, contact, rot)
         return result
 
+    @staticmethod
+    def _tcp_now(q_now: torch.Tensor, base_pose) -> torch.Tensor:
+        """The gripper's pose now as world TCP actions (B, 10), by forward kinematics of the joints ``q_now``."""
+        from afford_studio.robot.panda import thread_panda
+        from afford_studio.robot.state import tcp_actions
+
+        panda = thread_panda(None if base_pose is None else np.asarray(base_pose, dtype=np.float64))
+        return torch.from_numpy(tcp_actions(q_now.detach().cpu().double().numpy(), panda)).to(q_now)
+
     def _check_guidance(self, guidance: GuidanceConfig | None, contact, traj) -> None:
         """Refuse a guidance config the sampler cannot follow (before any sampling)."""
         if guidance is None:
@@ -314,9 +326,9 @@ class AffordancePolicy(nn.Module):
         guidance.validate(self.cfg.horizon, self.cfg.inference_steps)
         if guidance.enabled and contact is None:
             raise ValueError("guidance needs affordance['contact'] (B, 3)")
-        if guidance.enabled and (guidance.trajectory or guidance.turn) and traj is None:
+        if guidance.enabled and (guidance.trajectory or guidance.turn or guidance.turn_project) and traj is None:
             raise ValueError("trajectory guidance needs affordance['trajectory'] (B, L, 3)")
-        if guidance.enabled and guidance.turn and not self.layout.actions.tcp_targets:
+        if guidance.enabled and (guidance.turn or guidance.turn_project) and not self.layout.actions.tcp_targets:
             raise ValueError("turn guidance reads the gripper's rotation from TCP actions; this policy predicts "
                              f"{self.layout.actions.name} actions")
 

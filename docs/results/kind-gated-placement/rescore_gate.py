@@ -1,4 +1,5 @@
-"""Dev only: re-score logged part-choice candidates with the placement prior gated by the task's part kind.
+"""Dev only: re-score logged part-choice candidates with the placement prior gated by the task's part kind,
+and with other size tolerances of the exact-front test (``structure.SAME_FRONT_SIZE_TOL``).
 
     python rescore_gate.py FILE.json ...   (uncompressed dev logs: ../structural-part-choice/dev3_main_*,
     dev2_robust_PullDrawer, dev3_robust_OpenDoor, ../placement-prior-and-handle-roll/dev_before_families_*)
@@ -15,7 +16,22 @@ exec(open(os.path.join(here, "rescore_dev.py")).read().split('if __name__ == "__
 TASK_KIND = {"OpenDoor": "door", "PullDrawer": "drawer"}
 
 
-def wrong(case, gate, w_placement=S.PLACEMENT_WEIGHT, lo=S.DOOR_PRIOR_MIN_DOORNESS):
+_SAME_PART = S._same_part
+
+
+def _same_layout_part(a, b, tol=None):
+    """A size-free part match: kind, slot and (doors) hinge side."""
+    if a.slot is None or b.slot is None or a.kind != b.kind:
+        return False
+    if (a.slot.row_top, a.slot.col_left, a.slot.n_rows, a.slot.n_cols) != (b.slot.row_top, b.slot.col_left,
+                                                                           b.slot.n_rows, b.slot.n_cols):
+        return False
+    return a.kind != "door" or S.hinge_of(a) == S.hinge_of(b)
+
+
+def wrong(case, gate, w_placement=S.PLACEMENT_WEIGHT, lo=S.DOOR_PRIOR_MIN_DOORNESS, tol=S.SAME_FRONT_SIZE_TOL):
+    S._same_part = _same_layout_part if tol == "layout" else _SAME_PART
+    S._same_part.__defaults__ = (tol,)  # the exact-front test's size tolerance
     cs = case["cs"]
     descs = [t for _, t, _ in cs]
     allowed = [i for i, d in enumerate(descs) if S.is_part(d)] or list(range(len(cs)))
@@ -40,6 +56,7 @@ if __name__ == "__main__":
     print(len(cases), "cases")
     runs = [("no prior", dict(gate="all", w_placement=0.0)), ("prior, every candidate", dict(gate="all"))]
     runs += [(f"prior, door task gated at doorness {lo}", dict(gate="task", lo=lo)) for lo in (0.01, 0.25, 0.5, 0.75)]
+    runs += [(f"door task gated, exact-front size tolerance {t}", dict(gate="task", tol=t)) for t in (0.15, 0.2, 0.25, 0.3, "layout")]
     for label, kw in runs:
         out: dict = {}
         for c in cases:
