@@ -130,12 +130,13 @@ def test_fronts_match_needs_every_part():
     assert not fronts_match(front, again[:2])
     bigger = [_desc(slot=s, pos=(0.5, p), size=(0.48, 0.2)) for s, p in zip(slots, (0.1, 0.5, 0.9))]
     assert fronts_match(front, bigger)  # sizes move with the viewpoint: the layout decides
-    assert not fronts_match(front, [_desc(kind="door", hinge="left", slot=slots[0])] + again[1:])
-    # a double door: the hinge sides must agree part by part
+    assert not fronts_match(front, [_desc(kind="door", hinge="left", slot=slots[0])] + again[1:])  # a kind differs
+    # a double door: the slots decide, a misread hinge ("top" for a side-hinged door seen moved) does not
     two = front_slots(np.array([-0.15, 0.15]), np.array([0.4, 0.4]))
     dd = [_desc(kind="door", hinge="left", slot=two[0]), _desc(kind="door", hinge="right", slot=two[1])]
-    swapped = [_desc(kind="door", hinge="right", slot=two[0]), _desc(kind="door", hinge="left", slot=two[1])]
-    assert fronts_match(dd, dd[::-1]) and not fronts_match(dd, swapped)
+    misread = [_desc(kind="door", hinge="top", slot=two[0]), _desc(kind="door", hinge="right", slot=two[1])]
+    assert fronts_match(dd, dd[::-1]) and fronts_match(dd, misread)
+    assert not fronts_match(dd, dd[:1] + [_desc(kind="door", hinge="right", slot=slots[2])])
     lip = _desc(size=(0.5, 0.012), slot=FrontSlot(0, 3, 4, 0, 0, 1))
     assert not is_part(lip) and fronts_match(front, again + [lip])  # a countertop lip is no part
 

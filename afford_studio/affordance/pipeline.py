@@ -562,7 +562,7 @@ class TransferPipeline:
                                         pixel=scene.world_to_pixel(np.asarray(per[i]["contact"])),
                                         description=per[i]["description"],
                                         terms={k: per[i][k] for k in ("feature", "describe", "world", "structure",
-                                                                      "distances") if k in per[i]})
+                                                                      "placement", "distances") if k in per[i]})
                           for i in info["order"]]
         res.ambiguous = bool(info["ambiguous"])
         res.info["part_choice"] = {"margin": info["margin"], "ambiguous": res.ambiguous,

@@ -228,21 +228,20 @@ def is_part(d: "PartDescription") -> bool:
 
 
 def _same_part(a: "PartDescription", b: "PartDescription") -> bool:
-    """The same role in two fronts of one layout: kind, slot and, for doors, hinge side. Sizes are not
+    """The same role in two fronts of one layout: the same kind in the same slot. Neither sizes nor hinges are
     compared: a panel's measured size moves by 10-20 % with the viewpoint (an object turned 12 degrees or seen
-    partly from the side), and a front with the source's layout names its parts unambiguously anyway."""
+    partly from the side), a hinge read from a moved door can come out "top", and a front with the source's
+    layout names its parts by their slots anyway (the hinge still counts in the structural score)."""
     if a.slot is None or b.slot is None or a.kind != b.kind:
         return False
-    if (a.slot.row_top, a.slot.col_left, a.slot.n_rows, a.slot.n_cols) != (b.slot.row_top, b.slot.col_left,
-                                                                           b.slot.n_rows, b.slot.n_cols):
-        return False
-    return a.kind != "door" or hinge_of(a) == hinge_of(b)
+    return (a.slot.row_top, a.slot.col_left, a.slot.n_rows, a.slot.n_cols) == (b.slot.row_top, b.slot.col_left,
+                                                                                b.slot.n_rows, b.slot.n_cols)
 
 
 def fronts_match(src: list["PartDescription"], tgt: list["PartDescription"]) -> bool:
-    """Whether two fronts have the same layout: the same number of parts and a part of the same kind, slot and
-    (doors) hinge side for each (``_same_part``): the same object at another pose, or one built like it. The
-    structural choice then compares left and right as they are and skips the placement prior."""
+    """Whether two fronts have the same layout: the same number of parts and a part of the same kind in the
+    same slot for each (``_same_part``): the same object at another pose, or one built like it. The structural
+    choice then compares left and right as they are and skips the placement prior."""
     src, tgt = [d for d in src if is_part(d)], [d for d in tgt if is_part(d)]
     if not src or len(src) != len(tgt):
         return False

@@ -20,17 +20,18 @@ _SAME_PART = S._same_part
 
 
 def _same_layout_part(a, b, tol=None):
-    """A size-free part match: kind, slot and (doors) hinge side."""
+    """A size-free part match: kind, slot and (doors, ``tol`` "layout") hinge side; ``tol`` "slots": kind and
+    slot alone."""
     if a.slot is None or b.slot is None or a.kind != b.kind:
         return False
     if (a.slot.row_top, a.slot.col_left, a.slot.n_rows, a.slot.n_cols) != (b.slot.row_top, b.slot.col_left,
                                                                            b.slot.n_rows, b.slot.n_cols):
         return False
-    return a.kind != "door" or S.hinge_of(a) == S.hinge_of(b)
+    return tol == "slots" or a.kind != "door" or S.hinge_of(a) == S.hinge_of(b)
 
 
 def wrong(case, gate, w_placement=S.PLACEMENT_WEIGHT, lo=S.DOOR_PRIOR_MIN_DOORNESS, tol=S.SAME_FRONT_SIZE_TOL):
-    S._same_part = _same_layout_part if tol == "layout" else _SAME_PART
+    S._same_part = _same_layout_part if tol in ("layout", "slots") else _SAME_PART
     S._same_part.__defaults__ = (tol,)  # the exact-front test's size tolerance
     cs = case["cs"]
     descs = [t for _, t, _ in cs]
@@ -56,7 +57,7 @@ if __name__ == "__main__":
     print(len(cases), "cases")
     runs = [("no prior", dict(gate="all", w_placement=0.0)), ("prior, every candidate", dict(gate="all"))]
     runs += [(f"prior, door task gated at doorness {lo}", dict(gate="task", lo=lo)) for lo in (0.01, 0.25, 0.5, 0.75)]
-    runs += [(f"door task gated, exact-front size tolerance {t}", dict(gate="task", tol=t)) for t in (0.15, 0.2, 0.25, 0.3, "layout")]
+    runs += [(f"door task gated, exact-front size tolerance {t}", dict(gate="task", tol=t)) for t in (0.15, 0.2, 0.25, 0.3, "layout", "slots")]
     for label, kw in runs:
         out: dict = {}
         for c in cases:
