@@ -50,15 +50,22 @@ def test_same_part_is_most_similar_and_neighbours_are_not():
     assert structure_similarity(door, parts[1])[0] < structure_similarity(parts[0], parts[1])[0]
 
 
-def test_slot_distance_counts_from_the_nearer_end():
-    # source: the top drawer of 3; target: a 4-row front -> its top drawer matches by row, the second does not
+def test_slot_distance_counts_from_the_end_the_source_is_nearer():
+    # source: the top drawer of 3; target: a 4-row front -> its top drawer matches by row, no other does
     src = _desc(slot=FrontSlot(0, 2, 3, 0, 0, 1))
     top4 = _desc(slot=FrontSlot(0, 3, 4, 0, 0, 1))
     second4 = _desc(slot=FrontSlot(1, 2, 4, 0, 0, 1))
-    assert structure_terms(top4, src)["row"] == 0.0
-    assert structure_terms(second4, src)["row"] == 0.0  # second from the top = second from the bottom of 3
+    third4 = _desc(slot=FrontSlot(2, 1, 4, 0, 0, 1))  # as far from the bottom as the source: not its role
     bottom4 = _desc(slot=FrontSlot(3, 0, 4, 0, 0, 1))
-    assert structure_terms(bottom4, src)["row"] == 1.0
+    assert structure_terms(top4, src)["row"] == 0.0
+    assert [structure_terms(t, src)["row"] for t in (second4, third4, bottom4)] == [1.0, 1.0, 1.0]
+    # the top drawer of a 2-row source is not "the second from the bottom" of a 4-row target
+    top_of_two = _desc(slot=FrontSlot(0, 1, 2, 0, 0, 1))
+    assert structure_terms(top4, top_of_two)["row"] == 0.0 and structure_terms(third4, top_of_two)["row"] == 1.0
+    # a bottom source counts from the bottom; a source in the middle takes the nearer of both ends
+    assert structure_terms(bottom4, _desc(slot=FrontSlot(2, 0, 3, 0, 0, 1)))["row"] == 0.0
+    middle = _desc(slot=FrontSlot(1, 1, 3, 0, 0, 1))
+    assert structure_terms(second4, middle)["row"] == 0.0 and structure_terms(third4, middle)["row"] == 0.0
     # same counts: index difference, capped at 1
     a, b = _desc(slot=FrontSlot(0, 2, 3, 0, 1, 2)), _desc(slot=FrontSlot(0, 2, 3, 1, 0, 2))
     assert structure_terms(a, b)["col"] == 1.0 and structure_terms(a, a)["col"] == 0.0

@@ -121,10 +121,16 @@ def front_slots(u: np.ndarray, v: np.ndarray, row_tol: float = ROW_TOL, col_tol:
 
 
 def _slot_distance(a_first: int, a_last: int, b_first: int, b_last: int, n_a: int, n_b: int) -> float:
-    """0 for the same slot; with equal counts the index difference (capped at 1); with different counts the
-    smaller of the differences counted from either end (a top drawer stays the top drawer)."""
+    """0 for the same slot of target ``a`` and source ``b`` (indices counted from the first and from the last
+    end, and the counts); with equal counts the index difference (capped at 1). With different counts the
+    slot is counted from the end the source's part is nearer (a top drawer stays the top drawer, not "the
+    second from the bottom" of a taller front); a source exactly in the middle takes the nearer of both."""
     if n_a == n_b:
         return float(min(abs(a_first - b_first), 1))
+    if b_first < b_last:
+        return float(min(abs(a_first - b_first), 1))
+    if b_last < b_first:
+        return float(min(abs(a_last - b_last), 1))
     return float(min(abs(a_first - b_first), abs(a_last - b_last), 1))
 
 
