@@ -135,15 +135,14 @@ def test_fronts_match_needs_every_part():
     again = [_desc(slot=s, pos=(0.5, p), size=(0.41, 0.172)) for s, p in zip(slots, (0.1, 0.5, 0.9))]
     assert fronts_match(front, again[::-1])
     assert not fronts_match(front, again[:2])
-    bigger = [_desc(slot=s, pos=(0.5, p), size=(0.48, 0.2)) for s, p in zip(slots, (0.1, 0.5, 0.9))]
-    assert fronts_match(front, bigger)  # sizes move with the viewpoint: the layout decides
+    bigger = [_desc(slot=s, size=(0.6, 0.17)) for s in slots]
+    assert not fronts_match(front, bigger)  # another object built alike: sizes tell
     assert not fronts_match(front, [_desc(kind="door", hinge="left", slot=slots[0])] + again[1:])  # a kind differs
-    # a double door: the slots decide, a misread hinge ("top" for a side-hinged door seen moved) does not
+    # a double door: slots and sizes decide, a misread hinge ("top" for a side-hinged door seen moved) does not
     two = front_slots(np.array([-0.15, 0.15]), np.array([0.4, 0.4]))
     dd = [_desc(kind="door", hinge="left", slot=two[0]), _desc(kind="door", hinge="right", slot=two[1])]
     misread = [_desc(kind="door", hinge="top", slot=two[0]), _desc(kind="door", hinge="right", slot=two[1])]
     assert fronts_match(dd, dd[::-1]) and fronts_match(dd, misread)
-    assert not fronts_match(dd, dd[:1] + [_desc(kind="door", hinge="right", slot=slots[2])])
     lip = _desc(size=(0.5, 0.012), slot=FrontSlot(0, 3, 4, 0, 0, 1))
     assert not is_part(lip) and fronts_match(front, again + [lip])  # a countertop lip is no part
 
@@ -243,22 +242,11 @@ def test_door_task_prior_never_favours_a_centred_handle():
 
 
 def test_pipeline_gates_the_prior_by_the_registered_task_kind():
-    from afford_studio.affordance.pipeline import task_part_kind
+    from afford_studio.affordance.pipeline import TransferPipeline, task_part_kind
+
+    assert TransferPipeline().static.refiner.door_min_doorness == 0.0  # off by default
+    assert TransferPipeline(placement_gate=True).static.refiner.door_min_doorness == 0.25
 
     assert [task_part_kind(t) for t in ("OpenDoor", "PullDrawer", "CloseDrawer")] == ["door", "drawer", "drawer"]
     assert task_part_kind("a user's own task") is None
 
-
-def test_own_double_door_moved_sideways_keeps_its_door_despite_size_noise():
-    """An object matched to its own entry, moved so that the twin door faces the robot and seen so that one
-    panel measures 13 % narrower: the fronts still match (layout), the source's door wins, without the prior."""
-    from afford_studio.affordance.structure import rank_candidates
-
-    two = front_slots(np.array([-0.15, 0.15]), np.array([0.37, 0.37]))
-    src_front = [_desc(kind="door", hinge="left", slot=two[0], pos=(0.39, 0.21), size=(0.30, 0.43), height=0.37),
-                 _desc(kind="door", hinge="right", slot=two[1], pos=(0.60, 0.21), size=(0.30, 0.43), height=0.37)]
-    tgt = [_desc(kind="door", hinge="left", slot=two[0], pos=(0.39, 0.21), size=(0.264, 0.394), height=0.37),
-           _desc(kind="door", hinge="right", slot=two[1], pos=(0.59, 0.21), size=(0.286, 0.429), height=0.37)]
-    rk = rank_candidates(tgt, [0.7, 0.78], [0.115, -0.003], src_front[0], src_front, w_placement=0.5,
-                         task_kind="door")
-    assert rk.exact and not rk.mirror and rk.best == 0 and "placement" not in rk.terms[0]

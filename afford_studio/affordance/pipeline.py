@@ -329,7 +329,8 @@ class TransferPipeline:
         twins are told apart ("front": nearest the robot's forward axis; "score").
     placement: weight of the task-placement prior of the structural choice (``structure.PLACEMENT_WEIGHT`` by
         default; 0 = the structure and the features alone). placement_gate: for door tasks, no prior for
-        candidates whose handle sits near the middle of its panel (``structure.DOOR_PRIOR_MIN_DOORNESS``).
+        candidates whose handle sits near the middle of its panel (``structure.DOOR_PRIOR_MIN_DOORNESS``; off by
+        default, ``structure.PLACEMENT_GATE_DEFAULT``).
     correction: how ``override()`` registers the parts after a correction: a ``CorrectionSettings``, "fast"
         or "full" (the first transfer's registration); default "fast" with ``rotation="frame"``, "full" with
         "icp"; a call's ``correction=`` overrides it.
@@ -344,7 +345,7 @@ class TransferPipeline:
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
                  ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None,
                  structure_weights: dict[str, float] | None = None, structure_feature: float | None = None,
-                 tie_break: str = "front", placement: float | None = None, placement_gate: bool = True):
+                 tie_break: str = "front", placement: float | None = None, placement_gate: bool | None = None):
         # the fast correction path by default where the handle frame sets R (validated on dev and test); with
         # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, docs/experiments.md)
         self.correction = CorrectionSettings.of(
@@ -364,7 +365,10 @@ class TransferPipeline:
         self.part_choice = part_choice
         if part_choice == "structure":
             wf = STRUCTURE_FEATURE_WEIGHT if structure_feature is None else float(structure_feature)
-            from afford_studio.affordance.structure import DOOR_PRIOR_MIN_DOORNESS, PLACEMENT_SIGMA, PLACEMENT_WEIGHT
+            from afford_studio.affordance.structure import (DOOR_PRIOR_MIN_DOORNESS, PLACEMENT_GATE_DEFAULT,
+                                                            PLACEMENT_SIGMA, PLACEMENT_WEIGHT)
+
+            placement_gate = PLACEMENT_GATE_DEFAULT if placement_gate is None else bool(placement_gate)
 
             wp = PLACEMENT_WEIGHT if placement is None else float(placement)
             refiner = HandleRefiner(select="structure", w_feature=wf, structure_weights=structure_weights,
