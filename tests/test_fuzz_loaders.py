@@ -28,14 +28,31 @@ from hypothesis import strategies as st  # noqa: E402
 from afford_studio.errors import AffordStudioError  # noqa: E402
 from tests.fuzz_util import snapshot  # noqa: E402
 
-#: examples per property: 40 in the fast tier; ``AFFORD_STUDIO_FUZZ_EXAMPLES=3000`` for the long sweep
-#: (docs/robustness.md, "Fuzzing")
-EXAMPLES = int(os.environ.get("AFFORD_STUDIO_FUZZ_EXAMPLES", "40"))
+#: Examples per property. The fast tier (``make test``): 40 (a third of that for the exports). The long sweep,
+#: ``AFFORD_STUDIO_FUZZ=long``: 2000 per light property, a few hundred per heavy one (every example copies a
+#: store, writes exports or runs the CLI: about 1-3 s each on a shared core). ``AFFORD_STUDIO_FUZZ_EXAMPLES=N``
+#: sets every property to N (the exports to N // 3). See docs/robustness.md, "Fuzzing".
+PROFILE = os.environ.get("AFFORD_STUDIO_FUZZ", "fast")
+if PROFILE not in ("fast", "long"):
+    raise pytest.UsageError(f"AFFORD_STUDIO_FUZZ={PROFILE!r}: use fast or long")
+_FIXED = os.environ.get("AFFORD_STUDIO_FUZZ_EXAMPLES")
+
+
+def examples(fast: int, long: int) -> int:
+    """This run's example count for a property with ``fast`` examples in the fast tier, ``long`` in the sweep."""
+    if _FIXED:
+        return max(1, int(_FIXED) * fast // 40)
+    return long if PROFILE == "long" else fast
+
+
+EXAMPLES = examples(40, 2000)
 # derandomized (the same examples every run) and no example database (nothing written into the repository)
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+#: properties that copy a store and run every reader of it, or run the CLI
+FUZZ_HEAVY = settings(FUZZ, max_examples=examples(40, 400))
 #: properties whose every example writes two exports
-FUZZ_EXPORTS = settings(FUZZ, max_examples=max(1, EXAMPLES // 3))
+FUZZ_EXPORTS = settings(FUZZ, max_examples=examples(13, 200))
 
 #: any JSON value (bounded size): numbers of every kind incl. huge ones, strings, lists, objects
 JSON = st.recursive(
@@ -194,7 +211,7 @@ def _ends_valid(ends: np.ndarray, frames: int) -> bool:
             and bool(np.all(np.diff(ends) > 0)) and ends[-1] <= frames)
 
 
-@FUZZ
+@FUZZ_HEAVY
 @given(ends=ENDS)
 def test_episode_ends_are_checked_by_every_reader(store, tmp_path_factory, ends):
     from afford_studio.data.dataset import WindowDataset
@@ -356,7 +373,7 @@ COUNT = st.integers(-(1 << 33), 1 << 33) | st.sampled_from([0, 1, -1])
 RATE = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from([0.0, -0.0, 1e-3, 1e-300, 5e-324, 1e300])
 
 
-@FUZZ
+@FUZZ_HEAVY
 @given(batch=COUNT, n_points=COUNT, steps=COUNT, lr=RATE)
 def test_train_arguments_are_one_line_exit_2(tmp_path_factory, capsys, batch, n_points, steps, lr):
     top = tmp_path_factory.mktemp("tr")
@@ -389,7 +406,7 @@ def test_collect_counts_are_checked_exactly(episodes, n_points, width, height):
         assert ok
 
 
-@FUZZ
+@FUZZ_HEAVY
 @given(top_k=COUNT, u=COUNT, v=COUNT)
 def test_transfer_arguments_are_refused_before_any_work(tmp_path_factory, capsys, memory_dir, scene_dir, top_k, u, v):
     code, err = _cli(["transfer", "--scene", scene_dir, "--task", "OpenDoor", "--memory", memory_dir,
@@ -404,7 +421,7 @@ def test_transfer_arguments_are_refused_before_any_work(tmp_path_factory, capsys
         assert "--encoder" in lines[0]  # every earlier check passed; the last bad argument is named
 
 
-@FUZZ
+@FUZZ_HEAVY
 @given(fps=RATE)
 def test_export_fps_is_a_finite_rate(store, tmp_path_factory, capsys, fps):
     top = tmp_path_factory.mktemp("fps")
@@ -421,7 +438,7 @@ def _store_files(p: Path) -> list[str]:
     return sorted(str(f.relative_to(p)) for f in p.rglob("*") if f.is_file())
 
 
-@FUZZ
+@FUZZ_HEAVY
 @given(pick=st.integers(0, 1 << 16), pos=st.integers(0, 1 << 16), byte=st.integers(0, 255),
        how=st.sampled_from(["flip", "cut", "delete", "empty", "grow"]))
 def test_damaged_store_files_read_or_are_one_dataset_error(store, tmp_path_factory, pick, pos, byte, how):

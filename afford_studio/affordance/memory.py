@@ -188,6 +188,51 @@ def load_entry_npy(path: Path, memory_root: Path | None = None) -> np.ndarray:
     return np.load(path, allow_pickle=False)
 
 
+#: largest consolidated feature cache read (``features-<enc>.npz``): ids + an (N, D) float32 matrix; 512 MiB
+#: holds e.g. 170k entries of a 768-wide encoder
+MAX_FEATURE_CACHE_BYTES = 512 * 1024 * 1024
+
+
+def load_feature_cache(path: Path, memory_root: Path) -> dict[str, np.ndarray]:
+    """id -> feature row of a ``features-<enc>.npz`` cache, or {} when there is none. The cache is only a
+    speed-up, so the caller recomputes what this cannot give; what it refuses (``MemoryFolderError`` naming
+    the file) is never read past its checks: not a regular file (a FIFO would block, ``/dev/zero`` never
+    ends), resolving outside the memory, larger than ``MAX_FEATURE_CACHE_BYTES`` on disk or once its
+    members are inflated (a small deflated zip can expand without bound), not an ``ids`` / ``Z`` pair of
+    matching length, pickled objects."""
+    import zipfile
+
+    path = Path(path)
+    if not path.exists() and not path.is_symlink():
+        return {}
+    check_regular_file(path, MemoryFolderError, root=memory_root)
+    size = os.stat(path).st_size
+    if size > MAX_FEATURE_CACHE_BYTES:
+        raise MemoryFolderError(path, f"is {size} bytes, larger than the {MAX_FEATURE_CACHE_BYTES} byte limit "
+                                      "for a feature cache")
+    try:
+        with open(path, "rb") as f, zipfile.ZipFile(f) as zf:
+            infos = zf.infolist()
+            names = sorted(i.filename for i in infos)
+            if names != ["Z.npy", "ids.npy"]:
+                raise MemoryFolderError(path, f"holds {names[:4]}, not the ids.npy and Z.npy of a feature cache")
+            inflated = sum(i.file_size for i in infos)
+            if inflated > MAX_FEATURE_CACHE_BYTES:
+                raise MemoryFolderError(path, f"inflates to {inflated} bytes, larger than the "
+                                              f"{MAX_FEATURE_CACHE_BYTES} byte limit for a feature cache")
+            ids = np.load(zf.open("ids.npy"), allow_pickle=False)
+            Z = np.load(zf.open("Z.npy"), allow_pickle=False)
+    except MemoryFolderError:
+        raise
+    except Exception as exc:  # a cut or flipped zip, a member that is not an array, a pickled array
+        raise MemoryFolderError(path, f"is not a readable feature cache ({exc.__class__.__name__}: "
+                                      f"{str(exc)[:120]})") from None
+    if ids.ndim != 1 or ids.dtype.kind != "U" or Z.ndim != 2 or Z.shape[0] != ids.shape[0] or Z.dtype.kind != "f":
+        raise MemoryFolderError(path, f"holds ids {ids.dtype}{list(ids.shape)} and features {Z.dtype}"
+                                      f"{list(Z.shape)}, not N ids and an N x D float matrix")
+    return {str(i): v for i, v in zip(ids.tolist(), Z)}
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -712,14 +757,11 @@ class AffordanceMemory:
         ids_all = list(self._entries)
         if key not in self._feat_cache:
             cache_path = self.root / f"features-{key}.npz"
-            cached: dict[str, np.ndarray] = {}
-            if cache_path.exists():
-                try:
-                    with np.load(cache_path, allow_pickle=False) as z:
-                        for i, v in zip(z["ids"].tolist(), z["Z"]):
-                            cached[str(i)] = v
-                except Exception as exc:
-                    log.warning("feature cache %s unreadable (%s); recomputing", cache_path, exc)
+            try:
+                cached = load_feature_cache(cache_path, self.root)
+            except MemoryFolderError as exc:
+                log.warning("%s; recomputing the features", exc)
+                cached = {}
             changed = False
             for eid in ids_all:
                 if eid in cached and cached[eid].shape == (encoder.dim,) and np.all(np.isfinite(cached[eid])):
