@@ -181,3 +181,103 @@ def test_damaged_entry_feature_file_is_recomputed(mem3, tmp_path, case):
     ents, Z = _features(root)
     np.testing.assert_allclose(Z, Z0, rtol=1e-6)
     assert out.read_bytes() == before
+
+
+# ---------------------------------------------------------------------- the catalog's asset cache
+@pytest.fixture(scope="module")
+def asset_cache(tmp_path_factory):
+    """A cache root holding one built instance (cabinet seed 1), to copy per test."""
+    import shutil
+
+    root = tmp_path_factory.mktemp("assetcache")
+    old = os.environ.get("AFFORD_STUDIO_CACHE")
+    os.environ["AFFORD_STUDIO_CACHE"] = str(root)
+    try:
+        from afford_studio.assets.cache import get_asset
+
+        get_asset.cache_clear()
+        inst = get_asset("cabinet", 1)
+    finally:
+        get_asset.cache_clear()
+        if old is None:
+            os.environ.pop("AFFORD_STUDIO_CACHE")
+        else:
+            os.environ["AFFORD_STUDIO_CACHE"] = old
+    folder = root / "assets" / "cabinet" / "1-v8"
+    assert folder.is_dir() and (folder / "instance.json").is_file()
+    return folder, sorted(inst.parts), inst.default_part, shutil
+
+
+ASSET_CASES = ["garbage", "empty", "fifo", "dev-zero", "link-out", "missing", "folder", "no-fields", "list",
+               "urdf-link-out", "urdf-missing", "instance-folder-link-out", "bad-default-part"]
+
+
+@pytest.mark.parametrize("case", ASSET_CASES)
+def test_damaged_asset_cache_is_built_again_and_set_aside(asset_cache, tmp_path, monkeypatch, caplog, case):
+    import json
+
+    from afford_studio.assets.cache import get_asset
+
+    good, parts, default, shutil = asset_cache
+    root = tmp_path / "cache"
+    final = root / "assets" / "cabinet" / "1-v8"
+    shutil.copytree(good, final)
+    outside = tmp_path / "outside"
+    shutil.copytree(good, outside / "1-v8")
+    rec = json.loads((good / "instance.json").read_text())
+    (outside / "1-v8" / "instance.json").write_text(json.dumps(rec | {"default_part": "evil"}))
+    meta = final / "instance.json"
+    if case in ("garbage", "empty", "no-fields", "list", "bad-default-part"):
+        meta.write_text({"garbage": "{\"parts\": [1, ", "empty": "", "no-fields": "{}", "list": "[1, 2]",
+                         "bad-default-part": json.dumps(rec | {"default_part": "nope"})}[case])
+    elif case == "fifo":
+        meta.unlink()
+        os.mkfifo(meta)
+    elif case == "dev-zero":
+        meta.unlink()
+        meta.symlink_to("/dev/zero")
+    elif case == "link-out":
+        meta.unlink()
+        meta.symlink_to(outside / "1-v8" / "instance.json")
+    elif case == "missing":
+        meta.unlink()
+    elif case == "folder":
+        meta.unlink()
+        meta.mkdir()
+    elif case == "urdf-link-out":
+        (final / "object.urdf").unlink()
+        (final / "object.urdf").symlink_to(outside / "1-v8" / "object.urdf")
+    elif case == "urdf-missing":
+        (final / "object.urdf").unlink()
+    elif case == "instance-folder-link-out":
+        shutil.rmtree(final)
+        final.symlink_to(outside / "1-v8", target_is_directory=True)
+    damaged_before = snapshot(final)
+    outside_before = snapshot(outside)
+    monkeypatch.setenv("AFFORD_STUDIO_CACHE", str(root))
+    get_asset.cache_clear()
+    try:
+        with caplog.at_level(logging.WARNING, logger="afford_studio.assets.cache"):
+            inst = get_asset("cabinet", 1)
+    finally:
+        get_asset.cache_clear()
+    assert sorted(inst.parts) == parts and inst.default_part == default
+    assert inst.urdf == str(final / "object.urdf") and final.is_dir() and not final.is_symlink()
+    assert any("is damaged" in r.getMessage() and "1-v8" in r.getMessage() for r in caplog.records)
+    aside = [p for p in final.parent.iterdir() if p.name.startswith(".damaged-1-v8-")]
+    assert len(aside) == 1 and snapshot(aside[0]) == damaged_before  # set aside whole, nothing deleted
+    assert snapshot(outside) == outside_before
+
+
+def test_asset_cache_root_that_is_a_file_is_one_error(tmp_path, monkeypatch):
+    from afford_studio.assets.cache import AssetCacheError, get_asset
+
+    (tmp_path / "cache").write_text("a file")
+    monkeypatch.setenv("AFFORD_STUDIO_CACHE", str(tmp_path / "cache"))
+    get_asset.cache_clear()
+    try:
+        with pytest.raises(AssetCacheError, match=r"assets/cabinet: cannot write the asset cache .*AFFORD_STUDIO_CACHE"):
+            get_asset("cabinet", 1)
+    finally:
+        get_asset.cache_clear()
+    assert (tmp_path / "cache").read_text() == "a file"

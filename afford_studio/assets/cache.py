@@ -9,7 +9,9 @@ same instance at once, the first rename wins and the other uses its folder.
 from __future__ import annotations
 
 import json
+import logging
 import os
+import secrets
 import shutil
 import tempfile
 from functools import lru_cache
@@ -20,7 +22,10 @@ import numpy as np
 from afford_studio.assets.annotation import AssetInstance, annotate, choose_default_part
 from afford_studio.assets.generators import CATEGORIES
 from afford_studio.assets.urdf import postprocess
+from afford_studio.errors import AffordStudioError, check_regular_file, load_json_file
 from afford_studio.io import to_jsonable
+
+log = logging.getLogger(__name__)
 
 CATALOG_VERSION = 8  # cache folder version: bump on any change of files or annotations
 GEOMETRY_STREAM = 6  # random stream of the shape parameters: bump only to re-draw every instance
@@ -68,28 +73,71 @@ def _stable_hash(s: str) -> int:
     return zlib.crc32(s.encode())
 
 
+class AssetCacheError(AffordStudioError, OSError):
+    """The asset cache cannot hold a new instance (its folder is a file, unwritable, full)."""
+
+
+def _load_instance(final: Path) -> AssetInstance | None:
+    """The instance cached in ``final``, or None when there is none or it is damaged (logged): its
+    ``instance.json`` and ``object.urdf`` must be regular files resolving inside the cache root (a FIFO
+    would block, ``/dev/zero`` never ends, a link could read any file), the JSON bounded and a complete
+    instance record."""
+    if not final.exists() and not final.is_symlink():
+        return None
+    root = cache_root()
+    meta, urdf = final / "instance.json", final / "object.urdf"
+    try:
+        for f in (meta, urdf):
+            if not f.exists() and not f.is_symlink():
+                raise AffordStudioError(f, "file is missing")
+            check_regular_file(f, AffordStudioError, root=root)
+        d = load_json_file(meta, AffordStudioError)
+        if not isinstance(d, dict):
+            raise AffordStudioError(meta, "not an instance record (a JSON object)")
+        d["urdf"] = str(urdf)
+        inst = AssetInstance.from_json(d)
+        if inst.default_part not in inst.parts:
+            raise AffordStudioError(meta, f"default part {inst.default_part!r} is not one of its parts")
+        return inst
+    except AffordStudioError as exc:
+        log.warning("asset cache %s is damaged (%s); building it again", final, exc)
+    except Exception as exc:  # a record with missing or mistyped fields
+        log.warning("asset cache %s is damaged (%s: %s); building it again", final, exc.__class__.__name__, exc)
+    return None
+
+
 @lru_cache(maxsize=256)
 def get_asset(category: str, seed: int) -> AssetInstance:
-    """Build (or load from the cache) the instance ``(category, seed)``; any integer seed works."""
+    """Build (or load from the cache) the instance ``(category, seed)``; any integer seed works.
+
+    A damaged cached instance is built again; the damaged folder is renamed aside (``.damaged-<name>-<random>``,
+    never deleted: it may hold what a link pointed to) and the new one takes its place."""
     if category not in CATEGORIES:
         from afford_studio.errors import UnknownName
 
         raise UnknownName("--category", f"unknown category {str(category)[:80]!r}; choose one of {sorted(CATEGORIES)}")
     seed = int(seed)
     final = _instance_dir(category, seed)
-    meta = final / "instance.json"
-    if meta.is_file():
-        d = json.loads(meta.read_text())
-        d["urdf"] = str(final / "object.urdf")
-        return AssetInstance.from_json(d)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{seed}.", dir=final.parent))
+    inst = _load_instance(final)
+    if inst is not None:
+        return inst
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{seed}.", dir=final.parent))
+    except OSError as exc:
+        raise AssetCacheError(final.parent, f"cannot write the asset cache ({exc.strerror or exc}); set "
+                                            "AFFORD_STUDIO_CACHE to a writable folder") from None
     try:
         inst = _build(category, seed, tmp)
         d = inst.to_json()
         d["urdf"] = "object.urdf"
         (tmp / "instance.json").write_text(json.dumps(d, indent=1))
         os.chmod(tmp, 0o755)
+        if final.exists() or final.is_symlink():  # damaged (checked above): set it aside, never delete it
+            try:
+                os.rename(final, final.parent / f".damaged-{final.name}-{secrets.token_hex(4)}")
+            except FileNotFoundError:
+                pass  # another process set it aside first
         try:
             os.rename(tmp, final)
         except OSError:  # another process won the race: use theirs
@@ -97,6 +145,7 @@ def get_asset(category: str, seed: int) -> AssetInstance:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    d = json.loads(meta.read_text())
-    d["urdf"] = str(final / "object.urdf")
-    return AssetInstance.from_json(d)
+    inst = _load_instance(final)
+    if inst is None:
+        raise AssetCacheError(final, "the instance written there cannot be read back; remove this folder")
+    return inst
