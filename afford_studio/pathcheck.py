@@ -65,3 +65,60 @@ def check_output_file(option: str, out: str | os.PathLike | None) -> None:
     if not stat.S_ISREG(st.st_mode):
         kind = "a folder" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode) else "not a regular file"
         raise UsageError(option, f"{out} is {kind}; the output is written as a file there")
+
+
+#: bytes of an existing output read to tell whether the command wrote it
+HEAD_BYTES = 64 * 1024
+
+
+def check_replaceable(option: str, out: str | os.PathLike | None, ours, what: str) -> None:
+    """Refuse an existing regular file at ``out`` that this command did not write earlier: ``ours(head)``
+    (the first ``HEAD_BYTES`` bytes) tells the command's own output (an earlier report, replaced as the
+    README says) from anything else (a user's notes, a config, a scene file), which is never clobbered.
+    Call after ``check_output_file`` (a folder, FIFO or device never gets here)."""
+    import stat
+
+    if out is None:
+        return
+    p = os.fspath(out)
+    try:
+        st = os.stat(p)
+    except OSError:
+        return  # missing: nothing to clobber
+    if not stat.S_ISREG(st.st_mode):
+        return
+    try:
+        with open(p, "rb") as f:
+            head = f.read(HEAD_BYTES)
+    except OSError as exc:
+        raise UsageError(option, f"{out}: {exc.strerror or exc}") from None
+    if not ours(head):
+        raise UsageError(option, f"{out} exists and is not {what}; refusing to replace it (move it away or "
+                                 f"choose another {option})")
+
+
+def check_distinct(outputs: Iterable[tuple[str, str | os.PathLike | None]]) -> None:
+    """Refuse two output options naming the same file (after resolving links): the second write would
+    replace the first."""
+    seen: dict[str, str] = {}
+    for option, out in outputs:
+        if out is None:
+            continue
+        r = _real(out)
+        if r in seen:
+            raise UsageError(option, f"{out} is also the {seen[r]} output; give each output its own file")
+        seen[r] = option
+
+
+def check_writable_folder(option: str, folder: str | os.PathLike) -> None:
+    """Refuse an output folder the command could not write its files into at the end: an existing path
+    that is not a folder, or one without write permission (checked with ``os.access``, which a root user
+    passes)."""
+    p = os.fspath(folder)
+    probe = p
+    while probe and not os.path.exists(probe) and os.path.dirname(os.path.abspath(probe)) != os.path.abspath(probe):
+        probe = os.path.dirname(os.path.abspath(probe))
+    if os.path.exists(probe) and not os.path.isdir(probe):
+        raise UsageError(option, f"{folder}: {probe} is not a folder")
+    if os.path.isdir(probe) and not os.access(probe, os.W_OK | os.X_OK):
+        raise UsageError(option, f"{folder}: {probe} is not writable")

@@ -19,6 +19,25 @@ from typing import Any
 from afford_studio.errors import AffordStudioError, UsageError
 
 
+def _head_is(pattern: bytes):
+    import re
+
+    rx = re.compile(pattern)
+    return lambda head: bool(rx.match(head))
+
+
+#: the first bytes of each report the evaluation commands write (what ``check_replaceable`` may replace)
+EVAL_JSON_HEAD = _head_is(rb'\s*\{\s*"cell"\s*:')
+EVAL_MD_HEAD = _head_is(rb"\| Task \| Variant \| Split \| Level \| Success \(ours\) \|")
+SUITE_JSON_HEAD = _head_is(rb'\s*\{\s*"cells"\s*:')
+SUITE_MD_HEAD = _head_is(rb"# .*\n\nSuccess rate in percent with the 95% Wilson score interval")
+SPATIAL_JSON_HEAD = _head_is(rb'(?s)\s*\{\s*"task"\s*:.*"positions"\s*:')
+RRD_HEAD = _head_is(rb"RRF")
+#: a PNG spatial-map wrote (its tEXt "Software" chunk, written before the image data)
+SPATIAL_PNG_TAG = b"afford-studio spatial-map"
+SPATIAL_PNG_HEAD = lambda head: head.startswith(b"\x89PNG") and SPATIAL_PNG_TAG in head  # noqa: E731
+
+
 def check_counts(episodes: int, workers: int, max_steps: int = 0, slots: int = 1, seed: int | None = None) -> None:
     for opt, v, lo in (("--episodes", episodes, 1), ("--workers", workers, 1), ("--slots", slots, 1),
                        ("--max-steps", max_steps, 0)):
@@ -130,8 +149,16 @@ def check_suite_inputs(plan, checkpoints: str, pattern: str, memory: str | None,
         raise UsageError(o, "exists and is not a folder; --out is the suite's output folder")
     if resume and ((o / "suite.json").exists() or (o / "suite.json").is_symlink()):
         load_suite_json(o / "suite.json")
+    from afford_studio.pathcheck import check_disjoint, check_output_file, check_replaceable, check_writable_folder
+
+    check_writable_folder("--out", o)
+    for name, head, what in (("suite.json", SUITE_JSON_HEAD, "an eval-suite report"),
+                             ("suite.md", SUITE_MD_HEAD, "an eval-suite Markdown report")):
+        check_output_file("--out", o / name)  # a folder or FIFO there would fail or block the last write
+        check_replaceable("--out", o / name, head, what)
     checked: set[str] = set()
     memories: set[tuple[str, str]] = set()
+    inputs: list[tuple[str, str]] = []
     for c in plan:
         ckpt = find_checkpoint(pattern, checkpoints, c)
         if ckpt is None:
@@ -145,6 +172,7 @@ def check_suite_inputs(plan, checkpoints: str, pattern: str, memory: str | None,
         if ckpt not in checked:
             _check_one(ckpt)
             checked.add(ckpt)
+            inputs.append(("checkpoint", ckpt))
         variant = row_variant(c, ckpt)
         resolve_source("checkpoint", ckpt, variant, "default")  # the row's variant and the checkpoint's network agree
         if affordance != "transfer" or not memory or not uses_affordance(variant):
@@ -153,3 +181,6 @@ def check_suite_inputs(plan, checkpoints: str, pattern: str, memory: str | None,
         if Path(mem).exists() and (mem, c.task) not in memories:  # a missing memory: the cell is listed as not run
             check_eval_memory(mem, c.task, "--memory")
             memories.add((mem, c.task))
+            inputs.append(("memory", mem))
+    # the reports are written into --out: never inside a checkpoint or a memory a cell reads
+    check_disjoint("--out", o, inputs, out_is_folder=False)

@@ -13,6 +13,8 @@ import tyro
 
 from afford_studio.assets.splits import SPLITS
 from afford_studio.eval.episode import HANDLE_ROLLS, POSTURES, HandleRollMode, PostureMode
+from afford_studio.eval.checks import (EVAL_JSON_HEAD, EVAL_MD_HEAD, RRD_HEAD, SPATIAL_JSON_HEAD,  # noqa: F401
+                                       SPATIAL_PNG_HEAD, SPATIAL_PNG_TAG)
 from afford_studio.io import atomic_write_json, atomic_write_text
 from afford_studio.policy.variants import default_guidance, same_network, uses_affordance
 from afford_studio.seeds import EVAL_SEED
@@ -85,21 +87,45 @@ def _workspace_memory() -> str:
 
 
 def check_eval_outputs(json: str, markdown: str | None, rrd_dir: str | None, checkpoint: str | None,
-                       memory: str | None, task: str) -> None:
+                       memory: str | None, task: str, episodes: int = 1) -> None:
     """Before the first episode: the reports go outside the checkpoint and the memory (an ``--json``
-    of ``RUN/policy.json`` would replace the checkpoint's config), and the memory is one every transfer of
-    ``task`` can use (``check_eval_memory``)."""
+    of ``RUN/policy.json`` would replace the checkpoint's config), each to its own file, replacing only an
+    earlier report of ``eval`` (never a user's file); ``--rrd-dir`` is a folder (or one ``.rrd`` file for
+    a one-episode run); and the memory is one every transfer of ``task`` can use (``check_eval_memory``)."""
     from afford_studio.eval.checks import check_eval_memory
-    from afford_studio.pathcheck import check_disjoint, check_output_file
+    from afford_studio.pathcheck import check_disjoint, check_distinct, check_output_file, check_replaceable
 
     check_output_file("--json", json)
     check_output_file("--markdown", markdown)
+    check_distinct([("--json", json), ("--markdown", markdown)])
     inputs = [("--checkpoint", checkpoint), ("--memory", memory)]
     check_disjoint("--json", json, inputs, out_is_folder=False)
     check_disjoint("--markdown", markdown, inputs, out_is_folder=False)
     check_disjoint("--rrd-dir", rrd_dir, inputs)
+    check_replaceable("--json", json, EVAL_JSON_HEAD, "an eval report")
+    check_replaceable("--markdown", markdown, EVAL_MD_HEAD, "an eval Markdown table")
+    if rrd_dir is not None:
+        check_rrd_output(rrd_dir, episodes, [("--json", json), ("--markdown", markdown)])
     if memory is not None:
         check_eval_memory(memory, task)
+
+
+def check_rrd_output(rrd_dir: str, episodes: int, others) -> None:
+    """``--rrd-dir``: a folder (missing, or an existing folder) for one recording per episode, or a path
+    ending in ``.rrd`` for a single episode's recording (several episodes would each replace it)."""
+    from afford_studio.errors import UsageError
+    from afford_studio.pathcheck import check_distinct, check_output_file, check_replaceable, check_writable_folder
+
+    if str(rrd_dir).endswith(".rrd"):
+        if episodes > 1:
+            raise UsageError("--rrd-dir", f"{rrd_dir} names one recording file but {episodes} episodes would each "
+                                          "replace it; give a folder")
+        check_output_file("--rrd-dir", rrd_dir)
+        check_distinct([*others, ("--rrd-dir", rrd_dir)])
+        check_replaceable("--rrd-dir", rrd_dir, RRD_HEAD, "a rerun recording")
+    else:
+        check_writable_folder("--rrd-dir", rrd_dir)
+        check_distinct([*others, ("--rrd-dir", rrd_dir)])
 
 
 def default_memory() -> str | None:
@@ -317,6 +343,8 @@ def eval_cmd(
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
                        max_steps=max_steps, categories=list(categories) or None,
                        objects=[parse_object(o) for o in objects] or None, seed_set=set, family=_family(task, family))
+    if rrd_dir is not None:  # one file only for a single episode: the episode count is known here
+        check_rrd_output(rrd_dir, len(specs), [("--json", json), ("--markdown", markdown)])
     opts = RunOptions(memory=memory, rrd=rrd_dir, keep_trace=trace, render=render)
     t0 = time.perf_counter()
     label = f"{specs[0].task} {variant if controller == 'checkpoint' else controller} {split} {level}"
@@ -491,6 +519,7 @@ def spatial_map(
         from afford_studio.errors import UsageError
 
         raise UsageError("--category/--instance", f"no training object {category}-{instance} for {task}")
+    check_spatial_values(positions, workers, max_steps, seed, demo_seeds, half_extent, center)
     nominal = _nominal_object_xy(e0)
     c = np.asarray(center if center is not None else nominal, dtype=float)
     xy = sample_positions(positions, c, half_extent, seed=seed)
@@ -503,6 +532,16 @@ def spatial_map(
             from afford_studio.errors import UsageError
 
             raise UsageError("--memory", "--affordance transfer needs --memory DIR (or --affordance gt)")
+    jp = json or str(Path(out).with_suffix(".json"))
+    check_spatial_outputs(out, jp, [("--checkpoint", checkpoint if controller == "checkpoint" else None),
+                                    ("--memory", memory if affordance == "transfer" and uses_aff else None),
+                                    ("--demos", demos), ("--demo-positions", demo_positions)])
+    if affordance == "transfer" and uses_aff:
+        from afford_studio.eval.checks import check_eval_memory
+
+        check_eval_memory(memory, task)
+    # the demos' positions before any episode: a bad --demo-positions / --demos is refused first
+    demo_xy = _demo_positions(task, e0, demo_positions, demo_seeds, demo_level, demos)
     specs = [EpisodeSpec(task=task, category=e0.category, instance=int(e0.seed), split="seen_instance", level=level,
                          seed=seed + i, part=e0.part, affordance=affordance if uses_aff else "none",
                          object_xy=(float(p[0]), float(p[1])), max_steps=max_steps, episode=i) for i, p in enumerate(xy)]
@@ -510,7 +549,6 @@ def spatial_map(
     results = run_episodes(specs, src, RunOptions(memory=memory, keep_trace=False, render=render), workers=workers, backend=backend,
                            address=address, progress=progress, desc=f"spatial {task}")
     succ = np.array([r.success and not r.error for r in results])
-    demo_xy = _demo_positions(task, e0, demo_positions, demo_seeds, demo_level, demos)
     label = variant if controller == "checkpoint" else controller
     png = plot_spatial_map(xy, succ, out, demo_xy, title=f"{task} {e0.object_id} {label}")
     rate = rate_of(results)
@@ -523,12 +561,67 @@ def spatial_map(
               "paper_successes_of_1000": paper, "demo_positions": None if demo_xy is None else np.asarray(demo_xy).tolist(),
               "center": c.tolist(), "half_extent": list(half_extent), "elapsed_s": time.perf_counter() - t0,
               "errors": sum(bool(r.error) for r in results), "png": png}
-    jp = json or str(Path(out).with_suffix(".json"))
     atomic_write_json(jp, report)
     print(f"{task} {e0.object_id} {label}: {int(succ.sum())} successes of {len(succ)} positions ({rate.fmt()})"
           + (f"; paper {paper} of 1000" if paper is not None else ""))
     print(f"wrote {png} and {jp}")
     return report
+
+
+def check_spatial_values(positions: int, workers: int, max_steps: int, seed: int, demo_seeds: int,
+                         half_extent, center) -> None:
+    """``spatial-map``'s numbers before any work: counts in range, the sampled rectangle finite, its half
+    sizes in (0, 2] m and its centre within 5 m of the robot (outside the table an episode measures nothing)."""
+    import math
+
+    from afford_studio.errors import UsageError
+    from afford_studio.eval.checks import check_counts
+
+    for opt, v, lo, hi in (("--positions", positions, 1, 1 << 20), ("--demo-seeds", demo_seeds, 0, 1 << 16)):
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise UsageError(opt, f"must be an integer in [{lo}, {hi}], got {v!r}")
+    check_counts(1, workers, max_steps, seed=seed)
+    if not all(isinstance(h, (int, float)) and math.isfinite(h) and 0 < h <= 2 for h in half_extent):
+        raise UsageError("--half-extent", f"must be two finite half sizes in (0, 2] m, got {tuple(half_extent)}")
+    if center is not None and not all(isinstance(v, (int, float)) and math.isfinite(v) and abs(v) <= 5 for v in center):
+        raise UsageError("--center", f"must be two finite coordinates within 5 m of the robot, got {tuple(center)}")
+
+
+def check_spatial_outputs(out: str, jp: str, inputs) -> None:
+    """``spatial-map``'s PNG and JSON: files (not a folder, FIFO or under a file), two different files,
+    outside every input, replacing only an earlier map of ``spatial-map`` (never a user's file)."""
+    from afford_studio.pathcheck import check_disjoint, check_distinct, check_output_file, check_replaceable
+
+    check_output_file("--out", out)
+    check_output_file("--json", jp)
+    check_distinct([("--out", out), ("--json", jp)])
+    check_disjoint("--out", out, inputs, out_is_folder=False)
+    check_disjoint("--json", jp, inputs, out_is_folder=False)
+    check_replaceable("--out", out, SPATIAL_PNG_HEAD, "a spatial-map PNG")
+    check_replaceable("--json", jp, SPATIAL_JSON_HEAD, "a spatial-map report")
+
+
+def load_demo_positions(path: str):
+    """The (N, 2) object x, y of ``--demo-positions``: a bounded JSON file holding a list of [x, y], or an
+    eval / spatial-map report with ``demo_positions`` or ``episodes[].object_xy``; finite, within 5 m."""
+    import numpy as np
+
+    from afford_studio.errors import UsageError, load_json_file
+
+    d = load_json_file(path, UsageError)
+    if isinstance(d, dict):
+        eps = d.get("episodes", [])
+        d = d.get("demo_positions") or [e.get("object_xy") for e in (eps if isinstance(eps, list) else [])
+                                         if isinstance(e, dict) and e.get("object_xy")]
+    try:
+        a = np.asarray(d, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        a = None
+    if a is None or a.ndim != 2 or a.shape[1] != 2 or len(a) == 0:
+        raise UsageError(path, "holds no list of [x, y] object positions (--demo-positions)")
+    if not np.all(np.isfinite(a)) or np.abs(a).max() > 5:
+        raise UsageError(path, "holds an object position that is not finite or lies more than 5 m from the robot")
+    return a
 
 
 def _nominal_object_xy(entry) -> tuple[float, float]:
@@ -547,10 +640,7 @@ def _demo_positions(task: str, entry, path: str | None, n: int, level: str, demo
     import numpy as np
 
     if path:
-        d = json.loads(Path(path).read_text())
-        if isinstance(d, dict):
-            d = d.get("demo_positions") or [e.get("object_xy") for e in d.get("episodes", []) if e.get("object_xy")]
-        return np.asarray(d, dtype=float).reshape(-1, 2)
+        return load_demo_positions(path)
     plan: list[tuple[int, str]] = []
     if demos:
         from afford_studio.data.replay import episode_infos

@@ -58,6 +58,9 @@ def plot_spatial_map(
     fig.tight_layout()
     out_png = str(out_png)
     Path(out_png).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png)
+    from afford_studio.io import atomic_write_with
+
+    # atomic, and tagged so a later run knows the file is its own (it replaces nothing else)
+    atomic_write_with(out_png, lambda tmp: fig.savefig(tmp, format="png", metadata={"Software": "afford-studio spatial-map"}))
     plt.close(fig)
     return out_png
