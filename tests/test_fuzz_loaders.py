@@ -22,7 +22,7 @@ import pytest
 import zarr
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from afford_studio.errors import AffordStudioError  # noqa: E402
@@ -213,6 +213,7 @@ def _ends_valid(ends: np.ndarray, frames: int) -> bool:
 
 @FUZZ_HEAVY
 @given(ends=ENDS)
+@example(ends=np.asarray([1], np.int64))  # found by the long sweep: one 1-frame episode has no training window
 def test_episode_ends_are_checked_by_every_reader(store, tmp_path_factory, ends):
     from afford_studio.data.dataset import WindowDataset
     from afford_studio.data.export import export_lerobot, export_zarr2
@@ -233,6 +234,8 @@ def test_episode_ends_are_checked_by_every_reader(store, tmp_path_factory, ends)
                               lambda: WindowDataset(p, horizon=2, n_obs=1, n_action=1))):
         # episode_infos alone reads no data lengths, and an empty store is a list of no episodes to it
         ok = (_ends_valid(ends, 1 << 62) or ends.shape == (0,) and ends.dtype.kind in "iu") if n == 0 else valid
+        if n == 3 and valid:  # a training window of horizon 2 (n_obs 1, n_action 1) needs an episode of 2 frames
+            ok = int(np.diff(np.concatenate([[0], ends])).max()) >= 2
         try:
             call()
             accepted = True
@@ -441,6 +444,7 @@ def _store_files(p: Path) -> list[str]:
 @FUZZ_HEAVY
 @given(pick=st.integers(0, 1 << 16), pos=st.integers(0, 1 << 16), byte=st.integers(0, 255),
        how=st.sampled_from(["flip", "cut", "delete", "empty", "grow"]))
+@example(pick=230, pos=0, byte=0, how="delete")  # found by the long sweep: meta/contact/0.0 lost, read as zeros
 def test_damaged_store_files_read_or_are_one_dataset_error(store, tmp_path_factory, pick, pos, byte, how):
     """One file of the store (a chunk or a metadata file) flipped, cut, deleted, emptied or grown: every
     reader of the store returns, or raises the typed error; it never reads zeros for a lost chunk."""
@@ -554,3 +558,128 @@ def test_replay_file_check_accepts_only_a_recording_header(tmp_path_factory, hea
         assert str(p) in str(exc)
     else:
         assert p.read_bytes().startswith(b"RRF")
+
+
+# ---------------------------------------------------------------------- eval's output paths
+OUT_KINDS = ["new", "new2", "own", "user", "folder", "fifo", "in-ckpt", "link-in-ckpt", "under-file", "unicode",
+             "long-name", "none"]
+
+
+def _out_path(top: Path, run: Path, kind: str, option: str) -> tuple[str | None, bool]:
+    """A path of ``kind`` for ``option`` (created as the kind says) and whether eval may write there."""
+    ext = {"--json": ".json", "--markdown": ".md", "--rrd-dir": ""}[option]
+    own = {"--json": '{\n "cell": {}}\n', "--markdown": "| Task | Variant | Split | Level | Success (ours) | x |\n"}
+    p = {"new": top / f"a{ext}", "new2": top / f"b{ext}", "own": top / f"own{option[2:]}{ext}",
+         "user": top / f"user{option[2:]}{ext}", "folder": top / "adir", "fifo": top / "fifo",
+         "in-ckpt": run / f"report{ext}", "link-in-ckpt": top / "alias" / f"report{ext}",
+         "under-file": top / "afile" / f"x{ext}", "unicode": top / f"r\u00e9sultat-\u2603{ext}",
+         "long-name": top / ("x" * 300 + ext)}.get(kind)
+    if p is None:
+        return None, True
+    if kind == "own" and not p.exists():
+        if option == "--rrd-dir":
+            p.mkdir()
+        else:
+            p.write_text(own[option])
+    elif kind == "user" and not p.exists():
+        if option == "--rrd-dir":
+            p = top / "afile"  # a file where a folder is asked for
+        else:
+            p.write_text("the user's own file")
+    ok = kind in ("new", "new2", "own", "unicode") or (kind == "folder" and option == "--rrd-dir")
+    return str(p), ok
+
+
+@settings(FUZZ, max_examples=examples(8, 150))  # every example opens the checkpoint and runs the CLI (~4 s)
+@given(kinds=st.tuples(st.sampled_from(OUT_KINDS[:-1]), st.sampled_from(OUT_KINDS), st.sampled_from(OUT_KINDS)))
+def test_eval_outputs_are_written_only_where_allowed(run_dir, tmp_path_factory, capsys, monkeypatch, kinds):
+    """--json / --markdown / --rrd-dir drawn from new files, earlier reports, user files, folders, FIFOs,
+    paths inside the checkpoint (directly or through a link), under a file, unicode and over-long names, and
+    two options on one path: eval writes exactly when every output is allowed, and otherwise refuses in one
+    line, exit 2, before any episode, with nothing on disk changed."""
+    import afford_studio.eval.runner as runner
+
+    top = tmp_path_factory.mktemp("eo")
+    run = top / "run"
+    shutil.copytree(run_dir, run)
+    (top / "adir").mkdir()
+    (top / "afile").write_text("x")
+    os.mkfifo(top / "fifo")
+    os.symlink(run, top / "alias")
+    paths, oks = {}, []
+    for opt, kind in zip(("--json", "--markdown", "--rrd-dir"), kinds):
+        paths[opt], ok = _out_path(top, run, kind, opt)
+        oks.append(ok)
+    given_paths = [os.path.realpath(v) for v in paths.values() if v is not None]
+    allowed = all(oks) and len(set(given_paths)) == len(given_paths)
+    ran = []
+    monkeypatch.setattr(runner, "run_episodes", lambda *a, **k: ran.append(1) or [])
+    argv = ["eval", "--task", "PullDrawer", "--checkpoint", run, "--affordance", "gt", "--episodes", "1",
+            "--backend", "serial", "--render", "off", "--no-progress"]
+    for opt, v in paths.items():
+        if v is not None:
+            argv += [opt, v]
+    before = snapshot(top)
+    code, err = _cli(argv, capsys)
+    if allowed:
+        assert code == 0 and ran == [1], err
+        after = snapshot(top)
+        changed = {k for k in set(before) | set(after) if before.get(k) != after.get(k)}
+        written = {os.path.relpath(paths[o], top) for o in ("--json", "--markdown") if paths[o] is not None}
+        assert changed <= written | {os.path.relpath(paths["--rrd-dir"], top)} if paths["--rrd-dir"] else changed <= written, changed
+        assert json.loads(Path(paths["--json"]).read_text())["cell"]["task"] == "PullDrawer"
+    else:
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+        assert ran == [] and snapshot(top) == before
+
+
+# ---------------------------------------------------------------------- the memory's feature cache
+@FUZZ
+@given(how=st.sampled_from(["flip", "cut", "grow", "swap-rows", "nan", "retype"]), pos=st.integers(0, 1 << 16),
+       byte=st.integers(0, 255))
+def test_feature_cache_damage_never_changes_the_features(memory_dir, tmp_path_factory, how, pos, byte):
+    """A byte of ``features-fake.npz`` flipped, the file cut or grown, rows swapped against their ids, a
+    row made NaN, the matrix retyped: features() never raises and returns either the true features or,
+    where the damage cannot be told from a valid cache (rows of another valid encoding), rows of the right
+    shape that are finite; the rows of an undamaged cache are exactly the recomputed ones."""
+    import io
+
+    from afford_studio.affordance.memory import AffordanceMemory
+    from tests.test_memory import FakeEncoder
+
+    m = tmp_path_factory.mktemp("fc") / "M"
+    shutil.copytree(memory_dir, m)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ents0, Z0 = AffordanceMemory(m, create=False).features(FakeEncoder())
+    p = m / "features-fake.npz"
+    b = bytearray(p.read_bytes())
+    swapped = False
+    if how == "flip":
+        b[pos % len(b)] = byte
+    elif how == "cut":
+        b = b[: pos % len(b)]
+    elif how == "grow":
+        b += bytes([byte]) * (1 + pos % 512)
+    else:
+        with np.load(io.BytesIO(bytes(b))) as z:
+            ids, Z = z["ids"], z["Z"].copy()
+        if how == "swap-rows":
+            Z = Z[::-1].copy()
+            swapped = True
+        elif how == "nan":
+            Z[pos % len(Z), byte % Z.shape[1]] = np.nan
+        else:
+            Z = (Z * 1000).astype(np.int32)
+        buf = io.BytesIO()
+        np.savez(buf, ids=ids, Z=Z)
+        b = bytearray(buf.getvalue())
+    p.write_bytes(bytes(b))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ents, Z = AffordanceMemory(m, create=False).features(FakeEncoder())
+    assert [e.id for e in ents] == [e.id for e in ents0] and Z.shape == Z0.shape and np.all(np.isfinite(Z))
+    if not swapped:  # a flipped byte inside a float is a valid cache of other values; any other damage is caught
+        close = np.isclose(Z, Z0, rtol=1e-6).all(axis=1)
+        assert close.all() or how == "flip", (how, Z, Z0)

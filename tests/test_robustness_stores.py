@@ -125,3 +125,25 @@ def test_a_store_of_another_tool_may_skip_chunks_of_fill_values(tmp_path):
     root.create_array("meta/episode_ends", data=np.array([3, 6], np.int64))
     assert not (tmp_path / "dp.zarr/data/state/0.0").exists()
     assert [i["end"] for i in episode_infos(tmp_path / "dp.zarr")] == [3, 6]
+
+
+@pytest.mark.parametrize("lost", ["meta/contact/0.0", "meta/trajectory/0.0.0"])
+def test_an_episode_scene_whose_contact_chunk_is_lost_is_refused(src, lost):
+    """Found by the long fuzz sweep: ``load_episode_scene`` (the Demos tab, ``memory build``) read a lost
+    contact chunk of our store as a contact at the origin."""
+    from afford_studio.data.integrity import ReplayFormatError
+    from afford_studio.data.replay import load_episode_scene
+
+    assert load_episode_scene(src, 0).meta["contact"] != [0.0, 0.0, 0.0]
+    (src / lost).unlink()
+    with pytest.raises(ReplayFormatError, match=f"{lost.rsplit('/', 1)[0]}: chunk .* is missing"):
+        load_episode_scene(src, 0)
+
+
+def test_an_episode_scene_with_contacts_but_no_trajectories_is_refused(src):
+    from afford_studio.data.integrity import ReplayFormatError
+    from afford_studio.data.replay import load_episode_scene
+
+    shutil.rmtree(src / "meta" / "trajectory")
+    with pytest.raises(ReplayFormatError, match="has meta/contact but no meta/trajectory"):
+        load_episode_scene(src, 0)

@@ -50,7 +50,8 @@ from typing import Any
 import numpy as np
 
 from afford_studio.data.integrity import (ReplayFormatError, CHUNKS_ATTR, CHUNKS_COMPLETE, all_chunks_written, check_chunks,
-                                          check_scene_chunks, check_store_files, read_array)
+                                          check_array_chunks, check_scene_chunks, check_store_files,
+                                          chunks_complete, read_array)
 from afford_studio.io import to_jsonable
 
 FORMAT = "afford-studio-replay/1"
@@ -443,6 +444,10 @@ def load_episode_scene(zarr_path: str | os.PathLike, episode: int):
         raise ReplayFormatError(zarr_path, f"scenes/{name}: K / cam_to_world are not 3x3 / 4x4 numbers ({exc})") from None
     meta.update(attrs)
     if "meta/contact" in root:
+        if "meta/trajectory" not in root:
+            raise ReplayFormatError(zarr_path, "has meta/contact but no meta/trajectory")
+        for k in ("meta/contact", "meta/trajectory"):  # a lost chunk would read back as a contact at the origin
+            check_array_chunks(zarr_path, k, root[k], episode + 1, chunks_complete(root))
         meta["contact"] = read_array(root["meta/contact"], zarr_path, "meta/contact", episode + 1)[episode].tolist()
         meta["trajectory"] = read_array(root["meta/trajectory"], zarr_path, "meta/trajectory",
                                         episode + 1)[episode].tolist()
