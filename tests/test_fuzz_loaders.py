@@ -29,8 +29,9 @@ from afford_studio.errors import AffordStudioError  # noqa: E402
 from tests.fuzz_util import snapshot  # noqa: E402
 
 #: Examples per property. The fast tier (``make test``): 40 (a third of that for the exports). The long sweep,
-#: ``AFFORD_STUDIO_FUZZ=long``: 2000 per light property, a few hundred per heavy one (every example copies a
-#: store, writes exports or runs the CLI: about 1-3 s each on a shared core). ``AFFORD_STUDIO_FUZZ_EXAMPLES=N``
+#: ``AFFORD_STUDIO_FUZZ=long``: 2000 per light property, 1000 per heavy one (each example copies a store
+#: and runs its readers, or runs the CLI: 0.1-1 s on a shared core), 300 per export one, 150 for eval's
+#: outputs (each opens a checkpoint: ~4 s). ``AFFORD_STUDIO_FUZZ_EXAMPLES=N``
 #: sets every property to N (the exports to N // 3). See docs/robustness.md, "Fuzzing".
 PROFILE = os.environ.get("AFFORD_STUDIO_FUZZ", "fast")
 if PROFILE not in ("fast", "long"):
@@ -50,9 +51,9 @@ EXAMPLES = examples(40, 2000)
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 #: properties that copy a store and run every reader of it, or run the CLI
-FUZZ_HEAVY = settings(FUZZ, max_examples=examples(40, 400))
+FUZZ_HEAVY = settings(FUZZ, max_examples=examples(40, 1000))
 #: properties whose every example writes two exports
-FUZZ_EXPORTS = settings(FUZZ, max_examples=examples(13, 200))
+FUZZ_EXPORTS = settings(FUZZ, max_examples=examples(13, 300))
 
 #: any JSON value (bounded size): numbers of every kind incl. huge ones, strings, lists, objects
 JSON = st.recursive(
