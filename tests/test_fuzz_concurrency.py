@@ -116,3 +116,37 @@ def test_two_memory_add_command_lines_at_once(tmp_path):
     m = AffordanceMemory(out, create=False)
     assert {e.id for e in m} == {"cli-x", "cli-y"}
     assert m.repair() == []
+
+
+def _repairer(out: str, rounds: int, go) -> None:
+    go.wait()
+    import time
+
+    for _ in range(rounds):
+        if (Path(out) / "index.json").exists():
+            done = AffordanceMemory(out, create=False).repair()
+            # another writer's temp folder is alive: repair never deletes it, and never drops an entry
+            assert not any(d.startswith(("dropped", "deleted empty")) for d in done), done
+        time.sleep(0.01)
+
+
+def test_build_add_and_two_repairs_at_once_keep_every_entry(tmp_path):
+    """Two ``memory build --append`` of 3 episodes each, two writers adding 3 entries each and two
+    processes repairing the memory in a loop, all at once: 12 entries, none lost, none half-written."""
+    out = tmp_path / "m"
+    AffordanceMemory(out)  # the folder exists, so the repairers find it from the start
+    stores = [demo_store(tmp_path / f"demos{w}.zarr", seed=w) for w in range(2)]
+    ctx = mp.get_context("fork")
+    go = ctx.Event()
+    procs = [ctx.Process(target=_builder, args=(str(s), str(out), go)) for s in stores]
+    procs += [ctx.Process(target=_adder, args=(str(out), w, 3, go)) for w in range(2)]
+    procs += [ctx.Process(target=_repairer, args=(str(out), 30, go)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    go.set()
+    for p in procs:
+        p.join(180)
+    assert [p.exitcode for p in procs] == [0] * 6
+    m = AffordanceMemory(out, create=False)
+    assert len(m) == 12 and not m.skipped
+    assert m.repair() == []
