@@ -281,3 +281,47 @@ def test_kill_9_of_memory_add_at_a_random_time_loses_no_committed_entry(tmp_path
     ids = {e.id for e in AffordanceMemory(out, create=False)}
     assert {f"a{k}" for k in added} <= ids <= {f"a{k}" for k in range(40)} and len(ids) < 40
     assert not AffordanceMemory(out, create=False).skipped
+
+
+# ---------------------------------------------------------------------- collect, as a command line
+@pytest.mark.render
+def test_kill_9_of_collect_then_resume_is_byte_identical_to_a_clean_collection(tmp_path, render_ok):
+    """``afford-studio collect`` killed (SIGKILL) once its first demo is committed, then run again: the
+    store equals (every array, attribute and scene, byte for byte) one collected without interruption."""
+    import subprocess
+    import sys
+    import time
+
+    from afford_studio.data.replay import episode_infos
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"}
+
+    def collect(out):
+        return [sys.executable, "-m", "afford_studio.cli", "collect", "--task", "PullDrawer", "--episodes", "3",
+                "--out", str(out), "--seed", "5", "--n-points", "64", "--width", "96", "--height", "72",
+                "--obs-width", "96", "--obs-height", "72"]
+
+    clean, out = tmp_path / "clean.zarr", tmp_path / "killed.zarr"
+    subprocess.run(collect(clean), env=env, check=True, capture_output=True, timeout=900)
+    p = subprocess.Popen(collect(out), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline and p.poll() is None:
+            try:
+                if len(episode_infos(out)) >= 1:
+                    break
+            except Exception:  # not created yet
+                pass
+            time.sleep(0.2)
+    finally:
+        p.kill()  # SIGKILL
+        p.wait(60)
+    assert p.returncode == -signal.SIGKILL
+    assert 1 <= len(episode_infos(out)) < 3
+    subprocess.run(collect(out), env=env, check=True, capture_output=True, timeout=900)
+    a, b = _arrays(out), _arrays(clean)
+    for d in (a, b):  # each episode's wall time is the only thing that may differ
+        for ep in d["attrs"]["episodes"] + d["attrs"].get("failures", []):
+            ep.pop("seconds", None)
+    assert a == b
