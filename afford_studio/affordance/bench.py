@@ -259,7 +259,9 @@ class SceneSource:
         folder = self.cache / key if self.cache else None
         if folder is not None and (folder / "gt.json").is_file():
             try:
-                gt = json.loads((folder / "gt.json").read_text())
+                from afford_studio.errors import load_json_file
+
+                gt = load_json_file(folder / "gt.json")  # bounded: a huge or endless file is not read
                 sc = load_scene(folder / "scene")
                 return BenchScene(key, split, cat, seed, part, noise_seed, sc, np.asarray(gt["contact"]),
                                   np.asarray(gt["trajectory"]), [PartTruth.from_json(d) for d in gt["parts"]])

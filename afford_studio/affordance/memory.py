@@ -124,7 +124,7 @@ def is_memory_folder(path: Path) -> bool:
 def _is_memory_file(name: str) -> bool:
     """A name the memory itself writes at its top level (its index, entries, lock, feature caches, the temp
     files of their atomic writes)."""
-    return name in ("entries", "index.json", ".lock") or name.startswith("features-") or \
+    return name in ("entries", "index.json", ".lock") or (name.startswith("features-") and name.endswith(".npz")) or \
         name.startswith(".index.json.") or (name.startswith(".features-") and name.endswith(".tmp"))
 
 
@@ -269,6 +269,7 @@ class MemoryEntry:
         if self._scene is None:
             if self.path is None:
                 raise EntryUnreadable(self.id, "<memory>", "entry has no folder")
+            self._check_scene_inside()
             try:
                 sc = load_scene(self.path / "scene")
             except SceneFileError as exc:
@@ -280,6 +281,16 @@ class MemoryEntry:
                                       "mask.png is missing" if sc.mask is None else "the object mask is empty")
             self._scene = sc
         return self._scene
+
+    def _check_scene_inside(self) -> None:
+        """The entry's ``scene/`` folder and every file in it resolve inside the memory (``entries/<id>/``
+        two levels up): a link out of it would read any scene, or any file, on the machine."""
+        root = os.path.realpath(self.path.parent.parent)
+        folder = self.path / "scene"
+        for f in [folder, *(sorted(folder.iterdir()) if folder.is_dir() and not folder.is_symlink() else [])]:
+            real = os.path.realpath(f)
+            if os.path.commonpath([real, root]) != root:
+                raise EntryUnreadable(self.id, f, f"resolves to {real}, outside the memory {root}")
 
     @property
     def mask(self) -> np.ndarray:

@@ -117,6 +117,10 @@ def get_asset(category: str, seed: int) -> AssetInstance:
 
         raise UnknownName("--category", f"unknown category {str(category)[:80]!r}; choose one of {sorted(CATEGORIES)}")
     seed = int(seed)
+    if seed < 0:  # numpy's generators take no negative seed
+        from afford_studio.errors import UsageError
+
+        raise UsageError("--seed", f"instance seed {seed}: must be a non-negative integer")
     final = _instance_dir(category, seed)
     inst = _load_instance(final)
     if inst is not None:

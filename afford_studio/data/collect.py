@@ -205,7 +205,9 @@ def check_store_attrs(out, writer, spec: CollectSpec) -> dict:
 #: accepted ranges of collect's counts and sizes (a camera of 0 or 100k pixels a side renders nothing useful)
 COLLECT_LIMITS = {"episodes": (1, 1_000_000), "workers": (1, 256), "n_points": (1, 1 << 20),
                   "width": (8, 8192), "height": (8, 8192), "obs_width": (8, 8192), "obs_height": (8, 8192),
-                  "image_height": (8, 8192), "max_attempts": (1, 10_000_000)}
+                  "image_height": (8, 8192), "max_attempts": (1, 10_000_000),
+                  # seeds feed numpy's generators, which take no negative seed
+                  "seed": (0, (1 << 31) - 1), "instance": (0, (1 << 31) - 1)}
 
 
 def check_collect_counts(**values) -> None:
@@ -333,7 +335,7 @@ def collect_demos(task: str, split: str, episodes: int, level: str, out: str, se
 
     check_collect_counts(episodes=episodes, workers=workers, n_points=n_points, width=width, height=height,
                          obs_width=obs_width, obs_height=obs_height, image_height=image_height if store_images else None,
-                         max_attempts=max_attempts)
+                         max_attempts=max_attempts, seed=seed, instance=instance)
     spec = _collect_spec(task, split, level, seed, n_points, width, height, category, instance, obs_width, obs_height,
                          fast, store_images, image_height)
     spec_entries(spec)  # builds (and caches) the objects before workers start; unknown objects fail here

@@ -340,6 +340,9 @@ def eval_cmd(
     check_eval_outputs(json, markdown, rrd_dir, checkpoint if controller == "checkpoint" else None,
                        memory if affordance == "transfer" and uses_aff else None, task)
     seed = eval_seed(seed, set)
+    from afford_studio.eval.checks import check_counts
+
+    check_counts(episodes, workers, max_steps, seed=seed)  # a negative seed would crash every episode
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
                        max_steps=max_steps, categories=list(categories) or None,
                        objects=[parse_object(o) for o in objects] or None, seed_set=set, family=_family(task, family))

@@ -97,6 +97,7 @@ def train(
     from afford_studio.pathcheck import check_disjoint
 
     check_disjoint("--out", out, [("--data", data)])  # a run folder inside the store, or the store in it
+    check_run_output(Path(out))
     try:
         result = train_policy(cfg, data, out, device=device, stop_at=stop_at, progress=progress)
     except KeyboardInterrupt as e:
@@ -107,6 +108,38 @@ def train(
         f"{state}{result.step}/{result.total_steps} steps, final loss {result.final_loss:.4f}, "
         f"{result.seconds:.0f} s; policy: {result.policy_path}; curve: {Path(out) / 'loss.png'}"
     )
+
+
+#: what the trainer writes at the top of its run folder (any of them marks a folder as a run)
+RUN_FILES = ("run.json", "latest.json", "policy.json", "policy.safetensors", "checkpoints", "loss.png")
+
+
+def check_run_output(out: Path) -> None:
+    """``train --out`` before any work: missing, an empty folder or a run folder of ours (a user's folder
+    would get its ``loss.png`` / ``policy.json`` replaced), and its ``checkpoints/`` and step folders real
+    folders inside it: the trainer prunes old step folders there, and through a link it would delete
+    another run's checkpoints."""
+    from afford_studio.errors import UsageError
+
+    if out.is_symlink() and not out.exists():
+        raise UsageError("--out", f"{out} is a dangling symlink")
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise UsageError("--out", f"{out} exists and is not a folder (a run folder)")
+    names = {p.name for p in out.iterdir()}
+    if names and not names & set(RUN_FILES):
+        raise UsageError("--out", f"{out} is a non-empty folder that is not a training run (none of "
+                                  f"{', '.join(RUN_FILES)}); choose another --out")
+    ck = out / "checkpoints"
+    if ck.is_symlink() or (ck.exists() and not ck.is_dir()):
+        raise UsageError("--out", f"{ck} is {'a symlink' if ck.is_symlink() else 'not a folder'}; the trainer "
+                                  "deletes old step folders there, so it must be the run's own folder")
+    if ck.is_dir():
+        for p in sorted(ck.iterdir()):
+            if p.name.startswith("step_") and p.is_symlink():
+                raise UsageError("--out", f"{p} is a symlink; a step folder the trainer replaces or prunes must be "
+                                          "the run's own folder")
 
 
 def bench_policy(

@@ -16,8 +16,24 @@ def check_scene_output(out: Path, overwrite: bool = False) -> None:
     out = Path(out)
     if out.is_symlink() or (out.exists() and not out.is_dir()):
         raise UsageError(out, "--out exists and is not a folder")
-    if overwrite or not out.is_dir() or not any(out.iterdir()) or is_scene_folder(out):
+    if not out.is_dir() or not any(out.iterdir()) or is_scene_folder(out):
         return
+    if overwrite:  # the user's consent covers loose files, never a whole dataset, memory, run or working folder
+        import os
+
+        from afford_studio.affordance.memory import is_memory_folder
+        from afford_studio.data.replay import is_store
+
+        real = os.path.realpath(out)
+        here = os.path.realpath(os.getcwd())
+        kind = ("a replay store" if is_store(out) else "an affordance memory" if is_memory_folder(out)
+                else "a training run" if any((out / n).exists() for n in ("latest.json", "policy.safetensors"))
+                else "the current folder or one above it" if os.path.commonpath([here, real]) == real
+                else "the home folder" if real == os.path.realpath(os.path.expanduser("~")) else None)
+        if kind is None:
+            return
+        raise UsageError(out, f"--out is {kind}; --overwrite replaces a folder of loose files, never this "
+                              "(choose another --out)")
     raise UsageError(out, "--out is a non-empty folder that is not a scene folder (it holds files other than "
                           "color/depth/mask/camera/meta/preview); choose another --out or pass --overwrite")
 
@@ -37,6 +53,11 @@ def render(category: str = "cabinet", seed: int = 0, out: Path = Path("workspace
         noise_seed: seed of the placement noise.
         overwrite: replace --out even when it holds other files (they are deleted).
     """
+    from afford_studio.errors import UsageError
+
+    for opt, v in (("--seed", seed), ("--noise-seed", noise_seed)):
+        if not 0 <= v < 1 << 63:  # numpy's generators take no negative seed
+            raise UsageError(opt, f"must be an integer in [0, 2^63), got {v}")
     check_scene_output(out, overwrite)
     from afford_studio.sim.capture import capture_scene
 
