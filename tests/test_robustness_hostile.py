@@ -162,3 +162,26 @@ def test_render_overwrite_still_replaces_a_folder_of_loose_files(tmp_path):
     (tmp_path / "loose").mkdir()
     (tmp_path / "loose" / "old.txt").write_text("x")
     check_scene_output(tmp_path / "loose", overwrite=True)  # allowed: the documented --overwrite
+
+
+# ---------------------------------------------------------------------- memory add: messages name the source
+@pytest.mark.parametrize("traj, extra, message", [
+    ("[[NaN, 0, 0.4], [0.5, -0.1, 0.4]]", [], "{t}/traj.json: the trajectory holds NaN or inf"),
+    ("[[0.5, 0], [1, 2]]", [], "{t}/traj.json: the trajectory must be an (N, 3) list of numbers"),
+    ("[[0.5, 0, 0.4], [0.5, -0.1, 0.4]]", ["--contact", "nan", "0", "0.4"], "--contact: the contact holds NaN or inf"),
+])
+def test_memory_add_names_the_file_of_a_bad_affordance_before_loading_the_encoder(tmp_path, capsys, monkeypatch, traj,
+                                                                                  extra, message):
+    """Before: the message named the scene folder, not the trajectory file the NaN came from, and came
+    after the image encoder had loaded."""
+    import afford_studio.perception.features as feats
+    from afford_studio.perception.rgbd import save_scene
+    from tests.test_memory import small_scene
+
+    monkeypatch.setattr(feats, "make_global_encoder", lambda *a, **k: pytest.fail("encoder loaded before the checks"))
+    sc = small_scene(3)
+    sc.meta = {"contact": [0.5, 0.0, 0.4]}
+    save_scene(sc, tmp_path / "scene")
+    (tmp_path / "traj.json").write_text(traj)
+    refused(["memory", "add", "--scene", tmp_path / "scene", "--task", "OpenDoor", "--out", tmp_path / "M",
+             "--trajectory", tmp_path / "traj.json", *extra], capsys, message.format(t=tmp_path), tmp_path)

@@ -241,6 +241,20 @@ def _memory_add(out: Path, scene: Path | None, task: str | None, contact, trajec
         raise UsageError(scene, "give --contact and --trajectory (or put them in the scene's meta.json)")
     if sc.mask is None:
         raise UsageError(Path(scene) / "mask.png", "file is missing (a memory entry needs the object mask)")
+    import numpy as np
+
+    # shape and finiteness before the encoder loads, naming where each value came from
+    for name, v, n, src in (("contact", c, 3, "--contact" if contact is not None else Path(scene) / "meta.json"),
+                            ("trajectory", tau, None, trajectory or Path(scene) / "meta.json")):
+        try:
+            a = np.asarray(v, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            a = None
+        ok = a is not None and (a.shape == (3,) if n else (a.ndim == 2 and a.shape[1] == 3 and len(a) >= 1))
+        if not ok:
+            raise UsageError(src, f"the {name} must be {'3 numbers' if n else 'an (N, 3) list of numbers'}")
+        if not np.all(np.isfinite(a)):
+            raise UsageError(src, f"the {name} holds NaN or inf")
     enc = make_global_encoder(encoder)
     mem = AffordanceMemory(out)
     try:
