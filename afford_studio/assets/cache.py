@@ -137,8 +137,11 @@ def get_asset(category: str, seed: int) -> AssetInstance:
         d["urdf"] = "object.urdf"
         (tmp / "instance.json").write_text(json.dumps(d, indent=1))
         os.chmod(tmp, 0o755)
-        if final.exists() or final.is_symlink():  # damaged (checked above): set it aside, never delete it
-            try:
+        if final.exists() or final.is_symlink():
+            if _load_instance(final) is not None:  # another process built it meanwhile: use theirs
+                shutil.rmtree(tmp, ignore_errors=True)
+                return _load_instance(final)
+            try:  # still damaged: set it aside, never delete it (it may hold what a link pointed to)
                 os.rename(final, final.parent / f".damaged-{final.name}-{secrets.token_hex(4)}")
             except FileNotFoundError:
                 pass  # another process set it aside first
