@@ -140,8 +140,11 @@ def atomic_folder(folder: Path | str) -> Iterator[Path]:
     """
     folder = Path(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
+    remove_dead_partials(folder)
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
+    owner = tmp.with_name(tmp.name + ".pid")  # who builds it: a later call removes it if that process died
     try:
+        owner.write_text(str(os.getpid()))
         yield tmp
         old = None
         if folder.exists():
@@ -155,6 +158,52 @@ def atomic_folder(folder: Path | str) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    finally:
+        owner.unlink(missing_ok=True)
+
+
+def remove_dead_partials(folder: Path | str) -> list[str]:
+    """Remove what a killed ``atomic_folder(folder)`` left beside ``folder``: a temp folder
+    ``.<name>.<random>.tmp`` whose owner file ``.<name>.<random>.tmp.pid`` names a process that no longer
+    runs (and the owner file). Only that pair is touched: a temp-looking folder without an owner file, a
+    link, or one whose process is alive is kept. Returns the names removed."""
+    folder = Path(folder)
+    done: list[str] = []
+    try:
+        owners = list(folder.parent.glob(f".{glob_escape(folder.name)}.*.tmp.pid"))
+    except OSError:
+        return done
+    for owner in owners:
+        tmp = owner.with_name(owner.name[: -len(".pid")])
+        try:
+            if owner.is_symlink() or not owner.is_file() or owner.stat().st_size > 32:
+                continue
+            pid = int(owner.read_text().strip())
+        except (OSError, ValueError):
+            continue
+        if pid <= 0 or _alive(pid):
+            continue
+        if tmp.is_dir() and not tmp.is_symlink():
+            shutil.rmtree(tmp, ignore_errors=True)
+            done.append(tmp.name)
+        owner.unlink(missing_ok=True)
+    return done
+
+
+def glob_escape(name: str) -> str:
+    import glob
+
+    return glob.escape(name)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 # ---------------------------------------------------------------------- a lock between processes

@@ -218,7 +218,11 @@ def test_kill_9_of_memory_build_leaves_the_old_memory_and_a_rerun_completes(tmp_
     assert snapshot(out) == before  # the build writes under a temp name: the old memory (or none) is untouched
     if existing:
         assert _entries(out)["n"] == 2
+    left = sorted(p.name for p in tmp_path.glob(".M.*"))
+    assert len(left) == 2 and left[1] == left[0] + ".pid"  # the dead build's temp folder and its owner file
+    (tmp_path / ".M.notmine.tmp").mkdir()  # temp-looking, but no owner file: never removed
     _build(data, out)
+    assert sorted(p.name for p in tmp_path.glob(".M.*")) == [".M.notmine.tmp"]  # the dead build's pair removed
     clean = tmp_path / "clean"
     _build(data, clean)
     assert _entries(out) == _entries(clean) and _entries(out)["n"] == 4
