@@ -185,3 +185,29 @@ def test_memory_add_names_the_file_of_a_bad_affordance_before_loading_the_encode
     (tmp_path / "traj.json").write_text(traj)
     refused(["memory", "add", "--scene", tmp_path / "scene", "--task", "OpenDoor", "--out", tmp_path / "M",
              "--trajectory", tmp_path / "traj.json", *extra], capsys, message.format(t=tmp_path), tmp_path)
+
+
+# ---------------------------------------------------------------------- leftovers of a killed atomic_folder
+def test_only_the_temp_folder_of_a_dead_owner_is_removed(tmp_path):
+    import subprocess
+    import sys
+
+    from afford_studio.io import remove_dead_partials
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead_pid = int(dead.stdout)
+    for name, pid in (("dead", dead_pid), ("alive", os.getpid())):
+        (tmp_path / f".M.{name}.tmp").mkdir()
+        (tmp_path / f".M.{name}.tmp" / "x").write_text("x")
+        (tmp_path / f".M.{name}.tmp.pid").write_text(str(pid))
+    away = tmp_path / "away"
+    away.mkdir()
+    (away / "keep.txt").write_text("keep")
+    (tmp_path / ".M.link.tmp").symlink_to(away, target_is_directory=True)
+    (tmp_path / ".M.link.tmp.pid").write_text(str(dead_pid))
+    (tmp_path / ".M.garbage.tmp").mkdir()
+    (tmp_path / ".M.garbage.tmp.pid").write_text("not a pid")
+    assert remove_dead_partials(tmp_path / "M") == [".M.dead.tmp"]
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == [".M.alive.tmp", ".M.alive.tmp.pid", ".M.garbage.tmp", ".M.garbage.tmp.pid", ".M.link.tmp", "away"]
+    assert (away / "keep.txt").read_text() == "keep"
