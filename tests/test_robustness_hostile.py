@@ -211,3 +211,41 @@ def test_only_the_temp_folder_of_a_dead_owner_is_removed(tmp_path):
     left = sorted(p.name for p in tmp_path.iterdir())
     assert left == [".M.alive.tmp", ".M.alive.tmp.pid", ".M.garbage.tmp", ".M.garbage.tmp.pid", ".M.link.tmp", "away"]
     assert (away / "keep.txt").read_text() == "keep"
+
+
+# ---------------------------------------------------------------------- serve, eval-suite's checkpoint root
+@pytest.mark.parametrize("argv, message", [
+    (["serve", "--port", "99999", "--no-prepare"], "--port: must be an integer in [1, 65535], got 99999"),
+    (["serve", "--port", "-1", "--no-prepare"], "--port: must be an integer in [1, 65535], got -1"),
+    (["serve", "--host", "999.1.1.1", "--no-prepare"], "--host: '999.1.1.1' cannot be bound"),
+])
+def test_serve_refuses_an_address_it_cannot_bind(tmp_path, capsys, monkeypatch, argv, message):
+    """Before: the web server's thread died with a traceback and the command hung."""
+    import web_panels.app as app
+
+    monkeypatch.setattr(app, "serve_forever", lambda studio: pytest.fail("started"))
+    refused(argv + ["--workspace", tmp_path / "ws"], capsys, message, tmp_path)
+
+
+def _suite(root, out):
+    return ["eval-suite", "--checkpoints", root, "--out", out, "--tables", "unified", "--tasks", "OpenDoor",
+            "--episodes", "1", "--render", "off", "--backend", "serial", "--no-progress", "--affordance", "gt"]
+
+
+@pytest.mark.parametrize("kind, message", [("missing", "does not exist"), ("file", "is not a folder")])
+def test_eval_suite_refuses_a_checkpoint_root_that_is_not_a_folder(tmp_path, capsys, kind, message):
+    """Before: every cell listed as "no checkpoint", a report of nothing, exit 0."""
+    root = tmp_path / "runs"
+    if kind == "file":
+        root.write_text("x")
+    refused(_suite(root, tmp_path / "out"), capsys, f"--checkpoints: {root} {message}", tmp_path)
+
+
+def test_eval_suite_that_found_no_checkpoint_exits_1(tmp_path, capsys):
+    from afford_studio.cli import main
+
+    (tmp_path / "runs").mkdir()
+    with pytest.raises(SystemExit) as ex:
+        main([str(a) for a in _suite(tmp_path / "runs", tmp_path / "out")])
+    assert ex.value.code == 1 and "nothing was evaluated" in capsys.readouterr().err
+    assert (tmp_path / "out" / "suite.json").is_file()  # the report (every cell skipped) is still written

@@ -18,6 +18,21 @@ def studio_urls(host: str, port: int) -> list[str]:
     return [f"http://{'[' + host + ']' if ':' in host else host}:{port}"]
 
 
+def check_address(host: str, port: int) -> None:
+    """Refuse, before anything starts, a port outside 1-65535 or a host that does not resolve: the web
+    server's own thread would die with a traceback and leave the command hanging."""
+    import socket
+
+    from afford_studio.errors import UsageError
+
+    if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
+        raise UsageError("--port", f"must be an integer in [1, 65535], got {port!r}")
+    try:
+        socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except (OSError, UnicodeError) as exc:
+        raise UsageError("--host", f"{host!r} cannot be bound ({exc})") from None
+
+
 def serve(host: str = "127.0.0.1", port: int = 8080, workspace: Path | None = None, scene: Path | None = None,
           prepare: bool = True) -> None:
     """Start the afford-studio web app (viser) on the demo workspace.
@@ -33,6 +48,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, workspace: Path | None = No
     from web_panels.app import Studio, serve_forever
     from web_panels.context import StudioConfig
 
+    check_address(host, port)
     if host not in LOOPBACK:
         import sys
 

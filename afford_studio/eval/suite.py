@@ -9,6 +9,7 @@ later call with ``--resume`` goes on where this one stopped.
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from pathlib import Path
 from typing import Literal, Optional
@@ -291,6 +292,10 @@ def eval_suite(
         atomic_write_text(md_path, md)
         print(md)
         print(f"wrote {json_path} and {md_path}")
+        if all(c.get("skipped") for c in all_cells):  # no cell had a checkpoint: the run measured nothing
+            print(f"eval-suite: none of the {len(all_cells)} cells had a checkpoint under {checkpoints}; "
+                  "nothing was evaluated", file=sys.stderr)
+            raise SystemExit(1)
     return report
 
 
