@@ -140,9 +140,6 @@ def check_suite_inputs(plan, checkpoints: str, pattern: str, memory: str | None,
     for c in plan:
         if normalize_task(c.task) != c.task:
             raise UsageError("--tasks", f"write the task as {normalize_task(c.task)}, not {c.task!r}")
-    if not Path(checkpoints).is_dir():  # every cell would be "no checkpoint": a report of nothing, exit 0
-        raise UsageError("--checkpoints", f"{checkpoints} " + ("is not a folder" if Path(checkpoints).exists()
-                                                                else "does not exist"))
     fields = dict(root=checkpoints, setting="object", task="OpenDoor", variant="dp3")
     _format(pattern, "--pattern", **fields)
     if memory:

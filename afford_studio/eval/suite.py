@@ -249,6 +249,12 @@ def eval_suite(
 
     # every count, pattern, checkpoint and memory of the whole plan, before anything is written or run
     check_counts(episodes, workers, max_steps, seed=seed)
+    if not dry_run and not Path(checkpoints).is_dir():  # every cell "no checkpoint": a report of nothing
+        from afford_studio.errors import UsageError
+
+        raise UsageError("--checkpoints", f"{checkpoints} " + ("is not a folder" if Path(checkpoints).exists()
+                                                                else "does not exist") + " (--dry-run lists the "
+                                                                "checkpoints a suite would need)")
     check_suite_inputs(suite_cells(tuple(tables), tuple(tasks), unified_level, tuple(rows)), checkpoints, pattern,
                        memory, affordance, out, resume, _find_checkpoint, _row_variant, resolve_source)
     outdir = Path(out)
