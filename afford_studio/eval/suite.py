@@ -9,6 +9,7 @@ later call with ``--resume`` goes on where this one stopped.
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from pathlib import Path
 from typing import Literal, Optional
@@ -248,6 +249,12 @@ def eval_suite(
 
     # every count, pattern, checkpoint and memory of the whole plan, before anything is written or run
     check_counts(episodes, workers, max_steps, seed=seed)
+    if not dry_run and not Path(checkpoints).is_dir():  # every cell "no checkpoint": a report of nothing
+        from afford_studio.errors import UsageError
+
+        raise UsageError("--checkpoints", f"{checkpoints} " + ("is not a folder" if Path(checkpoints).exists()
+                                                                else "does not exist") + " (--dry-run lists the "
+                                                                "checkpoints a suite would need)")
     check_suite_inputs(suite_cells(tuple(tables), tuple(tasks), unified_level, tuple(rows)), checkpoints, pattern,
                        memory, affordance, out, resume, _find_checkpoint, _row_variant, resolve_source)
     outdir = Path(out)
@@ -291,6 +298,10 @@ def eval_suite(
         atomic_write_text(md_path, md)
         print(md)
         print(f"wrote {json_path} and {md_path}")
+        if all(c.get("skipped") for c in all_cells):  # no cell had a checkpoint: the run measured nothing
+            print(f"eval-suite: none of the {len(all_cells)} cells had a checkpoint under {checkpoints}; "
+                  "nothing was evaluated", file=sys.stderr)
+            raise SystemExit(1)
     return report
 
 
