@@ -3,10 +3,10 @@ between, with ``structure.rank_candidates`` itself (the code the pipeline runs) 
 helpers that changed, so the earlier rules can be re-run too:
 
 - the placement prior for every candidate, or for door tasks gated at a doorness threshold;
-- the exact-front test by panel size (log ratio under a tolerance; 0.12 was the earlier rule), by layout
-  (kind, slot, hinge side) or by slots (kind and slot: the rule now);
+- the exact-front test by panel size (log ratio under a tolerance; 0.12, the rule before and after), by
+  layout (kind, slot, hinge side) or by slots (kind and slot; tried, then dropped after the test run);
 - the slot distance between fronts of different counts: the nearer of both ends (earlier) or the end the
-  source's part is nearer (now).
+  source's part is nearer (shipped).
 
     python rescore_gate.py FILE.json ...   (uncompressed dev logs: ../structural-part-choice/dev3_main_*,
     dev2_robust_PullDrawer, dev3_robust_OpenDoor, ../placement-prior-and-handle-roll/dev_before_families_*)
@@ -77,8 +77,9 @@ if __name__ == "__main__":
     runs += [(f"gate 0.25, front match by size, tolerance {t}", dict(gate=0.25, front=t)) for t in (0.15, 0.2, 0.3)]
     runs += [("gate 0.25, front match by layout (hinges)", dict(gate=0.25, front="layout")),
              ("gate 0.25, front match by slots", dict(gate=0.25, front="slots")),
-             ("gate 0.25, slots, slot distance from the source's end (now)", dict(gate=0.25, front="slots",
-                                                                                   slots="source"))]
+             ("gate 0.25, slots, slot distance from the source's end", dict(gate=0.25, front="slots",
+                                                                                   slots="source")),
+             ("no gate, front by size 0.12, slot distance from the source's end (shipped)", dict(slots="source"))]
     for label, kw in runs:
         out: dict = {}
         for c in cases:
@@ -86,5 +87,5 @@ if __name__ == "__main__":
             a = out.setdefault(key, [0, 0])
             a[0] += wrong(c, **kw)
             a[1] += 1
-        print(f"{label:62s}", sum(v[0] for v in out.values()), "/", sum(v[1] for v in out.values()),
+        print(f"{label:76s}", sum(v[0] for v in out.values()), "/", sum(v[1] for v in out.values()),
               {k: v for k, v in out.items() if v[0]})
