@@ -79,7 +79,7 @@ if __name__ == "__main__":
              ("gate 0.25, front match by slots", dict(gate=0.25, front="slots")),
              ("gate 0.25, slots, slot distance from the source's end", dict(gate=0.25, front="slots",
                                                                                    slots="source")),
-             ("no gate, front by size 0.12, slot distance from the source's end (shipped)", dict(slots="source"))]
+             ("no gate, front by size 0.12, slot distance from the source's end", dict(slots="source"))]
     for label, kw in runs:
         out: dict = {}
         for c in cases:
