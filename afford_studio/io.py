@@ -181,7 +181,7 @@ def remove_dead_partials(folder: Path | str) -> list[str]:
             pid = int(owner.read_text().strip())
         except (OSError, ValueError):
             continue
-        if pid <= 0 or _alive(pid):
+        if pid <= 0 or pid_alive(pid):
             continue
         if tmp.is_dir() and not tmp.is_symlink():
             shutil.rmtree(tmp, ignore_errors=True)
@@ -196,7 +196,8 @@ def glob_escape(name: str) -> str:
     return glob.escape(name)
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process with this id runs (one we may not signal counts as running)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

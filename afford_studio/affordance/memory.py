@@ -52,7 +52,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from afford_studio.errors import AffordStudioError, check_regular_file, load_json_file
-from afford_studio.io import FileLock, atomic_write_bytes, atomic_write_json
+from afford_studio.io import FileLock, atomic_write_bytes, atomic_write_json, pid_alive
 from afford_studio.perception.pointcloud import voxel_downsample
 from afford_studio.perception.rgbd import RGBDScene, SceneFileError, load_scene, save_scene
 
@@ -231,16 +231,6 @@ def load_feature_cache(path: Path, memory_root: Path) -> dict[str, np.ndarray]:
         raise MemoryFolderError(path, f"holds ids {ids.dtype}{list(ids.shape)} and features {Z.dtype}"
                                       f"{list(Z.shape)}, not N ids and an N x D float matrix")
     return {str(i): v for i, v in zip(ids.tolist(), Z)}
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 @dataclass
@@ -696,7 +686,7 @@ class AffordanceMemory:
                         pid = int(name.rsplit("-", 2)[-2])
                     except (ValueError, IndexError):
                         pid = -1
-                    if pid > 0 and pid != os.getpid() and _pid_alive(pid):
+                    if pid > 0 and pid != os.getpid() and pid_alive(pid):
                         continue  # another process is writing this entry right now
                     shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
                     done.append(f"deleted {name}")
