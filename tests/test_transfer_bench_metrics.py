@@ -141,3 +141,25 @@ def test_override_metrics_known_answer():
     m = override_metrics(rows)
     assert m["full_repeat"]["n"] == 2 and m["full_repeat"]["traj_err_diff_vs_full_cm_mean"] == pytest.approx(0.75)
     assert override_metrics([]) == {"n_clicks": 0}
+
+
+def test_part_truths_follow_a_part_that_starts_open():
+    """A CloseDrawer scene's drawer starts pulled out: its truth (handle box, contact) moves with the opening,
+    so the contact on the open drawer's handle is the right part, and the closed-drawer truth would call it
+    wrong."""
+    from afford_studio.affordance.bench import part_truths, wrong_part
+    from afford_studio.assets.catalog import get_asset
+
+    asset = get_asset("drawer_cabinet", 0)
+    name, p = next((n, q) for n, q in asset.parts.items() if q.kind == "drawer")
+    pose = np.eye(4)
+    pose[:3, 3] = [0.7, 0.05, 0.0]
+    closed = {t.name: t for t in part_truths(asset, pose)}
+    opened = {t.name: t for t in part_truths(asset, pose, {name: 0.2})}
+    shift = pose[:3, :3] @ (np.asarray(p.axis) * 0.2)
+    np.testing.assert_allclose(opened[name].contact, closed[name].contact + shift, atol=1e-9)
+    for other in set(closed) - {name}:  # the other parts stay closed
+        np.testing.assert_allclose(opened[other].contact, closed[other].contact)
+    c = opened[name].contact
+    assert not wrong_part(c, list(opened.values()), name)[0]
+    assert wrong_part(c, list(closed.values()), name)[0]

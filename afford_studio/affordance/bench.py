@@ -59,6 +59,7 @@ import numpy as np
 from afford_studio.assets.splits import SPLITS
 from afford_studio.io import atomic_folder, atomic_write_json
 from afford_studio.perception.rgbd import RGBDScene, load_scene, save_scene
+from afford_studio.tasks import get_task
 from afford_studio.stats import wilson_interval
 
 log = logging.getLogger(__name__)
@@ -142,11 +143,14 @@ class BenchScene:
         return f"{self.category}-{self.seed}"
 
 
-def part_truths(asset, object_pose: np.ndarray) -> list[PartTruth]:
-    """World ground truth of every part of ``asset`` at ``object_pose`` (4, 4)."""
-    R, t = np.asarray(object_pose)[:3, :3], np.asarray(object_pose)[:3, 3]
+def part_truths(asset, object_pose: np.ndarray, openings: dict[str, float] | None = None) -> list[PartTruth]:
+    """World ground truth of every part of ``asset`` at ``object_pose`` (4, 4), each part at its opening in
+    ``openings`` (joint units from closed; a part not named is closed): a task whose part starts open
+    (CloseDrawer) is judged against the handle where it is, not where it would be closed."""
     out = []
     for p in asset.parts.values():
+        M = np.asarray(object_pose) @ p.motion(float((openings or {}).get(p.name, 0.0)))
+        R, t = M[:3, :3], M[:3, 3]
         h = p.handle
         out.append(PartTruth(p.name, p.kind, R @ np.asarray(h.center) + t, R @ np.asarray(h.rotation),
                              np.asarray(h.size, float), R @ np.asarray(p.contact) + t))
@@ -263,6 +267,8 @@ class SceneSource:
                 from afford_studio.errors import load_json_file
 
                 gt = load_json_file(folder / "gt.json")  # bounded: a huge or endless file is not read
+                if "openings" not in gt and get_task(self.task).goal != "open":
+                    raise ValueError("written before part openings were recorded")
                 sc = load_scene(folder / "scene")
                 return BenchScene(key, split, cat, seed, part, noise_seed, sc, np.asarray(gt["contact"]),
                                   np.asarray(gt["trajectory"]), [PartTruth.from_json(d) for d in gt["parts"]])
@@ -272,11 +278,13 @@ class SceneSource:
         env.reset(seed=noise_seed)
         self.place(env, noise_seed)
         sc = env.capture()
+        openings = {part: env.part_opening()}  # the target part may start open (a "close" task)
         bs = BenchScene(key, split, cat, seed, part, noise_seed, sc, env.gt_contact(), env.gt_trajectory(),
-                        part_truths(env.asset, env.object_pose))
+                        part_truths(env.asset, env.object_pose, openings))
         if folder is not None:
             gt = {"contact": bs.contact.tolist(), "trajectory": bs.trajectory.tolist(),
-                  "parts": [p.to_json() for p in bs.parts], "object_pose": np.asarray(env.object_pose).tolist()}
+                  "parts": [p.to_json() for p in bs.parts], "object_pose": np.asarray(env.object_pose).tolist(),
+                  "openings": openings}
             with atomic_folder(folder) as tmp:
                 save_scene(sc, Path(tmp) / "scene")
                 atomic_write_json(Path(tmp) / "gt.json", gt)
