@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from afford_studio.data.replay import Episode, ReplayWriter
-from tests.viser_client import FakeBrowser, wait_until
+from tests.viser_client import studio_tab_for, wait_until
 
 N = 64
 
@@ -38,18 +38,10 @@ def _store(path, lengths):
 
 @pytest.fixture()
 def demos_tab(tmp_path):
-    from web_panels.app import Studio
-    from web_panels.context import StudioConfig
-
     ws = tmp_path / "ws"
     _store(ws / "demos" / "pull.zarr", [6, 9])
-    st = Studio(StudioConfig(port=0, workspace=ws, sessions_dir=tmp_path / "sessions", autosave_s=0))
-    b = FakeBrowser(st.server.get_port())
-    cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
-    ctx = st.wait_for_tab(cid)
-    yield st, b, ctx, st.panels[cid], ws
-    b.close()
-    st.stop()
+    with studio_tab_for(ws, tmp_path / "sessions", autosave_s=0) as (st, b, ctx, panels):
+        yield st, b, ctx, panels, ws
 
 
 def test_demos_tab(demos_tab):

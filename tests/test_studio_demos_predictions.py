@@ -14,25 +14,17 @@ import pytest
 
 from tests.test_dataset_view import _tiny_policy
 from tests.test_studio_demos import _store
-from tests.viser_client import FakeBrowser, settle, wait_until
+from tests.viser_client import FakeBrowser, settle, studio_tab_for, wait_until
 
 
 @pytest.fixture()
 def predictions_tab(tmp_path):
-    from web_panels.app import Studio
-    from web_panels.context import StudioConfig
-
     ws = tmp_path / "ws"
     store = ws / "demos" / "pull.zarr"
     _store(store, [12, 10])
     ckpt = _tiny_policy(store, ws / "checkpoints" / "PullDrawer", "afforddp", 64)
-    st = Studio(StudioConfig(port=0, workspace=ws, sessions_dir=tmp_path / "sessions", autosave_s=3600))
-    b = FakeBrowser(st.server.get_port())
-    cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
-    ctx = st.wait_for_tab(cid)
-    yield st, b, ctx, st.panels[cid], ws, ckpt
-    b.close()
-    st.stop()
+    with studio_tab_for(ws, tmp_path / "sessions", autosave_s=3600) as (st, b, ctx, panels):
+        yield st, b, ctx, panels, ws, ckpt
 
 
 @pytest.mark.slow  # trains a tiny policy (two steps) first

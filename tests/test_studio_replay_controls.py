@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.viser_client import FakeBrowser, settle, wait_until
+from tests.viser_client import settle, studio_tab_for, wait_until
 from web_panels.rollout_panel import play_steps
 
 
@@ -26,18 +26,10 @@ def _view(rrd, n=60):
 
 @pytest.fixture()
 def rollout_tab(tmp_path):
-    from web_panels.app import Studio
-    from web_panels.context import StudioConfig
-
     ws = tmp_path / "ws"
     (ws / "runs").mkdir(parents=True)
-    st = Studio(StudioConfig(port=0, workspace=ws, sessions_dir=tmp_path / "sessions", autosave_s=3600))
-    b = FakeBrowser(st.server.get_port())
-    cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
-    ctx = st.wait_for_tab(cid)
-    yield st, b, ctx, st.panels[cid], ws
-    b.close()
-    st.stop()
+    with studio_tab_for(ws, tmp_path / "sessions", autosave_s=3600) as (st, b, ctx, panels):
+        yield st, b, ctx, panels, ws
 
 
 def _restore(ctx, rp, view):

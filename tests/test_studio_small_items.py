@@ -12,7 +12,7 @@ import pytest
 
 from afford_studio.perception.rgbd import save_scene
 from tests.test_studio_scene import _synthetic_scene
-from tests.viser_client import FakeBrowser, wait_until
+from tests.viser_client import studio_tab_for, wait_until
 from web_panels.inputs import MAX_SEED, InputError, parse_int
 from web_panels.rollout_panel import contact_line, opening_plot, rollout_outcome
 
@@ -81,17 +81,12 @@ def test_contact_line_and_transfer_warnings():
 
 @pytest.fixture()
 def tab(tmp_path):
-    from web_panels.app import Studio
     from web_panels.context import StudioConfig
 
     cfg = StudioConfig(port=0, workspace=tmp_path / "ws", sessions_dir=tmp_path / "sessions", autosave_s=3600)
     save_scene(_synthetic_scene(), cfg.scenes_dir / "mine")
-    st = Studio(cfg)
-    b = FakeBrowser(st.server.get_port())
-    cid = wait_until(lambda: sorted(st.tabs), what="tab")[0]
-    yield st, b, st.wait_for_tab(cid), st.panels[cid]
-    b.close()
-    st.stop()
+    with studio_tab_for(cfg.workspace, cfg.sessions_dir, autosave_s=3600) as tab:
+        yield tab
 
 
 def test_in_the_tab_known_scene_loads_and_bad_numbers_are_refused(tab):
