@@ -44,7 +44,6 @@ subsampling of the source part and near-tied ICP starts make ``full`` differ fro
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
