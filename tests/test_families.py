@@ -279,3 +279,25 @@ def test_expert_opens_family_objects_and_the_camera_sees_them_open(family, task,
     near = lambda pts: int((np.linalg.norm(pts - c, axis=1) < 0.05).sum())  # noqa: E731
     assert near(object_points()) >= 20 and near(closed) == 0
     env.close()
+
+
+def test_families_protocol_trains_on_family_instances_of_the_training_seeds_only():
+    from afford_studio.assets.splits import FAMILY_TRAIN, normalize_split, task_splits
+
+    entries = task_splits("OpenDoor", FAMILY_TRAIN)
+    counts = dict(get_task("OpenDoor").family_train)
+    assert {e.category for e in entries} == {FAMILIES[f].categories[0] for f in counts}
+    lo, hi = FAMILY_OBJECT_SEEDS["train"]
+    for fam, n in counts.items():
+        mine = [e for e in entries if family_of(e.category) == fam]
+        assert len(mine) == n and "OpenDoor" in FAMILIES[fam].tasks
+        # the same objects family_instances draws from the training seeds, marked as training objects
+        assert [(e.category, e.seed, e.part) for e in mine] == [
+            (f.category, f.seed, f.part) for f in family_instances("OpenDoor", fam, "train", n)]
+    assert all(e.split == FAMILY_TRAIN and e.is_train and lo <= e.seed < hi for e in entries)
+    evaluated = {e.object_id for f in counts for s in ("dev", "test") for e in family_instances("OpenDoor", f, s, 15)}
+    assert not evaluated & {e.object_id for e in entries}
+    assert FAMILY_TRAIN not in {e.split for t in TASKS for e in task_splits(t)}  # never in "all" (the eval tables)
+    assert task_splits("PullDrawer", FAMILY_TRAIN) == []
+    with pytest.raises(ValueError, match="unknown split 'family_train'"):
+        normalize_split(FAMILY_TRAIN)  # where an eval split is taken

@@ -76,7 +76,7 @@ def build_memory_from_demos(data: list[Path], out: Path, append: bool = False, p
 
 def build_render_memory(memory_dir: Path, tasks=None, split: str = "seen_instance", progress: bool = True) -> int:
     """Memory entries from first frames of a split's objects (the training objects by default; ``extra_train`` /
-    ``scaled_train``: the extended / scaled protocol's), with the catalog's ground-truth affordances; objects already in the memory
+    ``scaled_train`` / ``family_train``: the extended / scaled / families protocol's), with the catalog's ground-truth affordances; objects already in the memory
     for the task are skipped. Returns the memory's size."""
     from tqdm import tqdm
 
@@ -157,7 +157,7 @@ def memory(
         encoder: appearance encoder for the features ("effnet-lite0" or "clip:<weights>[@model]").
         json: list prints JSON.
         split: build from renders of this split's objects instead of --data (as ``prepare`` builds the
-            studio's memory): train, extra_train (the extended protocol's added training objects) or scaled_train; with
+            studio's memory): train, extra_train (the extended protocol's added training objects), scaled_train or family_train; with
             --task, that task only. Adds to --out (objects already in it are skipped).
     """
     from afford_studio.affordance.memory import is_memory_folder

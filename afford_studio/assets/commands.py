@@ -25,7 +25,8 @@ def objects(
         action: list (task split entries), categories, families, or screenshots.
         task: a registered task (OpenDoor, PullDrawer, ...; default: every task).
         split: all, train (= seen_instance), unseen_instance, unseen_category, extra_train (the extended
-            protocol's added training objects) or scaled_train (the scaled protocol's; neither is part of all).
+            protocol's added training objects), scaled_train (the scaled protocol's) or family_train (the
+            families protocol's family instances); none of these is part of all.
         json: print JSON instead of a table.
         out: folder for the screenshots (one PNG per category).
         seed: object seed of the screenshots.

@@ -5,8 +5,10 @@ The task splits (``assets/splits.py``) hold out *instances* and *categories* of 
 generators; the families below are further generators of our own design (``assets/generators.py``) that
 differ from those in how the front is built, not only in size: a recursively partitioned front, a sink base
 under a countertop, tall narrow doors, drawer handles turned vertical or moved off-centre, wide doors, flaps
-near the floor. No task split, benchmark split or training table uses them, so the numbers measured on the
-task splits do not change when families are added.
+near the floor. No task split or benchmark split uses them, so the numbers measured on the task splits do not
+change when families are added. Only the families protocol's training split (``"family_train"``,
+``TaskSpec.family_train``) draws instances of some families, from their training seeds; a policy trained on it
+has those families in training, and their dev / test instances are then unseen instances, not a family left out.
 
 ``FAMILIES`` maps a family name to ``Family(categories, tasks)``; ``family_instances(task, family,
 set_name, n)`` gives ``n`` usable instances of a family (``CatalogEntry`` with split ``"family"``) drawn from

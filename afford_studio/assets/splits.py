@@ -15,11 +15,16 @@ similar affordance trajectories, regardless of their category").
 The *scaled protocol* adds, on top of the extended one, new instances of every training category (split
 ``"scaled_train"``, never an eval split, ``TaskSpec.scaled_train``) so that each category has about 20
 training instances instead of 1-5 (OpenDoor only so far).
+
+The *families protocol* adds, on top of the scaled one, instances of some object families
+(``assets/families.py``) drawn from the families' training seeds (split ``"family_train"``, never an eval split,
+``TaskSpec.family_train``). Those families are then training families: their dev / test instances are unseen
+instances of a family in training, no longer a family left out.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 from afford_studio.errors import UnknownName
 from afford_studio.tasks import get_task, normalize_task, task_key, task_names, tasks_of_kind  # noqa: F401 (re-exported)
@@ -30,7 +35,8 @@ SPLITS = ("seen_instance", "unseen_instance", "unseen_category")
 SPLIT_ALIASES = {"train": "seen_instance", "seen": "seen_instance", "all": "all"}
 EXTRA_TRAIN = "extra_train"  # the extended protocol's added training objects (collect / memory only, never evaluated)
 SCALED_TRAIN = "scaled_train"  # the scaled protocol's further training instances (collect / memory only, never evaluated)
-TRAIN_ONLY_SPLITS = (EXTRA_TRAIN, SCALED_TRAIN)  # splits that name training objects and are never evaluated
+FAMILY_TRAIN = "family_train"  # the families protocol's training instances of families (collect / memory only)
+TRAIN_ONLY_SPLITS = (EXTRA_TRAIN, SCALED_TRAIN, FAMILY_TRAIN)  # splits that name training objects and are never evaluated
 TASK_KIND = {t: get_task(t).kind for t in TASKS}  # task -> the part kind it manipulates
 
 
@@ -41,7 +47,7 @@ class CatalogEntry:
     task: str
     category: str
     seed: int
-    split: str  # "seen_instance" (= training objects) | "unseen_instance" | "unseen_category" | "extra_train" | "scaled_train"
+    split: str  # "seen_instance" (= training objects) | "unseen_instance" | "unseen_category" | one of TRAIN_ONLY_SPLITS
     part: str
 
     @property
@@ -105,14 +111,19 @@ def default_task(category: str, seed: int | None = None, part: str | None = None
 
 def task_splits(task: str, split: str = "all") -> list[CatalogEntry]:
     """The catalog entries of ``task`` (a registered task name), all splits or one of them; ``EXTRA_TRAIN``
-    gives the extended protocol's added training objects, ``SCALED_TRAIN`` the scaled protocol's further ones
-    (neither is part of ``"all"``)."""
+    gives the extended protocol's added training objects, ``SCALED_TRAIN`` the scaled protocol's further ones,
+    ``FAMILY_TRAIN`` the families protocol's family instances (none is part of ``"all"``)."""
     spec = get_task(task)
     task = spec.name
     split = normalize_split(split, extra=True)
     if split == EXTRA_TRAIN:
         return [CatalogEntry(task=task, category=cat, seed=seed, split=EXTRA_TRAIN, part=target_part(task, cat, seed))
                 for cat, seed in spec.extra_train]
+    if split == FAMILY_TRAIN:
+        from afford_studio.assets.families import family_instances
+
+        return [replace(e, split=FAMILY_TRAIN) for fam, n in spec.family_train
+                for e in family_instances(task, fam, "train", n)]
     if split == SCALED_TRAIN:
         return [e for cat, first, n in spec.scaled_train
                 for e in _usable_instances(task, [cat], first, n, SCALED_TRAIN, limit=first + 1000)]

@@ -372,8 +372,9 @@ def collect(task: str, split: str = "train", episodes: int = 10, level: str = "e
     Args:
         task: a registered task (OpenDoor, PullDrawer, ...: afford_studio/tasks).
         split: train (= seen_instance), unseen_instance, unseen_category, extra_train (the extended
-            protocol's added training objects: OpenDoor's 5 flap cabinets) or scaled_train (the scaled protocol's
-            further 69 OpenDoor instances, about 20 a training category).
+            protocol's added training objects: OpenDoor's 5 flap cabinets), scaled_train (the scaled protocol's
+            further 69 OpenDoor instances, about 20 a training category) or family_train (the families
+            protocol's: OpenDoor's 25 wide-door and 25 low-flap cabinets of the families' training seeds).
         episodes: successful demos wanted in --out for this (task, split, level, seed).
         level: noise level: easy, median or hard.
         out: the zarr store (created or appended to).

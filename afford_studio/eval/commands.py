@@ -327,7 +327,8 @@ def eval_cmd(
         objects: only these objects of the split, as CATEGORY-INSTANCE (e.g. drawer_cabinet-0: the
             object-specific setting, evaluated on the one object the policy was trained on).
         family: a held-out object family (afford-studio objects families) instead of --split: its 15 instances
-            of the --set (default test), split "family"; the memory and the checkpoints hold none of them.
+            of the --set (default test), split "family"; the shipped memory and checkpoints hold none of them
+            (a families-protocol checkpoint holds other instances of its training families).
         max_steps: control-step limit (0 = the task default).
         rrd_dir: write one rerun recording per episode into this folder.
         trace: keep per-step traces in the JSON (large).

@@ -45,7 +45,9 @@ class TaskSpec:
 
     ``splits``: ``{"seen_instance" | "unseen_instance" | "unseen_category": ((category, seed), ...)}``;
     ``extra_train``: the extended protocol's added training objects; ``scaled_train``: the scaled
-    protocol's ``(category, first seed, count)`` runs; ``paper``: ``{table: {method: (values, ...)}}``."""
+    protocol's ``(category, first seed, count)`` runs; ``family_train``: the families protocol's
+    ``(family, count)`` pairs, instances drawn from the family's training seeds (``assets/families.py``);
+    ``paper``: ``{table: {method: (values, ...)}}``."""
 
     name: str
     kind: str  # the part kind the task manipulates: "door" (revolute) | "drawer" (prismatic)
@@ -59,6 +61,7 @@ class TaskSpec:
     initial_opening: tuple[float, float] | None = None  # (low, high) the part starts open by ("close" goals)
     extra_train: tuple[tuple[str, int], ...] = ()
     scaled_train: tuple[tuple[str, int, int], ...] = ()
+    family_train: tuple[tuple[str, int], ...] = ()
     paper: Mapping[str, Mapping[str, tuple[float, ...]]] = field(default_factory=dict)
     summary: str = ""  # one line for listings and docs
 
