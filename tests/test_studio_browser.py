@@ -427,6 +427,8 @@ def _demos_predictions(page, ctx, panels, store, shipped, shots, readme) -> None
     wait_until(lambda: dp.ep is not None and ctx.jobs["Open dataset"].done(), timeout=60, what="demo opened")
     _choose(page, "Policy checkpoint", dp._rel(shipped))
     wait_until(lambda: dp.checkpoint.value == dp._rel(shipped), what="checkpoint chosen")
+    titles = ("action: recorded vs predicted chunks", "per-chunk error to the recorded actions")
+    empty = {t: _chart_pixels(page, t) for t in titles}  # the placeholder plots, before any prediction
     page.get_by_role("button", name="Predict chunks").click()
     wait_until(lambda: dp.preds is not None or [e for e in ctx.errors if "Predict" in e], timeout=300,
                what="predictions")
@@ -443,7 +445,8 @@ def _demos_predictions(page, ctx, panels, store, shipped, shots, readme) -> None
             break
         except Exception:
             page.wait_for_timeout(1000)
-    page.wait_for_timeout(2000)
+    for t in titles:  # the screenshot waits for the plots to draw the predictions, not their placeholders
+        _wait_chart_drawn(page, t, empty[t])
     shown = _view_pixels(page, shots / "10-demos-predictions.png")
     _readme_shot(page, readme, "studio-demos-predictions.png")
     for h in dp.pred_nodes.values():
@@ -454,6 +457,31 @@ def _demos_predictions(page, ctx, panels, store, shipped, shots, readme) -> None
         h.visible = True
     changed = np.abs(shown - hidden).max(-1) > 40
     assert changed.mean() > 0.0005, f"the predicted chunks cover {changed.mean():.4%} of the view"
+
+
+def _chart_pixels(page, title: str) -> bytes:
+    """A PNG of the uPlot chart titled ``title`` (scrolled into view)."""
+    chart = page.locator(".uplot", has_text=title).first
+    chart.scroll_into_view_if_needed(timeout=10000)
+    return chart.screenshot()
+
+
+def _wait_chart_drawn(page, title: str, empty: bytes, timeout: float = 60.0) -> None:
+    """Until the chart differs from its placeholder ``empty`` and two looks a second apart agree (its data and
+    scales have arrived and been drawn)."""
+    import time
+
+    last, t0 = None, time.time()
+    while time.time() - t0 < timeout:
+        try:
+            now = _chart_pixels(page, title)
+        except Exception:  # re-rendered between locating and capturing: look again
+            now = None
+        if now is not None and now != empty and now == last:
+            return
+        last = now
+        page.wait_for_timeout(1000)
+    raise AssertionError(f"the plot {title!r} never settled on the predictions")
 
 
 def _project(p, cam, w, h):

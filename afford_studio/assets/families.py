@@ -31,7 +31,8 @@ from __future__ import annotations
 import logging
 from typing import NamedTuple
 
-from afford_studio.assets.splits import TASK_KIND, CatalogEntry, normalize_task
+from afford_studio.assets.entry import CatalogEntry
+from afford_studio.tasks import get_task, normalize_task
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +49,7 @@ class Family(NamedTuple):
     @property
     def kinds(self) -> tuple[str, ...]:
         """Part kinds the family's tasks manipulate ("door", "drawer")."""
-        return tuple(TASK_KIND[t] for t in self.tasks)
+        return tuple(get_task(t).kind for t in self.tasks)
 
 
 FAMILIES: dict[str, Family] = {
@@ -94,13 +95,13 @@ def family_instances(task: str, family: str, set_name: str, n: int) -> list[Cata
         raise ValueError(f"unknown family {family!r}; choose one of {list(FAMILIES)}")
     fam = FAMILIES[family]
     if task not in fam.tasks:
-        raise ValueError(f"family {family!r} has no {TASK_KIND[task]}s for {task}; it serves {list(fam.tasks)}")
+        raise ValueError(f"family {family!r} has no {get_task(task).kind}s for {task}; it serves {list(fam.tasks)}")
     if set_name not in FAMILY_OBJECT_SEEDS:
         raise ValueError(f"unknown seed set {set_name!r}; choose one of {list(FAMILY_OBJECT_SEEDS)}")
     if int(n) < 0:
         raise ValueError(f"n must be >= 0, got {n}")
     first, limit = FAMILY_OBJECT_SEEDS[set_name]
-    kind = TASK_KIND[task]
+    kind = get_task(task).kind
     out: list[CatalogEntry] = []
     seed = first
     while len(out) < int(n):

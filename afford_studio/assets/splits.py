@@ -24,8 +24,15 @@ instances of a family in training, no longer a family left out.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import replace
 
+from afford_studio.assets.entry import (  # noqa: F401 (re-exported)
+    EXTRA_TRAIN,
+    FAMILY_TRAIN,
+    SCALED_TRAIN,
+    TRAIN_ONLY_SPLITS,
+    CatalogEntry,
+)
 from afford_studio.errors import UnknownName
 from afford_studio.tasks import get_task, normalize_task, task_key, task_names, tasks_of_kind  # noqa: F401 (re-exported)
 
@@ -33,33 +40,7 @@ from afford_studio.tasks import get_task, normalize_task, task_key, task_names, 
 TASKS = task_names()
 SPLITS = ("seen_instance", "unseen_instance", "unseen_category")
 SPLIT_ALIASES = {"train": "seen_instance", "seen": "seen_instance", "all": "all"}
-EXTRA_TRAIN = "extra_train"  # the extended protocol's added training objects (collect / memory only, never evaluated)
-SCALED_TRAIN = "scaled_train"  # the scaled protocol's further training instances (collect / memory only, never evaluated)
-FAMILY_TRAIN = "family_train"  # the families protocol's training instances of families (collect / memory only)
-TRAIN_ONLY_SPLITS = (EXTRA_TRAIN, SCALED_TRAIN, FAMILY_TRAIN)  # splits that name training objects and are never evaluated
 TASK_KIND = {t: get_task(t).kind for t in TASKS}  # task -> the part kind it manipulates
-
-
-@dataclass(frozen=True)
-class CatalogEntry:
-    """One object of a task split: ``(category, seed)`` builds it, ``part`` is the target part name."""
-
-    task: str
-    category: str
-    seed: int
-    split: str  # "seen_instance" (= training objects) | "unseen_instance" | "unseen_category" | one of TRAIN_ONLY_SPLITS
-    part: str
-
-    @property
-    def is_train(self) -> bool:
-        return self.split == "seen_instance" or self.split in TRAIN_ONLY_SPLITS
-
-    @property
-    def object_id(self) -> str:
-        return f"{self.category}-{self.seed}"
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def normalize_split(split: str, extra: bool = False) -> str:
