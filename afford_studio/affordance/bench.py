@@ -89,6 +89,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "structure_score_tie": {"tie_break": "score"},  # mirror twins broken by the dense features, not the task
     "structure_no_placement": {"placement": 0.0},  # structural choice without the task-placement prior
     "structure_door_gate": {"placement_gate": True},  # door tasks: no prior for centred-handle candidates
+    "partial_bar_relative": {"partial_bar": "relative"},  # a partly hidden source bar's fraction kept (earlier rule)
     "icp_rotation": {"rotation": "icp", "scale_mode": "none"},  # our static part, the paper's dynamic one
     "release_scale": {"rotation": "icp", "scale_mode": "part"},  # ... with the release's part-size scaling
     "frame_rigid": {"scale_mode": "none"},  # frame rotation without rebuilding the arc

@@ -331,6 +331,10 @@ class TransferPipeline:
         default; 0 = the structure and the features alone). placement_gate: for door tasks, no prior for
         candidates whose handle sits near the middle of its panel (``structure.DOOR_PRIOR_MIN_DOORNESS``; off by
         default, ``structure.PLACEMENT_GATE_DEFAULT``).
+    partial_bar: where the contact goes when the source's detected handle bar is only a piece of its handle
+        (an end hidden behind an occluder, or the contact off the bar: ``static.source_bar_relative``):
+        "center" (default) the middle of the target's bar, "relative" the seen piece's fraction (the earlier
+        rule). A wholly seen source bar is placed the same way under both.
     correction: how ``override()`` registers the parts after a correction: a ``CorrectionSettings``, "fast"
         or "full" (the first transfer's registration); default "fast" with ``rotation="frame"``, "full" with
         "icp"; a call's ``correction=`` overrides it.
@@ -345,7 +349,8 @@ class TransferPipeline:
                  part_weights: dict[str, float] | None = None, describe_weights: dict[str, float] | None = None,
                  ambiguity_margin: float = 0.05, correction: CorrectionSettings | str | None = None,
                  structure_weights: dict[str, float] | None = None, structure_feature: float | None = None,
-                 tie_break: str = "front", placement: float | None = None, placement_gate: bool | None = None):
+                 tie_break: str = "front", placement: float | None = None, placement_gate: bool | None = None,
+                 partial_bar: str = "center"):
         # the fast correction path by default where the handle frame sets R (validated on dev and test); with
         # rotation="icp" the full one (the fast path was worse on PullDrawer's test set there, docs/experiments.md)
         self.correction = CorrectionSettings.of(
@@ -384,6 +389,11 @@ class TransferPipeline:
             refiner = HandleRefiner(select="score")
         else:
             refiner = HandleRefiner(select="score", **(DEFAULT_HANDLE_CUES if handle_cues is None else handle_cues))
+        from afford_studio.affordance.static import PARTIAL_BAR_RULES
+
+        if partial_bar not in PARTIAL_BAR_RULES:
+            raise ValueError(f"partial_bar must be one of {', '.join(PARTIAL_BAR_RULES)}, got {partial_bar!r}")
+        refiner.partial_bar = partial_bar
         self.static = StaticTransfer(featurizer, refiner=refiner if refine else None, position_prior=position_prior)
         self.segmenter = segmenter or AutoSegmenter()
         self.part_segmenter = part_segmenter or GeometricPartSegmenter()

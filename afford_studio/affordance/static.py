@@ -138,6 +138,65 @@ def handle_relative(h: Handle, p: np.ndarray) -> float:
     return float((np.asarray(p) - h.face_center) @ h.axis) / max(h.length, 1e-6)
 
 
+# A bar's end counts as hidden when, just beyond it along the bar (HIDDEN_END_PROBE metres past the end), at
+# least HIDDEN_END_FRACTION of the probed pixels show something outside the object's mask that lies more than
+# OCCLUDER_MARGIN nearer the camera than the bar would there: an occluder in front of the handle's continuation
+# (the robot's gripper over the handle of a pulled-out drawer), not the background or the object's own edge.
+HIDDEN_END_PROBE = (0.006, 0.03)
+HIDDEN_END_FRACTION = 0.5
+OCCLUDER_MARGIN = 0.02
+# |handle_relative| above this: the source contact lies off the detected bar, which is then only a piece of
+# the handle (a contact on a handle lies within the bar: |rel| <= 0.5 up to the detection's few millimetres)
+OFF_BAR_REL = 0.6
+PARTIAL_BAR_RULES = ("center", "relative")
+
+
+def hidden_ends(scene: RGBDScene, mask: np.ndarray, h: Handle, probe: tuple[float, float] = HIDDEN_END_PROBE,
+                margin: float = OCCLUDER_MARGIN, fraction: float = HIDDEN_END_FRACTION) -> list[str]:
+    """Which ends of the detected bar ``h`` ("+" along ``h.axis``, "-") are hidden behind an occluder (see
+    ``HIDDEN_END_PROBE``): there the bar may go on unseen, so its detected length and centre are not the
+    handle's."""
+    R, t = scene.cam_to_world[:3, :3], scene.cam_to_world[:3, 3]
+    ts = np.arange(probe[0], probe[1], 0.003)
+    H, W = scene.depth.shape
+    m = np.asarray(mask, dtype=bool)
+    out = []
+    for name, s in (("+", 1.0), ("-", -1.0)):
+        P = h.face_center + s * (h.length / 2 + ts)[:, None] * h.axis
+        z = ((P - t) @ R)[:, 2]  # the bar's continuation's depth along the optical axis
+        uv = np.round(scene.world_to_pixel(P)).astype(int)
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        occ = np.zeros(len(ts), dtype=bool)
+        u, v = uv[ok, 0], uv[ok, 1]
+        d = scene.depth[v, u]
+        occ[ok] = ~m[v, u] & (d > 0) & (d < z[ok] - margin)
+        if len(ts) and float(occ.mean()) >= fraction:
+            out.append(name)
+    return out
+
+
+def source_bar_relative(src_scene: RGBDScene, src_mask: np.ndarray, h: Handle, c_src: np.ndarray,
+                        rule: str = "center") -> tuple[float, dict[str, Any]]:
+    """The source contact's place along its handle for ``HandleRefiner.place_on`` (``handle_relative``), and
+    what was seen of the bar.
+
+    When the detected bar is only a piece of the handle -- an end hidden behind an occluder (``hidden_ends``)
+    or the contact off the bar (|rel| > ``OFF_BAR_REL``) -- its length is not the handle's, so a fraction of
+    it says nothing about where along the target's (whole) handle to act: with ``rule="center"`` the contact
+    goes to the middle of the target's bar (rel 0); ``"relative"`` keeps the fraction (the rule before this
+    check). A wholly seen bar keeps its fraction under either rule, bit for bit."""
+    if rule not in PARTIAL_BAR_RULES:
+        raise ValueError(f"partial_bar must be one of {', '.join(PARTIAL_BAR_RULES)}, got {rule!r}")
+    rel = handle_relative(h, c_src)
+    hidden = hidden_ends(src_scene, src_mask, h)
+    off = abs(rel) > OFF_BAR_REL
+    info: dict[str, Any] = {"relative_seen": round(rel, 4), "hidden_ends": hidden, "contact_off_bar": bool(off),
+                            "partial": bool(hidden or off), "rule": rule}
+    if (hidden or off) and rule == "center":
+        return 0.0, info
+    return rel, info
+
+
 def nearest_handle(handles: list[Handle], p: np.ndarray, max_dist: float = np.inf) -> Handle | None:
     best, bd = None, max_dist
     for h in handles:
@@ -167,7 +226,11 @@ class HandleRefiner:
                  layout_asym: float = 0.0, w_feature: float = 1.0, w_describe: float = 1.0,
                  describe_weights: dict[str, float] | None = None, ambiguity_margin: float = 0.05,
                  structure_weights: dict[str, float] | None = None, tie_break: str = "front",
-                 w_placement: float = 0.0, placement_sigma: float = 0.08, door_min_doorness: float = 0.0):
+                 w_placement: float = 0.0, placement_sigma: float = 0.08, door_min_doorness: float = 0.0,
+                 partial_bar: str = "center"):
+        if partial_bar not in PARTIAL_BAR_RULES:
+            raise ValueError(f"partial_bar must be one of {', '.join(PARTIAL_BAR_RULES)}, got {partial_bar!r}")
+        self.partial_bar = partial_bar  # how a source contact on a partly seen bar is placed (source_bar_relative)
         if select not in ("score", "nearest", "parts", "structure") or place not in ("relative", "project", "center"):
             raise ValueError("select in {structure, parts, score, nearest}; place in {relative, project, center}")
         self.select, self.place, self.max_snap = select, place, max_snap
@@ -193,7 +256,7 @@ class HandleRefiner:
         return {k: getattr(self, k) for k in ("select", "place", "w_feature", "w_describe", "w_world", "world_sigma",
                                               "w_layout", "w_axis", "describe_weights", "ambiguity_margin",
                                               "structure_weights", "tie_break", "w_placement", "placement_sigma",
-                                              "door_min_doorness")}
+                                              "door_min_doorness", "partial_bar")}
 
     @staticmethod
     def handle_feature(h: Handle, scene: RGBDScene, tgt: DenseView, scores: np.ndarray) -> tuple[float, int]:
@@ -420,7 +483,9 @@ class StaticTransfer:
             maps = [np.where(tgt_view.crop_mask, m, -np.inf) for m in maps]
         if src_handle is None and src_part is not None:
             src_handle = src_part.handle
-        rel = handle_relative(src_handle, c_src) if src_handle is not None else None
+        rel, bar = None, None
+        if src_handle is not None:
+            rel, bar = source_bar_relative(src_scene, src_mask, src_handle, c_src, self.refiner.partial_bar)
         if self.refiner.select in ("parts", "structure") and tgt_handles:
             pts = tgt_points if tgt_points is not None else tgt_scene.point_cloud(tgt_mask)
             if self.refiner.select == "structure":
@@ -439,7 +504,7 @@ class StaticTransfer:
             for c in info["handle_scores"]:
                 hc = tgt_handles[c["index"]]
                 c["contact"] = self.refiner.place_on(hc, c.pop("best_point"), rel)
-            res.refine_info = {**info, "snapped": True, "relative": rel,
+            res.refine_info = {**info, "snapped": True, "relative": rel, "source_bar": bar,
                                "moved_m": float(np.linalg.norm(c3d - c3d_match))}
             return res
         masked = np.mean(maps, axis=0)  # handle choice on the mean score map of several retrieved sources
@@ -452,5 +517,6 @@ class StaticTransfer:
         c3d = self.refiner.place_on(h, res.c3d_match, rel)
         res.c3d, res.refined, res.handle = c3d, True, h
         res.c2d = np.round(tgt_scene.world_to_pixel(c3d)).astype(int)
-        res.refine_info = {**info, "snapped": True, "relative": rel, "moved_m": float(np.linalg.norm(c3d - c3d_match))}
+        res.refine_info = {**info, "snapped": True, "relative": rel, "source_bar": bar,
+                           "moved_m": float(np.linalg.norm(c3d - c3d_match))}
         return res
