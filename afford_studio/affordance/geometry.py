@@ -226,31 +226,82 @@ def image_gradient(color: np.ndarray) -> np.ndarray:
     return np.sqrt(gx * gx + gy * gy)
 
 
+def _add_handle(found: list[Handle], h: Handle) -> None:
+    """Add ``h`` to ``found`` unless it duplicates one there (face centres within 3 cm, axes within ~37
+    degrees); of two duplicates the one off the nearer base plane is kept (it describes the handle better)."""
+    for j, g in enumerate(found):
+        if np.linalg.norm(g.face_center - h.face_center) < 0.03 and abs(float(g.axis @ h.axis)) > 0.8:
+            if h.height < g.height:
+                found[j] = h
+            return
+    found.append(h)
+
+
+# A part standing proud of its front (a pulled-out drawer): its panel is a plane parallel to a handle-bearing
+# front (normals within PROUD_PARALLEL_COS), more than the handle search's reach (``hmax``) in front of it, with
+# at least PROUD_MIN_POINTS voxels (8 mm: 0.01 m^2, a third of a small drawer front). Too small a share of the
+# object for ``detect_handles``' plane search (``min_frac``), and its handle too far in front of the carcass to
+# be found off that, so it is looked for among the points in front of the front alone.
+PROUD_PARALLEL_COS = 0.97
+PROUD_MIN_POINTS = 150
+
+
+def proud_front_handles(pts: np.ndarray, vox: np.ndarray, fronts: list[Plane], cam_pos: np.ndarray,
+                        threshold: float = 0.006, hmax: float = 0.10, n_planes: int = 3,
+                        min_points: int = PROUD_MIN_POINTS, seen: np.ndarray | None = None, **kw) -> list[Handle]:
+    """Handles off panels that stand proud of a handle-bearing front (``PROUD_PARALLEL_COS``): for each plane
+    in ``fronts``, the planes among the voxels ``vox`` more than ``hmax`` in front of it (and not on a plane
+    found before: ``seen``, a mask over ``vox``), parallel to it, facing the camera, with at least
+    ``min_points`` inliers; ``handle_candidates`` (``kw``) off each, among ``pts``. A closed front has no such
+    panel, so this finds nothing there."""
+    out: list[Handle] = []
+    free = np.ones(len(vox), dtype=bool) if seen is None else ~np.asarray(seen, dtype=bool)
+    for fr in fronts:
+        proud = vox[free & (fr.height(vox) > hmax)]
+        if len(proud) < min_points:
+            continue
+        for n, d, inl in segment_planes(proud, n_planes=n_planes, threshold=threshold,
+                                        min_frac=min_points / len(proud)):
+            if abs(float(n @ fr.n)) < PROUD_PARALLEL_COS:
+                continue
+            c = proud[inl].mean(axis=0)
+            if n @ (cam_pos - c) < 0:
+                n, d = -n, -d
+            if n @ (cam_pos - c) <= 0.1 * np.linalg.norm(cam_pos - c):
+                continue
+            pl = Plane(n=n, d=float(d), inliers=int(inl.sum()))
+            for h in handle_candidates(pts, pl, hmax=hmax, **kw):
+                _add_handle(out, h)
+    return out
+
+
 def detect_handles(points: np.ndarray, cam_pos: np.ndarray, voxel: float = 0.008, threshold: float = 0.006,
-                   n_planes: int = 8, min_frac: float = 0.03, **kw) -> list[Handle]:
+                   n_planes: int = 8, min_frac: float = 0.03, proud: bool = True, **kw) -> list[Handle]:
     """Handle-like protrusions off *any* camera-facing plane of the object (each handle keeps the plane it
     protrudes from). Overlay doors stick out of the cabinet frame; their handles are found relative to the
-    door plane, not merged into the door as seen from the frame plane."""
+    door plane, not merged into the door as seen from the frame plane. ``proud``: also the handles of panels
+    standing proud of a handle-bearing front (``proud_front_handles``: a pulled-out drawer), after the others."""
     pts = np.asarray(points, dtype=np.float64)
     vox = voxel_downsample(pts, voxel)
     if len(vox) < 50:
         return []
     found: list[Handle] = []
+    fronts: list[Plane] = []
+    seen = np.zeros(len(vox), dtype=bool)  # voxels on the planes found here
     for n, d, inl in segment_planes(vox, n_planes=n_planes, threshold=threshold, min_frac=min_frac):
+        seen |= inl
         c = vox[inl].mean(axis=0)
         if n @ (cam_pos - c) < 0:
             n, d = -n, -d
         if n @ (cam_pos - c) <= 0.1 * np.linalg.norm(cam_pos - c):
             continue
         pl = Plane(n=n, d=float(d), inliers=int(inl.sum()))
-        for h in handle_candidates(pts, pl, **kw):
-            dup = False
-            for j, g in enumerate(found):
-                if np.linalg.norm(g.face_center - h.face_center) < 0.03 and abs(float(g.axis @ h.axis)) > 0.8:
-                    dup = True
-                    if h.height < g.height:  # the nearer base plane describes the handle better
-                        found[j] = h
-                    break
-            if not dup:
-                found.append(h)
+        hs = handle_candidates(pts, pl, **kw)
+        if hs:
+            fronts.append(pl)
+        for h in hs:
+            _add_handle(found, h)
+    if proud and fronts:
+        for h in proud_front_handles(pts, vox, fronts, cam_pos, threshold=threshold, seen=seen, **kw):
+            _add_handle(found, h)
     return found
