@@ -15,20 +15,20 @@ from afford_studio.affordance.geometry import detect_handles
 from afford_studio.affordance.static import (OFF_BAR_REL, HandleRefiner, handle_relative, hidden_ends,
                                              source_bar_relative)
 from afford_studio.perception.rgbd import RGBDScene
+from tests.raycast_util import box_scene
 
 H, W, F = 480, 640, 600.0
 CAM = np.array([-1.2, 0.0, 0.6])
-# OpenCV camera axes looking along +x, z up: x_cam = -y, y_cam = -z, z_cam = +x
-R_CW = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 BAR_Y = (-0.08, 0.08)  # the handle bar's extent along world y (its centre at y = 0)
 BAR_Z = 0.60
 
 
 def _front(pulled: float = 0.0, occluder: bool = False, front_y: tuple[float, float] = (-0.3, 0.3),
            wall: bool = False) -> RGBDScene:
-    """A cabinet front (the plane x = 0) with a drawer front 0.4 x 0.2 m and its 16 cm bar (3.5 cm proud), the drawer pulled
-    out by ``pulled`` metres toward the camera; ``occluder``: a box between the camera and the bar's -y half
-    (a gripper), outside the object's mask; ``wall``: a wall 0.5 m behind the front, outside the mask."""
+    """A cabinet front (the plane x = 0) with a drawer front 0.4 x 0.2 m and its 16 cm bar (3.5 cm proud),
+    the drawer pulled out by ``pulled`` metres toward the camera; ``occluder``: a box between the camera and
+    the bar's -y half (a gripper), outside the object's mask; ``wall``: a wall 0.5 m behind the front, outside
+    the mask."""
     boxes = [  # (lo, hi, in the object's mask)
         (np.array([0.0, front_y[0], 0.1]), np.array([0.3, front_y[1], 0.8]), True),  # the carcass
         (np.array([-pulled - 0.02, -0.2, 0.5]), np.array([-pulled, 0.2, 0.7]), True),  # the drawer's front panel
@@ -40,26 +40,7 @@ def _front(pulled: float = 0.0, occluder: bool = False, front_y: tuple[float, fl
     if occluder:
         boxes.append((np.array([-pulled - 0.30, -0.12, BAR_Z - 0.06]), np.array([-pulled - 0.25, -0.01, BAR_Z + 0.06]),
                       False))
-    v, u = np.mgrid[0:H, 0:W]
-    rays_c = np.stack([(u - W / 2) / F, (v - H / 2) / F, np.ones_like(u, dtype=float)], axis=-1)
-    d = rays_c @ R_CW.T  # world directions, the camera-z component 1 = depth per unit t
-    depth = np.zeros((H, W))
-    obj = np.zeros((H, W), dtype=bool)
-    color = np.zeros((H, W), dtype=np.uint8)
-    for k, (lo, hi, in_obj) in enumerate(boxes):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t0, t1 = (lo - CAM) / d, (hi - CAM) / d
-        tn = np.nanmax(np.minimum(t0, t1), axis=-1)
-        tf = np.nanmin(np.maximum(t0, t1), axis=-1)
-        hit = (tn <= tf) & (tn > 0) & ((depth == 0) | (tn < depth))
-        depth[hit] = tn[hit]
-        obj[hit] = in_obj
-        color[hit] = 80 + 40 * k
-    cam_to_world = np.eye(4)
-    cam_to_world[:3, :3], cam_to_world[:3, 3] = R_CW, CAM
-    K = np.array([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1.0]])
-    return RGBDScene(color=np.repeat(color[..., None], 3, axis=-1), depth=depth.astype(np.float32), K=K,
-                     cam_to_world=cam_to_world, mask=obj.astype(np.uint8))
+    return box_scene(boxes, CAM, H, W, F)
 
 
 def _bar(sc: RGBDScene, near: np.ndarray):
