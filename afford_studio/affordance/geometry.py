@@ -5,6 +5,8 @@
   larger plane.
 - ``handle_candidates``: radius-connected clusters of points 1-10 cm in front of the front plane, each with its
   centre, outward-face centre (the bar's front: points within a few mm of its highest point), long axis.
+- ``detect_handles``: the protrusions off every camera-facing plane, and (``proud_front_handles``) off panels
+  standing proud of a handle-bearing front, too small for the plane search (a pulled-out drawer's front).
 - ``edge_distance``: walking from a point on the front plane along a direction *in* the plane, the distance to
   the part's edge: where the observed surface leaves the plane backwards (a gap, the silhouette, a step) or an
   image edge (door gaps render as dark lines). The hinge of a door is at its far edge from the handle.

@@ -20,8 +20,10 @@
    source part's; the mean over the sources plus the demonstrations' spatial prior (where the memory's
    contacts of the task lie, in the robot's frame) ranks the candidates. Inside the chosen handle, its
    best-matching point picks the side and the contact moves onto the handle's outward face at the source
-   contact's position relative to its own handle (``place="relative"``: the middle stays the middle), or at
-   the projection of the match (``"project"``) or the face centre (``"center"``). A runner-up within
+   contact's position relative to its own handle (``place="relative"``: the middle stays the middle; when the
+   source's bar is only partly seen -- an end hidden behind an occluder, or the contact off it -- the middle,
+   ``source_bar_relative``), or at the projection of the match (``"project"``) or the face centre
+   (``"center"``). A runner-up within
    ``ambiguity_margin`` marks the result ``ambiguous`` (the pipeline lists the candidates with scores).
    ``select="score"`` is the naive choice (the handle holding the best feature match, optionally with the
    earlier layout / axis / world cues), ``"nearest"`` the handle nearest the match.
