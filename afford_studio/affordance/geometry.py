@@ -228,6 +228,17 @@ def image_gradient(color: np.ndarray) -> np.ndarray:
     return np.sqrt(gx * gx + gy * gy)
 
 
+def facing_plane(n: np.ndarray, d: float, inliers: np.ndarray, cam_pos: np.ndarray) -> Plane | None:
+    """The plane ``n . x + d = 0`` through ``inliers`` (N, 3) with its normal turned towards the camera, or None
+    when the camera sees it too edge-on (the normal within about 6 degrees of perpendicular to the view)."""
+    c = inliers.mean(axis=0)
+    if n @ (cam_pos - c) < 0:
+        n, d = -n, -d
+    if n @ (cam_pos - c) <= 0.1 * np.linalg.norm(cam_pos - c):
+        return None
+    return Plane(n=n, d=float(d), inliers=len(inliers))
+
+
 def _add_handle(found: list[Handle], h: Handle) -> None:
     """Add ``h`` to ``found`` unless it duplicates one there (face centres within 3 cm, axes within ~37
     degrees); of two duplicates the one off the nearer base plane is kept (it describes the handle better)."""
@@ -266,12 +277,9 @@ def proud_front_handles(pts: np.ndarray, vox: np.ndarray, fronts: list[Plane], c
                                         min_frac=min_points / len(proud)):
             if abs(float(n @ fr.n)) < PROUD_PARALLEL_COS:
                 continue
-            c = proud[inl].mean(axis=0)
-            if n @ (cam_pos - c) < 0:
-                n, d = -n, -d
-            if n @ (cam_pos - c) <= 0.1 * np.linalg.norm(cam_pos - c):
+            pl = facing_plane(n, d, proud[inl], cam_pos)
+            if pl is None:
                 continue
-            pl = Plane(n=n, d=float(d), inliers=int(inl.sum()))
             for h in handle_candidates(pts, pl, hmax=hmax, **kw):
                 _add_handle(out, h)
     return out
@@ -292,12 +300,9 @@ def detect_handles(points: np.ndarray, cam_pos: np.ndarray, voxel: float = 0.008
     seen = np.zeros(len(vox), dtype=bool)  # voxels on the planes found here
     for n, d, inl in segment_planes(vox, n_planes=n_planes, threshold=threshold, min_frac=min_frac):
         seen |= inl
-        c = vox[inl].mean(axis=0)
-        if n @ (cam_pos - c) < 0:
-            n, d = -n, -d
-        if n @ (cam_pos - c) <= 0.1 * np.linalg.norm(cam_pos - c):
+        pl = facing_plane(n, d, vox[inl], cam_pos)
+        if pl is None:
             continue
-        pl = Plane(n=n, d=float(d), inliers=int(inl.sum()))
         hs = handle_candidates(pts, pl, **kw)
         if hs:
             fronts.append(pl)
