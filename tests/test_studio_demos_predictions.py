@@ -73,6 +73,9 @@ def test_predictions_view_draws_the_cli_chunks(predictions_tab, tmp_path):
     assert lo < finite.min() and hi > finite.max() and np.isfinite([lo, hi]).all()
     assert dp.err_plot.scales["y"]["range"][0] == 0.0 and dp.err_plot.scales["y"]["range"][1] > max(
         c.error[k] for c in preds.chunks for k in preds.kinds)
+    # x spans the episode's steps and the chunks' starts, not the placeholder's 0-1 (the browser keeps a range)
+    assert dp.pred_plot.scales["x"]["range"] == [0.0, float(len(rec) - 1)]
+    assert dp.err_plot.scales["x"]["range"] == [float(preds.chunks[0].start), float(preds.chunks[-1].start)]
     # the Chunk slider moves the frame to the chunk's start; a frame inside a chunk moves the Chunk slider
     b.set_value(dp.chunk, 2)
     wait_until(lambda: int(dp.frame.value) == 8 and "chunk **3/3**" in dp.pred_info.content, what="chunk 3")

@@ -441,7 +441,9 @@ class DemosPanel:
             series = {k: np.repeat(v, 2) for k, v in series.items()}
         try:
             self.pred_plot.data = (x, rec, series["unguided"], series["guided"], mark)
-            scales = {"x": {"time": False}, "y": {"range": value_range(rec, series["unguided"], series["guided"])}}
+            # both ranges from the data: the browser keeps the x range of the first data it drew (the placeholder)
+            scales = {"x": {"time": False, "range": [float(x[0]), float(x[-1])]},
+                      "y": {"range": value_range(rec, series["unguided"], series["guided"])}}
             if self.pred_plot.scales != scales:
                 self.pred_plot.scales = scales
             starts = np.array([ch.start for ch in preds.chunks], np.float64)
@@ -449,7 +451,8 @@ class DemosPanel:
             if len(starts) < 2:
                 starts, errs = np.array([starts[0], starts[0] + 1]), [np.repeat(e, 2) for e in errs]
             self.err_plot.data = (starts, *errs)
-            scales = {"x": {"time": False}, "y": {"range": [0.0, value_range(*errs)[1]]}}
+            scales = {"x": {"time": False, "range": [float(starts[0]), float(max(starts[-1], starts[0] + 1))]},
+                      "y": {"range": [0.0, value_range(*errs)[1]]}}
             if self.err_plot.scales != scales:
                 self.err_plot.scales = scales
         except Exception:  # the tab is gone
