@@ -140,6 +140,7 @@ def test_collect_that_records_nothing_exits_1(monkeypatch, capsys):
 
 @pytest.mark.parametrize("split,message", [("extra_train", "split extra_train has no PullDrawer objects"),
                                            ("scaled_train", "split scaled_train has no PullDrawer objects"),
+                                           ("family_train", "split family_train has no PullDrawer objects"),
                                            ("nope", "unknown split 'nope'")])
 def test_collect_refuses_a_split_in_one_line_before_writing(tmp_path, capsys, split, message):
     out = tmp_path / "demos.zarr"
