@@ -389,11 +389,9 @@ class TransferPipeline:
             refiner = HandleRefiner(select="score")
         else:
             refiner = HandleRefiner(select="score", **(DEFAULT_HANDLE_CUES if handle_cues is None else handle_cues))
-        from afford_studio.affordance.static import PARTIAL_BAR_RULES
+        from afford_studio.affordance.static import check_partial_bar
 
-        if partial_bar not in PARTIAL_BAR_RULES:
-            raise ValueError(f"partial_bar must be one of {', '.join(PARTIAL_BAR_RULES)}, got {partial_bar!r}")
-        refiner.partial_bar = partial_bar
+        refiner.partial_bar = check_partial_bar(partial_bar)
         self.static = StaticTransfer(featurizer, refiner=refiner if refine else None, position_prior=position_prior)
         self.segmenter = segmenter or AutoSegmenter()
         self.part_segmenter = part_segmenter or GeometricPartSegmenter()

@@ -153,6 +153,13 @@ OFF_BAR_REL = 0.6
 PARTIAL_BAR_RULES = ("center", "relative")
 
 
+def check_partial_bar(rule: str) -> str:
+    """``rule`` if it is one of ``PARTIAL_BAR_RULES``, else ValueError naming the choices."""
+    if rule not in PARTIAL_BAR_RULES:
+        raise ValueError(f"partial_bar must be one of {', '.join(PARTIAL_BAR_RULES)}, got {rule!r}")
+    return rule
+
+
 def hidden_ends(scene: RGBDScene, mask: np.ndarray, h: Handle, probe: tuple[float, float] = HIDDEN_END_PROBE,
                 margin: float = OCCLUDER_MARGIN, fraction: float = HIDDEN_END_FRACTION) -> list[str]:
     """Which ends of the detected bar ``h`` ("+" along ``h.axis``, "-") are hidden behind an occluder (see
@@ -187,8 +194,7 @@ def source_bar_relative(src_scene: RGBDScene, src_mask: np.ndarray, h: Handle, c
     it says nothing about where along the target's (whole) handle to act: with ``rule="center"`` the contact
     goes to the middle of the target's bar (rel 0); ``"relative"`` keeps the fraction (the rule before this
     check). A wholly seen bar keeps its fraction under either rule, bit for bit."""
-    if rule not in PARTIAL_BAR_RULES:
-        raise ValueError(f"partial_bar must be one of {', '.join(PARTIAL_BAR_RULES)}, got {rule!r}")
+    check_partial_bar(rule)
     rel = handle_relative(h, c_src)
     hidden = hidden_ends(src_scene, src_mask, h)
     off = abs(rel) > OFF_BAR_REL
@@ -230,9 +236,8 @@ class HandleRefiner:
                  structure_weights: dict[str, float] | None = None, tie_break: str = "front",
                  w_placement: float = 0.0, placement_sigma: float = 0.08, door_min_doorness: float = 0.0,
                  partial_bar: str = "center"):
-        if partial_bar not in PARTIAL_BAR_RULES:
-            raise ValueError(f"partial_bar must be one of {', '.join(PARTIAL_BAR_RULES)}, got {partial_bar!r}")
-        self.partial_bar = partial_bar  # how a source contact on a partly seen bar is placed (source_bar_relative)
+        # how a source contact on a partly seen bar is placed (source_bar_relative)
+        self.partial_bar = check_partial_bar(partial_bar)
         if select not in ("score", "nearest", "parts", "structure") or place not in ("relative", "project", "center"):
             raise ValueError("select in {structure, parts, score, nearest}; place in {relative, project, center}")
         self.select, self.place, self.max_snap = select, place, max_snap
