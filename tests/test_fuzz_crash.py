@@ -69,6 +69,7 @@ def _writer_child(path: str, hook_episode: int, stage: str, q) -> None:
     for i in range(N_EPISODES):
         w.append(_episode(i))
         q.put(i)
+    signal.pause()  # alive until killed, however fast the machine wrote
 
 
 def _kill_when(target, args, until) -> None:
@@ -140,10 +141,12 @@ def test_kill_9_at_a_random_time_then_resume_is_byte_identical(tmp_path, clean_s
     rnd = random.Random(trial)
 
     def until(q):
-        q.get(timeout=120)  # the first episode is committed
         import time
 
-        time.sleep(rnd.uniform(0.0, 0.4))
+        q.get(timeout=120)  # the first episode is committed
+        t0 = time.monotonic()
+        q.get(timeout=120)  # and the second: the time one append takes on this machine
+        time.sleep(rnd.uniform(0.0, 1.5) * (time.monotonic() - t0))
 
     _kill_when(_writer_child, (str(p), -1, "none"), until)
     n = len(episode_infos(p))
@@ -244,6 +247,7 @@ def _add_child(out: str, n: int, pause_at: int, q) -> None:
         c = np.array([0.5, 0.0, 0.4]) + 0.01 * k
         mem.add("OpenDoor", c, traj(c), small_scene(k), entry_id=f"a{k}", encoder=FakeEncoder())
         q.put(k)
+    signal.pause()  # alive until killed, however fast the machine wrote
 
 
 @pytest.mark.parametrize("pause_at", [0, 2])
@@ -270,10 +274,12 @@ def test_kill_9_of_memory_add_at_a_random_time_loses_no_committed_entry(tmp_path
     added: list[int] = []
 
     def until(q):
-        added.append(q.get(timeout=120))
         import time
 
-        time.sleep(rnd.uniform(0.0, 0.2))
+        added.append(q.get(timeout=120))
+        t0 = time.monotonic()
+        added.append(q.get(timeout=120))  # one add's time on this machine scales the random wait
+        time.sleep(rnd.uniform(0.0, 10.0) * (time.monotonic() - t0))
         while not q.empty():
             v = q.get()
             if isinstance(v, int):
