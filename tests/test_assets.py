@@ -201,10 +201,26 @@ def test_scaled_protocol_gives_each_training_category_about_twenty_instances_apa
     for e in scaled[::9]:  # every entry has a graspable door of its own
         assert get_asset(e.category, e.seed).part(e.part).kind == "door"
     assert SCALED_TRAIN not in {e.split for t in TASKS for e in task_splits(t)}  # never in "all" (the eval tables)
-    assert task_splits("PullDrawer", SCALED_TRAIN) == []
+    assert task_splits("CloseDrawer", SCALED_TRAIN) == []
     assert normalize_split(SCALED_TRAIN, extra=True) == SCALED_TRAIN
     with pytest.raises(ValueError, match="unknown split 'scaled_train'"):
         normalize_split(SCALED_TRAIN)  # where an eval split is taken
+
+def test_pulldrawer_scaled_protocol_has_twenty_instances_a_training_category_and_no_eval_object():
+    from collections import Counter
+
+    from afford_studio.assets.splits import BENCH_OBJECT_SEEDS, SCALED_TRAIN
+
+    scaled = task_splits("PullDrawer", SCALED_TRAIN)
+    train = task_splits("PullDrawer", "seen_instance") + scaled
+    assert Counter(e.category for e in train) == {c: 20 for c in train_categories("PullDrawer")}
+    ids = [e.object_id for e in train]
+    assert len(set(ids)) == len(ids)
+    evaluated = {e.object_id for e in task_splits("PullDrawer")} - {e.object_id for e in task_splits("PullDrawer", "train")}
+    assert not set(ids) & evaluated and all(200 <= e.seed < min(BENCH_OBJECT_SEEDS.values()) for e in scaled)
+    for e in scaled[::7]:
+        assert get_asset(e.category, e.seed).part(e.part).kind == "drawer"
+
 
 def test_objects_list_cli_json():
     out = subprocess.run([sys.executable, "-m", "afford_studio.cli", "objects", "list", "--task", "PullDrawer", "--json"],

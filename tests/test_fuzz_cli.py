@@ -138,14 +138,14 @@ def test_collect_that_records_nothing_exits_1(monkeypatch, capsys):
 
 
 
-@pytest.mark.parametrize("split,message", [("extra_train", "split extra_train has no PullDrawer objects"),
-                                           ("scaled_train", "split scaled_train has no PullDrawer objects"),
-                                           ("family_train", "split family_train has no PullDrawer objects"),
-                                           ("nope", "unknown split 'nope'")])
-def test_collect_refuses_a_split_in_one_line_before_writing(tmp_path, capsys, split, message):
+@pytest.mark.parametrize("task,split,message", [("PullDrawer", "extra_train", "split extra_train has no PullDrawer objects"),
+                                                ("CloseDrawer", "scaled_train", "split scaled_train has no CloseDrawer objects"),
+                                                ("PullDrawer", "family_train", "split family_train has no PullDrawer objects"),
+                                                ("PullDrawer", "nope", "unknown split 'nope'")])
+def test_collect_refuses_a_split_in_one_line_before_writing(tmp_path, capsys, task, split, message):
     out = tmp_path / "demos.zarr"
     with pytest.raises(SystemExit) as ex:
-        main(["collect", "--task", "PullDrawer", "--split", split, "--episodes", "1", "--out", str(out)])
+        main(["collect", "--task", task, "--split", split, "--episodes", "1", "--out", str(out)])
     err = capsys.readouterr().err
     assert ex.value.code == 2 and message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not out.exists()

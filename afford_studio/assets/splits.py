@@ -14,7 +14,7 @@ similar affordance trajectories, regardless of their category").
 
 The *scaled protocol* adds, on top of the extended one, new instances of every training category (split
 ``"scaled_train"``, never an eval split, ``TaskSpec.scaled_train``) so that each category has about 20
-training instances instead of 1-5 (OpenDoor only so far).
+training instances instead of 1-5 (OpenDoor: 69 more instances; PullDrawer: 35).
 
 The *families protocol* adds, on top of the scaled one, instances of some object families
 (``assets/families.py``) drawn from the families' training seeds (split ``"family_train"``, never an eval split,

@@ -23,6 +23,8 @@ SPEC = TaskSpec(
                             ("base_cabinet", 100), ("base_cabinet", 101)),
         "unseen_category": (("kitchen_island", 0), ("kitchen_island", 1), ("kitchen_island", 2), ("oven", 0), ("oven", 1)),
     },
+    # the scaled protocol: with the 3 + 2 training objects, 20 instances of each training category
+    scaled_train=(("drawer_cabinet", 200, 17), ("base_cabinet", 200, 18)),
     paper={  # AffordDP (CVPR 2025), success in percent; "spatial": successes out of object positions
         "object_specific": {"DP": (80.0, 16.7, 13.3), "DP3": (80.0, 13.3, 16.7), "AffordDP": (80.0, 33.3, 26.7)},
         "unified": {"DP": (20.7, 6.7, 3.3), "DP3": (41.3, 10.0, 3.3), "AffordDP": (90.0, 55.6, 73.3)},
