@@ -203,3 +203,38 @@ def test_loss_plot_says_what_the_loss_is(tmp_path, monkeypatch):
     plot_losses(tmp_path / "e.png", [1.0, 0.5], prediction_type="epsilon")
     assert labels[0].startswith("action MSE") and labels[1].startswith("noise MSE")
     assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_splits_train_on_the_named_splits_episodes_only_and_resume_must_name_them(tmp_path):
+    """``splits`` keeps the episodes collected from those object splits (one store, several protocols); a
+    resume with other splits is refused, and a split the store does not hold is a DatasetError naming it."""
+    import zarr
+
+    from afford_studio.errors import DatasetError
+    from afford_studio.policy.train import split_episodes_of
+
+    p = write_synthetic_zarr(tmp_path / "mixed.zarr", n_episodes=3, n_points=32, seed=5)
+    zarr.open_group(str(p), mode="a").attrs["episodes"] = [
+        {"split": "seen_instance"}, {"split": "scaled_train"}, {"split": "seen_instance"}]
+    assert split_episodes_of(p, ["seen_instance"]) == [0, 2]
+    cfg = _small(max_steps=4)
+    res = train_policy(cfg, p, tmp_path / "r", progress=False, splits=("seen_instance",))
+    tr = _Trainer(cfg, p, tmp_path / "x", "cpu", False, ("seen_instance",))
+    assert tr.ds.n_episodes == 2 and _Trainer(cfg, p, tmp_path / "x", "cpu", False).ds.n_episodes == 3
+    assert json.loads((tmp_path / "r" / "run.json").read_text())["splits"] == ["seen_instance"]
+    assert res.step == 4
+    with pytest.raises(CheckpointError, match="splits"):
+        train_policy(_small(max_steps=6), p, tmp_path / "r", progress=False, splits=("seen_instance", "scaled_train"))
+    with pytest.raises(DatasetError, match=r"no episode of the splits \['family_train'\].*'scaled_train', 'seen_instance'"):
+        split_episodes_of(p, ["family_train"])
+
+
+def test_train_cli_refuses_an_unknown_split_in_one_line(tmp_path, capsys):
+    from afford_studio.cli import main
+
+    p = write_synthetic_zarr(tmp_path / "d.zarr", n_episodes=1, n_points=32, seed=1)
+    with pytest.raises(SystemExit) as ex:
+        main(["train", "--data", str(p), "--out", str(tmp_path / "run"), "--splits", "nope"])
+    err = capsys.readouterr().err
+    assert ex.value.code == 2 and "--splits" in err and "unknown split 'nope'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "run").exists()

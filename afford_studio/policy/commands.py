@@ -32,6 +32,7 @@ def train(
     device: str | None = None,
     threads: int | None = None,
     stop_at: int | None = None,
+    splits: tuple[str, ...] = (),
     progress: bool = True,
 ) -> None:
     """Train a policy on a collected zarr dataset; rerunning the same command resumes from the last checkpoint.
@@ -62,6 +63,9 @@ def train(
         device: cuda or cpu (default: cuda when available).
         threads: torch CPU threads (default: torch's choice).
         stop_at: stop after this many total steps (a planned interruption; rerun to continue).
+        splits: train on the store's episodes of these object splits only (as recorded by collect:
+            seen_instance, extra_train, scaled_train, family_train), so one store serves several protocols;
+            default: every episode.
         progress: show a tqdm progress bar.
     """
     import torch
@@ -98,8 +102,16 @@ def train(
 
     check_disjoint("--out", out, [("--data", data)])  # a run folder inside the store, or the store in it
     check_run_output(Path(out))
+    if splits:
+        from afford_studio.assets.splits import normalize_split
+
+        try:
+            splits = tuple(dict.fromkeys(normalize_split(s, extra=True) for s in splits))
+        except ValueError as e:
+            raise UsageError("--splits", str(e).split(": ", 1)[-1]) from None
     try:
-        result = train_policy(cfg, data, out, device=device, stop_at=stop_at, progress=progress)
+        result = train_policy(cfg, data, out, device=device, stop_at=stop_at, progress=progress,
+                              splits=splits or None)
     except KeyboardInterrupt as e:
         print(f"afford-studio train: {e}")
         raise SystemExit(130) from None

@@ -180,7 +180,8 @@ def _versions() -> dict[str, str]:
 
 
 class _Trainer:
-    def __init__(self, cfg: PolicyConfig, data: Path, out: Path, device: str, progress: bool):
+    def __init__(self, cfg: PolicyConfig, data: Path, out: Path, device: str, progress: bool,
+                 splits: tuple[str, ...] | None = None):
         if cfg.obs_resolution is None:  # the checkpoint says which camera made its clouds (eval renders it)
             from afford_studio.data.collect import store_obs_resolution
 
@@ -189,7 +190,9 @@ class _Trainer:
         if cfg.crop_radius is not None and cfg.scene_points is None:  # crop from the store's whole clouds
             cfg = cfg.replace(scene_points=_store_points(Path(data), cfg.n_points))
         self.cfg, self.data, self.out, self.device, self.progress = cfg, Path(data), Path(out), device, progress
+        self.splits = None if splits is None else list(splits)
         self.ds = WindowDataset(self.data, cfg.horizon, cfg.n_obs, cfg.n_action, cfg.input_points,
+                                episodes=None if splits is None else split_episodes_of(self.data, splits),
                                 affordance=cfg.use_contact or cfg.use_traj or cfg.normalize_affordance)
         widths = (int(self.ds.arrays["state"].shape[1]), int(self.ds.arrays["action"].shape[1]))
         if widths != (cfg.state_dim, cfg.action_dim):
@@ -257,6 +260,7 @@ class _Trainer:
                 "ema_decay": self.ema.decay(),
                 "config": self.cfg.to_dict(),
                 "data": str(self.data),
+                "splits": self.splits,
                 "versions": _versions(),
                 "time": time.time(),
             },
@@ -296,6 +300,8 @@ class _Trainer:
             for k, v in saved.to_dict().items()
             if k not in RESUMABLE_CHANGES and v != self.cfg.to_dict()[k]
         }
+        if state.get("splits") != self.splits:
+            diff["splits"] = (state.get("splits"), self.splits)
         if diff:
             raise CheckpointError(
                 f"{ck / 'state.json'} was trained with a different config; refusing to resume into it "
@@ -352,6 +358,21 @@ class _Trainer:
         return value
 
 
+def split_episodes_of(data: Path, splits) -> list[int]:
+    """The store's committed episodes collected from the object splits ``splits`` (their info's ``split``),
+    in store order; a DatasetError naming the splits it holds when none matches."""
+    from afford_studio.data.dataset import select_episodes
+    from afford_studio.data.replay import episode_infos
+    from afford_studio.errors import DatasetError
+
+    want = set(splits)
+    chosen = select_episodes(data, lambda i: i.get("split") in want)
+    if not chosen:
+        held = sorted({str(i.get("split")) for i in episode_infos(data)})
+        raise DatasetError(data, f"holds no episode of the splits {sorted(want)} (its episodes' splits: {held})")
+    return chosen
+
+
 def _store_points(data: Path, n_points: int) -> int:
     """Points per cloud in a replay store (its ``data/point_cloud`` shape), at least ``n_points``."""
     from afford_studio.data.replay import open_replay
@@ -375,11 +396,14 @@ def train_policy(
     stop_at: int | None = None,
     progress: bool = True,
     resume: bool = True,
+    splits: tuple[str, ...] | None = None,
 ) -> TrainResult:
     """Train ``cfg`` on the zarr replay buffer ``data`` into run directory ``out`` (resuming if possible).
 
     ``stop_at``: stop (with a checkpoint) once this many steps are done, as an interruption would; the
-    next call continues. ``resume=False`` refuses to run into a directory that has checkpoints.
+    next call continues. ``resume=False`` refuses to run into a directory that has checkpoints. ``splits``:
+    train on the episodes collected from those object splits only (``split_episodes_of``); a resumed run
+    must name the same ones.
     Returns a :class:`TrainResult`; the deployable EMA policy is ``out/policy.safetensors``.
     """
     from tqdm import tqdm
@@ -390,13 +414,14 @@ def train_policy(
     if out.exists() and not out.is_dir():
         raise CheckpointError(f"{out}: the run folder exists and is not a folder")
     device = device or _default_device()
-    tr = _Trainer(cfg, Path(data), out, device, progress)  # the dataset is checked before the run folder is made
+    tr = _Trainer(cfg, Path(data), out, device, progress, splits)  # the dataset is checked before the run folder is made
     out.mkdir(parents=True, exist_ok=True)
     if not resume and (out / "latest.json").exists():
         raise CheckpointError(f"{out} already holds a run (latest.json); pass resume=True or another directory")
     resumed = tr.try_resume()
     cfg = tr.cfg  # the trainer may have taken the store's state / action widths (another robot's data)
-    atomic_write_json(out / "run.json", {"format": FORMAT, "config": cfg.to_dict(), "data": str(data)})
+    atomic_write_json(out / "run.json", {"format": FORMAT, "config": cfg.to_dict(), "data": str(data),
+                                         "splits": tr.splits})
     end = tr.total if stop_at is None else min(tr.total, stop_at)
 
     interrupted = False
