@@ -17,7 +17,7 @@ from afford_studio.policy.layouts import LAYOUT_NAMES, LAYOUTS, NamedLayout, get
 
 
 def test_named_layouts_drive_the_cli_and_the_preset():
-    assert LAYOUT_NAMES == ("paper", "centric", "aligned", "aligned_up", "aligned_world")
+    assert LAYOUT_NAMES == ("paper", "centric", "aligned", "aligned_up", "aligned_world", "path_up")
     hints = typing.get_type_hints(commands.train)
     assert typing.get_args(hints["layout"]) == LAYOUT_NAMES
     assert typing.get_args(typing.get_args(typing.get_type_hints(commands.bench_policy)["layouts"])[0]) == LAYOUT_NAMES
@@ -38,7 +38,8 @@ def test_frames_and_action_spaces_own_their_sizes():
     for cues, n in WORLD_CUES_DIM.items():
         assert Layout("aligned", "tcp", world_cues=cues).state_dim == ALIGNED_STATE_DIM + n
     assert [f.relative for f in FRAMES.values()] == [False, True, True]
-    assert [s.tcp_targets for s in ACTION_SPACES.values()] == [False, True]
+    assert [s.tcp_targets for s in ACTION_SPACES.values()] == [False, True, True]
+    assert Layout("aligned", "path").action_dim == 11
     with pytest.raises(ValueError, match="frame 'contact' is already registered"):
         register_frame(ContactFrame())
 

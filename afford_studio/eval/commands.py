@@ -179,7 +179,7 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
         raise UsageError("--guidance-turn", f"unknown turn mode {guidance_turn!r}; choose one of {TURN_MODES}")
     if guidance_turn != "off" and guidance != "on":
         raise UsageError("--guidance-turn", f"turn guidance needs guidance on; this run's guidance is {guidance!r}")
-    if guidance_turn != "off" and _checkpoint_field(checkpoint, "action_space", "joint") != "tcp":
+    if guidance_turn != "off" and _checkpoint_field(checkpoint, "action_space", "joint") not in ("tcp", "path"):
         raise UsageError(checkpoint, "--guidance-turn reads the gripper's rotation from TCP actions; this "
                                      "checkpoint predicts joint targets")
     return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance,

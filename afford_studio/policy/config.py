@@ -169,9 +169,10 @@ class PolicyConfig:
     """"world" (the paper): world coordinates; "contact": cloud, TCP and trajectory relative to the contact
     point c, and a state without the arm joints (``layout.CONTACT_STATE_DIM``); "aligned": the contact frame
     turned onto the trajectory (x its first direction, y where it bends: ``layout.aligned_rotation``)."""
-    action_space: Literal["joint", "tcp"] = "joint"
+    action_space: Literal["joint", "tcp", "path"] = "joint"
     """"joint" (the paper): absolute joint targets; "tcp": TCP targets (position, 6D rotation, finger width;
-    relative to c in the contact frame), turned into joint targets by IK inside ``predict``."""
+    relative to c in the contact frame), turned into joint targets by IK inside ``predict``; "path" (aligned
+    frame only): TCP targets in coordinates along the transferred trajectory (``policy/path.py``)."""
     crop_radius: float | None = None
     """Metres: the cloud is cut to the ball of this radius around c (contact frame only); None = whole cloud."""
     world_cues: str = ""
@@ -359,6 +360,9 @@ class PolicyConfig:
         if self.action_space not in ACTION_SPACES:
             raise ValueError(f"action_space must be one of {tuple(ACTION_SPACES)}, got {self.action_space!r}")
         view = FRAMES[self.frame]
+        if ACTION_SPACES[self.action_space].needs_traj and self.frame != "aligned":
+            raise ValueError(f"action_space={self.action_space!r} reads actions along the trajectory in the aligned "
+                             f"frame; got frame={self.frame!r}")
         if view.relative and not self.use_contact:
             raise ValueError(f"frame={self.frame!r} needs a contact point: variant {self.variant!r} has none")
         if view.needs_traj and not self.use_traj:

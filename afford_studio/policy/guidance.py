@@ -173,7 +173,7 @@ def turn_term(q: torch.Tensor, contact: torch.Tensor, rot: torch.Tensor | None, 
     require grad: on the steps of ``traj_gate`` (the trajectory gate) whose chunk's first step is in it too,
     ``cfg.turn_weight`` x |wrap((psi_h - psi_0) - (phi_h - phi_0))|, psi the predicted approach heading,
     phi tau's tangent heading at the projection (held constant, as the trajectory term's projections)."""
-    world = layout.actions_out(q, contact, rot)  # (B, T, 10)
+    world = layout.actions_out(q, contact, rot, traj)  # (B, T, 10)
     pos = world[..., :3].detach().cpu().double().numpy()
     phi = tangent_heading(pos, traj.detach().cpu().double().numpy())  # (B, T)
     gate = traj_gate & traj_gate[:, :1]
@@ -208,13 +208,13 @@ def gated_contact_loss(
     base_pose: np.ndarray | torch.Tensor | None = None,
     layout: Layout = JOINT_LAYOUT,
     rot: torch.Tensor | None = None,  # (B, 3, 3) the aligned frame's rotation (``Layout.rotation``)
-    traj: torch.Tensor | None = None,  # (B, L, 3) world frame; read only with ``cfg.trajectory``
+    traj: torch.Tensor | None = None,  # (B, L, 3) world frame; read by ``cfg.trajectory`` and by path actions
 ) -> GateResult:
     """L_g of docs/method.md, section 6 (differentiable w.r.t. ``a0`` where a0 requires grad). ``a0`` is in the
     policy's action space and frame (``layout``): joint targets (paper) or TCP actions. With
     ``cfg.trajectory`` it includes the trajectory term (its projections on tau detached)."""
     q = normalizer.unnormalize("action", a0)  # (B, T, D) policy-frame actions
-    tcp = layout.tcp(q, contact, base_pose, rot)  # (B, T, 3)
+    tcp = layout.tcp(q, contact, base_pose, rot, traj)  # (B, T, 3)
     diff = tcp - contact[:, None, :]
     dist = diff.square().sum(-1).clamp_min(1e-18).sqrt()  # (B, T), safe gradient at 0
     T = a0.shape[1]
@@ -271,7 +271,7 @@ def x0_gradient(
     need_grad: bool = True,
     layout: Layout = JOINT_LAYOUT,
     rot: torch.Tensor | None = None,  # (B, 3, 3) the aligned frame's rotation
-    traj: torch.Tensor | None = None,  # (B, L, 3) world frame; read only with ``cfg.trajectory``
+    traj: torch.Tensor | None = None,  # (B, L, 3) world frame; read by ``cfg.trajectory`` and by path actions
 ) -> tuple[torch.Tensor | None, GateResult]:
     """Gate at a0_hat and, if anything is active and ``need_grad``, d L_g / d a0_hat (B, T, 9).
 
@@ -290,7 +290,8 @@ def x0_gradient(
     base = None if base_pose is None else np.asarray(torch.as_tensor(base_pose, dtype=torch.float64))
     c = contact.detach().cpu().double().numpy()  # (B, 3)
     R = None if rot is None else np.repeat(rot.detach().cpu().double().numpy(), T, axis=0)  # (BT, 3, 3)
-    P, J = layout.tcp_jacobian(q, np.repeat(c, T, axis=0), base, R)  # (BT, 3), (BT, 3, D)
+    Tr = None if traj is None else np.repeat(traj.detach().cpu().double().numpy(), T, axis=0)  # (BT, L, 3)
+    P, J = layout.tcp_jacobian(q, np.repeat(c, T, axis=0), base, R, Tr)  # (BT, 3), (BT, 3, D)
     diff = P.reshape(B, T, 3) - c[:, None, :]
     dist = np.sqrt((diff * diff).sum(-1))  # (B, T)
     in_range = np.zeros(T, dtype=bool)

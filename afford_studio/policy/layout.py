@@ -46,6 +46,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from afford_studio.policy.path import PATH_ACTION_DIM
+from afford_studio.policy.path import decode as path_decode
+from afford_studio.policy.path import encode as path_encode
 from afford_studio.robot.panda import NQ, thread_panda
 from afford_studio.robot.state import STATE_DIM, TCP_ACTION_DIM, joints_from_tcp_actions, tcp_actions
 
@@ -177,22 +180,23 @@ class JointActions:
 
     name = "joint"
     tcp_targets = False  # the network predicts TCP targets (IK turns them into joints)
+    needs_traj = False  # its actions are read along the transferred trajectory (the aligned frame's)
 
     def action_dim(self, raw_action: int) -> int:
         return raw_action
 
-    def actions_in(self, joints, contact, rot, relative):
+    def actions_in(self, joints, contact, rot, relative, traj=None):
         return joints
 
-    def actions_out(self, a, contact, rot, relative):
+    def actions_out(self, a, contact, rot, relative, traj=None):
         return a
 
-    def tcp(self, a, contact, base_pose, rot, relative):
+    def tcp(self, a, contact, base_pose, rot, relative, traj=None):
         from afford_studio.robot.torch_fk import tcp_positions
 
         return tcp_positions(a, base_pose)
 
-    def tcp_jacobian(self, a, contact, base_pose, rot, relative):
+    def tcp_jacobian(self, a, contact, base_pose, rot, relative, traj=None):
         return thread_panda(base_pose).fk_pos_jac_batch(a)
 
     def width(self, a):
@@ -212,7 +216,7 @@ class TcpActions(JointActions):
     def action_dim(self, raw_action: int) -> int:
         return TCP_ACTION_DIM
 
-    def actions_in(self, joints, contact, rot, relative):
+    def actions_in(self, joints, contact, rot, relative, traj=None):
         B, T, _ = joints.shape
         a = torch.from_numpy(tcp_actions(joints.detach().cpu().double().numpy().reshape(-1, NQ)))
         a = a.to(joints.dtype).reshape(B, T, TCP_ACTION_DIM).to(joints.device)
@@ -221,16 +225,16 @@ class TcpActions(JointActions):
         a = torch.cat([a[..., :3] - contact[..., None, :], a[..., 3:]], dim=-1)
         return a if rot is None else _turn(a, rot, inverse=True)
 
-    def actions_out(self, a, contact, rot, relative):
+    def actions_out(self, a, contact, rot, relative, traj=None):
         if not relative:
             return a
         a = a if rot is None else _turn(a, rot, inverse=False)
         return torch.cat([a[..., :3] + contact[..., None, :], a[..., 3:]], dim=-1)
 
-    def tcp(self, a, contact, base_pose, rot, relative):
-        return self.actions_out(a, contact, rot, relative)[..., :3]
+    def tcp(self, a, contact, base_pose, rot, relative, traj=None):
+        return self.actions_out(a, contact, rot, relative, traj)[..., :3]
 
-    def tcp_jacobian(self, a, contact, base_pose, rot, relative):
+    def tcp_jacobian(self, a, contact, base_pose, rot, relative, traj=None):
         J = np.zeros((len(a), 3, TCP_ACTION_DIM))
         if rot is None:
             P = a[:, :3] + (contact if relative else 0.0)
@@ -251,7 +255,48 @@ class TcpActions(JointActions):
         return torch.from_numpy(out).to(a.dtype).to(a.device)
 
 
-ACTION_SPACES: dict[str, JointActions] = {s.name: s for s in (JointActions(), TcpActions())}
+class PathActions(TcpActions):
+    """TCP targets in path coordinates along the transferred trajectory (``policy/path.py``): [arc length s,
+    offset from tau(s) (3), rotation relative to tau's tangent frame there (6D), finger width]
+    (``PATH_ACTION_DIM`` = 11), so that holding a door of any hinge radius is the same action: s grows, the
+    rest stays. Aligned frame only (tau starts at its origin and bends in its x-y plane)."""
+
+    name = "path"
+    needs_traj = True
+
+    def action_dim(self, raw_action: int) -> int:
+        return PATH_ACTION_DIM
+
+    def _tau(self, traj, contact, rot, a):
+        if traj is None or rot is None or contact is None:
+            raise ValueError("path actions need the contact, the trajectory and the aligned frame's rotation")
+        return (traj.to(a.dtype) - contact.to(a.dtype)[..., None, :]) @ rot.to(a.dtype)  # (B, L, 3) in the frame
+
+    def actions_in(self, joints, contact, rot, relative, traj=None):
+        a = super().actions_in(joints, contact, rot, relative)  # (B, T, 10) in the aligned frame
+        return path_encode(a, self._tau(traj, contact, rot, a))
+
+    def actions_out(self, a, contact, rot, relative, traj=None):
+        aligned = path_decode(a, self._tau(traj, contact, rot, a))  # (..., B, T, 10)
+        return super().actions_out(aligned, contact, rot, relative)
+
+    def tcp_jacobian(self, a, contact, base_pose, rot, relative, traj=None):
+        """Positions (N, 3) and d position / d action (N, 3, 11), by autograd through the decoding."""
+        c = torch.as_tensor(contact, dtype=torch.float64)
+        R = None if rot is None else torch.as_tensor(rot, dtype=torch.float64)
+        tr = None if traj is None else torch.as_tensor(traj, dtype=torch.float64)
+        with torch.enable_grad():  # predict samples under no_grad
+            x = torch.as_tensor(a, dtype=torch.float64)[:, None, :].clone().requires_grad_(True)  # (N, 1, 11)
+            P = self.actions_out(x, c, R, relative, tr)[:, 0, :3]  # (N, 3)
+            J = np.stack([torch.autograd.grad(P[:, i].sum(), x, retain_graph=i < 2)[0][:, 0].numpy()
+                          for i in range(3)], 1)
+        return P.detach().numpy(), J
+
+    def width(self, a):
+        return a[..., PATH_ACTION_DIM - 1]
+
+
+ACTION_SPACES: dict[str, JointActions] = {s.name: s for s in (JointActions(), TcpActions(), PathActions())}
 """The action spaces by name (``PolicyConfig.action_space``)."""
 
 
@@ -335,24 +380,27 @@ class Layout:
 
     # ------------------------------------------------------------------ actions
     def actions_in(self, joints: torch.Tensor, contact: torch.Tensor | None,
-                   rot: torch.Tensor | None = None) -> torch.Tensor:
-        """Training targets: joint targets (B, T, 9) -> actions in the policy's space and frame (B, T, D)."""
-        return self.actions.actions_in(joints, contact, rot, self.relative)
+                   rot: torch.Tensor | None = None, traj: torch.Tensor | None = None) -> torch.Tensor:
+        """Training targets: joint targets (B, T, 9) -> actions in the policy's space and frame (B, T, D).
+        ``traj`` (B, L, 3): the world-frame trajectory (path actions only)."""
+        return self.actions.actions_in(joints, contact, rot, self.relative, traj)
 
-    def actions_out(self, a: torch.Tensor, contact: torch.Tensor | None, rot: torch.Tensor | None = None) -> torch.Tensor:
-        """Policy-frame actions (..., T, D) -> world-frame actions of the same space."""
-        return self.actions.actions_out(a, contact, rot, self.relative)
+    def actions_out(self, a: torch.Tensor, contact: torch.Tensor | None, rot: torch.Tensor | None = None,
+                    traj: torch.Tensor | None = None) -> torch.Tensor:
+        """Policy-frame actions (..., T, D) -> world-frame actions (TCP actions for the path space)."""
+        return self.actions.actions_out(a, contact, rot, self.relative, traj)
 
     def tcp(self, a: torch.Tensor, contact: torch.Tensor | None, base_pose=None,
-            rot: torch.Tensor | None = None) -> torch.Tensor:
+            rot: torch.Tensor | None = None, traj: torch.Tensor | None = None) -> torch.Tensor:
         """TCP positions (..., T, 3) of policy-frame actions (..., T, D), differentiable."""
-        return self.actions.tcp(a, contact, base_pose, rot, self.relative)
+        return self.actions.tcp(a, contact, base_pose, rot, self.relative, traj)
 
     def tcp_jacobian(self, a: np.ndarray, contact: np.ndarray, base_pose=None,
-                     rot: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     rot: np.ndarray | None = None, traj: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """TCP positions (N, 3) and d position / d action (N, 3, D) of policy-frame actions ``a`` (N, D)
-        whose contacts are ``contact`` (N, 3) and frame rotations ``rot`` (N, 3, 3) (None: unrotated)."""
-        return self.actions.tcp_jacobian(a, contact, base_pose, rot, self.relative)
+        whose contacts are ``contact`` (N, 3), frame rotations ``rot`` (N, 3, 3) (None: unrotated) and
+        trajectories ``traj`` (N, L, 3) (path actions only)."""
+        return self.actions.tcp_jacobian(a, contact, base_pose, rot, self.relative, traj)
 
     def width(self, a):
         """Finger width (...,) of policy-frame actions (..., D)."""

@@ -61,6 +61,8 @@ for _l in (
     NamedLayout("aligned_up", "aligned", "tcp", 0.30, "up", summary="aligned, the state also holding the world's up axis"),
     NamedLayout("aligned_world", "aligned", "tcp", 0.30, "up+base",
                 summary="aligned_up, plus the robot base's offset from the contact in the frame"),
+    NamedLayout("path_up", "aligned", "path", 0.30, "up",
+                summary="aligned_up, its actions in coordinates along the trajectory: held doors of any radius alike"),
 ):
     register_layout(_l)
 

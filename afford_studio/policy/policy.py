@@ -101,7 +101,7 @@ class AffordancePolicy(nn.Module):
         lay = self.layout
         c = arrays.get("contact")
         rot = lay.rotation(c, arrays.get("trajectory"))  # (T, 3, 3) or None
-        self.normalizer.fit("action", lay.actions_in(arrays["action"][:, None], c, rot)[:, 0])
+        self.normalizer.fit("action", lay.actions_in(arrays["action"][:, None], c, rot, arrays.get("trajectory"))[:, 0])
         self.normalizer.fit("state", lay.state(arrays["state"], c, rot))
         if self.cfg.normalize_point_cloud:
             pc = arrays["point_cloud"]
@@ -172,7 +172,8 @@ class AffordancePolicy(nn.Module):
         aff = {k: v.to(dev) for k, v in batch["affordance"].items()}
         contact = aff.get("contact")
         rot = self.layout.rotation(contact, aff.get("trajectory"))
-        action = self.normalizer.normalize("action", self.layout.actions_in(batch["action"].to(dev), contact, rot))  # (B, T, D)
+        action = self.normalizer.normalize("action", self.layout.actions_in(batch["action"].to(dev), contact, rot,
+                                                                                aff.get("trajectory")))  # (B, T, D)
         B = action.shape[0]
         cond = self.encode(obs, aff)
         gen_dev = generator.device if generator is not None else dev
@@ -288,7 +289,7 @@ class AffordancePolicy(nn.Module):
                 elif return_trace and contact is not None:
                     # distances for the trace only (nothing acts here): the trajectory term is not evaluated
                     _, gate = x0_gradient(x0, self.normalizer, contact, trace_cfg, base_pose, need_grad=False,
-                                          layout=self.layout, rot=rot)
+                                          layout=self.layout, rot=rot, traj=traj)
                 if grad is not None:
                     sample = dsg_update(mu, d_sample, std, grad, guidance.rate, guidance.n_mode)
                 else:
@@ -296,9 +297,9 @@ class AffordancePolicy(nn.Module):
             else:
                 sample = mu
             if tr is not None:
-                self._record_step(tr, sample, x0, gate, grad, guide_now, contact, rot, base_pose)
+                self._record_step(tr, sample, x0, gate, grad, guide_now, contact, rot, base_pose, traj)
 
-        native = self.layout.actions_out(self.normalizer.unnormalize("action", sample), contact, rot)  # (B, T, D) world
+        native = self.layout.actions_out(self.normalizer.unnormalize("action", sample), contact, rot, traj)  # (B, T, D) world
         q_now = obs["state"][:, -1, : self.cfg.action_dim]  # (B, 9) the joints the chunk starts from
         if guidance is not None and guidance.enabled and guidance.turn_project and traj is not None:
             native = project_turn(native, traj, guidance, reference=self._tcp_now(q_now, base_pose))[0]
@@ -307,7 +308,7 @@ class AffordancePolicy(nn.Module):
         result = PredictResult(action=action_full[:, start : start + cfg.n_action], action_full=action_full,
                                native=native)
         if tr is not None:
-            result.trace = self._finish_trace(tr, base_pose, contact, rot)
+            result.trace = self._finish_trace(tr, base_pose, contact, rot, traj)
         return result
 
     @staticmethod
@@ -332,13 +333,14 @@ class AffordancePolicy(nn.Module):
             raise ValueError("turn guidance reads the gripper's rotation from TCP actions; this policy predicts "
                              f"{self.layout.actions.name} actions")
 
-    def _record_step(self, tr: dict, sample, x0, gate, grad, guide_now: bool, contact, rot, base_pose) -> None:
+    def _record_step(self, tr: dict, sample, x0, gate, grad, guide_now: bool, contact, rot, base_pose,
+                     traj=None) -> None:
         """Append one DDIM iteration to the trace ``tr``: the sample, a0_hat, the gate's distances, the rows
         guidance acted on (contact and trajectory terms), the loss and the gradient norm."""
         B, T = sample.shape[0], self.cfg.horizon
         if gate is None and contact is not None:  # eta = 0 sampler: distances only, no gate
             gate = gated_contact_loss(x0, self.normalizer, contact, GuidanceConfig(theta=0.0), base_pose,
-                                      layout=self.layout, rot=rot)
+                                      layout=self.layout, rot=rot, traj=traj)
         tr["samples"].append(sample)
         tr["x0"].append(x0)
         tr["guided"].append(guide_now)
@@ -353,12 +355,14 @@ class AffordancePolicy(nn.Module):
         tr["loss"].append(gate.loss.detach().cpu() if gate is not None else torch.zeros(B))
         tr["grad_norm"].append(grad.flatten(1).norm(dim=1).cpu() if grad is not None else torch.zeros(B))
 
-    def _finish_trace(self, tr: dict, base_pose, contact: torch.Tensor | None, rot: torch.Tensor | None) -> SampleTrace:
+    def _finish_trace(self, tr: dict, base_pose, contact: torch.Tensor | None, rot: torch.Tensor | None,
+                      traj: torch.Tensor | None = None) -> SampleTrace:
         un = lambda x: self.normalizer.unnormalize("action", torch.stack(x)).cpu()  # noqa: E731
         samples, x0 = un(tr["samples"]), un(tr["x0"])
         c = None if contact is None else contact.cpu()
         rc = None if rot is None else rot.cpu()
-        tcp_positions = lambda a: self.layout.tcp(a, c, base_pose, rc)  # noqa: E731  (S, B, T, D) -> (S, B, T, 3)
+        tj = None if traj is None else traj.cpu()
+        tcp_positions = lambda a: self.layout.tcp(a, c, base_pose, rc, tj)  # noqa: E731  (S, B, T, D) -> (S, B, T, 3)
         return SampleTrace(
             timesteps=torch.tensor([s.t for s in self.steps], dtype=torch.int64),
             sigma=torch.tensor([s.sigma for s in self.steps], dtype=torch.float32),
