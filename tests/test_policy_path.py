@@ -147,3 +147,13 @@ def test_path_actions_need_the_aligned_frame():
         tiny_config("afforddp", frame="contact", action_space="path", crop_radius=0.3)
     with pytest.raises(ValueError, match="path actions need the contact, the trajectory"):
         Layout(frame="aligned", action_space="path").actions_out(torch.zeros(1, 2, 11), torch.zeros(1, 3), None)
+
+
+def test_headings_unwrap_past_a_half_turn_and_a_repeated_point_keeps_its_predecessors():
+    t = torch.linspace(0.0, 4.0, 30, dtype=torch.float64)  # more than a half turn: atan2 wraps at pi
+    tau = torch.stack([0.2 * torch.sin(t), 0.2 * (1 - torch.cos(t)), torch.zeros_like(t)], -1)
+    tau = torch.cat([tau[:5], tau[4:5], tau[5:]])[None]  # point 4 twice: a zero-length segment
+    phi = P.Path(tau).phi[0]
+    assert phi[4] == phi[3]
+    steps = torch.diff(torch.cat([phi[:4], phi[5:]]))
+    torch.testing.assert_close(steps, torch.full_like(steps, 4.0 / 29), atol=1e-9, rtol=0)

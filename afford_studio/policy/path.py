@@ -84,13 +84,14 @@ def _unwrapped_headings(seg: torch.Tensor) -> torch.Tensor:
     have a direction (under 0.1 mm in x-y) takes its predecessor's (the first: 0, the aligned frame's x)."""
     raw = torch.atan2(seg[..., 1], seg[..., 0])
     ok = seg[..., :2].norm(dim=-1) > 1e-4
-    out = torch.zeros_like(raw)
-    prev = torch.zeros_like(raw[:, 0])
-    for k in range(raw.shape[1]):
-        step = torch.atan2(torch.sin(raw[:, k] - prev), torch.cos(raw[:, k] - prev))
-        prev = torch.where(ok[:, k], prev + step, prev)
-        out[:, k] = prev
-    return out
+    B, n = raw.shape
+    raw0 = torch.cat([torch.zeros_like(raw[:, :1]), raw], dim=1)  # a virtual first segment along x
+    ok0 = torch.cat([torch.ones_like(ok[:, :1]), ok], dim=1)
+    pos = torch.arange(n + 1, device=raw.device).expand(B, n + 1)
+    last_ok = torch.where(ok0, pos, torch.zeros_like(pos)).cummax(dim=1).values  # forward fill
+    filled = raw0.gather(1, last_ok)
+    step = filled[:, 1:] - filled[:, :-1]
+    return torch.atan2(torch.sin(step), torch.cos(step)).cumsum(dim=1)
 
 
 def _turn_z(v: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
