@@ -157,3 +157,41 @@ def test_headings_unwrap_past_a_half_turn_and_a_repeated_point_keeps_its_predece
     assert phi[4] == phi[3]
     steps = torch.diff(torch.cat([phi[:4], phi[5:]]))
     torch.testing.assert_close(steps, torch.full_like(steps, 4.0 / 29), atol=1e-9, rtol=0)
+
+
+def test_advance_held_moves_only_held_closed_rows_after_now_along_the_path():
+    tau = _arc(0.4)
+    a = torch.zeros(3, 6, P.PATH_ACTION_DIM, dtype=torch.float64)
+    a[..., 10] = 0.0  # commanded closed
+    a[2, :, 10] = 0.08  # batch row 2 commands open
+    a[1, 4, 0] = 0.5  # already further along than the floor: kept
+    tcp = P.Path(tau).point(torch.tensor([[0.1]], dtype=torch.float64))[0].expand(3, 3)  # the TCP at s = 0.1
+    widths = torch.tensor([[0.03, 0.03], [0.03, 0.0301], [0.03, 0.03]], dtype=torch.float64)
+    out = P.advance_held(a, tau.expand(3, -1, -1), tcp, widths, start=1, rate=0.01)
+    torch.testing.assert_close(out[0, :, 0], torch.tensor([0.0, 0.11, 0.12, 0.13, 0.14, 0.15], dtype=torch.float64))
+    assert out[1, 4, 0] == 0.5 and out[1, 3, 0] > 0.12
+    assert torch.equal(out[2], a[2]) and torch.equal(out[:, :, 1:], a[:, :, 1:])
+    opening = widths.clone()
+    opening[0] = torch.tensor([0.03, 0.04])  # fingers moving: not holding yet
+    assert torch.equal(P.advance_held(a, tau.expand(3, -1, -1), tcp, opening, 1, 0.01)[0], a[0])
+    empty = torch.full_like(widths, 0.001)  # closed on nothing: the handle was lost
+    assert torch.equal(P.advance_held(a, tau.expand(3, -1, -1), tcp, empty, 1, 0.01), a)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--path-progress", "0.2"], "--path-progress: must be in [0, 0.05] metres per control step, got 0.2"),
+    (["--path-progress", "0.004", "--guidance", "off"], "--path-progress: needs guidance on"),
+    (["--path-progress", "0.004"], "this checkpoint was not trained with path actions"),
+])
+def test_eval_refuses_path_progress_in_one_line(tmp_path, capsys, argv, message):
+    import json
+
+    from afford_studio.cli import main
+
+    ck = tmp_path / "ck"
+    ck.mkdir()
+    (ck / "policy.json").write_text(json.dumps({"config": {"variant": "afforddp", "action_space": "tcp"}}))
+    with pytest.raises(SystemExit) as ex:
+        main(["eval", "--task", "OpenDoor", "--checkpoint", str(ck), "--episodes", "1", *argv])
+    err = capsys.readouterr().err
+    assert ex.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err

@@ -141,7 +141,7 @@ def default_memory() -> str | None:
 def resolve_source(controller: str, checkpoint: str | None, variant: str, guidance: str,
                    guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off",
                    handle_roll: str = "auto", guidance_trajectory: bool = False,
-                   guidance_traj_theta: float | None = None, guidance_turn: str = "off"):
+                   guidance_traj_theta: float | None = None, guidance_turn: str = "off", path_progress: float = 0.0):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
     "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
@@ -182,10 +182,18 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
     if guidance_turn != "off" and _checkpoint_field(checkpoint, "action_space", "joint") not in ("tcp", "path"):
         raise UsageError(checkpoint, "--guidance-turn reads the gripper's rotation from TCP actions; this "
                                      "checkpoint predicts joint targets")
+    if not (math.isfinite(path_progress) and 0.0 <= path_progress <= 0.05):
+        raise UsageError("--path-progress", f"must be in [0, 0.05] metres per control step, got {path_progress}")
+    if path_progress and guidance != "on":
+        raise UsageError("--path-progress", f"needs guidance on; this run's guidance is {guidance!r}")
+    if path_progress and _checkpoint_field(checkpoint, "action_space", "joint") != "path":
+        raise UsageError(checkpoint, "--path-progress advances path actions; this checkpoint was not trained "
+                                     "with path actions (train --layout path_up)")
     return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance,
                         guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture,
                         handle_roll=handle_roll, guidance_trajectory=bool(guidance_trajectory),
-                        guidance_traj_theta=guidance_traj_theta, guidance_turn=guidance_turn)
+                        guidance_traj_theta=guidance_traj_theta, guidance_turn=guidance_turn,
+                        path_progress=float(path_progress))
 
 
 def auto_table(table: str, split: str, objects) -> str:
@@ -267,6 +275,7 @@ def eval_cmd(
     guidance_trajectory: bool = False,
     guidance_traj_theta: Optional[float] = None,
     guidance_turn: TurnMode = "off",
+    path_progress: float = 0.0,
     posture: PostureMode = "off",
     handle_roll: HandleRollMode = "auto",
     controller: Controller = "checkpoint",
@@ -317,6 +326,9 @@ def eval_cmd(
         guidance_turn: while the handle is held, make the gripper turn about the vertical as the transferred
             trajectory's tangent turns: guide = a guidance term (GuidanceConfig.turn), project = turn the
             sampled rows' rotations onto it (GuidanceConfig.turn_project); TCP-action checkpoints, guidance on.
+        path_progress: metres per control step (0 = off; path-action checkpoints, guidance on): while the
+            handle is held, the sampled targets advance along the transferred trajectory at least this fast
+            (GuidanceConfig.path_progress).
         posture: arc = a TCP-space policy grasps with the arm posture (elbow swivel) chosen from the
             transferred affordance so the predicted opening stays inside the joint limits; off = plain IK.
         handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
@@ -343,7 +355,7 @@ def eval_cmd(
     from afford_studio.eval.tables import make_cell, rate_of, single_markdown
 
     src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture, handle_roll,
-                         guidance_trajectory, guidance_traj_theta, guidance_turn)
+                         guidance_trajectory, guidance_traj_theta, guidance_turn, path_progress)
     _check_counts(episodes=episodes, workers=workers)
     check_source_checkpoint(src)
     uses_aff = controller == "checkpoint" and uses_affordance(variant)
@@ -380,11 +392,13 @@ def eval_cmd(
         cell["guidance_trajectory"] = True if src.guidance_traj_theta is None else float(src.guidance_traj_theta)
     if src.guidance_turn != "off":
         cell["guidance_turn"] = src.guidance_turn
+    if src.path_progress:
+        cell["path_progress"] = src.path_progress
     args = dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes,
                 objects=list(objects), seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address,
                 affordance=affordance, memory=memory, guidance=src.guidance, guidance_trajectory=src.guidance_trajectory,
-                guidance_traj_theta=src.guidance_traj_theta, guidance_turn=src.guidance_turn, posture=posture,
-                handle_roll=handle_roll, controller=controller, max_steps=max_steps)
+                guidance_traj_theta=src.guidance_traj_theta, guidance_turn=src.guidance_turn,
+                path_progress=src.path_progress, posture=posture, handle_roll=handle_roll, controller=controller, max_steps=max_steps)
     report = {"cell": cell, "args": args, "elapsed_s": elapsed, "episodes": [r.to_dict(trace=trace) for r in results],
               "markdown": single_markdown(cell)}
     atomic_write_json(json, report)

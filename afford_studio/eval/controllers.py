@@ -284,6 +284,8 @@ def guidance_for(cfg, source: PolicySource):
             kw["turn"] = True
         elif source.guidance_turn == "project":
             kw["turn_project"] = True
+        if source.path_progress:
+            kw["path_progress"] = float(source.path_progress)
         if kw:
             g = dataclasses.replace(g, **kw)
     return g

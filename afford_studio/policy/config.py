@@ -116,10 +116,17 @@ class GuidanceConfig:
     (``guidance.project_turn``), a hard version of ``turn`` (TCP-action policies)."""
     turn_weight: float = 0.1
     """Metres per radian: the turn term's weight against the position terms (0.3 rad counts as 3 cm)."""
+    path_progress: float = 0.0
+    """Extension, path-action policies only (``path_up``): metres per control step. While the handle is held
+    (the fingers stopped on something, ``HOLD_WIDTHS``), each closed-gripper row h steps after now is
+    advanced along tau to at least s_now + h x path_progress, s_now the arc length of the TCP's projection;
+    0 = off. It breaks the held-still attractor: a policy that keeps predicting the closing phase's targets."""
 
     def validate(self, horizon: int, n_inference_steps: int) -> None:
         if not (math.isfinite(self.traj_theta) and self.traj_theta > 0):
             raise ValueError(f"GuidanceConfig.traj_theta must be a finite number > 0 (metres), got {self.traj_theta}")
+        if not (math.isfinite(self.path_progress) and 0.0 <= self.path_progress <= 0.05):
+            raise ValueError(f"GuidanceConfig.path_progress must be in [0, 0.05] metres per step, got {self.path_progress}")
         if not (math.isfinite(self.turn_weight) and self.turn_weight > 0):
             raise ValueError(f"GuidanceConfig.turn_weight must be a finite number > 0, got {self.turn_weight}")
         if (self.trajectory or self.turn) and not (math.isfinite(self.open_width) and self.open_width > 0):

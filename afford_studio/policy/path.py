@@ -24,6 +24,11 @@ import torch
 
 PATH_ACTION_DIM = 1 + 3 + 6 + 1
 """A path action: [s (1), offset from tau(s) in F(s) (3), rotation in F(s), 6D (6), finger width (1)]."""
+HOLD_WIDTHS = (0.008, 0.05)
+"""Metres of measured finger width between which, with the fingers still (``HOLD_STILL``), the gripper is
+holding something (fully closed: nothing between the fingers; above: open or opening)."""
+HOLD_STILL = 0.002
+"""Metres: the measured width changed less than this between the last two observations."""
 GATE_WIDTHS = (0.02, 0.06)
 """Metres of commanded finger width: at or below the first a target is projected onto tau (closed gripper),
 at or above the second it gets s = 0 (open gripper), linear in between."""
@@ -129,3 +134,24 @@ def decode(a: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
     p = path.point(s) + _turn_z(flat[..., 1:4], phi)
     out = torch.cat([p, _turn_z(flat[..., 4:7], phi), _turn_z(flat[..., 7:10], phi), flat[..., 10:11]], dim=-1)
     return out.reshape(B, -1, T, D - 1).transpose(0, 1).reshape(*lead, B, T, D - 1)
+
+
+def advance_held(a: torch.Tensor, tau: torch.Tensor, tcp: torch.Tensor, widths: torch.Tensor, start: int,
+                 rate: float) -> torch.Tensor:
+    """Path actions (B, T, 11) whose closed-gripper rows from ``start`` on are advanced along ``tau`` (B, L, 3)
+    to at least s_now + (h - start + 1) x ``rate``, for the batch rows whose gripper holds something now:
+    ``widths`` (B, 2) the measured finger widths at the last two observations (``HOLD_WIDTHS``,
+    ``HOLD_STILL``), ``tcp`` (B, 3) the TCP now in the aligned frame (s_now: its projection on tau)."""
+    lo, hi = HOLD_WIDTHS
+    w_now = widths[:, -1]
+    held = (w_now > lo) & (w_now < hi) & ((widths[:, -1] - widths[:, 0]).abs() < HOLD_STILL)  # (B,)
+    if not bool(held.any()):
+        return a
+    s_now = Path(tau.to(a.dtype)).project(tcp.to(a.dtype)[:, None, :])[:, 0]  # (B,)
+    T = a.shape[1]
+    h = torch.arange(T, dtype=a.dtype, device=a.device) - start + 1  # (T,)
+    floor = s_now[:, None] + rate * h[None, :]  # (B, T)
+    rows = held[:, None] & (h[None, :] > 0) & (a[..., PATH_ACTION_DIM - 1] < GATE_WIDTHS[0])
+    out = a.clone()
+    out[..., 0] = torch.where(rows, torch.maximum(a[..., 0], floor), a[..., 0])
+    return out

@@ -299,7 +299,10 @@ class AffordancePolicy(nn.Module):
             if tr is not None:
                 self._record_step(tr, sample, x0, gate, grad, guide_now, contact, rot, base_pose, traj)
 
-        native = self.layout.actions_out(self.normalizer.unnormalize("action", sample), contact, rot, traj)  # (B, T, D) world
+        planned = self.normalizer.unnormalize("action", sample)  # (B, T, D) policy frame
+        if guidance is not None and guidance.path_progress > 0:
+            planned = self._advance_held(planned, obs["state"], contact, rot, traj, guidance.path_progress)
+        native = self.layout.actions_out(planned, contact, rot, traj)  # (B, T, D) world
         q_now = obs["state"][:, -1, : self.cfg.action_dim]  # (B, 9) the joints the chunk starts from
         if guidance is not None and guidance.enabled and guidance.turn_project and traj is not None:
             native = project_turn(native, traj, guidance, reference=self._tcp_now(q_now, base_pose))[0]
@@ -332,6 +335,17 @@ class AffordancePolicy(nn.Module):
         if guidance.enabled and (guidance.turn or guidance.turn_project) and not self.layout.actions.tcp_targets:
             raise ValueError("turn guidance reads the gripper's rotation from TCP actions; this policy predicts "
                              f"{self.layout.actions.name} actions")
+
+    def _advance_held(self, a, state, contact, rot, traj, rate: float):
+        """``path.advance_held`` on path actions ``a`` (B, T, 11), from the raw observed state (B, n_obs, 16)."""
+        from afford_studio.policy.path import advance_held
+
+        if self.cfg.action_space != "path":
+            raise ValueError("path_progress needs a path-action checkpoint (train --layout path_up)")
+        tau = (traj.to(a.dtype) - contact.to(a.dtype)[:, None, :]) @ rot.to(a.dtype)  # (B, L, 3) aligned frame
+        tcp = ((state[:, -1, 9:12].to(a.dtype) - contact.to(a.dtype))[:, None, :] @ rot.to(a.dtype))[:, 0]
+        widths = (state[:, -2:, 7] + state[:, -2:, 8]).to(a.dtype)  # (B, 2) or (B, 1) with one observation
+        return advance_held(a, tau, tcp, widths, self.cfg.n_obs - 1, rate)
 
     def _record_step(self, tr: dict, sample, x0, gate, grad, guide_now: bool, contact, rot, base_pose,
                      traj=None) -> None:
