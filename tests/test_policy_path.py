@@ -195,3 +195,16 @@ def test_eval_refuses_path_progress_in_one_line(tmp_path, capsys, argv, message)
         main(["eval", "--task", "OpenDoor", "--checkpoint", str(ck), "--episodes", "1", *argv])
     err = capsys.readouterr().err
     assert ex.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_path_checkpoint_runs_with_the_default_progress_unless_told_otherwise():
+    from afford_studio.eval.controllers import guidance_for
+    from afford_studio.eval.episode import PolicySource
+
+    path_cfg = tiny_config("afforddp", **get_layout("path_up").overrides())
+    tcp_cfg = tiny_config("afforddp", **get_layout("aligned_up").overrides())
+    on = dict(kind="checkpoint", path="x", guidance="on")
+    assert guidance_for(path_cfg, PolicySource(**on)).path_progress == P.DEFAULT_PROGRESS
+    assert guidance_for(path_cfg, PolicySource(**on, path_progress=0.0)).path_progress == 0.0
+    assert guidance_for(path_cfg, PolicySource(**on, path_progress=0.01)).path_progress == 0.01
+    assert guidance_for(tcp_cfg, PolicySource(**on)).path_progress == 0.0

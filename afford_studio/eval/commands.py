@@ -141,7 +141,8 @@ def default_memory() -> str | None:
 def resolve_source(controller: str, checkpoint: str | None, variant: str, guidance: str,
                    guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off",
                    handle_roll: str = "auto", guidance_trajectory: bool = False,
-                   guidance_traj_theta: float | None = None, guidance_turn: str = "off", path_progress: float = 0.0):
+                   guidance_traj_theta: float | None = None, guidance_turn: str = "off",
+                   path_progress: float | None = None):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
     "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
@@ -182,7 +183,7 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
     if guidance_turn != "off" and _checkpoint_field(checkpoint, "action_space", "joint") not in ("tcp", "path"):
         raise UsageError(checkpoint, "--guidance-turn reads the gripper's rotation from TCP actions; this "
                                      "checkpoint predicts joint targets")
-    if not (math.isfinite(path_progress) and 0.0 <= path_progress <= 0.05):
+    if path_progress is not None and not (math.isfinite(path_progress) and 0.0 <= path_progress <= 0.05):
         raise UsageError("--path-progress", f"must be in [0, 0.05] metres per control step, got {path_progress}")
     if path_progress and guidance != "on":
         raise UsageError("--path-progress", f"needs guidance on; this run's guidance is {guidance!r}")
@@ -193,7 +194,7 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
                         guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture,
                         handle_roll=handle_roll, guidance_trajectory=bool(guidance_trajectory),
                         guidance_traj_theta=guidance_traj_theta, guidance_turn=guidance_turn,
-                        path_progress=float(path_progress))
+                        path_progress=None if path_progress is None else float(path_progress))
 
 
 def auto_table(table: str, split: str, objects) -> str:
@@ -275,7 +276,7 @@ def eval_cmd(
     guidance_trajectory: bool = False,
     guidance_traj_theta: Optional[float] = None,
     guidance_turn: TurnMode = "off",
-    path_progress: float = 0.0,
+    path_progress: Optional[float] = None,
     posture: PostureMode = "off",
     handle_roll: HandleRollMode = "auto",
     controller: Controller = "checkpoint",
@@ -326,9 +327,9 @@ def eval_cmd(
         guidance_turn: while the handle is held, make the gripper turn about the vertical as the transferred
             trajectory's tangent turns: guide = a guidance term (GuidanceConfig.turn), project = turn the
             sampled rows' rotations onto it (GuidanceConfig.turn_project); TCP-action checkpoints, guidance on.
-        path_progress: metres per control step (0 = off; path-action checkpoints, guidance on): while the
-            handle is held, the sampled targets advance along the transferred trajectory at least this fast
-            (GuidanceConfig.path_progress).
+        path_progress: metres per control step (path-action checkpoints; default 0.004 for them, 0 = off):
+            while the handle is held, the sampled targets advance along the transferred trajectory at least
+            this fast (GuidanceConfig.path_progress).
         posture: arc = a TCP-space policy grasps with the arm posture (elbow swivel) chosen from the
             transferred affordance so the predicted opening stays inside the joint limits; off = plain IK.
         handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
@@ -392,7 +393,7 @@ def eval_cmd(
         cell["guidance_trajectory"] = True if src.guidance_traj_theta is None else float(src.guidance_traj_theta)
     if src.guidance_turn != "off":
         cell["guidance_turn"] = src.guidance_turn
-    if src.path_progress:
+    if src.path_progress is not None:
         cell["path_progress"] = src.path_progress
     args = dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes,
                 objects=list(objects), seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address,

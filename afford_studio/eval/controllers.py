@@ -284,8 +284,12 @@ def guidance_for(cfg, source: PolicySource):
             kw["turn"] = True
         elif source.guidance_turn == "project":
             kw["turn_project"] = True
-        if source.path_progress:
+        if source.path_progress is not None:
             kw["path_progress"] = float(source.path_progress)
+        elif getattr(cfg, "action_space", "joint") == "path":  # the path layout's own execution rule
+            from afford_studio.policy.path import DEFAULT_PROGRESS
+
+            kw["path_progress"] = DEFAULT_PROGRESS
         if kw:
             g = dataclasses.replace(g, **kw)
     return g

@@ -98,7 +98,7 @@ class PolicySource:
     guidance_trajectory: bool = False  # GuidanceConfig.trajectory: post-contact trajectory guidance as well
     guidance_traj_theta: float | None = None  # override GuidanceConfig.traj_theta
     guidance_turn: TurnMode = "off"  # TURN_MODES: "guide" = GuidanceConfig.turn, "project" = .turn_project
-    path_progress: float = 0.0  # GuidanceConfig.path_progress (path-action checkpoints; 0 = off)
+    path_progress: float | None = None  # GuidanceConfig.path_progress; None: path.DEFAULT_PROGRESS for path actions
     n_action: int = 8  # chunk length of the scripted controllers (checkpoints use their config)
     wrong_offset: float = 0.25
     device: str = "cpu"
@@ -111,7 +111,7 @@ class PolicySource:
             extra = ", posture arc" if self.posture == "arc" else ""
             extra += ", trajectory" if self.guidance_trajectory else ""
             extra += f", turn {self.guidance_turn}" if self.guidance_turn != "off" else ""
-            extra += f", path progress {self.path_progress:g} m/step" if self.path_progress else ""
+            extra += f", path progress {self.path_progress:g} m/step" if self.path_progress is not None else ""
             return f"{self.path} (guidance {self.guidance}{extra})"
         return self.kind
 

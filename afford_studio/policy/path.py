@@ -27,6 +27,9 @@ PATH_ACTION_DIM = 1 + 3 + 6 + 1
 HOLD_WIDTHS = (0.008, 0.05)
 """Metres of measured finger width between which, with the fingers still (``HOLD_STILL``), the gripper is
 holding something (fully closed: nothing between the fingers; above: open or opening)."""
+DEFAULT_PROGRESS = 0.004
+"""Metres per control step: the held-gripper floor (``advance_held``) a path-action checkpoint runs with
+unless told otherwise (``eval --path-progress``), about half the demonstrations' pull speed."""
 HOLD_STILL = 0.002
 """Metres: the measured width changed less than this between the last two observations."""
 GATE_WIDTHS = (0.02, 0.06)
