@@ -208,3 +208,26 @@ def test_a_path_checkpoint_runs_with_the_default_progress_unless_told_otherwise(
     assert guidance_for(path_cfg, PolicySource(**on, path_progress=0.0)).path_progress == 0.0
     assert guidance_for(path_cfg, PolicySource(**on, path_progress=0.01)).path_progress == 0.01
     assert guidance_for(tcp_cfg, PolicySource(**on)).path_progress == 0.0
+
+
+def test_the_path_action_space_reads_the_held_gripper_from_the_raw_state(path_policy):
+    """``PathActions.advance_held`` takes the TCP and the finger widths from the observed state and the path
+    from the world-frame trajectory; a TCP-action policy refuses the progress floor."""
+    pol, ds = path_policy
+    b = ds.batch(torch.arange(0, 1))
+    c, tr = b["affordance"]["contact"].double(), b["affordance"]["trajectory"].double()
+    lay = pol.layout
+    rot = lay.rotation(c, tr).double()
+    tau = (tr - c[:, None]) @ rot
+    tcp_local = P.Path(tau).point(torch.tensor([[0.05]], dtype=torch.float64))[:, 0]  # (1, 3) at s = 0.05
+    state = b["obs"]["state"].double().clone()
+    state[:, :, 9:12] = c + (rot @ tcp_local[..., None])[..., 0]
+    state[:, :, 7:9] = 0.01  # holding something 2 cm thick, fingers still
+    a = torch.zeros(1, 6, P.PATH_ACTION_DIM, dtype=torch.float64)
+    out = lay.actions.advance_held(a, state, c, rot, tr, 1, 0.01)
+    torch.testing.assert_close(out, P.advance_held(a, tau, tcp_local, torch.full((1, 2), 0.02, dtype=torch.float64),
+                                                   1, 0.01))
+    torch.testing.assert_close(out[0, 1:, 0], 0.05 + 0.01 * torch.arange(1, 6, dtype=torch.float64), atol=1e-6, rtol=0)
+    tcp_pol = AffordancePolicy(tiny_config("afforddp", **get_layout("aligned_up").overrides()))
+    with pytest.raises(ValueError, match="path_progress needs a path-action checkpoint"):
+        tcp_pol._advance_held(a, state, c, rot, tr, 0.01)

@@ -47,6 +47,7 @@ import numpy as np
 import torch
 
 from afford_studio.policy.path import PATH_ACTION_DIM
+from afford_studio.policy.path import advance_held as path_advance_held
 from afford_studio.policy.path import decode as path_decode
 from afford_studio.policy.path import encode as path_encode
 from afford_studio.robot.panda import NQ, thread_panda
@@ -275,6 +276,14 @@ class PathActions(TcpActions):
     def actions_in(self, joints, contact, rot, relative, traj=None):
         a = super().actions_in(joints, contact, rot, relative)  # (B, T, 10) in the aligned frame
         return path_encode(a, self._tau(traj, contact, rot, a))
+
+    def advance_held(self, a, state, contact, rot, traj, start: int, rate: float):
+        """``path.advance_held`` on path actions ``a`` (B, T, 11) from the raw observed state (B, n_obs, 16):
+        the TCP now and the last two measured finger widths."""
+        c, R = contact.to(a.dtype), rot.to(a.dtype)
+        tcp = ((state[:, -1, 9:12].to(a.dtype) - c)[:, None, :] @ R)[:, 0]  # (B, 3) in the aligned frame
+        widths = (state[:, -2:, 7] + state[:, -2:, 8]).to(a.dtype)  # (B, 2), or (B, 1) with one observation
+        return path_advance_held(a, self._tau(traj, contact, rot, a), tcp, widths, start, rate)
 
     def actions_out(self, a, contact, rot, relative, traj=None):
         aligned = path_decode(a, self._tau(traj, contact, rot, a))  # (..., B, T, 10)

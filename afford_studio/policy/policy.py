@@ -337,15 +337,10 @@ class AffordancePolicy(nn.Module):
                              f"{self.layout.actions.name} actions")
 
     def _advance_held(self, a, state, contact, rot, traj, rate: float):
-        """``path.advance_held`` on path actions ``a`` (B, T, 11), from the raw observed state (B, n_obs, 16)."""
-        from afford_studio.policy.path import advance_held
-
-        if self.cfg.action_space != "path":
+        """The held-gripper progress floor (``GuidanceConfig.path_progress``) on path actions ``a`` (B, T, 11)."""
+        if not hasattr(self.layout.actions, "advance_held"):
             raise ValueError("path_progress needs a path-action checkpoint (train --layout path_up)")
-        tau = (traj.to(a.dtype) - contact.to(a.dtype)[:, None, :]) @ rot.to(a.dtype)  # (B, L, 3) aligned frame
-        tcp = ((state[:, -1, 9:12].to(a.dtype) - contact.to(a.dtype))[:, None, :] @ rot.to(a.dtype))[:, 0]
-        widths = (state[:, -2:, 7] + state[:, -2:, 8]).to(a.dtype)  # (B, 2) or (B, 1) with one observation
-        return advance_held(a, tau, tcp, widths, self.cfg.n_obs - 1, rate)
+        return self.layout.actions.advance_held(a, state, contact, rot, traj, self.cfg.n_obs - 1, rate)
 
     def _record_step(self, tr: dict, sample, x0, gate, grad, guide_now: bool, contact, rot, base_pose,
                      traj=None) -> None:
