@@ -12,11 +12,12 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 from afford_studio.assets.splits import SPLITS
-from afford_studio.eval.episode import HANDLE_ROLLS, POSTURES, TURN_MODES, HandleRollMode, PostureMode, TurnMode
+from afford_studio.eval.episode import HANDLE_ROLLS, POSTURES, TURN_MODES, HandleRollMode, PostureMode, ReachMode, TurnMode
 from afford_studio.eval.checks import (EVAL_JSON_HEAD, EVAL_MD_HEAD, RRD_HEAD, SPATIAL_JSON_HEAD,  # noqa: F401
                                        SPATIAL_PNG_HEAD, SPATIAL_PNG_TAG)
 from afford_studio.io import atomic_write_json, atomic_write_text
 from afford_studio.policy.variants import default_guidance, same_network, uses_affordance
+from afford_studio.robot.state import REACH_MODES
 from afford_studio.seeds import EVAL_SEED
 
 Backend = Literal["process", "ray", "serial"]
@@ -142,7 +143,7 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
                    guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off",
                    handle_roll: str = "auto", guidance_trajectory: bool = False,
                    guidance_traj_theta: float | None = None, guidance_turn: str = "off",
-                   path_progress: float | None = None):
+                   path_progress: float | None = None, reach: str = "pose"):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
     "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
@@ -190,7 +191,11 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
     if path_progress and _checkpoint_field(checkpoint, "action_space", "joint") != "path":
         raise UsageError(checkpoint, "--path-progress advances path actions; this checkpoint was not trained "
                                      "with path actions (train --layout path_up)")
-    return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance,
+    if reach not in REACH_MODES:
+        raise UsageError("--reach", f"unknown reach mode {reach!r}; choose one of {REACH_MODES}")
+    if reach != "pose" and guidance == "none":
+        raise UsageError("--reach", "is an option of the guided / eta = 1 sampler's executor; this run's guidance is 'none'")
+    return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance, reach=reach,
                         guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture,
                         handle_roll=handle_roll, guidance_trajectory=bool(guidance_trajectory),
                         guidance_traj_theta=guidance_traj_theta, guidance_turn=guidance_turn,
@@ -277,6 +282,7 @@ def eval_cmd(
     guidance_traj_theta: Optional[float] = None,
     guidance_turn: TurnMode = "off",
     path_progress: Optional[float] = None,
+    reach: ReachMode = "pose",
     posture: PostureMode = "off",
     handle_roll: HandleRollMode = "auto",
     controller: Controller = "checkpoint",
@@ -330,6 +336,9 @@ def eval_cmd(
         path_progress: metres per control step (path-action checkpoints; default 0.004 for them, 0 = off):
             while the handle is held, the sampled targets advance along the transferred trajectory at least
             this fast (GuidanceConfig.path_progress).
+        reach: TCP-action checkpoints: what the IK turning TCP targets into joint targets gives up when a target
+            cannot be reached exactly: pose = keep the full-pose solve, position_first = keep the position and
+            let the orientation give (GuidanceConfig.reach).
         posture: arc = a TCP-space policy grasps with the arm posture (elbow swivel) chosen from the
             transferred affordance so the predicted opening stays inside the joint limits; off = plain IK.
         handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
@@ -356,7 +365,7 @@ def eval_cmd(
     from afford_studio.eval.tables import make_cell, rate_of, single_markdown
 
     src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture, handle_roll,
-                         guidance_trajectory, guidance_traj_theta, guidance_turn, path_progress)
+                         guidance_trajectory, guidance_traj_theta, guidance_turn, path_progress, reach)
     _check_counts(episodes=episodes, workers=workers)
     check_source_checkpoint(src)
     uses_aff = controller == "checkpoint" and uses_affordance(variant)
@@ -395,11 +404,13 @@ def eval_cmd(
         cell["guidance_turn"] = src.guidance_turn
     if src.path_progress is not None:
         cell["path_progress"] = src.path_progress
+    if src.reach != "pose":
+        cell["reach"] = src.reach
     args = dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes,
                 objects=list(objects), seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address,
                 affordance=affordance, memory=memory, guidance=src.guidance, guidance_trajectory=src.guidance_trajectory,
                 guidance_traj_theta=src.guidance_traj_theta, guidance_turn=src.guidance_turn,
-                path_progress=src.path_progress, posture=posture, handle_roll=handle_roll, controller=controller, max_steps=max_steps)
+                path_progress=src.path_progress, reach=src.reach, posture=posture, handle_roll=handle_roll, controller=controller, max_steps=max_steps)
     report = {"cell": cell, "args": args, "elapsed_s": elapsed, "episodes": [r.to_dict(trace=trace) for r in results],
               "markdown": single_markdown(cell)}
     atomic_write_json(json, report)

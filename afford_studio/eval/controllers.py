@@ -284,6 +284,8 @@ def guidance_for(cfg, source: PolicySource):
             kw["turn"] = True
         elif source.guidance_turn == "project":
             kw["turn_project"] = True
+        if source.reach != "pose":
+            kw["reach"] = source.reach
         if source.path_progress is not None:
             kw["path_progress"] = float(source.path_progress)
         elif getattr(cfg, "action_space", "joint") == "path":  # the path layout's own execution rule
@@ -369,7 +371,8 @@ class ControllerCache:
 
     def policy(self, source: PolicySource):
         key = dataclasses.replace(source, guidance="default", guidance_theta=None, guidance_rate=None, posture="off",
-                                  guidance_trajectory=False, guidance_traj_theta=None, guidance_turn="off")
+                                  guidance_trajectory=False, guidance_traj_theta=None, guidance_turn="off",
+                                  reach="pose")
         with self._lock:
             policy = self._policies.get(key)
             if policy is None:

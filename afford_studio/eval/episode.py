@@ -30,6 +30,7 @@ HandleRollMode = Literal["auto", "on", "off"]
 HANDLE_ROLLS: tuple[str, ...] = get_args(HandleRollMode)
 TurnMode = Literal["off", "guide", "project"]  # post-contact turn: none, a guidance term, a projection
 TURN_MODES: tuple[str, ...] = get_args(TurnMode)
+ReachMode = Literal["pose", "position_first"]  # robot.state.REACH_MODES: what the TCP executor's IK gives up
 
 
 @dataclass(frozen=True)
@@ -99,6 +100,7 @@ class PolicySource:
     guidance_traj_theta: float | None = None  # override GuidanceConfig.traj_theta
     guidance_turn: TurnMode = "off"  # TURN_MODES: "guide" = GuidanceConfig.turn, "project" = .turn_project
     path_progress: float | None = None  # GuidanceConfig.path_progress; None: path.DEFAULT_PROGRESS for path actions
+    reach: ReachMode = "pose"  # GuidanceConfig.reach: a TCP target the IK cannot reach exactly keeps its pose / position
     n_action: int = 8  # chunk length of the scripted controllers (checkpoints use their config)
     wrong_offset: float = 0.25
     device: str = "cpu"
@@ -112,6 +114,7 @@ class PolicySource:
             extra += ", trajectory" if self.guidance_trajectory else ""
             extra += f", turn {self.guidance_turn}" if self.guidance_turn != "off" else ""
             extra += f", path progress {self.path_progress:g} m/step" if self.path_progress is not None else ""
+            extra += f", reach {self.reach}" if self.reach != "pose" else ""
             return f"{self.path} (guidance {self.guidance}{extra})"
         return self.kind
 

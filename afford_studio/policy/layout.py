@@ -203,7 +203,7 @@ class JointActions:
     def width(self, a):
         return a[..., 7] + a[..., 8]
 
-    def joints(self, a, q0, base_pose):
+    def joints(self, a, q0, base_pose, reach: str = "pose"):
         return a
 
 
@@ -248,11 +248,11 @@ class TcpActions(JointActions):
     def width(self, a):
         return a[..., 9]
 
-    def joints(self, a, q0, base_pose):
+    def joints(self, a, q0, base_pose, reach: str = "pose"):
         panda = thread_panda(None if base_pose is None else np.asarray(base_pose, dtype=np.float64))
         A = a.detach().cpu().double().numpy()
         Q0 = q0.detach().cpu().double().numpy()
-        out = np.stack([joints_from_tcp_actions(A[b], Q0[b], panda) for b in range(A.shape[0])])
+        out = np.stack([joints_from_tcp_actions(A[b], Q0[b], panda, reach=reach) for b in range(A.shape[0])])
         return torch.from_numpy(out).to(a.dtype).to(a.device)
 
 
@@ -415,9 +415,10 @@ class Layout:
         """Finger width (...,) of policy-frame actions (..., D)."""
         return self.actions.width(a)
 
-    def joints(self, a: torch.Tensor, q0: torch.Tensor, base_pose=None) -> torch.Tensor:
-        """World-frame actions (B, T, D) -> joint targets (B, T, 9) (IK from the current joints ``q0`` (B, 9))."""
-        return self.actions.joints(a, q0, base_pose)
+    def joints(self, a: torch.Tensor, q0: torch.Tensor, base_pose=None, reach: str = "pose") -> torch.Tensor:
+        """World-frame actions (B, T, D) -> joint targets (B, T, 9) (IK from the current joints ``q0`` (B, 9);
+        ``reach``: ``robot.state.REACH_MODES``, what a TCP target the IK cannot reach exactly gives up)."""
+        return self.actions.joints(a, q0, base_pose, reach)
 
 
 def aligned_rotation(contact: torch.Tensor, traj: torch.Tensor) -> torch.Tensor:

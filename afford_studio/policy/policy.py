@@ -306,7 +306,8 @@ class AffordancePolicy(nn.Module):
         q_now = obs["state"][:, -1, : self.cfg.action_dim]  # (B, 9) the joints the chunk starts from
         if guidance is not None and guidance.enabled and guidance.turn_project and traj is not None:
             native = project_turn(native, traj, guidance, reference=self._tcp_now(q_now, base_pose))[0]
-        action_full = self.layout.joints(native, q_now, base_pose)  # (B, T, 9)
+        reach = guidance.reach if guidance is not None else GuidanceConfig.reach
+        action_full = self.layout.joints(native, q_now, base_pose, reach)  # (B, T, 9)
         start = cfg.n_obs - 1
         result = PredictResult(action=action_full[:, start : start + cfg.n_action], action_full=action_full,
                                native=native)

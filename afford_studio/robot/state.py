@@ -84,18 +84,48 @@ def tcp_actions(Q: np.ndarray, panda: Panda | None = None) -> np.ndarray:
     return out
 
 
+REACH_MODES = ("pose", "position_first")
+"""How ``joints_from_tcp_actions`` handles a TCP target its chained IK cannot reach exactly: ``pose`` keeps
+the full-pose solve whatever it missed by; ``position_first`` retries a miss of more than
+``POSITION_FIRST_TOL`` position-only from the same joints and keeps whichever misses less (``reach_score``)."""
+POSITION_FIRST_TOL = 0.002
+"""Metres: a full-pose solve that ends farther than this from its target position is retried position-only
+(``reach="position_first"``)."""
+REACH_ROT_WEIGHT = 0.1
+"""Metres per radian in ``reach_score``: 10 degrees of orientation count as 1.7 cm of position (the IK's own
+weighting of the two errors)."""
+
+
+def reach_score(pos_err: float, rot_err: float) -> float:
+    """How far a solve missed its target pose: position error (m) + ``REACH_ROT_WEIGHT`` x rotation error (rad)."""
+    return float(pos_err) + REACH_ROT_WEIGHT * float(rot_err)
+
+
+def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """The angle (rad) of the rotation between two rotation matrices (3, 3)."""
+    c = (np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
 def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None = None, max_iters: int = 40,
-                            q_pref: np.ndarray | None = None) -> np.ndarray:
+                            q_pref: np.ndarray | None = None, reach: str = "pose") -> np.ndarray:
     """Joint targets (T, 9) that reach the TCP actions ``A`` (T, 10) in order, from joints ``q0`` (9,).
 
     Each target's damped IK (joint limits clamped, no random restarts, so the arm never jumps to another
     branch) starts from the previous target's solution: the arm follows the TCP path the way a Cartesian
     controller stepping through it would. The fingers get half the width each, within [0, 0.04] m.
     ``q_pref`` (9,): after each target is reached, one null-space step (``robot.posture.self_motion``, at
-    most ``SELF_MOTION_STEP`` a joint) moves the arm toward this posture with the TCP held on the target."""
+    most ``SELF_MOTION_STEP`` a joint) moves the arm toward this posture with the TCP held on the target.
+
+    ``reach`` (``REACH_MODES``): near the arm's reach the chained solve can drift along the arm's self-motion
+    into a joint limit and then miss later targets by centimetres (an oven handle held with the elbow
+    straight). ``position_first`` keeps the gripper where it is told to be and lets the orientation give a few
+    degrees there instead, and the next targets start from joints that are not stuck at a limit."""
     from afford_studio.robot.panda import thread_panda
     from afford_studio.robot.posture import self_motion
 
+    if reach not in REACH_MODES:
+        raise ValueError(f"unknown reach mode {reach!r}; choose one of {REACH_MODES}")
     panda = panda or thread_panda()
     A = np.asarray(A, dtype=np.float64).reshape(-1, TCP_ACTION_DIM)
     q = np.asarray(q0, dtype=np.float64).reshape(NQ).copy()
@@ -104,7 +134,14 @@ def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None =
     for t in range(len(A)):
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R[t], A[t, :3]
-        q = panda.ik(T, q, max_iters=max_iters, restarts=0).q.copy()
+        res = panda.ik(T, q, max_iters=max_iters, restarts=0)
+        q_next = res.q
+        if reach == "position_first" and res.pos_err > POSITION_FIRST_TOL:
+            alt = panda.ik(T[:3, 3], q, position_only=True, max_iters=max_iters, restarts=0)
+            alt_rot = rotation_angle(panda.fk(alt.q)[:3, :3], R[t])
+            if reach_score(alt.pos_err, alt_rot) < reach_score(res.pos_err, res.rot_err):
+                q_next = alt.q
+        q = q_next.copy()
         if q_pref is not None:
             q = self_motion(panda, q, T, q_pref)
         q[7:] = np.clip(A[t, 9] / 2.0, 0.0, 0.04)
