@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from afford_studio.robot.panda import thread_panda
-from afford_studio.robot.state import (POSITION_FIRST_TOL, REACH_MODES, joints_from_tcp_actions, reach_score,
-                                       rot_from_6d, rotation_angle)
+from afford_studio.robot.state import (POSITION_FIRST_TOL, REACH_MODES, at_joint_limit, joints_from_tcp_actions,
+                                       reach_score, rot_from_6d, rotation_angle)
 
 # A dev oven episode of the path-action policy (unseen category, seed 600000): the arm as it closes on the
 # handle with its approach pitched about 65 degrees down, and the next eight TCP targets it sampled (base frame:
@@ -48,10 +48,12 @@ def test_position_first_keeps_every_target_position_and_misses_less_orientation(
     first = joints_from_tcp_actions(A_OVEN, Q_OVEN, panda, reach="position_first")
     p_pos, p_rot = _errors(panda, pose, A_OVEN)
     f_pos, f_rot = _errors(panda, first, A_OVEN)
-    assert f_pos.max() < POSITION_FIRST_TOL
+    assert np.array_equal(first[:4], pose[:4])  # no joint at a limit: the full-pose solves stand (row 0 misses 5 mm)
+    assert f_pos[4:].max() < POSITION_FIRST_TOL
     assert np.degrees(f_rot.max()) < 8.0
     assert np.all(f_rot[4:] < p_rot[4:])  # it also ends nearer the commanded orientation
-    assert reach_score(f_pos[0], f_rot[0]) < reach_score(p_pos[0], p_rot[0])  # the first miss, from the same joints
+    assert reach_score(f_pos[4], f_rot[4]) < reach_score(p_pos[4], p_rot[4])  # the first fallback, from the same joints
+    assert not at_joint_limit(panda, pose[3]) and at_joint_limit(panda, pose[4])
     assert np.all(first[4:, ELBOW] < panda.upper[ELBOW] - 0.03)  # the elbow stays off its limit
     assert np.allclose(first[:, 7:], np.clip(A_OVEN[:, 9:] / 2, 0, 0.04))  # the fingers as commanded
 

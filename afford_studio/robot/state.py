@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from afford_studio.robot.panda import NQ, Panda
+from afford_studio.robot.panda import ARM_DOF, NQ, Panda
 from afford_studio.shapes import Joints, Pose, QuatWXYZ, Rotation, State
 
 STATE_DIM = NQ + 3 + 4
@@ -86,8 +86,10 @@ def tcp_actions(Q: np.ndarray, panda: Panda | None = None) -> np.ndarray:
 
 REACH_MODES = ("pose", "position_first")
 """How ``joints_from_tcp_actions`` handles a TCP target its chained IK cannot reach exactly: ``pose`` keeps
-the full-pose solve whatever it missed by; ``position_first`` retries a miss of more than
-``POSITION_FIRST_TOL`` position-only from the same joints and keeps whichever misses less (``reach_score``)."""
+the full-pose solve whatever it missed by; ``position_first`` retries a solve that ends blocked by a joint
+limit (``at_joint_limit``) and more than ``POSITION_FIRST_TOL`` from its position, position-only from the
+same joints, and keeps whichever misses less (``reach_score``). A target the solve has simply not reached
+yet (a long approach step, no joint at a limit) keeps its full-pose result in both modes."""
 POSITION_FIRST_TOL = 0.002
 """Metres: a full-pose solve that ends farther than this from its target position is retried position-only
 (``reach="position_first"``)."""
@@ -105,6 +107,12 @@ def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
     """The angle (rad) of the rotation between two rotation matrices (3, 3)."""
     c = (np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1.0) / 2.0
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def at_joint_limit(panda: Panda, q: np.ndarray, tol: float = 1e-6) -> bool:
+    """Whether some arm joint of ``q`` (9,) lies within ``tol`` rad of its limit (the IK clamps it there)."""
+    arm = np.asarray(q, dtype=np.float64)[:ARM_DOF]
+    return bool(np.any((arm <= panda.lower[:ARM_DOF] + tol) | (arm >= panda.upper[:ARM_DOF] - tol)))
 
 
 def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None = None, max_iters: int = 40,
@@ -136,7 +144,7 @@ def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None =
         T[:3, :3], T[:3, 3] = R[t], A[t, :3]
         res = panda.ik(T, q, max_iters=max_iters, restarts=0)
         q_next = res.q
-        if reach == "position_first" and res.pos_err > POSITION_FIRST_TOL:
+        if reach == "position_first" and res.pos_err > POSITION_FIRST_TOL and at_joint_limit(panda, res.q):
             alt = panda.ik(T[:3, 3], q, position_only=True, max_iters=max_iters, restarts=0)
             alt_rot = rotation_angle(panda.fk(alt.q)[:3, :3], R[t])
             if reach_score(alt.pos_err, alt_rot) < reach_score(res.pos_err, res.rot_err):
