@@ -86,13 +86,18 @@ def tcp_actions(Q: np.ndarray, panda: Panda | None = None) -> np.ndarray:
 
 REACH_MODES = ("pose", "position_first")
 """How ``joints_from_tcp_actions`` handles a TCP target its chained IK cannot reach exactly: ``pose`` keeps
-the full-pose solve whatever it missed by; ``position_first`` retries a solve that ends blocked by a joint
-limit (``at_joint_limit``) and more than ``POSITION_FIRST_TOL`` from its position, position-only from the
-same joints, and keeps whichever misses less (``reach_score``). A target the solve has simply not reached
-yet (a long approach step, no joint at a limit) keeps its full-pose result in both modes."""
+the full-pose solve whatever it missed by; ``position_first`` retries a closing or holding target (commanded
+width below ``REACH_CLOSED_WIDTH``) whose solve ends blocked by a joint limit (``at_joint_limit``) and more
+than ``POSITION_FIRST_TOL`` from its position, position-only from the same joints, and keeps whichever misses
+less (``reach_score``). Every other target (the approach, or one the solve has simply not reached yet) keeps
+its full-pose result in both modes."""
 POSITION_FIRST_TOL = 0.002
 """Metres: a full-pose solve that ends farther than this from its target position is retried position-only
 (``reach="position_first"``)."""
+REACH_CLOSED_WIDTH = 0.04
+"""Metres of commanded finger width (half the open gripper's 0.08) below which a target is a closing or holding
+one: only those fall back (``reach="position_first"``). Before contact the orientation is the grasp being
+prepared and the full-pose solve's compromise is kept."""
 REACH_ROT_WEIGHT = 0.1
 """Metres per radian in ``reach_score``: 10 degrees of orientation count as 1.7 cm of position (the IK's own
 weighting of the two errors)."""
@@ -144,7 +149,8 @@ def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None =
         T[:3, :3], T[:3, 3] = R[t], A[t, :3]
         res = panda.ik(T, q, max_iters=max_iters, restarts=0)
         q_next = res.q
-        if reach == "position_first" and res.pos_err > POSITION_FIRST_TOL and at_joint_limit(panda, res.q):
+        if (reach == "position_first" and A[t, 9] < REACH_CLOSED_WIDTH and res.pos_err > POSITION_FIRST_TOL
+                and at_joint_limit(panda, res.q)):
             alt = panda.ik(T[:3, 3], q, position_only=True, max_iters=max_iters, restarts=0)
             alt_rot = rotation_angle(panda.fk(alt.q)[:3, :3], R[t])
             if reach_score(alt.pos_err, alt_rot) < reach_score(res.pos_err, res.rot_err):
