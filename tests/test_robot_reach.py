@@ -58,10 +58,21 @@ def test_position_first_keeps_every_target_position_and_misses_less_orientation(
     assert np.allclose(first[:, 7:], np.clip(A_OVEN[:, 9:] / 2, 0, 0.04))  # the fingers as commanded
 
 
+def test_an_open_gripper_keeps_the_full_pose_solve_even_at_a_joint_limit():
+    """Before contact the orientation is the grasp being prepared: the same targets commanded open give the
+    full-pose chain in both modes, elbow limit and centimetres of miss included."""
+    panda = thread_panda(None)
+    A = A_OVEN.copy()
+    A[:, 9] = 0.08
+    pose = joints_from_tcp_actions(A, Q_OVEN, panda, reach="pose")
+    assert np.array_equal(joints_from_tcp_actions(A, Q_OVEN, panda, reach="position_first"), pose)
+    assert _errors(panda, pose, A)[0][-1] > 0.06
+
+
 def test_both_modes_agree_wherever_the_pose_is_reached():
     panda = thread_panda(None)
     q0 = Q_OVEN.copy()
-    A = np.array([np.concatenate([panda.fk_pos(q0) + [0.0, 0.01 * k, -0.005 * k], A_OVEN[0, 3:9], [0.08]])
+    A = np.array([np.concatenate([panda.fk_pos(q0) + [0.0, 0.01 * k, -0.005 * k], A_OVEN[0, 3:9], [0.0]])
                   for k in range(5)])
     A[:, 3:9] = np.concatenate([panda.fk(q0)[:3, 0], panda.fk(q0)[:3, 1]])  # the current orientation
     pose = joints_from_tcp_actions(A, q0, panda, reach="pose")
