@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from afford_studio.robot.panda import thread_panda
-from afford_studio.robot.state import (POSITION_FIRST_TOL, REACH_MODES, at_joint_limit, joints_from_tcp_actions,
+from afford_studio.robot.state import (DEFAULT_REACH, POSITION_FIRST_TOL, REACH_MODES, at_joint_limit, joints_from_tcp_actions,
                                        reach_score, rot_from_6d, rotation_angle)
 
 # A dev oven episode of the path-action policy (unseen category, seed 600000): the arm as it closes on the
@@ -95,10 +95,11 @@ def test_the_reach_mode_travels_from_the_policy_source_into_the_sampler_config()
     from typing import get_args
 
     assert get_args(ReachMode) == REACH_MODES  # the CLI's choices are the executor's modes
+    assert DEFAULT_REACH == "position_first" == GuidanceConfig().reach == PolicySource().reach
     cfg = PolicyConfig()
     on = dict(kind="checkpoint", path="x", guidance="on")
-    assert guidance_for(cfg, PolicySource(**on)).reach == "pose"
-    assert guidance_for(cfg, PolicySource(**on, reach="position_first")).reach == "position_first"
+    assert guidance_for(cfg, PolicySource(**on)).reach == "position_first"
+    assert guidance_for(cfg, PolicySource(**on, reach="pose")).reach == "pose"
     with pytest.raises(ValueError, match="GuidanceConfig.reach must be one of"):
         GuidanceConfig(reach="nearest").validate(16, 10)
 
@@ -112,8 +113,9 @@ def test_eval_refuses_reach_without_the_eta_one_sampler_in_one_line(tmp_path, ca
     ck.mkdir()
     (ck / "policy.json").write_text(json.dumps({"config": {"variant": "afforddp", "action_space": "tcp"}}))
     with pytest.raises(SystemExit) as ex:
-        main(["eval", "--task", "OpenDoor", "--checkpoint", str(ck), "--episodes", "1", "--reach", "position_first",
+        main(["eval", "--task", "OpenDoor", "--checkpoint", str(ck), "--episodes", "1", "--reach", "pose",
               "--guidance", "none"])
     err = capsys.readouterr().err
     assert ex.value.code == 2 and len(err.strip().splitlines()) == 1, err
-    assert "--reach: is an option of the guided / eta = 1 sampler's executor; this run's guidance is 'none'" in err
+    assert ("--reach: pose is an option of the guided / eta = 1 sampler's executor (eta = 0 DDIM runs with "
+            "position_first); this run's guidance is 'none'") in err

@@ -17,7 +17,7 @@ from afford_studio.eval.checks import (EVAL_JSON_HEAD, EVAL_MD_HEAD, RRD_HEAD, S
                                        SPATIAL_PNG_HEAD, SPATIAL_PNG_TAG)
 from afford_studio.io import atomic_write_json, atomic_write_text
 from afford_studio.policy.variants import default_guidance, same_network, uses_affordance
-from afford_studio.robot.state import REACH_MODES
+from afford_studio.robot.state import DEFAULT_REACH, REACH_MODES
 from afford_studio.seeds import EVAL_SEED
 
 Backend = Literal["process", "ray", "serial"]
@@ -143,7 +143,7 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
                    guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off",
                    handle_roll: str = "auto", guidance_trajectory: bool = False,
                    guidance_traj_theta: float | None = None, guidance_turn: str = "off",
-                   path_progress: float | None = None, reach: str = "pose"):
+                   path_progress: float | None = None, reach: str = DEFAULT_REACH):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
     "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
@@ -193,8 +193,9 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
                                      "with path actions (train --layout path_up)")
     if reach not in REACH_MODES:
         raise UsageError("--reach", f"unknown reach mode {reach!r}; choose one of {REACH_MODES}")
-    if reach != "pose" and guidance == "none":
-        raise UsageError("--reach", "is an option of the guided / eta = 1 sampler's executor; this run's guidance is 'none'")
+    if reach != DEFAULT_REACH and guidance == "none":
+        raise UsageError("--reach", f"{reach} is an option of the guided / eta = 1 sampler's executor (eta = 0 DDIM "
+                                    f"runs with {DEFAULT_REACH}); this run's guidance is 'none'")
     return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance, reach=reach,
                         guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture,
                         handle_roll=handle_roll, guidance_trajectory=bool(guidance_trajectory),
@@ -282,7 +283,7 @@ def eval_cmd(
     guidance_traj_theta: Optional[float] = None,
     guidance_turn: TurnMode = "off",
     path_progress: Optional[float] = None,
-    reach: ReachMode = "pose",
+    reach: ReachMode = DEFAULT_REACH,
     posture: PostureMode = "off",
     handle_roll: HandleRollMode = "auto",
     controller: Controller = "checkpoint",
@@ -337,8 +338,9 @@ def eval_cmd(
             while the handle is held, the sampled targets advance along the transferred trajectory at least
             this fast (GuidanceConfig.path_progress).
         reach: TCP-action checkpoints: what the IK turning TCP targets into joint targets gives up when a target
-            cannot be reached exactly: pose = keep the full-pose solve, position_first = keep the position and
-            let the orientation give (GuidanceConfig.reach).
+            cannot be reached exactly: position_first (the default) = a closing or holding target blocked by a
+            joint limit keeps its position and the orientation gives; pose = always the full-pose solve (the
+            executor before; GuidanceConfig.reach).
         posture: arc = a TCP-space policy grasps with the arm posture (elbow swivel) chosen from the
             transferred affordance so the predicted opening stays inside the joint limits; off = plain IK.
         handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
@@ -404,8 +406,7 @@ def eval_cmd(
         cell["guidance_turn"] = src.guidance_turn
     if src.path_progress is not None:
         cell["path_progress"] = src.path_progress
-    if src.reach != "pose":
-        cell["reach"] = src.reach
+    cell["reach"] = src.reach
     args = dict(task=task, checkpoint=checkpoint, variant=variant, split=split, level=level, episodes=episodes,
                 objects=list(objects), seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address,
                 affordance=affordance, memory=memory, guidance=src.guidance, guidance_trajectory=src.guidance_trajectory,

@@ -27,7 +27,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from afford_studio.eval.episode import PolicySource
-from afford_studio.robot.state import ACTION_DIM
+from afford_studio.robot.state import ACTION_DIM, DEFAULT_REACH
 
 
 @dataclass
@@ -284,7 +284,7 @@ def guidance_for(cfg, source: PolicySource):
             kw["turn"] = True
         elif source.guidance_turn == "project":
             kw["turn_project"] = True
-        if source.reach != "pose":
+        if source.reach != g.reach:
             kw["reach"] = source.reach
         if source.path_progress is not None:
             kw["path_progress"] = float(source.path_progress)
@@ -372,7 +372,7 @@ class ControllerCache:
     def policy(self, source: PolicySource):
         key = dataclasses.replace(source, guidance="default", guidance_theta=None, guidance_rate=None, posture="off",
                                   guidance_trajectory=False, guidance_traj_theta=None, guidance_turn="off",
-                                  reach="pose")
+                                  reach=DEFAULT_REACH)
         with self._lock:
             policy = self._policies.get(key)
             if policy is None:

@@ -21,6 +21,8 @@ from typing import Any, Literal, get_args
 
 import numpy as np
 
+from afford_studio.robot.state import DEFAULT_REACH
+
 AffordanceSource = Literal["transfer", "gt", "given", "none"]
 GuidanceMode = Literal["default", "on", "off", "none"]
 ControllerKind = Literal["checkpoint", "oracle", "wrong", "hold"]
@@ -100,7 +102,7 @@ class PolicySource:
     guidance_traj_theta: float | None = None  # override GuidanceConfig.traj_theta
     guidance_turn: TurnMode = "off"  # TURN_MODES: "guide" = GuidanceConfig.turn, "project" = .turn_project
     path_progress: float | None = None  # GuidanceConfig.path_progress; None: path.DEFAULT_PROGRESS for path actions
-    reach: ReachMode = "pose"  # GuidanceConfig.reach: a TCP target the IK cannot reach exactly keeps its pose / position
+    reach: ReachMode = DEFAULT_REACH  # GuidanceConfig.reach: what a TCP target the IK cannot reach exactly gives up
     n_action: int = 8  # chunk length of the scripted controllers (checkpoints use their config)
     wrong_offset: float = 0.25
     device: str = "cpu"
@@ -114,7 +116,7 @@ class PolicySource:
             extra += ", trajectory" if self.guidance_trajectory else ""
             extra += f", turn {self.guidance_turn}" if self.guidance_turn != "off" else ""
             extra += f", path progress {self.path_progress:g} m/step" if self.path_progress is not None else ""
-            extra += f", reach {self.reach}" if self.reach != "pose" else ""
+            extra += f", reach {self.reach}" if self.reach != DEFAULT_REACH else ""
             return f"{self.path} (guidance {self.guidance}{extra})"
         return self.kind
 

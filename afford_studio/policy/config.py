@@ -44,7 +44,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from afford_studio.policy.variants import network_of
-from afford_studio.robot.state import ACTION_DIM, REACH_MODES, STATE_DIM
+from afford_studio.robot.state import ACTION_DIM, DEFAULT_REACH, REACH_MODES, STATE_DIM
 
 Variant = Literal["afforddp", "contact", "contact_traj", "dp3"]
 VARIANTS: tuple[str, ...] = ("afforddp", "contact", "contact_traj", "dp3")
@@ -121,10 +121,11 @@ class GuidanceConfig:
     (the fingers stopped on something, ``HOLD_WIDTHS``), each closed-gripper row h steps after now is
     advanced along tau to at least s_now + h x path_progress, s_now the arc length of the TCP's projection;
     0 = off. It breaks the held-still attractor: a policy that keeps predicting the closing phase's targets."""
-    reach: str = "pose"
+    reach: str = DEFAULT_REACH
     """TCP-action policies: what the IK that turns the sampled TCP targets into joint targets gives up when a
-    target cannot be reached exactly (``robot.state.REACH_MODES``): "pose" keeps the full-pose solve,
-    "position_first" keeps the position and lets the orientation give (``joints_from_tcp_actions``)."""
+    target cannot be reached exactly (``robot.state.REACH_MODES``): "position_first" (the default) keeps the
+    position of a closing or holding target blocked by a joint limit and lets the orientation give, "pose"
+    keeps the full-pose solve (``joints_from_tcp_actions``). ``predict(guidance=None)`` uses the default."""
 
     def validate(self, horizon: int, n_inference_steps: int) -> None:
         if not (math.isfinite(self.traj_theta) and self.traj_theta > 0):

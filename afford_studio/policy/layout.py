@@ -51,7 +51,7 @@ from afford_studio.policy.path import advance_held as path_advance_held
 from afford_studio.policy.path import decode as path_decode
 from afford_studio.policy.path import encode as path_encode
 from afford_studio.robot.panda import NQ, thread_panda
-from afford_studio.robot.state import STATE_DIM, TCP_ACTION_DIM, joints_from_tcp_actions, tcp_actions
+from afford_studio.robot.state import DEFAULT_REACH, STATE_DIM, TCP_ACTION_DIM, joints_from_tcp_actions, tcp_actions
 
 CONTACT_STATE_DIM = 3 + 4 + 2
 """State of the contact frame: TCP position - c, TCP quaternion (w x y z), the two finger joints."""
@@ -203,7 +203,7 @@ class JointActions:
     def width(self, a):
         return a[..., 7] + a[..., 8]
 
-    def joints(self, a, q0, base_pose, reach: str = "pose"):
+    def joints(self, a, q0, base_pose, reach: str = DEFAULT_REACH):
         return a
 
 
@@ -248,7 +248,7 @@ class TcpActions(JointActions):
     def width(self, a):
         return a[..., 9]
 
-    def joints(self, a, q0, base_pose, reach: str = "pose"):
+    def joints(self, a, q0, base_pose, reach: str = DEFAULT_REACH):
         panda = thread_panda(None if base_pose is None else np.asarray(base_pose, dtype=np.float64))
         A = a.detach().cpu().double().numpy()
         Q0 = q0.detach().cpu().double().numpy()
@@ -415,7 +415,7 @@ class Layout:
         """Finger width (...,) of policy-frame actions (..., D)."""
         return self.actions.width(a)
 
-    def joints(self, a: torch.Tensor, q0: torch.Tensor, base_pose=None, reach: str = "pose") -> torch.Tensor:
+    def joints(self, a: torch.Tensor, q0: torch.Tensor, base_pose=None, reach: str = DEFAULT_REACH) -> torch.Tensor:
         """World-frame actions (B, T, D) -> joint targets (B, T, 9) (IK from the current joints ``q0`` (B, 9);
         ``reach``: ``robot.state.REACH_MODES``, what a TCP target the IK cannot reach exactly gives up)."""
         return self.actions.joints(a, q0, base_pose, reach)

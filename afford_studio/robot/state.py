@@ -91,6 +91,9 @@ width below ``REACH_CLOSED_WIDTH``) whose solve ends blocked by a joint limit (`
 than ``POSITION_FIRST_TOL`` from its position, position-only from the same joints, and keeps whichever misses
 less (``reach_score``). Every other target (the approach, or one the solve has simply not reached yet) keeps
 its full-pose result in both modes."""
+DEFAULT_REACH = "position_first"
+"""The reach mode of every TCP-action policy unless told otherwise (``eval --reach``, ``GuidanceConfig.reach``):
+chosen on the dev seeds (docs/results/reach-position-first/); ``pose`` is the executor before it."""
 POSITION_FIRST_TOL = 0.002
 """Metres: a full-pose solve that ends farther than this from its target position is retried position-only
 (``reach="position_first"``)."""
@@ -121,7 +124,7 @@ def at_joint_limit(panda: Panda, q: np.ndarray, tol: float = 1e-6) -> bool:
 
 
 def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None = None, max_iters: int = 40,
-                            q_pref: np.ndarray | None = None, reach: str = "pose") -> np.ndarray:
+                            q_pref: np.ndarray | None = None, reach: str = DEFAULT_REACH) -> np.ndarray:
     """Joint targets (T, 9) that reach the TCP actions ``A`` (T, 10) in order, from joints ``q0`` (9,).
 
     Each target's damped IK (joint limits clamped, no random restarts, so the arm never jumps to another
