@@ -121,7 +121,8 @@ def test_two_tabs_autosave_without_losing_work(two_tab_studio):
         wait_until(lambda: ctx3.state.scene is not None or ctx3.errors, timeout=60, what="draft restored")
         assert not ctx3.errors, ctx3.errors
         assert ctx3.state.scene_path.name == "one" and ctx3.state.session.task == "OpenDoor"
-        assert p3["scene"].task.value == "OpenDoor"
+        # the dropdown is set after the scene lands (set_scene), so on a loaded machine it can lag the state
+        wait_until(lambda: p3["scene"].task.value == "OpenDoor", what="the task dropdown restored")
         wait_until(lambda: not d1.exists(), what="old draft handed over")
         assert json.loads(d2.read_text())["task"] == "PullDrawer"  # tab 2's draft untouched
     finally:
