@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from afford_studio.robot.panda import thread_panda
-from afford_studio.robot.state import (DEFAULT_REACH, POSITION_FIRST_TOL, REACH_MODES, at_joint_limit, joints_from_tcp_actions,
-                                       reach_score, rot_from_6d, rotation_angle)
+from afford_studio.perception.pointcloud import rotation_angle_deg
+from afford_studio.robot.posture import joint_margin
+from afford_studio.robot.state import (AT_LIMIT, DEFAULT_REACH, POSITION_FIRST_TOL, REACH_MODES, joints_from_tcp_actions,
+                                       reach_score, rot_from_6d)
 
 # A dev oven episode of the path-action policy (unseen category, seed 600000): the arm as it closes on the
 # handle with its approach pitched about 65 degrees down, and the next eight TCP targets it sampled (base frame:
@@ -29,7 +31,7 @@ def _errors(panda, Q, A):
     """Position (m) and rotation (rad) misses (T,) of joint targets Q (T, 9) against TCP actions A (T, 10)."""
     R = rot_from_6d(A[:, 3:9])
     pos = np.array([np.linalg.norm(panda.fk_pos(q) - a[:3]) for q, a in zip(Q, A)])
-    rot = np.array([rotation_angle(panda.fk(q)[:3, :3], r) for q, r in zip(Q, R)])
+    rot = np.radians([rotation_angle_deg(panda.fk(q)[:3, :3].T @ r) for q, r in zip(Q, R)])
     return pos, rot
 
 
@@ -53,7 +55,7 @@ def test_position_first_keeps_every_target_position_and_misses_less_orientation(
     assert np.degrees(f_rot.max()) < 8.0
     assert np.all(f_rot[4:] < p_rot[4:])  # it also ends nearer the commanded orientation
     assert reach_score(f_pos[4], f_rot[4]) < reach_score(p_pos[4], p_rot[4])  # the first fallback, from the same joints
-    assert not at_joint_limit(panda, pose[3]) and at_joint_limit(panda, pose[4])
+    assert joint_margin(panda, pose[3]) > AT_LIMIT >= joint_margin(panda, pose[4])
     assert np.all(first[4:, ELBOW] < panda.upper[ELBOW] - 0.03)  # the elbow stays off its limit
     assert np.allclose(first[:, 7:], np.clip(A_OVEN[:, 9:] / 2, 0, 0.04))  # the fingers as commanded
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from afford_studio.robot.panda import ARM_DOF, NQ, Panda
+from afford_studio.robot.panda import NQ, Panda
 from afford_studio.shapes import Joints, Pose, QuatWXYZ, Rotation, State
 
 STATE_DIM = NQ + 3 + 4
@@ -87,7 +87,7 @@ def tcp_actions(Q: np.ndarray, panda: Panda | None = None) -> np.ndarray:
 REACH_MODES = ("pose", "position_first")
 """How ``joints_from_tcp_actions`` handles a TCP target its chained IK cannot reach exactly: ``pose`` keeps
 the full-pose solve whatever it missed by; ``position_first`` retries a closing or holding target (commanded
-width below ``REACH_CLOSED_WIDTH``) whose solve ends blocked by a joint limit (``at_joint_limit``) and more
+width below ``REACH_CLOSED_WIDTH``) whose solve ends blocked by a joint limit (``AT_LIMIT``) and more
 than ``POSITION_FIRST_TOL`` from its position, position-only from the same joints, and keeps whichever misses
 less (``reach_score``). Every other target (the approach, or one the solve has simply not reached yet) keeps
 its full-pose result in both modes."""
@@ -111,16 +111,9 @@ def reach_score(pos_err: float, rot_err: float) -> float:
     return float(pos_err) + REACH_ROT_WEIGHT * float(rot_err)
 
 
-def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    """The angle (rad) of the rotation between two rotation matrices (3, 3)."""
-    c = (np.trace(np.asarray(Ra).T @ np.asarray(Rb)) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
-def at_joint_limit(panda: Panda, q: np.ndarray, tol: float = 1e-6) -> bool:
-    """Whether some arm joint of ``q`` (9,) lies within ``tol`` rad of its limit (the IK clamps it there)."""
-    arm = np.asarray(q, dtype=np.float64)[:ARM_DOF]
-    return bool(np.any((arm <= panda.lower[:ARM_DOF] + tol) | (arm >= panda.upper[:ARM_DOF] - tol)))
+AT_LIMIT = 1e-6
+"""Radians: a solve whose smallest joint margin (``robot.posture.joint_margin``) is at most this ended clamped
+at a limit (the IK clamps every step into the limits)."""
 
 
 def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None = None, max_iters: int = 40,
@@ -137,8 +130,9 @@ def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None =
     into a joint limit and then miss later targets by centimetres (an oven handle held with the elbow
     straight). ``position_first`` keeps the gripper where it is told to be and lets the orientation give a few
     degrees there instead, and the next targets start from joints that are not stuck at a limit."""
+    from afford_studio.perception.pointcloud import rotation_angle_deg
     from afford_studio.robot.panda import thread_panda
-    from afford_studio.robot.posture import self_motion
+    from afford_studio.robot.posture import joint_margin, self_motion
 
     if reach not in REACH_MODES:
         raise ValueError(f"unknown reach mode {reach!r}; choose one of {REACH_MODES}")
@@ -153,9 +147,9 @@ def joints_from_tcp_actions(A: np.ndarray, q0: np.ndarray, panda: Panda | None =
         res = panda.ik(T, q, max_iters=max_iters, restarts=0)
         q_next = res.q
         if (reach == "position_first" and A[t, 9] < REACH_CLOSED_WIDTH and res.pos_err > POSITION_FIRST_TOL
-                and at_joint_limit(panda, res.q)):
+                and joint_margin(panda, res.q) <= AT_LIMIT):
             alt = panda.ik(T[:3, 3], q, position_only=True, max_iters=max_iters, restarts=0)
-            alt_rot = rotation_angle(panda.fk(alt.q)[:3, :3], R[t])
+            alt_rot = np.radians(rotation_angle_deg(panda.fk(alt.q)[:3, :3].T @ R[t]))
             if reach_score(alt.pos_err, alt_rot) < reach_score(res.pos_err, res.rot_err):
                 q_next = alt.q
         q = q_next.copy()
