@@ -347,7 +347,11 @@ def _after_restore(page, st, ctx, panels, shots) -> None:
     ctx.state.rollout = None
     n_err = len(ctx.errors)
     page.get_by_role("button", name="Run rollout").dblclick()
-    wait_until(lambda: ctx.state.rollout is not None, timeout=300, what="rollout after a double click")
+    # the second click is refused while the first runs; on a loaded machine it can reach the server after the
+    # first rollout ended and start a second one: wait until no rollout runs and a result is shown
+    page.wait_for_timeout(1000)
+    wait_until(lambda: ctx.state.rollout is not None and ctx.jobs["Rollout"].done(), timeout=300,
+               what="rollout after a double click")
     assert len(ctx.errors) == n_err, ctx.errors
     assert ctx.state.rollout_view.get("object")
     _assert_object_on_screen(page, ctx, shots / "7-double-run.png")

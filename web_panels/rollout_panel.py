@@ -305,9 +305,10 @@ class RolloutPanel:
         entry = find_entry(spec)
         obj_key = {"category": entry.category, "seed": int(entry.seed)}
         obs_path = Path(rrd).with_suffix(".obs.npz")
-        with self.ctx.lock:
+        with self.ctx.lock:  # the result and its view go together: both cleared until this run ends
             self.ctx.state.live = live
             self.ctx.state.rollout_view = None
+            self.ctx.state.rollout = None
         self.show(None)
         self.started = time.perf_counter()
         self.first_frame_s = None

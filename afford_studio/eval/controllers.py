@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Protocol
 
 import numpy as np
@@ -147,8 +148,10 @@ class PolicyController:
         return out
 
     def batch_key(self, affordance: dict | None):
-        """Controllers with equal keys can act in one batched call (same network, guidance, inputs)."""
-        return (id(self.policy), repr(self.guidance), affordance is None)
+        """Controllers with equal keys can act in one batched call (same network, guidance, inputs; a routed
+        checkpoint's episodes by the member their affordance routes to)."""
+        route = self.policy.route(affordance) if hasattr(self.policy, "route") else None
+        return (id(self.policy), route, repr(self.guidance), affordance is None)
 
 
 def policy_affordance(affordances: list[dict]) -> dict[str, np.ndarray]:
@@ -351,14 +354,22 @@ def wrong_plan_fn(offset: float) -> Callable:
 # ---------------------------------------------------------------------------------------------- loading
 def load_checkpoint(path: str, device: str = "cpu", handle_roll: str = "auto"):
     """``afford_studio.policy.load_policy(path, device)`` (the policy layer's loader), with the handle roll
-    of ``PolicySource.handle_roll``: "auto" = on for a contact-frame checkpoint, "on" / "off" forced."""
+    of ``PolicySource.handle_roll``: "auto" = on for a contact-frame checkpoint, "on" / "off" forced. A folder
+    with a ``routes.json`` loads as a ``policy.routing.RoutedPolicy`` of its members, each set up alike."""
     from afford_studio.policy import load_policy
+    from afford_studio.policy.routing import RoutedPolicy, read_routes
 
-    policy = load_policy(path, device=device)
-    on = policy.cfg.frame == "contact" if handle_roll == "auto" else handle_roll == "on"
-    if on != policy.cfg.handle_roll:
-        policy.set_handle_roll(on)
-    return policy
+    def one(p):
+        policy = load_policy(p, device=device)
+        on = policy.cfg.frame == "contact" if handle_roll == "auto" else handle_roll == "on"
+        if on != policy.cfg.handle_roll:
+            policy.set_handle_roll(on)
+        return policy
+
+    routes = read_routes(Path(path)) if Path(path).is_dir() else {}
+    if not routes:
+        return one(path)
+    return RoutedPolicy(one(path), {kind: one(d) for kind, d in routes.items()}, source=path)
 
 
 class ControllerCache:
