@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "spatial-map": "afford_studio.eval.commands:spatial_map",
     "prepare": "afford_studio.workspace:prepare",
     "train": "afford_studio.policy.commands:train",
+    "route": "afford_studio.policy.commands:route",
     "bench-policy": "afford_studio.policy.commands:bench_policy",
     "memory": "afford_studio.affordance.commands:memory",
     "transfer": "afford_studio.affordance.commands:transfer",

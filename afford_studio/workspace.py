@@ -41,16 +41,37 @@ class Workspace:
         return self.root / "checkpoints"
 
 
+SHIPPED_NAMES = ("policy.json", "policy.safetensors", "loss.png", "routes.json")
+"""The file names a shipped checkpoint folder (and each member folder of a routed one) is made of."""
+
+
+def _files(d: Path) -> set[str]:
+    """Relative paths of the regular files under ``d`` (symlinks are not followed and never count as ours)."""
+    out = set()
+    for p in d.rglob("*"):
+        if p.is_symlink() or not p.is_file():
+            if p.is_symlink():
+                out.add(f"<link>/{p.relative_to(d)}")  # a link anywhere: not a copy prepare made
+            continue
+        out.add(str(p.relative_to(d)))
+    return out
+
+
 def _stale_copy(src: Path, dst: Path) -> bool:
-    """Whether ``dst`` looks like a copy an older ``prepare`` made of a previous shipped checkpoint: its
-    policy.json or weights differ from the shipped ones and it holds only the shipped file names (a training
-    run has checkpoints/, latest.json, ...), so the new release may replace it. A copy edited in place under
-    the same names is replaced too."""
+    """Whether ``dst`` looks like a copy an older ``prepare`` made of a previous shipped checkpoint: a file of the
+    shipped tree (``policy.json``, weights, a routed checkpoint's ``routes.json`` and member folders) differs
+    from the shipped one, and ``dst`` holds only shipped file names in the shipped folders (a training run has
+    checkpoints/, latest.json, ...), so the new release may replace it. A copy edited in place under the same
+    names is replaced too."""
     if not all((d / "policy.json").is_file() for d in (src, dst)):
         return False
-    if all(_same_bytes(src / n, dst / n) for n in ("policy.json", "policy.safetensors")):
+    shipped, have = _files(src), _files(dst)
+    if all(_same_bytes(src / n, dst / n) for n in shipped | have):
         return False
-    return {p.name for p in dst.iterdir()} <= {p.name for p in src.iterdir()} | {"policy.json", "policy.safetensors", "loss.png"}
+    folders = {str(Path(n).parent) for n in shipped}
+    if any(str(p.relative_to(dst)) not in folders for p in dst.rglob("*") if p.is_dir()):
+        return False  # a folder the release does not have (a training run's checkpoints/, ...)
+    return all(str(Path(n).parent) in folders and Path(n).name in SHIPPED_NAMES for n in have)
 
 
 def _same_bytes(a: Path, b: Path) -> bool:

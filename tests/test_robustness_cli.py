@@ -382,7 +382,25 @@ def _pickle_pt(run, cfg, sd):
     (run / "policy.safetensors").write_bytes(pickle.dumps({"a": 1}))
 
 
+def _routes(routes, fmt="afford_studio.routes/1"):
+    def f(run, cfg, sd):
+        (run / "routes.json").write_text(json.dumps({"format": fmt, "routes": routes}))
+    return f
+
+
+def _member_copy(run, cfg, sd):  # a member that observes differently: one frame more than the default
+    import dataclasses
+
+    make_run(run / "vertical_hinge", dataclasses.replace(cfg, n_obs=cfg.n_obs + 1))
+    (run / "routes.json").write_text(json.dumps({"format": "afford_studio.routes/1",
+                                                 "routes": {"vertical_hinge": "vertical_hinge"}}))
+
+
 @pytest.mark.parametrize("case, breakage, message", [
+    ("routes-format", _routes({"vertical_hinge": "x"}, fmt="v0"), "routes.json: format is 'v0'"),
+    ("routes-outside", _routes({"vertical_hinge": "../.."}), "must name a subfolder of the checkpoint"),
+    ("routes-missing-member", _routes({"horizontal_hinge": "gone"}), "which is not a folder"),
+    ("routes-member-n_obs", _member_copy, "the members of a routed checkpoint must observe alike"),
     ("header-only", _header_only, "the file holds 0"),
     ("2^46-elements", _huge_tensor, "of shape [8388608, 8388608] needs"),
     ("pickle", _pickle_pt, "corrupt safetensors file"),

@@ -24,6 +24,31 @@ def test_stale_copy_only_for_unchanged_older_releases(tmp_path):
     assert not _stale_copy(shipped, mine)
 
 
+def test_a_routed_release_replaces_the_plain_copy_before_it(tmp_path):
+    """A release that adds member folders (routes.json + vertical_hinge/) replaces an unchanged copy of the
+    one-policy release; the copy is current once it holds the whole tree; a user's file anywhere keeps it."""
+    import shutil
+
+    shipped = _ckpt(tmp_path / "ship", 2)
+    old = tmp_path / "old"
+    shutil.copytree(shipped, old)
+    (shipped / "routes.json").write_text("{}")
+    _ckpt(shipped / "vertical_hinge", 7)
+    assert _stale_copy(shipped, old)  # the top files are the same, the release has new ones
+    current = tmp_path / "current"
+    shutil.copytree(shipped, current)
+    assert not _stale_copy(shipped, current)
+    (current / "vertical_hinge" / "policy.json").write_text('{"step": 6}')  # an older member
+    assert _stale_copy(shipped, current)
+    (current / "vertical_hinge" / "notes.txt").write_text("mine")
+    assert not _stale_copy(shipped, current)
+    mine = tmp_path / "mine"
+    shutil.copytree(old, mine)
+    (mine / "elsewhere").mkdir()
+    (mine / "elsewhere" / "policy.json").write_text("{}")  # a shipped name in a folder the release lacks
+    assert not _stale_copy(shipped, mine)
+
+
 def test_prepare_writes_a_demo_store_the_workspace_policy_runs_on(tmp_path, render_ok, monkeypatch):
     """prepare's demonstration store: scripted-expert OpenDoor episodes recorded with the workspace OpenDoor
     policy's points per cloud and camera (so the Demos tab's predictions view runs it on them); a second call

@@ -425,6 +425,7 @@ class RolloutPanel:
                                f"grasped {view['ever_grasped']} · "
                                f"guided chunks {view['guidance_chunks']}/{view['n_chunks']}"
                                + contact_line(view)
+                               + (f"  \nthe routed checkpoint's **{view['route']}** member acted" if view.get("route") else "")
                                + (f"  \nerror: {view['error'].splitlines()[-1]}" if view.get("error") else ""))
         self._plot(view, self.ctx.state.replay_k)
         rows = [f"| {c['step']} | {'yes' if c['guidance_active'] else 'no'} | {c.get('guided_iterations', 0)} | "

@@ -205,7 +205,9 @@ class SamplesPanel:
             parts = {m: f.result() for m, f in futs.items()}
             out = SceneSamples(results={m: parts[m].results[m] for m in ("unguided", "guided")},
                                observation=parts["guided"].observation, affordance=parts["guided"].affordance)
-            return out, samples_view(out.results, label, tr.c3d, out.observation)
+            view = samples_view(out.results, label, tr.c3d, out.observation)
+            view["policy"] = policy_member_text(policy, tr.c3d, tr.tau)
+            return out, view
 
         def done(out):
             samples, view = out
@@ -282,4 +284,16 @@ class SamplesPanel:
                          f"({int(per[:k].sum())} row-steps) · min final |TCP-c| {min(sv['dist_h'][mode]):.3f} m")
         same = difference_text(sv, rate)
         self.info.content = (f"at **{sv.get('state', '?')}** · step {k}/{S}  \n" + "  \n".join(lines)
-                             + f"  \nguided vs unguided final samples: **{same}**")
+                             + f"  \nguided vs unguided final samples: **{same}**"
+                             + (f"  \n{sv['policy']}" if sv.get("policy") else ""))
+
+
+def policy_member_text(policy, contact, trajectory) -> str:
+    """Which member of a routed checkpoint drew the samples ("" for a one-policy checkpoint)."""
+    if not hasattr(policy, "route"):
+        return ""
+    aff = {"contact": np.asarray(contact, np.float64)[None], "trajectory": np.asarray(trajectory, np.float64)[None]}
+    kind = policy.route(aff)
+    member = policy.member(aff)
+    return (f"policy: the **{kind or 'default'}** member ({member.cfg.action_space} actions) of the routed "
+            f"checkpoint, chosen from the trajectory's motion")

@@ -114,11 +114,12 @@ def _holds_weights(p: Path) -> bool:
 
 
 def _check_one(ckpt: str | Path) -> None:
-    """Open and check one checkpoint (``check_checkpoint``): its refusal is one typed error naming it."""
-    from afford_studio.policy.checkpoint import check_checkpoint
+    """Open and check one checkpoint (``check_checkpoint``; a routed one's ``routes.json`` and every member as
+    well): its refusal is one typed error naming it."""
+    from afford_studio.policy.routing import check_routed
 
     try:
-        check_checkpoint(ckpt)
+        check_routed(ckpt)
     except AffordStudioError:
         raise
     except Exception as exc:  # a loader failure the checkpoint checks do not type yet

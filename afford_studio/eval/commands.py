@@ -57,9 +57,9 @@ def check_source_checkpoint(src) -> None:
     instead of a crash inside every episode."""
     if src.kind != "checkpoint":
         return
-    from afford_studio.policy.checkpoint import check_checkpoint
+    from afford_studio.policy.routing import check_routed
 
-    check_checkpoint(src.path)
+    check_routed(src.path)  # a routed checkpoint's members too
 
 
 _COUNT_WORDS = {"episodes": "episode", "workers": "worker", "slots": "episode per worker"}

@@ -75,11 +75,13 @@ class PolicyController:
         self.needs_points = True
         self.obs_resolution = checkpoint_obs_resolution(self.cfg)
         self.generator = None
+        self.route: str | None = None  # a routed checkpoint's member for this episode (``reset``)
 
     def reset(self, env, affordance, seed: int) -> None:
         import torch
 
         self.generator = torch.Generator().manual_seed(int(seed))
+        self.route = self.policy.route(affordance) if hasattr(self.policy, "route") else None
         if self.posture is not None:
             self.posture.reset()
 

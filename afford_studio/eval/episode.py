@@ -180,6 +180,7 @@ class EpisodeResult:
     guidance_chunks: int = 0  # chunks on which guidance acted
     n_chunks: int = 0
     posture: dict[str, Any] = field(default_factory=dict)  # the arm posture choice (posture "arc"), if made
+    route: str | None = None  # the motion kind whose member of a routed checkpoint acted (None: its default)
     wall_s: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)
     error: str | None = None  # traceback text if the episode crashed (then success is False)
@@ -196,7 +197,7 @@ class EpisodeResult:
     SUMMARY_FIELDS = (
         "policy", "success", "steps", "success_step", "final_opening", "max_opening", "grasped", "ever_grasped",
         "affordance_source", "contact", "trajectory", "gt_contact", "contact_error", "transfer",
-        "guidance_chunks", "n_chunks", "posture", "wall_s", "timings", "error", "rrd",
+        "guidance_chunks", "n_chunks", "posture", "route", "wall_s", "timings", "error", "rrd",
     )
 
     def to_dict(self, trace: bool = False) -> dict[str, Any]:

@@ -520,6 +520,7 @@ class EpisodeRun:
             # ---- rollout set-up
             t0 = time.perf_counter()
             ctrl.reset(env, affordance, spec.seed)  # scripted controllers plan here
+            result.route = getattr(ctrl, "route", None)
             timings["controller_reset"] = time.perf_counter() - t0
             self.chunks = ChunkExecutor(env, obs, int(ctrl.n_obs), self.max_steps, needs_points,
                                         opts.stop_on_success, timings)

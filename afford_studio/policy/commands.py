@@ -1,4 +1,4 @@
-"""CLI entry points of the policy layer (``afford-studio train`` and ``afford-studio bench-policy``)."""
+"""CLI entry points of the policy layer (``afford-studio train``, ``route`` and ``bench-policy``)."""
 
 from __future__ import annotations
 
@@ -189,3 +189,71 @@ def bench_policy(
 
         atomic_write_json(Path(json), res)
     return res
+
+
+def route(
+    default: Path,
+    out: Path,
+    vertical_hinge: Path | None = None,
+    horizontal_hinge: Path | None = None,
+    straight: Path | None = None,
+) -> None:
+    """Compose a routed checkpoint: ``default``'s policy, and one member per motion kind of the transferred
+    trajectory that should run another policy (a side-hinged door: ``--vertical-hinge``; a drop-down door:
+    ``--horizontal-hinge``; a drawer: ``--straight``). Each policy folder's ``policy.safetensors`` and
+    ``policy.json`` (and ``loss.png``) are copied: into ``out`` for the default, into ``out/<kind>/`` for a
+    member, with a ``routes.json`` naming them. The members must observe alike (points, frames, chunking).
+    ``out`` must not exist yet; it appears only once the whole checkpoint has been checked.
+
+    Args:
+        default: Policy folder for every motion kind not routed (a training run or a checkpoint folder).
+        out: The routed checkpoint folder to write.
+        vertical_hinge: Policy folder for trajectories turning about an upright hinge.
+        horizontal_hinge: Policy folder for trajectories turning about a lying hinge.
+        straight: Policy folder for straight pulls.
+    """
+    import os
+    import shutil
+
+    from afford_studio.errors import UsageError
+    from afford_studio.io import atomic_write_json
+    from afford_studio.policy.routing import ROUTES_FILE, ROUTES_FORMAT, check_routed
+
+    members = {k: Path(v) for k, v in (("vertical_hinge", vertical_hinge), ("horizontal_hinge", horizontal_hinge),
+                                       ("straight", straight)) if v is not None}
+    if not members:
+        raise UsageError("--vertical-hinge", "name at least one member (--vertical-hinge, --horizontal-hinge or "
+                                             "--straight); a checkpoint of one policy needs no routes")
+    out = Path(out)
+    if out.exists() or out.is_symlink():
+        raise UsageError("--out", f"{out} exists; a routed checkpoint is written to a new folder")
+    sources = {"--default": Path(default), **{f"--{k.replace('_', '-')}": p for k, p in members.items()}}
+    for opt, src in sources.items():
+        for name in ("policy.safetensors", "policy.json"):
+            f = src / name
+            if not f.is_file() or f.is_symlink():
+                raise UsageError(opt, f"{f} is not a regular file; name a finished training run or a checkpoint "
+                                      "folder (policy.safetensors and policy.json)")
+    from afford_studio.policy.checkpoint import check_checkpoint
+    from afford_studio.policy.routing import check_alike
+
+    base = check_checkpoint(default)  # before anything is written: every policy loads, and they observe alike
+    for k, p in members.items():
+        check_alike(base, k, check_checkpoint(p), p)
+    if not out.parent.is_dir():
+        raise UsageError("--out", f"{out.parent} is not a folder")
+    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        for dst, src in ((tmp, Path(default)), *((tmp / k, p) for k, p in members.items())):
+            dst.mkdir(parents=True)
+            for name in ("policy.safetensors", "policy.json", "loss.png"):
+                if (src / name).is_file() and not (src / name).is_symlink():
+                    shutil.copyfile(src / name, dst / name)
+        atomic_write_json(tmp / ROUTES_FILE, {"format": ROUTES_FORMAT, "routes": {k: k for k in members}})
+        check_routed(tmp)
+        tmp.rename(out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)  # our own staging folder (named by this process)
+    print(f"wrote {out}: " + ", ".join(f"{k} -> {p}" for k, p in members.items()) + f", otherwise {default}")

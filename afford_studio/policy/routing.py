@@ -65,6 +65,27 @@ def read_routes(folder: Path) -> dict[str, Path]:
     return out
 
 
+def check_alike(default_cfg, kind: str, cfg, source) -> None:
+    """``CheckpointError`` unless member ``kind``'s config shares the default's ``SHARED_FIELDS``."""
+    for k in SHARED_FIELDS:
+        a, b = getattr(default_cfg, k, None), getattr(cfg, k, None)
+        if (tuple(a) if isinstance(a, (list, tuple)) else a) != (tuple(b) if isinstance(b, (list, tuple)) else b):
+            raise CheckpointError(f"{source}: member {kind!r} has {k} = {b!r}, the default {a!r}; "
+                                  "the members of a routed checkpoint must observe alike")
+
+
+def check_routed(folder: Path | str) -> None:
+    """Every check loading a checkpoint folder makes, its members included (``check_checkpoint`` each, and
+    that they observe alike), without keeping the networks: commands call it before their first episode."""
+    from afford_studio.policy.checkpoint import check_checkpoint
+
+    folder = Path(folder)
+    default = check_checkpoint(folder)
+    if folder.is_dir():
+        for kind, d in read_routes(folder).items():
+            check_alike(default, kind, check_checkpoint(d), folder)
+
+
 class RoutedPolicy:
     """Policies by motion kind behind one ``predict``: each call runs the member its affordance's motion kind
     routes to (the default member without a route, or without an affordance). Quacks like the
@@ -76,11 +97,7 @@ class RoutedPolicy:
         self.members = dict(members)  # motion kind -> AffordancePolicy
         self.source = str(source)
         for kind, m in self.members.items():
-            for k in SHARED_FIELDS:
-                a, b = getattr(default.cfg, k, None), getattr(m.cfg, k, None)
-                if (tuple(a) if isinstance(a, (list, tuple)) else a) != (tuple(b) if isinstance(b, (list, tuple)) else b):
-                    raise CheckpointError(f"{self.source}: member {kind!r} has {k} = {b!r}, the default {a!r}; "
-                                          "the members of a routed checkpoint must observe alike")
+            check_alike(default.cfg, kind, m.cfg, self.source)
 
     @property
     def cfg(self):
