@@ -336,11 +336,11 @@ class DemosPanel:
         store, e = self.store, int(self._shown)
 
         def job(report):
+            from afford_studio.eval.controllers import load_checkpoint
             from afford_studio.pipelines import predict_episode
-            from afford_studio.policy.checkpoint import load_policy
 
-            report(0.02, f"loading {ckpt.name}")
-            policy = self.ctx.resources.get(f"policy@{ckpt}", lambda: load_policy(ckpt, device="cpu"))
+            report(0.02, f"loading {ckpt.name}")  # as the rollouts load it (a routed checkpoint's members too)
+            policy = self.ctx.resources.get(f"policy@{ckpt}", lambda: load_checkpoint(str(ckpt), "cpu"))
             return predict_episode(policy, store, e, progress=lambda f, text: report(0.05 + 0.95 * f, text))
 
         def done(preds) -> None:

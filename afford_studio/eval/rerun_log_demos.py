@@ -345,9 +345,9 @@ def _view(store, out, episodes, max_points, robot_model, serve, port, bind, seco
     check_output(dst, src, suffix=".rrd", replaceable=is_rrd, parent_must_exist=False)
     pol = None
     if policy is not None:
-        from afford_studio.policy.checkpoint import load_policy
+        from afford_studio.eval.controllers import load_checkpoint
 
-        pol = load_policy(policy, device="cpu")
+        pol = load_checkpoint(str(policy), "cpu")  # as the rollouts run it (a routed checkpoint's members too)
         from afford_studio.pipelines import EpisodePredictor
 
         EpisodePredictor(pol, layout, seed)  # refuse a policy that does not fit the store before writing anything
