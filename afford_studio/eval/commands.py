@@ -342,7 +342,9 @@ def eval_cmd(
             joint limit keeps its position and the orientation gives; pose = always the full-pose solve (the
             executor before; GuidanceConfig.reach).
         posture: arc = a TCP-space policy grasps with the arm posture (elbow swivel) chosen from the
-            transferred affordance so the predicted opening stays inside the joint limits; off = plain IK.
+            transferred affordance so the predicted opening stays inside the joint limits; pitch = it turns
+            its grasp about a handle bar parallel to the hinge by the angle the arm can follow through the
+            predicted opening; off = plain IK.
         handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
             handle bar stands upright (a vertical bar seen as the level bars it was trained on); off = never;
             auto = on for contact-frame checkpoints.

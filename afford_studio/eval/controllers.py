@@ -67,7 +67,10 @@ class PolicyController:
         self.label = label
         from afford_studio.policy.layout import Layout
 
-        self.posture = ArcPosture() if posture == "arc" and Layout.of(self.cfg).actions.tcp_targets else None
+        tcp = Layout.of(self.cfg).actions.tcp_targets
+        reach = guidance.reach if guidance is not None else DEFAULT_REACH
+        self.posture = (ArcPosture() if posture == "arc" else GraspPitch(reach) if posture == "pitch" else None) \
+            if tcp else None
         self.n_obs = int(self.cfg.n_obs)
         self.n_action = int(self.cfg.n_action)
         self.n_points = int(self.cfg.input_points)  # what the runner renders (the policy may crop it)
@@ -85,6 +88,12 @@ class PolicyController:
         if self.posture is not None:
             self.posture.reset()
 
+    def _observed(self, state: np.ndarray) -> np.ndarray:
+        """The raw state (16,) as the policy is shown it: an executor that turns the policy's targets
+        (``GraspPitch``) shows it the state turned back, so the policy sees the motion it commanded."""
+        fn = getattr(self.posture, "observed", None)
+        return state if fn is None else fn(state)
+
     def _chunk(self, res, b: int, history: list, affordance: dict | None, active: bool, iters: int) -> Chunk:
         """Row ``b`` of a ``PredictResult`` as a Chunk; with a posture the TCP actions are executed again
         (``ArcPosture.joints``) from the same joints, so only the arm's null-space motion differs."""
@@ -99,7 +108,7 @@ class PolicyController:
 
     def act(self, history: list, affordance: dict | None) -> Chunk:
         pc = np.stack([o.point_cloud for o in history])[None].astype(np.float32)  # (1, n_obs, N, 3)
-        st = np.stack([o.state for o in history])[None].astype(np.float32)  # (1, n_obs, 16)
+        st = np.stack([self._observed(o.state) for o in history])[None].astype(np.float32)  # (1, n_obs, 16)
         aff = None if affordance is None else policy_affordance([affordance])
         res = self.policy.predict({"point_cloud": pc, "state": st}, aff, guidance=self.guidance,
                                   generator=self.generator, return_trace=self.guidance is not None)
@@ -132,7 +141,7 @@ class PolicyController:
         pad = max(0, int(width or n) - n)
         rows = list(range(n)) + [0] * pad
         pc = np.stack([np.stack([o.point_cloud for o in histories[i]]) for i in rows]).astype(np.float32)  # (B, n_obs, N, 3)
-        st = np.stack([np.stack([o.state for o in histories[i]]) for i in rows]).astype(np.float32)  # (B, n_obs, 16)
+        st = np.stack([np.stack([ctrls[i]._observed(o.state) for o in histories[i]]) for i in rows]).astype(np.float32)  # (B, n_obs, 16)
         aff = None if affordances[0] is None else policy_affordance([affordances[i] for i in rows])
         gens = [c.generator for c in ctrls] + [torch.Generator().manual_seed(0) for _ in range(pad)]
         res = head.policy.predict({"point_cloud": pc, "state": st}, aff, guidance=head.guidance,
@@ -227,6 +236,100 @@ class ArcPosture:
             return pulled, info
         rest = joints_from_tcp_actions(native[n_open:], pulled[-1], panda)
         return np.vstack([pulled, rest]), info
+
+
+PITCH_RADIUS = 0.15  # m: the grasp's turn is chosen when the TCP first comes this near the contact
+PITCH_PARALLEL_DEG = 20.0  # degrees: a handle bar within this of the hinge axis may be held at any turn about it
+
+
+class GraspPitch:
+    """The TCP executor's choice of the grasp's turn about the handle bar (``posture="pitch"``).
+
+    A handle bar parallel to the door's hinge (the transferred trajectory's fitted axis ``n``, the detected bar's
+    axis within ``PITCH_PARALLEL_DEG``) can be held at any turn about ``n``; which turn decides whether the
+    wrist reaches the end of the door's arc (large drop-down doors lose the grasp with joint 6 at its limit).
+    When the TCP first comes within ``PITCH_RADIUS`` of the contact ``c``, ``robot.posture.choose_pitch``
+    tries turns of the policy's predicted grasp (its orientation nearest ``c``, placed at ``c``) along the
+    motion predicted from ``(c, tau)``; from then on every TCP target's orientation is turned by the chosen
+    angle about ``n`` through its own position (positions, widths and the policy itself are untouched) before
+    the IK. The choice is made once per episode (``reset()`` clears it); a turn of 0 leaves the execution
+    exactly as without this option."""
+
+    def __init__(self, reach: str = DEFAULT_REACH):
+        self.reach = reach
+        self.reset()
+
+    def reset(self) -> None:
+        self.choice = None
+        self.decided = False
+        self.c = None
+
+    def observed(self, state: np.ndarray) -> np.ndarray:
+        """The raw state (16,) with the TCP turned back by the chosen angle (about the bar's line through ``c``
+        while the fingers are open, about the TCP itself while they hold): the inverse of ``joints``' turn."""
+        if self.choice is None or self.choice.angle == 0.0:
+            return state
+        from scipy.spatial.transform import Rotation
+
+        from afford_studio.robot.posture import rotation_about
+        from afford_studio.robot.state import quat_wxyz
+
+        out = np.array(state, dtype=np.float64, copy=True)
+        Rt = rotation_about(self.choice.axis, -self.choice.angle)
+        w, x, y, z = out[12:16]
+        out[12:16] = quat_wxyz(Rt @ Rotation.from_quat([x, y, z, w]).as_matrix())
+        if out[7] + out[8] >= POSTURE_OPEN_WIDTH:
+            out[9:12] = self.c + Rt @ (out[9:12] - self.c)
+        return out.astype(np.asarray(state).dtype)
+
+    def _decide(self, native: np.ndarray, q_now: np.ndarray, affordance: dict) -> dict:
+        from afford_studio.affordance.motion import hinge_axis
+        from afford_studio.robot.panda import thread_panda
+        from afford_studio.robot.posture import arc_motions, choose_pitch
+        from afford_studio.robot.state import rot_from_6d
+
+        c = np.asarray(affordance["contact"], np.float64).reshape(3)
+        self.c = c
+        tau = np.asarray(affordance["trajectory"], np.float64).reshape(-1, 3)
+        n = hinge_axis(tau, c)
+        h = affordance.get("handle_axis")
+        if n is None or h is None or not np.linalg.norm(h) > 0:
+            return {"skipped": "no hinge" if n is None else "no detected handle bar"}
+        cos = abs(float(n @ np.asarray(h, np.float64))) / float(np.linalg.norm(h))
+        if cos < np.cos(np.deg2rad(PITCH_PARALLEL_DEG)):
+            return {"skipped": f"handle bar {np.degrees(np.arccos(min(cos, 1.0))):.0f} deg off the hinge axis"}
+        near = int(np.argmin(np.linalg.norm(native[:, :3] - c, axis=1)))
+        T_grasp = np.eye(4)
+        T_grasp[:3, :3], T_grasp[:3, 3] = rot_from_6d(native[near, 3:9]), c
+        self.choice = choose_pitch(thread_panda(), q_now, T_grasp, arc_motions(c, tau), n)
+        ch = self.choice
+        return {"angle_deg": round(float(np.degrees(ch.angle)), 1), "reach": ch.reach, "margin": ch.margin,
+                "baseline_reach": ch.baseline_reach, "baseline_margin": ch.baseline_margin}
+
+    def joints(self, native: np.ndarray, state: np.ndarray, affordance: dict,
+               full: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Joint targets (horizon, 9) for world TCP actions ``native`` (horizon, 10) from the state (16,) of
+        the last observation; ``full`` (the plain execution) while no turn is chosen or the turn is 0."""
+        from afford_studio.robot.panda import thread_panda
+        from afford_studio.robot.posture import rotation_about
+        from afford_studio.robot.state import joints_from_tcp_actions, rot6d, rot_from_6d
+
+        info: dict[str, Any] = {}
+        if native.shape[-1] != 10:  # not TCP targets (a joint-space member): nothing to turn
+            return full, info
+        q_now, tcp_now = state[:9], state[9:12]
+        c = np.asarray(affordance["contact"], np.float64).reshape(3)
+        if not self.decided and np.linalg.norm(tcp_now - c) <= PITCH_RADIUS:
+            self.decided = True
+            info["posture"] = {"pitch": self._decide(native, q_now, affordance)}
+        if self.choice is None or self.choice.angle == 0.0:
+            return full, info
+        A = native.copy()
+        R = rotation_about(self.choice.axis, self.choice.angle)
+        A[:, 3:9] = rot6d(R @ rot_from_6d(A[:, 3:9]))
+        open_ = A[:, 9] >= POSTURE_OPEN_WIDTH  # the approach swings about the bar's line through c with it
+        A[open_, :3] = c + (A[open_, :3] - c) @ R.T
+        return joints_from_tcp_actions(A, q_now, thread_panda(), reach=self.reach), info
 
 
 def act_batch(ctrls: list, histories: list[list], affordances: list[dict | None], width: int = 1) -> list[Chunk]:

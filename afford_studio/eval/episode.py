@@ -26,7 +26,7 @@ from afford_studio.robot.state import DEFAULT_REACH
 AffordanceSource = Literal["transfer", "gt", "given", "none"]
 GuidanceMode = Literal["default", "on", "off", "none"]
 ControllerKind = Literal["checkpoint", "oracle", "wrong", "hold"]
-PostureMode = Literal["off", "arc"]
+PostureMode = Literal["off", "arc", "pitch"]
 POSTURES: tuple[str, ...] = get_args(PostureMode)
 HandleRollMode = Literal["auto", "on", "off"]
 HANDLE_ROLLS: tuple[str, ...] = get_args(HandleRollMode)
@@ -112,7 +112,7 @@ class PolicySource:
     @property
     def label(self) -> str:
         if self.kind == "checkpoint":
-            extra = ", posture arc" if self.posture == "arc" else ""
+            extra = f", posture {self.posture}" if self.posture != "off" else ""
             extra += ", trajectory" if self.guidance_trajectory else ""
             extra += f", turn {self.guidance_turn}" if self.guidance_turn != "off" else ""
             extra += f", path progress {self.path_progress:g} m/step" if self.path_progress is not None else ""

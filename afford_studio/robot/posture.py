@@ -33,7 +33,8 @@ STRAIGHT_TOL = 0.005  # m: a path within this of its chord is a translation (a d
 SELF_MOTION_STEP = 0.05  # rad: largest joint change of one null-space step
 
 
-def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    """The rotation (3, 3) by ``angle`` radians about ``axis`` (3,)."""
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
@@ -70,7 +71,7 @@ def arc_motions(contact: np.ndarray, traj: np.ndarray) -> np.ndarray:
     for k, p in enumerate(P):
         rk = p - centre
         ang = np.arctan2(np.cross(r0, rk) @ n, r0 @ rk)
-        R = _rotation_about(n, ang)
+        R = rotation_about(n, ang)
         out[k, :3, :3] = R
         out[k, :3, 3] = centre - R @ centre
     return out
@@ -206,3 +207,53 @@ def choose_posture(panda: Panda, q: Joints, T_grasp: Pose, motions: np.ndarray, 
                 best, best_reach, best_margin, best_key = cand, reach, margin, k
     return PostureChoice(q=best, reach=best_reach, margin=round(best_margin, 3), baseline_reach=base_reach,
                          baseline_margin=round(base_margin, 3), candidates=tried)
+
+
+# ------------------------------------------------------------------------------------------------ grasp pitch
+PITCHES_DEG = (0.0, -10.0, 10.0, -20.0, 20.0, -30.0, 30.0)
+"""Degrees about the hinge-axis direction a grasp may be turned by (``choose_pitch``), smallest first."""
+
+
+@dataclass
+class PitchChoice:
+    """The grasp turned by ``angle`` (rad) about the hinge-axis direction ``axis`` (3,): how far it follows
+    the predicted motion (``reach``, 0-1) and its smallest joint-limit margin (rad); ``baseline_*``: the
+    same for the grasp as predicted (angle 0)."""
+
+    angle: float
+    axis: np.ndarray
+    reach: float
+    margin: float
+    baseline_reach: float
+    baseline_margin: float
+
+
+def choose_pitch(panda: Panda, q: Joints, T_grasp: Pose, motions: np.ndarray, axis: np.ndarray,
+                 pitches_deg: tuple[float, ...] = PITCHES_DEG) -> PitchChoice:
+    """The turn of the grasp ``T_grasp`` (4x4, world) about ``axis`` (3,) through its TCP that lets the arm
+    follow ``motions`` (L, 4, 4) furthest, then with the widest joint margin (at least ``MIN_MARGIN`` counts
+    as wide enough), then the smallest turn.
+
+    Why the turn is free: a handle bar parallel to the hinge stays parallel to it while the door turns, and
+    fingers closed across the bar hold it at any angle about the bar's axis; the arm's wrist, though, runs
+    into its limit part-way through a large drop-down door's arc for some of those angles (the scripted
+    expert pitches its approach by 35-50 degrees there). Each candidate is solved by IK from ``q`` (9,) and
+    followed by ``follow``."""
+    axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    T_grasp = np.asarray(T_grasp, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64).reshape(-1)
+    best = None
+    base = (0.0, 0.0)
+    for deg in pitches_deg:
+        T = T_grasp.copy()
+        T[:3, :3] = rotation_about(axis, np.deg2rad(deg)) @ T_grasp[:3, :3]
+        q0 = panda.ik(T, q, restarts=0, max_iters=100).q
+        reach, margin = follow(panda, q0, T, motions)
+        if deg == 0.0:
+            base = (reach, margin)
+        key = (round(reach, 3), min(margin, MIN_MARGIN), -abs(deg))
+        if best is None or key > best[0]:
+            best = (key, deg, reach, margin)
+    _, deg, reach, margin = best
+    return PitchChoice(angle=float(np.deg2rad(deg)), axis=axis, reach=reach, margin=round(margin, 3),
+                       baseline_reach=base[0], baseline_margin=round(base[1], 3))
