@@ -172,3 +172,12 @@ def test_route_command_composes_a_checked_routed_checkpoint(tmp_path, capsys):
     c, _, _ = make_run(tmp_path / "c", tiny_config(n_obs=3))
     _refused(["route", "--default", a, "--straight", c, "--out", tmp_path / "x"], capsys,
              "member 'straight' has n_obs = 3", root=tmp_path)
+
+
+def test_the_transfer_tab_names_the_motion_the_route_follows():
+    from web_panels.transfer_panel import motion_text
+
+    assert motion_text(*_arc([0, 0, 1])) == "a turn about an upright hinge (side-hinged door)"
+    assert motion_text(*_arc([0, 1, 0])) == "a turn about a lying hinge (drop-down door)"
+    assert motion_text(None, np.linspace([0.6, 0, 0.4], [0.35, 0, 0.4], 8)) == "a straight pull"
+    assert motion_text(None, np.zeros((1, 3))).startswith("unknown")
