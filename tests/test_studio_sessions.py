@@ -118,7 +118,9 @@ def test_two_tabs_autosave_without_losing_work(two_tab_studio):
         assert sp.draft is not None and sp.draft.tab_id == ctx1.tab_id  # not tab 2's, which is still open
         assert sp.restore_button.visible
         b3.click(sp.restore_button)
-        wait_until(lambda: ctx3.state.scene is not None or ctx3.errors, timeout=60, what="draft restored")
+        # restored = the restore job finished (its scene lands first, the session right after it)
+        wait_until(lambda: ("Restore session" in ctx3.jobs and ctx3.jobs["Restore session"].done()) or ctx3.errors,
+                   timeout=60, what="draft restored")
         assert not ctx3.errors, ctx3.errors
         assert ctx3.state.scene_path.name == "one" and ctx3.state.session.task == "OpenDoor"
         # the dropdown is set after the scene lands (set_scene), so on a loaded machine it can lag the state
