@@ -46,15 +46,8 @@ SHIPPED_NAMES = ("policy.json", "policy.safetensors", "loss.png", "routes.json")
 
 
 def _files(d: Path) -> set[str]:
-    """Relative paths of the regular files under ``d`` (symlinks are not followed and never count as ours)."""
-    out = set()
-    for p in d.rglob("*"):
-        if p.is_symlink() or not p.is_file():
-            if p.is_symlink():
-                out.add(f"<link>/{p.relative_to(d)}")  # a link anywhere: not a copy prepare made
-            continue
-        out.add(str(p.relative_to(d)))
-    return out
+    """Relative paths of the regular files under ``d``."""
+    return {str(p.relative_to(d)) for p in d.rglob("*") if p.is_file() and not p.is_symlink()}
 
 
 def _stale_copy(src: Path, dst: Path) -> bool:
@@ -65,6 +58,8 @@ def _stale_copy(src: Path, dst: Path) -> bool:
     names is replaced too."""
     if not all((d / "policy.json").is_file() for d in (src, dst)):
         return False
+    if any(p.is_symlink() for p in dst.rglob("*")):
+        return False  # a link anywhere: not a copy prepare made
     shipped, have = _files(src), _files(dst)
     if all(_same_bytes(src / n, dst / n) for n in shipped | have):
         return False

@@ -174,10 +174,12 @@ def test_route_command_composes_a_checked_routed_checkpoint(tmp_path, capsys):
              "member 'straight' has n_obs = 3", root=tmp_path)
 
 
-def test_the_transfer_tab_names_the_motion_the_route_follows():
-    from web_panels.transfer_panel import motion_text
+def test_the_motion_in_words_the_transfer_tab_shows():
+    from afford_studio.affordance.motion import describe_motion
 
-    assert motion_text(*_arc([0, 0, 1])) == "a turn about an upright hinge (side-hinged door)"
-    assert motion_text(*_arc([0, 1, 0])) == "a turn about a lying hinge (drop-down door)"
-    assert motion_text(None, np.linspace([0.6, 0, 0.4], [0.35, 0, 0.4], 8)) == "a straight pull"
-    assert motion_text(None, np.zeros((1, 3))).startswith("unknown")
+    c, tau = _arc([0, 0, 1])
+    assert describe_motion(tau, c) == "a turn about an upright hinge (side-hinged door)"
+    c, tau = _arc([0, 1, 0])
+    assert describe_motion(tau, c) == "a turn about a lying hinge (drop-down door)"
+    assert describe_motion(np.linspace([0.6, 0, 0.4], [0.35, 0, 0.4], 8)) == "a straight pull"
+    assert describe_motion(np.zeros((1, 3))).startswith("unknown")

@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from afford_studio.affordance.motion import hinge_axis
 from afford_studio.eval.controllers import GraspPitch
 from afford_studio.robot.panda import thread_panda
-from afford_studio.robot.posture import PITCHES_DEG, PitchChoice, arc_motions, choose_pitch, rotation_about
+from afford_studio.robot.posture import PITCHES_DEG, PitchChoice, arc_motions, choose_pitch, hinge_axis, rotation_about
 from afford_studio.robot.state import quat_wxyz, rot6d
 
 # a dev dishwasher (dishwasher-10006, seed 600002) with the shipped OpenDoor policy: the joints 15 cm before the

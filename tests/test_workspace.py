@@ -47,6 +47,10 @@ def test_a_routed_release_replaces_the_plain_copy_before_it(tmp_path):
     (mine / "elsewhere").mkdir()
     (mine / "elsewhere" / "policy.json").write_text("{}")  # a shipped name in a folder the release lacks
     assert not _stale_copy(shipped, mine)
+    linked = tmp_path / "linked"
+    shutil.copytree(old, linked)
+    (linked / "routes.json").symlink_to(tmp_path / "ship" / "routes.json")  # a link: not a copy prepare made
+    assert not _stale_copy(shipped, linked)
 
 
 def test_prepare_writes_a_demo_store_the_workspace_policy_runs_on(tmp_path, render_ok, monkeypatch):

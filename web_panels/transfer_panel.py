@@ -4,6 +4,7 @@ A transfer that looks wrong (low ICP fitness, an aligned part away from the targ
 
 from __future__ import annotations
 
+from afford_studio.affordance.motion import describe_motion
 from web_panels.context import TabContext
 
 
@@ -23,22 +24,8 @@ class TransferPanel:
         warn = res.warnings()
         self.info.content = (f"task **{res.task}** · source **{res.source.id}** · ICP fitness {res.fitness:.2f} · rotation "
                              f"{res.registration.angle_deg:.1f}° ({res.registration.init} start) · scale {res.scale:.2f}  \n"
-                             f"motion: {motion_text(res.c3d, res.tau)}  \n{times}"
+                             f"motion: {describe_motion(res.tau, res.c3d)}  \n{times}"
                              + "".join(f"  \n**check this transfer:** {w}" for w in warn))
         if warn:
             self.ctx.notify("Check this transfer", warn[0], color="yellow")
 
-
-MOTION_WORDS = {"straight": "a straight pull", "vertical_hinge": "a turn about an upright hinge (side-hinged door)",
-                "horizontal_hinge": "a turn about a lying hinge (drop-down door)"}
-
-
-def motion_text(contact, trajectory) -> str:
-    """What the transferred trajectory does, in words (``affordance.motion.motion_kind``): a routed checkpoint
-    picks its member by it, and a side-hinged door read as a drop-down one is a transfer to correct."""
-    from afford_studio.affordance.motion import motion_kind
-
-    try:
-        return MOTION_WORDS[motion_kind(trajectory, contact)]
-    except ValueError:
-        return "unknown (the trajectory is not a finite (L, 3) path)"

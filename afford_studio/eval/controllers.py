@@ -177,6 +177,17 @@ def policy_affordance(affordances: list[dict]) -> dict[str, np.ndarray]:
     return aff
 
 
+def predicted_grasp(native: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The grasp pose (4x4, world) the policy predicts: the orientation of its TCP action (horizon, 10) nearest
+    the contact ``c`` (3,), placed at ``c``."""
+    from afford_studio.robot.state import rot_from_6d
+
+    near = int(np.argmin(np.linalg.norm(native[:, :3] - c, axis=1)))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = rot_from_6d(native[near, 3:9]), c
+    return T
+
+
 # m: the posture is chosen when the TCP first comes within the first radius of the contact, and chosen again at
 # the second (from where the arm has swung to, with the grasp orientation the policy predicts there)
 POSTURE_RADII = (0.3, 0.1)
@@ -208,7 +219,7 @@ class ArcPosture:
         of the last observation; ``full`` (the plain execution) is returned while no posture is chosen."""
         from afford_studio.robot.panda import thread_panda
         from afford_studio.robot.posture import arc_motions, choose_posture
-        from afford_studio.robot.state import joints_from_tcp_actions, rot_from_6d
+        from afford_studio.robot.state import joints_from_tcp_actions
 
         c = np.asarray(affordance["contact"], np.float64).reshape(3)
         q_now, tcp_now = state[:9], state[9:12]
@@ -217,9 +228,7 @@ class ArcPosture:
         passed = sum(np.linalg.norm(tcp_now - c) <= r for r in POSTURE_RADII)
         if passed > self.stage:  # a radius crossed since the last choice (one choice for several at once)
             self.stage = passed
-            near = int(np.argmin(np.linalg.norm(native[:, :3] - c, axis=1)))
-            T_grasp = np.eye(4)
-            T_grasp[:3, :3], T_grasp[:3, 3] = rot_from_6d(native[near, 3:9]), c
+            T_grasp = predicted_grasp(native, c)
             motions = arc_motions(c, np.asarray(affordance["trajectory"], np.float64))
             self.choice = choose_posture(panda, q_now, T_grasp, motions)
             info["posture"] = {"reach": self.choice.reach, "margin": self.choice.margin,
@@ -283,10 +292,8 @@ class GraspPitch:
         return out.astype(np.asarray(state).dtype)
 
     def _decide(self, native: np.ndarray, q_now: np.ndarray, affordance: dict) -> dict:
-        from afford_studio.affordance.motion import hinge_axis
         from afford_studio.robot.panda import thread_panda
-        from afford_studio.robot.posture import arc_motions, choose_pitch
-        from afford_studio.robot.state import rot_from_6d
+        from afford_studio.robot.posture import arc_motions, choose_pitch, hinge_axis
 
         c = np.asarray(affordance["contact"], np.float64).reshape(3)
         self.c = c
@@ -298,9 +305,7 @@ class GraspPitch:
         cos = abs(float(n @ np.asarray(h, np.float64))) / float(np.linalg.norm(h))
         if cos < np.cos(np.deg2rad(PITCH_PARALLEL_DEG)):
             return {"skipped": f"handle bar {np.degrees(np.arccos(min(cos, 1.0))):.0f} deg off the hinge axis"}
-        near = int(np.argmin(np.linalg.norm(native[:, :3] - c, axis=1)))
-        T_grasp = np.eye(4)
-        T_grasp[:3, :3], T_grasp[:3, 3] = rot_from_6d(native[near, 3:9]), c
+        T_grasp = predicted_grasp(native, c)
         self.choice = choose_pitch(thread_panda(), q_now, T_grasp, arc_motions(c, tau), n)
         ch = self.choice
         return {"angle_deg": round(float(np.degrees(ch.angle)), 1), "reach": ch.reach, "margin": ch.margin,

@@ -135,10 +135,6 @@ class RoutedPolicy:
         for pol in (self.default, *self.members.values()):
             pol.set_handle_roll(on)
 
-    def describe(self) -> str:
-        return ", ".join(f"{k}: {m.cfg.action_space} actions" for k, m in self.members.items()) + \
-            f", otherwise {self.default.cfg.action_space} actions"
-
 
 def member_guidance(cfg, guidance):
     """``guidance`` as a member runs it: a path-action member with its held-gripper progress floor

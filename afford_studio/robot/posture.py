@@ -40,26 +40,43 @@ def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
     return Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
 
 
+def hinge_axis(trajectory: np.ndarray, contact: np.ndarray | None = None) -> np.ndarray | None:
+    """The unit axis (3,) a post-contact path ``trajectory`` (L, 3), world frame, turns about (the normal of
+    the plane through its points; its sign is arbitrary), or None for a straight path (within
+    ``STRAIGHT_TOL`` of its chord, or no motion). ``contact`` (3,), when given, is the path's first point.
+    Raises ``ValueError`` for a path that is not (L >= 2, 3) of finite numbers."""
+    P = np.asarray(trajectory, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3 or len(P) < 2 or not np.isfinite(P).all():
+        raise ValueError(f"a trajectory must be finite numbers of shape (L >= 2, 3), got shape {P.shape}")
+    if contact is not None:
+        P = np.vstack([np.asarray(contact, dtype=np.float64).reshape(3), P])
+    chord = P[-1] - P[0]
+    span = float(np.linalg.norm(chord))
+    if span < 1e-9:
+        return None  # no motion at all: nothing turns
+    u = chord / span
+    rel = P - P[0]
+    if np.linalg.norm(rel - np.outer(rel @ u, u), axis=1).max() < STRAIGHT_TOL:
+        return None
+    return np.linalg.svd(P - P.mean(0))[2][2]
+
+
 def arc_motions(contact: np.ndarray, traj: np.ndarray) -> np.ndarray:
     """Rigid motions (L, 4, 4), world frame, that carry the contact ``c`` (3,) to each point of the
     post-contact path ``traj`` (L, 3): a rotation about the axis of the circle through ``c`` and the path
-    when the path bends (a door), a translation when it is straight to ``STRAIGHT_TOL`` (a drawer)."""
+    when the path bends (a door, ``hinge_axis``), a translation when it is straight to ``STRAIGHT_TOL`` (a
+    drawer)."""
     c = np.asarray(contact, dtype=np.float64).reshape(3)
     P = np.asarray(traj, dtype=np.float64).reshape(-1, 3)
     pts = np.vstack([c, P])  # (L + 1, 3)
     out = np.tile(np.eye(4), (len(P), 1, 1))
-    chord = pts[-1] - pts[0]
-    span = np.linalg.norm(chord)
-    if span < 1e-9:
-        return out
-    u = chord / span
-    rel = pts - pts[0]
-    dev = np.linalg.norm(rel - np.outer(rel @ u, u), axis=1).max()
-    if dev < STRAIGHT_TOL:
+    n = hinge_axis(pts)
+    if n is None:
         out[:, :3, 3] = P - c
         return out
+    chord = pts[-1] - pts[0]
+    u = chord / np.linalg.norm(chord)
     centred = pts - pts.mean(0)
-    n = np.linalg.svd(centred)[2][2]  # the plane's normal = the hinge axis direction
     e1 = u - (u @ n) * n
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(n, e1)
