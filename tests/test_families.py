@@ -301,3 +301,26 @@ def test_families_protocol_trains_on_family_instances_of_the_training_seeds_only
     assert task_splits("PullDrawer", FAMILY_TRAIN) == []
     with pytest.raises(ValueError, match="unknown split 'family_train'"):
         normalize_split(FAMILY_TRAIN)  # where an eval split is taken
+
+
+def test_handle_protocol_trains_on_side_hinged_doors_with_horizontal_bars():
+    """``handle_train``: OpenDoor's bar-door cabinets, training objects only (never a family, never in an eval
+    split), each target door turning about a vertical hinge and held by a horizontal bar off its middle."""
+    from afford_studio.assets.splits import HANDLE_TRAIN, normalize_split, task_splits
+
+    entries = task_splits("OpenDoor", HANDLE_TRAIN)
+    assert len(entries) == 20 and {e.category for e in entries} == {"bar_door_cabinet"}
+    assert all(e.split == HANDLE_TRAIN and e.is_train for e in entries)
+    assert family_of("bar_door_cabinet") is None and "bar_door_cabinet" not in family_categories()
+    assert HANDLE_TRAIN not in {e.split for t in TASKS for e in task_splits(t)}
+    assert task_splits("PullDrawer", HANDLE_TRAIN) == []
+    with pytest.raises(ValueError, match="unknown split 'handle_train'"):
+        normalize_split(HANDLE_TRAIN)
+    for e in entries[:4]:
+        p = get_asset(e.category, e.seed).part(e.part)
+        assert p.joint_type == "revolute" and abs(abs(p.axis[2]) - 1.0) < 1e-6  # a side hinge
+        assert p.handle_orientation == "horizontal"
+        # the bar sits toward the free edge: farther from the hinge line than the door's middle
+        params = get_asset(e.category, e.seed).params
+        door_width = params["width"] / (2 if params["layout"] == 1 else 1)
+        assert abs(p.contact[0] - p.origin[0]) > 0.5 * door_width

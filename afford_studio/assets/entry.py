@@ -9,7 +9,8 @@ from dataclasses import asdict, dataclass
 EXTRA_TRAIN = "extra_train"  # the extended protocol's added training objects (collect / memory only, never evaluated)
 SCALED_TRAIN = "scaled_train"  # the scaled protocol's further training instances (collect / memory only, never evaluated)
 FAMILY_TRAIN = "family_train"  # the families protocol's training instances of families (collect / memory only)
-TRAIN_ONLY_SPLITS = (EXTRA_TRAIN, SCALED_TRAIN, FAMILY_TRAIN)  # splits that name training objects and are never evaluated
+HANDLE_TRAIN = "handle_train"  # training instances of handle constructions no other training generator builds
+TRAIN_ONLY_SPLITS = (EXTRA_TRAIN, SCALED_TRAIN, FAMILY_TRAIN, HANDLE_TRAIN)  # splits that name training objects and are never evaluated
 
 
 @dataclass(frozen=True)

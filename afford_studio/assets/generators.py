@@ -91,6 +91,44 @@ def _make_flap_cabinet(rng, mesh_dir):
     return asset, {**params, "handle_type": htype, "layout": layout}
 
 
+def _make_bar_door_cabinet(rng, mesh_dir):
+    """A cabinet whose side-hinged doors open by horizontal bars: one door (hinged left or right), two doors
+    meeting in the middle, or a door under an open shelf, on the floor or on a low stand. Each bar lies across
+    its door's top or bottom part, moved toward the free edge; the doors are portrait (1.6-2.6 times as tall
+    as wide). A training generator (``TaskSpec.handle_train``): no other training generator holds a
+    side-hinged door by a horizontal bar."""
+    from scene_synthesizer import procedural_assets as pa
+
+    from afford_studio.assets import construction
+
+    layout = int(rng.integers(0, 3))
+    side = str(rng.choice(["door_left", "door_right"]))
+    door_w = _u(rng, 0.24, 0.34)
+    door_h = door_w * _u(rng, 1.6, 2.6)
+    if layout == 0:  # one door
+        W, mask, types, heights = door_w, [[0]], [side], None
+    elif layout == 1:  # two doors meeting in the middle
+        W, mask, types, heights = 2 * door_w, [[0, 1]], ["door_right", "door_left"], None
+    else:  # an open shelf over one door
+        shelf = _u(rng, 0.14, 0.22)
+        W, mask, types, heights = door_w, [[0], [1]], ["open", side], [shelf, door_h]
+    H = door_h + (heights[0] if heights else 0.0)
+    shape, htype = _handle_shape(rng, mesh_dir)
+    params = dict(
+        width=W, depth=_u(rng, 0.3, 0.4), height=H, compartment_mask=mask, compartment_types=types,
+        compartment_heights=heights, handle_width=_u(rng, 0.1, 0.16), handle_height=_u(rng, 0.045, 0.06),
+        handle_depth=_u(rng, 0.016, 0.022), handle_offset=None, handle_shape_args=shape,
+        frontboard_thickness=_u(rng, 0.015, 0.025),
+    )
+    asset = pa.CabinetAsset(**params)
+    up = _u(rng, 0.55, 0.9) * (1.0 if rng.random() < 0.75 else -1.0)  # mostly across the top
+    across = _u(rng, 0.25, 0.85)
+    for j in asset._model.robot.joints:
+        if j.child.startswith("door_"):  # axis +z: hinge on the right, free edge on the left (-x)
+            construction.place_handles(asset, [j.child], vertical=False, shift=(-across if j.axis[2] > 0 else across, up))
+    return asset, {**params, "handle_type": htype, "layout": layout, "bar_up": up, "bar_across": across}
+
+
 def _make_drawer_cabinet(rng, mesh_dir):
     from scene_synthesizer import procedural_assets as pa
 
@@ -558,6 +596,9 @@ CATEGORIES: dict[str, Category] = {
                  colors=((0.8, 0.81, 0.83, 1.0), (0.25, 0.25, 0.27, 1.0))),
         Category("kitchen_island", ("drawer", "door"), "kitchen island: drawers, doors and open shelves under a top",
                  _make_kitchen_island, colors=((0.5, 0.35, 0.25, 1.0), (0.88, 0.88, 0.86, 1.0))),
+        Category("bar_door_cabinet", ("door",), "cabinet with side-hinged doors opened by horizontal bars",
+                 _make_bar_door_cabinet, stand=(0.0, 0.25),
+                 colors=((0.74, 0.62, 0.48, 1.0), (0.86, 0.86, 0.83, 1.0), (0.4, 0.46, 0.52, 1.0))),
         # object families (assets/families.py), never in a task split
         Category("mixed_cabinet", ("door", "drawer"), "sideboard: recursively partitioned front of doors, drawers "
                  "and open shelves", _make_mixed_cabinet,

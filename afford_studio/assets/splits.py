@@ -20,6 +20,12 @@ The *families protocol* adds, on top of the scaled one, instances of some object
 (``assets/families.py``) drawn from the families' training seeds (split ``"family_train"``, never an eval split,
 ``TaskSpec.family_train``). Those families are then training families: their dev / test instances are unseen
 instances of a family in training, no longer a family left out.
+
+The *handle protocol* adds, on top of the scaled one, instances of training generators that hold a part by a
+handle construction none of the task's other training generators builds (split ``"handle_train"``, never an
+eval split, ``TaskSpec.handle_train``). OpenDoor: 20 cabinets whose side-hinged doors open by horizontal bars
+(``bar_door_cabinet``); the sink family, whose doors often carry such bars, stays held out. No shipped
+checkpoint trains on it (the experiment that did: ``docs/results/hinge-across-bar``).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from dataclasses import replace
 from afford_studio.assets.entry import (  # noqa: F401 (re-exported)
     EXTRA_TRAIN,
     FAMILY_TRAIN,
+    HANDLE_TRAIN,
     SCALED_TRAIN,
     TRAIN_ONLY_SPLITS,
     CatalogEntry,
@@ -105,9 +112,9 @@ def task_splits(task: str, split: str = "all") -> list[CatalogEntry]:
 
         return [replace(e, split=FAMILY_TRAIN) for fam, n in spec.family_train
                 for e in family_instances(task, fam, "train", n)]
-    if split == SCALED_TRAIN:
-        return [e for cat, first, n in spec.scaled_train
-                for e in _usable_instances(task, [cat], first, n, SCALED_TRAIN, limit=first + 1000)]
+    if split in (SCALED_TRAIN, HANDLE_TRAIN):
+        runs = spec.scaled_train if split == SCALED_TRAIN else spec.handle_train
+        return [e for cat, first, n in runs for e in _usable_instances(task, [cat], first, n, split, limit=first + 1000)]
     out = []
     for s in SPLITS:
         items = spec.splits[s]

@@ -47,6 +47,8 @@ class TaskSpec:
     ``extra_train``: the extended protocol's added training objects; ``scaled_train``: the scaled
     protocol's ``(category, first seed, count)`` runs; ``family_train``: the families protocol's
     ``(family, count)`` pairs, instances drawn from the family's training seeds (``assets/families.py``);
+    ``handle_train``: ``(category, first seed, count)`` runs of training generators that hold parts by handles
+    no other training generator builds (OpenDoor: side-hinged doors with horizontal bars);
     ``paper``: ``{table: {method: (values, ...)}}``."""
 
     name: str
@@ -62,6 +64,7 @@ class TaskSpec:
     extra_train: tuple[tuple[str, int], ...] = ()
     scaled_train: tuple[tuple[str, int, int], ...] = ()
     family_train: tuple[tuple[str, int], ...] = ()
+    handle_train: tuple[tuple[str, int, int], ...] = ()
     paper: Mapping[str, Mapping[str, tuple[float, ...]]] = field(default_factory=dict)
     summary: str = ""  # one line for listings and docs
 
