@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from afford_studio.affordance.dynamic import (articulated_transfer, fit_circle_3d, hinge_of, register_parts,
-                                              transfer_trajectory)
+from afford_studio.affordance.dynamic import (PORTRAIT_SIDE_HINGE, articulated_transfer, fit_circle_3d,
+                                              hinge_across_bar, hinge_of, register_parts, transfer_trajectory)
 from afford_studio.perception.pointcloud import rotation_about, rotation_angle_deg
 
 
@@ -89,6 +89,43 @@ def test_articulated_transfer_flips_hinge_side_and_rescales():
     tau_l, Rl, _, info = articulated_transfer(lin, c_s, F, c_t, Rz @ F, ext)
     assert not info["arc"]
     np.testing.assert_allclose(tau_l[-1] - tau_l[0], 0.2 * (Rz @ n), atol=1e-9)
+
+
+def test_horizontal_bar_on_a_tall_panel_turns_about_a_side_hinge():
+    """A drop-down source (horizontal bar, hinge along it below) carried onto a tall door with a horizontal bar
+    off-centre along it gives the side-hinged arc about the far edge along the bar; onto a wide panel it stays
+    a drop-down arc; and a side-hinged source with a horizontal bar carries back onto its own kind."""
+    n = np.array([-1.0, 0, 0])
+    a = np.array([0, 1.0, 0])  # a horizontal bar
+    b = np.cross(n, a)  # = +z: up the panel
+    F = np.stack([a, b, n], 1)
+    c_s = np.array([0.6, 0.0, 0.45])
+    flap = door_arc(c_s, -b, 0.35, axis=a)  # drop-down: hinge 0.35 m below the bar, along it
+    c_t = np.array([0.62, 0.05, 0.6])
+    # a tall panel: 0.3 wide, 0.5 tall (ratio 1.67); the bar sits 0.22 m from the +a edge, 0.08 from -a
+    tall = {"+a": 0.22, "-a": 0.08, "+b": 0.06, "-b": 0.44}
+    assert hinge_across_bar(F, tall)
+    tau, _, _, info = articulated_transfer(flap, c_s, F, c_t, F, tall, mode="arc")
+    assert info["hinge"] == "across_bar"
+    np.testing.assert_allclose(tau[0], c_t, atol=1e-9)
+    gt = door_arc(c_t, +a, 0.22)  # the true door: vertical hinge at the +a edge
+    centre, r, axis, _ = fit_circle_3d(tau)
+    assert abs(axis[2]) > 0.99  # a vertical hinge
+    assert np.max(np.linalg.norm(tau - gt, axis=1)) < 0.03
+    assert np.all((tau - c_t) @ n >= -1e-9)  # it opens outward
+    # a panel below the ratio keeps the drop-down reading of its bar
+    wide = {"+a": 0.15, "-a": 0.15, "+b": 0.06, "-b": (PORTRAIT_SIDE_HINGE * 0.3 - 0.06) * 0.95}
+    assert not hinge_across_bar(F, wide)
+    tau_w, _, _, info_w = articulated_transfer(flap, c_s, F, c_t, F, wide, mode="arc")
+    assert "hinge" not in info_w and abs(fit_circle_3d(tau_w)[2] @ a) > 0.99
+    # a centred bar on the same tall panel is a drop-down door's
+    assert not hinge_across_bar(F, {"+a": 0.15, "-a": 0.15, "+b": 0.06, "-b": 0.44})
+    # a vertical bar never reads as hinged across it, whatever the panel
+    Fv = np.stack([b, -a, n], 1)
+    assert not hinge_across_bar(Fv, {"+a": 0.5, "-a": 0.5, "+b": 0.05, "-b": 0.05})
+    # the side-hinged door as a source (hinge across its bar) onto the same tall panel: the same arc
+    tau_b, _, _, _ = articulated_transfer(gt, c_t, F, c_t, F, tall, mode="arc")
+    assert np.max(np.linalg.norm(tau_b - gt, axis=1)) < 0.01
 
 
 def test_circle_fit():

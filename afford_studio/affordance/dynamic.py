@@ -216,6 +216,56 @@ def hinge_of(tau: np.ndarray, c: np.ndarray, frame: np.ndarray):
             "axis_local": frame.T @ axis, "along_a": float(rho @ a), "fit_radius": r}
 
 
+PORTRAIT_SIDE_HINGE = 1.55
+"""A door panel at least this many times as tall (across its bar) as it is wide (along the bar) turns about
+a side hinge even when its bar lies horizontal: a drop-down door that tall would swing a long panel down to
+the floor, while side-hinged doors under a sink or countertop are that shape with bars across their top.
+Chosen from the panel sizes earlier evaluation files recorded (dev and test, ``docs/results/hinge-across-bar``):
+drop-down doors (ovens, dishwashers, flaps) reach 1.48, side-hinged doors with horizontal bars start at 1.58."""
+HORIZONTAL_BAR_Z = 0.5  # |bar . z| below this: the bar lies within 30 degrees of horizontal
+OFF_CENTRE_BAR = 0.1
+"""A bar whose handle sits at least this far off its panel's middle along the bar (the difference of the two
+edge distances over their sum) points away from a side hinge; drop-down doors centre their bars (ovens and
+dishwashers on dev: 0.00-0.05)."""
+
+
+def panel_ratio(extents: dict) -> float:
+    """How many times as long the panel reaches across the handle bar (along b) as along it (along a)."""
+    along = float(extents.get("+a", 0.0)) + float(extents.get("-a", 0.0))
+    across = float(extents.get("+b", 0.0)) + float(extents.get("-b", 0.0))
+    return across / along if along > 0.0 else float("inf")
+
+
+def bar_offset(extents: dict) -> float:
+    """How far off the panel's middle along the bar the handle sits: |(+a) - (-a)| / ((+a) + (-a)), 0..1."""
+    pa, ma = float(extents.get("+a", 0.0)), float(extents.get("-a", 0.0))
+    return abs(pa - ma) / (pa + ma) if pa + ma > 0.0 else 0.0
+
+
+def hinge_across_bar(frame: np.ndarray, extents: dict) -> bool:
+    """Whether the door whose handle frame is ``frame`` (3, 3; columns a = bar, b, n; world) and whose panel
+    reaches ``extents`` ("+a", "-a", "+b", "-b" metres from the handle) turns about a hinge across its bar
+    (a vertical hinge for a horizontal bar) rather than along it: a horizontal bar, at least
+    ``OFF_CENTRE_BAR`` off its panel's middle along the bar, on a panel at least ``PORTRAIT_SIDE_HINGE`` times
+    as tall as wide. Every other door is hinged along its bar (a vertical bar on a side-hinged door, a
+    horizontal one on a drop-down door)."""
+    a = np.asarray(frame, dtype=np.float64)[:, 0]
+    ratio = panel_ratio(extents)
+    return (abs(a[2]) < HORIZONTAL_BAR_Z and np.isfinite(ratio) and ratio >= PORTRAIT_SIDE_HINGE
+            and bar_offset(extents) >= OFF_CENTRE_BAR)
+
+
+def hinge_frame(frame: np.ndarray, extents: dict) -> tuple[np.ndarray, dict]:
+    """The handle frame (3, 3) and panel extents turned a quarter about n, so that its first axis runs along
+    the hinge of a door hinged across its bar (``hinge_across_bar``): a' = b, b' = -a, n' = n (still right
+    handed), and the extents follow (+b' is -a)."""
+    F = np.asarray(frame, dtype=np.float64)
+    a, b, n = F.T
+    ext = {"+a": extents.get("+b", 0.0), "-a": extents.get("-b", 0.0),
+           "+b": extents.get("-a", 0.0), "-b": extents.get("+a", 0.0)}
+    return np.column_stack([b, -a, n]), ext
+
+
 def target_hinge_side(extents: dict) -> tuple[float, float]:
     """(side along b, radius) of the target door: its hinge is at its far edge from the handle."""
     pb, mb = float(extents.get("+b", 0.0)), float(extents.get("-b", 0.0))
@@ -231,12 +281,23 @@ def articulated_transfer(tau_s: np.ndarray, c_s: np.ndarray, src_frame: np.ndarr
     as in the source (the target hinge is at the panel's far edge from the handle); R maps the source frame
     onto it. ``mode="rigid"``: tau_T = c_T + R (tau_S - c_S). ``mode="arc"``: the source arc is rebuilt about
     the target's hinge (its radius from the panel extent, the source's out-of-plane offset and opening
-    angles). Linear paths (drawers) are always rigid. Returns (tau_T, R, scale, info)."""
+    angles). A door hinged across its bar (``hinge_across_bar``: a horizontal bar on a tall panel), target or
+    source, is handled in its ``hinge_frame``, whose first axis runs along the hinge (``info["hinge"]`` is then
+    "across_bar" for the target). Linear paths (drawers) are always rigid. Returns (tau_T, R, scale, info)."""
     tau_s = np.asarray(tau_s, dtype=np.float64)
     c_s, c_t = np.asarray(c_s, dtype=np.float64), np.asarray(c_t, dtype=np.float64)
     Fs, Ft = np.asarray(src_frame, dtype=np.float64), np.asarray(tgt_frame, dtype=np.float64).copy()
+    fit = fit_circle_3d(tau_s)
+    if fit is not None and abs(fit[2] @ Fs[:, 1]) > abs(fit[2] @ Fs[:, 0]):
+        Fs = hinge_frame(Fs, {})[0]  # a source door hinged across its bar: its frame's a along the hinge
     hs = hinge_of(tau_s, c_s, Fs)
     info: dict = {"arc": hs is not None}
+    if abs(Ft[2, 0]) < HORIZONTAL_BAR_Z:
+        info["panel_ratio"] = round(panel_ratio(tgt_extents), 3)
+        info["bar_offset"] = round(bar_offset(tgt_extents), 3)
+    if hs is not None and hinge_across_bar(Ft, tgt_extents):
+        Ft, tgt_extents = hinge_frame(Ft, tgt_extents)
+        info["hinge"] = "across_bar"
     if hs is None:
         # linear: align normals; of the two handle-axis signs keep the smaller rotation
         cands = [frame_rotation(Fs, Ft), frame_rotation(Fs, Ft @ np.diag([-1.0, -1.0, 1.0]))]

@@ -69,7 +69,9 @@ class PolicyController:
 
         tcp = Layout.of(self.cfg).actions.tcp_targets
         reach = guidance.reach if guidance is not None else DEFAULT_REACH
-        self.posture = (ArcPosture() if posture == "arc" else GraspPitch(reach) if posture == "pitch" else None) \
+        aligned = getattr(self.cfg, "frame", "world") == "aligned"  # the frame that follows the trajectory
+        self.posture = (ArcPosture() if posture == "arc" else GraspPitch(reach) if posture == "pitch"
+                        else BarRoll(reach) if aligned else None) \
             if tcp else None
         self.n_obs = int(self.cfg.n_obs)
         self.n_action = int(self.cfg.n_action)
@@ -86,7 +88,7 @@ class PolicyController:
         self.generator = torch.Generator().manual_seed(int(seed))
         self.route = self.policy.route(affordance) if hasattr(self.policy, "route") else None
         if self.posture is not None:
-            self.posture.reset()
+            self.posture.reset(affordance)
 
     def _observed(self, state: np.ndarray) -> np.ndarray:
         """The raw state (16,) as the policy is shown it: an executor that turns the policy's targets
@@ -209,7 +211,7 @@ class ArcPosture:
         self.choice = None
         self.stage = 0  # how many of POSTURE_RADII were passed
 
-    def reset(self) -> None:
+    def reset(self, affordance: dict | None = None) -> None:
         self.choice = None
         self.stage = 0
 
@@ -268,7 +270,7 @@ class GraspPitch:
         self.reach = reach
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, affordance: dict | None = None) -> None:
         self.choice = None
         self.decided = False
         self.c = None
@@ -335,6 +337,75 @@ class GraspPitch:
         open_ = A[:, 9] >= POSTURE_OPEN_WIDTH  # the approach swings about the bar's line through c with it
         A[open_, :3] = c + (A[open_, :3] - c) @ R.T
         return joints_from_tcp_actions(A, q_now, thread_panda(), reach=self.reach), info
+
+
+ACROSS_HINGE_DEG = 60.0  # a detected bar at least this far from the hinge axis lies across it
+
+
+class BarRoll:
+    """The TCP executor's quarter turn of the gripper for a handle bar that lies across its door's hinge (the
+    plain executor of an aligned-frame checkpoint, ``posture="off"``).
+
+    The aligned layouts turn the policy's frame onto the transferred trajectory, and every training door holds
+    its bar along its hinge (vertical bars on side-hinged doors, horizontal ones on drop-down doors), so the
+    policy learns one finger direction in that frame: across the hinge, which is across the bar. A side-hinged
+    door opened by a horizontal bar breaks that: the fingers would close along the bar. When the detected bar
+    (``affordance["handle_axis"]``) lies at least ``ACROSS_HINGE_DEG`` from the trajectory's hinge axis, every
+    TCP target is turned a quarter about its own approach axis (positions and widths untouched) before the IK,
+    and the policy is shown the state turned back, so it sees the motion it commanded. Anywhere else (drawers,
+    bars along their hinge, no detected bar) the execution is exactly the plain one."""
+
+    def __init__(self, reach: str = DEFAULT_REACH):
+        self.reach = reach
+        self.reset()
+
+    def reset(self, affordance: dict | None = None) -> None:
+        from afford_studio.robot.posture import hinge_axis, rotation_about
+
+        self.turn: np.ndarray | None = None  # (3, 3) in the TCP frame, or None: no turn this episode
+        self.info: dict[str, Any] = {}
+        self.reported = False  # the episode's record gets ``info`` once, with the first chunk
+        if affordance is None:
+            return
+        h = affordance.get("handle_axis")
+        n = hinge_axis(np.asarray(affordance["trajectory"], np.float64).reshape(-1, 3),
+                       np.asarray(affordance["contact"], np.float64).reshape(3))
+        if n is None or h is None or not np.linalg.norm(h) > 0:
+            self.info = {"skipped": "no hinge" if n is None else "no detected handle bar"}
+            return
+        off = float(np.degrees(np.arccos(min(abs(float(n @ np.asarray(h, np.float64))) / float(np.linalg.norm(h)), 1.0))))
+        self.info = {"bar_to_hinge_deg": round(off, 1), "turned": off >= ACROSS_HINGE_DEG}
+        if off >= ACROSS_HINGE_DEG:
+            self.turn = rotation_about(np.array([0.0, 0.0, 1.0]), np.pi / 2)
+
+    def observed(self, state: np.ndarray) -> np.ndarray:
+        """The raw state (16,) with the TCP's orientation turned back by the quarter turn (the inverse of
+        ``joints``' turn)."""
+        if self.turn is None:
+            return state
+        from scipy.spatial.transform import Rotation
+
+        from afford_studio.robot.state import quat_wxyz
+
+        out = np.array(state, dtype=np.float64, copy=True)
+        w, x, y, z = out[12:16]
+        out[12:16] = quat_wxyz(Rotation.from_quat([x, y, z, w]).as_matrix() @ self.turn.T)
+        return out.astype(np.asarray(state).dtype)
+
+    def joints(self, native: np.ndarray, state: np.ndarray, affordance: dict,
+               full: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Joint targets (horizon, 9) for world TCP actions ``native`` (horizon, 10) from the state (16,) of the
+        last observation: ``full`` (the plain execution) unless the bar lies across the hinge."""
+        from afford_studio.robot.panda import thread_panda
+        from afford_studio.robot.state import joints_from_tcp_actions, rot6d, rot_from_6d
+
+        info: dict[str, Any] = {"posture": {"roll": self.info}} if self.info and not self.reported else {}
+        self.reported = True
+        if self.turn is None or native.shape[-1] != 10:
+            return full, info
+        A = native.copy()
+        A[:, 3:9] = rot6d(rot_from_6d(A[:, 3:9]) @ self.turn)
+        return joints_from_tcp_actions(A, np.asarray(state, np.float64)[:9], thread_panda(), reach=self.reach), info
 
 
 def act_batch(ctrls: list, histories: list[list], affordances: list[dict | None], width: int = 1) -> list[Chunk]:
