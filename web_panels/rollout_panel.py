@@ -426,6 +426,8 @@ class RolloutPanel:
                                f"guided chunks {view['guidance_chunks']}/{view['n_chunks']}"
                                + contact_line(view)
                                + (f"  \nthe routed checkpoint's **{view['route']}** member acted" if view.get("route") else "")
+                               + ("  \nthe gripper was turned a quarter about its approach: the handle bar lies across the "
+                                  "door's hinge" if ((view.get("posture") or {}).get("roll") or {}).get("turned") else "")
                                + (f"  \nerror: {view['error'].splitlines()[-1]}" if view.get("error") else ""))
         self._plot(view, self.ctx.state.replay_k)
         rows = [f"| {c['step']} | {'yes' if c['guidance_active'] else 'no'} | {c.get('guided_iterations', 0)} | "
