@@ -8,14 +8,19 @@ from afford_studio.eval.episode import EpisodeSpec
 from afford_studio.eval.runner import RunOptions, run_episodes
 from afford_studio.eval.tables import rate_of
 import dataclasses
-ck, out = sys.argv[1], sys.argv[2]
-ents = family_instances("OpenDoor", "sink_cabinet", "test", 30)[15:30]
-specs = [EpisodeSpec(task="OpenDoor", category=e.category, instance=int(e.seed), split="family", level="easy",
-                     seed=700_015 + i, part=e.part, affordance="transfer", episode=i)
-         for i, e in enumerate(ents + ents)]
-src = resolve_source("checkpoint", ck, "afforddp", "default")
-res = run_episodes(specs, src, RunOptions(memory="workspace/memory"), workers=2, progress=False)
-rate = rate_of(res)
-json.dump({"checkpoint": ck, "objects": [e.seed for e in ents], "rate": dataclasses.asdict(rate) if dataclasses.is_dataclass(rate) else rate,
-           "episodes": [r.to_dict() for r in res]}, open(out, "w"), default=float)
-print(out, sum(r.success for r in res), len(res))
+def main():
+    ck, out = sys.argv[1], sys.argv[2]
+    ents = family_instances("OpenDoor", "sink_cabinet", "test", 30)[15:30]
+    specs = [EpisodeSpec(task="OpenDoor", category=e.category, instance=int(e.seed), split="family", level="easy",
+                         seed=700_015 + i, part=e.part, affordance="transfer", episode=i)
+             for i, e in enumerate(ents + ents)]
+    src = resolve_source("checkpoint", ck, "afforddp", "default")
+    res = run_episodes(specs, src, RunOptions(memory="workspace/memory"), workers=2, progress=False)
+    rate = rate_of(res)
+    json.dump({"checkpoint": ck, "objects": [e.seed for e in ents], "rate": dataclasses.asdict(rate) if dataclasses.is_dataclass(rate) else rate,
+               "episodes": [r.to_dict() for r in res]}, open(out, "w"), default=float)
+    print(out, sum(r.success for r in res), len(res))
+
+
+if __name__ == "__main__":  # the episodes run in spawned worker processes
+    main()
