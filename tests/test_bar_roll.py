@@ -1,7 +1,6 @@
 """The executor's quarter turn for handle bars that lie across their door's hinge (``eval.controllers.BarRoll``)."""
 
 import numpy as np
-import pytest
 
 from afford_studio.eval.controllers import BarRoll
 from afford_studio.robot.panda import READY_Q, thread_panda
@@ -58,15 +57,30 @@ def test_turned_execution_and_the_state_shown_back():
     np.testing.assert_allclose(back[:12], turned[:12])
 
 
-@pytest.mark.parametrize("posture", ["off"])
-def test_aligned_frame_checkpoints_execute_through_the_turn(posture, tmp_path):
-    """The plain executor of an aligned-frame TCP checkpoint is ``BarRoll``; other frames get none."""
-    from afford_studio.eval.controllers import PolicyController
+def test_aligned_frame_checkpoints_execute_through_the_turn():
+    """The plain executor (posture "off") of an aligned-frame TCP checkpoint is ``BarRoll``; a contact-frame
+    one gets none, and an explicit posture replaces it."""
+    from afford_studio.eval.controllers import GraspPitch, PolicyController
     from afford_studio.policy.config import PolicyConfig
     from afford_studio.policy.policy import AffordancePolicy
 
-    for frame, layout_kind in (("aligned", BarRoll), ("contact", type(None))):
+    def controller(frame, posture="off"):
         cfg = PolicyConfig(variant="afforddp", action_space="tcp", frame=frame, n_points=64, scene_points=128,
                            down_dims=(16, 32), horizon=16, n_obs=2, n_action=8)
-        ctrl = PolicyController(AffordancePolicy(cfg), posture=posture)
-        assert isinstance(ctrl.posture, layout_kind), frame
+        return PolicyController(AffordancePolicy(cfg), posture=posture)
+
+    assert isinstance(controller("aligned").posture, BarRoll)
+    assert controller("contact").posture is None
+    assert isinstance(controller("aligned", "pitch").posture, GraspPitch)
+
+
+def test_transfer_says_when_the_hinge_was_read_across_the_bar():
+    from types import SimpleNamespace
+
+    from afford_studio.affordance.pipeline import TransferResult
+
+    c, tau = side_door()
+    res = SimpleNamespace(tau=tau, c3d=c, info={"articulation": {"hinge": "across_bar"}})
+    assert TransferResult.motion_text(res).startswith("a turn about an upright hinge (side-hinged door) (its hinge read")
+    res.info = {"articulation": {"arc": True}}
+    assert TransferResult.motion_text(res) == "a turn about an upright hinge (side-hinged door)"

@@ -4,7 +4,6 @@ A transfer that looks wrong (low ICP fitness, an aligned part away from the targ
 
 from __future__ import annotations
 
-from afford_studio.affordance.motion import describe_motion
 from web_panels.context import TabContext
 
 
@@ -22,11 +21,9 @@ class TransferPanel:
             return
         times = ", ".join(f"{k} {1000 * v:.0f} ms" for k, v in res.timings.items())
         warn = res.warnings()
-        across = (res.info.get("articulation") or {}).get("hinge") == "across_bar"
-        hinge = " (its hinge read across the horizontal bar: the panel is tall and the bar off its middle)" if across else ""
         self.info.content = (f"task **{res.task}** · source **{res.source.id}** · ICP fitness {res.fitness:.2f} · rotation "
                              f"{res.registration.angle_deg:.1f}° ({res.registration.init} start) · scale {res.scale:.2f}  \n"
-                             f"motion: {describe_motion(res.tau, res.c3d)}{hinge}  \n{times}"
+                             f"motion: {res.motion_text()}  \n{times}"
                              + "".join(f"  \n**check this transfer:** {w}" for w in warn))
         if warn:
             self.ctx.notify("Check this transfer", warn[0], color="yellow")

@@ -228,6 +228,15 @@ class TransferResult:
         h = nearest_handle(self._target_handles or [], np.asarray(self.c3d, float), max_dist)
         return None if h is None else np.asarray(h.axis, float).reshape(3)
 
+    def motion_text(self) -> str:
+        """What the transferred trajectory does, in words (``motion.describe_motion``), and whether its hinge was
+        read across a horizontal bar (``dynamic.hinge_across_bar``): a door read wrongly is one to correct."""
+        from afford_studio.affordance.motion import describe_motion
+
+        across = (self.info.get("articulation") or {}).get("hinge") == "across_bar"
+        return describe_motion(self.tau, self.c3d) + (
+            " (its hinge read across the horizontal bar: the panel is tall and the bar off its middle)" if across else "")
+
     def warnings(self) -> list[str]:
         """What looks wrong with this transfer, to check before using it: an ICP fitness under
         ``LOW_FITNESS``, or an aligned source part whose centre lies more than ``FAR_PART_M`` from the target
@@ -253,6 +262,8 @@ class TransferResult:
             "tau": self.tau.tolist(), "timings": self.timings, "overridden": self.overridden,
             "ambiguous": self.ambiguous, "candidates": [c.to_dict() for c in self.candidates],
             "warnings": self.warnings(),
+            "articulation": {k: v for k, v in (self.info.get("articulation") or {}).items()
+                             if isinstance(v, (bool, int, float, str))},
             "part_choice": {k: (v if k != "margin" or np.isfinite(v) else None)
                             for k, v in self.info.get("part_choice", {}).items()},
         }

@@ -250,6 +250,20 @@ class ArcPosture:
 
 
 PITCH_RADIUS = 0.15  # m: the grasp's turn is chosen when the TCP first comes this near the contact
+def bar_to_hinge(affordance: dict) -> tuple[np.ndarray | None, float | None, str | None]:
+    """The trajectory's hinge axis (3,) and the angle in degrees (0..90) between it and the detected handle bar
+    (``affordance["handle_axis"]``), or ``(axis, None, why)`` where there is no hinge or no detected bar."""
+    from afford_studio.robot.posture import hinge_axis
+
+    n = hinge_axis(np.asarray(affordance["trajectory"], np.float64).reshape(-1, 3),
+                   np.asarray(affordance["contact"], np.float64).reshape(3))
+    h = affordance.get("handle_axis")
+    if n is None or h is None or not np.linalg.norm(h) > 0:
+        return n, None, "no hinge" if n is None else "no detected handle bar"
+    cos = abs(float(n @ np.asarray(h, np.float64))) / float(np.linalg.norm(h))
+    return n, float(np.degrees(np.arccos(min(cos, 1.0)))), None
+
+
 PITCH_PARALLEL_DEG = 20.0  # degrees: a handle bar within this of the hinge axis may be held at any turn about it
 
 
@@ -295,18 +309,16 @@ class GraspPitch:
 
     def _decide(self, native: np.ndarray, q_now: np.ndarray, affordance: dict) -> dict:
         from afford_studio.robot.panda import thread_panda
-        from afford_studio.robot.posture import arc_motions, choose_pitch, hinge_axis
+        from afford_studio.robot.posture import arc_motions, choose_pitch
 
         c = np.asarray(affordance["contact"], np.float64).reshape(3)
         self.c = c
         tau = np.asarray(affordance["trajectory"], np.float64).reshape(-1, 3)
-        n = hinge_axis(tau, c)
-        h = affordance.get("handle_axis")
-        if n is None or h is None or not np.linalg.norm(h) > 0:
-            return {"skipped": "no hinge" if n is None else "no detected handle bar"}
-        cos = abs(float(n @ np.asarray(h, np.float64))) / float(np.linalg.norm(h))
-        if cos < np.cos(np.deg2rad(PITCH_PARALLEL_DEG)):
-            return {"skipped": f"handle bar {np.degrees(np.arccos(min(cos, 1.0))):.0f} deg off the hinge axis"}
+        n, off, why = bar_to_hinge(affordance)
+        if off is None:
+            return {"skipped": why}
+        if off > PITCH_PARALLEL_DEG:
+            return {"skipped": f"handle bar {off:.0f} deg off the hinge axis"}
         T_grasp = predicted_grasp(native, c)
         self.choice = choose_pitch(thread_panda(), q_now, T_grasp, arc_motions(c, tau), n)
         ch = self.choice
@@ -360,20 +372,17 @@ class BarRoll:
         self.reset()
 
     def reset(self, affordance: dict | None = None) -> None:
-        from afford_studio.robot.posture import hinge_axis, rotation_about
+        from afford_studio.robot.posture import rotation_about
 
         self.turn: np.ndarray | None = None  # (3, 3) in the TCP frame, or None: no turn this episode
         self.info: dict[str, Any] = {}
         self.reported = False  # the episode's record gets ``info`` once, with the first chunk
         if affordance is None:
             return
-        h = affordance.get("handle_axis")
-        n = hinge_axis(np.asarray(affordance["trajectory"], np.float64).reshape(-1, 3),
-                       np.asarray(affordance["contact"], np.float64).reshape(3))
-        if n is None or h is None or not np.linalg.norm(h) > 0:
-            self.info = {"skipped": "no hinge" if n is None else "no detected handle bar"}
+        _, off, why = bar_to_hinge(affordance)
+        if off is None:
+            self.info = {"skipped": why}
             return
-        off = float(np.degrees(np.arccos(min(abs(float(n @ np.asarray(h, np.float64))) / float(np.linalg.norm(h)), 1.0))))
         self.info = {"bar_to_hinge_deg": round(off, 1), "turned": off >= ACROSS_HINGE_DEG}
         if off >= ACROSS_HINGE_DEG:
             self.turn = rotation_about(np.array([0.0, 0.0, 1.0]), np.pi / 2)

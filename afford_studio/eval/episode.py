@@ -87,7 +87,7 @@ class PolicySource:
     ``wrong``: the expert's plan for the part moved ``wrong_offset`` metres sideways (misses the handle).
     ``hold``: keeps the initial joints (never moves).
     ``posture``: ``arc`` lets a TCP-space checkpoint grasp with the arm posture chosen from the transferred
-    affordance (``eval.controllers.ArcPosture``); ``off`` = plain chained IK. Joint-space checkpoints ignore it.
+    affordance (``eval.controllers.ArcPosture``); ``off`` = plain chained IK (for an aligned-frame checkpoint with ``BarRoll``'s quarter turn where the detected bar lies across the hinge). Joint-space checkpoints ignore it.
     ``handle_roll``: ``on`` / ``off`` run a contact-frame checkpoint with / without the quarter turn for upright
     handle bars (``PolicyConfig.handle_roll``); ``auto`` = on for a contact-frame checkpoint (the turn is the
     identity wherever no detected bar stands upright), off otherwise; other frames refuse ``on``.
