@@ -10,6 +10,7 @@ from afford_studio.eval.tables import rate_of
 import dataclasses
 def main():
     ck, out = sys.argv[1], sys.argv[2]
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)  # before the episodes, not after them
     ents = family_instances("OpenDoor", "sink_cabinet", "test", 30)[15:30]
     specs = [EpisodeSpec(task="OpenDoor", category=e.category, instance=int(e.seed), split="family", level="easy",
                          seed=700_015 + i, part=e.part, affordance="transfer", episode=i)
@@ -17,8 +18,11 @@ def main():
     src = resolve_source("checkpoint", ck, "afforddp", "default")
     res = run_episodes(specs, src, RunOptions(memory="workspace/memory"), workers=2, progress=False)
     rate = rate_of(res)
-    json.dump({"checkpoint": ck, "objects": [e.seed for e in ents], "rate": dataclasses.asdict(rate) if dataclasses.is_dataclass(rate) else rate,
-               "episodes": [r.to_dict() for r in res]}, open(out, "w"), default=float)
+    tmp = out + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump({"checkpoint": ck, "objects": [e.seed for e in ents], "rate": dataclasses.asdict(rate),
+                   "episodes": [r.to_dict() for r in res]}, f, default=float)
+    os.replace(tmp, out)
     print(out, sum(r.success for r in res), len(res))
 
 
