@@ -93,7 +93,7 @@ def test_articulated_transfer_flips_hinge_side_and_rescales():
 
 def test_horizontal_bar_on_a_tall_panel_turns_about_a_side_hinge():
     """A drop-down source (horizontal bar, hinge along it below) carried onto a tall door with a horizontal bar
-    off-centre along it gives the side-hinged arc about the far edge along the bar; onto a wide panel it stays
+    gives the side-hinged arc about the far edge along the bar; onto a wide panel it stays
     a drop-down arc; and a side-hinged source with a horizontal bar carries back onto its own kind."""
     n = np.array([-1.0, 0, 0])
     a = np.array([0, 1.0, 0])  # a horizontal bar
@@ -118,8 +118,17 @@ def test_horizontal_bar_on_a_tall_panel_turns_about_a_side_hinge():
     assert not hinge_across_bar(F, wide)
     tau_w, _, _, info_w = articulated_transfer(flap, c_s, F, c_t, F, wide, mode="arc")
     assert "hinge" not in info_w and abs(fit_circle_3d(tau_w)[2] @ a) > 0.99
-    # a centred bar on the same tall panel is a drop-down door's
-    assert not hinge_across_bar(F, {"+a": 0.15, "-a": 0.15, "+b": 0.06, "-b": 0.44})
+    # the panel's shape may come from another walk than the extents (the part description's, which stops at
+    # the seam between twin doors): it alone decides the reading, the extents still place the hinge
+    over_seam = {"+a": 0.42, "-a": 0.08, "+b": 0.06, "-b": 0.44}  # the walk ran on into the twin door
+    assert not hinge_across_bar(F, over_seam)
+    tau_s, _, _, info_s = articulated_transfer(flap, c_s, F, c_t, F, over_seam, mode="arc", tgt_shape=tall)
+    assert info_s["hinge"] == "across_bar" and info_s["panel_ratio"] == round(0.5 / 0.3, 3)
+    assert abs(fit_circle_3d(tau_s)[2][2]) > 0.99
+    _, _, _, info_n = articulated_transfer(flap, c_s, F, c_t, F, tall, mode="arc", tgt_shape=wide)
+    assert "hinge" not in info_n
+    # a centred bar on the same tall panel is read alike: a drop-down door that tall would reach the floor
+    assert hinge_across_bar(F, {"+a": 0.15, "-a": 0.15, "+b": 0.06, "-b": 0.44})
     # a vertical bar never reads as hinged across it, whatever the panel
     Fv = np.stack([b, -a, n], 1)
     assert not hinge_across_bar(Fv, {"+a": 0.5, "-a": 0.5, "+b": 0.05, "-b": 0.05})

@@ -220,13 +220,10 @@ PORTRAIT_SIDE_HINGE = 1.55
 """A door panel at least this many times as tall (across its bar) as it is wide (along the bar) turns about
 a side hinge even when its bar lies horizontal: a drop-down door that tall would swing a long panel down to
 the floor, while side-hinged doors under a sink or countertop are that shape with bars across their top.
-Chosen from the panel sizes earlier evaluation files recorded (dev and test, ``docs/results/hinge-across-bar``):
-drop-down doors (ovens, dishwashers, flaps) reach 1.48, side-hinged doors with horizontal bars start at 1.58."""
+The panel is measured as the part description measures it (``parts.describe_parts``: edge walks that also
+stop at image edges, so the seam between twin doors ends a panel). On dev, drop-down doors (ovens,
+dishwashers, low flaps) measure at most 1.45 and side-hinged doors with horizontal bars at least 1.58."""
 HORIZONTAL_BAR_Z = 0.5  # |bar . z| below this: the bar lies within 30 degrees of horizontal
-OFF_CENTRE_BAR = 0.1
-"""A bar whose handle sits at least this far off its panel's middle along the bar (the difference of the two
-edge distances over their sum) points away from a side hinge; drop-down doors centre their bars (ovens and
-dishwashers on dev: 0.00-0.05)."""
 
 
 def panel_ratio(extents: dict) -> float:
@@ -242,17 +239,15 @@ def bar_offset(extents: dict) -> float:
     return abs(pa - ma) / (pa + ma) if pa + ma > 0.0 else 0.0
 
 
-def hinge_across_bar(frame: np.ndarray, extents: dict) -> bool:
-    """Whether the door whose handle frame is ``frame`` (3, 3; columns a = bar, b, n; world) and whose panel
-    reaches ``extents`` ("+a", "-a", "+b", "-b" metres from the handle) turns about a hinge across its bar
-    (a vertical hinge for a horizontal bar) rather than along it: a horizontal bar, at least
-    ``OFF_CENTRE_BAR`` off its panel's middle along the bar, on a panel at least ``PORTRAIT_SIDE_HINGE`` times
-    as tall as wide. Every other door is hinged along its bar (a vertical bar on a side-hinged door, a
-    horizontal one on a drop-down door)."""
+def hinge_across_bar(frame: np.ndarray, shape: dict) -> bool:
+    """Whether the door whose handle frame is ``frame`` (3, 3; columns a = bar, b, n; world) turns about a hinge
+    across its bar (a vertical hinge for a horizontal bar) rather than along it: a horizontal bar on a panel
+    at least ``PORTRAIT_SIDE_HINGE`` times as tall as wide, ``shape`` the panel's edge distances ("+a", "-a",
+    "+b", "-b" metres from the handle, as the part description walks them). Every other door is hinged along
+    its bar (a vertical bar on a side-hinged door, a horizontal one on a drop-down door)."""
     a = np.asarray(frame, dtype=np.float64)[:, 0]
-    ratio = panel_ratio(extents)
-    return (abs(a[2]) < HORIZONTAL_BAR_Z and np.isfinite(ratio) and ratio >= PORTRAIT_SIDE_HINGE
-            and bar_offset(extents) >= OFF_CENTRE_BAR)
+    ratio = panel_ratio(shape)
+    return abs(a[2]) < HORIZONTAL_BAR_Z and np.isfinite(ratio) and ratio >= PORTRAIT_SIDE_HINGE
 
 
 def hinge_frame(frame: np.ndarray, extents: dict) -> tuple[np.ndarray, dict]:
@@ -274,16 +269,17 @@ def target_hinge_side(extents: dict) -> tuple[float, float]:
 
 def articulated_transfer(tau_s: np.ndarray, c_s: np.ndarray, src_frame: np.ndarray, c_t: np.ndarray,
                          tgt_frame: np.ndarray, tgt_extents: dict, mode: str = "arc",
-                         max_ratio: float = 2.5) -> tuple[np.ndarray, np.ndarray, float, dict]:
+                         max_ratio: float = 2.5, tgt_shape: dict | None = None) -> tuple[np.ndarray, np.ndarray, float, dict]:
     """Trajectory transfer through the handle frames (see module doc).
 
     The target frame's sign (a, b) -> (-a, -b) is chosen so that the door hinge lies on the same frame side
     as in the source (the target hinge is at the panel's far edge from the handle); R maps the source frame
     onto it. ``mode="rigid"``: tau_T = c_T + R (tau_S - c_S). ``mode="arc"``: the source arc is rebuilt about
     the target's hinge (its radius from the panel extent, the source's out-of-plane offset and opening
-    angles). A door hinged across its bar (``hinge_across_bar``: a horizontal bar on a tall panel), target or
-    source, is handled in its ``hinge_frame``, whose first axis runs along the hinge (``info["hinge"]`` is then
-    "across_bar" for the target). Linear paths (drawers) are always rigid. Returns (tau_T, R, scale, info)."""
+    angles). A door hinged across its bar (``hinge_across_bar``: a horizontal bar on a tall panel, the panel's
+    shape from ``tgt_shape``, the part description's walk, else ``tgt_extents``), target or source, is handled
+    in its ``hinge_frame``, whose first axis runs along the hinge (``info["hinge"]`` is then "across_bar" for
+    the target). Linear paths (drawers) are always rigid. Returns (tau_T, R, scale, info)."""
     tau_s = np.asarray(tau_s, dtype=np.float64)
     c_s, c_t = np.asarray(c_s, dtype=np.float64), np.asarray(c_t, dtype=np.float64)
     Fs, Ft = np.asarray(src_frame, dtype=np.float64), np.asarray(tgt_frame, dtype=np.float64).copy()
@@ -292,10 +288,11 @@ def articulated_transfer(tau_s: np.ndarray, c_s: np.ndarray, src_frame: np.ndarr
         Fs = hinge_frame(Fs, {})[0]  # a source door hinged across its bar: its frame's a along the hinge
     hs = hinge_of(tau_s, c_s, Fs)
     info: dict = {"arc": hs is not None}
+    shape = tgt_extents if tgt_shape is None else tgt_shape
     if abs(Ft[2, 0]) < HORIZONTAL_BAR_Z:
-        info["panel_ratio"] = round(panel_ratio(tgt_extents), 3)
-        info["bar_offset"] = round(bar_offset(tgt_extents), 3)
-    if hs is not None and hinge_across_bar(Ft, tgt_extents):
+        info["panel_ratio"] = round(panel_ratio(shape), 3)
+        info["bar_offset"] = round(bar_offset(shape), 3)
+    if hs is not None and hinge_across_bar(Ft, shape):
         Ft, tgt_extents = hinge_frame(Ft, tgt_extents)
         info["hinge"] = "across_bar"
     if hs is None:

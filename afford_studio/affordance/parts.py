@@ -330,6 +330,15 @@ def _ranks(x: np.ndarray, tol: float) -> np.ndarray:
 DESCRIBE_GRAD_THRESH = 0.15
 
 
+def description_extents(scene: RGBDScene, mask: np.ndarray, h: Handle, handles: list[Handle],
+                        grad: np.ndarray | None = None) -> dict:
+    """The edge distances ("+a", "-a", "+b", "-b", m) of handle ``h``'s panel as ``describe_parts`` walks them:
+    from the handle's centre, stopping also at image edges stronger than ``DESCRIBE_GRAD_THRESH`` (the seam
+    between twin doors, which share one plane). The panel's shape, for reading which way its door turns."""
+    grad = image_gradient(scene.color) if grad is None else grad
+    return panel_extents(scene, mask, h, handles, grad=grad, grad_thresh=DESCRIBE_GRAD_THRESH)[0]
+
+
 def describe_parts(scene: RGBDScene, mask: np.ndarray, handles: list[Handle], points: np.ndarray,
                    grad: np.ndarray | None = None, door_asym: float = 0.45,
                    grad_thresh: float | None = None) -> list[PartDescription]:

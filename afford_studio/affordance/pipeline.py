@@ -25,11 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from afford_studio.affordance.dynamic import (RegistrationResult, arc_scale, articulated_transfer,
+from afford_studio.affordance.dynamic import (HORIZONTAL_BAR_Z, RegistrationResult, arc_scale, articulated_transfer,
                                               register_parts, transfer_trajectory)
 from afford_studio.affordance.geometry import Handle, detect_handles
 from afford_studio.affordance.memory import AffordanceMemory, EntryUnreadable, MemoryEntry
-from afford_studio.affordance.parts import GeometricPartSegmenter, PartSegmentation, PartSegmenter
+from afford_studio.affordance.parts import (GeometricPartSegmenter, PartSegmentation, PartSegmenter,
+                                           description_extents)
 from afford_studio.affordance.retrieval import Retrieved, embed_scene, retrieve
 from afford_studio.affordance.static import DenseView, StaticResult, StaticTransfer, nearest_mask_pixel
 from afford_studio.affordance.structure import PartDesignation, parse_designation
@@ -624,8 +625,12 @@ class TransferPipeline:
         use_frame = self.rotation == "frame" and sp.frame is not None and tp.frame is not None
         extra = []
         if use_frame:
+            shape = None  # a horizontal bar's panel as the part description measures it: which way it turns
+            if tp.handle is not None and abs(tp.frame[2, 0]) < HORIZONTAL_BAR_Z:
+                shape = description_extents(scene, mask, tp.handle, tgt_handles)
             tau, R_f, s, ainfo = articulated_transfer(src.trajectory, src.contact, sp.frame, c3d, tp.frame,
-                                                      tp.extents, mode="arc" if self.scale_mode == "arc" else "rigid")
+                                                      tp.extents, mode="arc" if self.scale_mode == "arc" else "rigid",
+                                                      tgt_shape=shape)
             info["articulation"] = ainfo
             extra = [("frame", R_f)]
         inits = ("identity",) if use_frame else self.icp_inits

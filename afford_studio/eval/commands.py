@@ -12,7 +12,8 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 from afford_studio.assets.splits import SPLITS
-from afford_studio.eval.episode import HANDLE_ROLLS, POSTURES, TURN_MODES, HandleRollMode, PostureMode, ReachMode, TurnMode
+from afford_studio.eval.episode import (HANDLE_ROLLS, HELD_MODES, POSTURES, TURN_MODES, HandleRollMode, HeldMode,
+                                        PostureMode, ReachMode, TurnMode)
 from afford_studio.eval.checks import (EVAL_JSON_HEAD, EVAL_MD_HEAD, RRD_HEAD, SPATIAL_JSON_HEAD,  # noqa: F401
                                        SPATIAL_PNG_HEAD, SPATIAL_PNG_TAG)
 from afford_studio.io import atomic_write_json, atomic_write_text
@@ -143,12 +144,13 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
                    guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off",
                    handle_roll: str = "auto", guidance_trajectory: bool = False,
                    guidance_traj_theta: float | None = None, guidance_turn: str = "off",
-                   path_progress: float | None = None, reach: str = DEFAULT_REACH):
+                   path_progress: float | None = None, reach: str = DEFAULT_REACH, held: str = "policy"):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
     "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
     off | arc (``PolicySource.posture``); ``handle_roll``: auto | on | off (``PolicySource.handle_roll``,
-    ``on`` refused for a checkpoint whose frame is not the contact frame)."""
+    ``on`` refused for a checkpoint whose frame is not the contact frame); ``held``: policy | carry
+    (``PolicySource.held``, ``carry`` refused for a checkpoint that predicts joint targets)."""
     from afford_studio.eval.episode import PolicySource
 
     if controller != "checkpoint":
@@ -191,6 +193,11 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
     if path_progress and _checkpoint_field(checkpoint, "action_space", "joint") != "path":
         raise UsageError(checkpoint, "--path-progress advances path actions; this checkpoint was not trained "
                                      "with path actions (train --layout path_up)")
+    if held not in HELD_MODES:
+        raise UsageError("--held", f"unknown held mode {held!r}; choose one of {HELD_MODES}")
+    if held != "policy" and _checkpoint_field(checkpoint, "action_space", "joint") not in ("tcp", "path"):
+        raise UsageError(checkpoint, "--held carry moves the TCP targets of a held grasp; this checkpoint "
+                                     "predicts joint targets")
     if reach not in REACH_MODES:
         raise UsageError("--reach", f"unknown reach mode {reach!r}; choose one of {REACH_MODES}")
     if reach != DEFAULT_REACH and guidance == "none":
@@ -200,7 +207,7 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
                         guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture,
                         handle_roll=handle_roll, guidance_trajectory=bool(guidance_trajectory),
                         guidance_traj_theta=guidance_traj_theta, guidance_turn=guidance_turn,
-                        path_progress=None if path_progress is None else float(path_progress))
+                        path_progress=None if path_progress is None else float(path_progress), held=held)
 
 
 def auto_table(table: str, split: str, objects) -> str:
@@ -285,6 +292,7 @@ def eval_cmd(
     path_progress: Optional[float] = None,
     reach: ReachMode = DEFAULT_REACH,
     posture: PostureMode = "off",
+    held: HeldMode = "policy",
     handle_roll: HandleRollMode = "auto",
     controller: Controller = "checkpoint",
     categories: tuple[str, ...] = (),
@@ -345,6 +353,9 @@ def eval_cmd(
             transferred affordance so the predicted opening stays inside the joint limits; pitch = it turns
             its grasp about a handle bar parallel to the hinge by the angle the arm can follow through the
             predicted opening; off = plain IK.
+        held: what a TCP-space policy's targets do once its fingers hold the handle: policy = as predicted;
+            carry = the grasp pose carried about the transferred trajectory's fitted hinge by the angle of
+            each predicted position (the policy sets how far and how fast; the turn stays the door's).
         handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
             handle bar stands upright (a vertical bar seen as the level bars it was trained on); off = never;
             auto = on for contact-frame checkpoints.
@@ -369,7 +380,7 @@ def eval_cmd(
     from afford_studio.eval.tables import make_cell, rate_of, single_markdown
 
     src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture, handle_roll,
-                         guidance_trajectory, guidance_traj_theta, guidance_turn, path_progress, reach)
+                         guidance_trajectory, guidance_traj_theta, guidance_turn, path_progress, reach, held)
     _check_counts(episodes=episodes, workers=workers)
     check_source_checkpoint(src)
     uses_aff = controller == "checkpoint" and uses_affordance(variant)
@@ -402,6 +413,8 @@ def eval_cmd(
         cell["posture"] = posture
     if handle_roll != "auto":
         cell["handle_roll"] = handle_roll
+    if held != "policy":
+        cell["held"] = held
     if src.guidance_trajectory:
         cell["guidance_trajectory"] = True if src.guidance_traj_theta is None else float(src.guidance_traj_theta)
     if src.guidance_turn != "off":
@@ -413,7 +426,7 @@ def eval_cmd(
                 objects=list(objects), seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address,
                 affordance=affordance, memory=memory, guidance=src.guidance, guidance_trajectory=src.guidance_trajectory,
                 guidance_traj_theta=src.guidance_traj_theta, guidance_turn=src.guidance_turn,
-                path_progress=src.path_progress, reach=src.reach, posture=posture, handle_roll=handle_roll, controller=controller, max_steps=max_steps)
+                path_progress=src.path_progress, reach=src.reach, posture=posture, held=held, handle_roll=handle_roll, controller=controller, max_steps=max_steps)
     report = {"cell": cell, "args": args, "elapsed_s": elapsed, "episodes": [r.to_dict(trace=trace) for r in results],
               "markdown": single_markdown(cell)}
     atomic_write_json(json, report)

@@ -60,7 +60,8 @@ class Controller(Protocol):
 class PolicyController:
     """A trained ``AffordancePolicy`` (any variant). ``guidance``: a GuidanceConfig, or None for eta=0 DDIM."""
 
-    def __init__(self, policy, guidance=None, label: str = "policy", device: str = "cpu", posture: str = "off"):
+    def __init__(self, policy, guidance=None, label: str = "policy", device: str = "cpu", posture: str = "off",
+                 held: str = "policy"):
         self.policy = policy
         self.cfg = policy.cfg
         self.guidance = guidance
@@ -73,6 +74,8 @@ class PolicyController:
         self.posture = (ArcPosture() if posture == "arc" else GraspPitch(reach) if posture == "pitch"
                         else BarRoll(reach) if aligned else None) \
             if tcp else None
+        self.held = HeldCarry() if tcp and held == "carry" else None
+        self.held_reach = reach
         self.n_obs = int(self.cfg.n_obs)
         self.n_action = int(self.cfg.n_action)
         self.n_points = int(self.cfg.input_points)  # what the runner renders (the policy may crop it)
@@ -89,6 +92,8 @@ class PolicyController:
         self.route = self.policy.route(affordance) if hasattr(self.policy, "route") else None
         if self.posture is not None:
             self.posture.reset(affordance)
+        if self.held is not None:
+            self.held.reset(affordance)
 
     def _observed(self, state: np.ndarray) -> np.ndarray:
         """The raw state (16,) as the policy is shown it: an executor that turns the policy's targets
@@ -101,9 +106,21 @@ class PolicyController:
         (``ArcPosture.joints``) from the same joints, so only the arm's null-space motion differs."""
         full = res.action_full[b].detach().cpu().numpy().astype(np.float64)  # (horizon, 9)
         info: dict[str, Any] = {}
-        if self.posture is not None and affordance is not None and res.native is not None:
+        executor = self.posture is not None or self.held is not None
+        if executor and affordance is not None and res.native is not None:
             native = res.native[b].detach().cpu().numpy().astype(np.float64)  # (horizon, 10) world TCP actions
-            full, info = self.posture.joints(native, np.asarray(history[-1].state, np.float64), affordance, full)
+            state = np.asarray(history[-1].state, np.float64)
+            if self.held is not None:
+                carried, info = self.held.carry(native, self._observed(state))
+                if carried is not None:
+                    from afford_studio.robot.panda import thread_panda
+                    from afford_studio.robot.state import joints_from_tcp_actions
+
+                    native = carried
+                    full = joints_from_tcp_actions(native, state[:9], thread_panda(), reach=self.held_reach)
+            if self.posture is not None:
+                full, more = self.posture.joints(native, state, affordance, full)
+                info = {**info, **more}
         start = self.n_obs - 1
         return Chunk(actions=full[start : start + self.n_action], action_full=full, guidance_active=active,
                      guided_iterations=iters, info=info)
@@ -417,6 +434,77 @@ class BarRoll:
         return joints_from_tcp_actions(A, np.asarray(state, np.float64)[:9], thread_panda(), reach=self.reach), info
 
 
+HELD_RADIUS = 0.05  # m: a grasp is taken when the fingers have closed with the TCP this near the contact
+HELD_WIDTH = 0.04  # m: observed finger width below which the fingers are closed on something
+
+
+class HeldCarry:
+    """The TCP executor's pull of a held door along its transferred hinge (``held="carry"``).
+
+    A door turns its handle rigidly about the hinge, so once the fingers hold the handle the gripper's pose is
+    fixed by one number, the door's angle. The policy's own pull does not keep to that: it turns the gripper
+    at the rate of the doors it was trained on, so on a drop-down door of a larger radius (a dishwasher,
+    0.44-0.56 m from its hinge) it turns 10-18 degrees ahead of the door and bends the wrist into its limit.
+    Here, from the first observation with the fingers closed (observed width below ``HELD_WIDTH``) and the TCP
+    within ``HELD_RADIUS`` of the contact, the grasp pose ``T_g`` is kept, and every commanded target with a
+    closed width is replaced by ``T_g`` carried about the transferred trajectory's fitted hinge
+    (``robot.posture.hinge_circle``) by the angle the commanded position lies at about it: the policy still
+    decides how far and how fast the door turns, and when to let go; the executor keeps the grasp on the
+    hinge's circle. Poses are in the policy's view (``observed`` state), before any turn of the executor.
+    Straight paths (drawers) are never carried. Opening the fingers again ends the carry."""
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self, affordance: dict | None = None) -> None:
+        from afford_studio.robot.posture import hinge_circle
+
+        self.grasp: np.ndarray | None = None  # (4, 4) the held grasp pose, policy view
+        self.fit = None
+        self.info: dict[str, Any] = {}
+        self.reported = False
+        if affordance is not None:
+            self.c = np.asarray(affordance["contact"], np.float64).reshape(3)
+            self.fit = hinge_circle(self.c, np.asarray(affordance["trajectory"], np.float64))
+
+    def carry(self, native: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray | None, dict]:
+        """World TCP actions (horizon, 10) with the closed rows carried about the hinge, or None where nothing
+        changes (no hinge, no grasp yet, or not TCP actions); ``observed``: the state (16,) as the policy saw it.
+        The second value is the episode's record, once (the chunk the carry starts on)."""
+        from afford_studio.robot.posture import rotation_motion, turn_angle
+        from afford_studio.robot.state import rot6d, rot_from_6d
+
+        if self.fit is None or native.shape[-1] != 10:
+            return None, {}
+        width = float(observed[7] + observed[8])
+        if width >= HELD_WIDTH:
+            self.grasp = None
+        elif self.grasp is None and np.linalg.norm(observed[9:12] - self.c) <= HELD_RADIUS:
+            from scipy.spatial.transform import Rotation
+
+            w, x, y, z = observed[12:16]
+            self.grasp = np.eye(4)
+            self.grasp[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+            self.grasp[:3, 3] = observed[9:12]
+            centre, axis = self.fit
+            r = self.grasp[:3, 3] - centre
+            self.info = {"radius": round(float(np.linalg.norm(r - (r @ axis) * axis)), 3)}
+        if self.grasp is None:
+            return None, {}
+        centre, axis = self.fit
+        A = native.copy()
+        rows = np.flatnonzero(A[:, 9] < HELD_WIDTH)
+        if len(rows) == 0:
+            return None, {}
+        for t in rows:
+            M = rotation_motion(centre, axis, turn_angle(centre, axis, self.grasp[:3, 3], A[t, :3]))
+            T = M @ self.grasp
+            A[t, :3], A[t, 3:9] = T[:3, 3], rot6d(T[:3, :3][None])[0]
+        rec = {} if self.reported else {"held": self.info}
+        self.reported = True
+        return A, rec
+
+
 def act_batch(ctrls: list, histories: list[list], affordances: list[dict | None], width: int = 1) -> list[Chunk]:
     """``[c.act(h, a) for ...]`` with the policy controllers that share a network and guidance batched into
     ONE forward pass (``PolicyController.act_many``, at batch size ``width`` or more); any other controller
@@ -602,4 +690,4 @@ def load_controller(source: PolicySource, cache: ControllerCache | None = None) 
     policy = cache.policy(source) if cache is not None else load_checkpoint(source.path, source.device,
                                                                             source.handle_roll)
     return PolicyController(policy, guidance_for(policy.cfg, source), label=source.label, device=source.device,
-                            posture=source.posture)
+                            posture=source.posture, held=source.held)

@@ -28,6 +28,8 @@ GuidanceMode = Literal["default", "on", "off", "none"]
 ControllerKind = Literal["checkpoint", "oracle", "wrong", "hold"]
 PostureMode = Literal["off", "arc", "pitch"]
 POSTURES: tuple[str, ...] = get_args(PostureMode)
+HeldMode = Literal["policy", "carry"]  # after the grasp: the policy's own targets, or carried about the hinge
+HELD_MODES: tuple[str, ...] = get_args(HeldMode)
 HandleRollMode = Literal["auto", "on", "off"]
 HANDLE_ROLLS: tuple[str, ...] = get_args(HandleRollMode)
 TurnMode = Literal["off", "guide", "project"]  # post-contact turn: none, a guidance term, a projection
@@ -108,6 +110,7 @@ class PolicySource:
     device: str = "cpu"
     posture: PostureMode = "off"  # "arc": a TCP policy grasps with the arm posture chosen from the affordance
     handle_roll: HandleRollMode = "auto"  # auto: on for contact-frame checkpoints; on / off force it
+    held: HeldMode = "policy"  # "carry": a TCP policy's held targets carried about the transferred hinge
 
     @property
     def label(self) -> str:
@@ -117,6 +120,7 @@ class PolicySource:
             extra += f", turn {self.guidance_turn}" if self.guidance_turn != "off" else ""
             extra += f", path progress {self.path_progress:g} m/step" if self.path_progress is not None else ""
             extra += f", reach {self.reach}" if self.reach != DEFAULT_REACH else ""
+            extra += f", held {self.held}" if self.held != "policy" else ""
             return f"{self.path} (guidance {self.guidance}{extra})"
         return self.kind
 
@@ -180,6 +184,7 @@ class EpisodeResult:
     guidance_chunks: int = 0  # chunks on which guidance acted
     n_chunks: int = 0
     posture: dict[str, Any] = field(default_factory=dict)  # the arm posture choice (posture "arc"), if made
+    held: dict[str, Any] = field(default_factory=dict)  # the carried pull (held "carry"): when it began, the radius
     route: str | None = None  # the motion kind whose member of a routed checkpoint acted (None: its default)
     wall_s: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)
@@ -197,7 +202,7 @@ class EpisodeResult:
     SUMMARY_FIELDS = (
         "policy", "success", "steps", "success_step", "final_opening", "max_opening", "grasped", "ever_grasped",
         "affordance_source", "contact", "trajectory", "gt_contact", "contact_error", "transfer",
-        "guidance_chunks", "n_chunks", "posture", "route", "wall_s", "timings", "error", "rrd",
+        "guidance_chunks", "n_chunks", "posture", "held", "route", "wall_s", "timings", "error", "rrd",
     )
 
     def to_dict(self, trace: bool = False) -> dict[str, Any]:

@@ -338,6 +338,8 @@ class TraceRecorder:
         res.guidance_chunks += int(rec.guidance_active)
         if "posture" in chunk.info:
             res.posture = {"step": step, **chunk.info["posture"]}
+        if "held" in chunk.info:
+            res.held = {"step": step, **chunk.info["held"]}
         if self.keep_trace:
             res.chunks.append(rec)
         lg = self.logger

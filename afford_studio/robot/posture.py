@@ -61,19 +61,17 @@ def hinge_axis(trajectory: np.ndarray, contact: np.ndarray | None = None) -> np.
     return np.linalg.svd(P - P.mean(0))[2][2]
 
 
-def arc_motions(contact: np.ndarray, traj: np.ndarray) -> np.ndarray:
-    """Rigid motions (L, 4, 4), world frame, that carry the contact ``c`` (3,) to each point of the
-    post-contact path ``traj`` (L, 3): a rotation about the axis of the circle through ``c`` and the path
-    when the path bends (a door, ``hinge_axis``), a translation when it is straight to ``STRAIGHT_TOL`` (a
-    drawer)."""
+def hinge_circle(contact: np.ndarray, traj: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The hinge a door's post-contact path turns about: a point on its axis (3,), the circle's centre in the
+    path's plane, and the unit axis (3,) oriented so the path turns positively about it (right hand), both
+    world frame; None for a straight path (``hinge_axis``). The circle is a least-squares (Kasa) fit through
+    the contact ``c`` (3,) and the path ``traj`` (L, 3)."""
     c = np.asarray(contact, dtype=np.float64).reshape(3)
     P = np.asarray(traj, dtype=np.float64).reshape(-1, 3)
     pts = np.vstack([c, P])  # (L + 1, 3)
-    out = np.tile(np.eye(4), (len(P), 1, 1))
     n = hinge_axis(pts)
     if n is None:
-        out[:, :3, 3] = P - c
-        return out
+        return None
     chord = pts[-1] - pts[0]
     u = chord / np.linalg.norm(chord)
     centred = pts - pts.mean(0)
@@ -84,14 +82,44 @@ def arc_motions(contact: np.ndarray, traj: np.ndarray) -> np.ndarray:
     A = np.column_stack([2 * xy, np.ones(len(xy))])  # Kasa fit: |p|^2 = 2 p.o + k
     o2 = np.linalg.lstsq(A, (xy**2).sum(1), rcond=None)[0][:2]
     centre = pts.mean(0) + o2[0] * e1 + o2[1] * e2
-    r0 = c - centre
+    if np.cross(c - centre, pts[-1] - centre) @ n < 0:
+        n = -n
+    return centre, n
+
+
+def turn_angle(centre: np.ndarray, axis: np.ndarray, start: np.ndarray, p: np.ndarray) -> float:
+    """The signed angle (rad) about ``axis`` (3,) through ``centre`` (3,) from point ``start`` (3,) to ``p``
+    (3,), both projected onto the plane normal to the axis."""
+    r0, r1 = start - centre, p - centre
+    r0 = r0 - (r0 @ axis) * axis
+    r1 = r1 - (r1 @ axis) * axis
+    return float(np.arctan2(np.cross(r0, r1) @ axis, r0 @ r1))
+
+
+def arc_motions(contact: np.ndarray, traj: np.ndarray) -> np.ndarray:
+    """Rigid motions (L, 4, 4), world frame, that carry the contact ``c`` (3,) to each point of the
+    post-contact path ``traj`` (L, 3): a rotation about the axis of the circle through ``c`` and the path
+    when the path bends (a door, ``hinge_circle``), a translation when it is straight to ``STRAIGHT_TOL`` (a
+    drawer)."""
+    c = np.asarray(contact, dtype=np.float64).reshape(3)
+    P = np.asarray(traj, dtype=np.float64).reshape(-1, 3)
+    out = np.tile(np.eye(4), (len(P), 1, 1))
+    fit = hinge_circle(c, P)
+    if fit is None:
+        out[:, :3, 3] = P - c
+        return out
+    centre, n = fit
     for k, p in enumerate(P):
-        rk = p - centre
-        ang = np.arctan2(np.cross(r0, rk) @ n, r0 @ rk)
-        R = rotation_about(n, ang)
-        out[k, :3, :3] = R
-        out[k, :3, 3] = centre - R @ centre
+        out[k] = rotation_motion(centre, n, turn_angle(centre, n, c, p))
     return out
+
+
+def rotation_motion(centre: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """The rigid motion (4, 4) turning by ``angle`` (rad) about ``axis`` (3,) through ``centre`` (3,)."""
+    M = np.eye(4)
+    M[:3, :3] = rotation_about(axis, angle)
+    M[:3, 3] = centre - M[:3, :3] @ centre
+    return M
 
 
 def _pose_error_jacobian(panda: Panda, q: np.ndarray, goal: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
