@@ -180,7 +180,6 @@ def test_advance_held_moves_only_held_closed_rows_after_now_along_the_path():
 
 @pytest.mark.parametrize("argv,message", [
     (["--path-progress", "0.2"], "--path-progress: must be in [0, 0.05] metres per control step, got 0.2"),
-    (["--path-progress", "0.004", "--guidance", "off"], "--path-progress: needs guidance on"),
     (["--path-progress", "0.004"], "this checkpoint was not trained with path actions"),
 ])
 def test_eval_refuses_path_progress_in_one_line(tmp_path, capsys, argv, message):
@@ -198,16 +197,19 @@ def test_eval_refuses_path_progress_in_one_line(tmp_path, capsys, argv, message)
 
 
 def test_a_path_checkpoint_runs_with_the_default_progress_unless_told_otherwise():
-    from afford_studio.eval.controllers import guidance_for
+    from afford_studio.eval.controllers import execution_for
     from afford_studio.eval.episode import PolicySource
+    from afford_studio.policy.config import ExecutionConfig
 
     path_cfg = tiny_config("afforddp", **get_layout("path_up").overrides())
     tcp_cfg = tiny_config("afforddp", **get_layout("aligned_up").overrides())
     on = dict(kind="checkpoint", path="x", guidance="on")
-    assert guidance_for(path_cfg, PolicySource(**on)).path_progress == P.DEFAULT_PROGRESS
-    assert guidance_for(path_cfg, PolicySource(**on, path_progress=0.0)).path_progress == 0.0
-    assert guidance_for(path_cfg, PolicySource(**on, path_progress=0.01)).path_progress == 0.01
-    assert guidance_for(tcp_cfg, PolicySource(**on)).path_progress == 0.0
+    assert execution_for(path_cfg, PolicySource(**on)).path_progress == P.DEFAULT_PROGRESS
+    assert execution_for(path_cfg, PolicySource(**on, path_progress=0.0)).path_progress == 0.0
+    assert execution_for(path_cfg, PolicySource(**on, path_progress=0.01)).path_progress == 0.01
+    assert execution_for(tcp_cfg, PolicySource(**on)).path_progress == 0.0
+    with pytest.raises(ValueError, match="ExecutionConfig.path_progress must be in"):
+        ExecutionConfig(path_progress=0.2)
 
 
 def test_the_path_action_space_reads_the_held_gripper_from_the_raw_state(path_policy):

@@ -11,7 +11,7 @@ import pytest
 
 from afford_studio.affordance.motion import MOTION_KINDS, motion_kind
 from afford_studio.policy.checkpoint import CheckpointError, atomic_save_safetensors, policy_metadata
-from afford_studio.policy.routing import ROUTES_FILE, ROUTES_FORMAT, RoutedPolicy, member_guidance, read_routes
+from afford_studio.policy.routing import ROUTES_FILE, ROUTES_FORMAT, RoutedPolicy, member_execution, read_routes
 
 
 def _arc(axis: np.ndarray, radius: float = 0.4, angle: float = 0.6, n: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -95,7 +95,7 @@ def test_read_routes_refuses_what_is_not_a_subfolder_route(tmp_path):
 
 def test_routed_checkpoint_runs_the_member_its_affordance_routes_to(tmp_path):
     from afford_studio.eval.controllers import PolicyController, load_checkpoint
-    from afford_studio.policy.config import GuidanceConfig
+    from afford_studio.policy.config import ExecutionConfig, GuidanceConfig
     from afford_studio.policy.path import DEFAULT_PROGRESS
 
     ck = _routed(tmp_path)
@@ -118,11 +118,11 @@ def test_routed_checkpoint_runs_the_member_its_affordance_routes_to(tmp_path):
            "state": rng.normal(0, 0.3, (1, 2, 16)).astype(np.float32)}
     for a, member, rule in ((aff(*side), pol.members["vertical_hinge"], DEFAULT_PROGRESS), (aff(*drop), pol.default, 0.0)):
         got = pol.predict(obs, a, guidance=g, seed=3)
-        want = member.predict(obs, a, guidance=GuidanceConfig(enabled=True, path_progress=rule), seed=3)
+        want = member.predict(obs, a, guidance=g, execution=ExecutionConfig(path_progress=rule), seed=3)
         assert np.array_equal(got.action_full.numpy(), want.action_full.numpy())
-    assert member_guidance(pol.default.cfg, GuidanceConfig(path_progress=0.01)).path_progress == 0.0
-    assert member_guidance(pol.members["vertical_hinge"].cfg, GuidanceConfig(path_progress=0.01)).path_progress == 0.01
-    assert member_guidance(pol.default.cfg, None) is None
+    assert member_execution(pol.default.cfg, ExecutionConfig(path_progress=0.01)).path_progress == 0.0
+    assert member_execution(pol.members["vertical_hinge"].cfg, ExecutionConfig(path_progress=0.01)).path_progress == 0.01
+    assert member_execution(pol.default.cfg, None) == ExecutionConfig()
 
     # the studio's Samples tab says which member drew the samples (nothing for a one-policy checkpoint)
     from web_panels.samples_panel import policy_member_text

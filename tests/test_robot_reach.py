@@ -89,35 +89,21 @@ def test_an_unknown_reach_mode_is_refused_by_name():
     assert REACH_MODES == ("pose", "position_first")
 
 
-def test_the_reach_mode_travels_from_the_policy_source_into_the_sampler_config():
-    from afford_studio.eval.controllers import guidance_for
+def test_the_reach_mode_travels_from_the_policy_source_into_the_execution_config():
+    from afford_studio.eval.controllers import execution_for
     from afford_studio.eval.episode import PolicySource, ReachMode
-    from afford_studio.policy.config import GuidanceConfig, PolicyConfig
+    from afford_studio.policy.config import ExecutionConfig, PolicyConfig
 
     from typing import get_args
 
     assert get_args(ReachMode) == REACH_MODES  # the CLI's choices are the executor's modes
-    assert DEFAULT_REACH == "position_first" == GuidanceConfig().reach == PolicySource().reach
+    assert DEFAULT_REACH == "position_first" == ExecutionConfig().reach == PolicySource().reach
     cfg = PolicyConfig()
-    on = dict(kind="checkpoint", path="x", guidance="on")
-    assert guidance_for(cfg, PolicySource(**on)).reach == "position_first"
-    assert guidance_for(cfg, PolicySource(**on, reach="pose")).reach == "pose"
-    with pytest.raises(ValueError, match="GuidanceConfig.reach must be one of"):
-        GuidanceConfig(reach="nearest").validate(16, 10)
+    for mode in ("on", "none"):  # the IK's mode is the executor's, whatever the sampler
+        on = dict(kind="checkpoint", path="x", guidance=mode)
+        assert execution_for(cfg, PolicySource(**on)).reach == "position_first"
+        assert execution_for(cfg, PolicySource(**on, reach="pose")).reach == "pose"
+    with pytest.raises(ValueError, match="ExecutionConfig.reach must be one of"):
+        ExecutionConfig(reach="nearest")
 
 
-def test_eval_refuses_reach_without_the_eta_one_sampler_in_one_line(tmp_path, capsys):
-    import json
-
-    from afford_studio.cli import main
-
-    ck = tmp_path / "ck"
-    ck.mkdir()
-    (ck / "policy.json").write_text(json.dumps({"config": {"variant": "afforddp", "action_space": "tcp"}}))
-    with pytest.raises(SystemExit) as ex:
-        main(["eval", "--task", "OpenDoor", "--checkpoint", str(ck), "--episodes", "1", "--reach", "pose",
-              "--guidance", "none"])
-    err = capsys.readouterr().err
-    assert ex.value.code == 2 and len(err.strip().splitlines()) == 1, err
-    assert ("--reach: pose is an option of the guided / eta = 1 sampler's executor (eta = 0 DDIM runs with "
-            "position_first); this run's guidance is 'none'") in err

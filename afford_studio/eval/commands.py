@@ -188,8 +188,6 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
                                      "checkpoint predicts joint targets")
     if path_progress is not None and not (math.isfinite(path_progress) and 0.0 <= path_progress <= 0.05):
         raise UsageError("--path-progress", f"must be in [0, 0.05] metres per control step, got {path_progress}")
-    if path_progress and guidance != "on":
-        raise UsageError("--path-progress", f"needs guidance on; this run's guidance is {guidance!r}")
     if path_progress and _checkpoint_field(checkpoint, "action_space", "joint") != "path":
         raise UsageError(checkpoint, "--path-progress advances path actions; this checkpoint was not trained "
                                      "with path actions (train --layout path_up)")
@@ -200,9 +198,6 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
                                      "predicts joint targets")
     if reach not in REACH_MODES:
         raise UsageError("--reach", f"unknown reach mode {reach!r}; choose one of {REACH_MODES}")
-    if reach != DEFAULT_REACH and guidance == "none":
-        raise UsageError("--reach", f"{reach} is an option of the guided / eta = 1 sampler's executor (eta = 0 DDIM "
-                                    f"runs with {DEFAULT_REACH}); this run's guidance is 'none'")
     return PolicySource(kind="checkpoint", path=str(checkpoint), guidance=guidance, reach=reach,
                         guidance_theta=guidance_theta, guidance_rate=guidance_rate, posture=posture,
                         handle_roll=handle_roll, guidance_trajectory=bool(guidance_trajectory),
@@ -344,11 +339,11 @@ def eval_cmd(
             sampled rows' rotations onto it (GuidanceConfig.turn_project); TCP-action checkpoints, guidance on.
         path_progress: metres per control step (path-action checkpoints; default 0.004 for them, 0 = off):
             while the handle is held, the sampled targets advance along the transferred trajectory at least
-            this fast (GuidanceConfig.path_progress).
+            this fast (ExecutionConfig.path_progress).
         reach: TCP-action checkpoints: what the IK turning TCP targets into joint targets gives up when a target
             cannot be reached exactly: position_first (the default) = a closing or holding target blocked by a
             joint limit keeps its position and the orientation gives; pose = always the full-pose solve (the
-            executor before; GuidanceConfig.reach).
+            executor before; ExecutionConfig.reach).
         posture: arc = a TCP-space policy grasps with the arm posture (elbow swivel) chosen from the
             transferred affordance so the predicted opening stays inside the joint limits; pitch = it turns
             its grasp about a handle bar parallel to the hinge by the angle the arm can follow through the

@@ -61,15 +61,18 @@ class PolicyController:
     """A trained ``AffordancePolicy`` (any variant). ``guidance``: a GuidanceConfig, or None for eta=0 DDIM."""
 
     def __init__(self, policy, guidance=None, label: str = "policy", device: str = "cpu", posture: str = "off",
-                 held: str = "policy"):
+                 held: str = "policy", execution=None):
+        from afford_studio.policy.config import ExecutionConfig
+
         self.policy = policy
         self.cfg = policy.cfg
         self.guidance = guidance
+        self.execution = ExecutionConfig() if execution is None else execution
         self.label = label
         from afford_studio.policy.layout import Layout
 
         tcp = Layout.of(self.cfg).actions.tcp_targets
-        reach = guidance.reach if guidance is not None else DEFAULT_REACH
+        reach = self.execution.reach
         aligned = getattr(self.cfg, "frame", "world") == "aligned"  # the frame that follows the trajectory
         self.posture = (ArcPosture() if posture == "arc" else GraspPitch(reach) if posture == "pitch"
                         else BarRoll(reach) if aligned else None) \
@@ -130,7 +133,8 @@ class PolicyController:
         st = np.stack([self._observed(o.state) for o in history])[None].astype(np.float32)  # (1, n_obs, 16)
         aff = None if affordance is None else policy_affordance([affordance])
         res = self.policy.predict({"point_cloud": pc, "state": st}, aff, guidance=self.guidance,
-                                  generator=self.generator, return_trace=self.guidance is not None)
+                                  generator=self.generator, return_trace=self.guidance is not None,
+                                  execution=self.execution)
         active, iters = False, 0
         tr = getattr(res, "trace", None)
         if tr is not None and self.guidance is not None and self.guidance.enabled:
@@ -164,7 +168,8 @@ class PolicyController:
         aff = None if affordances[0] is None else policy_affordance([affordances[i] for i in rows])
         gens = [c.generator for c in ctrls] + [torch.Generator().manual_seed(0) for _ in range(pad)]
         res = head.policy.predict({"point_cloud": pc, "state": st}, aff, guidance=head.guidance,
-                                  generator=gens[0] if len(gens) == 1 else gens, return_trace=head.guidance is not None)
+                                  generator=gens[0] if len(gens) == 1 else gens, return_trace=head.guidance is not None,
+                                  execution=head.execution)
         tr = getattr(res, "trace", None)
         out = []
         for b in range(n):
@@ -181,7 +186,7 @@ class PolicyController:
         """Controllers with equal keys can act in one batched call (same network, guidance, inputs; a routed
         checkpoint's episodes by the member their affordance routes to)."""
         route = self.policy.route(affordance) if hasattr(self.policy, "route") else None
-        return (id(self.policy), route, repr(self.guidance), affordance is None)
+        return (id(self.policy), route, repr(self.guidance), repr(self.execution), affordance is None)
 
 
 def policy_affordance(affordances: list[dict]) -> dict[str, np.ndarray]:
@@ -565,17 +570,24 @@ def guidance_for(cfg, source: PolicySource):
             kw["turn"] = True
         elif source.guidance_turn == "project":
             kw["turn_project"] = True
-        if source.reach != g.reach:
-            kw["reach"] = source.reach
-        if source.path_progress is not None:
-            kw["path_progress"] = float(source.path_progress)
-        elif getattr(cfg, "action_space", "joint") == "path":  # the path layout's own execution rule
-            from afford_studio.policy.path import DEFAULT_PROGRESS
-
-            kw["path_progress"] = DEFAULT_PROGRESS
         if kw:
             g = dataclasses.replace(g, **kw)
     return g
+
+
+def execution_for(cfg, source: PolicySource):
+    """The ``ExecutionConfig`` a ``PolicySource`` asks for: its IK reach mode, and its held-gripper progress
+    floor (a path-action checkpoint's own ``policy.path.DEFAULT_PROGRESS`` unless the source sets one)."""
+    from afford_studio.policy.config import ExecutionConfig
+
+    progress = 0.0
+    if source.path_progress is not None:
+        progress = float(source.path_progress)
+    elif getattr(cfg, "action_space", "joint") == "path":  # the path layout's own execution rule
+        from afford_studio.policy.path import DEFAULT_PROGRESS
+
+        progress = DEFAULT_PROGRESS
+    return ExecutionConfig(reach=source.reach, path_progress=progress)
 
 
 # ---------------------------------------------------------------------------------------------- scripted
@@ -690,4 +702,4 @@ def load_controller(source: PolicySource, cache: ControllerCache | None = None) 
     policy = cache.policy(source) if cache is not None else load_checkpoint(source.path, source.device,
                                                                             source.handle_roll)
     return PolicyController(policy, guidance_for(policy.cfg, source), label=source.label, device=source.device,
-                            posture=source.posture, held=source.held)
+                            posture=source.posture, held=source.held, execution=execution_for(policy.cfg, source))

@@ -103,8 +103,8 @@ class PolicySource:
     guidance_trajectory: bool = False  # GuidanceConfig.trajectory: post-contact trajectory guidance as well
     guidance_traj_theta: float | None = None  # override GuidanceConfig.traj_theta
     guidance_turn: TurnMode = "off"  # TURN_MODES: "guide" = GuidanceConfig.turn, "project" = .turn_project
-    path_progress: float | None = None  # GuidanceConfig.path_progress; None: path.DEFAULT_PROGRESS for path actions
-    reach: ReachMode = DEFAULT_REACH  # GuidanceConfig.reach: what a TCP target the IK cannot reach exactly gives up
+    path_progress: float | None = None  # ExecutionConfig.path_progress; None: path.DEFAULT_PROGRESS for path actions
+    reach: ReachMode = DEFAULT_REACH  # ExecutionConfig.reach: what a TCP target the IK cannot reach exactly gives up
     n_action: int = 8  # chunk length of the scripted controllers (checkpoints use their config)
     wrong_offset: float = 0.25
     device: str = "cpu"

@@ -1,6 +1,6 @@
 """The policy layer: AffordDP's affordance-conditioned point-cloud diffusion policy (and its ablations).
 
-Public API: ``PolicyConfig``/``GuidanceConfig``/``preset`` (config), ``AffordancePolicy``/``PredictResult``/
+Public API: ``PolicyConfig``/``GuidanceConfig``/``ExecutionConfig``/``preset`` (config), ``AffordancePolicy``/``PredictResult``/
 ``SampleTrace`` (policy), ``train_policy`` (train), ``load_policy``/``CheckpointError`` (checkpoint); the
 training windows are ``afford_studio.data.dataset.WindowDataset``. Submodules are imported lazily so
 ``import afford_studio.policy`` is cheap.
@@ -13,6 +13,8 @@ Typical use::
 
 For a like-for-like guidance ablation compare ``GuidanceConfig(enabled=False)`` (the same eta = 1
 sampler and random stream) with a guided ``GuidanceConfig``; ``guidance=None`` is DP3's eta = 0 DDIM.
+``predict(..., execution=ExecutionConfig(...))`` sets how the drawn sample becomes joint targets (the IK's
+``reach`` mode for TCP actions, a path policy's held-gripper ``path_progress``), whatever the sampler.
 On a shared CPU use ``torch.set_num_threads(1)``: at batch 1 a second thread gains nothing and, under
 competing load, OpenMP waiting made 2-thread sampling 5-10x slower here.
 """
@@ -24,6 +26,7 @@ import importlib
 _EXPORTS = {
     "PolicyConfig": "config",
     "GuidanceConfig": "config",
+    "ExecutionConfig": "config",
     "preset": "config",
     "tiny_config": "config",
     "AffordancePolicy": "policy",

@@ -1,4 +1,5 @@
-"""Configuration dataclasses of the policy layer: the network/training config and the guidance config.
+"""Configuration dataclasses of the policy layer: the network/training config, the guidance config (how a
+sample is steered while it is drawn) and the execution config (how a drawn sample becomes joint targets).
 
 Two presets of :class:`PolicyConfig` exist (:func:`preset`):
 
@@ -53,6 +54,30 @@ RECIPES: tuple[str, ...] = ("default", "dp3")
 DP3_RECIPE: dict[str, Any] = {"train_timesteps": 100, "prediction_type": "sample", "normalize_point_cloud": True}
 """The fields in which DP3's training recipe differs from ours (DP3 release: ``noise_scheduler.num_train_timesteps:
 100``, ``prediction_type: sample``, and its dataset normalizer fits ``point_cloud`` in "limits" mode)."""
+
+
+@dataclass(frozen=True)
+class ExecutionConfig:
+    """How ``AffordancePolicy.predict`` turns a finished sample into the chunk's joint targets: the settings
+    that act after sampling, apart from the guidance that shapes the sample (``GuidanceConfig``)."""
+
+    reach: str = DEFAULT_REACH
+    """TCP-action policies: what the IK that turns the sampled TCP targets into joint targets gives up when a
+    target cannot be reached exactly (``robot.state.REACH_MODES``): "position_first" (the default) keeps the
+    position of a closing or holding target blocked by a joint limit and lets the orientation give, "pose"
+    keeps the full-pose solve (``joints_from_tcp_actions``)."""
+    path_progress: float = 0.0
+    """Path-action policies only (``path_up``): metres per control step. While the handle is held (the
+    fingers stopped on something, ``HOLD_WIDTHS``), each closed-gripper row h steps after now is advanced
+    along tau to at least s_now + h x path_progress, s_now the arc length of the TCP's projection; 0 = off.
+    It breaks the held-still attractor: a policy that keeps predicting the closing phase's targets."""
+
+    def __post_init__(self) -> None:
+        if self.reach not in REACH_MODES:
+            raise ValueError(f"ExecutionConfig.reach must be one of {REACH_MODES}, got {self.reach!r}")
+        if not (isinstance(self.path_progress, (int, float)) and math.isfinite(self.path_progress)
+                and 0.0 <= self.path_progress <= 0.05):
+            raise ValueError(f"ExecutionConfig.path_progress must be in [0, 0.05] metres per step, got {self.path_progress}")
 
 
 @dataclass
@@ -116,24 +141,9 @@ class GuidanceConfig:
     (``guidance.project_turn``), a hard version of ``turn`` (TCP-action policies)."""
     turn_weight: float = 0.1
     """Metres per radian: the turn term's weight against the position terms (0.3 rad counts as 3 cm)."""
-    path_progress: float = 0.0
-    """Extension, path-action policies only (``path_up``): metres per control step. While the handle is held
-    (the fingers stopped on something, ``HOLD_WIDTHS``), each closed-gripper row h steps after now is
-    advanced along tau to at least s_now + h x path_progress, s_now the arc length of the TCP's projection;
-    0 = off. It breaks the held-still attractor: a policy that keeps predicting the closing phase's targets."""
-    reach: str = DEFAULT_REACH
-    """TCP-action policies: what the IK that turns the sampled TCP targets into joint targets gives up when a
-    target cannot be reached exactly (``robot.state.REACH_MODES``): "position_first" (the default) keeps the
-    position of a closing or holding target blocked by a joint limit and lets the orientation give, "pose"
-    keeps the full-pose solve (``joints_from_tcp_actions``). ``predict(guidance=None)`` uses the default."""
-
     def validate(self, horizon: int, n_inference_steps: int) -> None:
         if not (math.isfinite(self.traj_theta) and self.traj_theta > 0):
             raise ValueError(f"GuidanceConfig.traj_theta must be a finite number > 0 (metres), got {self.traj_theta}")
-        if self.reach not in REACH_MODES:
-            raise ValueError(f"GuidanceConfig.reach must be one of {REACH_MODES}, got {self.reach!r}")
-        if not (math.isfinite(self.path_progress) and 0.0 <= self.path_progress <= 0.05):
-            raise ValueError(f"GuidanceConfig.path_progress must be in [0, 0.05] metres per step, got {self.path_progress}")
         if not (math.isfinite(self.turn_weight) and self.turn_weight > 0):
             raise ValueError(f"GuidanceConfig.turn_weight must be a finite number > 0, got {self.turn_weight}")
         if (self.trajectory or self.turn) and not (math.isfinite(self.open_width) and self.open_width > 0):

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from afford_studio.policy.config import GuidanceConfig, PolicyConfig
+from afford_studio.policy.config import ExecutionConfig, GuidanceConfig, PolicyConfig
 from afford_studio.policy.diffusion import ddim_mean, ddim_steps, make_scheduler, x0_and_eps
 from afford_studio.policy.encoders import ObservationEncoder
 from afford_studio.policy.guidance import (dsg_update, gated_contact_loss, network_gradient, project_turn,
@@ -224,6 +224,7 @@ class AffordancePolicy(nn.Module):
         return_trace: bool = False,
         base_pose: np.ndarray | None = None,
         seed: int | None = None,
+        execution: ExecutionConfig | None = None,
     ) -> PredictResult:
         """Sample an action sequence.
 
@@ -234,18 +235,22 @@ class AffordancePolicy(nn.Module):
         (``GuidanceConfig(enabled=False)`` is the matching unguided sampler). ``generator``/``seed`` make
         the sample reproducible; ``generator`` may also be a list of B generators (one per row: each row's
         noise is then what its generator gives alone). ``base_pose``: the robot base in the world (4x4) for FK, default identity.
+        ``execution``: how the sample becomes joint targets (``ExecutionConfig``: the IK's reach mode, a path
+        policy's held-gripper progress floor); None = its defaults.
         """
+        execution = ExecutionConfig() if execution is None else execution
         if seed is not None and generator is None:
             generator = torch.Generator().manual_seed(seed)
         if not self.training:  # the usual case: no walk over every module (36 walks cost 0.1 s an episode)
-            return self._predict(obs, affordance, guidance, generator, return_trace, base_pose)
+            return self._predict(obs, affordance, guidance, generator, return_trace, base_pose, execution)
         self.eval()
         try:
-            return self._predict(obs, affordance, guidance, generator, return_trace, base_pose)
+            return self._predict(obs, affordance, guidance, generator, return_trace, base_pose, execution)
         finally:
             self.train(True)
 
-    def _predict(self, obs, affordance, guidance, generator, return_trace, base_pose) -> PredictResult:
+    def _predict(self, obs, affordance, guidance, generator, return_trace, base_pose,
+                 execution: ExecutionConfig) -> PredictResult:
         cfg = self.cfg
         obs, affordance = self._prepare_obs(obs, affordance)
         B = obs["point_cloud"].shape[0]
@@ -300,14 +305,13 @@ class AffordancePolicy(nn.Module):
                 self._record_step(tr, sample, x0, gate, grad, guide_now, contact, rot, base_pose, traj)
 
         planned = self.normalizer.unnormalize("action", sample)  # (B, T, D) policy frame
-        if guidance is not None and guidance.path_progress > 0:
-            planned = self._advance_held(planned, obs["state"], contact, rot, traj, guidance.path_progress)
+        if execution.path_progress > 0:
+            planned = self._advance_held(planned, obs["state"], contact, rot, traj, execution.path_progress)
         native = self.layout.actions_out(planned, contact, rot, traj)  # (B, T, D) world
         q_now = obs["state"][:, -1, : self.cfg.action_dim]  # (B, 9) the joints the chunk starts from
         if guidance is not None and guidance.enabled and guidance.turn_project and traj is not None:
             native = project_turn(native, traj, guidance, reference=self._tcp_now(q_now, base_pose))[0]
-        reach = guidance.reach if guidance is not None else GuidanceConfig.reach
-        action_full = self.layout.joints(native, q_now, base_pose, reach)  # (B, T, 9)
+        action_full = self.layout.joints(native, q_now, base_pose, execution.reach)  # (B, T, 9)
         start = cfg.n_obs - 1
         result = PredictResult(action=action_full[:, start : start + cfg.n_action], action_full=action_full,
                                native=native)
@@ -338,7 +342,7 @@ class AffordancePolicy(nn.Module):
                              f"{self.layout.actions.name} actions")
 
     def _advance_held(self, a, state, contact, rot, traj, rate: float):
-        """The held-gripper progress floor (``GuidanceConfig.path_progress``) on path actions ``a`` (B, T, 11)."""
+        """The held-gripper progress floor (``ExecutionConfig.path_progress``) on path actions ``a`` (B, T, 11)."""
         if not hasattr(self.layout.actions, "advance_held"):
             raise ValueError("path_progress needs a path-action checkpoint (train --layout path_up)")
         return self.layout.actions.advance_held(a, state, contact, rot, traj, self.cfg.n_obs - 1, rate)

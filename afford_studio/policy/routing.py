@@ -126,23 +126,24 @@ class RoutedPolicy:
         return self.default if kind is None else self.members[kind]
 
     def predict(self, obs: dict, affordance: dict | None = None, guidance=None, generator=None,
-                return_trace: bool = False, base_pose=None, seed: int | None = None):
+                return_trace: bool = False, base_pose=None, seed: int | None = None, execution=None):
         pol = self.member(affordance)
-        return pol.predict(obs, affordance, guidance=member_guidance(pol.cfg, guidance), generator=generator,
-                           return_trace=return_trace, base_pose=base_pose, seed=seed)
+        return pol.predict(obs, affordance, guidance=guidance, generator=generator, return_trace=return_trace,
+                           base_pose=base_pose, seed=seed, execution=member_execution(pol.cfg, execution))
 
     def set_handle_roll(self, on: bool) -> None:
         for pol in (self.default, *self.members.values()):
             pol.set_handle_roll(on)
 
 
-def member_guidance(cfg, guidance):
-    """``guidance`` as a member runs it: a path-action member with its held-gripper progress floor
-    (``policy.path.DEFAULT_PROGRESS`` unless one is set), any other member without one."""
-    if guidance is None:
-        return None
+def member_execution(cfg, execution):
+    """``execution`` (an ``ExecutionConfig``, None = its defaults) as a member runs it: a path-action member
+    with its held-gripper progress floor (``policy.path.DEFAULT_PROGRESS`` unless one is set), any other
+    member without one."""
+    from afford_studio.policy.config import ExecutionConfig
     from afford_studio.policy.path import DEFAULT_PROGRESS
 
+    execution = ExecutionConfig() if execution is None else execution
     if cfg.action_space == "path":
-        return guidance if guidance.path_progress > 0 else dataclasses.replace(guidance, path_progress=DEFAULT_PROGRESS)
-    return guidance if guidance.path_progress == 0 else dataclasses.replace(guidance, path_progress=0.0)
+        return execution if execution.path_progress > 0 else dataclasses.replace(execution, path_progress=DEFAULT_PROGRESS)
+    return execution if execution.path_progress == 0 else dataclasses.replace(execution, path_progress=0.0)

@@ -92,7 +92,7 @@ than ``POSITION_FIRST_TOL`` from its position, position-only from the same joint
 less (``reach_score``). Every other target (the approach, or one the solve has simply not reached yet) keeps
 its full-pose result in both modes."""
 DEFAULT_REACH = "position_first"
-"""The reach mode of every TCP-action policy unless told otherwise (``eval --reach``, ``GuidanceConfig.reach``):
+"""The reach mode of every TCP-action policy unless told otherwise (``eval --reach``, ``ExecutionConfig.reach``):
 chosen on the dev seeds (docs/results/reach-position-first/); ``pose`` is the executor before it."""
 POSITION_FIRST_TOL = 0.002
 """Metres: a full-pose solve that ends farther than this from its target position is retried position-only
