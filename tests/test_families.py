@@ -324,3 +324,27 @@ def test_handle_protocol_trains_on_side_hinged_doors_with_horizontal_bars():
         params = get_asset(e.category, e.seed).params
         door_width = params["width"] / (2 if params["layout"] == 1 else 1)
         assert abs(p.contact[0] - p.origin[0]) > 0.5 * door_width
+
+
+def test_eval_takes_the_instances_after_a_family_cell_and_refuses_a_bad_offset(capsys):
+    """``eval --family F --family-offset K``: the set's instances K.. of the family (15 after the cell's own
+    with K = 15), episode i with noise seed ``seed + i``; the offset needs --family and stays in range."""
+    from afford_studio.cli import main
+    from afford_studio.eval.commands import MAX_FAMILY_OFFSET
+    from afford_studio.eval.runner import make_specs
+
+    cell = make_specs("OpenDoor", "seen_instance", "easy", 15, seed=700000, seed_set="test", family="sink_cabinet")
+    after = make_specs("OpenDoor", "seen_instance", "easy", 30, seed=700015, seed_set="test", family="sink_cabinet",
+                       family_offset=15)
+    both = family_instances("OpenDoor", "sink_cabinet", "test", 30)
+    assert [s.instance for s in cell] == [e.seed for e in both[:15]]
+    assert [s.instance for s in after] == [e.seed for e in both[15:]] * 2  # cycled: each instance twice
+    assert [s.seed for s in after] == list(range(700015, 700045)) and {s.split for s in after} == {FAMILY_SPLIT}
+    for argv, message in ((["--family-offset", "15"], "--family-offset: skips instances of a family: it needs --family"),
+                          (["--family", "sink_cabinet", "--family-offset", str(MAX_FAMILY_OFFSET + 1)],
+                           f"--family-offset: must be in [0, {MAX_FAMILY_OFFSET}], got {MAX_FAMILY_OFFSET + 1}")):
+        with pytest.raises(SystemExit) as ex:
+            main(["eval", "--task", "OpenDoor", "--controller", "oracle", "--affordance", "gt", "--episodes", "1",
+                  *argv])
+        err = capsys.readouterr().err
+        assert ex.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err

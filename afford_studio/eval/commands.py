@@ -236,6 +236,19 @@ def parse_object(text: str) -> tuple[str, int]:
     return cat, int(inst)
 
 
+MAX_FAMILY_OFFSET = 300  # instances of a family ``eval --family-offset`` may skip (each one is generated first)
+
+
+def _check_family_offset(family: str | None, offset: int) -> None:
+    """``eval --family-offset``: only with ``--family``, within [0, ``MAX_FAMILY_OFFSET``] (one line, exit 2)."""
+    from afford_studio.errors import UsageError
+
+    if offset and family is None:
+        raise UsageError("--family-offset", "skips instances of a family: it needs --family")
+    if not 0 <= int(offset) <= MAX_FAMILY_OFFSET:
+        raise UsageError("--family-offset", f"must be in [0, {MAX_FAMILY_OFFSET}], got {offset}")
+
+
 def _family(task: str, family: str | None) -> str | None:
     """``family`` checked against the task's held-out families (one line, exit 2, for any other)."""
     if family is None:
@@ -293,6 +306,7 @@ def eval_cmd(
     categories: tuple[str, ...] = (),
     objects: tuple[str, ...] = (),
     family: Optional[str] = None,
+    family_offset: int = 0,
     max_steps: int = 0,
     rrd_dir: Optional[str] = None,
     trace: bool = False,
@@ -361,6 +375,8 @@ def eval_cmd(
         family: a held-out object family (afford-studio objects families) instead of --split: its 15 instances
             of the --set (default test), split "family"; the shipped memory and checkpoints hold none of them
             (a families-protocol checkpoint holds other instances of its training families).
+        family_offset: with --family, skip the set's first instances of the family: 15 takes the 15 after the
+            family cell's own, which no family cell has used (0 to 300).
         max_steps: control-step limit (0 = the task default).
         rrd_dir: write one rerun recording per episode into this folder.
         trace: keep per-step traces in the JSON (large).
@@ -377,6 +393,7 @@ def eval_cmd(
     src = resolve_source(controller, checkpoint, variant, guidance, guidance_theta, guidance_rate, posture, handle_roll,
                          guidance_trajectory, guidance_traj_theta, guidance_turn, path_progress, reach, held)
     _check_counts(episodes=episodes, workers=workers)
+    _check_family_offset(family, family_offset)
     check_source_checkpoint(src)
     uses_aff = controller == "checkpoint" and uses_affordance(variant)
     if affordance == "transfer" and uses_aff and not memory:
@@ -389,7 +406,8 @@ def eval_cmd(
     check_counts(episodes, workers, max_steps, seed=seed)  # a negative seed would crash every episode
     specs = make_specs(task, split, level, episodes, seed=seed, affordance=affordance if uses_aff else "none",
                        max_steps=max_steps, categories=list(categories) or None,
-                       objects=[parse_object(o) for o in objects] or None, seed_set=set, family=_family(task, family))
+                       objects=[parse_object(o) for o in objects] or None, seed_set=set, family=_family(task, family),
+                       family_offset=int(family_offset))
     if rrd_dir is not None:  # one file only for a single episode: the episode count is known here
         check_rrd_output(rrd_dir, len(specs), [("--json", json), ("--markdown", markdown)])
     opts = RunOptions(memory=memory, rrd=rrd_dir, keep_trace=trace, render=render)
@@ -410,6 +428,8 @@ def eval_cmd(
         cell["handle_roll"] = handle_roll
     if held != "policy":
         cell["held"] = held
+    if family_offset:
+        cell["family_offset"] = int(family_offset)
     if src.guidance_trajectory:
         cell["guidance_trajectory"] = True if src.guidance_traj_theta is None else float(src.guidance_traj_theta)
     if src.guidance_turn != "off":
@@ -421,7 +441,8 @@ def eval_cmd(
                 objects=list(objects), seed=seed, set=set, workers=workers, slots=slots, backend=backend, address=address,
                 affordance=affordance, memory=memory, guidance=src.guidance, guidance_trajectory=src.guidance_trajectory,
                 guidance_traj_theta=src.guidance_traj_theta, guidance_turn=src.guidance_turn,
-                path_progress=src.path_progress, reach=src.reach, posture=posture, held=held, handle_roll=handle_roll, controller=controller, max_steps=max_steps)
+                path_progress=src.path_progress, reach=src.reach, posture=posture, held=held, handle_roll=handle_roll, controller=controller, max_steps=max_steps,
+                family=family, family_offset=int(family_offset))
     report = {"cell": cell, "args": args, "elapsed_s": elapsed, "episodes": [r.to_dict(trace=trace) for r in results],
               "markdown": single_markdown(cell)}
     atomic_write_json(json, report)

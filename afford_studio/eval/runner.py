@@ -741,7 +741,7 @@ def episode_task(job: EpisodeJob) -> EpisodeResult:
 def make_specs(task: str, split: str, level: str, episodes: int, seed: int = 0, affordance: str = "transfer",
                max_steps: int = 0, categories: list[str] | None = None,
                objects: list[tuple[str, int]] | None = None, seed_set: str | None = None,
-               family: str | None = None) -> list[EpisodeSpec]:
+               family: str | None = None, family_offset: int = 0) -> list[EpisodeSpec]:
     """``episodes`` specs cycling over the split's objects; episode i gets seed ``seed + i``.
 
     With 5 objects in a split and 30 episodes each object gets 6 episodes with distinct noise draws.
@@ -750,7 +750,8 @@ def make_specs(task: str, split: str, level: str, episodes: int, seed: int = 0, 
     instances from the category generators (the seen split keeps the training objects: their noise draws are
     what is new); the caller passes the set's noise seed base (``seeds.EVAL_SET_SEEDS``). ``family``: a held-out
     object family (``assets.families``) instead of a split: that family's ``EVAL_SET_OBJECTS`` instances of
-    the seed set (default "test"), split "family"."""
+    the seed set (default "test"), split "family", after its first ``family_offset`` (0: the family cell's
+    own 15; 15: the next 15, which no family cell uses)."""
     from afford_studio.assets.splits import benchmark_instances, normalize_split, normalize_task, task_splits
     from afford_studio.seeds import EVAL_SET_OBJECTS
 
@@ -759,7 +760,7 @@ def make_specs(task: str, split: str, level: str, episodes: int, seed: int = 0, 
         from afford_studio.assets.families import FAMILY_SPLIT, family_instances
 
         split = FAMILY_SPLIT
-        pool = family_instances(task, family, seed_set or "test", EVAL_SET_OBJECTS)
+        pool = family_instances(task, family, seed_set or "test", family_offset + EVAL_SET_OBJECTS)[family_offset:]
     else:
         split = normalize_split(split)
         pool = (task_splits(task, split) if seed_set is None
