@@ -84,3 +84,18 @@ def test_transfer_says_when_the_hinge_was_read_across_the_bar():
     assert TransferResult.motion_text(res).startswith("a turn about an upright hinge (side-hinged door) (its hinge read")
     res.info = {"articulation": {"arc": True}}
     assert TransferResult.motion_text(res) == "a turn about an upright hinge (side-hinged door)"
+
+
+def test_transfer_warns_when_the_hinge_edge_of_a_centred_bar_is_a_guess():
+    from types import SimpleNamespace
+
+    from afford_studio.affordance.pipeline import TransferResult
+
+    def res(art):
+        return SimpleNamespace(info={"articulation": art}, fitness=1.0, part_points=np.zeros((0, 3)),
+                               source_part_points=np.zeros((0, 3)))
+
+    (w,) = TransferResult.warnings(res({"hinge": "across_bar", "side_offset": 0.025}))
+    assert w.startswith("the bar sits 2 % off its panel's middle: which edge holds the hinge is a guess")
+    assert TransferResult.warnings(res({"hinge": "across_bar", "side_offset": 0.2})) == []
+    assert TransferResult.warnings(res({"arc": True})) == []

@@ -73,7 +73,7 @@ def test_contact_line_and_transfer_warnings():
         return TransferResult.warnings(ns)
 
     good = dict(fitness=0.9, part_points=part, source_part_points=part - part.mean(0),
-                source=SimpleNamespace(contact=np.zeros(3)), R=np.eye(3), c3d=part.mean(0))
+                source=SimpleNamespace(contact=np.zeros(3)), R=np.eye(3), c3d=part.mean(0), info={})
     assert warnings_of(**good) == []
     w = warnings_of(**dict(good, fitness=0.66, c3d=part.mean(0) + [0, 0, 0.2]))
     assert len(w) == 2 and "fitness 0.66 is low" in w[0] and "20 cm from the target part" in w[1]

@@ -127,8 +127,12 @@ def test_horizontal_bar_on_a_tall_panel_turns_about_a_side_hinge():
     assert abs(fit_circle_3d(tau_s)[2][2]) > 0.99
     _, _, _, info_n = articulated_transfer(flap, c_s, F, c_t, F, tall, mode="arc", tgt_shape=wide)
     assert "hinge" not in info_n
-    # a centred bar on the same tall panel is read alike: a drop-down door that tall would reach the floor
-    assert hinge_across_bar(F, {"+a": 0.15, "-a": 0.15, "+b": 0.06, "-b": 0.44})
+    # a centred bar on the same tall panel is read alike: a drop-down door that tall would reach the floor;
+    # which edge holds its hinge is then a guess, and the info says how far off the middle the bar sits
+    centred = {"+a": 0.155, "-a": 0.145, "+b": 0.06, "-b": 0.44}
+    assert hinge_across_bar(F, centred)
+    assert articulated_transfer(flap, c_s, F, c_t, F, centred, mode="arc")[3]["side_offset"] == round(0.01 / 0.3, 3)
+    assert info["side_offset"] == round(0.14 / 0.3, 3)  # the off-centre bar above: its edge is clear
     # a vertical bar never reads as hinged across it, whatever the panel
     Fv = np.stack([b, -a, n], 1)
     assert not hinge_across_bar(Fv, {"+a": 0.5, "-a": 0.5, "+b": 0.05, "-b": 0.05})

@@ -224,6 +224,10 @@ The panel is measured as the part description measures it (``parts.describe_part
 stop at image edges, so the seam between twin doors ends a panel). On dev, drop-down doors (ovens,
 dishwashers, low flaps) measure at most 1.45 and side-hinged doors with horizontal bars at least 1.58."""
 HORIZONTAL_BAR_Z = 0.5  # |bar . z| below this: the bar lies within 30 degrees of horizontal
+SIDE_CLEAR_OFFSET = 0.1
+"""A door hinged across its bar has its hinge at the panel's far edge along the bar; with the bar nearer than
+this to its panel's middle (``bar_offset``) that edge is a guess (dev sink 30015: 0.025, hinged at the wrong
+edge), and the transfer says so (``TransferResult.warnings``)."""
 
 
 def panel_ratio(extents: dict) -> float:
@@ -293,6 +297,7 @@ def articulated_transfer(tau_s: np.ndarray, c_s: np.ndarray, src_frame: np.ndarr
         info["panel_ratio"] = round(panel_ratio(shape), 3)
         info["bar_offset"] = round(bar_offset(shape), 3)
     if hs is not None and hinge_across_bar(Ft, shape):
+        info["side_offset"] = round(bar_offset(tgt_extents), 3)  # what places the hinge at the far edge
         Ft, tgt_extents = hinge_frame(Ft, tgt_extents)
         info["hinge"] = "across_bar"
     if hs is None:

@@ -236,13 +236,20 @@ class TransferResult:
 
         across = (self.info.get("articulation") or {}).get("hinge") == "across_bar"
         return describe_motion(self.tau, self.c3d) + (
-            " (its hinge read across the horizontal bar: the panel is tall and the bar off its middle)" if across else "")
+            " (its hinge read across the horizontal bar: the panel is tall)" if across else "")
 
     def warnings(self) -> list[str]:
         """What looks wrong with this transfer, to check before using it: an ICP fitness under
-        ``LOW_FITNESS``, or an aligned source part whose centre lies more than ``FAR_PART_M`` from the target
-        part's (the alignment slid onto another surface)."""
+        ``LOW_FITNESS``, an aligned source part whose centre lies more than ``FAR_PART_M`` from the target
+        part's (the alignment slid onto another surface), or a door hinged across its bar whose bar sits so near
+        its panel's middle that the hinge's edge is a guess (``dynamic.SIDE_CLEAR_OFFSET``)."""
+        from afford_studio.affordance.dynamic import SIDE_CLEAR_OFFSET
+
         out = []
+        art = self.info.get("articulation") or {}
+        if art.get("hinge") == "across_bar" and float(art.get("side_offset", 1.0)) < SIDE_CLEAR_OFFSET:
+            out.append(f"the bar sits {100 * float(art['side_offset']):.0f} % off its panel's middle: which edge "
+                       "holds the hinge is a guess; check the trajectory's side")
         if float(self.fitness) < LOW_FITNESS:
             out.append(f"ICP fitness {self.fitness:.2f} is low (under {LOW_FITNESS:.2f}): the source part may not "
                        "match this part")
