@@ -50,6 +50,9 @@ def test_turned_execution_and_the_state_shown_back():
     np.testing.assert_allclose(T[:3, 3], T0[:3, 3], atol=2e-3)  # the TCP stays where it was told
     np.testing.assert_allclose(T[:3, :3], T0[:3, :3] @ roll.turn, atol=5e-3)  # turned a quarter about its z
     np.testing.assert_allclose(abs(T[:3, 2] @ T0[:3, 2]), 1.0, atol=1e-4)  # the approach axis is kept
+    from afford_studio.robot.state import tcp_from_state
+
+    np.testing.assert_allclose(tcp_from_state(state), T0, atol=1e-6)  # the state's TCP pose read back
     # the state of the turned TCP, shown back, is the state the policy commanded
     turned = np.concatenate([q[-1], T[:3, 3], quat_wxyz(T[:3, :3])])
     back = roll.observed(turned)

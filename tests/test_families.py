@@ -340,6 +340,9 @@ def test_eval_takes_the_instances_after_a_family_cell_and_refuses_a_bad_offset(c
     assert [s.instance for s in cell] == [e.seed for e in both[:15]]
     assert [s.instance for s in after] == [e.seed for e in both[15:]] * 2  # cycled: each instance twice
     assert [s.seed for s in after] == list(range(700015, 700045)) and {s.split for s in after} == {FAMILY_SPLIT}
+    for bad in (dict(family="sink_cabinet", family_offset=-1), dict(family_offset=15)):
+        with pytest.raises(ValueError, match="needs a family and must be >= 0"):
+            make_specs("OpenDoor", "seen_instance", "easy", 1, seed_set="test", **bad)
     for argv, message in ((["--family-offset", "15"], "--family-offset: skips instances of a family: it needs --family"),
                           (["--family", "sink_cabinet", "--family-offset", str(MAX_FAMILY_OFFSET + 1)],
                            f"--family-offset: must be in [0, {MAX_FAMILY_OFFSET}], got {MAX_FAMILY_OFFSET + 1}")):

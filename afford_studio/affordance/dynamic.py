@@ -295,7 +295,6 @@ def articulated_transfer(tau_s: np.ndarray, c_s: np.ndarray, src_frame: np.ndarr
     shape = tgt_extents if tgt_shape is None else tgt_shape
     if abs(Ft[2, 0]) < HORIZONTAL_BAR_Z:
         info["panel_ratio"] = round(panel_ratio(shape), 3)
-        info["bar_offset"] = round(bar_offset(shape), 3)
     if hs is not None and hinge_across_bar(Ft, shape):
         info["side_offset"] = round(bar_offset(tgt_extents), 3)  # what places the hinge at the far edge
         Ft, tgt_extents = hinge_frame(Ft, tgt_extents)

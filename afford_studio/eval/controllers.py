@@ -78,7 +78,6 @@ class PolicyController:
                         else BarRoll(reach) if aligned else None) \
             if tcp else None
         self.held = HeldCarry() if tcp and held == "carry" else None
-        self.held_reach = reach
         self.n_obs = int(self.cfg.n_obs)
         self.n_action = int(self.cfg.n_action)
         self.n_points = int(self.cfg.input_points)  # what the runner renders (the policy may crop it)
@@ -120,7 +119,7 @@ class PolicyController:
                     from afford_studio.robot.state import joints_from_tcp_actions
 
                     native = carried
-                    full = joints_from_tcp_actions(native, state[:9], thread_panda(), reach=self.held_reach)
+                    full = joints_from_tcp_actions(native, state[:9], thread_panda(), reach=self.execution.reach)
             if self.posture is not None:
                 full, more = self.posture.joints(native, state, affordance, full)
                 info = {**info, **more}
@@ -272,6 +271,8 @@ class ArcPosture:
 
 
 PITCH_RADIUS = 0.15  # m: the grasp's turn is chosen when the TCP first comes this near the contact
+
+
 def bar_to_hinge(affordance: dict) -> tuple[np.ndarray | None, float | None, str | None]:
     """The trajectory's hinge axis (3,) and the angle in degrees (0..90) between it and the detected handle bar
     (``affordance["handle_axis"]``), or ``(axis, None, why)`` where there is no hinge or no detected bar."""
@@ -316,15 +317,12 @@ class GraspPitch:
         while the fingers are open, about the TCP itself while they hold): the inverse of ``joints``' turn."""
         if self.choice is None or self.choice.angle == 0.0:
             return state
-        from scipy.spatial.transform import Rotation
-
         from afford_studio.robot.posture import rotation_about
-        from afford_studio.robot.state import quat_wxyz
+        from afford_studio.robot.state import quat_wxyz, tcp_from_state
 
         out = np.array(state, dtype=np.float64, copy=True)
         Rt = rotation_about(self.choice.axis, -self.choice.angle)
-        w, x, y, z = out[12:16]
-        out[12:16] = quat_wxyz(Rt @ Rotation.from_quat([x, y, z, w]).as_matrix())
+        out[12:16] = quat_wxyz(Rt @ tcp_from_state(out)[:3, :3])
         if out[7] + out[8] >= POSTURE_OPEN_WIDTH:
             out[9:12] = self.c + Rt @ (out[9:12] - self.c)
         return out.astype(np.asarray(state).dtype)
@@ -414,13 +412,10 @@ class BarRoll:
         ``joints``' turn)."""
         if self.turn is None:
             return state
-        from scipy.spatial.transform import Rotation
-
-        from afford_studio.robot.state import quat_wxyz
+        from afford_studio.robot.state import quat_wxyz, tcp_from_state
 
         out = np.array(state, dtype=np.float64, copy=True)
-        w, x, y, z = out[12:16]
-        out[12:16] = quat_wxyz(Rotation.from_quat([x, y, z, w]).as_matrix() @ self.turn.T)
+        out[12:16] = quat_wxyz(tcp_from_state(out)[:3, :3] @ self.turn.T)
         return out.astype(np.asarray(state).dtype)
 
     def joints(self, native: np.ndarray, state: np.ndarray, affordance: dict,
@@ -477,7 +472,7 @@ class HeldCarry:
         changes (no hinge, no grasp yet, or not TCP actions); ``observed``: the state (16,) as the policy saw it.
         The second value is the episode's record, once (the chunk the carry starts on)."""
         from afford_studio.robot.posture import rotation_motion, turn_angle
-        from afford_studio.robot.state import rot6d, rot_from_6d
+        from afford_studio.robot.state import rot6d, tcp_from_state
 
         if self.fit is None or native.shape[-1] != 10:
             return None, {}
@@ -485,12 +480,7 @@ class HeldCarry:
         if width >= HELD_WIDTH:
             self.grasp = None
         elif self.grasp is None and np.linalg.norm(observed[9:12] - self.c) <= HELD_RADIUS:
-            from scipy.spatial.transform import Rotation
-
-            w, x, y, z = observed[12:16]
-            self.grasp = np.eye(4)
-            self.grasp[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
-            self.grasp[:3, 3] = observed[9:12]
+            self.grasp = tcp_from_state(observed)
             centre, axis = self.fit
             r = self.grasp[:3, 3] - centre
             self.info = {"radius": round(float(np.linalg.norm(r - (r @ axis) * axis)), 3)}

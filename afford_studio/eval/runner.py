@@ -756,6 +756,8 @@ def make_specs(task: str, split: str, level: str, episodes: int, seed: int = 0, 
     from afford_studio.seeds import EVAL_SET_OBJECTS
 
     task = normalize_task(task)
+    if int(family_offset) < 0 or (family_offset and family is None):
+        raise ValueError(f"family_offset {family_offset} needs a family and must be >= 0")
     if family is not None:
         from afford_studio.assets.families import FAMILY_SPLIT, family_instances
 

@@ -28,6 +28,18 @@ def quat_wxyz(R: Rotation) -> QuatWXYZ:
     return q if q[0] >= 0 else -q
 
 
+def tcp_from_state(state: State) -> Pose:
+    """The TCP pose (4x4, world) a state (16,) records: the inverse of ``state_from_tcp``'s TCP part."""
+    from scipy.spatial.transform import Rotation as _R
+
+    s = np.asarray(state, dtype=np.float64).reshape(-1)
+    w, x, y, z = s[12:16]
+    T = np.eye(4)
+    T[:3, :3] = _R.from_quat([x, y, z, w]).as_matrix()
+    T[:3, 3] = s[9:12]
+    return T
+
+
 def state_from_tcp(q: Joints, tcp: Pose) -> State:
     """The (16,) float32 state of joints ``q`` (9,) whose TCP pose (4x4, world) is ``tcp``."""
     q = np.asarray(q, dtype=np.float64).reshape(-1)
