@@ -14,8 +14,9 @@ from afford_studio.policy.checkpoint import CheckpointError, atomic_save_safeten
 from afford_studio.policy.routing import ROUTES_FILE, ROUTES_FORMAT, RoutedPolicy, member_execution, read_routes
 
 
-def _arc(axis: np.ndarray, radius: float = 0.4, angle: float = 0.6, n: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """A handle's contact (3,) and path (n, 3) turning ``angle`` about a hinge along ``axis`` through the origin."""
+def _arc(axis: np.ndarray, radius: float = 0.4, angle: float = 0.6, n: int = 8,
+         centre=(0.6, 0.0, 0.4)) -> tuple[np.ndarray, np.ndarray]:
+    """A handle's contact (3,) and path (n, 3) turning ``angle`` about a hinge along ``axis`` through ``centre``."""
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     r0 = np.cross(axis, [0.3, 0.7, 0.2])
     r0 = radius * r0 / np.linalg.norm(r0)
@@ -23,7 +24,7 @@ def _arc(axis: np.ndarray, radius: float = 0.4, angle: float = 0.6, n: int = 8) 
     for a in np.linspace(0.0, angle, n + 1):
         # Rodrigues: r0 turned by a about axis
         pts.append(r0 * np.cos(a) + np.cross(axis, r0) * np.sin(a) + axis * (axis @ r0) * (1 - np.cos(a)))
-    pts = np.asarray(pts) + [0.6, 0.0, 0.4]
+    pts = np.asarray(pts) + np.asarray(centre, float)
     return pts[0], pts[1:]
 
 
@@ -39,10 +40,31 @@ def test_motion_kind_reads_the_hinge_from_the_path():
     line = np.linspace([0.6, 0, 0.4], [0.35, 0.001, 0.4], 8)
     assert motion_kind(line) == "straight"
     assert motion_kind(np.zeros((4, 3))) == "straight"
-    assert set(MOTION_KINDS) == {"straight", "vertical_hinge", "horizontal_hinge"}
+    assert set(MOTION_KINDS) == {"straight", "vertical_hinge", "horizontal_hinge", "floor_hinge"}
     for bad in (np.zeros((1, 3)), np.zeros((4, 2)), np.full((4, 3), np.nan)):
         with pytest.raises(ValueError, match="trajectory must be finite numbers of shape"):
             motion_kind(bad)
+
+
+def test_a_lying_hinge_near_the_robot_base_plane_is_a_floor_hinge():
+    from afford_studio.affordance.motion import FLOOR_HINGE_HEIGHT, hinge_height, route_kinds
+
+    low = FLOOR_HINGE_HEIGHT - 0.04
+    c, tau = _arc([0, 1, 0], radius=0.5, centre=(0.7, 0.1, low))  # a dishwasher-like door hinged low
+    assert hinge_height(tau, c) == pytest.approx(low, abs=1e-6)
+    assert hinge_height(np.vstack([c, tau])) == pytest.approx(low, abs=1e-6)  # contact = the path's first point
+    assert motion_kind(tau, c) == "floor_hinge"
+    lowered = np.eye(4)
+    lowered[2, 3] = -0.3  # the robot base 0.3 m lower (say, the object on a table): no longer near its floor
+    assert hinge_height(tau, c, lowered) == pytest.approx(low + 0.3, abs=1e-6)
+    assert motion_kind(tau, c, lowered) == "horizontal_hinge"
+    c, tau = _arc([0, 1, 0], centre=(0.6, 0.0, FLOOR_HINGE_HEIGHT + 0.04))  # an oven's door, hinged higher
+    assert motion_kind(tau, c) == "horizontal_hinge"
+    c, tau = _arc([0, 0, 1], centre=(0.6, 0.0, 0.0))  # an upright hinge is never a floor hinge
+    assert motion_kind(tau, c) == "vertical_hinge"
+    assert hinge_height(np.linspace([0.6, 0, 0.4], [0.35, 0.001, 0.4], 8)) == float("inf")
+    assert route_kinds("floor_hinge") == ["floor_hinge", "horizontal_hinge"]
+    assert route_kinds("vertical_hinge") == ["vertical_hinge"]
 
 
 def _member(folder, action_space: str = "tcp", **kw):
@@ -139,6 +161,30 @@ def test_routed_checkpoint_runs_the_member_its_affordance_routes_to(tmp_path):
         {"contact": drop[0], "trajectory": drop[1]})
 
 
+def test_a_floor_hinge_runs_its_own_member_or_falls_back_to_the_lying_hinge_member(tmp_path):
+    from afford_studio.eval.controllers import load_checkpoint
+
+    ck = _routed(tmp_path, {"vertical_hinge": "vertical_hinge", "horizontal_hinge": "drop"})
+    _member(ck / "drop")
+    floor = _arc([0, 1, 0], radius=0.5, centre=(0.7, 0.0, 0.04))
+    oven = _arc([0, 1, 0], centre=(0.6, 0.0, 0.3))
+    aff = lambda c, t: {"contact": c[None], "trajectory": t[None]}  # noqa: E731
+    pol = load_checkpoint(str(ck))
+    assert pol.route(aff(*floor)) == "horizontal_hinge" and pol.route(aff(*oven)) == "horizontal_hinge"
+    raised = np.eye(4)
+    raised[2, 3] = -0.2  # measured from a base 0.2 m lower, the same door is hinged 0.24 m up
+    assert pol.route(aff(*floor), raised) == "horizontal_hinge"
+
+    (ck / ROUTES_FILE).write_text(json.dumps({"format": ROUTES_FORMAT, "routes": {
+        "vertical_hinge": "vertical_hinge", "floor_hinge": "drop"}}))
+    pol = load_checkpoint(str(ck))
+    assert pol.route(aff(*floor)) == "floor_hinge" and pol.member(aff(*floor)) is pol.members["floor_hinge"]
+    assert pol.route(aff(*oven)) is None and pol.member(aff(*oven)) is pol.default  # no lying-hinge member
+    assert pol.route(aff(*floor), raised) is None
+    with pytest.raises(ValueError, match="route to different members"):
+        pol.route({"contact": np.stack([floor[0], oven[0]]), "trajectory": np.stack([floor[1], oven[1]])})
+
+
 def test_members_must_observe_alike(tmp_path):
     from afford_studio.eval.controllers import load_checkpoint
 
@@ -181,5 +227,7 @@ def test_the_motion_in_words_the_transfer_tab_shows():
     assert describe_motion(tau, c) == "a turn about an upright hinge (side-hinged door)"
     c, tau = _arc([0, 1, 0])
     assert describe_motion(tau, c) == "a turn about a lying hinge (drop-down door)"
+    c, tau = _arc([0, 1, 0], centre=(0.6, 0.0, 0.03))
+    assert describe_motion(tau, c) == "a turn about a lying hinge near the floor (drop-down door hinged low)"
     assert describe_motion(np.linspace([0.6, 0, 0.4], [0.35, 0, 0.4], 8)) == "a straight pull"
     assert describe_motion(np.zeros((1, 3))).startswith("unknown")

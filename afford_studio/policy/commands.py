@@ -196,11 +196,13 @@ def route(
     out: Path,
     vertical_hinge: Path | None = None,
     horizontal_hinge: Path | None = None,
+    floor_hinge: Path | None = None,
     straight: Path | None = None,
 ) -> None:
     """Compose a routed checkpoint: ``default``'s policy, and one member per motion kind of the transferred
     trajectory that should run another policy (a side-hinged door: ``--vertical-hinge``; a drop-down door:
-    ``--horizontal-hinge``; a drawer: ``--straight``). Each policy folder's ``policy.safetensors`` and
+    ``--horizontal-hinge``; a drop-down door hinged near the floor: ``--floor-hinge``, which falls back to the
+    horizontal-hinge member, then the default, where it is not given; a drawer: ``--straight``). Each policy folder's ``policy.safetensors`` and
     ``policy.json`` (and ``loss.png``) are copied: into ``out`` for the default, into ``out/<kind>/`` for a
     member, with a ``routes.json`` naming them. The members must observe alike (points, frames, chunking).
     ``out`` must not exist yet; it appears only once the whole checkpoint has been checked.
@@ -210,6 +212,8 @@ def route(
         out: The routed checkpoint folder to write.
         vertical_hinge: Policy folder for trajectories turning about an upright hinge.
         horizontal_hinge: Policy folder for trajectories turning about a lying hinge.
+        floor_hinge: Policy folder for trajectories turning about a lying hinge near the floor (its centre less
+            than affordance.motion.FLOOR_HINGE_HEIGHT above the robot base).
         straight: Policy folder for straight pulls.
     """
     import os
@@ -220,10 +224,10 @@ def route(
     from afford_studio.policy.routing import ROUTES_FILE, ROUTES_FORMAT, check_routed
 
     members = {k: Path(v) for k, v in (("vertical_hinge", vertical_hinge), ("horizontal_hinge", horizontal_hinge),
-                                       ("straight", straight)) if v is not None}
+                                       ("floor_hinge", floor_hinge), ("straight", straight)) if v is not None}
     if not members:
-        raise UsageError("--vertical-hinge", "name at least one member (--vertical-hinge, --horizontal-hinge or "
-                                             "--straight); a checkpoint of one policy needs no routes")
+        raise UsageError("--vertical-hinge", "name at least one member (--vertical-hinge, --horizontal-hinge, "
+                                             "--floor-hinge or --straight); a checkpoint of one policy needs no routes")
     out = Path(out)
     if out.exists() or out.is_symlink():
         raise UsageError("--out", f"{out} exists; a routed checkpoint is written to a new folder")

@@ -6,8 +6,10 @@ naming member checkpoints in its subfolders, each for one motion kind (``afforda
     checkpoints/OpenDoor/
         policy.json, policy.safetensors       the default member (every motion kind not routed)
         routes.json                           {"format": "afford_studio.routes/1",
-                                               "routes": {"vertical_hinge": "vertical_hinge"}}
+                                               "routes": {"vertical_hinge": "vertical_hinge",
+                                                          "floor_hinge": "floor_hinge"}}
         vertical_hinge/policy.{json,safetensors}
+        floor_hinge/policy.{json,safetensors}
 
 Why: OpenDoor's side-hinged and drop-down doors are best served by different action spaces (path actions
 turn with a side-hinged door of any radius; they grasp drop-down doors with a pitch the arm cannot follow).
@@ -26,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from afford_studio.affordance.motion import MOTION_KINDS, motion_kind
+from afford_studio.affordance.motion import MOTION_KINDS, motion_kind, route_kinds
 from afford_studio.policy.checkpoint import CheckpointError, read_json
 
 ROUTES_FILE = "routes.json"
@@ -103,31 +105,33 @@ class RoutedPolicy:
     def cfg(self):
         return self.default.cfg
 
-    def route(self, affordance: dict | None) -> str | None:
-        """The motion kind the affordance's batch routes to (None: the default member). Every row of a
-        batched affordance (contact (B, 3), trajectory (B, L, 3)) must route alike (``ValueError`` otherwise:
-        batch by ``route``)."""
+    def route(self, affordance: dict | None, base_pose=None) -> str | None:
+        """The member the affordance's batch routes to (None: the default member): the narrowest of its motion
+        kind and the broader kinds it also is (``affordance.motion.route_kinds``: a ``floor_hinge`` falls back
+        to ``horizontal_hinge``) that has a member. Every row of a batched affordance (contact (B, 3),
+        trajectory (B, L, 3)) must route alike (``ValueError`` otherwise: batch by ``route``). ``base_pose``
+        (4, 4): the robot base in the world (default identity), the floor a floor hinge is measured from."""
         if affordance is None or affordance.get("trajectory") is None:
             return None
         tau = np.asarray(affordance["trajectory"], dtype=np.float64)
         tau = tau.reshape((-1,) + tau.shape[-2:])  # (B, L, 3)
         c = affordance.get("contact")
         cs = [None] * len(tau) if c is None else np.asarray(c, dtype=np.float64).reshape(-1, 3)
-        kinds = {motion_kind(t, ci) for t, ci in zip(tau, cs)}
-        routed = {k if k in self.members else None for k in kinds}
+        kinds = {motion_kind(t, ci, base_pose) for t, ci in zip(tau, cs)}
+        routed = {next((k for k in route_kinds(kind) if k in self.members), None) for kind in kinds}
         if len(routed) > 1:
             raise ValueError(f"{self.source}: the batch's affordances route to different members "
                              f"({sorted(kinds)}); predict them in separate calls")
         return routed.pop()
 
-    def member(self, affordance: dict | None):
+    def member(self, affordance: dict | None, base_pose=None):
         """The policy that acts on this affordance."""
-        kind = self.route(affordance)
+        kind = self.route(affordance, base_pose)
         return self.default if kind is None else self.members[kind]
 
     def predict(self, obs: dict, affordance: dict | None = None, guidance=None, generator=None,
                 return_trace: bool = False, base_pose=None, seed: int | None = None, execution=None):
-        pol = self.member(affordance)
+        pol = self.member(affordance, base_pose)
         return pol.predict(obs, affordance, guidance=guidance, generator=generator, return_trace=return_trace,
                            base_pose=base_pose, seed=seed, execution=member_execution(pol.cfg, execution))
 
