@@ -193,10 +193,11 @@ def frame_rotation(src_frame: np.ndarray, tgt_frame: np.ndarray) -> np.ndarray:
     return R
 
 
-def hinge_of(tau: np.ndarray, c: np.ndarray, frame: np.ndarray):
+def hinge_of(tau: np.ndarray, c: np.ndarray, frame: np.ndarray, fit=False):
     """Door hinge of a source trajectory in its part frame: (side along b (+1/-1), in-plane radius along b,
-    offset along n, the angles of the waypoints, the axis in frame coordinates) or None for non-arcs."""
-    fit = fit_circle_3d(tau)
+    offset along n, the angles of the waypoints, the axis in frame coordinates) or None for non-arcs.
+    ``fit``: ``fit_circle_3d(tau)`` when the caller has it already (None included)."""
+    fit = fit_circle_3d(tau) if fit is False else fit
     if fit is None:
         return None
     centre, r, axis, res = fit
@@ -290,7 +291,7 @@ def articulated_transfer(tau_s: np.ndarray, c_s: np.ndarray, src_frame: np.ndarr
     fit = fit_circle_3d(tau_s)
     if fit is not None and abs(fit[2] @ Fs[:, 1]) > abs(fit[2] @ Fs[:, 0]):
         Fs = hinge_frame(Fs, {})[0]  # a source door hinged across its bar: its frame's a along the hinge
-    hs = hinge_of(tau_s, c_s, Fs)
+    hs = hinge_of(tau_s, c_s, Fs, fit)
     info: dict = {"arc": hs is not None}
     shape = tgt_extents if tgt_shape is None else tgt_shape
     if abs(Ft[2, 0]) < HORIZONTAL_BAR_Z:
