@@ -210,6 +210,8 @@ def test_route_command_composes_a_checked_routed_checkpoint(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["policy.json", "policy.safetensors", "routes.json", "vertical_hinge"]
     pol = load_checkpoint(str(out))
     assert isinstance(pol, RoutedPolicy) and pol.members["vertical_hinge"].cfg.action_space == "path"
+    main(["route", "--default", str(a), "--vertical-hinge", str(b), "--floor-hinge", str(b), "--out", str(tmp_path / "r3")])
+    assert read_routes(tmp_path / "r3") == {k: (tmp_path / "r3" / k).resolve() for k in ("vertical_hinge", "floor_hinge")}
     # refusals: one line, exit 2, nothing written
     _refused(["route", "--default", a, "--vertical-hinge", b, "--out", out], capsys, "exists; a routed checkpoint")
     _refused(["route", "--default", a, "--out", tmp_path / "x"], capsys, "name at least one member", root=tmp_path)
