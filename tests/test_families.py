@@ -49,7 +49,7 @@ def test_registry_names_catalog_categories_apart_from_every_task_split():
     assert not used & family_categories()
     assert family_names("PullDrawer") == ["mixed_cabinet", "vertical_handle_dresser"]
     assert set(family_names("OpenDoor")) == {"mixed_cabinet", "sink_cabinet", "tall_cabinet", "wide_door_cabinet",
-                                             "low_flap_cabinet"}
+                                             "low_flap_cabinet", "tilt_front_cabinet"}
 
 
 def test_family_instances_come_from_their_seed_set_and_are_reproducible():
@@ -206,6 +206,22 @@ def test_low_flap_cabinet_flaps_drop_down_near_the_floor():
         assert p.origin[2] <= 0.07 and 0.3 <= p.grasp_center[2] <= 0.52  # hinge at the floor, handle on top
         tau = p.trajectory()
         assert tau[-1][1] < tau[0][1] - 0.1 and tau[-1][2] < tau[0][2] - 0.03  # opens toward the front, down
+
+
+def test_tilt_front_cabinet_fronts_drop_down_from_the_floor_with_far_handles():
+    radii = []
+    for seed in range(30000, 30006):
+        inst = get_asset("tilt_front_cabinet", seed)
+        p = inst.part()
+        assert p.kind == "door" and abs(p.axis[2]) < 1e-6  # hinged about a horizontal axis
+        T = nominal_object_pose(inst, p)
+        hinge_z = (T[:3, :3] @ np.asarray(p.origin) + T[:3, 3])[2]
+        assert hinge_z < 0.08, (seed, hinge_z)  # a floor hinge (under the routing's 0.1 m)
+        radii.append(_radius(p))
+        tau = p.trajectory()
+        assert tau[-1][1] < tau[0][1] - 0.1 and tau[-1][2] < tau[0][2] - 0.05  # opens toward the front, down
+    # hinge to handle 0.44-0.6 m: past the low flaps' 0.3-0.42 m, as far as a dishwasher's
+    assert 0.43 <= min(radii) and max(radii) <= 0.61 and max(radii) > 0.5, radii
 
 
 def _cli(*args):

@@ -5,7 +5,7 @@ The task splits (``assets/splits.py``) hold out *instances* and *categories* of 
 generators; the families below are further generators of our own design (``assets/generators.py``) that
 differ from those in how the front is built, not only in size: a recursively partitioned front, a sink base
 under a countertop, tall narrow doors, drawer handles turned vertical or moved off-centre, wide doors, flaps
-near the floor. No task split or benchmark split uses them, so the numbers measured on the task splits do not
+near the floor, tall tilt-out fronts hinged at the floor. No task split or benchmark split uses them, so the numbers measured on the task splits do not
 change when families are added. Only the families protocol's training split (``"family_train"``,
 ``TaskSpec.family_train``) draws instances of some families, from their training seeds; a policy trained on it
 has those families in training, and their dev / test instances are then unseen instances, not a family left out.
@@ -59,6 +59,7 @@ FAMILIES: dict[str, Family] = {
     "vertical_handle_dresser": Family(("vertical_handle_dresser",), ("PullDrawer",)),
     "wide_door_cabinet": Family(("wide_door_cabinet",), ("OpenDoor",)),
     "low_flap_cabinet": Family(("low_flap_cabinet",), ("OpenDoor",)),
+    "tilt_front_cabinet": Family(("tilt_front_cabinet",), ("OpenDoor",)),
 }
 
 

@@ -572,6 +572,39 @@ def _make_low_flap_cabinet(rng, mesh_dir):
     return asset, {**params, "handle_type": htype, "front": fkind, "layout": layout}
 
 
+def _make_tilt_front_cabinet(rng, mesh_dir):
+    """A floor cabinet of tall tilt-out fronts (a hamper or bin cabinet): each front is hinged along its
+    bottom edge, 2-6 cm above the floor over a kick plate, and is 0.52-0.66 m tall under a closed top rail,
+    so its handle (along the top edge) sits 0.44-0.6 m from the hinge, where the low flaps' sit 0.3-0.42 m
+    and the catalog's bottom-hinged flaps hang 0.1-0.5 m up. One front, two side by side, or a front beside
+    an open column (either side). Handles stand well off the front, as on the low flaps (the lower finger
+    needs the room behind the bar when the arm reaches down to it)."""
+    from scene_synthesizer import procedural_assets as pa
+
+    layout = int(rng.integers(0, 3))
+    kick = _u(rng, 0.01, 0.04)
+    front_h = _u(rng, 0.52, 0.66)
+    rail = _u(rng, 0.03, 0.07)
+    if layout == 0:  # one front
+        W, mask, types = _u(rng, 0.4, 0.56), [[0], [1], [2]], ["closed", "door_top", "closed"]
+    elif layout == 1:  # two fronts side by side
+        W, mask, types = _u(rng, 0.7, 0.9), [[0, 0], [1, 2], [3, 3]], ["closed", "door_top", "door_top", "closed"]
+    else:  # a front beside an open column
+        W, mask = _u(rng, 0.7, 0.9), [[0, 0], [1, 2], [3, 3]]
+        types = ["closed", "door_top", "open", "closed"] if rng.random() < 0.5 else ["closed", "open", "door_top", "closed"]
+    heights = [rail, front_h, kick]
+    front, fkind = _front_thickness(rng)
+    shape, htype = _handle_shape(rng, mesh_dir)
+    params = dict(
+        width=W, depth=_u(rng, 0.34, 0.44), height=float(sum(heights)), compartment_mask=mask,
+        compartment_types=types, compartment_heights=heights, handle_width=_u(rng, 0.12, 0.22),
+        handle_height=_u(rng, 0.06, 0.075), handle_depth=_u(rng, 0.016, 0.022),
+        handle_offset=(0.0, _u(rng, 0.03, 0.05)), handle_shape_args=shape, frontboard_thickness=front,
+    )
+    asset = pa.CabinetAsset(**params)  # "door_top": opens at its top edge (hinge along the bottom)
+    return asset, {**params, "handle_type": htype, "front": fkind, "layout": layout}
+
+
 CATEGORIES: dict[str, Category] = {
     c.name: c
     for c in [
@@ -613,6 +646,9 @@ CATEGORIES: dict[str, Category] = {
                  _make_wide_door_cabinet, colors=((0.8, 0.78, 0.72, 1.0), (0.45, 0.32, 0.25, 1.0))),
         Category("low_flap_cabinet", ("door",), "low cabinet with drop-down flaps near the floor", _make_low_flap_cabinet,
                  colors=((0.58, 0.44, 0.32, 1.0), (0.9, 0.89, 0.86, 1.0), (0.36, 0.42, 0.5, 1.0))),
+        Category("tilt_front_cabinet", ("door",), "hamper cabinet: tall tilt-out fronts hinged at the floor (0.44-0.6 m "
+                 "hinge to handle)", _make_tilt_front_cabinet,
+                 colors=((0.84, 0.8, 0.7, 1.0), (0.48, 0.36, 0.26, 1.0), (0.42, 0.5, 0.56, 1.0))),
     ]
 }
 

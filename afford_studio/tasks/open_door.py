@@ -3,8 +3,9 @@
 Training categories are side-hinged (cabinet, microwave, wall cabinet); the unseen categories add a tall
 side-hinged door (refrigerator) and drop-down doors (oven, dishwasher). The extended protocol adds 5 flap
 cabinets (bottom-hinged) to training, the scaled protocol about 20 instances per training category, the
-families protocol training instances of two families whose doors reach further than any other training door
-(wide side-hinged doors, 0.42-0.6 m hinge to handle; flaps hinged just above the floor).
+families protocol training instances of three families whose doors reach further than any other training door
+(wide side-hinged doors, 0.42-0.6 m hinge to handle; flaps hinged just above the floor; tall tilt-out fronts
+hinged at the floor, 0.44-0.6 m hinge to handle).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ SPEC = TaskSpec(
     },
     extra_train=tuple(("flap_cabinet", s) for s in range(5)),
     scaled_train=(("cabinet", 200, 18), ("microwave", 200, 18), ("wall_cabinet", 200, 18), ("flap_cabinet", 5, 15)),
-    family_train=(("wide_door_cabinet", 25), ("low_flap_cabinet", 25)),
+    family_train=(("wide_door_cabinet", 25), ("low_flap_cabinet", 25), ("tilt_front_cabinet", 25)),
     handle_train=(("bar_door_cabinet", 0, 20),),
     paper={  # AffordDP (CVPR 2025), success in percent
         "object_specific": {"DP": (76.7, 26.7, 30.0), "DP3": (66.7, 36.7, 20.0), "AffordDP": (90.0, 53.3, 50.0)},
