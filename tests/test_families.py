@@ -367,3 +367,37 @@ def test_eval_takes_the_instances_after_a_family_cell_and_refuses_a_bad_offset(c
                   *argv])
         err = capsys.readouterr().err
         assert ex.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_family_bench_slots_stay_put_when_a_family_is_added_and_rows_can_be_chosen():
+    from afford_studio.affordance.family_bench import EARLY_FAMILIES, family_plan
+
+    for task in ("OpenDoor", "PullDrawer"):
+        plan = family_plan(task, "test", 0)
+        assert [f["slot"] for f in plan] == list(range(len(plan)))
+        kinds = [f["kind"] for f in plan]
+        early = [f for f in plan if f["family"] in EARLY_FAMILIES]
+        late = [f for f in plan if f["kind"] == "held_out" and f["family"] not in EARLY_FAMILIES]
+        left = [f for f in plan if f["kind"] == "left_out_training"]
+        # the families of the benchmark's first runs, then the left-out training categories, then later families
+        assert plan == early + left + late and kinds.count("left_out_training") == len(left) >= 2
+        assert all(f["memory_categories"] and f["family"] not in f["memory_categories"] for f in plan)
+    od = {f["family"]: f["slot"] for f in family_plan("OpenDoor", "test", 0)}
+    assert od["low_flap_cabinet"] == 4 and od["cabinet"] == 5 and od["tilt_front_cabinet"] == 8
+    some = family_plan("OpenDoor", "test", 0, only=["tilt_front_cabinet", "microwave"])
+    assert [(f["family"], f["slot"]) for f in some] == [("microwave", od["microwave"]), ("tilt_front_cabinet", 8)]
+    with pytest.raises(ValueError, match="OpenDoor has no family or left-out training category 'vertical_handle_dresser'"):
+        family_plan("OpenDoor", "test", 0, only=["vertical_handle_dresser"])
+
+
+def test_transfer_bench_family_option_refuses_what_it_cannot_run(tmp_path):
+    out = tmp_path / "bench.json"
+    r = _cli("transfer-bench", "--task", "OpenDoor", "--set", "test", "--family", "tilt_front_cabinet", "--json", str(out))
+    assert r.returncode == 2 and r.stderr.strip() == (
+        "afford-studio transfer-bench: --family selects rows of the family benchmark: add --families")
+    r = _cli("transfer-bench", "--task", "all", "--set", "test", "--families", "--family", "low_flap_cabinet",
+             "--json", str(out))
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "afford-studio transfer-bench: --family: PullDrawer has no family or left-out training category "
+        "'low_flap_cabinet'; choose from ['mixed_cabinet', 'vertical_handle_dresser', 'base_cabinet', 'drawer_cabinet']"]
+    assert not out.exists()

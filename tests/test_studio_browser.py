@@ -409,12 +409,19 @@ def _replay_controls(page, ctx, rp, rv, shots) -> None:
     assert re.search(r"opening[^\n]*\n?\s*-?\d+(\.\d+)?", legend), legend  # a number under the mouse, not "--"
     _shot(page, shots / "3c-plot-hover.png")
     rp.speed.value = "0.25x"  # about 6 steps a second: still playing when the Pause click arrives
-    page.get_by_role("button", name="Play", exact=True).click()  # at the end: plays from step 0
-    wait_until(lambda: rp.playing, what="replay playing")
-    page.get_by_role("button", name="Pause", exact=True).click()
-    wait_until(lambda: not rp.playing, what="replay paused")
-    k = int(rp.replay.value)
-    assert k < len(rv["joints"]) - 1 and ctx.state.replay_k == k
+    last = len(rv["joints"]) - 1
+    for _ in range(3):  # on a loaded machine the Pause click can arrive after the replay ended (it then plays
+        # again from step 0 and runs to the end): try again from the end
+        wait_until(lambda: not rp.playing, timeout=120, what="replay at rest")
+        rp.replay.value = last
+        page.get_by_role("button", name="Play", exact=True).click()  # at the end: plays from step 0
+        wait_until(lambda: rp.playing, what="replay playing")
+        page.get_by_role("button", name="Pause", exact=True).click()
+        wait_until(lambda: not rp.playing, timeout=120, what="replay paused")
+        k = int(rp.replay.value)
+        if k < last:
+            break
+    assert k < last and ctx.state.replay_k == k
     with page.expect_download(timeout=60000) as dl:
         page.get_by_role("button", name="Download recording (.rrd)").click()
     assert Path(dl.value.path()).read_bytes() == Path(rv["rrd"]).read_bytes()

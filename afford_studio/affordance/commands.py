@@ -430,6 +430,7 @@ def transfer_bench(
     unseen: int = 0,
     families: bool = False,
     family_instances: int = 10,
+    family: list[str] = [],
 ) -> None:
     """Affordance-transfer benchmark: memory from the training instances, transfer into seen instances (new
     poses), unseen instances and unseen categories; writes per-split errors, wrong-part rates and timings.
@@ -471,11 +472,17 @@ def transfer_bench(
         families: run the family benchmark (family_bench.py) instead: the held-out families and each training
             category left out of the memory in turn; needs --set.
         family_instances: (--families) instances per family (x --poses easy-level poses each).
+        family: (--families) only these families or left-out training categories, each with the pose seeds
+            it has in the full run (default: all).
     """
+    if family and not families:
+        from afford_studio.errors import UsageError
+
+        raise UsageError("--family selects rows of the family benchmark: add --families")
     if families:
         return _family_bench(task, json, set, family_instances, poses, cache, variants,
                              {"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
-                              "part_choice": part_choice, "encoder": encoder, "featurizer": dense})
+                              "part_choice": part_choice, "encoder": encoder, "featurizer": dense}, family)
     if robustness:
         return _robustness_bench(task, json, set, placements, memories, robust_poses, unseen, cache, variants,
                                  {"rotation": rotation, "scale_mode": scale_mode, "refine": refine,
@@ -555,14 +562,22 @@ def _robustness_bench(task, json, set, placements, memories, poses, unseen, cach
               robustness_table)
 
 
-def _family_bench(task, json, set, n, poses, cache, variants, kw) -> None:
-    from afford_studio.affordance.family_bench import family_table, run_family_bench
+def _family_bench(task, json, set, n, poses, cache, variants, kw, only=()) -> None:
+    from afford_studio.affordance.family_bench import family_plan, family_table, run_family_bench
+    from afford_studio.assets.splits import TASKS, normalize_task
     from afford_studio.errors import UsageError
 
     if set is None:
         raise UsageError("transfer-bench --families needs --set dev or --set test")
     if n < 1 or poses < 1:
         raise UsageError(f"--family-instances and --poses must be >= 1, got {n} and {poses}")
+    only = list(only) or None
+    if only is not None:  # every name must be a row of every task run, before any scene is rendered
+        for t in (TASKS if task == "all" else [normalize_task(task)]):
+            try:
+                family_plan(t, set, 0, only=only)
+            except ValueError as exc:
+                raise UsageError(f"--family: {exc}") from None
     pipes = _variant_pipelines(kw, variants)
-    _per_task(task, json, lambda t: run_family_bench(t, set, n=n, poses=poses, cache=cache, pipelines=pipes),
-              family_table)
+    _per_task(task, json, lambda t: run_family_bench(t, set, n=n, poses=poses, cache=cache, pipelines=pipes,
+                                                     only=only), family_table)

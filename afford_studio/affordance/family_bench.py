@@ -12,7 +12,10 @@ family evaluated:
 
 Per family: ``n`` instances x ``poses`` easy-level poses, wrong-part rate with its 95 % Wilson interval,
 contact error, and each scene's part-choice candidates (``bench.candidate_rows``). Pose seeds:
-``seeds.ROBUST_SET_SEEDS`` + 500_000 (apart from the robustness benchmark's).
+``seeds.ROBUST_SET_SEEDS`` + 500_000 (apart from the robustness benchmark's), then 10_000 per plan *slot*.
+Slots are stable: the families that existed when the benchmark was built (``EARLY_FAMILIES``) first, the
+left-out training categories next, families registered later after them, so adding a family never moves
+another row's seeds; ``only`` runs some entries of the plan with the seeds they have in the full run.
 """
 
 from __future__ import annotations
@@ -32,23 +35,45 @@ from afford_studio.seeds import FAMILY_POSE_OFFSET, ROBUST_SET_SEEDS
 from afford_studio.stats import wilson_interval
 
 
-def family_plan(task: str, set_name: str, n: int, training_families: bool = True) -> list[dict[str, Any]]:
-    """One dict per family: name, kind ("held_out" | "left_out_training"), the objects (CatalogEntry list)
-    and the training categories its memory may hold."""
+# The families registered when this benchmark was built: their slots come before the left-out training
+# categories'; every family registered since takes a slot after those (see the module doc).
+EARLY_FAMILIES = ("mixed_cabinet", "sink_cabinet", "tall_cabinet", "vertical_handle_dresser", "wide_door_cabinet",
+                  "low_flap_cabinet")
+
+
+def family_plan(task: str, set_name: str, n: int, training_families: bool = True,
+                only: list[str] | None = None) -> list[dict[str, Any]]:
+    """One dict per family: name, kind ("held_out" | "left_out_training"), its pose-seed slot, the objects
+    (CatalogEntry list) and the training categories its memory may hold. ``only``: these entries (family or
+    left-out training category names) of the full plan, with their slots there; ValueError naming the
+    choices for a name the plan lacks."""
     from afford_studio.assets.families import family_instances, family_names
     from afford_studio.assets.splits import benchmark_instances, task_splits, train_categories
 
     train_cats = train_categories(task)
-    plan = [{"family": f, "kind": "held_out", "objects": family_instances(task, f, set_name, n),
-             "memory_categories": list(train_cats)} for f in family_names(task)]
+    names = family_names(task)
+    left_out = []
     if training_families:
-        unseen = benchmark_instances(task, "unseen_instance", set_name, max(n * len(train_cats), n))
-        for cat in train_cats:
-            others = [c for c in train_cats if c != cat]
-            if not others or not any(e.category in others for e in task_splits(task, "seen_instance")):
-                continue
-            plan.append({"family": cat, "kind": "left_out_training",
-                         "objects": [e for e in unseen if e.category == cat][:n], "memory_categories": others})
+        left_out = [c for c in train_cats if [o for o in train_cats if o != c]
+                    and any(e.category in train_cats and e.category != c for e in task_splits(task, "seen_instance"))]
+    order = ([("held_out", f) for f in names if f in EARLY_FAMILIES] + [("left_out_training", c) for c in left_out]
+             + [("held_out", f) for f in names if f not in EARLY_FAMILIES])
+    if only is not None:
+        unknown = [x for x in only if x not in {name for _, name in order}]
+        if unknown:
+            raise ValueError(f"{task} has no family or left-out training category {unknown[0]!r}; choose from "
+                             f"{[name for _, name in order]}")
+    unseen = benchmark_instances(task, "unseen_instance", set_name, max(n * len(train_cats), n)) if left_out else []
+    plan = []
+    for slot, (kind, name) in enumerate(order):
+        if only is not None and name not in only:
+            continue
+        if kind == "held_out":
+            plan.append({"family": name, "kind": kind, "slot": slot, "objects": family_instances(task, name, set_name, n),
+                         "memory_categories": list(train_cats)})
+        else:
+            plan.append({"family": name, "kind": kind, "slot": slot, "objects": [e for e in unseen if e.category == name][:n],
+                         "memory_categories": [c for c in train_cats if c != name]})
     return plan
 
 
@@ -104,9 +129,10 @@ def _family_summary(pipelines: dict, plan: list[dict], rows: list[dict]) -> dict
 
 def run_family_bench(task: str, set_name: str, n: int = 10, poses: int = 2, cache=None,
                      pipelines: dict[str, dict[str, Any]] | None = None, training_families: bool = True,
-                     progress: bool = True) -> dict[str, Any]:
+                     progress: bool = True, only: list[str] | None = None) -> dict[str, Any]:
     """Run the family benchmark (module doc) for ``task`` on ``set_name``; ``pipelines``: name ->
-    ``TransferPipeline`` keywords (default {"default": {}})."""
+    ``TransferPipeline`` keywords (default {"default": {}}); ``only``: some entries of the plan
+    (``family_plan``)."""
     from tqdm import tqdm
 
     from afford_studio.assets.splits import normalize_task, task_splits
@@ -116,7 +142,7 @@ def run_family_bench(task: str, set_name: str, n: int = 10, poses: int = 2, cach
         raise ValueError(f"unknown seed set {set_name!r}; choose one of {sorted(ROBUST_SET_SEEDS)}")
     pipelines = pipelines or {"default": {}}
     t0 = time.time()
-    plan = family_plan(task, set_name, n, training_families)
+    plan = family_plan(task, set_name, n, training_families, only)
     train = [(e, MEMORY_NOISE_BASE + 10 * i + j) for i, e in enumerate(task_splits(task, "seen_instance"))
              for j in range(2)]
     src = SceneSource(task, "easy", cache)
@@ -132,11 +158,11 @@ def run_family_bench(task: str, set_name: str, n: int = 10, poses: int = 2, cach
             bar.update(1)
         memory_for = _MemoryOfCategories(task, root, mem_scenes)
         pipes = build_pipelines(pipelines)
-        for k, fam in enumerate(plan):
+        for fam in plan:
             mem = memory_for(fam["memory_categories"])
             for i, e in enumerate(fam["objects"]):
                 for j in range(poses):
-                    ns = base + 10_000 * k + 10 * i + j
+                    ns = base + 10_000 * fam["slot"] + 10 * i + j
                     bar.set_postfix_str(f"{fam['family']} {e.object_id}")
                     bs = src.get(fam["kind"], e.category, e.seed, e.part, ns)
                     for name, pipe in pipes.items():
