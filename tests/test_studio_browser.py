@@ -470,11 +470,19 @@ def _demos_predictions(page, ctx, panels, store, shipped, shots, readme) -> None
     assert changed.mean() > 0.0005, f"the predicted chunks cover {changed.mean():.4%} of the view"
 
 
-def _chart_pixels(page, title: str) -> bytes:
-    """A PNG of the uPlot chart titled ``title`` (scrolled into view)."""
-    chart = page.locator(".uplot", has_text=title).first
-    chart.scroll_into_view_if_needed(timeout=10000)
-    return chart.screenshot()
+def _chart_pixels(page, title: str, tries: int = 5) -> bytes:
+    """A PNG of the uPlot chart titled ``title`` (scrolled into view). The plots re-render when their data
+    and scales arrive, so on a loaded machine a chart can be replaced or still moving when it is located:
+    look again, up to ``tries`` times."""
+    for i in range(tries):
+        chart = page.locator(".uplot", has_text=title).first
+        try:
+            chart.scroll_into_view_if_needed(timeout=10000)
+            return chart.screenshot()
+        except Exception:
+            if i == tries - 1:
+                raise
+            page.wait_for_timeout(1000)
 
 
 def _wait_chart_drawn(page, title: str, empty: bytes, timeout: float = 60.0) -> None:
@@ -485,7 +493,7 @@ def _wait_chart_drawn(page, title: str, empty: bytes, timeout: float = 60.0) -> 
     last, t0 = None, time.time()
     while time.time() - t0 < timeout:
         try:
-            now = _chart_pixels(page, title)
+            now = _chart_pixels(page, title, tries=1)
         except Exception:  # re-rendered between locating and capturing: look again
             now = None
         if now is not None and now != empty and now == last:
