@@ -21,7 +21,7 @@ def wins(eps: list[dict]) -> int:
 base = {c: episodes(BASE / f"dev_B_{c}.json.gz") for c in CELLS}
 print("B (shipped): " + ", ".join(f"{c} {wins(base[c])}/{len(base[c])}" for c in CELLS))
 ok_names, score = [], {}
-for name in "CD":
+for name in "C":  # D was dropped before any run (RULE.md, amendment)
     cand = {c: episodes(HERE / f"dev_{name}_{c}.json.gz") for c in CELLS if (HERE / f"dev_{name}_{c}.json.gz").exists()}
     if len(cand) < len(CELLS):
         print(f"{name}: dev files missing")
