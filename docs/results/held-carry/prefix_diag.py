@@ -1,5 +1,5 @@
 """Diagnostic (privileged): the scripted expert's joint-space move to its far pre-grasp (its pitch and arm
-branch), then the shipped policy from there. python prefix_diag.py OUT.json dish|flap N"""
+branch), then the shipped policy (or CHECKPOINT) from there. python prefix_diag.py OUT.json dish|flap N [CHECKPOINT]"""
 import json, sys, numpy as np
 from afford_studio.eval.controllers import Chunk, PolicyController, load_checkpoint, guidance_for
 from afford_studio.eval.episode import PolicySource, RunOptions
@@ -30,7 +30,7 @@ class Prefix:
 
 if __name__ == "__main__":
     out, cell, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    ck = "workspace/checkpoints/OpenDoor"  # run from the repository root with PYTHONPATH=.
+    ck = sys.argv[4] if len(sys.argv) > 4 else "workspace/checkpoints/OpenDoor"  # from the repository root, PYTHONPATH=.
     src = PolicySource(kind="checkpoint", path=ck)
     pol = load_checkpoint(ck)
     if cell == "dish":
