@@ -5,7 +5,7 @@ family evaluated:
 
 * **held-out families** (``assets.families``): cabinet designs no memory entry, training set or tuning run
   has seen (mixed door / drawer partitions, sink bases, tall pantries, vertical-handle dressers, wide doors,
-  low flaps). Memory: the task's training objects at the main benchmark's memory poses.
+  low flaps, tilt-out fronts). Memory: the task's training objects at the main benchmark's memory poses.
 * **leave one training family out**: each of the task's training categories in turn, with a memory of the
   task's other training categories only; scenes: new instances of the left-out category
   (``splits.benchmark_instances``, the seed set's range).
@@ -52,10 +52,9 @@ def family_plan(task: str, set_name: str, n: int, training_families: bool = True
 
     train_cats = train_categories(task)
     names = family_names(task)
-    left_out = []
-    if training_families:
-        left_out = [c for c in train_cats if [o for o in train_cats if o != c]
-                    and any(e.category in train_cats and e.category != c for e in task_splits(task, "seen_instance"))]
+    others = {c: [o for o in train_cats if o != c] for c in train_cats}  # a left-out category's memory
+    seen = {e.category for e in task_splits(task, "seen_instance")}
+    left_out = [c for c in train_cats if training_families and set(others[c]) & seen]
     order = ([("held_out", f) for f in names if f in EARLY_FAMILIES] + [("left_out_training", c) for c in left_out]
              + [("held_out", f) for f in names if f not in EARLY_FAMILIES])
     if only is not None:
@@ -73,7 +72,7 @@ def family_plan(task: str, set_name: str, n: int, training_families: bool = True
                          "memory_categories": list(train_cats)})
         else:
             plan.append({"family": name, "kind": kind, "slot": slot, "objects": [e for e in unseen if e.category == name][:n],
-                         "memory_categories": [c for c in train_cats if c != name]})
+                         "memory_categories": others[name]})
     return plan
 
 
