@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from afford_studio.affordance.dynamic import (PORTRAIT_SIDE_HINGE, articulated_transfer, fit_circle_3d,
-                                              hinge_across_bar, hinge_of, register_parts, transfer_trajectory)
+from afford_studio.affordance.dynamic import (PORTRAIT_SIDE_HINGE, SIDE_CLEAR_OFFSET, TALL_SIDE_HINGE,
+                                              articulated_transfer, bar_offset, fit_circle_3d, hinge_across_bar,
+                                              hinge_of, register_parts, transfer_trajectory)
 from afford_studio.perception.pointcloud import rotation_about, rotation_angle_deg
 
 
@@ -113,25 +114,32 @@ def test_horizontal_bar_on_a_tall_panel_turns_about_a_side_hinge():
     assert abs(axis[2]) > 0.99  # a vertical hinge
     assert np.max(np.linalg.norm(tau - gt, axis=1)) < 0.03
     assert np.all((tau - c_t) @ n >= -1e-9)  # it opens outward
-    # a panel below the ratio keeps the drop-down reading of its bar
-    wide = {"+a": 0.15, "-a": 0.15, "+b": 0.06, "-b": (PORTRAIT_SIDE_HINGE * 0.3 - 0.06) * 0.95}
+    # a panel under the portrait ratio keeps the drop-down reading of its bar, off-centre or not
+    wide = {"+a": 0.22, "-a": 0.08, "+b": 0.06, "-b": (PORTRAIT_SIDE_HINGE * 0.3 - 0.06) * 0.95}
     assert not hinge_across_bar(F, wide)
     tau_w, _, _, info_w = articulated_transfer(flap, c_s, F, c_t, F, wide, mode="arc")
     assert "hinge" not in info_w and abs(fit_circle_3d(tau_w)[2] @ a) > 0.99
     # the panel's shape may come from another walk than the extents (the part description's, which stops at
     # the seam between twin doors): it alone decides the reading, the extents still place the hinge
-    over_seam = {"+a": 0.42, "-a": 0.08, "+b": 0.06, "-b": 0.44}  # the walk ran on into the twin door
+    over_seam = {"+a": 0.52, "-a": 0.08, "+b": 0.06, "-b": 0.44}  # the walk ran on into the twin door
     assert not hinge_across_bar(F, over_seam)
     tau_s, _, _, info_s = articulated_transfer(flap, c_s, F, c_t, F, over_seam, mode="arc", tgt_shape=tall)
     assert info_s["hinge"] == "across_bar" and info_s["panel_ratio"] == round(0.5 / 0.3, 3)
+    assert info_s["bar_offset"] == round(0.14 / 0.3, 3)
     assert abs(fit_circle_3d(tau_s)[2][2]) > 0.99
     _, _, _, info_n = articulated_transfer(flap, c_s, F, c_t, F, tall, mode="arc", tgt_shape=wide)
     assert "hinge" not in info_n
-    # a centred bar on the same tall panel is read alike: a drop-down door that tall would reach the floor;
-    # which edge holds its hinge is then a guess, and the info says how far off the middle the bar sits
+    # a centred bar on the same portrait panel is a drop-down front's (a tilt-out front hinged at the floor):
+    # a side-hinged door's bar sits toward its free edge
     centred = {"+a": 0.155, "-a": 0.145, "+b": 0.06, "-b": 0.44}
-    assert hinge_across_bar(F, centred)
-    assert articulated_transfer(flap, c_s, F, c_t, F, centred, mode="arc")[3]["side_offset"] == round(0.01 / 0.3, 3)
+    assert bar_offset(centred) < SIDE_CLEAR_OFFSET and not hinge_across_bar(F, centred)
+    tau_c, _, _, info_c = articulated_transfer(flap, c_s, F, c_t, F, centred, mode="arc")
+    assert "hinge" not in info_c and abs(fit_circle_3d(tau_c)[2] @ a) > 0.99
+    # ... until the panel is too tall for a drop-down door: then it is side-hinged, and the info says how far
+    # off the middle the bar sits (which edge holds the hinge is then a guess)
+    tall_centred = {"+a": 0.155, "-a": 0.145, "+b": 0.06, "-b": TALL_SIDE_HINGE * 0.3 - 0.06 + 0.01}
+    assert hinge_across_bar(F, tall_centred)
+    assert articulated_transfer(flap, c_s, F, c_t, F, tall_centred, mode="arc")[3]["side_offset"] == round(0.01 / 0.3, 3)
     assert info["side_offset"] == round(0.14 / 0.3, 3)  # the off-centre bar above: its edge is clear
     # a vertical bar never reads as hinged across it, whatever the panel
     Fv = np.stack([b, -a, n], 1)

@@ -169,3 +169,30 @@ def test_oven_door_above_drawer(warm, pipes, tmp_path_factory):
     w, d, near = wrong_part(r.c3d, truths, ts.entry.part)
     assert not w and near == "drawer_0_2" and d < 0.02, (near, d)
     assert np.linalg.norm(r.c3d - ts.contact) < 0.03
+
+
+# dev instances whose horizontal bars sit on panels of about the same proportions (1.6 times as tall as wide):
+# a narrow tilt-out front hinged at the floor, its bar centred, and a sink door hinged at its side, its bar
+# moved toward the free edge (``dynamic.hinge_across_bar``: the bar's place tells them apart)
+TILT_FRONT = ("tilt_front_cabinet", 30003, 600003, "door_0_1")
+SINK_DOOR = ("sink_cabinet", 30002, 600002, "door_0_1")
+
+
+def test_hinge_reading_of_horizontal_bars_on_portrait_panels(warm, pipes, tmp_path_factory):
+    from afford_studio.affordance.dynamic import fit_circle_3d
+
+    task = "OpenDoor"
+    parts, _ = pipes
+    mem = _memory(tmp_path_factory.mktemp("flap"), task, [("flap_cabinet", 0, 1000000)])
+    for (cat, seed, ns, part), want in ((TILT_FRONT, "drop"), (SINK_DOOR, "side")):
+        ts, _ = _scene(task, cat, seed, ns, part=part)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = parts.transfer(ts.scene, task, memory=mem)
+        art = r.info["articulation"]
+        assert 1.55 < art["panel_ratio"] < 1.9, art
+        assert np.linalg.norm(r.c3d - ts.contact) < 0.03
+        truth_axis, axis = fit_circle_3d(ts.trajectory)[2], fit_circle_3d(r.tau)[2]
+        assert abs(truth_axis[2]) > 0.9 if want == "side" else abs(truth_axis[2]) < 0.1  # the scene is what it says
+        assert abs(axis @ truth_axis) > 0.95, (cat, art, axis, truth_axis)
+        assert (art.get("hinge") == "across_bar") == (want == "side"), art

@@ -218,17 +218,25 @@ def hinge_of(tau: np.ndarray, c: np.ndarray, frame: np.ndarray, fit=False):
 
 
 PORTRAIT_SIDE_HINGE = 1.55
-"""A door panel at least this many times as tall (across its bar) as it is wide (along the bar) turns about
-a side hinge even when its bar lies horizontal: a drop-down door that tall would swing a long panel down to
-the floor, while side-hinged doors under a sink or countertop are that shape with bars across their top.
-The panel is measured as the part description measures it (``parts.describe_parts``: edge walks that also
-stop at image edges, so the seam between twin doors ends a panel). On dev, drop-down doors (ovens,
-dishwashers, low flaps) measure at most 1.45 and side-hinged doors with horizontal bars at least 1.58."""
+"""A door with a horizontal bar turns about a side hinge (across its bar) only on a panel at least this many
+times as tall (across the bar) as wide (along it), and under ``TALL_SIDE_HINGE`` only with its bar moved
+toward one side. Below it a bar across the top is a drop-down door's, even off-centre: on dev, drop-down
+doors (ovens, dishwashers, low flaps) measure at most 1.45, low flaps with off-centre bars (offset 0.2)
+included. The panel is measured as the part description measures it (``parts.describe_parts``: edge walks
+that also stop at image edges, so the seam between twin doors ends a panel)."""
+TALL_SIDE_HINGE = 1.9
+"""A panel at least this many times as tall as wide turns about a side hinge whatever the bar's place on it:
+on dev, drop-down doors (ovens, dishwashers, low flaps, tilt-out fronts hinged at the floor) measure at most
+1.78, and side-hinged doors whose bar sits near the middle of the top (sink doors) 1.99 and more."""
 HORIZONTAL_BAR_Z = 0.5  # |bar . z| below this: the bar lies within 30 degrees of horizontal
 SIDE_CLEAR_OFFSET = 0.1
-"""A door hinged across its bar has its hinge at the panel's far edge along the bar; with the bar nearer than
-this to its panel's middle (``bar_offset``) that edge is a guess (dev sink 30015: 0.025, hinged at the wrong
-edge), and the transfer says so (``TransferResult.warnings``)."""
+"""How far off its panel's middle along the bar (``bar_offset``) a horizontal bar must sit for a portrait panel
+under ``TALL_SIDE_HINGE`` to read as side-hinged. A side-hinged door's bar is moved toward its free edge, and
+with the bar nearer the middle than this, which edge holds the hinge is a guess (dev sink 30015: 0.04, hinged
+at the wrong edge), while a tall drop-down front's bar is centred: on dev, tilt-out fronts hinged at the
+floor measure at most 0.04 and side-hinged sink doors between the two ratios 0.24-0.39. A door read as
+side-hinged whose bar sits nearer the middle than this (a panel over the tall ratio, as the part segmentation
+measures it) has the guess flagged (``TransferResult.warnings``)."""
 
 
 def panel_ratio(extents: dict) -> float:
@@ -247,12 +255,16 @@ def bar_offset(extents: dict) -> float:
 def hinge_across_bar(frame: np.ndarray, shape: dict) -> bool:
     """Whether the door whose handle frame is ``frame`` (3, 3; columns a = bar, b, n; world) turns about a hinge
     across its bar (a vertical hinge for a horizontal bar) rather than along it: a horizontal bar on a panel
-    at least ``PORTRAIT_SIDE_HINGE`` times as tall as wide, ``shape`` the panel's edge distances ("+a", "-a",
-    "+b", "-b" metres from the handle, as the part description walks them). Every other door is hinged along
-    its bar (a vertical bar on a side-hinged door, a horizontal one on a drop-down door)."""
+    at least ``TALL_SIDE_HINGE`` times as tall as wide, or at least ``PORTRAIT_SIDE_HINGE`` times with
+    the bar moved toward one side (``bar_offset`` at least ``SIDE_CLEAR_OFFSET``). ``shape``: the panel's edge
+    distances ("+a", "-a", "+b", "-b" metres from the handle, as the part description walks them). Every
+    other door is hinged along its bar (a vertical bar on a side-hinged door, a horizontal one on a drop-down
+    door, a centred horizontal bar on a panel under the tall ratio: a tilt-out front hinged at the floor)."""
     a = np.asarray(frame, dtype=np.float64)[:, 0]
     ratio = panel_ratio(shape)
-    return abs(a[2]) < HORIZONTAL_BAR_Z and np.isfinite(ratio) and ratio >= PORTRAIT_SIDE_HINGE
+    if abs(a[2]) >= HORIZONTAL_BAR_Z or not np.isfinite(ratio):
+        return False
+    return ratio >= TALL_SIDE_HINGE or (ratio >= PORTRAIT_SIDE_HINGE and bar_offset(shape) >= SIDE_CLEAR_OFFSET)
 
 
 def hinge_frame(frame: np.ndarray, extents: dict) -> tuple[np.ndarray, dict]:
@@ -296,6 +308,7 @@ def articulated_transfer(tau_s: np.ndarray, c_s: np.ndarray, src_frame: np.ndarr
     shape = tgt_extents if tgt_shape is None else tgt_shape
     if abs(Ft[2, 0]) < HORIZONTAL_BAR_Z:
         info["panel_ratio"] = round(panel_ratio(shape), 3)
+        info["bar_offset"] = round(bar_offset(shape), 3)
     if hs is not None and hinge_across_bar(Ft, shape):
         info["side_offset"] = round(bar_offset(tgt_extents), 3)  # what places the hinge at the far edge
         Ft, tgt_extents = hinge_frame(Ft, tgt_extents)
