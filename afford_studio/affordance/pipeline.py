@@ -235,8 +235,8 @@ class TransferResult:
         from afford_studio.affordance.motion import describe_motion
 
         across = (self.info.get("articulation") or {}).get("hinge") == "across_bar"
-        return describe_motion(self.tau, self.c3d) + (
-            " (its hinge read across the horizontal bar: the panel is tall)" if across else "")
+        why = " (its hinge read across the horizontal bar: the panel is tall, or its bar sits off the middle)"
+        return describe_motion(self.tau, self.c3d) + (why if across else "")
 
     def warnings(self) -> list[str]:
         """What looks wrong with this transfer, to check before using it: an ICP fitness under
