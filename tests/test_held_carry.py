@@ -4,7 +4,7 @@ hinge fit it rests on (``robot.posture.hinge_circle``, ``turn_angle``, ``rotatio
 import numpy as np
 import pytest
 
-from afford_studio.eval.controllers import HELD_WIDTH, HeldCarry
+from afford_studio.eval.controllers import HELD_WIDTH, GraspSeat, HeldCarry
 from afford_studio.robot.posture import hinge_circle, rotation_about, rotation_motion, turn_angle
 from afford_studio.robot.state import quat_wxyz, rot6d, rot_from_6d
 
@@ -99,13 +99,17 @@ def test_only_tcp_checkpoints_carry_and_the_cli_refuses_joint_ones(tmp_path):
         return AffordancePolicy(cfg)
 
     assert isinstance(PolicyController(policy("tcp"), held="carry").held, HeldCarry)
-    assert PolicyController(policy("tcp")).held is None
+    assert isinstance(PolicyController(policy("tcp")).held, GraspSeat)  # auto: drop-down grasps seated
+    assert PolicyController(policy("tcp"), held="policy").held is None
     assert PolicyController(policy("joint"), held="carry").held is None
+    assert PolicyController(policy("joint")).held is None
     ck = tmp_path / "joint"  # what the CLI reads of a checkpoint before loading it: its stored config
     ck.mkdir()
     (ck / "policy.json").write_text(json.dumps({"config": {"variant": "afforddp", "action_space": "joint"}}))
-    with pytest.raises(UsageError, match="predicts joint targets"):
-        resolve_source("checkpoint", str(ck), "afforddp", "default", held="carry")
+    for mode in ("carry", "seat"):
+        with pytest.raises(UsageError, match=f"--held {mode} moves the TCP targets of a grasp; this checkpoint predicts joint targets"):
+            resolve_source("checkpoint", str(ck), "afforddp", "default", held=mode)
     with pytest.raises(UsageError, match="unknown held mode"):
         resolve_source("checkpoint", str(ck), "afforddp", "default", held="grip")
-    assert resolve_source("checkpoint", str(ck), "afforddp", "default").held == "policy"
+    assert resolve_source("checkpoint", str(ck), "afforddp", "default").held == "auto"
+    assert resolve_source("checkpoint", str(ck), "afforddp", "default", held="policy").held == "policy"

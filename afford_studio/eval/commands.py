@@ -144,13 +144,14 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
                    guidance_theta: float | None = None, guidance_rate: float | None = None, posture: str = "off",
                    handle_roll: str = "auto", guidance_trajectory: bool = False,
                    guidance_traj_theta: float | None = None, guidance_turn: str = "off",
-                   path_progress: float | None = None, reach: str = DEFAULT_REACH, held: str = "policy"):
+                   path_progress: float | None = None, reach: str = DEFAULT_REACH, held: str = "auto"):
     """The ``PolicySource`` of an eval command. ``variant`` picks the guidance when ``guidance == default``:
     afforddp -> on, contact_traj -> off (the eta = 1 sampler with guidance disabled: the paper's
     "+ trajectory" row, paired with "+ guidance" draw for draw), others none (eta = 0 DDIM). ``posture``:
     off | arc (``PolicySource.posture``); ``handle_roll``: auto | on | off (``PolicySource.handle_roll``,
-    ``on`` refused for a checkpoint whose frame is not the contact frame); ``held``: policy | carry
-    (``PolicySource.held``, ``carry`` refused for a checkpoint that predicts joint targets)."""
+    ``on`` refused for a checkpoint whose frame is not the contact frame); ``held``: auto | policy | carry |
+    seat (``PolicySource.held``; carry and seat refused for a checkpoint that predicts joint targets, where
+    auto does nothing)."""
     from afford_studio.eval.episode import PolicySource
 
     if controller != "checkpoint":
@@ -193,8 +194,8 @@ def resolve_source(controller: str, checkpoint: str | None, variant: str, guidan
                                      "with path actions (train --layout path_up)")
     if held not in HELD_MODES:
         raise UsageError("--held", f"unknown held mode {held!r}; choose one of {HELD_MODES}")
-    if held != "policy" and _checkpoint_field(checkpoint, "action_space", "joint") not in ("tcp", "path"):
-        raise UsageError(checkpoint, "--held carry moves the TCP targets of a held grasp; this checkpoint "
+    if held in ("carry", "seat") and _checkpoint_field(checkpoint, "action_space", "joint") not in ("tcp", "path"):
+        raise UsageError(checkpoint, f"--held {held} moves the TCP targets of a grasp; this checkpoint "
                                      "predicts joint targets")
     if reach not in REACH_MODES:
         raise UsageError("--reach", f"unknown reach mode {reach!r}; choose one of {REACH_MODES}")
@@ -300,7 +301,7 @@ def eval_cmd(
     path_progress: Optional[float] = None,
     reach: ReachMode = DEFAULT_REACH,
     posture: PostureMode = "off",
-    held: HeldMode = "policy",
+    held: HeldMode = "auto",
     handle_roll: HandleRollMode = "auto",
     controller: Controller = "checkpoint",
     categories: tuple[str, ...] = (),
@@ -362,9 +363,11 @@ def eval_cmd(
             transferred affordance so the predicted opening stays inside the joint limits; pitch = it turns
             its grasp about a handle bar parallel to the hinge by the angle the arm can follow through the
             predicted opening; off = plain IK.
-        held: what a TCP-space policy's targets do once its fingers hold the handle: policy = as predicted;
-            carry = the grasp pose carried about the transferred trajectory's fitted hinge by the angle of
-            each predicted position (the policy sets how far and how fast; the turn stays the door's).
+        held: what a TCP-space policy's targets do at and after the grasp: seat = on a drop-down door, the
+            closing targets moved along their approach so the bar sits between the finger pads, not at
+            their tips; policy = as predicted; carry = the grasp pose carried about the transferred
+            trajectory's fitted hinge by the angle of each predicted position (the policy sets how far and
+            how fast; the turn stays the door's); auto = seat for a TCP-space checkpoint.
         handle_roll: on = a contact-frame checkpoint turns its frame a quarter about the pull where the detected
             handle bar stands upright (a vertical bar seen as the level bars it was trained on); off = never;
             auto = on for contact-frame checkpoints.
@@ -426,7 +429,7 @@ def eval_cmd(
         cell["posture"] = posture
     if handle_roll != "auto":
         cell["handle_roll"] = handle_roll
-    if held != "policy":
+    if held != "auto":
         cell["held"] = held
     if family_offset:
         cell["family_offset"] = int(family_offset)

@@ -61,7 +61,7 @@ class PolicyController:
     """A trained ``AffordancePolicy`` (any variant). ``guidance``: a GuidanceConfig, or None for eta=0 DDIM."""
 
     def __init__(self, policy, guidance=None, label: str = "policy", device: str = "cpu", posture: str = "off",
-                 held: str = "policy", execution=None):
+                 held: str = "auto", execution=None):
         from afford_studio.policy.config import ExecutionConfig
 
         self.policy = policy
@@ -77,7 +77,8 @@ class PolicyController:
         self.posture = (ArcPosture() if posture == "arc" else GraspPitch(reach) if posture == "pitch"
                         else BarRoll(reach) if aligned else None) \
             if tcp else None
-        self.held = HeldCarry() if tcp and held == "carry" else None
+        self.held = (HeldCarry() if held == "carry" else GraspSeat() if held in ("seat", "auto") else None) \
+            if tcp else None
         self.n_obs = int(self.cfg.n_obs)
         self.n_action = int(self.cfg.n_action)
         self.n_points = int(self.cfg.input_points)  # what the runner renders (the policy may crop it)
@@ -100,6 +101,8 @@ class PolicyController:
     def _observed(self, state: np.ndarray) -> np.ndarray:
         """The raw state (16,) as the policy is shown it: an executor that turns the policy's targets
         (``GraspPitch``) shows it the state turned back, so the policy sees the motion it commanded."""
+        seat = getattr(self.held, "observed", None)
+        state = state if seat is None else seat(state)
         fn = getattr(self.posture, "observed", None)
         return state if fn is None else fn(state)
 
@@ -113,7 +116,8 @@ class PolicyController:
             native = res.native[b].detach().cpu().numpy().astype(np.float64)  # (horizon, 10) world TCP actions
             state = np.asarray(history[-1].state, np.float64)
             if self.held is not None:
-                carried, info = self.held.carry(native, self._observed(state))
+                move = self.held.seat if isinstance(self.held, GraspSeat) else self.held.carry
+                carried, info = move(native, self._observed(state))
                 if carried is not None:
                     from afford_studio.robot.panda import thread_panda
                     from afford_studio.robot.state import joints_from_tcp_actions
@@ -496,6 +500,84 @@ class HeldCarry:
             T = M @ self.grasp
             A[t, :3], A[t, 3:9] = T[:3, 3], rot6d(T[:3, :3][None])[0]
         rec = {} if self.reported else {"held": self.info}
+        self.reported = True
+        return A, rec
+
+
+SEAT_DEPTH = 0.01  # m: the contact this far behind the TCP along the approach when the fingers close
+SEAT_MAX = 0.025  # m: the most the grasp is moved deeper
+SEAT_RADIUS = 0.06  # m: a closing target this near the contact is the grasp
+DROP_AXIS_Z = 0.5  # |hinge axis . z| under this: a drop-down door (its hinge lies horizontal)
+
+
+class GraspSeat:
+    """The TCP executor's deeper grasp of a drop-down door's bar (``held="seat"``).
+
+    Traced dev episodes of drop-down doors (tilt-out fronts, dishwashers) close the fingers with the TCP at
+    the bar's outer face, about 2 cm short of where the scripted expert closes (the bar's middle). Closing
+    on the bar's edge pushes the gripper back, and the door's turn rolls the bar out of the fingertips. Here
+    the first closing target (commanded width under ``HELD_WIDTH``) within ``SEAT_RADIUS`` of the contact
+    fixes a depth ``delta``: how far that target's TCP must move along its own approach axis to put the
+    contact ``SEAT_DEPTH`` behind it (0 to ``SEAT_MAX``). Every closing target from then on moves ``delta``
+    along its approach axis, and the policy is shown the state moved back (``observed``), so it sees the
+    motion it commanded. Opening the fingers again ends the seat (a new grasp gets its own). Only doors
+    whose transferred trajectory turns about a horizontal hinge are seated."""
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self, affordance: dict | None = None) -> None:
+        from afford_studio.robot.posture import hinge_circle
+
+        self.delta: float | None = None
+        self.info: dict[str, Any] = {}
+        self.reported = False
+        self.active = False
+        if affordance is None:
+            return
+        self.c = np.asarray(affordance["contact"], np.float64).reshape(3)
+        fit = hinge_circle(self.c, np.asarray(affordance["trajectory"], np.float64))
+        self.active = fit is not None and abs(float(fit[1][2])) < DROP_AXIS_Z
+
+    def observed(self, state: np.ndarray) -> np.ndarray:
+        """The raw state (16,) with the TCP moved back by ``delta`` along its approach while the seated
+        fingers are closed (observed width under ``HELD_WIDTH``)."""
+        if not self.delta or float(state[7] + state[8]) >= HELD_WIDTH:
+            return state
+        from afford_studio.robot.state import tcp_from_state
+
+        out = np.array(state, dtype=np.float64, copy=True)
+        out[9:12] -= self.delta * tcp_from_state(out)[:3, 2]
+        return out.astype(np.asarray(state).dtype)
+
+    def seat(self, native: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray | None, dict]:
+        """World TCP actions (horizon, 10) with the closing rows moved deeper, or None where nothing changes;
+        ``observed``: the state (16,) as the policy saw it. The second value is the episode's record, once."""
+        from afford_studio.robot.state import rot_from_6d
+
+        if not self.active or native.shape[-1] != 10:
+            return None, {}
+        if float(observed[7] + observed[8]) >= HELD_WIDTH and self.delta is not None:
+            commanded_open = native[:, 9] >= HELD_WIDTH
+            if commanded_open.all():
+                self.delta = None  # the fingers open again: the next grasp is seated anew
+        rows = np.flatnonzero(native[:, 9] < HELD_WIDTH)
+        if len(rows) == 0:
+            return None, {}
+        Z = rot_from_6d(native[rows, 3:9])[:, :, 2]  # (k, 3) each closing target's approach axis
+        if self.delta is None:
+            near = np.linalg.norm(native[rows, :3] - self.c, axis=1) <= SEAT_RADIUS
+            if not near.any():
+                return None, {}
+            i = int(np.argmax(near))
+            depth = float((self.c - native[rows[i], :3]) @ Z[i])  # the contact's place ahead of the TCP
+            self.delta = float(np.clip(depth + SEAT_DEPTH, 0.0, SEAT_MAX))
+            self.info = {"depth_cm": round(100 * depth, 2), "delta_cm": round(100 * self.delta, 2)}
+        if not self.delta:
+            return None, {}
+        A = native.copy()
+        A[rows, :3] += self.delta * Z
+        rec = {} if self.reported else {"held": {"seat": self.info}}
         self.reported = True
         return A, rec
 

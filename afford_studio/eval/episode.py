@@ -28,7 +28,9 @@ GuidanceMode = Literal["default", "on", "off", "none"]
 ControllerKind = Literal["checkpoint", "oracle", "wrong", "hold"]
 PostureMode = Literal["off", "arc", "pitch"]
 POSTURES: tuple[str, ...] = get_args(PostureMode)
-HeldMode = Literal["policy", "carry"]  # after the grasp: the policy's own targets, or carried about the hinge
+# a TCP policy's targets at and after the grasp: auto (= seat where the checkpoint predicts TCP targets), the
+# policy's own, carried about the transferred hinge, or a drop-down door's grasp seated deeper on its bar
+HeldMode = Literal["auto", "policy", "carry", "seat"]
 HELD_MODES: tuple[str, ...] = get_args(HeldMode)
 HandleRollMode = Literal["auto", "on", "off"]
 HANDLE_ROLLS: tuple[str, ...] = get_args(HandleRollMode)
@@ -110,7 +112,7 @@ class PolicySource:
     device: str = "cpu"
     posture: PostureMode = "off"  # "arc": a TCP policy grasps with the arm posture chosen from the affordance
     handle_roll: HandleRollMode = "auto"  # auto: on for contact-frame checkpoints; on / off force it
-    held: HeldMode = "policy"  # "carry": a TCP policy's held targets carried about the transferred hinge
+    held: HeldMode = "auto"  # HELD_MODES; auto: a TCP policy's drop-down grasps seated (``GraspSeat``)
 
     @property
     def label(self) -> str:
@@ -120,7 +122,7 @@ class PolicySource:
             extra += f", turn {self.guidance_turn}" if self.guidance_turn != "off" else ""
             extra += f", path progress {self.path_progress:g} m/step" if self.path_progress is not None else ""
             extra += f", reach {self.reach}" if self.reach != DEFAULT_REACH else ""
-            extra += f", held {self.held}" if self.held != "policy" else ""
+            extra += f", held {self.held}" if self.held != "auto" else ""
             return f"{self.path} (guidance {self.guidance}{extra})"
         return self.kind
 
@@ -184,7 +186,7 @@ class EpisodeResult:
     guidance_chunks: int = 0  # chunks on which guidance acted
     n_chunks: int = 0
     posture: dict[str, Any] = field(default_factory=dict)  # the arm posture choice (posture "arc"), if made
-    held: dict[str, Any] = field(default_factory=dict)  # the carried pull (held "carry"): when it began, the radius
+    held: dict[str, Any] = field(default_factory=dict)  # when the seat / carry began: its depth / radius
     route: str | None = None  # the motion kind whose member of a routed checkpoint acted (None: its default)
     wall_s: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)
