@@ -90,3 +90,12 @@ def test_the_seat_is_bounded_and_only_for_drop_down_doors():
     drawer = GraspSeat()
     drawer.reset({"contact": c, "trajectory": c + np.linspace(0.02, 0.2, 8)[:, None] * np.array([-1.0, 0.0, 0.0])})
     assert not drawer.active
+
+
+def test_the_studio_says_when_a_grasp_was_seated():
+    from web_panels.rollout_panel import seat_line
+
+    assert seat_line({"held": {"step": 56, "seat": {"depth_cm": 0.26, "delta_cm": 1.26}}}) == (
+        "  \nthe grasp was seated 1.3 cm deeper on the drop-down door's bar (the policy closed at its outer face)")
+    assert seat_line({"held": {"step": 56, "seat": {"depth_cm": -2.0, "delta_cm": 0.0}}}) == ""
+    assert seat_line({"held": {}}) == "" and seat_line({}) == ""

@@ -42,6 +42,14 @@ def rollout_view(res, live: dict | None = None) -> dict:
     return d
 
 
+def seat_line(view: dict) -> str:
+    """The result's line for a drop-down door's grasp the executor seated deeper (``eval.controllers.GraspSeat``)."""
+    seat = (view.get("held") or {}).get("seat") or {}
+    delta = float(seat.get("delta_cm") or 0.0)
+    return (f"  \nthe grasp was seated {delta:.1f} cm deeper on the drop-down door's bar (the policy closed at its "
+            "outer face)" if delta > 0 else "")
+
+
 MIN_STEPS, MAX_STEPS = 10, 1000
 SPEEDS = ("0.25x", "0.5x", "1x", "2x", "4x")
 PLAY_FPS = 8.0  # replay redraws per second while playing
@@ -428,6 +436,7 @@ class RolloutPanel:
                                + (f"  \nthe routed checkpoint's **{view['route']}** member acted" if view.get("route") else "")
                                + ("  \nthe gripper was turned a quarter about its approach: the handle bar lies across the "
                                   "door's hinge" if ((view.get("posture") or {}).get("roll") or {}).get("turned") else "")
+                               + seat_line(view)
                                + (f"  \nerror: {view['error'].splitlines()[-1]}" if view.get("error") else ""))
         self._plot(view, self.ctx.state.replay_k)
         rows = [f"| {c['step']} | {'yes' if c['guidance_active'] else 'no'} | {c.get('guided_iterations', 0)} | "
