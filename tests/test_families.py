@@ -324,8 +324,10 @@ def test_handle_protocol_trains_on_side_hinged_doors_with_horizontal_bars():
     split), each target door turning about a vertical hinge and held by a horizontal bar off its middle."""
     from afford_studio.assets.splits import HANDLE_TRAIN, normalize_split, task_splits
 
-    entries = task_splits("OpenDoor", HANDLE_TRAIN)
-    assert len(entries) == 20 and {e.category for e in entries} == {"bar_door_cabinet"}
+    every = task_splits("OpenDoor", HANDLE_TRAIN)
+    assert {e.category for e in every} == {"bar_door_cabinet", "tight_bar_front_cabinet"}
+    entries = [e for e in every if e.category == "bar_door_cabinet"]
+    assert len(entries) == 20
     assert all(e.split == HANDLE_TRAIN and e.is_train for e in entries)
     assert family_of("bar_door_cabinet") is None and "bar_door_cabinet" not in family_categories()
     assert HANDLE_TRAIN not in {e.split for t in TASKS for e in task_splits(t)}
@@ -340,6 +342,24 @@ def test_handle_protocol_trains_on_side_hinged_doors_with_horizontal_bars():
         params = get_asset(e.category, e.seed).params
         door_width = params["width"] / (2 if params["layout"] == 1 else 1)
         assert abs(p.contact[0] - p.origin[0]) > 0.5 * door_width
+
+
+def test_handle_protocol_holds_drop_down_fronts_with_tight_bars():
+    """``handle_train``'s tight-bar fronts: 30 training objects only, each a door hinged along a horizontal
+    axis under 10 cm above the floor, its bar along the hinge with 3-4 cm behind it, where the floor-hinged
+    families leave 4.5 cm or more."""
+    from afford_studio.assets.splits import HANDLE_TRAIN, task_splits
+
+    entries = [e for e in task_splits("OpenDoor", HANDLE_TRAIN) if e.category == "tight_bar_front_cabinet"]
+    assert len(entries) == 30 and all(e.split == HANDLE_TRAIN and e.is_train for e in entries)
+    assert family_of("tight_bar_front_cabinet") is None and "tight_bar_front_cabinet" not in family_categories()
+    for e in entries[:4]:
+        p = get_asset(e.category, e.seed).part(e.part)
+        assert p.joint_type == "revolute" and abs(p.axis[2]) < 1e-6 and p.origin[2] < 0.1  # hinged at the floor
+        assert p.handle_orientation == "horizontal" and 0.028 < p.clearance < 0.042
+    for fam in ("low_flap_cabinet", "tilt_front_cabinet"):
+        p = get_asset(fam, 30000).part(get_asset(fam, 30000).default_part)
+        assert p.clearance > 0.045
 
 
 def test_eval_takes_the_instances_after_a_family_cell_and_refuses_a_bad_offset(capsys):

@@ -605,6 +605,30 @@ def _make_tilt_front_cabinet(rng, mesh_dir):
     return asset, {**params, "handle_type": htype, "front": fkind, "layout": layout}
 
 
+def _make_tight_bar_front_cabinet(rng, mesh_dir):
+    """A floor cabinet with one tall drop-down front (0.45-0.62 m, hinged along its bottom edge 2-8 cm above the
+    floor, under a closed top rail) whose bar stands close to the front: 3-4 cm free behind it, where the low
+    flaps and tilt-out fronts leave 5-6 cm. A training generator (``TaskSpec.handle_train``): no other
+    training generator holds a drop-down door by a bar that close, and a gripper reaching down to one must
+    come in flatter (docs/results/floor-slip/)."""
+    from scene_synthesizer import procedural_assets as pa
+
+    kick = _u(rng, 0.02, 0.08)
+    front_h = _u(rng, 0.45, 0.62)
+    rail = _u(rng, 0.03, 0.12)
+    heights = [rail, front_h, kick]
+    depth = _u(rng, 0.011, 0.015)  # the bar's own depth; its standoff leaves 0.03-0.04 m behind it
+    shape, htype = _handle_shape(rng, mesh_dir)
+    params = dict(
+        width=_u(rng, 0.45, 0.6), depth=_u(rng, 0.4, 0.5), height=float(sum(heights)), compartment_mask=[[0], [1], [2]],
+        compartment_types=["closed", "door_top", "closed"], compartment_heights=heights,
+        handle_width=_u(rng, 0.12, 0.2), handle_height=depth + _u(rng, 0.03, 0.04), handle_depth=depth,
+        handle_offset=(0.0, _u(rng, 0.03, 0.05)), handle_shape_args=shape, frontboard_thickness=_u(rng, 0.015, 0.025),
+    )
+    asset = pa.CabinetAsset(**params)  # "door_top": opens at its top edge (hinge along the bottom)
+    return asset, {**params, "handle_type": htype}
+
+
 CATEGORIES: dict[str, Category] = {
     c.name: c
     for c in [
@@ -632,6 +656,9 @@ CATEGORIES: dict[str, Category] = {
         Category("bar_door_cabinet", ("door",), "cabinet with side-hinged doors opened by horizontal bars",
                  _make_bar_door_cabinet, stand=(0.0, 0.25),
                  colors=((0.74, 0.62, 0.48, 1.0), (0.86, 0.86, 0.83, 1.0), (0.4, 0.46, 0.52, 1.0))),
+        Category("tight_bar_front_cabinet", ("door",), "floor cabinet: one tall drop-down front, its bar 3-4 cm off "
+                 "the front", _make_tight_bar_front_cabinet,
+                 colors=((0.78, 0.79, 0.8, 1.0), (0.55, 0.42, 0.3, 1.0), (0.35, 0.4, 0.44, 1.0))),
         # object families (assets/families.py), never in a task split
         Category("mixed_cabinet", ("door", "drawer"), "sideboard: recursively partitioned front of doors, drawers "
                  "and open shelves", _make_mixed_cabinet,

@@ -24,8 +24,10 @@ instances of a family in training, no longer a family left out.
 The *handle protocol* adds, on top of the scaled one, instances of training generators that hold a part by a
 handle construction none of the task's other training generators builds (split ``"handle_train"``, never an
 eval split, ``TaskSpec.handle_train``). OpenDoor: 20 cabinets whose side-hinged doors open by horizontal bars
-(``bar_door_cabinet``); the sink family, whose doors often carry such bars, stays held out. No shipped
-checkpoint trains on it (the experiment that did: ``docs/results/hinge-across-bar``).
+(``bar_door_cabinet``; the sink family, whose doors often carry such bars, stays held out) and 30 drop-down
+fronts near the floor whose bars leave 3-4 cm behind them (``tight_bar_front_cabinet``; dishwashers stay an
+unseen category). No shipped checkpoint trains on it (the experiments that did: ``docs/results/hinge-across-bar``,
+``docs/results/floor-slip``).
 """
 
 from __future__ import annotations

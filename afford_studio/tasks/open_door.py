@@ -30,7 +30,7 @@ SPEC = TaskSpec(
     extra_train=tuple(("flap_cabinet", s) for s in range(5)),
     scaled_train=(("cabinet", 200, 18), ("microwave", 200, 18), ("wall_cabinet", 200, 18), ("flap_cabinet", 5, 15)),
     family_train=(("wide_door_cabinet", 25), ("low_flap_cabinet", 25), ("tilt_front_cabinet", 25)),
-    handle_train=(("bar_door_cabinet", 0, 20),),
+    handle_train=(("bar_door_cabinet", 0, 20), ("tight_bar_front_cabinet", 0, 30)),
     paper={  # AffordDP (CVPR 2025), success in percent
         "object_specific": {"DP": (76.7, 26.7, 30.0), "DP3": (66.7, 36.7, 20.0), "AffordDP": (90.0, 53.3, 50.0)},
         "unified": {"DP": (23.3, 17.5, 3.3), "DP3": (41.1, 5.0, 5.6), "AffordDP": (74.4, 52.5, 26.7)},
