@@ -191,6 +191,9 @@ def test_hinge_reading_of_horizontal_bars_on_portrait_panels(warm, pipes, tmp_pa
             r = parts.transfer(ts.scene, task, memory=mem)
         art = r.info["articulation"]
         assert 1.55 < art["panel_ratio"] < 1.9, art
+        ann = ts.part
+        # the bar's front off its panel, as the camera sees it: the room behind the bar plus the bar's depth
+        assert abs(art["bar_standoff"] - (ann.clearance + ann.handle.size[2])) < 0.006, (art, ann.clearance)
         assert np.linalg.norm(r.c3d - ts.contact) < 0.03
         truth_axis, axis = fit_circle_3d(ts.trajectory)[2], fit_circle_3d(r.tau)[2]
         assert abs(truth_axis[2]) > 0.9 if want == "side" else abs(truth_axis[2]) < 0.1  # the scene is what it says

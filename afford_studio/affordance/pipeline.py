@@ -638,6 +638,10 @@ class TransferPipeline:
             tau, R_f, s, ainfo = articulated_transfer(src.trajectory, src.contact, sp.frame, c3d, tp.frame,
                                                       tp.extents, mode="arc" if self.scale_mode == "arc" else "rigid",
                                                       tgt_shape=shape)
+            if tp.handle is not None and tp.handle.plane is not None:
+                # how far the bar's front stands off its panel: the room behind it plus its depth, the room a
+                # finger reaching behind the bar needs (docs/results/floor-slip/)
+                ainfo["bar_standoff"] = round(float(np.max(np.abs(tp.handle.plane.height(tp.handle.points)))), 4)
             info["articulation"] = ainfo
             extra = [("frame", R_f)]
         inits = ("identity",) if use_frame else self.icp_inits
