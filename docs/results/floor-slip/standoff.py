@@ -1,4 +1,6 @@
-"""Rendered dev scenes: how far the detected bar's points stand off the detected panel plane (the camera's view of\nthe room behind the bar), against the asset's clearance and bar depth.\nUsage: python standoff.py CATEGORY:SEED:NOISE_SEED:PART [...]"""
+"""Rendered dev scenes: how far the detected bar's points stand off the detected panel plane (the camera's view of
+the room behind the bar), against the asset's clearance and bar depth.
+Usage: python standoff.py CATEGORY:SEED:NOISE_SEED:PART [...]"""
 import sys, numpy as np, warnings
 warnings.simplefilter("ignore")
 from afford_studio.sim.tasks import render_task_scene
