@@ -116,8 +116,7 @@ class PolicyController:
             native = res.native[b].detach().cpu().numpy().astype(np.float64)  # (horizon, 10) world TCP actions
             state = np.asarray(history[-1].state, np.float64)
             if self.held is not None:
-                move = self.held.seat if isinstance(self.held, GraspSeat) else self.held.carry
-                carried, info = move(native, self._observed(state))
+                carried, info = self.held.targets(native, self._observed(state))
                 if carried is not None:
                     from afford_studio.robot.panda import thread_panda
                     from afford_studio.robot.state import joints_from_tcp_actions
@@ -503,11 +502,12 @@ class HeldCarry:
         self.reported = True
         return A, rec
 
+    targets = carry  # the held executors' one entry point (``PolicyController._chunk``)
+
 
 SEAT_DEPTH = 0.01  # m: the contact this far behind the TCP along the approach when the fingers close
 SEAT_MAX = 0.025  # m: the most the grasp is moved deeper
 SEAT_RADIUS = 0.06  # m: a closing target this near the contact is the grasp
-DROP_AXIS_Z = 0.5  # |hinge axis . z| under this: a drop-down door (its hinge lies horizontal)
 
 
 class GraspSeat:
@@ -521,13 +521,14 @@ class GraspSeat:
     contact ``SEAT_DEPTH`` behind it (0 to ``SEAT_MAX``). Every closing target from then on moves ``delta``
     along its approach axis, and the policy is shown the state moved back (``observed``), so it sees the
     motion it commanded. Opening the fingers again ends the seat (a new grasp gets its own). Only doors
-    whose transferred trajectory turns about a horizontal hinge are seated."""
+    whose transferred trajectory turns about a lying hinge (``affordance.motion.motion_kind``: the drop-down
+    doors a routed checkpoint sends to its ``horizontal_hinge`` / ``floor_hinge`` members) are seated."""
 
     def __init__(self):
         self.reset()
 
     def reset(self, affordance: dict | None = None) -> None:
-        from afford_studio.robot.posture import hinge_circle
+        from afford_studio.affordance.motion import motion_kind, route_kinds
 
         self.delta: float | None = None
         self.info: dict[str, Any] = {}
@@ -536,8 +537,8 @@ class GraspSeat:
         if affordance is None:
             return
         self.c = np.asarray(affordance["contact"], np.float64).reshape(3)
-        fit = hinge_circle(self.c, np.asarray(affordance["trajectory"], np.float64))
-        self.active = fit is not None and abs(float(fit[1][2])) < DROP_AXIS_Z
+        kind = motion_kind(np.asarray(affordance["trajectory"], np.float64), self.c)
+        self.active = "horizontal_hinge" in route_kinds(kind)
 
     def observed(self, state: np.ndarray) -> np.ndarray:
         """The raw state (16,) with the TCP moved back by ``delta`` along its approach while the seated
@@ -580,6 +581,8 @@ class GraspSeat:
         rec = {} if self.reported else {"held": {"seat": self.info}}
         self.reported = True
         return A, rec
+
+    targets = seat  # the held executors' one entry point (``PolicyController._chunk``)
 
 
 def act_batch(ctrls: list, histories: list[list], affordances: list[dict | None], width: int = 1) -> list[Chunk]:
